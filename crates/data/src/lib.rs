@@ -1,4 +1,19 @@
 //! citrus-data: datasets, augmentation, anchors and the synthetic orchard.
 //! Independent of the model crate (no burn): batches are plain `Vec<f32>`.
+//!
+//! - [`config`]: `data.yaml` ([`DataConfig`]); [`dataset`]: checked splits ([`Dataset`]);
+//!   [`label`]: YOLO label files; [`imageio`]: image checks and decoding; [`report`]: what
+//!   the check found; [`cache`]: the label cache.
 
+pub mod cache;
 pub mod camera;
+pub mod config;
+pub mod dataset;
+pub mod imageio;
+pub mod label;
+pub mod report;
+
+pub use config::DataConfig;
+pub use dataset::{CacheMode, Dataset, LoadOptions, Sample};
+pub use label::Label;
+pub use report::{Action, CheckReport, Issue};

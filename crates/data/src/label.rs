@@ -1,0 +1,419 @@
+//! YOLO label files (`class cx cy w h` per line, coordinates normalised to the image size)
+//! and their validation, following ultralytics' `verify_image_label`.
+
+use crate::report::{Action, Issue};
+use serde::{Deserialize, Serialize};
+use std::ffi::OsStr;
+use std::path::{Component, Path, PathBuf};
+
+/// One box: class index and centre/size normalised to the image (0..1, x by width, y by height).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Label {
+    pub class: usize,
+    pub cx: f32,
+    pub cy: f32,
+    pub w: f32,
+    pub h: f32,
+}
+
+impl Label {
+    /// Corners (x1, y1, x2, y2), normalised.
+    pub fn xyxy(&self) -> [f32; 4] {
+        [
+            self.cx - self.w / 2.0,
+            self.cy - self.h / 2.0,
+            self.cx + self.w / 2.0,
+            self.cy + self.h / 2.0,
+        ]
+    }
+
+    /// From normalised corners.
+    pub fn from_xyxy(class: usize, b: [f32; 4]) -> Self {
+        Self {
+            class,
+            cx: (b[0] + b[2]) / 2.0,
+            cy: (b[1] + b[3]) / 2.0,
+            w: b[2] - b[0],
+            h: b[3] - b[1],
+        }
+    }
+
+    /// One label-file row with 6 decimals (sub-pixel at any practical image size).
+    pub fn to_row(&self) -> String {
+        format!(
+            "{} {:.6} {:.6} {:.6} {:.6}",
+            self.class, self.cx, self.cy, self.w, self.h
+        )
+    }
+}
+
+/// The label file of an image as ultralytics derives it: the last `images` component of the
+/// path replaced by `labels`, the extension replaced by `.txt`. Without an `images`
+/// component the label file sits beside the image.
+pub fn label_path_for(image: &Path) -> PathBuf {
+    let comps: Vec<Component> = image.components().collect();
+    // The file name itself is never the component replaced, only a folder.
+    let folder_comps = comps.len().saturating_sub(1);
+    let pos = comps[..folder_comps]
+        .iter()
+        .rposition(|c| c.as_os_str() == OsStr::new("images"));
+    let mut out = PathBuf::new();
+    for (i, c) in comps.iter().enumerate() {
+        if Some(i) == pos {
+            out.push("labels");
+        } else {
+            out.push(c.as_os_str());
+        }
+    }
+    out.set_extension("txt");
+    out
+}
+
+/// Tolerances of the label check.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LabelCheck {
+    /// Corners up to this far outside [0, 1] (normalised) are clipped; further is an error.
+    pub clip_tolerance: f32,
+    /// Boxes narrower or lower than this many pixels (after clipping) are dropped as zero-size.
+    pub min_size_px: f32,
+}
+
+impl Default for LabelCheck {
+    fn default() -> Self {
+        Self {
+            clip_tolerance: 0.02,
+            min_size_px: 1.0,
+        }
+    }
+}
+
+/// Result of checking one label file.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ParsedLabels {
+    pub labels: Vec<Label>,
+    /// Some row was dropped or clipped.
+    pub fixed: bool,
+    /// A row could not be trusted (wrong field count, not a number, class out of range,
+    /// far outside the image): the sample must be skipped, since dropping only that row
+    /// would teach the model that a fruit is background.
+    pub reject: bool,
+}
+
+/// Parses and validates the text of a label file. `nc` is the number of classes, `img_w` and
+/// `img_h` the image size in pixels (for the zero-size check). Every problem is pushed to
+/// `issues` with `path` and its 1-based line. Rows of 7+ (odd) fields are polygons
+/// (`class x1 y1 x2 y2 ...`, ultralytics' segment format) and become their bounding box.
+pub fn parse_labels(
+    text: &str,
+    path: &Path,
+    nc: usize,
+    img_w: u32,
+    img_h: u32,
+    check: &LabelCheck,
+    issues: &mut Vec<Issue>,
+) -> ParsedLabels {
+    let mut labels: Vec<(Label, usize)> = Vec::new();
+    let mut fixed = false;
+    let mut reject = false;
+    let bad = |line: usize, msg: String, issues: &mut Vec<Issue>| {
+        issues.push(Issue::new(path, Some(line), msg, Action::Skipped));
+    };
+    for (i, raw) in text.lines().enumerate() {
+        let line = i + 1;
+        let row = raw.trim();
+        if row.is_empty() {
+            continue;
+        }
+        let fields: Vec<&str> = row.split_whitespace().collect();
+        let n = fields.len();
+        if !(n == 5 || (n >= 7 && n % 2 == 1)) {
+            bad(
+                line,
+                format!("expected 5 fields `class cx cy w h`, found {n}: {row:?}"),
+                issues,
+            );
+            reject = true;
+            continue;
+        }
+        let class = match parse_class(fields[0]) {
+            Some(c) => c,
+            None => {
+                bad(
+                    line,
+                    format!("class id {:?} is not a non-negative integer", fields[0]),
+                    issues,
+                );
+                reject = true;
+                continue;
+            }
+        };
+        let mut nums = Vec::with_capacity(n - 1);
+        let mut non_number = None;
+        for f in &fields[1..] {
+            match f.parse::<f32>() {
+                Ok(v) if v.is_finite() => nums.push(v),
+                _ => {
+                    non_number = Some(*f);
+                    break;
+                }
+            }
+        }
+        if let Some(f) = non_number {
+            bad(
+                line,
+                format!("coordinate {f:?} is not a finite number"),
+                issues,
+            );
+            reject = true;
+            continue;
+        }
+        if class >= nc {
+            bad(
+                line,
+                format!(
+                    "class id {class} out of range (the dataset has {nc} classes, ids 0..{})",
+                    nc.saturating_sub(1)
+                ),
+                issues,
+            );
+            reject = true;
+            continue;
+        }
+        let (mut b, what) = if n == 5 {
+            let (cx, cy, w, h) = (nums[0], nums[1], nums[2], nums[3]);
+            if w <= 0.0 || h <= 0.0 {
+                issues.push(Issue::new(
+                    path,
+                    Some(line),
+                    format!("zero-size box (w {w}, h {h}) dropped"),
+                    Action::Fixed,
+                ));
+                fixed = true;
+                continue;
+            }
+            (
+                [cx - w / 2.0, cy - h / 2.0, cx + w / 2.0, cy + h / 2.0],
+                "box",
+            )
+        } else {
+            let (mut x1, mut y1, mut x2, mut y2) = (f32::MAX, f32::MAX, f32::MIN, f32::MIN);
+            for p in nums.chunks_exact(2) {
+                (x1, x2) = (x1.min(p[0]), x2.max(p[0]));
+                (y1, y2) = (y1.min(p[1]), y2.max(p[1]));
+            }
+            ([x1, y1, x2, y2], "polygon")
+        };
+        let tol = check.clip_tolerance;
+        let lo = b[0].min(b[1]);
+        let hi = b[2].max(b[3]);
+        if lo < -tol || hi > 1.0 + tol {
+            let hint = if hi > 1.5 {
+                " (pixel coordinates? labels must be normalised to 0..1)"
+            } else {
+                ""
+            };
+            bad(
+                line,
+                format!(
+                    "{what} corners ({:.4}, {:.4}, {:.4}, {:.4}) far outside [0, 1]{hint}",
+                    b[0], b[1], b[2], b[3]
+                ),
+                issues,
+            );
+            reject = true;
+            continue;
+        }
+        if lo < 0.0 || hi > 1.0 {
+            for v in &mut b {
+                *v = v.clamp(0.0, 1.0);
+            }
+            issues.push(Issue::new(
+                path,
+                Some(line),
+                format!("{what} slightly outside [0, 1], clipped"),
+                Action::Fixed,
+            ));
+            fixed = true;
+        }
+        let (wp, hp) = ((b[2] - b[0]) * img_w as f32, (b[3] - b[1]) * img_h as f32);
+        if wp < check.min_size_px || hp < check.min_size_px {
+            issues.push(Issue::new(
+                path,
+                Some(line),
+                format!(
+                    "zero-size box ({wp:.2} x {hp:.2} px, under {} px) dropped",
+                    check.min_size_px
+                ),
+                Action::Fixed,
+            ));
+            fixed = true;
+            continue;
+        }
+        let label = Label::from_xyxy(class, b);
+        if let Some((_, first)) = labels.iter().find(|(l, _)| *l == label) {
+            issues.push(Issue::new(
+                path,
+                Some(line),
+                format!("duplicate of line {first} removed"),
+                Action::Fixed,
+            ));
+            fixed = true;
+            continue;
+        }
+        labels.push((label, line));
+    }
+    ParsedLabels {
+        labels: labels.into_iter().map(|(l, _)| l).collect(),
+        fixed,
+        reject,
+    }
+}
+
+/// Class ids are integers; "1.0" is accepted since some exporters write floats.
+fn parse_class(s: &str) -> Option<usize> {
+    if let Ok(v) = s.parse::<usize>() {
+        return Some(v);
+    }
+    let f: f64 = s.parse().ok()?;
+    (f.is_finite() && f >= 0.0 && f.fract() == 0.0 && f < 1e9).then_some(f as usize)
+}
+
+/// Text of a label file for `labels`, one row per box.
+pub fn format_labels(labels: &[Label]) -> String {
+    let mut s = String::new();
+    for l in labels {
+        s.push_str(&l.to_row());
+        s.push('\n');
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(text: &str) -> (ParsedLabels, Vec<Issue>) {
+        let mut issues = Vec::new();
+        let p = parse_labels(
+            text,
+            Path::new("l.txt"),
+            2,
+            640,
+            480,
+            &LabelCheck::default(),
+            &mut issues,
+        );
+        (p, issues)
+    }
+
+    #[test]
+    fn label_path_replaces_last_images_component() {
+        assert_eq!(
+            label_path_for(Path::new("/d/images/train/a.jpg")),
+            PathBuf::from("/d/labels/train/a.txt")
+        );
+        assert_eq!(
+            label_path_for(Path::new("/images/d/images/a.PNG")),
+            PathBuf::from("/images/d/labels/a.txt")
+        );
+        assert_eq!(
+            label_path_for(Path::new("/d/pics/a.jpg")),
+            PathBuf::from("/d/pics/a.txt")
+        );
+        // A file called "images" is not a folder to replace.
+        assert_eq!(
+            label_path_for(Path::new("/d/x/images")),
+            PathBuf::from("/d/x/images.txt")
+        );
+    }
+
+    #[test]
+    fn good_rows_parse() {
+        let (p, issues) = parse("0 0.5 0.5 0.2 0.1\n\n1 0.25 0.75 0.1 0.1\n");
+        assert!(issues.is_empty(), "{issues:?}");
+        assert!(!p.fixed && !p.reject);
+        assert_eq!(p.labels.len(), 2);
+        assert_eq!(p.labels[1].class, 1);
+        assert!((p.labels[0].w - 0.2).abs() < 1e-6);
+    }
+
+    #[test]
+    fn each_problem_named_with_line() {
+        let cases: &[(&str, &str, bool)] = &[
+            ("0 0.5 0.5 0.2\n", "expected 5 fields", true),
+            ("0 0.5 abc 0.2 0.1\n", "not a finite number", true),
+            ("0 0.5 nan 0.2 0.1\n", "not a finite number", true),
+            ("x 0.5 0.5 0.2 0.1\n", "not a non-negative integer", true),
+            ("-1 0.5 0.5 0.2 0.1\n", "not a non-negative integer", true),
+            ("2 0.5 0.5 0.2 0.1\n", "out of range", true),
+            ("0 320 240 50 40\n", "pixel coordinates", true),
+            ("0 0.5 0.5 1.5 0.1\n", "far outside", true),
+            ("0 0.5 0.5 0 0.1\n", "zero-size", false),
+            ("0 0.5 0.5 0.001 0.1\n", "zero-size", false),
+            ("0 0.995 0.5 0.02 0.1\n", "clipped", false),
+            (
+                "0 0.5 0.5 0.2 0.1\n0 0.5 0.5 0.2 0.1\n",
+                "duplicate of line 1",
+                false,
+            ),
+        ];
+        for (text, want, reject) in cases {
+            let (p, issues) = parse(text);
+            assert_eq!(issues.len(), 1, "{text:?}: {issues:?}");
+            assert!(issues[0].message.contains(want), "{text:?}: {}", issues[0]);
+            assert_eq!(p.reject, *reject, "{text:?}");
+            assert_eq!(p.fixed, !*reject, "{text:?}");
+            let line = if want.starts_with("duplicate") { 2 } else { 1 };
+            assert_eq!(issues[0].line, Some(line));
+            assert_eq!(
+                issues[0].action,
+                if *reject {
+                    Action::Skipped
+                } else {
+                    Action::Fixed
+                }
+            );
+        }
+        // The clipped box really lies inside.
+        let (p, _) = parse("0 0.995 0.5 0.02 0.1\n");
+        let b = p.labels[0].xyxy();
+        assert!(b[2] <= 1.0 && b[0] >= 0.0, "{b:?}");
+    }
+
+    #[test]
+    fn polygon_rows_become_boxes() {
+        let (p, issues) = parse("1 0.1 0.2 0.3 0.2 0.3 0.6 0.1 0.6\n");
+        assert!(issues.is_empty());
+        let b = p.labels[0].xyxy();
+        for (x, y) in b.iter().zip([0.1, 0.2, 0.3, 0.6]) {
+            assert!((x - y).abs() < 1e-6, "{b:?}");
+        }
+    }
+
+    #[test]
+    fn garbage_never_panics() {
+        for text in [
+            "\u{0}\u{1}",
+            "0 1e40 0 0 0",
+            "99999999999999999999 0.5 0.5 0.1 0.1",
+            "0 -inf 0.5 0.1 0.1",
+            "  \t \n\r\n",
+        ] {
+            let _ = parse(text);
+        }
+    }
+
+    #[test]
+    fn format_round_trips() {
+        let l = vec![Label {
+            class: 1,
+            cx: 0.5,
+            cy: 0.25,
+            w: 0.125,
+            h: 0.0625,
+        }];
+        let (p, issues) = parse(&format_labels(&l));
+        assert!(issues.is_empty());
+        assert_eq!(p.labels, l);
+    }
+}
