@@ -1,1 +1,23 @@
-pub fn hello() {}
+//! citrus-model: AC-YOLO (and YOLOv4) and CA-YOLOv7 (and YOLOv7) in Burn.
+//!
+//! - [`nn`]: the papers' blocks (CBAM, AcFusion, CoordAttention, Mp, Elan, CSP, SPP, ...).
+//! - [`ac_yolo`], [`yolov7`]: the two families, split into backbone and neck.
+//! - [`detector`]: a full network from a [`config::ModelConfig`], with the shared head.
+//! - [`decode`], [`nms`]: raw head maps to detections.
+//! - [`checkpoint`]: SafeTensors weights with the config inside; [`summary`]: size and FLOPs.
+
+pub mod ac_yolo;
+pub mod checkpoint;
+pub mod config;
+pub mod decode;
+pub mod detector;
+pub mod device;
+pub mod flops;
+pub mod nms;
+pub mod nn;
+pub mod summary;
+pub mod yolov7;
+
+pub use config::ModelConfig;
+pub use decode::Detection;
+pub use detector::{Detector, HeadSpec};

@@ -1,0 +1,338 @@
+//! Synchronized point-to-point joint moves: every joint travels the straight joint-space
+//! line q(t) = q0 + s(t) (q1 - q0) with one shared time law s(t) in [0, 1], so all joints
+//! start and stop together, and the law is scaled so that no joint exceeds its velocity or
+//! acceleration limit. Two time laws: trapezoidal velocity (time-optimal for the limits)
+//! and quintic (smooth acceleration). Times in s, angles in rad.
+
+use serde::{Deserialize, Serialize};
+
+use super::arm::{JointLimits, Joints};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Profile {
+    #[default]
+    Trapezoidal,
+    Quintic,
+}
+
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum TrajectoryError {
+    #[error("non-finite joint target")]
+    NonFinite,
+    #[error("joint J{joint} endpoint {value:.4} rad outside [{min:.3}, {max:.3}]")]
+    Position { joint: usize, value: f64, min: f64, max: f64 },
+    #[error("joint J{joint} velocity {value:.4} rad/s exceeds {limit:.3} rad/s at t = {t:.3} s")]
+    Velocity { joint: usize, value: f64, limit: f64, t: f64 },
+    #[error("joint J{joint} acceleration {value:.4} rad/s^2 exceeds {limit:.3} rad/s^2 at t = {t:.3} s")]
+    Acceleration { joint: usize, value: f64, limit: f64, t: f64 },
+    #[error("limits must be positive and finite")]
+    BadLimits,
+}
+
+/// Joint position, velocity and acceleration at one instant.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct JointState {
+    pub q: Joints,
+    pub qd: Joints,
+    pub qdd: Joints,
+}
+
+/// A rest-to-rest synchronized move.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct JointMove {
+    pub start: Joints,
+    pub end: Joints,
+    pub profile: Profile,
+    duration: f64,
+    /// Trapezoid: acceleration time (s); unused for quintic.
+    t_acc: f64,
+}
+
+/// Trapezoid on s in [0, 1] with peak rate `v` (1/s) and acceleration `a` (1/s^2):
+/// returns (duration, acceleration time). Triangle when the cruise speed is not reached.
+fn trapezoid_timing(v: f64, a: f64) -> (f64, f64) {
+    if v * v / a >= 1.0 {
+        let ta = (1.0 / a).sqrt();
+        (2.0 * ta, ta)
+    } else {
+        (1.0 / v + v / a, v / a)
+    }
+}
+
+/// Peak |s'| T and peak |s''| T^2 of the quintic 10 t^3 - 15 t^4 + 6 t^5.
+const QUINTIC_PEAK_VEL: f64 = 15.0 / 8.0;
+const QUINTIC_PEAK_ACC: f64 = 5.773_502_691_896_258; // 10 / sqrt(3)
+
+/// Plans the fastest synchronized move from `start` to `end` within `limits`. Both ends
+/// must be within the position limits (the straight line between them then is too, as the
+/// limits are a box).
+pub fn plan_move(
+    start: &Joints,
+    end: &Joints,
+    limits: &JointLimits,
+    profile: Profile,
+) -> Result<JointMove, TrajectoryError> {
+    for q in [start, end] {
+        for i in 0..6 {
+            if !q[i].is_finite() {
+                return Err(TrajectoryError::NonFinite);
+            }
+            if q[i] < limits.min[i] || q[i] > limits.max[i] {
+                return Err(TrajectoryError::Position {
+                    joint: i + 1,
+                    value: q[i],
+                    min: limits.min[i],
+                    max: limits.max[i],
+                });
+            }
+        }
+    }
+    // The path parameter's rate and acceleration limits are set by the joint that moves
+    // farthest relative to its own limit.
+    let (mut inv_v, mut inv_a) = (0.0f64, 0.0f64);
+    for i in 0..6 {
+        let (v, a) = (limits.max_velocity[i], limits.max_acceleration[i]);
+        if !(v > 0.0 && a > 0.0 && v.is_finite() && a.is_finite()) {
+            return Err(TrajectoryError::BadLimits);
+        }
+        let d = (end[i] - start[i]).abs();
+        inv_v = inv_v.max(d / v);
+        inv_a = inv_a.max(d / a);
+    }
+    let (duration, t_acc) = if inv_v == 0.0 {
+        (0.0, 0.0)
+    } else {
+        match profile {
+            Profile::Trapezoidal => trapezoid_timing(1.0 / inv_v, 1.0 / inv_a),
+            Profile::Quintic => {
+                let t = (QUINTIC_PEAK_VEL * inv_v).max((QUINTIC_PEAK_ACC * inv_a).sqrt());
+                (t, 0.0)
+            }
+        }
+    };
+    Ok(JointMove { start: *start, end: *end, profile, duration, t_acc })
+}
+
+impl JointMove {
+    /// Total time, s.
+    pub fn duration(&self) -> f64 {
+        self.duration
+    }
+
+    /// The same path with its time law stretched or squeezed to `duration` s. A squeezed
+    /// move may break the limits; `check_move` (and every `Arm`) rejects it then.
+    pub fn retimed(&self, duration: f64) -> JointMove {
+        let k = if self.duration > 0.0 { duration / self.duration } else { 0.0 };
+        JointMove { duration, t_acc: self.t_acc * k, ..*self }
+    }
+
+    /// (s, s', s'') at time t (clamped to [0, duration]).
+    fn law(&self, t: f64) -> (f64, f64, f64) {
+        let tt = self.duration;
+        if tt <= 0.0 {
+            return (1.0, 0.0, 0.0);
+        }
+        let t = t.clamp(0.0, tt);
+        match self.profile {
+            Profile::Trapezoidal => {
+                let ta = self.t_acc;
+                // Peak rate so that the area under s' is 1: v (T - ta) = 1.
+                let v = 1.0 / (tt - ta);
+                let a = v / ta;
+                if t < ta {
+                    (0.5 * a * t * t, a * t, a)
+                } else if t <= tt - ta {
+                    (0.5 * a * ta * ta + v * (t - ta), v, 0.0)
+                } else {
+                    let r = tt - t;
+                    (1.0 - 0.5 * a * r * r, a * r, -a)
+                }
+            }
+            Profile::Quintic => {
+                let x = t / tt;
+                let s = x * x * x * (10.0 - 15.0 * x + 6.0 * x * x);
+                let sd = 30.0 * x * x * (1.0 - x) * (1.0 - x) / tt;
+                let sdd = 60.0 * x * (1.0 - x) * (1.0 - 2.0 * x) / (tt * tt);
+                (s, sd, sdd)
+            }
+        }
+    }
+
+    /// Joint state at time t, s.
+    pub fn sample(&self, t: f64) -> JointState {
+        let (s, sd, sdd) = self.law(t);
+        let mut st = JointState { q: [0.0; 6], qd: [0.0; 6], qdd: [0.0; 6] };
+        for i in 0..6 {
+            let d = self.end[i] - self.start[i];
+            st.q[i] = if s >= 1.0 { self.end[i] } else { self.start[i] + s * d };
+            st.qd[i] = sd * d;
+            st.qdd[i] = sdd * d;
+        }
+        st
+    }
+}
+
+/// Verifies a move against the limits: endpoints within the position limits, and the
+/// velocity and acceleration (sampled every `dt` s and at the phase boundaries) within theirs.
+pub fn check_move(mv: &JointMove, limits: &JointLimits, dt: f64) -> Result<(), TrajectoryError> {
+    for q in [&mv.start, &mv.end] {
+        for i in 0..6 {
+            if !q[i].is_finite() {
+                return Err(TrajectoryError::NonFinite);
+            }
+            if q[i] < limits.min[i] || q[i] > limits.max[i] {
+                return Err(TrajectoryError::Position {
+                    joint: i + 1,
+                    value: q[i],
+                    min: limits.min[i],
+                    max: limits.max[i],
+                });
+            }
+        }
+    }
+    let tt = mv.duration();
+    let n = ((tt / dt.max(1e-4)).ceil() as usize).max(1);
+    let mut times: Vec<f64> = (0..=n).map(|k| tt * k as f64 / n as f64).collect();
+    // The trapezoid's peaks sit on its phase boundaries; the quintic's acceleration peaks at
+    // x = 1/2 -+ sqrt(3)/6.
+    times.extend([mv.t_acc, tt - mv.t_acc, tt * (0.5 - 3f64.sqrt() / 6.0), tt * (0.5 + 3f64.sqrt() / 6.0), tt * 0.5]);
+    const TOL: f64 = 1e-9;
+    for &t in &times {
+        let st = mv.sample(t);
+        for i in 0..6 {
+            let (v, a) = (limits.max_velocity[i], limits.max_acceleration[i]);
+            if st.qd[i].abs() > v * (1.0 + TOL) {
+                return Err(TrajectoryError::Velocity { joint: i + 1, value: st.qd[i], limit: v, t });
+            }
+            if st.qdd[i].abs() > a * (1.0 + TOL) {
+                return Err(TrajectoryError::Acceleration { joint: i + 1, value: st.qdd[i], limit: a, t });
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Time of the fastest synchronized trapezoidal move between two joint vectors, s
+/// (the pick order's travel metric; symmetric in its arguments).
+pub fn travel_time(a: &Joints, b: &Joints, limits: &JointLimits) -> f64 {
+    let (mut inv_v, mut inv_a) = (0.0f64, 0.0f64);
+    for i in 0..6 {
+        let d = (b[i] - a[i]).abs();
+        inv_v = inv_v.max(d / limits.max_velocity[i]);
+        inv_a = inv_a.max(d / limits.max_acceleration[i]);
+    }
+    if inv_v == 0.0 { 0.0 } else { trapezoid_timing(1.0 / inv_v, 1.0 / inv_a).0 }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    const L: JointLimits = JointLimits::AUBO_I5;
+
+    fn check_dense(mv: &JointMove, lim: &JointLimits) -> (f64, f64) {
+        // Returns (max velocity ratio, max acceleration ratio) over a dense sampling, and
+        // checks position continuity against the numerical integral of the velocity.
+        let n = 4000;
+        let dt = mv.duration() / n as f64;
+        let (mut rv, mut ra) = (0.0f64, 0.0f64);
+        let mut q_int = mv.start;
+        let mut prev = mv.sample(0.0);
+        for k in 1..=n {
+            let st = mv.sample(k as f64 * dt);
+            for i in 0..6 {
+                rv = rv.max(st.qd[i].abs() / lim.max_velocity[i]);
+                ra = ra.max(st.qdd[i].abs() / lim.max_acceleration[i]);
+                q_int[i] += 0.5 * (prev.qd[i] + st.qd[i]) * dt;
+            }
+            prev = st;
+        }
+        for i in 0..6 {
+            assert!((q_int[i] - mv.end[i]).abs() < 1e-4, "integral of velocity misses the end");
+        }
+        (rv, ra)
+    }
+
+    #[test]
+    fn trapezoid_closed_form_single_joint() {
+        // One joint, 2 rad with v = 3.14, a = 6: cruise reached (v^2/a = 1.64 < 2),
+        // T = d/v + v/a.
+        let end = [2.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+        let mv = plan_move(&[0.0; 6], &end, &L, Profile::Trapezoidal).unwrap();
+        assert!((mv.duration() - (2.0 / 3.14 + 3.14 / 6.0)).abs() < 1e-12);
+        // 0.5 rad: triangle, T = 2 sqrt(d / a).
+        let end = [0.5, 0.0, 0.0, 0.0, 0.0, 0.0];
+        let mv = plan_move(&[0.0; 6], &end, &L, Profile::Trapezoidal).unwrap();
+        assert!((mv.duration() - 2.0 * (0.5f64 / 6.0).sqrt()).abs() < 1e-12);
+        let mid = mv.sample(mv.duration() / 2.0);
+        assert!((mid.q[0] - 0.25).abs() < 1e-12);
+        assert!((mid.qd[0] - (6.0f64 * 0.5).sqrt()).abs() < 1e-9);
+    }
+
+    #[test]
+    fn random_moves_are_synchronized_and_within_limits() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let lim = L.scaled(0.5, 0.8).unwrap();
+        for profile in [Profile::Trapezoidal, Profile::Quintic] {
+            for _ in 0..100 {
+                let mut a = [0.0; 6];
+                let mut b = [0.0; 6];
+                for i in 0..6 {
+                    a[i] = rng.random_range(-3.0..3.0);
+                    b[i] = rng.random_range(-3.0..3.0);
+                }
+                let mv = plan_move(&a, &b, &lim, profile).unwrap();
+                check_move(&mv, &lim, 0.01).unwrap();
+                let (rv, ra) = check_dense(&mv, &lim);
+                assert!(rv <= 1.0 + 1e-9 && ra <= 1.0 + 1e-9, "{rv} {ra}");
+                // Time-optimal: some joint hits a limit.
+                assert!(rv > 0.999 || ra > 0.999, "not saturated: {rv} {ra}");
+                let s0 = mv.sample(0.0);
+                let s1 = mv.sample(mv.duration());
+                assert_eq!(s0.q, a);
+                assert_eq!(s1.q, b);
+                assert!(s0.qd.iter().chain(s1.qd.iter()).all(|v| v.abs() < 1e-12));
+                // All joints on the straight line at every instant (synchronized).
+                let st = mv.sample(mv.duration() * 0.37);
+                let s = (st.q[0] - a[0]) / (b[0] - a[0]);
+                for i in 1..6 {
+                    assert!((a[i] + s * (b[i] - a[i]) - st.q[i]).abs() < 1e-9);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn quintic_is_slower_than_trapezoid() {
+        let b = [1.0, -2.0, 0.5, 0.0, 2.5, -1.0];
+        let t = plan_move(&[0.0; 6], &b, &L, Profile::Trapezoidal).unwrap().duration();
+        let q = plan_move(&[0.0; 6], &b, &L, Profile::Quintic).unwrap().duration();
+        assert!(q > t, "{q} {t}");
+        assert!((travel_time(&[0.0; 6], &b, &L) - t).abs() < 1e-12);
+        assert_eq!(travel_time(&b, &[0.0; 6], &L), travel_time(&[0.0; 6], &b, &L));
+    }
+
+    #[test]
+    fn violations_are_reported() {
+        let b = [1.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+        let mv = plan_move(&[0.0; 6], &b, &L, Profile::Trapezoidal).unwrap();
+        assert!(matches!(
+            check_move(&mv.retimed(mv.duration() * 0.8), &L, 0.01),
+            Err(TrajectoryError::Acceleration { joint: 1, .. })
+        ));
+        let out = [3.5, 0.0, 0.0, 0.0, 0.0, 0.0];
+        assert!(matches!(
+            plan_move(&[0.0; 6], &out, &L, Profile::Trapezoidal),
+            Err(TrajectoryError::Position { joint: 1, .. })
+        ));
+        let nan = [f64::NAN, 0.0, 0.0, 0.0, 0.0, 0.0];
+        assert_eq!(plan_move(&[0.0; 6], &nan, &L, Profile::Quintic), Err(TrajectoryError::NonFinite));
+        // Zero-length moves are fine and take no time.
+        let mv = plan_move(&b, &b, &L, Profile::Quintic).unwrap();
+        assert_eq!(mv.duration(), 0.0);
+        check_move(&mv, &L, 0.01).unwrap();
+    }
+}

@@ -1,0 +1,61 @@
+//! CSPDarknet53, YOLOv4's backbone: a 3x3 stem and five CSP Resblock stages.
+
+use burn::prelude::*;
+
+use crate::config::ModelConfig;
+use crate::nn::conv::{ConvBnAct, ConvBnActConfig};
+use crate::nn::csp::{CspStage, CspStageConfig};
+
+/// Stage widths and residual-unit counts of CSPDarknet53 (before scaling).
+pub const WIDTHS: [usize; 5] = [64, 128, 256, 512, 1024];
+pub const BLOCKS: [usize; 5] = [1, 2, 8, 8, 4];
+pub const STEM: usize = 32;
+
+/// Shapes: `[B, 3, H, W]` -> one map per stage run, stage `l` (1-based pyramid level) giving
+/// `[B, ch(WIDTHS[l-1]), H / 2^l, W / 2^l]`. Only the stages up to the deepest detection level
+/// are built: AC-YOLO (levels 2-4) has no stride-32 stage.
+#[derive(Module, Debug)]
+pub struct CspDarknet {
+    pub stem: ConvBnAct,
+    pub stages: Vec<CspStage>,
+}
+
+impl CspDarknet {
+    pub fn new(cfg: &ModelConfig, device: &Device) -> Self {
+        let deepest = *cfg.levels.last().unwrap();
+        let act = cfg.backbone_act;
+        let stem = ConvBnActConfig::new(3, cfg.ch(STEM))
+            .with_kernel(3)
+            .with_act(act)
+            .init(device);
+        let mut c_in = cfg.ch(STEM);
+        let stages = (0..deepest)
+            .map(|i| {
+                let c = cfg.ch(WIDTHS[i]);
+                let s = CspStageConfig::new(c_in, c, cfg.n(BLOCKS[i]))
+                    .with_first(i == 0)
+                    .with_act(act)
+                    .init(device);
+                c_in = c;
+                s
+            })
+            .collect();
+        Self { stem, stages }
+    }
+
+    /// Channels of pyramid level `l` (1-based).
+    pub fn channels(cfg: &ModelConfig, level: usize) -> usize {
+        cfg.ch(WIDTHS[level - 1])
+    }
+
+    /// All stage outputs, level 1 first.
+    pub fn forward(&self, x: Tensor<4>) -> Vec<Tensor<4>> {
+        let mut x = self.stem.forward(x);
+        let mut outs = Vec::with_capacity(self.stages.len());
+        for s in &self.stages {
+            x = s.forward(x);
+            outs.push(x.clone());
+        }
+        outs
+    }
+}

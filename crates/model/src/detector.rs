@@ -1,0 +1,97 @@
+//! The full detector: a family's network, then the shared detection head. Built from a
+//! [`ModelConfig`]; `forward` gives the raw head maps that the loss and [`crate::decode`] read.
+
+use burn::prelude::*;
+
+use crate::ac_yolo::AcYolo;
+use crate::ac_yolo::panet::Panet;
+use crate::config::{Family, ModelConfig};
+use crate::nn::head::{ANCHORS_PER_LEVEL, DetectHead};
+use crate::yolov7::Yolov7;
+use crate::yolov7::neck::Yolov7Neck;
+
+/// The family's body (backbone + neck).
+#[derive(Module, Debug)]
+pub enum Net {
+    AcYolo(AcYolo),
+    Yolov7(Yolov7),
+}
+
+/// What decoding and the loss need to know about the head's output layout.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HeadSpec {
+    /// Stride of each output level, lowest first.
+    pub strides: Vec<usize>,
+    /// Anchors `[w, h]` in input pixels, three per level.
+    pub anchors: Vec<[[f32; 2]; 3]>,
+    pub num_classes: usize,
+}
+
+impl HeadSpec {
+    pub fn from_config(cfg: &ModelConfig) -> Self {
+        Self {
+            strides: cfg.strides(),
+            anchors: cfg.anchors.clone(),
+            num_classes: cfg.num_classes,
+        }
+    }
+
+    /// Values per anchor: x, y, w, h, objectness, then one per class.
+    pub fn outputs_per_anchor(&self) -> usize {
+        5 + self.num_classes
+    }
+
+    pub fn anchors_per_level(&self) -> usize {
+        ANCHORS_PER_LEVEL
+    }
+}
+
+/// Shapes: `[B, 3, H, W]` (RGB in 0..1, H and W multiples of the largest stride) -> one map per
+/// level `[B, 3 * (5 + nc), H / s, W / s]`.
+#[derive(Module, Debug)]
+pub struct Detector {
+    pub net: Net,
+    pub head: DetectHead,
+    #[module(skip)]
+    pub config: ModelConfig,
+}
+
+impl Detector {
+    pub fn new(cfg: &ModelConfig, device: &Device) -> Self {
+        let strides = cfg.strides();
+        let (net, head_in, implicit) = match cfg.family {
+            Family::AcYolo => (
+                Net::AcYolo(AcYolo::new(cfg, device)),
+                Panet::out_channels(cfg),
+                false,
+            ),
+            Family::Yolov7 => (
+                Net::Yolov7(Yolov7::new(cfg, device)),
+                Yolov7Neck::out_channels(cfg),
+                cfg.implicit,
+            ),
+        };
+        Self {
+            net,
+            head: DetectHead::new(&head_in, &strides, cfg.num_classes, implicit, device),
+            config: cfg.clone(),
+        }
+    }
+
+    pub fn forward(&self, x: Tensor<4>) -> Vec<Tensor<4>> {
+        let feats = match &self.net {
+            Net::AcYolo(n) => n.forward(x),
+            Net::Yolov7(n) => n.forward(x),
+        };
+        self.head.forward(feats)
+    }
+
+    pub fn spec(&self) -> HeadSpec {
+        HeadSpec::from_config(&self.config)
+    }
+
+    /// Input sides must be multiples of this.
+    pub fn max_stride(&self) -> usize {
+        self.config.max_stride()
+    }
+}

@@ -1,0 +1,97 @@
+//! Conv + BatchNorm + activation: the unit every YOLO is built from (darknet's
+//! "convolutional" layer, YOLOv7's `Conv`, AC-YOLO's CBM when the activation is Mish).
+
+use burn::nn::conv::{Conv2d, Conv2dConfig};
+use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig2d};
+use burn::prelude::*;
+
+use super::act::ActKind;
+use crate::flops;
+
+/// Configuration of a [`ConvBnAct`].
+#[derive(Config, Debug)]
+pub struct ConvBnActConfig {
+    pub in_channels: usize,
+    pub out_channels: usize,
+    #[config(default = 1)]
+    pub kernel: usize,
+    #[config(default = 1)]
+    pub stride: usize,
+    #[config(default = 1)]
+    pub groups: usize,
+    #[config(default = "ActKind::Mish")]
+    pub act: ActKind,
+}
+
+/// `act(bn(conv(x)))` with "same" padding (k/2), no conv bias (BN has one).
+///
+/// Shapes: `[B, in, H, W]` -> `[B, out, ceil(H/stride), ceil(W/stride)]`.
+#[derive(Module, Debug)]
+pub struct ConvBnAct {
+    pub conv: Conv2d,
+    pub bn: BatchNorm,
+    #[module(skip)]
+    pub act: ActKind,
+}
+
+impl ConvBnActConfig {
+    pub fn init(&self, device: &Device) -> ConvBnAct {
+        let pad = self.kernel / 2;
+        let conv = Conv2dConfig::new(
+            [self.in_channels, self.out_channels],
+            [self.kernel, self.kernel],
+        )
+        .with_stride([self.stride, self.stride])
+        .with_padding(PaddingConfig2d::Explicit(pad, pad, pad, pad))
+        .with_groups(self.groups)
+        .with_bias(false)
+        .init(device);
+        // YOLOv5/v7's BN settings (PyTorch momentum 0.03, eps 1e-3): steadier running stats
+        // with the small batches a CPU affords.
+        let bn = BatchNormConfig::new(self.out_channels)
+            .with_epsilon(1e-3)
+            .with_momentum(0.03)
+            .init(device);
+        ConvBnAct {
+            conv,
+            bn,
+            act: self.act,
+        }
+    }
+}
+
+impl ConvBnAct {
+    pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        let y = conv2d(&self.conv, x);
+        self.act.forward(self.bn.forward(y))
+    }
+
+    pub fn out_channels(&self) -> usize {
+        self.conv.weight.dims()[0]
+    }
+}
+
+/// A plain convolution that also reports its FLOPs to [`flops`] when counting.
+pub fn conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
+    let y = conv.forward(x);
+    flops::record_conv(&conv.weight.dims(), &y.dims());
+    y
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shapes_same_and_strided() {
+        let device = Device::default();
+        let x = Tensor::<4>::zeros([2, 3, 17, 16], &device);
+        let c = ConvBnActConfig::new(3, 8).with_kernel(3).init(&device);
+        assert_eq!(c.forward(x.clone()).dims(), [2, 8, 17, 16]);
+        let c = ConvBnActConfig::new(3, 8)
+            .with_kernel(3)
+            .with_stride(2)
+            .init(&device);
+        assert_eq!(c.forward(x).dims(), [2, 8, 9, 8]);
+    }
+}

@@ -1,0 +1,108 @@
+//! CSPDarknet's building blocks (YOLOv4): the residual unit and the CSP Resblock stage.
+
+use burn::prelude::*;
+
+use super::act::ActKind;
+use super::conv::{ConvBnAct, ConvBnActConfig};
+
+/// Darknet residual unit: `x + conv3x3(conv1x1(x))`. Shapes: `[B, C, H, W]` -> same.
+#[derive(Module, Debug)]
+pub struct ResUnit {
+    pub cv1: ConvBnAct,
+    pub cv2: ConvBnAct,
+}
+
+impl ResUnit {
+    pub fn new(channels: usize, hidden: usize, act: ActKind, device: &Device) -> Self {
+        Self {
+            cv1: ConvBnActConfig::new(channels, hidden).with_act(act).init(device),
+            cv2: ConvBnActConfig::new(hidden, channels)
+                .with_kernel(3)
+                .with_act(act)
+                .init(device),
+        }
+    }
+
+    pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        x.clone() + self.cv2.forward(self.cv1.forward(x))
+    }
+}
+
+#[derive(Config, Debug)]
+pub struct CspStageConfig {
+    pub in_channels: usize,
+    pub out_channels: usize,
+    pub blocks: usize,
+    /// Darknet's first stage keeps full width in both CSP paths (and halves inside the
+    /// residual units); later stages split into two halves.
+    #[config(default = false)]
+    pub first: bool,
+    #[config(default = "ActKind::Mish")]
+    pub act: ActKind,
+}
+
+/// One CSP Resblock stage: a stride-2 conv, then Cross-Stage-Partial split: one path through
+/// `blocks` residual units, the other a 1x1 shortcut, concatenated and fused by a 1x1 conv.
+///
+/// Shapes: `[B, in, H, W]` -> `[B, out, H/2, W/2]`.
+#[derive(Module, Debug)]
+pub struct CspStage {
+    pub down: ConvBnAct,
+    pub split_main: ConvBnAct,
+    pub split_short: ConvBnAct,
+    pub blocks: Vec<ResUnit>,
+    pub post: ConvBnAct,
+    pub fuse: ConvBnAct,
+}
+
+impl CspStageConfig {
+    pub fn init(&self, device: &Device) -> CspStage {
+        let (c, act) = (self.out_channels, self.act);
+        let part = if self.first { c } else { c / 2 };
+        let hidden = if self.first { c / 2 } else { part };
+        let cba = |i, o| ConvBnActConfig::new(i, o).with_act(act).init(device);
+        CspStage {
+            down: ConvBnActConfig::new(self.in_channels, c)
+                .with_kernel(3)
+                .with_stride(2)
+                .with_act(act)
+                .init(device),
+            split_main: cba(c, part),
+            split_short: cba(c, part),
+            blocks: (0..self.blocks)
+                .map(|_| ResUnit::new(part, hidden, act, device))
+                .collect(),
+            post: cba(part, part),
+            fuse: cba(2 * part, c),
+        }
+    }
+}
+
+impl CspStage {
+    pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        let x = self.down.forward(x);
+        let short = self.split_short.forward(x.clone());
+        let mut main = self.split_main.forward(x);
+        for b in &self.blocks {
+            main = b.forward(main);
+        }
+        let main = self.post.forward(main);
+        self.fuse.forward(Tensor::cat(vec![main, short], 1))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stage_shapes() {
+        let device = Device::default();
+        let x = Tensor::<4>::zeros([1, 16, 32, 24], &device);
+        for first in [true, false] {
+            let s = CspStageConfig::new(16, 32, 2).with_first(first).init(&device);
+            assert_eq!(s.forward(x.clone()).dims(), [1, 32, 16, 12]);
+            assert_eq!(s.blocks.len(), 2);
+        }
+    }
+}

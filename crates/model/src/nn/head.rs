@@ -1,0 +1,86 @@
+//! The anchor-based detection head shared by both families: a 1x1 conv per level to
+//! `anchors * (5 + classes)` channels, with YOLOv7's IDetect implicit knowledge optional.
+
+use burn::module::Param;
+use burn::nn::conv::{Conv2d, Conv2dConfig};
+use burn::nn::Initializer;
+use burn::prelude::*;
+
+use super::conv::conv2d;
+
+/// ImplicitA (a learned per-channel offset added to the input) and ImplicitM (a learned
+/// per-channel scale on the output), YOLOv7's IDetect.
+#[derive(Module, Debug)]
+pub struct Implicit {
+    pub add: Param<Tensor<4>>,
+    pub mul: Param<Tensor<4>>,
+}
+
+/// Shapes: level `i` `[B, in_i, H_i, W_i]` -> `[B, 3 * (5 + nc), H_i, W_i]`, channel
+/// `a * (5 + nc) + k` holding anchor `a`'s field `k` (x, y, w, h, obj, classes...).
+#[derive(Module, Debug)]
+pub struct DetectHead {
+    pub outs: Vec<Conv2d>,
+    pub implicit: Vec<Implicit>,
+}
+
+pub const ANCHORS_PER_LEVEL: usize = 3;
+
+impl DetectHead {
+    pub fn new(
+        in_channels: &[usize],
+        strides: &[usize],
+        num_classes: usize,
+        implicit: bool,
+        device: &Device,
+    ) -> Self {
+        let no = 5 + num_classes;
+        let c_out = ANCHORS_PER_LEVEL * no;
+        let outs = in_channels
+            .iter()
+            .zip(strides)
+            .map(|(&c, &s)| {
+                let mut conv = Conv2dConfig::new([c, c_out], [1, 1]).init(device);
+                // YOLOv5's prior: about 8 objects per 640 image at each level, and class
+                // probability 0.6 / nc, so early training is not swamped by the loss of
+                // thousands of confident background cells.
+                let obj = (8.0 / (640.0 / s as f64).powi(2)).ln();
+                let cls = (0.6 / (num_classes as f64 - 0.99)).ln();
+                let bias: Vec<f32> = (0..c_out)
+                    .map(|k| match k % no {
+                        4 => obj as f32,
+                        j if j >= 5 => cls as f32,
+                        _ => 0.0,
+                    })
+                    .collect();
+                conv.bias = Some(Param::from_tensor(Tensor::from_data(
+                    TensorData::new(bias, [c_out]),
+                    device,
+                )));
+                conv
+            })
+            .collect();
+        let implicit = if implicit {
+            in_channels
+                .iter()
+                .map(|&c| Implicit {
+                    add: Initializer::Zeros.init([1, c, 1, 1], device),
+                    mul: Initializer::Ones.init([1, c_out, 1, 1], device),
+                })
+                .collect()
+        } else {
+            vec![]
+        };
+        Self { outs, implicit }
+    }
+
+    pub fn forward(&self, xs: Vec<Tensor<4>>) -> Vec<Tensor<4>> {
+        xs.into_iter()
+            .enumerate()
+            .map(|(i, x)| match self.implicit.get(i) {
+                Some(im) => conv2d(&self.outs[i], x + im.add.val()) * im.mul.val(),
+                None => conv2d(&self.outs[i], x),
+            })
+            .collect()
+    }
+}

@@ -1,0 +1,17 @@
+//! Building blocks named after the papers' parts, one per file.
+
+pub mod ac_fusion;
+pub mod act;
+pub mod cbam;
+pub mod conv;
+pub mod coord_attention;
+pub mod csp;
+pub mod elan;
+pub mod head;
+pub mod inverted_residual;
+pub mod mp;
+pub mod repconv;
+pub mod spp;
+
+#[cfg(test)]
+pub(crate) mod testing;

@@ -1,0 +1,60 @@
+//! YOLOv7's RepConv (RepVGG-style) before each detection output: a 3x3 and a 1x1 conv (each
+//! with BN) in parallel, plus a BN identity path when the shape is kept, summed then activated.
+
+use burn::nn::{BatchNorm, BatchNormConfig};
+use burn::prelude::*;
+
+use super::act::ActKind;
+use super::conv::{ConvBnAct, ConvBnActConfig};
+
+/// Shapes: `[B, in, H, W]` -> `[B, out, H, W]`.
+#[derive(Module, Debug)]
+pub struct RepConv {
+    pub dense: ConvBnAct,
+    pub point: ConvBnAct,
+    pub identity: Option<BatchNorm>,
+    #[module(skip)]
+    pub act: ActKind,
+}
+
+impl RepConv {
+    pub fn new(in_channels: usize, out_channels: usize, act: ActKind, device: &Device) -> Self {
+        // Branches are linear: the activation is applied once, after the sum.
+        let branch = |k| {
+            ConvBnActConfig::new(in_channels, out_channels)
+                .with_kernel(k)
+                .with_act(ActKind::Identity)
+                .init(device)
+        };
+        Self {
+            dense: branch(3),
+            point: branch(1),
+            identity: (in_channels == out_channels)
+                .then(|| BatchNormConfig::new(in_channels).init(device)),
+            act,
+        }
+    }
+
+    pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        let mut y = self.dense.forward(x.clone()) + self.point.forward(x.clone());
+        if let Some(bn) = &self.identity {
+            y = y + bn.forward(x);
+        }
+        self.act.forward(y)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shapes() {
+        let device = Device::default();
+        let x = Tensor::<4>::zeros([1, 8, 6, 6], &device);
+        assert_eq!(RepConv::new(8, 16, ActKind::Silu, &device).forward(x.clone()).dims(), [1, 16, 6, 6]);
+        let r = RepConv::new(8, 8, ActKind::Silu, &device);
+        assert!(r.identity.is_some());
+        assert_eq!(r.forward(x).dims(), [1, 8, 6, 6]);
+    }
+}

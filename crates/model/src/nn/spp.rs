@@ -1,0 +1,143 @@
+//! Spatial pyramid pooling: YOLOv4's SPP block and YOLOv7's SPPCSPC.
+
+use burn::nn::pool::{MaxPool2d, MaxPool2dConfig};
+use burn::nn::PaddingConfig2d;
+use burn::prelude::*;
+
+use super::act::ActKind;
+use super::conv::{ConvBnAct, ConvBnActConfig};
+
+/// The pooling kernels of both papers.
+pub const SPP_KERNELS: [usize; 3] = [5, 9, 13];
+
+fn pools() -> Vec<MaxPool2d> {
+    SPP_KERNELS
+        .iter()
+        .map(|&k| {
+            MaxPool2dConfig::new([k, k])
+                .with_strides([1, 1])
+                .with_padding(PaddingConfig2d::Explicit(k / 2, k / 2, k / 2, k / 2))
+                .init()
+        })
+        .collect()
+}
+
+/// `[x; pool5(x); pool9(x); pool13(x)]`. Shapes: `[B, C, H, W]` -> `[B, 4C, H, W]`.
+fn pyramid(pools: &[MaxPool2d], x: Tensor<4>) -> Tensor<4> {
+    let mut parts = vec![x.clone()];
+    parts.extend(pools.iter().map(|p| p.forward(x.clone())));
+    Tensor::cat(parts, 1)
+}
+
+/// YOLOv4's SPP block on the deepest level: three convs (1x1, 3x3, 1x1), the pyramid, three
+/// convs again. Shapes: `[B, in, H, W]` -> `[B, out, H, W]`.
+#[derive(Module, Debug)]
+pub struct SppBlock {
+    pub pre: Vec<ConvBnAct>,
+    pub pools: Vec<MaxPool2d>,
+    pub post: Vec<ConvBnAct>,
+}
+
+impl SppBlock {
+    pub fn new(in_channels: usize, out_channels: usize, act: ActKind, device: &Device) -> Self {
+        let c = out_channels;
+        let cba = |i, o, k| {
+            ConvBnActConfig::new(i, o)
+                .with_kernel(k)
+                .with_act(act)
+                .init(device)
+        };
+        Self {
+            pre: vec![cba(in_channels, c, 1), cba(c, 2 * c, 3), cba(2 * c, c, 1)],
+            pools: pools(),
+            post: vec![cba(4 * c, c, 1), cba(c, 2 * c, 3), cba(2 * c, c, 1)],
+        }
+    }
+
+    pub fn forward(&self, mut x: Tensor<4>) -> Tensor<4> {
+        for c in &self.pre {
+            x = c.forward(x);
+        }
+        x = pyramid(&self.pools, x);
+        for c in &self.post {
+            x = c.forward(x);
+        }
+        x
+    }
+}
+
+/// YOLOv7's SPPCSPC: an SPP path (1x1, 3x3, 1x1, pyramid, 1x1, 3x3) beside a 1x1 shortcut,
+/// concatenated and fused. Shapes: `[B, in, H, W]` -> `[B, out, H, W]`.
+#[derive(Module, Debug)]
+pub struct Sppcspc {
+    pub cv1: ConvBnAct,
+    pub cv2: ConvBnAct,
+    pub cv3: ConvBnAct,
+    pub cv4: ConvBnAct,
+    pub pools: Vec<MaxPool2d>,
+    pub cv5: ConvBnAct,
+    pub cv6: ConvBnAct,
+    pub cv7: ConvBnAct,
+}
+
+impl Sppcspc {
+    pub fn new(in_channels: usize, out_channels: usize, act: ActKind, device: &Device) -> Self {
+        let c = out_channels;
+        let cba = |i, o, k| {
+            ConvBnActConfig::new(i, o)
+                .with_kernel(k)
+                .with_act(act)
+                .init(device)
+        };
+        Self {
+            cv1: cba(in_channels, c, 1),
+            cv2: cba(in_channels, c, 1),
+            cv3: cba(c, c, 3),
+            cv4: cba(c, c, 1),
+            pools: pools(),
+            cv5: cba(4 * c, c, 1),
+            cv6: cba(c, c, 3),
+            cv7: cba(2 * c, c, 1),
+        }
+    }
+
+    pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        let x1 = self.cv4.forward(self.cv3.forward(self.cv1.forward(x.clone())));
+        let y1 = self.cv6.forward(self.cv5.forward(pyramid(&self.pools, x1)));
+        let y2 = self.cv2.forward(x);
+        self.cv7.forward(Tensor::cat(vec![y1, y2], 1))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shapes() {
+        let device = Device::default();
+        let x = Tensor::<4>::zeros([1, 32, 10, 10], &device);
+        assert_eq!(
+            SppBlock::new(32, 16, ActKind::Leaky, &device).forward(x.clone()).dims(),
+            [1, 16, 10, 10]
+        );
+        assert_eq!(
+            Sppcspc::new(32, 16, ActKind::Silu, &device).forward(x).dims(),
+            [1, 16, 10, 10]
+        );
+    }
+
+    #[test]
+    fn pyramid_pools_keep_the_maximum() {
+        let device = Device::default();
+        let mut v = vec![0.0f32; 49];
+        v[24] = 5.0; // centre of a 7x7 map
+        let x = Tensor::<4>::from_data(TensorData::new(v, [1, 1, 7, 7]), &device);
+        let y: Vec<f32> = pyramid(&pools(), x).into_data().try_into_vec_as::<f32>().unwrap();
+        // Channel 1 is the 5x5 pool: the centre's 5x5 neighbourhood holds 5, a corner does not.
+        assert_eq!(y[49 + 24], 5.0);
+        assert_eq!(y[49], 0.0);
+        // The 13x13 pool covers the whole map.
+        assert!(y[3 * 49..].iter().all(|&a| a == 5.0));
+    }
+}

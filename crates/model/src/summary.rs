@@ -1,0 +1,78 @@
+//! Model summary: output shapes, parameter count, GFLOPs counted from the layers during one
+//! forward pass (multiply-add = 2 FLOPs), and the weight size.
+
+use burn::prelude::*;
+use serde::Serialize;
+
+use crate::detector::Detector;
+use crate::flops;
+
+#[derive(Debug, Clone, Serialize)]
+pub struct OutputShape {
+    pub stride: usize,
+    pub channels: usize,
+    pub height: usize,
+    pub width: usize,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Summary {
+    pub name: String,
+    pub imgsz: usize,
+    pub params: usize,
+    pub gflops: f64,
+    /// f32 parameters, in MB (10^6 bytes).
+    pub weights_mb: f64,
+    pub outputs: Vec<OutputShape>,
+}
+
+/// Runs one forward pass at `imgsz x imgsz` (batch 1) to measure shapes and FLOPs.
+pub fn summarize(model: &Detector, imgsz: usize, device: &Device) -> anyhow::Result<Summary> {
+    let s = model.max_stride();
+    if imgsz == 0 || imgsz % s != 0 {
+        anyhow::bail!("--imgsz {imgsz} must be a positive multiple of the model's stride {s}");
+    }
+    let x = Tensor::<4>::zeros([1, 3, imgsz, imgsz], device);
+    let (maps, f) = flops::count(|| model.forward(x));
+    let params = model.num_params();
+    let outputs = maps
+        .iter()
+        .zip(model.spec().strides)
+        .map(|(m, stride)| {
+            let [_, c, h, w] = m.dims();
+            OutputShape {
+                stride,
+                channels: c,
+                height: h,
+                width: w,
+            }
+        })
+        .collect();
+    Ok(Summary {
+        name: model.config.name.clone(),
+        imgsz,
+        params,
+        gflops: f / 1e9,
+        weights_mb: params as f64 * 4.0 / 1e6,
+        outputs,
+    })
+}
+
+impl std::fmt::Display for Summary {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        writeln!(f, "{} at {}x{}", self.name, self.imgsz, self.imgsz)?;
+        writeln!(f, "  {:>6}  {:>8}  {:>10}", "stride", "channels", "map")?;
+        for o in &self.outputs {
+            writeln!(
+                f,
+                "  {:>6}  {:>8}  {:>10}",
+                o.stride,
+                o.channels,
+                format!("{}x{}", o.height, o.width)
+            )?;
+        }
+        writeln!(f, "  parameters: {}", self.params)?;
+        writeln!(f, "  GFLOPs:     {:.2}", self.gflops)?;
+        write!(f, "  weights:    {:.2} MB (f32)", self.weights_mb)
+    }
+}

@@ -1,0 +1,95 @@
+//! YOLOv7's neck (yolov7.yaml layers 51-104): SPPCSPC, a top-down path of ELAN-H blocks, a
+//! bottom-up path through MP-2 modules (MP-2-CA in CA-YOLOv7), and a RepConv per level.
+
+use burn::prelude::*;
+
+use crate::ac_yolo::panet::upsample2;
+use crate::config::ModelConfig;
+use crate::nn::conv::{ConvBnAct, ConvBnActConfig};
+use crate::nn::elan::{Elan, ElanConfig};
+use crate::nn::mp::{Mp, MpConfig};
+use crate::nn::repconv::RepConv;
+use crate::nn::spp::Sppcspc;
+
+/// Input: backbone maps at strides 8, 16, 32. Output: `[B, 2*w_l, H/s, W/s]` per level with
+/// `w = (128, 256, 512)` scaled.
+#[derive(Module, Debug)]
+pub struct Yolov7Neck {
+    pub sppcspc: Sppcspc,
+    pub td_reduce: Vec<ConvBnAct>,
+    pub td_lateral: Vec<ConvBnAct>,
+    pub td_elan: Vec<Elan>,
+    pub bu_mp: Vec<Mp>,
+    pub bu_elan: Vec<Elan>,
+    pub rep: Vec<RepConv>,
+}
+
+/// Neck widths at strides 8, 16, 32 (yolov7.yaml: 128, 256, 512).
+pub const WIDTHS: [usize; 3] = [128, 256, 512];
+
+impl Yolov7Neck {
+    pub fn new(cfg: &ModelConfig, in_channels: [usize; 3], device: &Device) -> Self {
+        let act = cfg.act;
+        let w = WIDTHS.map(|c| cfg.ch(c));
+        let depth = 2 * cfg.n(2);
+        let cba = |i, o| ConvBnActConfig::new(i, o).with_act(act).init(device);
+        let elan_h = |i, h, o| {
+            ElanConfig::new(i, h, o)
+                .with_depth(depth)
+                .with_head(true)
+                .with_act(act)
+                .init(device)
+        };
+        // Top-down from stride 32 to 8: level i gets the level above reduced to w[i].
+        let (mut td_reduce, mut td_lateral, mut td_elan) = (vec![], vec![], vec![]);
+        for i in [1usize, 0] {
+            td_reduce.push(cba(w[i + 1], w[i]));
+            td_lateral.push(cba(in_channels[i], w[i]));
+            td_elan.push(elan_h(2 * w[i], w[i], w[i]));
+        }
+        let (mut bu_mp, mut bu_elan) = (vec![], vec![]);
+        for i in [1usize, 2] {
+            bu_mp.push(
+                MpConfig::new(w[i - 1], w[i - 1])
+                    .with_coord_attention(cfg.coord_attention)
+                    .with_act(act)
+                    .init(device),
+            );
+            bu_elan.push(elan_h(2 * w[i], w[i], w[i]));
+        }
+        Self {
+            sppcspc: Sppcspc::new(in_channels[2], w[2], act, device),
+            td_reduce,
+            td_lateral,
+            td_elan,
+            bu_mp,
+            bu_elan,
+            rep: (0..3).map(|i| RepConv::new(w[i], 2 * w[i], act, device)).collect(),
+        }
+    }
+
+    pub fn forward(&self, feats: Vec<Tensor<4>>) -> Vec<Tensor<4>> {
+        let top = self.sppcspc.forward(feats[2].clone());
+        let mut td = vec![top.clone()];
+        for (j, i) in [1usize, 0].into_iter().enumerate() {
+            let up = upsample2(self.td_reduce[j].forward(td[j].clone()));
+            let lat = self.td_lateral[j].forward(feats[i].clone());
+            td.push(self.td_elan[j].forward(Tensor::cat(vec![lat, up], 1)));
+        }
+        // td = [stride 32 (SPPCSPC), 16, 8].
+        let mut p = vec![td[2].clone()];
+        for j in 0..2 {
+            let down = self.bu_mp[j].forward(p[j].clone());
+            let skip = td[1 - j].clone();
+            p.push(self.bu_elan[j].forward(Tensor::cat(vec![down, skip], 1)));
+        }
+        p.into_iter()
+            .zip(&self.rep)
+            .map(|(x, r)| r.forward(x))
+            .collect()
+    }
+
+    pub fn out_channels(cfg: &ModelConfig) -> Vec<usize> {
+        WIDTHS.iter().map(|&c| 2 * cfg.ch(c)).collect()
+    }
+}

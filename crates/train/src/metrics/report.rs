@@ -1,0 +1,208 @@
+//! Validation report: `metrics.json`, `metrics.txt`, and the ultralytics-style
+//! plots `PR_curve.png`, `F1_curve.png`, `P_curve.png`, `R_curve.png`,
+//! `confusion_matrix.png`.
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use anyhow::{Context, Result, bail};
+use serde_json::Value;
+
+use super::Summary;
+use super::ap::smooth;
+use super::coco::CocoParams;
+use super::plots::{self, Legend, Line, LinePlot, PALETTE, RGBColor};
+
+/// ultralytics stops drawing per-class lines (draws them grey) from 21 classes.
+const MAX_LEGEND_CLASSES: usize = 20;
+
+/// The readable table written to `metrics.txt` (and printed by validators):
+/// ultralytics' per-class table, then pycocotools' summary.
+pub fn format_table(summary: &Summary) -> String {
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "{:>20} {:>8} {:>10} {:>8} {:>8} {:>8} {:>8} {:>10}",
+        "Class", "Images", "Instances", "P", "R", "F1", "mAP50", "mAP50-95"
+    );
+    let _ = writeln!(
+        s,
+        "{:>20} {:>8} {:>10} {:>8.3} {:>8.3} {:>8.3} {:>8.3} {:>10.3}",
+        "all",
+        summary.images,
+        summary.instances,
+        summary.precision,
+        summary.recall,
+        summary.f1,
+        summary.map50,
+        summary.map50_95
+    );
+    for c in summary.per_class.iter().filter(|c| c.instances > 0) {
+        let _ = writeln!(
+            s,
+            "{:>20} {:>8} {:>10} {:>8.3} {:>8.3} {:>8.3} {:>8.3} {:>10.3}",
+            c.name, c.images, c.instances, c.precision, c.recall, c.f1, c.ap50, c.ap50_95
+        );
+    }
+    let _ = writeln!(
+        s,
+        "\nbest-F1 confidence {:.3}, fitness {:.5}",
+        summary.best_conf,
+        summary.fitness()
+    );
+    if summary.invalid_detections > 0 {
+        let _ = writeln!(
+            s,
+            "{} detections dropped: non-finite score or box",
+            summary.invalid_detections
+        );
+    }
+    let _ = writeln!(s, "\nCOCO (pycocotools summarize):");
+    s.push_str(&summary.coco.table(&CocoParams::default()));
+    s
+}
+
+/// `metrics.json`: the summary (without curves), with `fitness` and the fields
+/// of `extra` (an object, or null) merged in at the top level.
+pub fn metrics_json(summary: &Summary, extra: &Value) -> Result<Value> {
+    let mut v = serde_json::to_value(summary)?;
+    let obj = v.as_object_mut().expect("Summary serializes to an object");
+    obj.insert("fitness".into(), summary.fitness().into());
+    match extra {
+        Value::Null => {}
+        Value::Object(m) => {
+            for (k, val) in m {
+                obj.insert(k.clone(), val.clone());
+            }
+        }
+        other => bail!("extra report fields must be a JSON object, got {other}"),
+    }
+    Ok(v)
+}
+
+fn class_color(i: usize, n: usize) -> RGBColor {
+    if n > MAX_LEGEND_CLASSES {
+        RGBColor(150, 150, 150)
+    } else {
+        PALETTE[i % PALETTE.len()]
+    }
+}
+
+/// Write the report files into `dir` (created if missing).
+pub fn write_report(dir: impl AsRef<Path>, summary: &Summary, extra: &Value) -> Result<()> {
+    let dir = dir.as_ref();
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let json = metrics_json(summary, extra)?;
+    let path = dir.join("metrics.json");
+    std::fs::write(&path, serde_json::to_string_pretty(&json)? + "\n")
+        .with_context(|| format!("writing {}", path.display()))?;
+    let path = dir.join("metrics.txt");
+    std::fs::write(&path, format_table(summary))
+        .with_context(|| format!("writing {}", path.display()))?;
+
+    let cc = &summary.curves.confidence;
+    let n_with = cc.classes_with_gt.len();
+    let per_class_legend = n_with <= MAX_LEGEND_CLASSES;
+    let name = |c: usize| summary.names[c].as_str();
+
+    // PR curve: COCO interpolated precision at IoU 0.5 (the curve AP50 integrates).
+    let rt = &summary.curves.recall_thrs;
+    let mut lines = Vec::new();
+    let mut mean = vec![0.0; rt.len()];
+    let mut n_pr = 0usize;
+    for (c, pr) in summary.curves.pr50.iter().enumerate() {
+        let Some(pr) = pr else { continue };
+        for (m, v) in mean.iter_mut().zip(pr) {
+            *m += v;
+        }
+        n_pr += 1;
+        let label = if per_class_legend {
+            format!("{} {:.3}", name(c), summary.per_class[c].ap50)
+        } else {
+            String::new()
+        };
+        lines.push(Line {
+            name: label,
+            points: rt.iter().copied().zip(pr.iter().copied()).collect(),
+            color: class_color(lines.len(), n_with),
+            width: 1,
+        });
+    }
+    if n_pr > 0 {
+        mean.iter_mut().for_each(|v| *v /= n_pr as f64);
+        lines.push(Line {
+            name: format!("all classes {:.3} mAP@0.5", summary.map50),
+            points: rt.iter().copied().zip(mean).collect(),
+            color: RGBColor(0, 0, 255),
+            width: 3,
+        });
+    }
+    let spec = LinePlot {
+        x_range: Some((0.0, 1.0)),
+        y_range: Some((0.0, 1.01)),
+        legend: Legend::LowerLeft,
+        ..LinePlot::new("Precision-Recall Curve", "Recall", "Precision")
+    };
+    plots::line_plot_with(dir.join("PR_curve.png"), &spec, &lines)?;
+
+    // Curves over confidence, with the smoothed class mean as ultralytics draws it.
+    let conf = &cc.conf;
+    for (file, title, ylabel, curves) in [
+        ("F1_curve.png", "F1-Confidence Curve", "F1", &cc.f1),
+        ("P_curve.png", "Precision-Confidence Curve", "Precision", &cc.precision),
+        ("R_curve.png", "Recall-Confidence Curve", "Recall", &cc.recall),
+    ] {
+        let mut lines = Vec::new();
+        for &c in &cc.classes_with_gt {
+            lines.push(Line {
+                name: if per_class_legend {
+                    name(c).to_string()
+                } else {
+                    String::new()
+                },
+                points: conf.iter().copied().zip(curves[c].iter().copied()).collect(),
+                color: class_color(lines.len(), n_with),
+                width: 1,
+            });
+        }
+        if n_with > 0 {
+            let y = smooth(&cc.mean_curve(curves), 0.05);
+            let (mut bi, mut bv) = (0usize, f64::NEG_INFINITY);
+            for (i, &v) in y.iter().enumerate() {
+                if v > bv {
+                    (bi, bv) = (i, v);
+                }
+            }
+            lines.push(Line {
+                name: format!("all classes {:.2} at {:.3}", bv, conf[bi]),
+                points: conf.iter().copied().zip(y).collect(),
+                color: RGBColor(0, 0, 255),
+                width: 3,
+            });
+        }
+        let spec = LinePlot {
+            x_range: Some((0.0, 1.0)),
+            y_range: Some((0.0, 1.01)),
+            legend: if ylabel == "Recall" {
+                Legend::LowerLeft
+            } else {
+                Legend::LowerRight
+            },
+            ..LinePlot::new(title, "Confidence", ylabel)
+        };
+        plots::line_plot_with(dir.join(file), &spec, &lines)?;
+    }
+
+    let mut labels: Vec<String> = summary.names.clone();
+    labels.push("background".into());
+    plots::confusion_matrix_plot(
+        dir.join("confusion_matrix.png"),
+        &format!(
+            "Confusion Matrix Normalized (conf {}, IoU {})",
+            summary.confusion.conf, summary.confusion.iou_thres
+        ),
+        &summary.confusion.normalized(),
+        &labels,
+    )?;
+    Ok(())
+}
