@@ -143,12 +143,42 @@ impl AuboI5 {
         let d = |deg: f64| deg.to_radians();
         AuboI5 {
             links: [
-                MdhLink { alpha_prev: 0.0, a_prev: 0.0, d: 0.122, theta_offset: d(180.0) },
-                MdhLink { alpha_prev: d(-90.0), a_prev: 0.0, d: 0.1215, theta_offset: d(-90.0) },
-                MdhLink { alpha_prev: d(180.0), a_prev: 0.408, d: 0.0, theta_offset: 0.0 },
-                MdhLink { alpha_prev: d(180.0), a_prev: 0.376, d: 0.0, theta_offset: d(-90.0) },
-                MdhLink { alpha_prev: d(-90.0), a_prev: 0.0, d: 0.1025, theta_offset: 0.0 },
-                MdhLink { alpha_prev: d(90.0), a_prev: 0.0, d: 0.094, theta_offset: 0.0 },
+                MdhLink {
+                    alpha_prev: 0.0,
+                    a_prev: 0.0,
+                    d: 0.122,
+                    theta_offset: d(180.0),
+                },
+                MdhLink {
+                    alpha_prev: d(-90.0),
+                    a_prev: 0.0,
+                    d: 0.1215,
+                    theta_offset: d(-90.0),
+                },
+                MdhLink {
+                    alpha_prev: d(180.0),
+                    a_prev: 0.408,
+                    d: 0.0,
+                    theta_offset: 0.0,
+                },
+                MdhLink {
+                    alpha_prev: d(180.0),
+                    a_prev: 0.376,
+                    d: 0.0,
+                    theta_offset: d(-90.0),
+                },
+                MdhLink {
+                    alpha_prev: d(-90.0),
+                    a_prev: 0.0,
+                    d: 0.1025,
+                    theta_offset: 0.0,
+                },
+                MdhLink {
+                    alpha_prev: d(90.0),
+                    a_prev: 0.0,
+                    d: 0.094,
+                    theta_offset: 0.0,
+                },
             ],
             limits,
         }
@@ -230,7 +260,10 @@ impl AuboI5 {
                         q[i] = wrap_angle(thetas[i] - self.links[i].theta_offset);
                     }
                     let (dp, dr) = pose_error(&self.fk(&q), target);
-                    if dp < 1e-6 && dr < 1e-6 && !out.iter().any(|o: &Joints| joint_distance(o, &q) < 1e-9) {
+                    if dp < 1e-6
+                        && dr < 1e-6
+                        && !out.iter().any(|o: &Joints| joint_distance(o, &q) < 1e-9)
+                    {
                         out.push(q);
                     }
                 }
@@ -268,7 +301,10 @@ impl AuboI5 {
             let t = mv.duration() * k as f64 / n as f64;
             let z = self.fk(&mv.sample(t).q).translation.z;
             if z < min_flange_z {
-                return Err(ArmError::Floor { z, min: min_flange_z });
+                return Err(ArmError::Floor {
+                    z,
+                    min: min_flange_z,
+                });
             }
         }
         Ok(())
@@ -277,7 +313,11 @@ impl AuboI5 {
 
 /// Euclidean distance in joint space, rad.
 pub fn joint_distance(a: &Joints, b: &Joints) -> f64 {
-    a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>().sqrt()
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y) * (x - y))
+        .sum::<f64>()
+        .sqrt()
 }
 
 /// (translation error m, rotation angle error rad) between two poses.
@@ -333,7 +373,13 @@ pub struct GraspConfig {
 
 impl Default for GraspConfig {
     fn default() -> Self {
-        GraspConfig { roll: 0.0, pitch: FRAC_PI_2, fixed_yaw: None, standoff: 0.10, tcp_offset: 0.16 }
+        GraspConfig {
+            roll: 0.0,
+            pitch: FRAC_PI_2,
+            fixed_yaw: None,
+            standoff: 0.10,
+            tcp_offset: 0.16,
+        }
     }
 }
 
@@ -352,7 +398,9 @@ impl GraspConfig {
     /// Grasp and pre-grasp flange poses for a fruit centre in the base frame (m).
     pub fn poses(&self, fruit_base: &Vector3<f64>) -> Result<GraspPoses, ArmError> {
         if !fruit_base.iter().all(|x| x.is_finite()) {
-            return Err(ArmError::BadParameter("fruit position is not finite".into()));
+            return Err(ArmError::BadParameter(
+                "fruit position is not finite".into(),
+            ));
         }
         let yaw = match self.fixed_yaw {
             Some(y) => y,
@@ -404,7 +452,13 @@ pub struct SimArm {
 }
 
 impl SimArm {
-    pub fn new(kin: AuboI5, start: Joints, joint_offset: Joints, joint_noise: f64, seed: u64) -> Result<Self, ArmError> {
+    pub fn new(
+        kin: AuboI5,
+        start: Joints,
+        joint_offset: Joints,
+        joint_noise: f64,
+        seed: u64,
+    ) -> Result<Self, ArmError> {
         kin.limits.check_position(&start)?;
         Ok(SimArm {
             kin,
@@ -444,7 +498,10 @@ impl Arm for SimArm {
     fn execute(&mut self, mv: &JointMove) -> Result<(), ArmError> {
         let now = self.joints();
         if joint_distance(&mv.start, &now) > self.start_tolerance {
-            return Err(ArmError::StartMismatch { start: mv.start, actual: now });
+            return Err(ArmError::StartMismatch {
+                start: mv.start,
+                actual: now,
+            });
         }
         self.kin.check_move(mv, self.min_flange_z)?;
         let mut q = mv.end;
@@ -476,7 +533,10 @@ mod tests {
         let arm = AuboI5::default();
         let t = arm.fk(&[0.0; 6]);
         let p = t.translation.vector;
-        assert!((p - Vector3::new(0.0, -0.2155, 1.0085)).norm() < 1e-12, "{p}");
+        assert!(
+            (p - Vector3::new(0.0, -0.2155, 1.0085)).norm() < 1e-12,
+            "{p}"
+        );
         // Straight up, flange Z pointing along base -Y (the shoulder/wrist offsets' side).
         let z6 = t.rotation * Vector3::z();
         assert!((z6 - Vector3::new(0.0, -1.0, 0.0)).norm() < 1e-12, "{z6}");
@@ -564,7 +624,10 @@ mod tests {
     fn unreachable_poses_are_errors() {
         let arm = AuboI5::default();
         let far = pose_from_xyz_rpy([1.5, 0.0, 0.5], [0.0, FRAC_PI_2, 0.0]);
-        assert!(matches!(arm.ik(&far, &[0.0; 6]), Err(ArmError::Unreachable(_))));
+        assert!(matches!(
+            arm.ik(&far, &[0.0; 6]),
+            Err(ArmError::Unreachable(_))
+        ));
         let nan = pose_from_xyz_rpy([f64::NAN, 0.0, 0.5], [0.0, 0.0, 0.0]);
         assert!(arm.ik(&nan, &[0.0; 6]).is_err());
     }
@@ -572,10 +635,17 @@ mod tests {
     #[test]
     fn ik_respects_joint_limits() {
         // A pose whose only solutions need |q| > 3.04 somewhere must be rejected.
-        let wide = JointLimits { min: [-0.5; 6], max: [0.5; 6], ..JointLimits::AUBO_I5 };
+        let wide = JointLimits {
+            min: [-0.5; 6],
+            max: [0.5; 6],
+            ..JointLimits::AUBO_I5
+        };
         let arm = AuboI5::new(wide);
         let t = AuboI5::default().fk(&[2.0, 0.1, 0.1, 0.1, 0.1, 0.1]);
-        assert!(matches!(arm.ik(&t, &[0.0; 6]), Err(ArmError::Unreachable(_))));
+        assert!(matches!(
+            arm.ik(&t, &[0.0; 6]),
+            Err(ArmError::Unreachable(_))
+        ));
     }
 
     #[test]
@@ -585,9 +655,15 @@ mod tests {
         let (cr, sr, cp, sp, cy, sy) = (r.cos(), r.sin(), p.cos(), p.sin(), y.cos(), y.sin());
         // ROS tf: R = Rz(y) Ry(p) Rx(r).
         let expect = Matrix3::new(
-            cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr,
-            sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr,
-            -sp, cp * sr, cp * cr,
+            cy * cp,
+            cy * sp * sr - sy * cr,
+            cy * sp * cr + sy * sr,
+            sy * cp,
+            sy * sp * sr + cy * cr,
+            sy * sp * cr - cy * sr,
+            -sp,
+            cp * sr,
+            cp * cr,
         );
         assert!((m.matrix() - expect).norm() < 1e-12);
         let (r2, p2, y2) = m.euler_angles();
@@ -602,11 +678,16 @@ mod tests {
         let yaw = 0.2f64.atan2(0.5);
         assert!((p.yaw - yaw).abs() < 1e-12);
         let approach = p.grasp.rotation * Vector3::z();
-        assert!(approach.z.abs() < 1e-12, "approach not horizontal: {approach}");
+        assert!(
+            approach.z.abs() < 1e-12,
+            "approach not horizontal: {approach}"
+        );
         assert!((approach - Vector3::new(yaw.cos(), yaw.sin(), 0.0)).norm() < 1e-12);
         assert!((p.grasp.translation.vector + g.tcp_offset * approach - fruit).norm() < 1e-12);
         assert!(
-            (p.pre_grasp.translation.vector + (g.tcp_offset + g.standoff) * approach - fruit).norm() < 1e-12
+            (p.pre_grasp.translation.vector + (g.tcp_offset + g.standoff) * approach - fruit)
+                .norm()
+                < 1e-12
         );
         // A fruit in front of the robot at mid height is reachable with this grasp.
         let arm = AuboI5::default();
@@ -624,7 +705,10 @@ mod tests {
         arm.execute(&mv).unwrap();
         assert!(joint_distance(&arm.joints(), &target) < 1e-12);
         // Starting elsewhere than the arm is refused.
-        assert!(matches!(arm.execute(&mv), Err(ArmError::StartMismatch { .. })));
+        assert!(matches!(
+            arm.execute(&mv),
+            Err(ArmError::StartMismatch { .. })
+        ));
         // A hand-made move that is too fast is refused.
         let slow = plan_move(&arm.joints(), &[0.0; 6], &kin.limits, Profile::Trapezoidal).unwrap();
         let fast = slow.retimed(slow.duration() * 0.5);

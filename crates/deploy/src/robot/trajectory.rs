@@ -21,11 +21,28 @@ pub enum TrajectoryError {
     #[error("non-finite joint target")]
     NonFinite,
     #[error("joint J{joint} endpoint {value:.4} rad outside [{min:.3}, {max:.3}]")]
-    Position { joint: usize, value: f64, min: f64, max: f64 },
+    Position {
+        joint: usize,
+        value: f64,
+        min: f64,
+        max: f64,
+    },
     #[error("joint J{joint} velocity {value:.4} rad/s exceeds {limit:.3} rad/s at t = {t:.3} s")]
-    Velocity { joint: usize, value: f64, limit: f64, t: f64 },
-    #[error("joint J{joint} acceleration {value:.4} rad/s^2 exceeds {limit:.3} rad/s^2 at t = {t:.3} s")]
-    Acceleration { joint: usize, value: f64, limit: f64, t: f64 },
+    Velocity {
+        joint: usize,
+        value: f64,
+        limit: f64,
+        t: f64,
+    },
+    #[error(
+        "joint J{joint} acceleration {value:.4} rad/s^2 exceeds {limit:.3} rad/s^2 at t = {t:.3} s"
+    )]
+    Acceleration {
+        joint: usize,
+        value: f64,
+        limit: f64,
+        t: f64,
+    },
     #[error("limits must be positive and finite")]
     BadLimits,
 }
@@ -111,7 +128,13 @@ pub fn plan_move(
             }
         }
     };
-    Ok(JointMove { start: *start, end: *end, profile, duration, t_acc })
+    Ok(JointMove {
+        start: *start,
+        end: *end,
+        profile,
+        duration,
+        t_acc,
+    })
 }
 
 impl JointMove {
@@ -123,8 +146,16 @@ impl JointMove {
     /// The same path with its time law stretched or squeezed to `duration` s. A squeezed
     /// move may break the limits; `check_move` (and every `Arm`) rejects it then.
     pub fn retimed(&self, duration: f64) -> JointMove {
-        let k = if self.duration > 0.0 { duration / self.duration } else { 0.0 };
-        JointMove { duration, t_acc: self.t_acc * k, ..*self }
+        let k = if self.duration > 0.0 {
+            duration / self.duration
+        } else {
+            0.0
+        };
+        JointMove {
+            duration,
+            t_acc: self.t_acc * k,
+            ..*self
+        }
     }
 
     /// (s, s', s'') at time t (clamped to [0, duration]).
@@ -162,10 +193,18 @@ impl JointMove {
     /// Joint state at time t, s.
     pub fn sample(&self, t: f64) -> JointState {
         let (s, sd, sdd) = self.law(t);
-        let mut st = JointState { q: [0.0; 6], qd: [0.0; 6], qdd: [0.0; 6] };
+        let mut st = JointState {
+            q: [0.0; 6],
+            qd: [0.0; 6],
+            qdd: [0.0; 6],
+        };
         for i in 0..6 {
             let d = self.end[i] - self.start[i];
-            st.q[i] = if s >= 1.0 { self.end[i] } else { self.start[i] + s * d };
+            st.q[i] = if s >= 1.0 {
+                self.end[i]
+            } else {
+                self.start[i] + s * d
+            };
             st.qd[i] = sd * d;
             st.qdd[i] = sdd * d;
         }
@@ -196,17 +235,33 @@ pub fn check_move(mv: &JointMove, limits: &JointLimits, dt: f64) -> Result<(), T
     let mut times: Vec<f64> = (0..=n).map(|k| tt * k as f64 / n as f64).collect();
     // The trapezoid's peaks sit on its phase boundaries; the quintic's acceleration peaks at
     // x = 1/2 -+ sqrt(3)/6.
-    times.extend([mv.t_acc, tt - mv.t_acc, tt * (0.5 - 3f64.sqrt() / 6.0), tt * (0.5 + 3f64.sqrt() / 6.0), tt * 0.5]);
+    times.extend([
+        mv.t_acc,
+        tt - mv.t_acc,
+        tt * (0.5 - 3f64.sqrt() / 6.0),
+        tt * (0.5 + 3f64.sqrt() / 6.0),
+        tt * 0.5,
+    ]);
     const TOL: f64 = 1e-9;
     for &t in &times {
         let st = mv.sample(t);
         for i in 0..6 {
             let (v, a) = (limits.max_velocity[i], limits.max_acceleration[i]);
             if st.qd[i].abs() > v * (1.0 + TOL) {
-                return Err(TrajectoryError::Velocity { joint: i + 1, value: st.qd[i], limit: v, t });
+                return Err(TrajectoryError::Velocity {
+                    joint: i + 1,
+                    value: st.qd[i],
+                    limit: v,
+                    t,
+                });
             }
             if st.qdd[i].abs() > a * (1.0 + TOL) {
-                return Err(TrajectoryError::Acceleration { joint: i + 1, value: st.qdd[i], limit: a, t });
+                return Err(TrajectoryError::Acceleration {
+                    joint: i + 1,
+                    value: st.qdd[i],
+                    limit: a,
+                    t,
+                });
             }
         }
     }
@@ -222,7 +277,11 @@ pub fn travel_time(a: &Joints, b: &Joints, limits: &JointLimits) -> f64 {
         inv_v = inv_v.max(d / limits.max_velocity[i]);
         inv_a = inv_a.max(d / limits.max_acceleration[i]);
     }
-    if inv_v == 0.0 { 0.0 } else { trapezoid_timing(1.0 / inv_v, 1.0 / inv_a).0 }
+    if inv_v == 0.0 {
+        0.0
+    } else {
+        trapezoid_timing(1.0 / inv_v, 1.0 / inv_a).0
+    }
 }
 
 #[cfg(test)]
@@ -251,7 +310,10 @@ mod tests {
             prev = st;
         }
         for i in 0..6 {
-            assert!((q_int[i] - mv.end[i]).abs() < 1e-4, "integral of velocity misses the end");
+            assert!(
+                (q_int[i] - mv.end[i]).abs() < 1e-4,
+                "integral of velocity misses the end"
+            );
         }
         (rv, ra)
     }
@@ -308,11 +370,18 @@ mod tests {
     #[test]
     fn quintic_is_slower_than_trapezoid() {
         let b = [1.0, -2.0, 0.5, 0.0, 2.5, -1.0];
-        let t = plan_move(&[0.0; 6], &b, &L, Profile::Trapezoidal).unwrap().duration();
-        let q = plan_move(&[0.0; 6], &b, &L, Profile::Quintic).unwrap().duration();
+        let t = plan_move(&[0.0; 6], &b, &L, Profile::Trapezoidal)
+            .unwrap()
+            .duration();
+        let q = plan_move(&[0.0; 6], &b, &L, Profile::Quintic)
+            .unwrap()
+            .duration();
         assert!(q > t, "{q} {t}");
         assert!((travel_time(&[0.0; 6], &b, &L) - t).abs() < 1e-12);
-        assert_eq!(travel_time(&b, &[0.0; 6], &L), travel_time(&[0.0; 6], &b, &L));
+        assert_eq!(
+            travel_time(&b, &[0.0; 6], &L),
+            travel_time(&[0.0; 6], &b, &L)
+        );
     }
 
     #[test]
@@ -329,7 +398,10 @@ mod tests {
             Err(TrajectoryError::Position { joint: 1, .. })
         ));
         let nan = [f64::NAN, 0.0, 0.0, 0.0, 0.0, 0.0];
-        assert_eq!(plan_move(&[0.0; 6], &nan, &L, Profile::Quintic), Err(TrajectoryError::NonFinite));
+        assert_eq!(
+            plan_move(&[0.0; 6], &nan, &L, Profile::Quintic),
+            Err(TrajectoryError::NonFinite)
+        );
         // Zero-length moves are fine and take no time.
         let mv = plan_move(&b, &b, &L, Profile::Quintic).unwrap();
         assert_eq!(mv.duration(), 0.0);
