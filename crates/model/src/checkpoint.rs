@@ -46,7 +46,10 @@ pub fn read_metadata(path: &Path) -> anyhow::Result<HashMap<String, String>> {
         .with_context(|| format!("{} is not a SafeTensors file (too short)", path.display()))?;
     let len = u64::from_le_bytes(len);
     if len > 100 << 20 {
-        bail!("{} is not a SafeTensors file (header length {len})", path.display());
+        bail!(
+            "{} is not a SafeTensors file (header length {len})",
+            path.display()
+        );
     }
     let mut header = vec![0u8; len as usize];
     f.read_exact(&mut header)
@@ -68,7 +71,10 @@ pub fn read_metadata(path: &Path) -> anyhow::Result<HashMap<String, String>> {
 pub fn read_config(path: &Path) -> anyhow::Result<ModelConfig> {
     let meta = read_metadata(path)?;
     let json = meta.get(CONFIG_KEY).with_context(|| {
-        format!("{} was not written by citrus (no model config inside)", path.display())
+        format!(
+            "{} was not written by citrus (no model config inside)",
+            path.display()
+        )
     })?;
     serde_json::from_str(json).with_context(|| format!("bad model config in {}", path.display()))
 }

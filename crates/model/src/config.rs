@@ -109,14 +109,21 @@ impl ModelConfig {
 
     pub fn validate(&self) -> anyhow::Result<()> {
         if self.levels.is_empty() || self.levels.windows(2).any(|w| w[1] != w[0] + 1) {
-            bail!("levels must be consecutive and increasing, got {:?}", self.levels);
+            bail!(
+                "levels must be consecutive and increasing, got {:?}",
+                self.levels
+            );
         }
         let (lo, hi) = match self.family {
             Family::AcYolo => (1, 5),
             Family::Yolov7 => (3, 5),
         };
         if self.levels[0] < lo || *self.levels.last().unwrap() > hi {
-            bail!("levels {:?} outside {lo}..={hi} for {:?}", self.levels, self.family);
+            bail!(
+                "levels {:?} outside {lo}..={hi} for {:?}",
+                self.levels,
+                self.family
+            );
         }
         if self.family == Family::Yolov7 && self.levels != [3, 4, 5] {
             bail!("the YOLOv7 family detects at levels [3, 4, 5]");
@@ -135,7 +142,10 @@ impl ModelConfig {
             bail!("width, depth and num_classes must be positive");
         }
         if self.head_convs != 3 && self.head_convs != 5 {
-            bail!("head_convs is 3 (AC-YOLO) or 5 (YOLOv4), got {}", self.head_convs);
+            bail!(
+                "head_convs is 3 (AC-YOLO) or 5 (YOLOv4), got {}",
+                self.head_convs
+            );
         }
         Ok(())
     }
@@ -155,10 +165,16 @@ impl ModelConfig {
     }
 
     pub fn max_stride(&self) -> usize {
-        1 << self.levels.iter().max().copied().unwrap_or(5).max(match self.family {
-            Family::AcYolo => 0,
-            Family::Yolov7 => 5,
-        })
+        1 << self
+            .levels
+            .iter()
+            .max()
+            .copied()
+            .unwrap_or(5)
+            .max(match self.family {
+                Family::AcYolo => 0,
+                Family::Yolov7 => 5,
+            })
     }
 
     pub fn outputs_per_anchor(&self) -> usize {
@@ -176,12 +192,17 @@ mod tests {
         let mut n = 0;
         for e in std::fs::read_dir(&dir).unwrap() {
             let p = e.unwrap().path();
-            if p.extension().is_some_and(|x| x == "toml") && p.file_name().unwrap() != "robot.toml" {
+            if p.extension().is_some_and(|x| x == "toml") && p.file_name().unwrap() != "robot.toml"
+            {
                 ModelConfig::from_file(&p).unwrap();
                 n += 1;
             }
         }
-        assert!(n >= 7, "expected the seven model configs in {}", dir.display());
+        assert!(
+            n >= 7,
+            "expected the seven model configs in {}",
+            dir.display()
+        );
     }
 
     #[test]

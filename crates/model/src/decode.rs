@@ -37,7 +37,11 @@ pub fn decode_level(
     let [b, c, h, w] = dims;
     let no = 5 + num_classes;
     let na = c / no;
-    assert_eq!(na * no, c, "head map has {c} channels, not a multiple of {no}");
+    assert_eq!(
+        na * no,
+        c,
+        "head map has {c} channels, not a multiple of {no}"
+    );
     let hw = h * w;
     let s = stride as f32;
     for bi in 0..b {
@@ -132,7 +136,11 @@ mod tests {
         let (cx, cy, bw, bh) = (8.0, 12.0, 10.0, 45.0);
         let want = [cx - bw / 2.0, cy - bh / 2.0, cx + bw / 2.0, cy + bh / 2.0];
         for k in 0..4 {
-            assert!((d.bbox[k] - want[k]).abs() < 1e-4, "{:?} vs {want:?}", d.bbox);
+            assert!(
+                (d.bbox[k] - want[k]).abs() < 1e-4,
+                "{:?} vs {want:?}",
+                d.bbox
+            );
         }
         assert!((d.score - 0.72).abs() < 1e-5);
         assert_eq!(d.class, 0);
@@ -148,7 +156,15 @@ mod tests {
         v[base + 5] = logit(0.3);
         v[base + 6] = logit(0.9);
         let mut out = vec![vec![]; 2];
-        decode_level(&v, [2, 3 * no, h, w], 32, &[[1.0, 1.0]; 3], 2, 0.5, &mut out);
+        decode_level(
+            &v,
+            [2, 3 * no, h, w],
+            32,
+            &[[1.0, 1.0]; 3],
+            2,
+            0.5,
+            &mut out,
+        );
         assert!(out[0].is_empty());
         assert_eq!(out[1].len(), 1);
         assert_eq!(out[1][0].class, 1);

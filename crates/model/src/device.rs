@@ -13,7 +13,11 @@ pub fn device(name: Option<&str>) -> anyhow::Result<Device> {
         "wgpu" | "gpu" => Ok(Device::wgpu(Default::default())),
         other => anyhow::bail!(
             "unknown or not compiled-in backend '{other}' (built with: flex{}{})",
-            if cfg!(feature = "ndarray") { ", ndarray" } else { "" },
+            if cfg!(feature = "ndarray") {
+                ", ndarray"
+            } else {
+                ""
+            },
             if cfg!(feature = "wgpu") { ", wgpu" } else { "" }
         ),
     }

@@ -58,7 +58,11 @@ mod tests {
     use super::*;
 
     fn det(b: [f32; 4], score: f32, class: usize) -> Detection {
-        Detection { bbox: b, score, class }
+        Detection {
+            bbox: b,
+            score,
+            class,
+        }
     }
 
     #[test]
@@ -81,7 +85,9 @@ mod tests {
 
     #[test]
     fn iou_closed_form() {
-        assert!((iou(&[0.0, 0.0, 10.0, 10.0], &[5.0, 0.0, 15.0, 10.0]) - 50.0 / 150.0).abs() < 1e-6);
+        assert!(
+            (iou(&[0.0, 0.0, 10.0, 10.0], &[5.0, 0.0, 15.0, 10.0]) - 50.0 / 150.0).abs() < 1e-6
+        );
         assert_eq!(iou(&[0.0, 0.0, 1.0, 1.0], &[2.0, 2.0, 3.0, 3.0]), 0.0);
     }
 }

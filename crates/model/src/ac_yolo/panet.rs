@@ -8,8 +8,8 @@ use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
 
 use super::cspdarknet::CspDarknet;
 use crate::config::ModelConfig;
-use crate::nn::act::ActKind;
 use crate::nn::ac_fusion::{AcFusion, AcFusionConfig};
+use crate::nn::act::ActKind;
 use crate::nn::cbam::{Cbam, CbamConfig};
 use crate::nn::conv::{ConvBnAct, ConvBnActConfig};
 use crate::nn::spp::SppBlock;
@@ -120,9 +120,7 @@ impl Panet {
             head_conv.push(cba(head_in, 2 * w(l), 3, 1));
         }
         Self {
-            cbam: cfg
-                .cbam
-                .then(|| CbamConfig::new(bc(lv[0])).init(device)),
+            cbam: cfg.cbam.then(|| CbamConfig::new(bc(lv[0])).init(device)),
             spp: SppBlock::new(bc(top), w(top), act, device),
             td_reduce,
             td_lateral,
@@ -176,6 +174,9 @@ impl Panet {
 
     /// Channels of each output (the head's input), lowest level first.
     pub fn out_channels(cfg: &ModelConfig) -> Vec<usize> {
-        cfg.levels.iter().map(|&l| 2 * Self::width(cfg, l)).collect()
+        cfg.levels
+            .iter()
+            .map(|&l| 2 * Self::width(cfg, l))
+            .collect()
     }
 }

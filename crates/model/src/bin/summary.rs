@@ -1,8 +1,8 @@
 //! `summary --config configs/X.toml [--imgsz 640] [--json]`: output shapes, parameters,
 //! GFLOPs and weight size of a model variant.
 
-use clap::Parser;
 use citrus_model::{Detector, ModelConfig, device, summary};
+use clap::Parser;
 
 #[derive(Parser)]
 #[command(about = "Print a model's output levels, parameter count, GFLOPs and weight size")]

@@ -72,7 +72,9 @@ impl AcFusionConfig {
                     .with_act(self.act)
                     .init(device)
             }),
-            from_above: self.above.map(|c| DeconvBnAct::new(c, half, self.act, device)),
+            from_above: self
+                .above
+                .map(|c| DeconvBnAct::new(c, half, self.act, device)),
         }
     }
 
@@ -108,7 +110,9 @@ mod tests {
     fn middle_and_edge_levels() {
         let device = Device::default();
         // P3 (128 ch, 20x20) with P2 below (64 ch, 40x40) and P4 above (256 ch, 10x10).
-        let cfg = AcFusionConfig::new(128).with_below(Some(64)).with_above(Some(256));
+        let cfg = AcFusionConfig::new(128)
+            .with_below(Some(64))
+            .with_above(Some(256));
         let m = cfg.init(&device);
         let y = m.forward(
             Tensor::zeros([2, 128, 20, 20], &device),

@@ -44,8 +44,16 @@ mod tests {
         let device = Device::default();
         let xs = [-2.0f32, -0.5, 0.0, 0.7, 3.0];
         let x = Tensor::<1>::from_floats(xs, &device);
-        let mish: Vec<f32> = ActKind::Mish.forward(x.clone()).into_data().try_into_vec_as::<f32>().unwrap();
-        let leaky: Vec<f32> = ActKind::Leaky.forward(x).into_data().try_into_vec_as::<f32>().unwrap();
+        let mish: Vec<f32> = ActKind::Mish
+            .forward(x.clone())
+            .into_data()
+            .try_into_vec_as::<f32>()
+            .unwrap();
+        let leaky: Vec<f32> = ActKind::Leaky
+            .forward(x)
+            .into_data()
+            .try_into_vec_as::<f32>()
+            .unwrap();
         for (i, &v) in xs.iter().enumerate() {
             let m = v * (1.0 + v.exp()).ln().tanh();
             assert!((mish[i] - m).abs() < 1e-5, "mish({v}) = {} != {m}", mish[i]);

@@ -1,8 +1,8 @@
 //! CBAM (Woo et al., 2018), which AC-YOLO applies to the stride-4 backbone features before
 //! they are fused: channel attention, then spatial attention, each multiplied in.
 
-use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::PaddingConfig2d;
+use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::prelude::*;
 use burn::tensor::activation::{relu, sigmoid};
 

@@ -15,7 +15,9 @@ pub struct ResUnit {
 impl ResUnit {
     pub fn new(channels: usize, hidden: usize, act: ActKind, device: &Device) -> Self {
         Self {
-            cv1: ConvBnActConfig::new(channels, hidden).with_act(act).init(device),
+            cv1: ConvBnActConfig::new(channels, hidden)
+                .with_act(act)
+                .init(device),
             cv2: ConvBnActConfig::new(hidden, channels)
                 .with_kernel(3)
                 .with_act(act)
@@ -100,7 +102,9 @@ mod tests {
         let device = Device::default();
         let x = Tensor::<4>::zeros([1, 16, 32, 24], &device);
         for first in [true, false] {
-            let s = CspStageConfig::new(16, 32, 2).with_first(first).init(&device);
+            let s = CspStageConfig::new(16, 32, 2)
+                .with_first(first)
+                .init(&device);
             assert_eq!(s.forward(x.clone()).dims(), [1, 32, 16, 12]);
             assert_eq!(s.blocks.len(), 2);
         }

@@ -54,8 +54,12 @@ impl ElanConfig {
             .count();
         let cat = 2 * h + kept * w;
         Elan {
-            cv1: ConvBnActConfig::new(self.in_channels, h).with_act(act).init(device),
-            cv2: ConvBnActConfig::new(self.in_channels, h).with_act(act).init(device),
+            cv1: ConvBnActConfig::new(self.in_channels, h)
+                .with_act(act)
+                .init(device),
+            cv2: ConvBnActConfig::new(self.in_channels, h)
+                .with_act(act)
+                .init(device),
             chain,
             out: ConvBnActConfig::new(cat, self.out_channels)
                 .with_act(act)

@@ -2,8 +2,8 @@
 //! `anchors * (5 + classes)` channels, with YOLOv7's IDetect implicit knowledge optional.
 
 use burn::module::Param;
-use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::Initializer;
+use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::prelude::*;
 
 use super::conv::conv2d;

@@ -72,7 +72,9 @@ mod tests {
         let x = Tensor::<4>::zeros([2, 64, 16, 16], &device);
         let mp1 = MpConfig::new(64, 32).init(&device);
         assert_eq!(mp1.forward(x.clone()).dims(), [2, 64, 8, 8]);
-        let mp2 = MpConfig::new(64, 64).with_coord_attention(true).init(&device);
+        let mp2 = MpConfig::new(64, 64)
+            .with_coord_attention(true)
+            .init(&device);
         assert!(mp2.ca.is_some());
         assert_eq!(mp2.forward(x).dims(), [2, 128, 8, 8]);
     }

@@ -52,7 +52,12 @@ mod tests {
     fn shapes() {
         let device = Device::default();
         let x = Tensor::<4>::zeros([1, 8, 6, 6], &device);
-        assert_eq!(RepConv::new(8, 16, ActKind::Silu, &device).forward(x.clone()).dims(), [1, 16, 6, 6]);
+        assert_eq!(
+            RepConv::new(8, 16, ActKind::Silu, &device)
+                .forward(x.clone())
+                .dims(),
+            [1, 16, 6, 6]
+        );
         let r = RepConv::new(8, 8, ActKind::Silu, &device);
         assert!(r.identity.is_some());
         assert_eq!(r.forward(x).dims(), [1, 8, 6, 6]);

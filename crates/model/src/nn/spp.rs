@@ -1,7 +1,7 @@
 //! Spatial pyramid pooling: YOLOv4's SPP block and YOLOv7's SPPCSPC.
 
-use burn::nn::pool::{MaxPool2d, MaxPool2dConfig};
 use burn::nn::PaddingConfig2d;
+use burn::nn::pool::{MaxPool2d, MaxPool2dConfig};
 use burn::prelude::*;
 
 use super::act::ActKind;
@@ -102,7 +102,9 @@ impl Sppcspc {
     }
 
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        let x1 = self.cv4.forward(self.cv3.forward(self.cv1.forward(x.clone())));
+        let x1 = self
+            .cv4
+            .forward(self.cv3.forward(self.cv1.forward(x.clone())));
         let y1 = self.cv6.forward(self.cv5.forward(pyramid(&self.pools, x1)));
         let y2 = self.cv2.forward(x);
         self.cv7.forward(Tensor::cat(vec![y1, y2], 1))
@@ -118,11 +120,15 @@ mod tests {
         let device = Device::default();
         let x = Tensor::<4>::zeros([1, 32, 10, 10], &device);
         assert_eq!(
-            SppBlock::new(32, 16, ActKind::Leaky, &device).forward(x.clone()).dims(),
+            SppBlock::new(32, 16, ActKind::Leaky, &device)
+                .forward(x.clone())
+                .dims(),
             [1, 16, 10, 10]
         );
         assert_eq!(
-            Sppcspc::new(32, 16, ActKind::Silu, &device).forward(x).dims(),
+            Sppcspc::new(32, 16, ActKind::Silu, &device)
+                .forward(x)
+                .dims(),
             [1, 16, 10, 10]
         );
     }
@@ -133,7 +139,10 @@ mod tests {
         let mut v = vec![0.0f32; 49];
         v[24] = 5.0; // centre of a 7x7 map
         let x = Tensor::<4>::from_data(TensorData::new(v, [1, 1, 7, 7]), &device);
-        let y: Vec<f32> = pyramid(&pools(), x).into_data().try_into_vec_as::<f32>().unwrap();
+        let y: Vec<f32> = pyramid(&pools(), x)
+            .into_data()
+            .try_into_vec_as::<f32>()
+            .unwrap();
         // Channel 1 is the 5x5 pool: the centre's 5x5 neighbourhood holds 5, a corner does not.
         assert_eq!(y[49 + 24], 5.0);
         assert_eq!(y[49], 0.0);

@@ -7,8 +7,16 @@ use burn::prelude::*;
 /// Replaces a conv's weight (flattened in `[out, in, kh, kw]` order) and bias.
 pub fn set_conv(mut conv: Conv2d, w: &[f32], b: Option<&[f32]>, device: &Device) -> Conv2d {
     let shape = conv.weight.dims();
-    conv.weight = Param::from_tensor(Tensor::from_data(TensorData::new(w.to_vec(), shape), device));
-    conv.bias = b.map(|b| Param::from_tensor(Tensor::from_data(TensorData::new(b.to_vec(), [b.len()]), device)));
+    conv.weight = Param::from_tensor(Tensor::from_data(
+        TensorData::new(w.to_vec(), shape),
+        device,
+    ));
+    conv.bias = b.map(|b| {
+        Param::from_tensor(Tensor::from_data(
+            TensorData::new(b.to_vec(), [b.len()]),
+            device,
+        ))
+    });
     conv
 }
 

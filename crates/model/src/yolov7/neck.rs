@@ -64,7 +64,9 @@ impl Yolov7Neck {
             td_elan,
             bu_mp,
             bu_elan,
-            rep: (0..3).map(|i| RepConv::new(w[i], 2 * w[i], act, device)).collect(),
+            rep: (0..3)
+                .map(|i| RepConv::new(w[i], 2 * w[i], act, device))
+                .collect(),
         }
     }
 

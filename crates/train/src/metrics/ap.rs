@@ -182,7 +182,9 @@ mod tests {
     #[test]
     fn smooth_box_filter() {
         // ultralytics uses len 1000 and f 0.1: width 101, 50 on each side.
-        let y: Vec<f64> = (0..1000).map(|i| if i == 500 { 101.0 } else { 0.0 }).collect();
+        let y: Vec<f64> = (0..1000)
+            .map(|i| if i == 500 { 101.0 } else { 0.0 })
+            .collect();
         let s = smooth(&y, 0.1);
         assert_eq!(s.len(), 1000);
         assert!((s[450] - 1.0).abs() < 1e-12 && (s[550] - 1.0).abs() < 1e-12);

@@ -179,8 +179,10 @@ fn evaluate_img_cat(
         .iter()
         .map(|rng| {
             let out_of_range = |a: f64| a < rng[0] || a > rng[1];
-            let ignore_orig: Vec<bool> =
-                gts.iter().map(|g| g.iscrowd || out_of_range(g.area)).collect();
+            let ignore_orig: Vec<bool> = gts
+                .iter()
+                .map(|g| g.iscrowd || out_of_range(g.area))
+                .collect();
             // Stable "not ignored first" order, as np.argsort(kind='mergesort').
             let mut order: Vec<usize> = (0..ng).collect();
             order.sort_by_key(|&g| ignore_orig[g]);
@@ -715,7 +717,10 @@ mod tests {
             dts: vec![dt(25.0, 0.0, 100.0, 100.0, 0.5)],
         };
         let ev = evaluate(&[img], 1, &CocoParams::default());
-        assert!((bbox_iou(&[25.0, 0.0, 100.0, 100.0], &[0.0, 0.0, 100.0, 100.0], false) - 0.6).abs() < 1e-12);
+        assert!(
+            (bbox_iou(&[25.0, 0.0, 100.0, 100.0], &[0.0, 0.0, 100.0, 100.0], false) - 0.6).abs()
+                < 1e-12
+        );
         assert_eq!(ev.stats.ap50, 1.0);
         assert_eq!(ev.stats.ap75, 0.0);
         // TP at thresholds 0.50, 0.55, 0.60 (0.6 >= 0.6): 3 of 10.

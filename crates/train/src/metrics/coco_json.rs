@@ -133,7 +133,10 @@ fn check_bbox(path: &Path, what: &str, bbox: &[f64]) -> Result<[f64; 4], CocoJso
     let b: [f64; 4] = bbox.try_into().map_err(|_| {
         invalid(
             path,
-            format!("{what}: bbox must have 4 numbers [x, y, w, h], got {}", bbox.len()),
+            format!(
+                "{what}: bbox must have 4 numbers [x, y, w, h], got {}",
+                bbox.len()
+            ),
         )
     })?;
     if b.iter().any(|v| !v.is_finite()) {
@@ -191,8 +194,11 @@ pub fn parse_dataset(
             "image ids mix integers and strings (pycocotools cannot sort them either)".into(),
         ));
     }
-    let image_index: HashMap<&ImageId, usize> =
-        image_ids.iter().enumerate().map(|(i, id)| (id, i)).collect();
+    let image_index: HashMap<&ImageId, usize> = image_ids
+        .iter()
+        .enumerate()
+        .map(|(i, id)| (id, i))
+        .collect();
 
     let mut cats: Vec<(i64, String)> = gt
         .categories
@@ -341,31 +347,57 @@ mod tests {
 
     #[test]
     fn errors_name_the_file_and_entry() {
-        let e = parse(GT, r#"[{"image_id": 9, "category_id": 7, "bbox": [0,0,1,1], "score": 1}]"#)
-            .unwrap_err()
-            .to_string();
+        let e = parse(
+            GT,
+            r#"[{"image_id": 9, "category_id": 7, "bbox": [0,0,1,1], "score": 1}]"#,
+        )
+        .unwrap_err()
+        .to_string();
         assert!(e.starts_with("dt.json:") && e.contains("image_id 9"), "{e}");
-        let e = parse(GT, r#"[{"image_id": 1, "category_id": 5, "bbox": [0,0,1,1], "score": 1}]"#)
-            .unwrap_err()
-            .to_string();
-        assert!(e.starts_with("dt.json:") && e.contains("category_id 5"), "{e}");
-        let e = parse(GT, r#"[{"image_id": 1, "category_id": 7, "bbox": [0,0,-1,1], "score": 1}]"#)
-            .unwrap_err()
-            .to_string();
+        let e = parse(
+            GT,
+            r#"[{"image_id": 1, "category_id": 5, "bbox": [0,0,1,1], "score": 1}]"#,
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.starts_with("dt.json:") && e.contains("category_id 5"),
+            "{e}"
+        );
+        let e = parse(
+            GT,
+            r#"[{"image_id": 1, "category_id": 7, "bbox": [0,0,-1,1], "score": 1}]"#,
+        )
+        .unwrap_err()
+        .to_string();
         assert!(e.contains("negative"), "{e}");
-        let e = parse(GT, r#"[{"image_id": 1, "category_id": 7, "bbox": [0,0,1], "score": 1}]"#)
-            .unwrap_err()
-            .to_string();
+        let e = parse(
+            GT,
+            r#"[{"image_id": 1, "category_id": 7, "bbox": [0,0,1], "score": 1}]"#,
+        )
+        .unwrap_err()
+        .to_string();
         assert!(e.contains("4 numbers"), "{e}");
         let e = parse("{not json", "[]").unwrap_err().to_string();
-        assert!(e.starts_with("gt.json: not a valid COCO ground-truth"), "{e}");
+        assert!(
+            e.starts_with("gt.json: not a valid COCO ground-truth"),
+            "{e}"
+        );
         let e = parse(GT, r#"{"image_id": 1}"#).unwrap_err().to_string();
         assert!(e.starts_with("dt.json: not a valid COCO results"), "{e}");
         let bad_gt = GT.replace("\"image_id\": 2,", "\"image_id\": 5,");
         let e = parse(&bad_gt, "[]").unwrap_err().to_string();
-        assert!(e.starts_with("gt.json:") && e.contains("annotations[1]"), "{e}");
+        assert!(
+            e.starts_with("gt.json:") && e.contains("annotations[1]"),
+            "{e}"
+        );
         let bad_gt = GT.replace("\"area\": 100", "\"area\": -4");
-        assert!(parse(&bad_gt, "[]").unwrap_err().to_string().contains("area"));
+        assert!(
+            parse(&bad_gt, "[]")
+                .unwrap_err()
+                .to_string()
+                .contains("area")
+        );
     }
 
     #[test]

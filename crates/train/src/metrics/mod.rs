@@ -181,7 +181,11 @@ impl Evaluator {
             assert!(d.class < nc, "detection class {} >= {nc} classes", d.class);
         }
         for g in gts {
-            assert!(g.class < nc, "ground-truth class {} >= {nc} classes", g.class);
+            assert!(
+                g.class < nc,
+                "ground-truth class {} >= {nc} classes",
+                g.class
+            );
         }
         let valid: Vec<Detection> = dets
             .iter()
@@ -323,7 +327,10 @@ mod tests {
                 det([0.0, 0.0, 50.0, 50.0], 0.9, 0),
                 det([400.0, 400.0, 450.0, 450.0], 0.8, 0),
             ],
-            &[gt([0.0, 0.0, 50.0, 50.0], 0), gt([100.0, 0.0, 150.0, 50.0], 0)],
+            &[
+                gt([0.0, 0.0, 50.0, 50.0], 0),
+                gt([100.0, 0.0, 150.0, 50.0], 0),
+            ],
         );
         ev.add_image(
             &[

@@ -12,6 +12,7 @@ use std::sync::Once;
 use anyhow::{Context, Result, anyhow, bail};
 use plotters::coord::Shift;
 use plotters::prelude::*;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
 use plotters::style::{FontStyle, register_font};
 
 pub use plotters::style::RGBColor;
@@ -178,9 +179,7 @@ fn draw_lines(
         let style = line.color.stroke_width(line.width);
         let mut first = true;
         for run in finite_runs(&line.points) {
-            let anno = chart
-                .draw_series(LineSeries::new(run, style))
-                .map_err(e)?;
+            let anno = chart.draw_series(LineSeries::new(run, style)).map_err(e)?;
             if first && spec.legend != Legend::None && !line.name.is_empty() {
                 let color = line.color;
                 let w = line.width;
@@ -215,7 +214,9 @@ fn draw_lines(
 
 /// Plot lines with full control over layout.
 pub fn line_plot_with(path: impl AsRef<Path>, spec: &LinePlot, lines: &[Line]) -> Result<()> {
-    render_png(path.as_ref(), spec.size, |root| draw_lines(root, spec, lines, 26))
+    render_png(path.as_ref(), spec.size, |root| {
+        draw_lines(root, spec, lines, 26)
+    })
 }
 
 /// Plot named series of `(x, y)` points (colors from [`PALETTE`], legend upper
@@ -338,7 +339,10 @@ fn draw_panel(
             .draw_series(LineSeries::new(run.clone(), PALETTE[0].stroke_width(2)))
             .map_err(e)?;
         chart
-            .draw_series(run.into_iter().map(|p| Circle::new(p, 3, PALETTE[0].filled())))
+            .draw_series(
+                run.into_iter()
+                    .map(|p| Circle::new(p, 3, PALETTE[0].filled())),
+            )
             .map_err(e)?;
     }
     chart
@@ -382,9 +386,9 @@ pub fn results_grid(csv_path: impl AsRef<Path>, png_path: impl AsRef<Path>) -> R
                     .copied()
                     .filter(|p| p.0.is_finite() && p.1.is_finite())
                     .collect();
-                let smooth_y = gaussian_smooth(&finite.iter().map(|p| p.1).collect::<Vec<_>>(), 3.0);
-                let smooth: Vec<(f64, f64)> =
-                    finite.iter().map(|p| p.0).zip(smooth_y).collect();
+                let smooth_y =
+                    gaussian_smooth(&finite.iter().map(|p| p.1).collect::<Vec<_>>(), 3.0);
+                let smooth: Vec<(f64, f64)> = finite.iter().map(|p| p.0).zip(smooth_y).collect();
                 draw_panel(area, name, &points, &smooth)?;
             }
             Ok(())
@@ -420,12 +424,12 @@ pub fn confusion_matrix_plot(
     let size = (left + grid + 40, top + grid + bottom);
     render_png(path.as_ref(), size, |root| {
         let e = |e: DrawingAreaErrorKind<_>| anyhow!("{e}");
-        let title_style = TextStyle::from((FONT, 24).into_font())
-            .pos(text_anchor::Pos::new(text_anchor::HPos::Center, text_anchor::VPos::Top));
+        let title_style =
+            TextStyle::from((FONT, 24).into_font()).pos(Pos::new(HPos::Center, VPos::Top));
         root.draw_text(title, &title_style, ((left + grid / 2) as i32, 18))
             .map_err(e)?;
         let font_size = (cell as f64 * 0.28).clamp(9.0, 22.0);
-        let centered = text_anchor::Pos::new(text_anchor::HPos::Center, text_anchor::VPos::Center);
+        let centered = Pos::new(HPos::Center, VPos::Center);
         for (p, row) in values.iter().enumerate() {
             for (t, &v) in row.iter().enumerate() {
                 let x0 = (left + t as u32 * cell) as i32;
@@ -463,20 +467,16 @@ pub fn confusion_matrix_plot(
             // Predicted class down the left side.
             root.draw_text(
                 label,
-                &tick.pos(text_anchor::Pos::new(
-                    text_anchor::HPos::Right,
-                    text_anchor::VPos::Center,
-                )),
+                &tick.pos(Pos::new(HPos::Right, VPos::Center)),
                 (left as i32 - 8, top as i32 + c),
             )
             .map_err(e)?;
             // True class along the bottom, rotated so long names fit.
             root.draw_text(
                 label,
-                &tick.transform(FontTransform::Rotate90).pos(text_anchor::Pos::new(
-                    text_anchor::HPos::Left,
-                    text_anchor::VPos::Center,
-                )),
+                &tick
+                    .transform(FontTransform::Rotate90)
+                    .pos(Pos::new(HPos::Left, VPos::Center)),
                 (left as i32 + c, (top + grid) as i32 + 8),
             )
             .map_err(e)?;
@@ -484,19 +484,15 @@ pub fn confusion_matrix_plot(
         let axis = TextStyle::from((FONT, 18).into_font());
         root.draw_text(
             "True",
-            &axis.pos(text_anchor::Pos::new(
-                text_anchor::HPos::Center,
-                text_anchor::VPos::Bottom,
-            )),
+            &axis.pos(Pos::new(HPos::Center, VPos::Bottom)),
             ((left + grid / 2) as i32, size.1 as i32 - 10),
         )
         .map_err(e)?;
         root.draw_text(
             "Predicted",
-            &axis.transform(FontTransform::Rotate270).pos(text_anchor::Pos::new(
-                text_anchor::HPos::Center,
-                text_anchor::VPos::Top,
-            )),
+            &axis
+                .transform(FontTransform::Rotate270)
+                .pos(Pos::new(HPos::Center, VPos::Top)),
             (12, (top + grid / 2) as i32),
         )
         .map_err(e)?;
@@ -517,13 +513,17 @@ mod tests {
     /// Count pixels that are neither white nor the light grid grey: text and lines.
     fn dark_pixels(path: &Path) -> usize {
         let img = image::open(path).unwrap().to_rgb8();
-        img.pixels().filter(|p| p.0.iter().all(|&c| c < 100)).count()
+        img.pixels()
+            .filter(|p| p.0.iter().all(|&c| c < 100))
+            .count()
     }
 
     #[test]
     fn line_plot_writes_png_with_text() {
         let p = tmp("line.png");
-        let a: Vec<(f64, f64)> = (0..50).map(|i| (i as f64, (i as f64 / 10.0).sin())).collect();
+        let a: Vec<(f64, f64)> = (0..50)
+            .map(|i| (i as f64, (i as f64 / 10.0).sin()))
+            .collect();
         line_plot(&p, "sine", "x", &[("sin", a)]).unwrap();
         let img = image::open(&p).unwrap();
         assert_eq!((img.width(), img.height()), (900, 675));
@@ -535,7 +535,10 @@ mod tests {
     fn results_csv_parsing_and_grid() {
         let csv = "epoch, train/box_loss, metrics/mAP50(B)\n1, 2.0, 0.1\n2, 1.5,\n3, 1.2, 0.3\n";
         let t = parse_results_csv(csv).unwrap();
-        assert_eq!(t.columns, vec!["epoch", "train/box_loss", "metrics/mAP50(B)"]);
+        assert_eq!(
+            t.columns,
+            vec!["epoch", "train/box_loss", "metrics/mAP50(B)"]
+        );
         assert_eq!(t.rows.len(), 3);
         assert!(t.rows[1][2].is_nan());
         assert!(parse_results_csv("loss,epoch\n1,2\n").is_err());
@@ -559,7 +562,11 @@ mod tests {
             assert!((a - b).abs() < 1e-6, "{s:?}");
         }
         // Constant stays constant with reflection, even when shorter than the kernel.
-        assert!(gaussian_smooth(&[2.0; 3], 3.0).iter().all(|v| (v - 2.0).abs() < 1e-12));
+        assert!(
+            gaussian_smooth(&[2.0; 3], 3.0)
+                .iter()
+                .all(|v| (v - 2.0).abs() < 1e-12)
+        );
     }
 
     #[test]

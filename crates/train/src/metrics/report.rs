@@ -149,8 +149,18 @@ pub fn write_report(dir: impl AsRef<Path>, summary: &Summary, extra: &Value) -> 
     let conf = &cc.conf;
     for (file, title, ylabel, curves) in [
         ("F1_curve.png", "F1-Confidence Curve", "F1", &cc.f1),
-        ("P_curve.png", "Precision-Confidence Curve", "Precision", &cc.precision),
-        ("R_curve.png", "Recall-Confidence Curve", "Recall", &cc.recall),
+        (
+            "P_curve.png",
+            "Precision-Confidence Curve",
+            "Precision",
+            &cc.precision,
+        ),
+        (
+            "R_curve.png",
+            "Recall-Confidence Curve",
+            "Recall",
+            &cc.recall,
+        ),
     ] {
         let mut lines = Vec::new();
         for &c in &cc.classes_with_gt {
@@ -160,7 +170,11 @@ pub fn write_report(dir: impl AsRef<Path>, summary: &Summary, extra: &Value) -> 
                 } else {
                     String::new()
                 },
-                points: conf.iter().copied().zip(curves[c].iter().copied()).collect(),
+                points: conf
+                    .iter()
+                    .copied()
+                    .zip(curves[c].iter().copied())
+                    .collect(),
                 color: class_color(lines.len(), n_with),
                 width: 1,
             });
