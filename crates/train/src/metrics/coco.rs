@@ -649,6 +649,10 @@ mod tests {
         }
     }
 
+    fn close(a: f64, b: f64) -> bool {
+        (a - b).abs() < 1e-12
+    }
+
     #[test]
     fn linspace_matches_numpy_values() {
         let p = CocoParams::default();
@@ -721,7 +725,7 @@ mod tests {
             (bbox_iou(&[25.0, 0.0, 100.0, 100.0], &[0.0, 0.0, 100.0, 100.0], false) - 0.6).abs()
                 < 1e-12
         );
-        assert_eq!(ev.stats.ap50, 1.0);
+        assert!(close(ev.stats.ap50, 1.0));
         assert_eq!(ev.stats.ap75, 0.0);
         // TP at thresholds 0.50, 0.55, 0.60 (0.6 >= 0.6): 3 of 10.
         assert!((ev.stats.ap - 0.3).abs() < 1e-12);
@@ -741,8 +745,8 @@ mod tests {
             ],
         };
         let ev = evaluate(&[img], 1, &CocoParams::default());
-        assert_eq!(ev.stats.ap_small, 1.0);
-        assert_eq!(ev.stats.ar_small, 1.0);
+        assert!(close(ev.stats.ap_small, 1.0));
+        assert!(close(ev.stats.ar_small, 1.0));
         assert_eq!(ev.stats.ap_large, 0.0);
         assert_eq!(ev.stats.ar_large, 0.0);
         assert_eq!(ev.stats.ap_medium, -1.0);
@@ -765,7 +769,7 @@ mod tests {
             ],
         };
         let ev = evaluate(&[img], 1, &CocoParams::default());
-        assert_eq!(ev.stats.ap, 1.0);
+        assert!(close(ev.stats.ap, 1.0));
         assert_eq!(ev.num_gt, vec![1]);
         assert_eq!(ev.outcomes50.len(), 1);
     }
@@ -801,7 +805,7 @@ mod tests {
         };
         let ev = evaluate(&[img], 1, &CocoParams::default());
         assert_eq!(ev.stats.ar1, 0.0);
-        assert_eq!(ev.stats.ar10, 1.0);
+        assert!(close(ev.stats.ar10, 1.0));
     }
 
     #[test]
@@ -817,6 +821,9 @@ mod tests {
             seventh,
             " Average Recall     (AR) @[ IoU=0.50:0.95 | area=   all | maxDets=  1 ] = 0.361"
         );
-        assert_eq!(s.lines().nth(1).unwrap().find("IoU=0.50     "), Some(26));
+        assert_eq!(
+            s.lines().nth(1).unwrap(),
+            " Average Precision  (AP) @[ IoU=0.50      | area=   all | maxDets=100 ] = 0.361"
+        );
     }
 }

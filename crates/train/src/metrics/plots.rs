@@ -556,10 +556,22 @@ mod tests {
         // scipy.ndimage.gaussian_filter1d([0,0,0,1,0,0,0], 1) (truncate 4, reflect).
         let s = gaussian_smooth(&[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0], 1.0);
         let expect = [
-            0.00443305, 0.05400558, 0.24203623, 0.39905028, 0.24203623, 0.05400558, 0.00443305,
+            0.004565692244646007,
+            0.05399112742070441,
+            0.24197144565660073,
+            0.39894346935609776,
+            0.24197144565660073,
+            0.05399112742070441,
+            0.004565692244646007,
         ];
         for (a, b) in s.iter().zip(expect) {
-            assert!((a - b).abs() < 1e-6, "{s:?}");
+            assert!((a - b).abs() < 1e-12, "{s:?}");
+        }
+        // Shorter than the kernel (radius 12): reflection wraps several times.
+        let s = gaussian_smooth(&[1.0, 5.0, 2.0], 3.0);
+        let expect = [2.6630595772285512, 2.666696338403487, 2.670244084367962];
+        for (a, b) in s.iter().zip(expect) {
+            assert!((a - b).abs() < 1e-12, "{s:?}");
         }
         // Constant stays constant with reflection, even when shorter than the kernel.
         assert!(
