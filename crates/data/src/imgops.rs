@@ -27,14 +27,28 @@ impl Affine {
 
     /// Shear: x' = x + tan(sx) y, y' = y + tan(sy) x (angles in degrees).
     pub fn shear(sx_deg: f32, sy_deg: f32) -> Self {
-        Affine([1.0, sx_deg.to_radians().tan(), 0.0, sy_deg.to_radians().tan(), 1.0, 0.0])
+        Affine([
+            1.0,
+            sx_deg.to_radians().tan(),
+            0.0,
+            sy_deg.to_radians().tan(),
+            1.0,
+            0.0,
+        ])
     }
 
     /// `self` after `first`: (self ∘ first)(p) = self(first(p)).
     pub fn after(&self, first: &Affine) -> Affine {
         let [a, b, c, d, e, f] = self.0;
         let [p, q, r, s, t, u] = first.0;
-        Affine([a * p + b * s, a * q + b * t, a * r + b * u + c, d * p + e * s, d * q + e * t, d * r + e * u + f])
+        Affine([
+            a * p + b * s,
+            a * q + b * t,
+            a * r + b * u + c,
+            d * p + e * s,
+            d * q + e * t,
+            d * r + e * u + f,
+        ])
     }
 
     pub fn apply(&self, x: f32, y: f32) -> (f32, f32) {
@@ -50,12 +64,24 @@ impl Affine {
             return None;
         }
         let (ia, ib, id, ie) = (e / det, -b / det, -d / det, a / det);
-        Some(Affine([ia, ib, -(ia * c + ib * f), id, ie, -(id * c + ie * f)]))
+        Some(Affine([
+            ia,
+            ib,
+            -(ia * c + ib * f),
+            id,
+            ie,
+            -(id * c + ie * f),
+        ]))
     }
 
     /// Bounding box of the map of box `[x1, y1, x2, y2]`'s four corners.
     pub fn map_box(&self, b: [f32; 4]) -> [f32; 4] {
-        let pts = [self.apply(b[0], b[1]), self.apply(b[2], b[1]), self.apply(b[0], b[3]), self.apply(b[2], b[3])];
+        let pts = [
+            self.apply(b[0], b[1]),
+            self.apply(b[2], b[1]),
+            self.apply(b[0], b[3]),
+            self.apply(b[2], b[3]),
+        ];
         let mut out = [f32::MAX, f32::MAX, f32::MIN, f32::MIN];
         for (x, y) in pts {
             out = [out[0].min(x), out[1].min(y), out[2].max(x), out[3].max(y)];
@@ -66,7 +92,13 @@ impl Affine {
 
 /// Warps `src` by the forward map `m` (source pixels to output pixels) into a `width` x
 /// `height` image, bilinear, with `border` where the source has no pixel.
-pub fn warp_affine(src: &RgbImage, m: &Affine, width: u32, height: u32, border: [u8; 3]) -> RgbImage {
+pub fn warp_affine(
+    src: &RgbImage,
+    m: &Affine,
+    width: u32,
+    height: u32,
+    border: [u8; 3],
+) -> RgbImage {
     let mut out = RgbImage::from_pixel(width, height, Rgb(border));
     let Some(inv) = m.inverse() else { return out };
     let [a, b, c, d, e, f] = inv.0;
@@ -87,7 +119,12 @@ pub fn warp_affine(src: &RgbImage, m: &Affine, width: u32, height: u32, border: 
             let (x0, y0) = (x0 as i32, y0 as i32);
             if x0 >= 0 && y0 >= 0 && x0 + 1 < sw && y0 + 1 < sh {
                 let i = y0 as usize * stride + x0 as usize * 3;
-                let (p00, p01, p10, p11) = (&sbuf[i..i + 3], &sbuf[i + 3..i + 6], &sbuf[i + stride..i + stride + 3], &sbuf[i + stride + 3..i + stride + 6]);
+                let (p00, p01, p10, p11) = (
+                    &sbuf[i..i + 3],
+                    &sbuf[i + 3..i + 6],
+                    &sbuf[i + stride..i + stride + 3],
+                    &sbuf[i + stride + 3..i + stride + 6],
+                );
                 for k in 0..3 {
                     let top = p00[k] as f32 + (p01[k] as f32 - p00[k] as f32) * fx;
                     let bot = p10[k] as f32 + (p11[k] as f32 - p10[k] as f32) * fx;
@@ -96,11 +133,16 @@ pub fn warp_affine(src: &RgbImage, m: &Affine, width: u32, height: u32, border: 
             } else if x0 >= -1 && y0 >= -1 && x0 < sw && y0 < sh {
                 // Edge: missing neighbours take the border colour, like cv2's BORDER_CONSTANT.
                 let get = |xx: i32, yy: i32, k: usize| -> f32 {
-                    if xx >= 0 && yy >= 0 && xx < sw && yy < sh { sbuf[yy as usize * stride + xx as usize * 3 + k] as f32 } else { border_f[k] }
+                    if xx >= 0 && yy >= 0 && xx < sw && yy < sh {
+                        sbuf[yy as usize * stride + xx as usize * 3 + k] as f32
+                    } else {
+                        border_f[k]
+                    }
                 };
                 for k in 0..3 {
                     let top = get(x0, y0, k) + (get(x0 + 1, y0, k) - get(x0, y0, k)) * fx;
-                    let bot = get(x0, y0 + 1, k) + (get(x0 + 1, y0 + 1, k) - get(x0, y0 + 1, k)) * fx;
+                    let bot =
+                        get(x0, y0 + 1, k) + (get(x0 + 1, y0 + 1, k) - get(x0, y0 + 1, k)) * fx;
                     px[k] = (top + (bot - top) * fy + 0.5).clamp(0.0, 255.0) as u8;
                 }
             }
@@ -120,7 +162,10 @@ pub fn resize(src: &RgbImage, width: u32, height: u32) -> RgbImage {
     if width * 2 < src.width() && height * 2 < src.height() {
         return image::imageops::thumbnail(src, width, height);
     }
-    let m = Affine::scale(width as f32 / src.width() as f32, height as f32 / src.height() as f32);
+    let m = Affine::scale(
+        width as f32 / src.width() as f32,
+        height as f32 / src.height() as f32,
+    );
     warp_affine(src, &m, width, height, [114, 114, 114])
 }
 
@@ -160,7 +205,9 @@ mod tests {
 
     #[test]
     fn affine_compose_and_invert() {
-        let m = Affine::translate(10.0, -3.0).after(&Affine::rotate(30.0)).after(&Affine::scale(2.0, 0.5));
+        let m = Affine::translate(10.0, -3.0)
+            .after(&Affine::rotate(30.0))
+            .after(&Affine::scale(2.0, 0.5));
         let inv = m.inverse().unwrap();
         let (x, y) = m.apply(7.0, 11.0);
         let (bx, by) = inv.apply(x, y);
@@ -179,7 +226,13 @@ mod tests {
 
     #[test]
     fn resize_keeps_content_and_long_side() {
-        let src = RgbImage::from_fn(400, 300, |x, _| if x < 200 { Rgb([255, 0, 0]) } else { Rgb([0, 0, 255]) });
+        let src = RgbImage::from_fn(400, 300, |x, _| {
+            if x < 200 {
+                Rgb([255, 0, 0])
+            } else {
+                Rgb([0, 0, 255])
+            }
+        });
         let (small, r) = resize_long_side(&src, 100);
         assert_eq!((small.width(), small.height(), r), (100, 75, 0.25));
         assert_eq!(small.get_pixel(10, 30).0, [255, 0, 0]);

@@ -30,7 +30,12 @@ impl Letterbox {
 
     /// Box in original-image pixels to letterboxed pixels.
     pub fn to_letterboxed(&self, b: [f32; 4]) -> [f32; 4] {
-        [b[0] * self.ratio + self.pad_x, b[1] * self.ratio + self.pad_y, b[2] * self.ratio + self.pad_x, b[3] * self.ratio + self.pad_y]
+        [
+            b[0] * self.ratio + self.pad_x,
+            b[1] * self.ratio + self.pad_y,
+            b[2] * self.ratio + self.pad_x,
+            b[3] * self.ratio + self.pad_y,
+        ]
     }
 }
 
@@ -52,7 +57,16 @@ pub fn letterbox_to(img: &RgbImage, width: u32, height: u32, colour: u8) -> (Rgb
     let mut out = RgbImage::from_pixel(width, height, Rgb([colour; 3]));
     let resized = resize(img, nw, nh);
     paste(&mut out, &resized, pad_x as i64, pad_y as i64);
-    (out, Letterbox { ratio, pad_x: pad_x as f32, pad_y: pad_y as f32, orig_width: w0, orig_height: h0 })
+    (
+        out,
+        Letterbox {
+            ratio,
+            pad_x: pad_x as f32,
+            pad_y: pad_y as f32,
+            orig_width: w0,
+            orig_height: h0,
+        },
+    )
 }
 
 #[cfg(test)]
@@ -78,9 +92,15 @@ mod tests {
         assert_eq!(lb_img.get_pixel(5, 5).0, [114; 3]);
         assert_eq!(lb.to_original(b), [100.0, 50.0, 200.0, 150.0]);
         // Mapped-back boxes are clipped to the original image.
-        assert_eq!(lb.to_original([-10.0, 0.0, 400.0, 400.0]), [0.0, 0.0, 640.0, 480.0]);
+        assert_eq!(
+            lb.to_original([-10.0, 0.0, 400.0, 400.0]),
+            [0.0, 0.0, 640.0, 480.0]
+        );
         // Upscaling a small image.
         let (up, lb2) = letterbox_to(&RgbImage::new(100, 200), 640, 640, 0);
-        assert_eq!((up.width(), lb2.ratio, lb2.pad_x, lb2.pad_y), (640, 3.2, 160.0, 0.0));
+        assert_eq!(
+            (up.width(), lb2.ratio, lb2.pad_x, lb2.pad_y),
+            (640, 3.2, 160.0, 0.0)
+        );
     }
 }

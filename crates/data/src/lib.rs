@@ -5,15 +5,20 @@
 //!   [`label`]: YOLO label files; [`imageio`]: image checks and decoding; [`report`]: what
 //!   the check found; [`cache`]: the label cache.
 
+pub mod augment;
 pub mod cache;
 pub mod camera;
 pub mod config;
 pub mod dataset;
 pub mod imageio;
+pub mod imgops;
 pub mod label;
+pub mod letterbox;
 pub mod report;
 
+pub use augment::{AugmentConfig, Augmenter};
 pub use config::DataConfig;
 pub use dataset::{CacheMode, Dataset, LoadOptions, Sample};
 pub use label::Label;
+pub use letterbox::{Letterbox, letterbox};
 pub use report::{Action, CheckReport, Issue};

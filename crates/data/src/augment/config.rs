@@ -1,0 +1,187 @@
+//! Training augmentation settings, named and defaulted like ultralytics' hyp (`hsv_h`,
+//! `fliplr`, `mosaic`, ...) plus the AC-YOLO paper's four (brightness, contrast, rotation,
+//! cropping), each with its probability and magnitude.
+
+use anyhow::{Result, bail};
+use serde::{Deserialize, Serialize};
+
+/// Augmentation settings. Any field left out of a config file takes its default.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AugmentConfig {
+    /// Hue gain: hue multiplied by a factor in [1-h, 1+h] (OpenCV hue units, 0..180).
+    pub hsv_h: f32,
+    /// Saturation gain range, as `hsv_h`.
+    pub hsv_s: f32,
+    /// Value gain range, as `hsv_h`.
+    pub hsv_v: f32,
+    /// Affine rotation range, degrees (+/-).
+    pub degrees: f32,
+    /// Affine translation range, fraction of the image size (+/-).
+    pub translate: f32,
+    /// Affine scale gain range: scale in [1-scale, 1+scale].
+    pub scale: f32,
+    /// Affine shear range, degrees (+/-).
+    pub shear: f32,
+    /// Probability of a vertical flip.
+    pub flipud: f32,
+    /// Probability of a horizontal flip.
+    pub fliplr: f32,
+    /// Probability of a 4-image mosaic.
+    pub mosaic: f32,
+    /// Probability of mixing in a second (mosaic) sample.
+    pub mixup: f32,
+    /// Probability of a random brightness shift (AC-YOLO).
+    pub brightness_p: f32,
+    /// Brightness shift range, fraction of full scale (+/-).
+    pub brightness: f32,
+    /// Probability of a random contrast change (AC-YOLO).
+    pub contrast_p: f32,
+    /// Contrast gain range: gain in [1-contrast, 1+contrast] about the image mean.
+    pub contrast: f32,
+    /// Probability of a random rotation (AC-YOLO), besides the affine's `degrees`.
+    pub rotation_p: f32,
+    /// Rotation range, degrees (+/-).
+    pub rotation_degrees: f32,
+    /// Probability of a random crop (AC-YOLO), resized back to the training size.
+    pub crop_p: f32,
+    /// Smallest crop side, fraction of the image side.
+    pub crop_min_scale: f32,
+    /// A box that a geometric transform pushes partly out of the image is kept only when at
+    /// least this fraction of its area stays inside (drops boxes "mostly outside").
+    pub min_visible: f32,
+    /// Boxes narrower or lower than this (pixels, after a transform) are dropped.
+    pub min_box_px: f32,
+    /// Letterbox / border grey level.
+    pub pad_value: u8,
+}
+
+impl Default for AugmentConfig {
+    fn default() -> Self {
+        Self {
+            hsv_h: 0.015,
+            hsv_s: 0.7,
+            hsv_v: 0.4,
+            degrees: 0.0,
+            translate: 0.1,
+            scale: 0.5,
+            shear: 0.0,
+            flipud: 0.0,
+            fliplr: 0.5,
+            mosaic: 1.0,
+            mixup: 0.0,
+            brightness_p: 0.3,
+            brightness: 0.15,
+            contrast_p: 0.3,
+            contrast: 0.2,
+            rotation_p: 0.3,
+            rotation_degrees: 15.0,
+            crop_p: 0.2,
+            crop_min_scale: 0.6,
+            min_visible: 0.3,
+            min_box_px: 2.0,
+            pad_value: 114,
+        }
+    }
+}
+
+impl AugmentConfig {
+    /// Every augmentation off (what validation uses: letterbox only).
+    pub fn none() -> Self {
+        Self {
+            hsv_h: 0.0,
+            hsv_s: 0.0,
+            hsv_v: 0.0,
+            translate: 0.0,
+            scale: 0.0,
+            fliplr: 0.0,
+            mosaic: 0.0,
+            brightness_p: 0.0,
+            contrast_p: 0.0,
+            rotation_p: 0.0,
+            crop_p: 0.0,
+            ..Self::default()
+        }
+    }
+
+    /// Rejects probabilities outside [0, 1] and negative or absurd magnitudes, naming the field.
+    pub fn validate(&self) -> Result<()> {
+        let probs = [
+            ("flipud", self.flipud),
+            ("fliplr", self.fliplr),
+            ("mosaic", self.mosaic),
+            ("mixup", self.mixup),
+            ("brightness_p", self.brightness_p),
+            ("contrast_p", self.contrast_p),
+            ("rotation_p", self.rotation_p),
+            ("crop_p", self.crop_p),
+            ("min_visible", self.min_visible),
+        ];
+        for (name, v) in probs {
+            if !(0.0..=1.0).contains(&v) {
+                bail!("augment.{name} = {v}: must be a probability in [0, 1]");
+            }
+        }
+        let ranges = [
+            ("hsv_h", self.hsv_h, 1.0),
+            ("hsv_s", self.hsv_s, 1.0),
+            ("hsv_v", self.hsv_v, 1.0),
+            ("degrees", self.degrees, 180.0),
+            ("translate", self.translate, 0.9),
+            ("scale", self.scale, 0.95),
+            ("shear", self.shear, 45.0),
+            ("brightness", self.brightness, 1.0),
+            ("contrast", self.contrast, 1.0),
+            ("rotation_degrees", self.rotation_degrees, 180.0),
+            ("min_box_px", self.min_box_px, 64.0),
+        ];
+        for (name, v, max) in ranges {
+            if !(0.0..=max).contains(&v) {
+                bail!("augment.{name} = {v}: must be in [0, {max}]");
+            }
+        }
+        if !(0.05..=1.0).contains(&self.crop_min_scale) {
+            bail!(
+                "augment.crop_min_scale = {}: must be in [0.05, 1]",
+                self.crop_min_scale
+            );
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_match_ultralytics_and_partial_configs_fill_in() {
+        let c = AugmentConfig::default();
+        assert_eq!(
+            (
+                c.hsv_h,
+                c.hsv_s,
+                c.hsv_v,
+                c.translate,
+                c.scale,
+                c.fliplr,
+                c.mosaic,
+                c.mixup
+            ),
+            (0.015, 0.7, 0.4, 0.1, 0.5, 0.5, 1.0, 0.0)
+        );
+        c.validate().unwrap();
+        AugmentConfig::none().validate().unwrap();
+        let c: AugmentConfig = serde_json::from_str(r#"{"mosaic": 0.5, "crop_p": 0.0}"#).unwrap();
+        assert_eq!((c.mosaic, c.crop_p, c.hsv_s), (0.5, 0.0, 0.7));
+        assert!(
+            serde_json::from_str::<AugmentConfig>(r#"{"mosiac": 0.5}"#).is_err(),
+            "typos are errors"
+        );
+        let bad = AugmentConfig {
+            fliplr: 1.5,
+            ..Default::default()
+        };
+        assert!(bad.validate().unwrap_err().to_string().contains("fliplr"));
+    }
+}
