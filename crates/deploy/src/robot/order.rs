@@ -1,1 +1,264 @@
+//! Picking order of the localized fruits. Unreachable fruits (no grasp joints) are skipped
+//! and reported. Strategies: nearest to the arm base first, lowest first (picking bottom-up
+//! so that falling leaves and shaken branches do not disturb fruit still to pick), and a short
+//! tour: nearest neighbour in joint-space travel time from the current joints, improved by
+//! 2-opt. The tour is an open path over the grasp configurations; it is what matters when
+//! fruit is dropped into a catching tube or bin next to the claw, and it is the visiting
+//! order when the arm returns to a basket between picks.
 
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+
+use super::arm::{JointLimits, Joints};
+use super::trajectory::travel_time;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum OrderStrategy {
+    NearestFirst,
+    LowestFirst,
+    #[default]
+    ShortTour,
+}
+
+/// A fruit to order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Candidate {
+    /// Caller's identifier.
+    pub id: usize,
+    /// Estimated centre in the base frame, m.
+    pub position: Vector3<f64>,
+    /// Grasp configuration, `None` if unreachable.
+    pub grasp_joints: Option<Joints>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PickOrder {
+    /// Ids in picking order.
+    pub sequence: Vec<usize>,
+    /// Ids of unreachable fruits, skipped.
+    pub unreachable: Vec<usize>,
+    /// Joint-space travel time of the open path current -> first -> ... -> last, s.
+    pub travel_time_s: f64,
+}
+
+fn path_cost(start: &Joints, seq: &[usize], q: &[Joints], lim: &JointLimits) -> f64 {
+    let mut cost = 0.0;
+    let mut prev = start;
+    for &i in seq {
+        cost += travel_time(prev, &q[i], lim);
+        prev = &q[i];
+    }
+    cost
+}
+
+/// Orders the reachable candidates.
+pub fn order(
+    candidates: &[Candidate],
+    current: &Joints,
+    strategy: OrderStrategy,
+    limits: &JointLimits,
+) -> PickOrder {
+    let unreachable: Vec<usize> = candidates
+        .iter()
+        .filter(|c| c.grasp_joints.is_none())
+        .map(|c| c.id)
+        .collect();
+    let reach: Vec<&Candidate> = candidates
+        .iter()
+        .filter(|c| c.grasp_joints.is_some())
+        .collect();
+    let q: Vec<Joints> = reach.iter().map(|c| c.grasp_joints.unwrap()).collect();
+    let mut idx: Vec<usize> = (0..reach.len()).collect();
+    match strategy {
+        OrderStrategy::NearestFirst => {
+            idx.sort_by(|&a, &b| {
+                reach[a]
+                    .position
+                    .norm()
+                    .total_cmp(&reach[b].position.norm())
+            });
+        }
+        OrderStrategy::LowestFirst => {
+            idx.sort_by(|&a, &b| reach[a].position.z.total_cmp(&reach[b].position.z));
+        }
+        OrderStrategy::ShortTour => {
+            idx = nearest_neighbour(current, &q, limits);
+            two_opt(current, &mut idx, &q, limits);
+        }
+    }
+    let travel_time_s = path_cost(current, &idx, &q, limits);
+    PickOrder {
+        sequence: idx.iter().map(|&i| reach[i].id).collect(),
+        unreachable,
+        travel_time_s,
+    }
+}
+
+fn nearest_neighbour(start: &Joints, q: &[Joints], lim: &JointLimits) -> Vec<usize> {
+    let mut left: Vec<usize> = (0..q.len()).collect();
+    let mut seq = Vec::with_capacity(q.len());
+    let mut at = *start;
+    while !left.is_empty() {
+        let (k, _) = left
+            .iter()
+            .enumerate()
+            .map(|(k, &i)| (k, travel_time(&at, &q[i], lim)))
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+            .unwrap();
+        let i = left.swap_remove(k);
+        at = q[i];
+        seq.push(i);
+    }
+    seq
+}
+
+/// 2-opt on an open path with a fixed start: reverse seq[i..=k] while that shortens it.
+fn two_opt(start: &Joints, seq: &mut [usize], q: &[Joints], lim: &JointLimits) {
+    let n = seq.len();
+    let node = |s: &[usize], i: isize| if i < 0 { *start } else { q[s[i as usize]] };
+    let mut improved = true;
+    while improved {
+        improved = false;
+        for i in 0..n {
+            for k in i + 1..n {
+                // Edges (i-1, i) and (k, k+1) become (i-1, k) and (i, k+1).
+                let a = node(seq, i as isize - 1);
+                let b = node(seq, i as isize);
+                let c = node(seq, k as isize);
+                let before = travel_time(&a, &b, lim)
+                    + if k + 1 < n {
+                        travel_time(&c, &q[seq[k + 1]], lim)
+                    } else {
+                        0.0
+                    };
+                let after = travel_time(&a, &c, lim)
+                    + if k + 1 < n {
+                        travel_time(&b, &q[seq[k + 1]], lim)
+                    } else {
+                        0.0
+                    };
+                if after < before - 1e-12 {
+                    seq[i..=k].reverse();
+                    improved = true;
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    const L: JointLimits = JointLimits::AUBO_I5;
+
+    fn cand(id: usize, p: [f64; 3], q: Option<Joints>) -> Candidate {
+        Candidate {
+            id,
+            position: Vector3::from(p),
+            grasp_joints: q,
+        }
+    }
+
+    #[test]
+    fn nearest_and_lowest_orders() {
+        let c = vec![
+            cand(0, [0.8, 0.0, 0.3], Some([0.1; 6])),
+            cand(1, [0.4, 0.1, 0.9], Some([0.2; 6])),
+            cand(2, [0.6, 0.0, 0.1], None),
+            cand(3, [0.5, -0.1, 0.5], Some([0.3; 6])),
+        ];
+        let o = order(&c, &[0.0; 6], OrderStrategy::NearestFirst, &L);
+        // |p|: 0 -> 0.854, 1 -> 0.990, 3 -> 0.714.
+        assert_eq!(o.sequence, vec![3, 0, 1]);
+        assert_eq!(o.unreachable, vec![2]);
+        let o = order(&c, &[0.0; 6], OrderStrategy::LowestFirst, &L);
+        assert_eq!(o.sequence, vec![0, 3, 1]);
+        let o = order(&c, &[0.0; 6], OrderStrategy::ShortTour, &L);
+        assert_eq!(o.sequence, vec![0, 1, 3]);
+    }
+
+    fn brute_force(start: &Joints, q: &[Joints]) -> f64 {
+        fn rec(
+            start: &Joints,
+            q: &[Joints],
+            used: &mut Vec<bool>,
+            seq: &mut Vec<usize>,
+            best: &mut f64,
+        ) {
+            if seq.len() == q.len() {
+                *best = best.min(path_cost(start, seq, q, &L));
+                return;
+            }
+            for i in 0..q.len() {
+                if !used[i] {
+                    used[i] = true;
+                    seq.push(i);
+                    rec(start, q, used, seq, best);
+                    seq.pop();
+                    used[i] = false;
+                }
+            }
+        }
+        let mut best = f64::INFINITY;
+        rec(
+            start,
+            q,
+            &mut vec![false; q.len()],
+            &mut Vec::new(),
+            &mut best,
+        );
+        best
+    }
+
+    #[test]
+    fn tour_beats_greedy_orders_and_is_near_optimal() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let mut ratio_sum = 0.0;
+        for _ in 0..30 {
+            let n = 7;
+            let c: Vec<Candidate> = (0..n)
+                .map(|i| {
+                    let mut q = [0.0; 6];
+                    for j in 0..6 {
+                        q[j] = rng.random_range(-1.5..1.5);
+                    }
+                    cand(
+                        i,
+                        [
+                            rng.random_range(0.3..0.8),
+                            rng.random_range(-0.3..0.3),
+                            rng.random_range(0.2..1.0),
+                        ],
+                        Some(q),
+                    )
+                })
+                .collect();
+            let tour = order(&c, &[0.0; 6], OrderStrategy::ShortTour, &L);
+            let q: Vec<Joints> = c.iter().map(|c| c.grasp_joints.unwrap()).collect();
+            let nn = nearest_neighbour(&[0.0; 6], &q, &L);
+            assert!(tour.travel_time_s <= path_cost(&[0.0; 6], &nn, &q, &L) + 1e-12);
+            let mut s = tour.sequence.clone();
+            s.sort();
+            assert_eq!(s, (0..n).collect::<Vec<_>>());
+            let opt = brute_force(&[0.0; 6], &q);
+            assert!(tour.travel_time_s >= opt - 1e-12);
+            ratio_sum += tour.travel_time_s / opt;
+        }
+        let mean = ratio_sum / 30.0;
+        assert!(mean < 1.05, "NN + 2-opt is {mean:.3} x optimal on average");
+    }
+
+    #[test]
+    fn empty_and_all_unreachable() {
+        let o = order(&[], &[0.0; 6], OrderStrategy::ShortTour, &L);
+        assert!(o.sequence.is_empty() && o.travel_time_s == 0.0);
+        let c = vec![cand(4, [1.0, 0.0, 0.0], None)];
+        let o = order(&c, &[0.0; 6], OrderStrategy::NearestFirst, &L);
+        assert_eq!(o.unreachable, vec![4]);
+        assert!(o.sequence.is_empty());
+    }
+}
