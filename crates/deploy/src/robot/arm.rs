@@ -358,16 +358,20 @@ pub fn rotation_rows(r: &UnitQuaternion<f64>) -> [[f64; 3]; 3] {
 #[serde(deny_unknown_fields)]
 pub struct GraspConfig {
     /// Fixed roll, rad.
+    #[serde(rename = "roll_rad")]
     pub roll: f64,
     /// Fixed pitch, rad; pi/2 makes the flange Z axis (the approach) horizontal.
+    #[serde(rename = "pitch_rad")]
     pub pitch: f64,
     /// `None`: the grasp angle is the fruit's azimuth from the base (approach radially
     /// outward from the robot); `Some(yaw)`: a fixed approach yaw, rad.
-    #[serde(default)]
+    #[serde(default, rename = "fixed_yaw_rad")]
     pub fixed_yaw: Option<f64>,
     /// Distance of the pre-grasp pose in front of the grasp pose along the approach, m.
+    #[serde(rename = "standoff_m")]
     pub standoff: f64,
     /// Flange to the claw's grasp centre along flange Z, m.
+    #[serde(rename = "tcp_offset_m")]
     pub tcp_offset: f64,
 }
 
