@@ -90,6 +90,53 @@ impl Affine {
     }
 }
 
+/// Fractional bits of the fixed-point source coordinates (16.16 in i64: exact enough for any
+/// image size and no float-to-int conversion per pixel).
+const FRAC: u32 = 16;
+const ONE: i64 = 1 << FRAC;
+/// Bilinear weights have 11 bits, so a weighted sum of two weighted sums fits in u32.
+const WBITS: u32 = 11;
+const WONE: u32 = 1 << WBITS;
+
+/// Bilinear sample of an interior pixel: `q` starts at the top-left neighbour.
+#[inline(always)]
+fn lerp4(q: &[u8], stride: usize, wx: u32, wy: u32, px: &mut [u8]) {
+    let q = &q[..stride + 6];
+    for k in 0..3 {
+        let top = q[k] as u32 * (WONE - wx) + q[k + 3] as u32 * wx;
+        let bot = q[stride + k] as u32 * (WONE - wx) + q[stride + k + 3] as u32 * wx;
+        px[k] = ((top * (WONE - wy) + bot * wy + (1 << (2 * WBITS - 1))) >> (2 * WBITS)) as u8;
+    }
+}
+
+/// Bilinear sample at the image edge, where missing neighbours take the border colour (like
+/// cv2's BORDER_CONSTANT). `x0`/`y0` are the top-left neighbour, possibly -1.
+fn lerp_edge(
+    src: &[u8],
+    sw: i32,
+    sh: i32,
+    x0: i32,
+    y0: i32,
+    wx: u32,
+    wy: u32,
+    border: [u8; 3],
+    px: &mut [u8],
+) {
+    let stride = sw as usize * 3;
+    let get = |xx: i32, yy: i32, k: usize| -> u32 {
+        (if xx >= 0 && yy >= 0 && xx < sw && yy < sh {
+            src[yy as usize * stride + xx as usize * 3 + k]
+        } else {
+            border[k]
+        }) as u32
+    };
+    for k in 0..3 {
+        let top = get(x0, y0, k) * (WONE - wx) + get(x0 + 1, y0, k) * wx;
+        let bot = get(x0, y0 + 1, k) * (WONE - wx) + get(x0 + 1, y0 + 1, k) * wx;
+        px[k] = ((top * (WONE - wy) + bot * wy + (1 << (2 * WBITS - 1))) >> (2 * WBITS)) as u8;
+    }
+}
+
 /// Warps `src` by the forward map `m` (source pixels to output pixels) into a `width` x
 /// `height` image, bilinear, with `border` where the source has no pixel.
 pub fn warp_affine(
@@ -101,53 +148,68 @@ pub fn warp_affine(
 ) -> RgbImage {
     let mut out = RgbImage::from_pixel(width, height, Rgb(border));
     let Some(inv) = m.inverse() else { return out };
-    let [a, b, c, d, e, f] = inv.0;
+    let [a, b, c, d, e, f] = inv.0.map(|v| v as f64);
     let (sw, sh) = (src.width() as i32, src.height() as i32);
+    if sw == 0 || sh == 0 || width == 0 {
+        return out;
+    }
     let sbuf = src.as_raw();
     let stride = sw as usize * 3;
-    let border_f = [border[0] as f32, border[1] as f32, border[2] as f32];
     let obuf: &mut [u8] = &mut out;
-    for (y, row) in obuf.chunks_exact_mut(width as usize * 3).enumerate() {
-        let yc = y as f32 + 0.5;
-        // Source position of output pixel centre (x + 0.5, yc), in pixel-index units (-0.5).
-        let mut sx = a * 0.5 + b * yc + c - 0.5;
-        let mut sy = d * 0.5 + e * yc + f - 0.5;
-        for px in row.chunks_exact_mut(3) {
-            let x0 = sx.floor();
-            let y0 = sy.floor();
-            let (fx, fy) = (sx - x0, sy - y0);
-            let (x0, y0) = (x0 as i32, y0 as i32);
-            if x0 >= 0 && y0 >= 0 && x0 + 1 < sw && y0 + 1 < sh {
-                let i = y0 as usize * stride + x0 as usize * 3;
-                let (p00, p01, p10, p11) = (
-                    &sbuf[i..i + 3],
-                    &sbuf[i + 3..i + 6],
-                    &sbuf[i + stride..i + stride + 3],
-                    &sbuf[i + stride + 3..i + stride + 6],
-                );
-                for k in 0..3 {
-                    let top = p00[k] as f32 + (p01[k] as f32 - p00[k] as f32) * fx;
-                    let bot = p10[k] as f32 + (p11[k] as f32 - p10[k] as f32) * fx;
-                    px[k] = (top + (bot - top) * fy + 0.5) as u8;
-                }
-            } else if x0 >= -1 && y0 >= -1 && x0 < sw && y0 < sh {
-                // Edge: missing neighbours take the border colour, like cv2's BORDER_CONSTANT.
-                let get = |xx: i32, yy: i32, k: usize| -> f32 {
-                    if xx >= 0 && yy >= 0 && xx < sw && yy < sh {
-                        sbuf[yy as usize * stride + xx as usize * 3 + k] as f32
-                    } else {
-                        border_f[k]
-                    }
-                };
-                for k in 0..3 {
-                    let top = get(x0, y0, k) + (get(x0 + 1, y0, k) - get(x0, y0, k)) * fx;
-                    let bot =
-                        get(x0, y0 + 1, k) + (get(x0 + 1, y0 + 1, k) - get(x0, y0 + 1, k)) * fx;
-                    px[k] = (top + (bot - top) * fy + 0.5).clamp(0.0, 255.0) as u8;
+    let fixed = |v: f64| {
+        (v * ONE as f64)
+            .round()
+            .clamp(-(1i64 << 40) as f64, (1i64 << 40) as f64) as i64
+    };
+    let wshift = FRAC - WBITS;
+    let split = |v: i64| ((v >> FRAC) as i32, ((v & (ONE - 1)) >> wshift) as u32);
+    let interior = |x0: i32, y0: i32| x0 >= 0 && y0 >= 0 && x0 + 1 < sw && y0 + 1 < sh;
+    let touches = |x0: i32, y0: i32| x0 >= -1 && y0 >= -1 && x0 < sw && y0 < sh;
+    if b == 0.0 && d == 0.0 {
+        // Axis-aligned (scale and shift, the common case): the column of every output x is the
+        // same on every row, so it is computed once.
+        let cols: Vec<(i32, u32)> = (0..width)
+            .map(|x| split(fixed(a * (x as f64 + 0.5) + c - 0.5)))
+            .collect();
+        for (y, row) in obuf.chunks_exact_mut(width as usize * 3).enumerate() {
+            let (y0, wy) = split(fixed(e * (y as f64 + 0.5) + f - 0.5));
+            if !touches(0, y0) {
+                continue;
+            }
+            let row_inside = y0 >= 0 && y0 + 1 < sh;
+            let base = if row_inside { y0 as usize * stride } else { 0 };
+            for (px, &(x0, wx)) in row.chunks_exact_mut(3).zip(&cols) {
+                if row_inside && x0 >= 0 && x0 + 1 < sw {
+                    lerp4(&sbuf[base + x0 as usize * 3..], stride, wx, wy, px);
+                } else if touches(x0, y0) {
+                    lerp_edge(sbuf, sw, sh, x0, y0, wx, wy, border, px);
                 }
             }
-            sx += a;
-            sy += d;
+        }
+        return out;
+    }
+    let (da, dd) = (fixed(a), fixed(d));
+    for (y, row) in obuf.chunks_exact_mut(width as usize * 3).enumerate() {
+        let yc = y as f64 + 0.5;
+        // Source position of output pixel centre (x + 0.5, yc), in pixel-index units (-0.5).
+        let mut sx = fixed(a * 0.5 + b * yc + c - 0.5);
+        let mut sy = fixed(d * 0.5 + e * yc + f - 0.5);
+        for px in row.chunks_exact_mut(3) {
+            let (x0, wx) = split(sx);
+            let (y0, wy) = split(sy);
+            if interior(x0, y0) {
+                lerp4(
+                    &sbuf[y0 as usize * stride + x0 as usize * 3..],
+                    stride,
+                    wx,
+                    wy,
+                    px,
+                );
+            } else if touches(x0, y0) {
+                lerp_edge(sbuf, sw, sh, x0, y0, wx, wy, border, px);
+            }
+            sx += da;
+            sy += dd;
         }
     }
     out

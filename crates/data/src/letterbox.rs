@@ -48,6 +48,8 @@ pub fn letterbox(img: &RgbImage, new_size: u32, colour: u8) -> (RgbImage, Letter
 /// Letterboxes into `width` x `height`. The resized image is centred (padding split evenly,
 /// the odd pixel on the right/bottom).
 pub fn letterbox_to(img: &RgbImage, width: u32, height: u32, colour: u8) -> (RgbImage, Letterbox) {
+    // A zero target size would make an empty image; one pixel keeps the maths defined.
+    let (width, height) = (width.max(1), height.max(1));
     let (w0, h0) = (img.width().max(1), img.height().max(1));
     let ratio = (width as f32 / w0 as f32).min(height as f32 / h0 as f32);
     let nw = ((w0 as f32 * ratio).round() as u32).clamp(1, width);

@@ -14,11 +14,14 @@ pub mod imageio;
 pub mod imgops;
 pub mod label;
 pub mod letterbox;
+pub mod loader;
 pub mod report;
+pub mod rng;
 
 pub use augment::{AugmentConfig, Augmenter};
 pub use config::DataConfig;
 pub use dataset::{CacheMode, Dataset, LoadOptions, Sample};
 pub use label::Label;
 pub use letterbox::{Letterbox, letterbox};
+pub use loader::{Batch, Loader, Target};
 pub use report::{Action, CheckReport, Issue};

@@ -296,6 +296,46 @@ pub(crate) mod tests {
     }
 
     #[test]
+    fn fused_photometric_equals_the_chained_transforms() {
+        let img = RgbImage::from_fn(64, 48, |x, y| {
+            Rgb([(x * 4) as u8, (y * 5) as u8, ((x + y) * 2) as u8])
+        });
+        let cfg = AugmentConfig {
+            brightness_p: 0.5,
+            contrast_p: 0.5,
+            ..AugmentConfig::default()
+        };
+        let aug = Augmenter::new(cfg.clone(), 64);
+        let chain = Compose(vec![
+            Box::new(HsvJitter {
+                h: cfg.hsv_h,
+                s: cfg.hsv_s,
+                v: cfg.hsv_v,
+            }),
+            Box::new(Brightness {
+                p: cfg.brightness_p,
+                delta: cfg.brightness,
+            }),
+            Box::new(Contrast {
+                p: cfg.contrast_p,
+                delta: cfg.contrast,
+            }),
+        ]);
+        for seed in 0..16 {
+            let mut fused = img.clone();
+            aug.photometric_for_test(&mut fused, &mut ChaCha8Rng::seed_from_u64(seed));
+            let chained = chain.apply(
+                AugSample {
+                    image: img.clone(),
+                    boxes: vec![],
+                },
+                &mut ChaCha8Rng::seed_from_u64(seed),
+            );
+            assert_eq!(fused, chained.image, "seed {seed}");
+        }
+    }
+
+    #[test]
     fn mixup_keeps_both_box_sets() {
         let a = square_sample(50, 50, [0, 0, 10, 10]);
         let b = square_sample(50, 50, [20, 20, 30, 30]);

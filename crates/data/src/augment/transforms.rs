@@ -334,68 +334,95 @@ impl Transform for HsvJitter {
         if self.h == 0.0 && self.s == 0.0 && self.v == 0.0 {
             return s;
         }
-        let lut_h: Vec<f32> = (0..181).map(|x| (x as f32 * gh) % 180.0).collect();
-        let lut_s: Vec<f32> = (0..256)
-            .map(|x| (x as f32 * gs).clamp(0.0, 255.0))
-            .collect();
-        let lut_v: Vec<f32> = (0..256)
-            .map(|x| (x as f32 * gv).clamp(0.0, 255.0))
-            .collect();
+        let lut = HsvLut::new(gh, gs, gv);
         for px in s.image.as_mut().chunks_exact_mut(3) {
-            let (h, sat, val) = rgb_to_hsv8(px[0], px[1], px[2]);
-            let rgb = hsv8_to_rgb(lut_h[h as usize], lut_s[sat as usize], lut_v[val as usize]);
-            px.copy_from_slice(&rgb);
+            let out = lut.apply(px[0], px[1], px[2]);
+            px.copy_from_slice(&out);
         }
         s
     }
 }
 
-/// OpenCV's 8-bit RGB to HSV: H in 0..180 (degrees / 2), S and V in 0..255.
-fn rgb_to_hsv8(r: u8, g: u8, b: u8) -> (u8, u8, u8) {
-    let (rf, gf, bf) = (r as f32, g as f32, b as f32);
-    let v = rf.max(gf).max(bf);
-    let min = rf.min(gf).min(bf);
-    let d = v - min;
-    let s = if v > 0.0 { d * 255.0 / v } else { 0.0 };
-    let mut h = if d == 0.0 {
-        0.0
-    } else if v == rf {
-        60.0 * (gf - bf) / d
-    } else if v == gf {
-        120.0 + 60.0 * (bf - rf) / d
-    } else {
-        240.0 + 60.0 * (rf - gf) / d
-    };
-    if h < 0.0 {
-        h += 360.0;
-    }
-    (
-        ((h / 2.0).round() as u32 % 180) as u8,
-        s.round() as u8,
-        v as u8,
-    )
+/// Per-image tables of an HSV jitter, and the per-pixel round trip through OpenCV's 8-bit
+/// HSV (H 0..180, S and V 0..255). As in ultralytics the gains act on the 8-bit H, S, V
+/// through lookup tables (results truncated to integers); the conversions are integer
+/// fixed-point, with no float or branch on the (unpredictable) largest channel.
+pub struct HsvLut {
+    /// For each input hue 0..180: the jittered hue's weights of (R, G, B) in the
+    /// `V - V S t` form of HSV-to-RGB, in 1/1024.
+    t: [[u32; 3]; 181],
+    /// Jittered saturation by integer saturation.
+    sat: [u8; 256],
+    /// Jittered value by integer value.
+    val: [u8; 256],
 }
 
-/// Inverse of [`rgb_to_hsv8`] for float H (0..180), S, V (0..255).
-fn hsv8_to_rgb(h: f32, s: f32, v: f32) -> [u8; 3] {
-    let s = s / 255.0;
-    let h6 = (h * 2.0 / 60.0).rem_euclid(6.0);
-    let c = v * s;
-    let x = c * (1.0 - ((h6 % 2.0) - 1.0).abs());
-    let m = v - c;
-    let (r, g, b) = match h6 as u32 {
-        0 => (c, x, 0.0),
-        1 => (x, c, 0.0),
-        2 => (0.0, c, x),
-        3 => (0.0, x, c),
-        4 => (x, 0.0, c),
-        _ => (c, 0.0, x),
+/// round(2^20 / x) (0 for 0): divisions become multiplications.
+const INV20: [i64; 256] = {
+    let mut t = [0i64; 256];
+    let mut i = 1;
+    while i < 256 {
+        t[i] = ((1i64 << 20) + i as i64 / 2) / i as i64;
+        i += 1;
+    }
+    t
+};
+
+impl HsvLut {
+    pub fn new(gh: f32, gs: f32, gv: f32) -> Self {
+        let mut l = HsvLut {
+            t: [[0; 3]; 181],
+            sat: [0; 256],
+            val: [0; 256],
+        };
+        for x in 0..181 {
+            // cv2 hue unit is 2 degrees; a sector (60 degrees) is 30 units.
+            let h = ((x as f32 * gh) % 180.0).floor();
+            let h6 = h / 30.0;
+            for (k, n) in [5.0f32, 3.0, 1.0].into_iter().enumerate() {
+                let kk = (n + h6) % 6.0;
+                let t = kk.min(4.0 - kk).clamp(0.0, 1.0);
+                l.t[x][k] = (t * 1024.0).round() as u32;
+            }
+        }
+        for x in 0..256 {
+            l.sat[x] = (x as f32 * gs).clamp(0.0, 255.0) as u8;
+            l.val[x] = (x as f32 * gv).clamp(0.0, 255.0) as u8;
+        }
+        l
+    }
+
+    #[inline(always)]
+    pub fn apply(&self, r: u8, g: u8, b: u8) -> [u8; 3] {
+        let (h, s, v) = rgb_to_hsv8(r, g, b);
+        let (s, v) = (self.sat[s as usize] as u32, self.val[v as usize] as u32);
+        let t = &self.t[h as usize];
+        // channel = v - v * s/255 * t/1024, rounded.
+        let vs = v * s;
+        let ch = |t: u32| (v - (vs * t + 255 * 512) / (255 * 1024)) as u8;
+        [ch(t[0]), ch(t[1]), ch(t[2])]
+    }
+}
+
+/// OpenCV's 8-bit RGB to HSV: H in 0..180 (degrees / 2), S and V in 0..255, rounded.
+#[inline(always)]
+fn rgb_to_hsv8(r: u8, g: u8, b: u8) -> (u8, u8, u8) {
+    let v = r.max(g).max(b);
+    let d = v - r.min(g).min(b);
+    let (ri, gi, bi, di) = (r as i64, g as i64, b as i64, d as i64);
+    // Hue numerator in sectors (x 30 for cv2 units).
+    let num = if v == r {
+        gi - bi
+    } else if v == g {
+        bi - ri + 2 * di
+    } else {
+        ri - gi + 4 * di
     };
-    [
-        (r + m + 0.5).min(255.0) as u8,
-        (g + m + 0.5).min(255.0) as u8,
-        (b + m + 0.5).min(255.0) as u8,
-    ]
+    let mut h = (num * 30 * INV20[d as usize] + (1 << 19)) >> 20;
+    h += if h < 0 { 180 } else { 0 };
+    h -= if h >= 180 { 180 } else { 0 };
+    let s = (di * 255 * INV20[v as usize] + (1 << 19)) >> 20;
+    (h as u8, s as u8, v)
 }
 
 /// Random brightness with probability `p` (AC-YOLO): adds a uniform shift in +/- `delta` of
@@ -454,23 +481,29 @@ mod tests {
 
     #[test]
     fn hsv_round_trip_is_close() {
-        for (r, g, b) in [
-            (255u8, 128u8, 0u8),
-            (10, 200, 30),
-            (0, 0, 0),
-            (255, 255, 255),
-            (90, 30, 200),
-            (200, 100, 150),
-        ] {
-            let (h, s, v) = rgb_to_hsv8(r, g, b);
-            let back = hsv8_to_rgb(h as f32, s as f32, v as f32);
-            for (x, y) in [r, g, b].iter().zip(back) {
-                assert!(
-                    (*x as i32 - y as i32).abs() <= 4,
-                    "{r},{g},{b} -> {h},{s},{v} -> {back:?}"
-                );
+        let lut = HsvLut::new(1.0, 1.0, 1.0);
+        let mut worst = 0;
+        for r in (0..=255u32).step_by(5) {
+            for g in (0..=255u32).step_by(5) {
+                for b in (0..=255u32).step_by(5) {
+                    let out = lut.apply(r as u8, g as u8, b as u8);
+                    for (x, y) in [r, g, b].iter().zip(out) {
+                        worst = worst.max((*x as i32 - y as i32).abs());
+                    }
+                }
             }
         }
+        // 8-bit HSV loses up to a few levels (hue is stored in 2-degree steps), as in cv2.
+        assert!(worst <= 5, "worst round-trip error {worst}");
+        let (h, s, v) = rgb_to_hsv8(255, 128, 0);
+        assert_eq!((h, s, v), (15, 255, 255), "orange is 30 degrees");
+        assert_eq!(rgb_to_hsv8(0, 0, 255).0, 120);
+        assert_eq!(rgb_to_hsv8(255, 0, 128).0, 165);
+        // A value gain brightens, a saturation gain of 0 gives grey.
+        let grey = HsvLut::new(1.0, 0.0, 1.0).apply(200, 100, 50);
+        assert_eq!(grey, [200, 200, 200]);
+        let bright = HsvLut::new(1.0, 1.0, 1.2).apply(100, 50, 25);
+        assert_eq!(bright[0], 120);
     }
 
     #[test]
