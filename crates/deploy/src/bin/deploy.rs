@@ -1,1 +1,302 @@
-fn main() {}
+//! `deploy`: the picking robot's command line.
+//!
+//! - `fk --joints q1..q6` / `ik --pose x y z roll pitch yaw [--seed-joints ...]`: Aubo i5
+//!   kinematics as JSON (metres, radians, R = Rz(yaw) Ry(pitch) Rx(roll), flange in base).
+//! - `handeye`: AX = XB calibration from a pose file, or a synthetic noisy session.
+//! - `simulate`: the simulated field trial.
+
+use anyhow::{Context, Result, bail};
+use clap::{Parser, Subcommand, ValueEnum};
+use nalgebra::Isometry3;
+use serde_json::json;
+use std::path::{Path, PathBuf};
+
+use citrus_deploy::robot::arm::{AuboI5, pose_error, pose_from_xyz_rpy, rotation_rows};
+use citrus_deploy::robot::config::RobotConfig;
+use citrus_deploy::robot::handeye::{
+    HandEyeMethod, HandEyeMode, SyntheticSession, calibrate, evaluate_synthetic,
+};
+use citrus_deploy::robot::trial::{GroundTruthDetector, TrialOptions, run_trial};
+
+#[derive(Parser)]
+#[command(
+    name = "deploy",
+    about = "Citrus picking robot: kinematics, hand-eye calibration, simulated field trial"
+)]
+struct Cli {
+    /// Robot configuration (TOML). The default path falls back to built-in defaults if absent.
+    #[arg(long, global = true, default_value = "configs/robot.toml")]
+    robot_config: PathBuf,
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum Mode {
+    EyeToHand,
+    EyeInHand,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum Method {
+    TsaiLenz,
+    ParkMartin,
+    Both,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Forward kinematics: flange pose in the base frame.
+    Fk {
+        /// Six joint angles, rad.
+        #[arg(long, num_args = 6, allow_negative_numbers = true, required = true)]
+        joints: Vec<f64>,
+    },
+    /// Inverse kinematics: the in-limits solution closest to the seed joints.
+    Ik {
+        /// x y z (m) roll pitch yaw (rad) of the flange in the base frame.
+        #[arg(long, num_args = 6, allow_negative_numbers = true, required = true)]
+        pose: Vec<f64>,
+        /// Current joints, rad (default all zero).
+        #[arg(long, num_args = 6, allow_negative_numbers = true)]
+        seed_joints: Option<Vec<f64>>,
+        /// Also list every solution (in limits or not).
+        #[arg(long)]
+        all: bool,
+    },
+    /// Hand-eye calibration (AX = XB).
+    Handeye {
+        #[arg(long, value_enum, default_value = "eye-to-hand")]
+        mode: Mode,
+        #[arg(long, value_enum, default_value = "both")]
+        method: Method,
+        /// JSON file {"robot": [[x,y,z,roll,pitch,yaw], ...], "camera": [[...], ...]}: flange
+        /// in base and target in camera, m and rad. Without it, a synthetic session.
+        #[arg(long)]
+        input: Option<PathBuf>,
+        /// Synthetic session: number of poses, noise on the observed target poses.
+        #[arg(long, default_value_t = 20)]
+        poses: usize,
+        #[arg(long, default_value_t = 0.1)]
+        rot_noise_deg: f64,
+        #[arg(long, default_value_t = 1.0)]
+        trans_noise_mm: f64,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
+    /// Simulated field trial over synthetic orchard scenes.
+    Simulate {
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Target fruit to attempt in total.
+        #[arg(long, default_value_t = 100)]
+        fruits: usize,
+        /// Detector weights (needs the model crate; not wired yet).
+        #[arg(long)]
+        weights: Option<PathBuf>,
+        /// Write the JSON report here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// Stop after this many scenes.
+        #[arg(long, default_value_t = 1000)]
+        max_scenes: usize,
+    },
+}
+
+fn joints6(v: &[f64]) -> Result<[f64; 6]> {
+    let q: [f64; 6] = v
+        .try_into()
+        .map_err(|_| anyhow::anyhow!("need exactly 6 joint values, got {}", v.len()))?;
+    anyhow::ensure!(
+        q.iter().all(|x| x.is_finite()),
+        "joint values must be finite"
+    );
+    Ok(q)
+}
+
+fn pose_json(t: &Isometry3<f64>) -> serde_json::Value {
+    let (r, p, y) = t.rotation.euler_angles();
+    json!({
+        "position": [t.translation.x, t.translation.y, t.translation.z],
+        "rotation": rotation_rows(&t.rotation),
+        "rpy": [r, p, y],
+    })
+}
+
+fn load_robot_config(path: &Path) -> Result<RobotConfig> {
+    if path.exists() {
+        RobotConfig::load(path)
+    } else if path == Path::new("configs/robot.toml") {
+        eprintln!(
+            "note: {} not found, using the built-in defaults",
+            path.display()
+        );
+        Ok(RobotConfig::default())
+    } else {
+        bail!("robot config {} not found", path.display())
+    }
+}
+
+fn main() -> std::process::ExitCode {
+    match run(Cli::parse()) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.cmd {
+        Cmd::Fk { joints } => {
+            let q = joints6(&joints)?;
+            let arm = AuboI5::default();
+            let within = arm.limits.check_position(&q);
+            let mut out = pose_json(&arm.fk(&q));
+            out["joints"] = json!(q);
+            out["within_limits"] = json!(within.is_ok());
+            if let Err(e) = within {
+                out["limit_violation"] = json!(e.to_string());
+            }
+            println!("{}", serde_json::to_string_pretty(&out)?);
+        }
+        Cmd::Ik {
+            pose,
+            seed_joints,
+            all,
+        } => {
+            let p = joints6(&pose).context("--pose takes x y z roll pitch yaw")?;
+            let seed = match seed_joints {
+                Some(s) => joints6(&s)?,
+                None => [0.0; 6],
+            };
+            let arm = AuboI5::default();
+            let target = pose_from_xyz_rpy([p[0], p[1], p[2]], [p[3], p[4], p[5]]);
+            let best = arm
+                .ik(&target, &seed)
+                .with_context(|| "the pose is not reachable within the joint limits")?;
+            let reached = arm.fk(&best);
+            let (dp, dr) = pose_error(&reached, &target);
+            let mut out = pose_json(&reached);
+            out["joints"] = json!(best);
+            out["position_error_m"] = json!(dp);
+            out["rotation_error_rad"] = json!(dr);
+            if all {
+                let sols: Vec<_> = arm
+                    .ik_all(&target, seed[5])
+                    .into_iter()
+                    .map(|q| json!({"joints": q, "within_limits": arm.limits.within(&q)}))
+                    .collect();
+                out["solutions"] = json!(sols);
+            }
+            println!("{}", serde_json::to_string_pretty(&out)?);
+        }
+        Cmd::Handeye {
+            mode,
+            method,
+            input,
+            poses,
+            rot_noise_deg,
+            trans_noise_mm,
+            seed,
+        } => {
+            let mode = match mode {
+                Mode::EyeToHand => HandEyeMode::EyeToHand,
+                Mode::EyeInHand => HandEyeMode::EyeInHand,
+            };
+            let methods = match method {
+                Method::TsaiLenz => vec![HandEyeMethod::TsaiLenz],
+                Method::ParkMartin => vec![HandEyeMethod::ParkMartin],
+                Method::Both => vec![HandEyeMethod::TsaiLenz, HandEyeMethod::ParkMartin],
+            };
+            match input {
+                Some(path) => {
+                    #[derive(serde::Deserialize)]
+                    struct Poses {
+                        robot: Vec<[f64; 6]>,
+                        camera: Vec<[f64; 6]>,
+                    }
+                    let text = std::fs::read_to_string(&path)
+                        .with_context(|| format!("reading {}", path.display()))?;
+                    let p: Poses = serde_json::from_str(&text)
+                        .with_context(|| format!("parsing {}", path.display()))?;
+                    let to = |v: &[[f64; 6]]| -> Vec<Isometry3<f64>> {
+                        v.iter()
+                            .map(|a| pose_from_xyz_rpy([a[0], a[1], a[2]], [a[3], a[4], a[5]]))
+                            .collect()
+                    };
+                    let (r, c) = (to(&p.robot), to(&p.camera));
+                    let mut out = Vec::new();
+                    for m in methods {
+                        let he = calibrate(&r, &c, mode, m)?;
+                        let t = he.transform;
+                        let mut j = pose_json(&t);
+                        j["method"] = json!(m);
+                        let (a, b, cc) = t.rotation.euler_angles();
+                        j["rpy_deg"] = json!([a.to_degrees(), b.to_degrees(), cc.to_degrees()]);
+                        out.push(j);
+                    }
+                    println!(
+                        "{}",
+                        serde_json::to_string_pretty(&json!({"mode": mode, "results": out}))?
+                    );
+                }
+                None => {
+                    let session = SyntheticSession {
+                        mode,
+                        poses,
+                        rot_noise_deg,
+                        trans_noise_mm,
+                        seed,
+                    };
+                    let results = evaluate_synthetic(&session)?;
+                    let data = session.generate();
+                    let results: Vec<_> = results
+                        .into_iter()
+                        .filter(|r| methods.contains(&r.method))
+                        .collect();
+                    println!(
+                        "{}",
+                        serde_json::to_string_pretty(&json!({
+                            "synthetic": session,
+                            "truth": pose_json(&data.truth),
+                            "results": results,
+                        }))?
+                    );
+                }
+            }
+        }
+        Cmd::Simulate {
+            seed,
+            fruits,
+            weights,
+            json,
+            max_scenes,
+        } => {
+            if weights.is_some() {
+                bail!(
+                    "detector weights need the model crate (not wired yet); run without --weights to detect from the true boxes"
+                );
+            }
+            anyhow::ensure!(fruits > 0, "--fruits must be at least 1");
+            let cfg = load_robot_config(&cli.robot_config)?;
+            let robot = cfg.build()?;
+            let mut detector = GroundTruthDetector::new(&robot.cfg.simulation, seed ^ 0x5eed);
+            let mut render = citrus_deploy::robot::scenes::renderer(&robot)?;
+            let opts = TrialOptions {
+                seed,
+                n_fruits: fruits,
+                max_scenes,
+            };
+            let report = run_trial(&robot, &opts, &mut detector, &mut render)?;
+            print!("{}", report.summary());
+            if let Some(path) = json {
+                std::fs::write(&path, serde_json::to_string_pretty(&report)?)
+                    .with_context(|| format!("writing {}", path.display()))?;
+                eprintln!("report written to {}", path.display());
+            }
+        }
+    }
+    Ok(())
+}

@@ -10,5 +10,6 @@ pub mod handeye;
 pub mod localization;
 pub mod order;
 pub mod pick;
+pub mod scenes;
 pub mod trajectory;
 pub mod trial;
