@@ -5,6 +5,7 @@
 //!   [`label`]: YOLO label files; [`imageio`]: image checks and decoding; [`report`]: what
 //!   the check found; [`cache`]: the label cache.
 
+pub mod anchors;
 pub mod augment;
 pub mod cache;
 pub mod camera;
@@ -18,6 +19,7 @@ pub mod loader;
 pub mod report;
 pub mod rng;
 
+pub use anchors::{AnchorResult, KMeansOptions, kmeans_anchors};
 pub use augment::{AugmentConfig, Augmenter};
 pub use config::DataConfig;
 pub use dataset::{CacheMode, Dataset, LoadOptions, Sample};
