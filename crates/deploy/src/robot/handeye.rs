@@ -74,7 +74,7 @@ pub enum HandEyeError {
     NonFinite,
 }
 
-/// The relative motions (A, B) from absolute poses, pairing consecutive poses.
+/// The relative motions (A, B) from absolute poses, over all pairs of poses.
 pub fn motion_pairs(
     robot: &[Isometry3<f64>],
     camera: &[Isometry3<f64>],
@@ -96,9 +96,12 @@ pub fn motion_pairs(
     if !robot.iter().chain(camera).all(finite) {
         return Err(HandEyeError::NonFinite);
     }
-    Ok((0..robot.len() - 1)
-        .map(|i| {
-            let j = i + 1;
+    // All pairs (i < j), as OpenCV does: large relative rotations condition the system
+    // better than consecutive poses alone.
+    let n = robot.len();
+    Ok((0..n)
+        .flat_map(|i| (i + 1..n).map(move |j| (i, j)))
+        .map(|(i, j)| {
             let a = match mode {
                 HandEyeMode::EyeInHand => robot[j].inverse() * robot[i],
                 HandEyeMode::EyeToHand => robot[j] * robot[i].inverse(),

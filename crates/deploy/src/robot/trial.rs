@@ -1115,6 +1115,24 @@ pub(crate) mod tests {
     fn realistic_errors_lower_the_rates_and_the_report_serializes() {
         let r = robot(RobotConfig::default());
         let k = r.intrinsics;
+        for seed in [1, 2] {
+            // A leaf strip hides part of some fruit, so occlusion misses happen too.
+            let mut det = GroundTruthDetector::new(&r.cfg.simulation, seed);
+            let opts = TrialOptions {
+                seed,
+                n_fruits: 60,
+                max_scenes: 30,
+            };
+            let rep = run_trial(&r, &opts, &mut det, &mut |i, s| {
+                let sc = reachable_scene(100 * seed + i as u64);
+                Ok(test_scene(&k, &sc, &[[300.0, 0.0, 340.0, 480.0]], s))
+            })
+            .unwrap();
+            eprintln!("{}", rep.summary());
+            assert_eq!(rep.n_fruits, 60);
+            let p = rep.picking_success_rate;
+            assert!(p < 1.0 && p > 0.5, "{}", rep.summary());
+        }
         let mut det = GroundTruthDetector::new(&r.cfg.simulation, 2);
         let opts = TrialOptions {
             seed: 5,
