@@ -154,6 +154,10 @@ pub struct SimulationConfig {
     pub stem_cut_failure: f64,
     /// Extra slip chance at the edge of the capture zone (grows with the squared offset).
     pub off_centre_slip: f64,
+    /// Synthetic orchard scenes: fruit centre distance from the camera (Z), mm, and fruit
+    /// per scene (the rest of the scene is the renderer's default).
+    pub scene_distance_mm: (f64, f64),
+    pub scene_fruit_count: (usize, usize),
 }
 
 impl Default for SimulationConfig {
@@ -167,13 +171,16 @@ impl Default for SimulationConfig {
             miss_rate_occluded: 0.35,
             occlusion_threshold: 0.5,
             box_jitter_px: 1.5,
-            min_visible_fraction: 0.15,
+            min_visible_fraction: 0.3,
             capture_margin_mm: 5.0,
             axial_tolerance_far_mm: 22.0,
             axial_tolerance_near_mm: 30.0,
             slip_probability: 0.02,
             stem_cut_failure: 0.03,
             off_centre_slip: 0.25,
+            // The robot is driven up to the tree so that most fruit is within reach.
+            scene_distance_mm: (550.0, 1050.0),
+            scene_fruit_count: (3, 10),
         }
     }
 }
@@ -296,6 +303,7 @@ impl RobotConfig {
             ("joint_offset_rad", s.joint_offset_rad),
             ("hand_eye_rot_error_deg", s.hand_eye_rot_error_deg),
             ("hand_eye_trans_error_mm", s.hand_eye_trans_error_mm),
+            ("scene_distance_mm.0", s.scene_distance_mm.0),
             ("box_jitter_px", s.box_jitter_px),
             ("capture_margin_mm", s.capture_margin_mm),
             ("axial_tolerance_far_mm", s.axial_tolerance_far_mm),
@@ -306,6 +314,14 @@ impl RobotConfig {
                 "simulation.{name} must be non-negative, got {v}"
             );
         }
+        ensure!(
+            s.scene_distance_mm.0 > 0.0 && s.scene_distance_mm.0 <= s.scene_distance_mm.1,
+            "simulation.scene_distance_mm must be an increasing positive range"
+        );
+        ensure!(
+            s.scene_fruit_count.0 >= 1 && s.scene_fruit_count.0 <= s.scene_fruit_count.1,
+            "simulation.scene_fruit_count must be an increasing range from at least 1"
+        );
         let pick = PickConfig {
             grasp: *g,
             profile: a.profile,
