@@ -7,12 +7,25 @@ use burn::vision::{Nms, NmsOptions};
 
 use crate::decode::Detection;
 
+/// Candidates kept (best scores first) before suppression: NMS is quadratic, and an
+/// untrained model at validation's conf 0.001 proposes nearly every cell.
+pub const MAX_CANDIDATES: usize = 3000;
+
 /// Keeps the highest-scoring boxes with IoU at most `iou` to any kept box of the same class,
 /// at most `max_det`, sorted by descending score.
 pub fn nms(dets: &[Detection], iou: f32, max_det: usize) -> Vec<Detection> {
     if dets.is_empty() {
         return vec![];
     }
+    let mut top;
+    let dets = if dets.len() > MAX_CANDIDATES {
+        top = dets.to_vec();
+        top.select_nth_unstable_by(MAX_CANDIDATES, |a, b| b.score.total_cmp(&a.score));
+        top.truncate(MAX_CANDIDATES);
+        &top[..]
+    } else {
+        dets
+    };
     let device = Device::default();
     // Larger than any coordinate, so shifted classes never overlap.
     let offset = dets

@@ -1,0 +1,265 @@
+//! Optimizer, learning-rate schedule and weight EMA, the YOLOv5/v7 recipe on burn's
+//! `ModuleOptimizer`:
+//! - two parameter groups: conv weights get weight decay, BatchNorm parameters and biases do not;
+//! - warm-up: every group's lr rises linearly from 0 (biases: fall from `warmup_bias_lr`) to the
+//!   schedule's value over the first `warmup_epochs`, then a cosine or linear decay to
+//!   `lr0 * lrf`;
+//! - an exponential moving average of the weights (and BN statistics) for validation and saving.
+
+use burn::lr_scheduler::module_lr_scheduler::ModuleLrScheduler;
+use burn::lr_scheduler::{LrScheduler, LrSchedulerRecord};
+use burn::module::{ModuleMapper, ModuleVisitor, Param, ParamGroup};
+use burn::optim::decay::WeightDecayConfig;
+use burn::optim::momentum::MomentumConfig;
+use burn::optim::{AdamWConfig, ModuleOptimizer, SgdConfig};
+use burn::prelude::*;
+use citrus_model::Detector;
+
+use crate::config::{OptimizerKind, RunConfig, Schedule};
+
+/// Parameters that take weight decay: conv (and transposed conv) kernels.
+pub const DECAY_PATTERN: &str = r"\.weight$";
+/// Parameters with the bias warm-up.
+pub const BIAS_PATTERN: &str = r"\.bias$";
+
+/// Builds the optimizer with its two parameter groups. `weight_decay` is already scaled to
+/// the nominal batch (YOLOv5: `wd * batch * accumulate / nbs`).
+pub fn build_optimizer(cfg: &RunConfig) -> anyhow::Result<ModuleOptimizer> {
+    let t = &cfg.train;
+    let wd = t.weight_decay * (t.batch * cfg.accumulate()) as f64 / t.nbs as f64;
+    let decay = ParamGroup::from_regex(DECAY_PATTERN).map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    Ok(match t.optimizer {
+        OptimizerKind::Sgd => {
+            let momentum = MomentumConfig::new()
+                .with_momentum(t.momentum)
+                .with_dampening(0.0)
+                .with_nesterov(true);
+            let plain = SgdConfig::new().with_momentum(Some(momentum.clone()));
+            let decayed = SgdConfig::new()
+                .with_momentum(Some(momentum))
+                .with_weight_decay(Some(WeightDecayConfig::new(wd as f32)));
+            plain.init().with_group(decay, decayed.build(), None)
+        }
+        OptimizerKind::AdamW => {
+            // AdamW's decay is decoupled (applied to the weights, not the gradient).
+            let plain = AdamWConfig::new()
+                .with_beta_1(t.momentum as f32)
+                .with_weight_decay(0.0);
+            let decayed = AdamWConfig::new()
+                .with_beta_1(t.momentum as f32)
+                .with_weight_decay(wd as f32);
+            plain.init().with_group(decay, decayed.build(), None)
+        }
+    })
+}
+
+/// Learning rate of one group as a function of the optimizer step, YOLOv5's rule.
+#[derive(Debug, Clone)]
+pub struct YoloLr {
+    pub lr0: f64,
+    pub lrf: f64,
+    pub epochs: usize,
+    pub batches_per_epoch: usize,
+    pub accumulate: usize,
+    pub warmup_batches: usize,
+    /// Where warm-up starts (0 for weights, `warmup_bias_lr` for biases).
+    pub warmup_start: f64,
+    pub schedule: Schedule,
+    /// Optimizer steps taken so far.
+    pub step: usize,
+}
+
+impl YoloLr {
+    pub fn new(cfg: &RunConfig, batches_per_epoch: usize, bias: bool, step: usize) -> Self {
+        let t = &cfg.train;
+        Self {
+            lr0: t.lr0,
+            lrf: t.lrf,
+            epochs: t.epochs,
+            batches_per_epoch: batches_per_epoch.max(1),
+            accumulate: cfg.accumulate(),
+            // YOLOv5 warms up for at least 100 batches; a short run warms up over at most a
+            // third of its batches so it still reaches its schedule.
+            warmup_batches: ((t.warmup_epochs * batches_per_epoch as f64).round() as usize)
+                .max(100)
+                .min(batches_per_epoch * t.epochs / 3),
+            warmup_start: if bias { t.warmup_bias_lr } else { 0.0 },
+            schedule: t.schedule,
+            step,
+        }
+    }
+
+    /// The schedule's factor at an epoch.
+    pub fn factor(&self, epoch: usize) -> f64 {
+        let x = (epoch as f64 / self.epochs as f64).min(1.0);
+        match self.schedule {
+            Schedule::Cosine => {
+                ((1.0 - (x * std::f64::consts::PI).cos()) / 2.0) * (self.lrf - 1.0) + 1.0
+            }
+            Schedule::Linear => (1.0 - x) * (1.0 - self.lrf) + self.lrf,
+        }
+    }
+
+    pub fn lr_at(&self, step: usize) -> f64 {
+        let batch = step * self.accumulate;
+        let epoch = batch / self.batches_per_epoch;
+        let target = self.lr0 * self.factor(epoch);
+        if batch < self.warmup_batches {
+            let f = batch as f64 / self.warmup_batches as f64;
+            self.warmup_start + (target - self.warmup_start) * f
+        } else {
+            target
+        }
+    }
+}
+
+impl LrScheduler for YoloLr {
+    fn step(&mut self) -> f64 {
+        let lr = self.lr_at(self.step);
+        self.step += 1;
+        lr
+    }
+
+    fn to_record(&self) -> LrSchedulerRecord {
+        // The state is the step count, which the trainer saves and passes back on resume.
+        LrSchedulerRecord::new()
+    }
+
+    fn load_record(&mut self, _record: LrSchedulerRecord) {}
+}
+
+/// The per-group schedule for `ModuleOptimizer::step`.
+pub fn build_scheduler(
+    cfg: &RunConfig,
+    batches_per_epoch: usize,
+    step: usize,
+) -> anyhow::Result<ModuleLrScheduler> {
+    let bias = ParamGroup::from_regex(BIAS_PATTERN).map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    Ok(
+        ModuleLrScheduler::new(YoloLr::new(cfg, batches_per_epoch, false, step))
+            .with_group(bias, YoloLr::new(cfg, batches_per_epoch, true, step)),
+    )
+}
+
+/// Flattened, autodiff-free copies of a module's float tensors in visit order.
+struct Collect(Vec<Tensor<1>>);
+
+impl ModuleVisitor for Collect {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        let t = param.val().without_autodiff().detach();
+        let n = t.shape().num_elements();
+        self.0.push(t.reshape([n]));
+    }
+}
+
+/// `ema = d * ema + (1 - d) * src`, tensor by tensor in visit order.
+struct Blend {
+    src: std::vec::IntoIter<Tensor<1>>,
+    d: f64,
+}
+
+impl ModuleMapper for Blend {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        let (id, t, mapper) = param.consume();
+        let src = self
+            .src
+            .next()
+            .expect("EMA and model have the same structure");
+        let src: Tensor<D> = src.reshape(t.shape()).to_device(&t.device());
+        let blended = t * self.d + src * (1.0 - self.d);
+        Param::from_mapped_value(id, blended, mapper)
+    }
+}
+
+/// Model EMA (YOLOv5's ModelEMA): weights and BN statistics averaged with a decay that ramps
+/// up over the first `tau` updates, kept on the plain (non-autodiff) device.
+pub struct Ema {
+    pub model: Detector,
+    pub updates: usize,
+    pub decay: f64,
+    pub tau: f64,
+}
+
+impl Ema {
+    pub fn new(model: &Detector, decay: f64, tau: f64, updates: usize) -> Self {
+        Self {
+            model: model.valid(),
+            updates,
+            decay,
+            tau,
+        }
+    }
+
+    pub fn update(&mut self, model: &Detector) {
+        self.updates += 1;
+        let d = self.decay * (1.0 - (-(self.updates as f64) / self.tau).exp());
+        let mut c = Collect(Vec::new());
+        model.visit(&mut c);
+        let mut blend = Blend {
+            src: c.0.into_iter(),
+            d,
+        };
+        self.model = self.model.clone().map(&mut blend);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cfg() -> RunConfig {
+        let text = std::fs::read_to_string(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../configs/ac-yolo-n.toml"
+        ))
+        .unwrap();
+        let mut c: RunConfig = toml::from_str(&text).unwrap();
+        c.train.epochs = 10;
+        c.train.lr0 = 0.01;
+        c.train.lrf = 0.1;
+        c.train.warmup_epochs = 1.0;
+        c.train.batch = 16;
+        c.train.nbs = 64;
+        c
+    }
+
+    #[test]
+    fn warmup_then_cosine() {
+        let c = cfg();
+        // 400 batches per epoch, accumulate 4: 100 steps per epoch; warm-up 400 batches.
+        let w = YoloLr::new(&c, 400, false, 0);
+        let b = YoloLr::new(&c, 400, true, 0);
+        assert_eq!(w.lr_at(0), 0.0);
+        assert!((b.lr_at(0) - 0.1).abs() < 1e-12);
+        // Half-way through warm-up both are half-way to the epoch-0 target lr0.
+        assert!((w.lr_at(50) - 0.005).abs() < 1e-12);
+        assert!((b.lr_at(50) - 0.055).abs() < 1e-12);
+        // After warm-up the groups agree and follow the cosine: epoch 5 of 10 -> midpoint.
+        assert_eq!(w.lr_at(500), b.lr_at(500));
+        assert!((w.lr_at(500) - 0.01 * (0.5 * (0.1 - 1.0) + 1.0)).abs() < 1e-12);
+        assert!((w.lr_at(999) - 0.01 * w.factor(9)).abs() < 1e-12);
+        assert_eq!(c.accumulate(), 4);
+    }
+
+    #[test]
+    fn ema_moves_towards_the_model() {
+        let device = Device::default();
+        let c = cfg();
+        let a = Detector::new(&c.model, &device);
+        let b = Detector::new(&c.model, &device);
+        let mut ema = Ema::new(&a, 0.5, 1e-9, 0); // d = 0.5 from the first update
+        ema.update(&b);
+        let first = |m: &Detector| -> Vec<f32> {
+            m.head.outs[0]
+                .weight
+                .val()
+                .into_data()
+                .try_into_vec_as::<f32>()
+                .unwrap()
+        };
+        let (wa, wb, we) = (first(&a), first(&b), first(&ema.model));
+        for i in 0..wa.len() {
+            assert!((we[i] - 0.5 * (wa[i] + wb[i])).abs() < 1e-6);
+        }
+    }
+}
