@@ -356,12 +356,17 @@ mod tests {
         assert_eq!(s.per_class[0].predictions, 4);
         assert_eq!(s.per_class[1].ap50, -1.0);
         assert!(s.curves.pr50[1].is_none());
-        // Best F1: at conf <= .6 p = .5, r = 2/3 (F1 .571); between .7 and .9 the
-        // curve interpolates; at (0.6, 0.7] ... F1 peaks where r = 2/3 and p = 2/3.
-        assert!((s.recall - 2.0 / 3.0).abs() < 0.05, "{}", s.recall);
-        assert!(s.precision > 0.5 && s.precision <= 1.0);
-        // Confusion (score > .25, IoU > .45): 2 correct, 1 missed gt... image 1:
-        // gt A matched, gt B missed, far det FP; image 2: matched; image 3: FP.
+        // F1 over confidence: 0.4-0.67 above 0.7, 2/3 at 0.7 (p = r = 2/3), 0.57
+        // below 0.6 (p 1/2, r 2/3). The smoothed peak lies where recall is 2/3.
+        assert!(s.best_conf > 0.6 && s.best_conf < 0.7, "{}", s.best_conf);
+        assert!((s.recall - 2.0 / 3.0).abs() < 1e-9, "{}", s.recall);
+        assert!(
+            s.precision > 0.5 && s.precision < 2.0 / 3.0,
+            "{}",
+            s.precision
+        );
+        // Confusion (score > .25, IoU > .45): image 1 gt A matched, gt B missed,
+        // far det a false positive; image 2 matched; image 3 a false positive.
         assert_eq!(s.confusion.matrix[0][0], 2);
         assert_eq!(s.confusion.matrix[2][0], 1);
         assert_eq!(s.confusion.matrix[0][2], 2);

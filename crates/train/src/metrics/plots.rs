@@ -417,16 +417,19 @@ pub fn confusion_matrix_plot(
         bail!("confusion matrix must be square with one label per row");
     }
     let cell = (640 / n as u32).clamp(24, 140);
-    let left = 170u32;
+    let grid = cell * n as u32;
+    // Wide enough for the title even with few classes; grid centred, with room
+    // on the left for the class names.
+    let width = (170 + grid + 40).max(760);
+    let left = ((width - grid) / 2).max(170);
     let top = 70u32;
     let bottom = 150u32;
-    let grid = cell * n as u32;
-    let size = (left + grid + 40, top + grid + bottom);
+    let size = (width, top + grid + bottom);
     render_png(path.as_ref(), size, |root| {
         let e = |e: DrawingAreaErrorKind<_>| anyhow!("{e}");
         let title_style =
             TextStyle::from((FONT, 24).into_font()).pos(Pos::new(HPos::Center, VPos::Top));
-        root.draw_text(title, &title_style, ((left + grid / 2) as i32, 18))
+        root.draw_text(title, &title_style, (size.0 as i32 / 2, 18))
             .map_err(e)?;
         let font_size = (cell as f64 * 0.28).clamp(9.0, 22.0);
         let centered = Pos::new(HPos::Center, VPos::Center);

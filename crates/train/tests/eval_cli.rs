@@ -1,0 +1,101 @@
+//! The `eval` binary's COCO mode, run as a user would.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use citrus_train::metrics::CocoStats;
+
+fn fixture(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures/coco")
+        .join(name)
+}
+
+fn tmp_dir() -> PathBuf {
+    let d = std::env::temp_dir().join(format!("citrus-eval-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+#[test]
+fn coco_mode_writes_pycocotools_numbers() {
+    let out = tmp_dir().join("sub/metrics.json");
+    let o = Command::new(env!("CARGO_BIN_EXE_eval"))
+        .arg("--coco-gt")
+        .arg(fixture("case00_gt.json"))
+        .arg("--coco-dt")
+        .arg(fixture("case00_dt.json"))
+        .arg("--json")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let stdout = String::from_utf8(o.stdout).unwrap();
+    assert_eq!(stdout.lines().count(), 12);
+    assert!(
+        stdout.starts_with(
+            " Average Precision  (AP) @[ IoU=0.50:0.95 | area=   all | maxDets=100 ] = "
+        )
+    );
+    let text = std::fs::read_to_string(&out).unwrap();
+    // Keys in pycocotools' order.
+    let keys: Vec<&str> = text
+        .lines()
+        .filter_map(|l| l.trim().strip_prefix('"')?.split('"').next())
+        .collect();
+    assert_eq!(
+        keys,
+        [
+            "AP", "AP50", "AP75", "APs", "APm", "APl", "AR1", "AR10", "AR100", "ARs", "ARm", "ARl"
+        ]
+    );
+    let ours: CocoStats = serde_json::from_str(&text).unwrap();
+    let theirs: CocoStats =
+        serde_json::from_str(&std::fs::read_to_string(fixture("case00_expected.json")).unwrap())
+            .unwrap();
+    for (a, b) in ours.to_array().iter().zip(theirs.to_array()) {
+        assert!((a - b).abs() <= 1e-4, "{a} vs {b}");
+    }
+}
+
+#[test]
+fn coco_mode_errors_name_the_file() {
+    let dir = tmp_dir();
+    let bad = dir.join("bad_dt.json");
+    std::fs::write(
+        &bad,
+        r#"[{"image_id": 123456, "category_id": 1, "bbox": [0,0,1,1], "score": 0.5}]"#,
+    )
+    .unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_eval"))
+        .arg("--coco-gt")
+        .arg(fixture("case00_gt.json"))
+        .arg("--coco-dt")
+        .arg(&bad)
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("bad_dt.json") && err.contains("123456"),
+        "{err}"
+    );
+
+    let o = Command::new(env!("CARGO_BIN_EXE_eval"))
+        .arg("--coco-gt")
+        .arg(dir.join("missing.json"))
+        .arg("--coco-dt")
+        .arg(&bad)
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("missing.json"));
+
+    // --coco-gt alone is a usage error.
+    let o = Command::new(env!("CARGO_BIN_EXE_eval"))
+        .arg("--coco-gt")
+        .arg(fixture("case00_gt.json"))
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+}

@@ -1,0 +1,109 @@
+//! Evaluator + write_report end to end on a synthetic two-class validation set.
+
+use std::path::PathBuf;
+
+use citrus_train::metrics::{Detection, Evaluator, GroundTruth, write_report};
+
+/// Small deterministic generator (no dependency on rand's stream stability).
+struct Lcg(u64);
+impl Lcg {
+    fn next(&mut self) -> f64 {
+        self.0 = self
+            .0
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (self.0 >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
+fn synthetic() -> Evaluator {
+    let mut rng = Lcg(7);
+    let mut ev = Evaluator::new(vec!["orange".into(), "lemon".into()]);
+    for _ in 0..40 {
+        let mut gts = Vec::new();
+        let mut dets = Vec::new();
+        for _ in 0..(rng.next() * 6.0) as usize {
+            let class = usize::from(rng.next() < 0.4);
+            let s = 10.0 + rng.next() * 150.0;
+            let (x, y) = (rng.next() * 500.0, rng.next() * 400.0);
+            let b = [x, y, x + s, y + s * (0.8 + 0.4 * rng.next())];
+            gts.push(GroundTruth {
+                bbox: b.map(|v| v as f32),
+                class,
+            });
+            if rng.next() < 0.85 {
+                let j = s * 0.15 * (rng.next() - 0.5);
+                let dclass = if rng.next() < 0.95 { class } else { 1 - class };
+                dets.push(Detection {
+                    bbox: [b[0] + j, b[1] - j, b[2] + j, b[3]].map(|v| v as f32),
+                    score: (0.3 + 0.7 * rng.next()) as f32,
+                    class: dclass,
+                });
+            }
+        }
+        for _ in 0..(rng.next() * 3.0) as usize {
+            let (x, y) = (rng.next() * 500.0, rng.next() * 400.0);
+            dets.push(Detection {
+                bbox: [x, y, x + 40.0, y + 40.0].map(|v| v as f32),
+                score: (0.6 * rng.next()) as f32,
+                class: usize::from(rng.next() < 0.5),
+            });
+        }
+        ev.add_image(&dets, &gts);
+    }
+    ev
+}
+
+#[test]
+fn report_files_are_written_and_consistent() {
+    let summary = synthetic().summary();
+    assert_eq!(summary.images, 40);
+    // A decent synthetic detector: metrics in a plausible range, not degenerate.
+    assert!(
+        summary.map50 > 0.5 && summary.map50 <= 1.0,
+        "{}",
+        summary.map50
+    );
+    assert!(summary.map50_95 < summary.map50);
+    assert!(summary.precision > 0.5 && summary.recall > 0.5);
+    let mean_ap50 = summary.per_class.iter().map(|c| c.ap50).sum::<f64>() / 2.0;
+    assert!((mean_ap50 - summary.map50).abs() < 1e-12);
+
+    let dir = std::env::var_os("CITRUS_REPORT_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| {
+            std::env::temp_dir().join(format!("citrus-report-{}", std::process::id()))
+        });
+    write_report(
+        &dir,
+        &summary,
+        &serde_json::json!({"weights": "best.safetensors", "epochs": 3}),
+    )
+    .unwrap();
+    for f in [
+        "metrics.json",
+        "metrics.txt",
+        "PR_curve.png",
+        "F1_curve.png",
+        "P_curve.png",
+        "R_curve.png",
+        "confusion_matrix.png",
+    ] {
+        let p = dir.join(f);
+        assert!(
+            p.metadata().map(|m| m.len() > 100).unwrap_or(false),
+            "{f} missing"
+        );
+    }
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("metrics.json")).unwrap()).unwrap();
+    assert_eq!(json["weights"], "best.safetensors");
+    assert_eq!(json["epochs"], 3);
+    assert_eq!(json["coco"]["AP50"].as_f64().unwrap(), summary.coco.ap50);
+    assert!((json["fitness"].as_f64().unwrap() - summary.fitness()).abs() < 1e-12);
+    assert_eq!(json["per_class"][1]["name"], "lemon");
+    let txt = std::fs::read_to_string(dir.join("metrics.txt")).unwrap();
+    assert!(txt.contains("orange") && txt.contains("mAP50-95") && txt.contains("Average Recall"));
+    // Extra fields must be an object.
+    assert!(write_report(&dir, &summary, &serde_json::json!([1, 2])).is_err());
+}
