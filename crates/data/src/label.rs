@@ -87,6 +87,47 @@ impl Default for LabelCheck {
     }
 }
 
+/// Verdict on one box's normalised corners.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum BoxCheck {
+    /// Inside [0, 1] (rounding noise at the border clipped silently).
+    Ok([f32; 4]),
+    /// Slightly outside, clipped.
+    Clipped([f32; 4]),
+    /// Further outside than the tolerance: the corners as given.
+    Far([f32; 4]),
+    /// Under the minimum size after clipping: width and height in pixels.
+    TooSmall(f32, f32),
+}
+
+/// The coordinate rules shared by every format: corners `b` (x1, y1, x2, y2, normalised)
+/// of an `img_w` x `img_h` image.
+pub fn check_box(mut b: [f32; 4], img_w: u32, img_h: u32, check: &LabelCheck) -> BoxCheck {
+    let tol = check.clip_tolerance;
+    let lo = b[0].min(b[1]);
+    let hi = b[2].max(b[3]);
+    if lo < -tol || hi > 1.0 + tol || b.iter().any(|v| !v.is_finite()) {
+        return BoxCheck::Far(b);
+    }
+    let mut clipped = false;
+    if lo < 0.0 || hi > 1.0 {
+        for v in &mut b {
+            *v = v.clamp(0.0, 1.0);
+        }
+        // Rounding to 6 decimals puts an edge box at 1.0000005: noise, not a problem.
+        clipped = lo < -1e-4 || hi > 1.0 + 1e-4;
+    }
+    let (wp, hp) = ((b[2] - b[0]) * img_w as f32, (b[3] - b[1]) * img_h as f32);
+    if wp < check.min_size_px || hp < check.min_size_px {
+        return BoxCheck::TooSmall(wp, hp);
+    }
+    if clipped {
+        BoxCheck::Clipped(b)
+    } else {
+        BoxCheck::Ok(b)
+    }
+}
+
 /// Result of checking one label file.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ParsedLabels {
@@ -179,7 +220,7 @@ pub fn parse_labels(
             reject = true;
             continue;
         }
-        let (mut b, what) = if n == 5 {
+        let (b, what) = if n == 5 {
             let (cx, cy, w, h) = (nums[0], nums[1], nums[2], nums[3]);
             if w <= 0.0 || h <= 0.0 {
                 issues.push(Issue::new(
@@ -203,52 +244,49 @@ pub fn parse_labels(
             }
             ([x1, y1, x2, y2], "polygon")
         };
-        let tol = check.clip_tolerance;
-        let lo = b[0].min(b[1]);
-        let hi = b[2].max(b[3]);
-        if lo < -tol || hi > 1.0 + tol {
-            let hint = if hi > 1.5 {
-                " (pixel coordinates? labels must be normalised to 0..1)"
-            } else {
-                ""
-            };
-            bad(
-                line,
-                format!(
-                    "{what} corners ({:.4}, {:.4}, {:.4}, {:.4}) far outside [0, 1]{hint}",
-                    b[0], b[1], b[2], b[3]
-                ),
-                issues,
-            );
-            reject = true;
-            continue;
-        }
-        if lo < 0.0 || hi > 1.0 {
-            for v in &mut b {
-                *v = v.clamp(0.0, 1.0);
+        let b = match check_box(b, img_w, img_h, check) {
+            BoxCheck::Ok(b) => b,
+            BoxCheck::Clipped(b) => {
+                issues.push(Issue::new(
+                    path,
+                    Some(line),
+                    format!("{what} slightly outside [0, 1], clipped"),
+                    Action::Fixed,
+                ));
+                fixed = true;
+                b
             }
-            issues.push(Issue::new(
-                path,
-                Some(line),
-                format!("{what} slightly outside [0, 1], clipped"),
-                Action::Fixed,
-            ));
-            fixed = true;
-        }
-        let (wp, hp) = ((b[2] - b[0]) * img_w as f32, (b[3] - b[1]) * img_h as f32);
-        if wp < check.min_size_px || hp < check.min_size_px {
-            issues.push(Issue::new(
-                path,
-                Some(line),
-                format!(
-                    "zero-size box ({wp:.2} x {hp:.2} px, under {} px) dropped",
-                    check.min_size_px
-                ),
-                Action::Fixed,
-            ));
-            fixed = true;
-            continue;
-        }
+            BoxCheck::Far(b) => {
+                let hint = if b[2].max(b[3]) > 1.5 {
+                    " (pixel coordinates? labels must be normalised to 0..1)"
+                } else {
+                    ""
+                };
+                bad(
+                    line,
+                    format!(
+                        "{what} corners ({:.4}, {:.4}, {:.4}, {:.4}) far outside [0, 1]{hint}",
+                        b[0], b[1], b[2], b[3]
+                    ),
+                    issues,
+                );
+                reject = true;
+                continue;
+            }
+            BoxCheck::TooSmall(wp, hp) => {
+                issues.push(Issue::new(
+                    path,
+                    Some(line),
+                    format!(
+                        "zero-size box ({wp:.2} x {hp:.2} px, under {} px) dropped",
+                        check.min_size_px
+                    ),
+                    Action::Fixed,
+                ));
+                fixed = true;
+                continue;
+            }
+        };
         let label = Label::from_xyxy(class, b);
         if let Some((_, first)) = labels.iter().find(|(l, _)| *l == label) {
             issues.push(Issue::new(
@@ -378,6 +416,13 @@ mod tests {
         let (p, _) = parse("0 0.995 0.5 0.02 0.1\n");
         let b = p.labels[0].xyxy();
         assert!(b[2] <= 1.0 && b[0] >= 0.0, "{b:?}");
+    }
+
+    #[test]
+    fn rounding_noise_at_the_border_is_not_an_issue() {
+        let (p, issues) = parse("0 0.950000 0.5 0.100001 0.1\n");
+        assert!(issues.is_empty() && !p.fixed, "{issues:?}");
+        assert!(p.labels[0].xyxy()[2] <= 1.0);
     }
 
     #[test]

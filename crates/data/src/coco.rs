@@ -1,0 +1,393 @@
+//! COCO detection JSON (`images`, `annotations` with `bbox` = [x, y, w, h] in pixels,
+//! `categories`): read with the same checks as YOLO labels, and write.
+
+use crate::dataset::{Dataset, Sample};
+use crate::imageio::check_image;
+use crate::label::{BoxCheck, Label, LabelCheck, check_box};
+use crate::report::{Action, CheckReport, Issue};
+use anyhow::{Context, Result};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::collections::{BTreeMap, HashMap};
+use std::path::Path;
+
+#[derive(Debug, Deserialize, Serialize)]
+struct CocoFile {
+    #[serde(default)]
+    images: Vec<CocoImage>,
+    #[serde(default)]
+    annotations: Vec<CocoAnnotation>,
+    #[serde(default)]
+    categories: Vec<CocoCategory>,
+}
+
+#[derive(Debug, Deserialize, Serialize)]
+struct CocoImage {
+    id: u64,
+    file_name: String,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    width: Option<u32>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    height: Option<u32>,
+}
+
+#[derive(Debug, Deserialize, Serialize)]
+struct CocoAnnotation {
+    #[serde(default)]
+    id: u64,
+    image_id: u64,
+    category_id: u64,
+    /// Kept as JSON values so a malformed box is an issue of that annotation, not of the file.
+    bbox: Vec<serde_json::Value>,
+    #[serde(default)]
+    iscrowd: u8,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    area: Option<f64>,
+}
+
+#[derive(Debug, Deserialize, Serialize)]
+struct CocoCategory {
+    id: u64,
+    name: String,
+}
+
+/// Reads a COCO JSON whose `file_name`s are relative to `images_dir`. Categories become
+/// classes in order of their ids. Per-annotation problems are issues naming the annotation's
+/// index and id (JSON has no useful line per entry); crowd annotations are left out as
+/// ultralytics does. Errors only when the file is unreadable or not COCO-shaped (with the
+/// line and column serde reports).
+pub fn read_coco(
+    json: &Path,
+    images_dir: &Path,
+    check: &LabelCheck,
+) -> Result<(Dataset, CheckReport)> {
+    let text =
+        std::fs::read_to_string(json).with_context(|| format!("cannot read {}", json.display()))?;
+    let coco: CocoFile = serde_json::from_str(&text)
+        .with_context(|| format!("{}: not a COCO detection file", json.display()))?;
+    let mut cats: Vec<&CocoCategory> = coco.categories.iter().collect();
+    cats.sort_by_key(|c| c.id);
+    let class_of: HashMap<u64, usize> = cats.iter().enumerate().map(|(i, c)| (c.id, i)).collect();
+    let class_names: Vec<String> = cats.iter().map(|c| c.name.clone()).collect();
+    let mut issues = Vec::new();
+    let mut notes = Vec::new();
+    let mut by_image: BTreeMap<u64, Vec<(usize, &CocoAnnotation)>> = BTreeMap::new();
+    let image_ids: HashMap<u64, usize> = coco
+        .images
+        .iter()
+        .enumerate()
+        .map(|(i, im)| (im.id, i))
+        .collect();
+    let mut crowd = 0;
+    for (k, a) in coco.annotations.iter().enumerate() {
+        if !image_ids.contains_key(&a.image_id) {
+            issues.push(Issue::new(
+                json,
+                None,
+                format!(
+                    "annotations[{k}] (id {}): unknown image_id {}, dropped",
+                    a.id, a.image_id
+                ),
+                Action::Fixed,
+            ));
+            continue;
+        }
+        if a.iscrowd != 0 {
+            crowd += 1;
+            continue;
+        }
+        by_image.entry(a.image_id).or_default().push((k, a));
+    }
+    if crowd > 0 {
+        notes.push(format!("{crowd} crowd annotations left out"));
+    }
+    let results: Vec<(Option<Sample>, Vec<Issue>, bool)> = coco
+        .images
+        .par_iter()
+        .map(|im| {
+            let mut iss = Vec::new();
+            let path = images_dir.join(&im.file_name);
+            let Some((w, h)) = check_image(&path, false, &mut iss) else {
+                return (None, iss, false);
+            };
+            if let (Some(cw), Some(ch)) = (im.width, im.height)
+                && (cw, ch) != (w, h)
+            {
+                // Boxes are in the annotated size's pixels: a different real size makes them unreliable.
+                iss.push(Issue::new(
+                    json,
+                    None,
+                    format!(
+                        "images id {}: annotated as {cw}x{ch} but {} is {w}x{h}",
+                        im.id,
+                        path.display()
+                    ),
+                    Action::Skipped,
+                ));
+                return (None, iss, false);
+            }
+            let mut labels: Vec<Label> = Vec::new();
+            let (mut reject, mut fixed) = (false, false);
+            for (k, a) in by_image.get(&im.id).map(|v| v.as_slice()).unwrap_or(&[]) {
+                let at = format!("annotations[{k}] (id {})", a.id);
+                let Some(&class) = class_of.get(&a.category_id) else {
+                    iss.push(Issue::new(
+                        json,
+                        None,
+                        format!("{at}: category_id {} not in categories", a.category_id),
+                        Action::Skipped,
+                    ));
+                    reject = true;
+                    continue;
+                };
+                let nums: Vec<f64> = a
+                    .bbox
+                    .iter()
+                    .filter_map(|v| v.as_f64())
+                    .filter(|v| v.is_finite())
+                    .collect();
+                if a.bbox.len() != 4 || nums.len() != 4 {
+                    iss.push(Issue::new(
+                        json,
+                        None,
+                        format!(
+                            "{at}: bbox must be 4 finite numbers [x, y, w, h], found {:?}",
+                            a.bbox
+                        ),
+                        Action::Skipped,
+                    ));
+                    reject = true;
+                    continue;
+                }
+                let (x, y, bw, bh) = (nums[0], nums[1], nums[2], nums[3]);
+                if bw <= 0.0 || bh <= 0.0 {
+                    iss.push(Issue::new(
+                        json,
+                        None,
+                        format!("{at}: zero-size bbox dropped"),
+                        Action::Fixed,
+                    ));
+                    fixed = true;
+                    continue;
+                }
+                let b = [
+                    (x / w as f64) as f32,
+                    (y / h as f64) as f32,
+                    ((x + bw) / w as f64) as f32,
+                    ((y + bh) / h as f64) as f32,
+                ];
+                let b = match check_box(b, w, h, check) {
+                    BoxCheck::Ok(b) => b,
+                    BoxCheck::Clipped(b) => {
+                        iss.push(Issue::new(
+                            json,
+                            None,
+                            format!("{at}: bbox slightly outside the image, clipped"),
+                            Action::Fixed,
+                        ));
+                        fixed = true;
+                        b
+                    }
+                    BoxCheck::Far(_) => {
+                        iss.push(Issue::new(
+                            json,
+                            None,
+                            format!("{at}: bbox {:?} far outside the {w}x{h} image", nums),
+                            Action::Skipped,
+                        ));
+                        reject = true;
+                        continue;
+                    }
+                    BoxCheck::TooSmall(wp, hp) => {
+                        iss.push(Issue::new(
+                            json,
+                            None,
+                            format!("{at}: bbox {wp:.2} x {hp:.2} px dropped as zero-size"),
+                            Action::Fixed,
+                        ));
+                        fixed = true;
+                        continue;
+                    }
+                };
+                let l = Label::from_xyxy(class, b);
+                if labels.contains(&l) {
+                    iss.push(Issue::new(
+                        json,
+                        None,
+                        format!("{at}: duplicate box removed"),
+                        Action::Fixed,
+                    ));
+                    fixed = true;
+                    continue;
+                }
+                labels.push(l);
+            }
+            if reject {
+                return (None, iss, false);
+            }
+            (
+                Some(Sample {
+                    image: path,
+                    width: w,
+                    height: h,
+                    labels,
+                }),
+                iss,
+                fixed,
+            )
+        })
+        .collect();
+    let mut report = CheckReport {
+        split: json.display().to_string(),
+        notes,
+        ..Default::default()
+    };
+    report.issues = issues;
+    let mut samples = Vec::new();
+    for (s, iss, fixed) in results {
+        report.images += 1;
+        report.issues.extend(iss);
+        match s {
+            None => report.skipped += 1,
+            Some(s) => {
+                report.kept += 1;
+                report.fixed += fixed as usize;
+                if s.labels.is_empty() {
+                    report.backgrounds += 1;
+                } else {
+                    report.labelled += 1;
+                }
+                report.boxes += s.labels.len();
+                samples.push(s);
+            }
+        }
+    }
+    let root = images_dir.to_path_buf();
+    Ok((
+        Dataset {
+            split: "train".into(),
+            root,
+            class_names,
+            samples,
+        },
+        report,
+    ))
+}
+
+/// Writes `ds` as COCO JSON; `file_names[i]` is sample i's `file_name` (relative to the
+/// image folder the JSON will be read with). Category ids are class + 1 (COCO starts at 1).
+pub fn write_coco(ds: &Dataset, file_names: &[String], json: &Path) -> Result<()> {
+    let mut coco = CocoFile {
+        images: Vec::new(),
+        annotations: Vec::new(),
+        categories: Vec::new(),
+    };
+    for (i, n) in ds.class_names.iter().enumerate() {
+        coco.categories.push(CocoCategory {
+            id: i as u64 + 1,
+            name: n.clone(),
+        });
+    }
+    let mut ann_id = 1;
+    for (i, (s, name)) in ds.samples.iter().zip(file_names).enumerate() {
+        let id = i as u64 + 1;
+        coco.images.push(CocoImage {
+            id,
+            file_name: name.clone(),
+            width: Some(s.width),
+            height: Some(s.height),
+        });
+        for l in &s.labels {
+            let [x1, y1, x2, y2] = l.xyxy();
+            let (w, h) = (s.width as f64, s.height as f64);
+            let b = [
+                x1 as f64 * w,
+                y1 as f64 * h,
+                (x2 - x1) as f64 * w,
+                (y2 - y1) as f64 * h,
+            ];
+            let r = |v: f64| (v * 100.0).round() / 100.0;
+            coco.annotations.push(CocoAnnotation {
+                id: ann_id,
+                image_id: id,
+                category_id: l.class as u64 + 1,
+                bbox: b.iter().map(|&v| serde_json::json!(r(v))).collect(),
+                iscrowd: 0,
+                area: Some(r(b[2] * b[3])),
+            });
+            ann_id += 1;
+        }
+    }
+    let text = serde_json::to_string(&coco)?;
+    std::fs::write(json, text).with_context(|| format!("cannot write {}", json.display()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::imageio::save_rgb;
+    use image::RgbImage;
+
+    #[test]
+    fn reads_checks_and_round_trips() {
+        let d = crate::dataset::tests::tmpdir("coco");
+        for n in ["a.png", "b.png", "c.png"] {
+            save_rgb(&RgbImage::new(100, 50), &d.join(n), 90).unwrap();
+        }
+        let json = d.join("ann.json");
+        std::fs::write(
+            &json,
+            r#"{"images": [{"id": 1, "file_name": "a.png", "width": 100, "height": 50},
+                          {"id": 2, "file_name": "b.png"}, {"id": 3, "file_name": "c.png", "width": 99, "height": 50},
+                          {"id": 4, "file_name": "missing.png"}],
+               "categories": [{"id": 7, "name": "orange"}, {"id": 3, "name": "apple"}],
+               "annotations": [{"id": 1, "image_id": 1, "category_id": 7, "bbox": [10, 10, 20, 10]},
+                               {"id": 2, "image_id": 1, "category_id": 3, "bbox": [90, 40, 10.5, 10]},
+                               {"id": 3, "image_id": 2, "category_id": 9, "bbox": [1, 1, 2, 2]},
+                               {"id": 4, "image_id": 9, "category_id": 3, "bbox": [1, 1, 2, 2]},
+                               {"id": 5, "image_id": 1, "category_id": 3, "bbox": [1, 1, 2, 2], "iscrowd": 1}]}"#,
+        )
+        .unwrap();
+        let (ds, r) = read_coco(&json, &d, &LabelCheck::default()).unwrap();
+        println!("{r}");
+        assert_eq!(
+            ds.class_names,
+            vec!["apple", "orange"],
+            "ordered by category id"
+        );
+        assert_eq!((r.images, r.kept, r.skipped, r.fixed), (4, 1, 3, 1));
+        let a = &ds.samples[0];
+        assert_eq!(a.labels.len(), 2);
+        assert_eq!(a.labels[0].class, 1);
+        assert!((a.labels[0].cx - 0.2).abs() < 1e-6 && (a.labels[0].w - 0.2).abs() < 1e-6);
+        let text = r.to_string();
+        for want in [
+            "category_id 9",
+            "unknown image_id 9",
+            "annotated as 99x50",
+            "missing.png",
+            "clipped",
+            "1 crowd",
+        ] {
+            assert!(text.contains(want), "{want}: {text}");
+        }
+        // Write and read back.
+        let out = d.join("out.json");
+        write_coco(&ds, &["a.png".to_string()], &out).unwrap();
+        let (back, r2) = read_coco(&out, &d, &LabelCheck::default()).unwrap();
+        assert!(r2.issues.is_empty(), "{r2}");
+        assert_eq!(back.class_names, ds.class_names);
+        for (x, y) in back.samples[0].labels.iter().zip(&ds.samples[0].labels) {
+            assert_eq!(x.class, y.class);
+            assert!((x.cx - y.cx).abs() < 1e-3 && (x.w - y.w).abs() < 1e-3);
+        }
+        // Not COCO at all: an error with a position.
+        std::fs::write(&out, "{\"images\": 5}").unwrap();
+        let e = format!(
+            "{:#}",
+            read_coco(&out, &d, &LabelCheck::default()).unwrap_err()
+        );
+        assert!(e.contains("out.json") && e.contains("line 1"), "{e}");
+        let _ = std::fs::remove_dir_all(&d);
+    }
+}

@@ -1,0 +1,236 @@
+//! The synthetic orchard: [`render_scene`] (one scene in memory, for the simulated robot
+//! camera) and [`write_dataset`] (a complete ultralytics dataset with depth and 3D truth, the
+//! built-in default training data).
+
+pub mod render;
+
+pub use render::{DepthMap, FruitSpec, FruitTruth, Scene, SceneConfig, render_scene};
+
+use crate::camera::Intrinsics;
+use crate::config::write_data_yaml;
+use crate::imageio::save_rgb;
+use crate::label::format_labels;
+use crate::rng::derive_seed;
+use anyhow::{Context, Result, bail};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// What to generate.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SynthOptions {
+    pub images: usize,
+    pub seed: u64,
+    /// Fraction of images in val.txt (the held-out split for mAP).
+    pub val_fraction: f64,
+    /// Fraction of images in test.txt.
+    pub test_fraction: f64,
+    pub scene: SceneConfig,
+    pub jpeg_quality: u8,
+}
+
+impl Default for SynthOptions {
+    fn default() -> Self {
+        Self {
+            images: 500,
+            seed: 0,
+            val_fraction: 0.2,
+            test_fraction: 0.1,
+            scene: SceneConfig::default(),
+            jpeg_quality: 92,
+        }
+    }
+}
+
+/// What was written.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SynthSummary {
+    pub yaml: PathBuf,
+    pub train: usize,
+    pub val: usize,
+    pub test: usize,
+    /// Fruit rendered, and of those labelled (visible enough).
+    pub fruits: usize,
+    pub labelled: usize,
+}
+
+/// Per-image truth file (`truth/NAME.json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TruthFile {
+    pub image: String,
+    pub depth: String,
+    /// Seed of [`render_scene`] that reproduces this image.
+    pub scene_seed: u64,
+    pub intrinsics: Intrinsics,
+    pub fruits: Vec<FruitTruth>,
+}
+
+/// Seed of image `index` of a dataset generated with `seed`.
+pub fn scene_seed(seed: u64, index: usize) -> u64 {
+    derive_seed(seed, &[index as u64])
+}
+
+/// Writes `opts.images` scenes under `out`: `images/*.jpg`, `labels/*.txt` (visible part of
+/// each labelled fruit, class 0), `depth/*.png` (16-bit mm), `truth/*.json` (3D centres and
+/// radii), `train.txt`/`val.txt`/`test.txt` and `data.yaml` (`names: {0: citrus}`).
+/// Scenes render in parallel; the output depends only on the options.
+pub fn write_dataset(out: &Path, opts: &SynthOptions) -> Result<SynthSummary> {
+    let n = opts.images;
+    if n == 0 {
+        bail!("--images must be at least 1");
+    }
+    if !(0.0..=1.0).contains(&opts.val_fraction)
+        || !(0.0..=1.0).contains(&opts.test_fraction)
+        || opts.val_fraction + opts.test_fraction > 1.0
+    {
+        bail!(
+            "val fraction {} and test fraction {} must be in [0, 1] and sum to at most 1",
+            opts.val_fraction,
+            opts.test_fraction
+        );
+    }
+    for d in ["images", "labels", "depth", "truth"] {
+        std::fs::create_dir_all(out.join(d))
+            .with_context(|| format!("cannot create {}", out.join(d).display()))?;
+    }
+    let n_val = (n as f64 * opts.val_fraction).round() as usize;
+    let n_test = ((n as f64 * opts.test_fraction).round() as usize).min(n - n_val);
+    let n_train = n - n_val - n_test;
+    let counts: Vec<(usize, usize)> = (0..n)
+        .into_par_iter()
+        .map(|i| -> Result<(usize, usize)> {
+            let name = format!("synth_{i:06}");
+            let seed = scene_seed(opts.seed, i);
+            let scene = render_scene(&opts.scene, seed);
+            save_rgb(
+                &scene.rgb,
+                &out.join(format!("images/{name}.jpg")),
+                opts.jpeg_quality,
+            )?;
+            let depth_path = out.join(format!("depth/{name}.png"));
+            scene
+                .depth
+                .save(&depth_path)
+                .with_context(|| format!("cannot write {}", depth_path.display()))?;
+            let labels = scene.labels();
+            let lp = out.join(format!("labels/{name}.txt"));
+            std::fs::write(&lp, format_labels(&labels))
+                .with_context(|| format!("cannot write {}", lp.display()))?;
+            let truth = TruthFile {
+                image: format!("images/{name}.jpg"),
+                depth: format!("depth/{name}.png"),
+                scene_seed: seed,
+                intrinsics: scene.intrinsics,
+                fruits: scene.fruits.clone(),
+            };
+            let tp = out.join(format!("truth/{name}.json"));
+            std::fs::write(&tp, serde_json::to_string_pretty(&truth)?)
+                .with_context(|| format!("cannot write {}", tp.display()))?;
+            Ok((scene.fruits.len(), labels.len()))
+        })
+        .collect::<Result<_>>()?;
+    let list = |r: std::ops::Range<usize>| {
+        r.map(|i| format!("images/synth_{i:06}.jpg\n"))
+            .collect::<String>()
+    };
+    for (file, r) in [
+        ("train.txt", 0..n_train),
+        ("val.txt", n_train..n_train + n_val),
+        ("test.txt", n_train + n_val..n),
+    ] {
+        std::fs::write(out.join(file), list(r))
+            .with_context(|| format!("cannot write {}", out.join(file).display()))?;
+    }
+    let yaml = out.join("data.yaml");
+    let comment = format!(
+        "Synthetic citrus orchard, {n} images, seed {} (citrus-data synth).\nDepth maps (16-bit PNG, mm) in depth/, 3D fruit truth (camera frame, mm) in truth/.",
+        opts.seed
+    );
+    write_data_yaml(
+        &yaml,
+        &[
+            ("train", "train.txt"),
+            ("val", "val.txt"),
+            ("test", "test.txt"),
+        ],
+        &["citrus".to_string()],
+        &comment,
+    )?;
+    Ok(SynthSummary {
+        yaml,
+        train: n_train,
+        val: n_val,
+        test: n - n_train - n_val,
+        fruits: counts.iter().map(|c| c.0).sum(),
+        labelled: counts.iter().map(|c| c.1).sum(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::DataConfig;
+    use crate::dataset::{CacheMode, LoadOptions};
+
+    #[test]
+    fn written_dataset_loads_with_our_loader_and_is_deterministic() {
+        let d = crate::dataset::tests::tmpdir("synth");
+        let opts = SynthOptions {
+            images: 10,
+            seed: 7,
+            ..Default::default()
+        };
+        let s = write_dataset(&d.join("a"), &opts).unwrap();
+        assert_eq!((s.train, s.val, s.test), (7, 2, 1));
+        assert!(s.labelled > 10 && s.labelled <= s.fruits, "{s:?}");
+        let cfg = DataConfig::from_yaml(&s.yaml).unwrap();
+        assert_eq!(cfg.class_names, vec!["citrus"]);
+        let lo = LoadOptions {
+            cache: CacheMode::Off,
+            full_decode: true,
+            ..Default::default()
+        };
+        let mut boxes = 0;
+        for split in ["train", "val", "test"] {
+            let (ds, r) = cfg.split_with(split, &lo).unwrap();
+            assert!(r.is_clean() && r.issues.is_empty(), "{r}");
+            boxes += ds.num_boxes();
+            for smp in &ds.samples {
+                assert_eq!((smp.width, smp.height), (640, 480));
+                for l in &smp.labels {
+                    // 8 px at least, about 20-130 px at 0.4-1.5 m.
+                    assert!(
+                        l.w * 640.0 >= 7.9 && l.h * 480.0 >= 7.9 && l.w * 640.0 < 140.0,
+                        "{l:?}"
+                    );
+                }
+            }
+        }
+        assert_eq!(boxes, s.labelled);
+        // Truth and depth files parse and agree with the labels.
+        let t: TruthFile = serde_json::from_str(
+            &std::fs::read_to_string(d.join("a/truth/synth_000000.json")).unwrap(),
+        )
+        .unwrap();
+        let depth = image::open(d.join("a").join(&t.depth)).unwrap();
+        assert!(matches!(depth, image::DynamicImage::ImageLuma16(_)));
+        let scene = render_scene(&opts.scene, t.scene_seed);
+        assert_eq!(scene.fruits, t.fruits);
+        // Same options, same bytes.
+        write_dataset(&d.join("b"), &opts).unwrap();
+        for f in [
+            "images/synth_000003.jpg",
+            "labels/synth_000003.txt",
+            "depth/synth_000003.png",
+            "truth/synth_000003.json",
+            "val.txt",
+        ] {
+            assert_eq!(
+                std::fs::read(d.join("a").join(f)).unwrap(),
+                std::fs::read(d.join("b").join(f)).unwrap(),
+                "{f}"
+            );
+        }
+        let _ = std::fs::remove_dir_all(&d);
+    }
+}

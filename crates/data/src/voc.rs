@@ -1,0 +1,457 @@
+//! Pascal VOC XML (`Annotations/NAME.xml` with `<object><name>`, `<bndbox>` in 1-based
+//! pixels, beside `JPEGImages/`): read with line numbers in every issue, and write.
+
+use crate::dataset::{Dataset, Sample};
+use crate::imageio::check_image;
+use crate::label::{BoxCheck, Label, LabelCheck, check_box};
+use crate::report::{Action, CheckReport, Issue};
+use anyhow::{Context, Result, bail};
+use quick_xml::Reader;
+use quick_xml::events::Event;
+use rayon::prelude::*;
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+
+/// One `<object>` as read, with the line it starts on.
+#[derive(Debug, Default, Clone)]
+struct VocObject {
+    line: usize,
+    name: Option<String>,
+    difficult: bool,
+    bndbox: [Option<String>; 4],
+}
+
+/// One annotation file as read.
+#[derive(Debug, Default)]
+struct VocFile {
+    filename: Option<String>,
+    size: (Option<String>, Option<String>),
+    objects: Vec<VocObject>,
+}
+
+fn line_of(text: &str, pos: usize) -> usize {
+    text.as_bytes()[..pos.min(text.len())]
+        .iter()
+        .filter(|&&b| b == b'\n')
+        .count()
+        + 1
+}
+
+/// Parses the fields the detector needs; an XML error is returned with its line.
+fn parse_xml(text: &str) -> std::result::Result<VocFile, (usize, String)> {
+    let mut r = Reader::from_str(text);
+    r.config_mut().trim_text(true);
+    let mut out = VocFile::default();
+    let mut path: Vec<String> = Vec::new();
+    let mut obj: Option<VocObject> = None;
+    loop {
+        let ev = r.read_event();
+        // Position just past the event: its own line (the one before may be whitespace).
+        let pos = (r.buffer_position() as usize).saturating_sub(1);
+        match ev {
+            Err(e) => return Err((line_of(text, r.error_position() as usize), e.to_string())),
+            Ok(Event::Eof) => break,
+            Ok(Event::Start(e)) => {
+                let name = String::from_utf8_lossy(e.local_name().as_ref()).into_owned();
+                if name == "object" && path.last().map(String::as_str) == Some("annotation") {
+                    obj = Some(VocObject {
+                        line: line_of(text, pos),
+                        ..Default::default()
+                    });
+                }
+                path.push(name);
+            }
+            Ok(Event::End(_)) => {
+                if path.pop().as_deref() == Some("object")
+                    && let Some(o) = obj.take()
+                {
+                    out.objects.push(o);
+                }
+            }
+            Ok(Event::Text(t)) => {
+                let v = t
+                    .unescape()
+                    .map_err(|e| (line_of(text, pos), e.to_string()))?
+                    .trim()
+                    .to_string();
+                let p: Vec<&str> = path.iter().map(String::as_str).collect();
+                match p.as_slice() {
+                    ["annotation", "filename"] => out.filename = Some(v),
+                    ["annotation", "size", "width"] => out.size.0 = Some(v),
+                    ["annotation", "size", "height"] => out.size.1 = Some(v),
+                    ["annotation", "object", "name"] => {
+                        if let Some(o) = obj.as_mut() {
+                            o.name = Some(v)
+                        }
+                    }
+                    ["annotation", "object", "difficult"] => {
+                        if let Some(o) = obj.as_mut() {
+                            o.difficult = v == "1"
+                        }
+                    }
+                    ["annotation", "object", "bndbox", field] => {
+                        let i = ["xmin", "ymin", "xmax", "ymax"]
+                            .iter()
+                            .position(|f| f == field);
+                        if let (Some(o), Some(i)) = (obj.as_mut(), i) {
+                            o.bndbox[i] = Some(v);
+                        }
+                    }
+                    _ => {}
+                }
+            }
+            Ok(_) => {}
+        }
+    }
+    Ok(out)
+}
+
+/// Reads every `*.xml` under `annotations` with images in `images_dir`. Classes are the
+/// object names found, sorted, unless `class_names` is given (then other names are issues).
+/// Objects marked difficult are left out as ultralytics' VOC conversion does.
+pub fn read_voc(
+    annotations: &Path,
+    images_dir: &Path,
+    class_names: Option<&[String]>,
+    check: &LabelCheck,
+) -> Result<(Dataset, CheckReport)> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(annotations)
+        .with_context(|| format!("cannot list {}", annotations.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|e| e.eq_ignore_ascii_case("xml")))
+        .collect();
+    files.sort();
+    if files.is_empty() {
+        bail!("no .xml files in {}", annotations.display());
+    }
+    let parsed: Vec<(PathBuf, std::result::Result<VocFile, (usize, String)>)> = files
+        .par_iter()
+        .map(|f| {
+            let r = match std::fs::read(f) {
+                Ok(b) => parse_xml(&String::from_utf8_lossy(&b)),
+                Err(e) => Err((0, format!("cannot read: {e}"))),
+            };
+            (f.clone(), r)
+        })
+        .collect();
+    let names: Vec<String> = match class_names {
+        Some(n) => n.to_vec(),
+        None => {
+            let set: BTreeSet<String> = parsed
+                .iter()
+                .filter_map(|(_, r)| r.as_ref().ok())
+                .flat_map(|v| v.objects.iter().filter_map(|o| o.name.clone()))
+                .collect();
+            set.into_iter().collect()
+        }
+    };
+    let mut report = CheckReport {
+        split: annotations.display().to_string(),
+        ..Default::default()
+    };
+    let mut samples = Vec::new();
+    let mut difficult = 0;
+    for (file, r) in parsed {
+        report.images += 1;
+        let v = match r {
+            Ok(v) => v,
+            Err((line, msg)) => {
+                report.issues.push(Issue::new(
+                    &file,
+                    (line > 0).then_some(line),
+                    format!("invalid XML: {msg}"),
+                    Action::Skipped,
+                ));
+                report.skipped += 1;
+                continue;
+            }
+        };
+        let stem = file
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        let image = images_dir.join(v.filename.clone().unwrap_or_else(|| format!("{stem}.jpg")));
+        let mut iss = Vec::new();
+        let Some((w, h)) = check_image(&image, false, &mut iss) else {
+            report.issues.extend(iss);
+            report.skipped += 1;
+            continue;
+        };
+        let parse_num = |s: &Option<String>| {
+            s.as_deref()
+                .and_then(|t| t.parse::<f64>().ok())
+                .filter(|v| v.is_finite())
+        };
+        if let (Some(sw), Some(sh)) = (parse_num(&v.size.0), parse_num(&v.size.1))
+            && (sw as u32, sh as u32) != (w, h)
+            && sw > 0.0
+        {
+            iss.push(Issue::new(
+                &file,
+                None,
+                format!(
+                    "<size> says {sw}x{sh} but {} is {w}x{h}; using the image",
+                    image.display()
+                ),
+                Action::Warned,
+            ));
+        }
+        let (mut reject, mut fixed) = (false, false);
+        let mut labels: Vec<Label> = Vec::new();
+        for o in &v.objects {
+            let line = Some(o.line);
+            if o.difficult {
+                difficult += 1;
+                continue;
+            }
+            let Some(name) = &o.name else {
+                iss.push(Issue::new(
+                    &file,
+                    line,
+                    "object without <name>",
+                    Action::Skipped,
+                ));
+                reject = true;
+                continue;
+            };
+            let Some(class) = names.iter().position(|n| n == name) else {
+                iss.push(Issue::new(
+                    &file,
+                    line,
+                    format!("class {name:?} not in {names:?}"),
+                    Action::Skipped,
+                ));
+                reject = true;
+                continue;
+            };
+            let nums: Vec<Option<f64>> = o.bndbox.iter().map(parse_num).collect();
+            let [Some(x1), Some(y1), Some(x2), Some(y2)] = nums[..] else {
+                iss.push(Issue::new(
+                    &file,
+                    line,
+                    format!(
+                        "<bndbox> needs numeric xmin, ymin, xmax, ymax, found {:?}",
+                        o.bndbox
+                    ),
+                    Action::Skipped,
+                ));
+                reject = true;
+                continue;
+            };
+            if x2 <= x1 || y2 <= y1 {
+                iss.push(Issue::new(
+                    &file,
+                    line,
+                    format!("zero-size or inverted box ({x1}, {y1}, {x2}, {y2}) dropped"),
+                    Action::Fixed,
+                ));
+                fixed = true;
+                continue;
+            }
+            // VOC pixels are 1-based; ultralytics' conversion subtracts 1 from both corners.
+            let (fw, fh) = (w as f64, h as f64);
+            let b = [
+                ((x1 - 1.0) / fw) as f32,
+                ((y1 - 1.0) / fh) as f32,
+                ((x2 - 1.0) / fw) as f32,
+                ((y2 - 1.0) / fh) as f32,
+            ];
+            let b = match check_box(b, w, h, check) {
+                BoxCheck::Ok(b) => b,
+                BoxCheck::Clipped(b) => {
+                    iss.push(Issue::new(
+                        &file,
+                        line,
+                        "box slightly outside the image, clipped",
+                        Action::Fixed,
+                    ));
+                    fixed = true;
+                    b
+                }
+                BoxCheck::Far(_) => {
+                    iss.push(Issue::new(
+                        &file,
+                        line,
+                        format!("box ({x1}, {y1}, {x2}, {y2}) far outside the {w}x{h} image"),
+                        Action::Skipped,
+                    ));
+                    reject = true;
+                    continue;
+                }
+                BoxCheck::TooSmall(wp, hp) => {
+                    iss.push(Issue::new(
+                        &file,
+                        line,
+                        format!("box {wp:.2} x {hp:.2} px dropped as zero-size"),
+                        Action::Fixed,
+                    ));
+                    fixed = true;
+                    continue;
+                }
+            };
+            let l = Label::from_xyxy(class, b);
+            if labels.contains(&l) {
+                iss.push(Issue::new(
+                    &file,
+                    line,
+                    "duplicate box removed",
+                    Action::Fixed,
+                ));
+                fixed = true;
+                continue;
+            }
+            labels.push(l);
+        }
+        report.issues.extend(iss);
+        if reject {
+            report.skipped += 1;
+            continue;
+        }
+        report.kept += 1;
+        report.fixed += fixed as usize;
+        report.boxes += labels.len();
+        if labels.is_empty() {
+            report.backgrounds += 1;
+        } else {
+            report.labelled += 1;
+        }
+        samples.push(Sample {
+            image,
+            width: w,
+            height: h,
+            labels,
+        });
+    }
+    if difficult > 0 {
+        report
+            .notes
+            .push(format!("{difficult} objects marked difficult left out"));
+    }
+    Ok((
+        Dataset {
+            split: "train".into(),
+            root: images_dir.to_path_buf(),
+            class_names: names,
+            samples,
+        },
+        report,
+    ))
+}
+
+fn esc(s: &str) -> String {
+    quick_xml::escape::escape(s).into_owned()
+}
+
+/// Writes one VOC annotation for `s` whose image file is called `file_name`.
+pub fn write_voc_xml(
+    s: &Sample,
+    class_names: &[String],
+    file_name: &str,
+    path: &Path,
+) -> Result<()> {
+    let mut x = String::from("<annotation>\n");
+    x.push_str(&format!("  <filename>{}</filename>\n", esc(file_name)));
+    x.push_str(&format!("  <size>\n    <width>{}</width>\n    <height>{}</height>\n    <depth>3</depth>\n  </size>\n", s.width, s.height));
+    for l in &s.labels {
+        let [x1, y1, x2, y2] = l.xyxy();
+        let (w, h) = (s.width as f32, s.height as f32);
+        // Back to 1-based pixels, rounded as VOC tools expect integers.
+        let c = |v: f32, m: f32| ((v * m).round() + 1.0).clamp(1.0, m + 1.0) as i64;
+        let name = class_names
+            .get(l.class)
+            .map(String::as_str)
+            .unwrap_or("unknown");
+        x.push_str(&format!(
+            "  <object>\n    <name>{}</name>\n    <difficult>0</difficult>\n    <bndbox>\n      <xmin>{}</xmin>\n      <ymin>{}</ymin>\n      <xmax>{}</xmax>\n      <ymax>{}</ymax>\n    </bndbox>\n  </object>\n",
+            esc(name),
+            c(x1, w),
+            c(y1, h),
+            c(x2, w),
+            c(y2, h)
+        ));
+    }
+    x.push_str("</annotation>\n");
+    std::fs::write(path, x).with_context(|| format!("cannot write {}", path.display()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::imageio::save_rgb;
+    use image::RgbImage;
+
+    #[test]
+    fn reads_with_lines_and_round_trips() {
+        let d = crate::dataset::tests::tmpdir("voc");
+        let (ann, img) = (d.join("Annotations"), d.join("JPEGImages"));
+        std::fs::create_dir_all(&ann).unwrap();
+        std::fs::create_dir_all(&img).unwrap();
+        for n in ["a", "b", "c", "e"] {
+            save_rgb(&RgbImage::new(200, 100), &img.join(format!("{n}.jpg")), 90).unwrap();
+        }
+        let obj = |name: &str, b: &str| {
+            format!(
+                "<object><name>{name}</name><difficult>0</difficult><bndbox>{b}</bndbox></object>\n"
+            )
+        };
+        let bb = |a: i32, b: i32, c: i32, d: i32| {
+            format!("<xmin>{a}</xmin><ymin>{b}</ymin><xmax>{c}</xmax><ymax>{d}</ymax>")
+        };
+        std::fs::write(
+            ann.join("a.xml"),
+            format!("<annotation>\n<filename>a.jpg</filename>\n<size><width>200</width><height>100</height></size>\n{}{}{}</annotation>", obj("orange", &bb(11, 21, 61, 51)), obj("leaf &amp; co", &bb(1, 1, 200, 100)), "<object><name>orange</name><difficult>1</difficult><bndbox><xmin>1</xmin><ymin>1</ymin><xmax>5</xmax><ymax>5</ymax></bndbox></object>\n"),
+        )
+        .unwrap();
+        std::fs::write(
+            ann.join("b.xml"),
+            format!(
+                "<annotation>\n<filename>b.jpg</filename>\n{}</annotation>",
+                obj("orange", "<xmin>x</xmin>")
+            ),
+        )
+        .unwrap();
+        std::fs::write(
+            ann.join("c.xml"),
+            "<annotation>\n<filename>c.jpg</filename>\n<object><name>orange</name>\n</annotation>",
+        )
+        .unwrap();
+        std::fs::write(
+            ann.join("e.xml"),
+            format!(
+                "<annotation>\n<filename>e.jpg</filename>\n\n{}</annotation>",
+                obj("orange", &bb(150, 10, 800, 50))
+            ),
+        )
+        .unwrap();
+        let (ds, r) = read_voc(&ann, &img, None, &LabelCheck::default()).unwrap();
+        println!("{r}");
+        assert_eq!(ds.class_names, vec!["leaf & co", "orange"]);
+        assert_eq!((r.images, r.kept, r.skipped), (4, 1, 3));
+        let text = r.to_string();
+        for want in [
+            "b.xml:3: <bndbox> needs numeric",
+            "c.xml:",
+            "invalid XML",
+            "e.xml:4: box",
+            "1 objects marked difficult",
+        ] {
+            assert!(text.contains(want), "{want}: {text}");
+        }
+        let a = &ds.samples[0];
+        assert_eq!(a.labels.len(), 2);
+        let o = a.labels.iter().find(|l| l.class == 1).unwrap();
+        assert!(
+            (o.xyxy()[0] - 0.05).abs() < 1e-6 && (o.xyxy()[2] - 0.3).abs() < 1e-6,
+            "{o:?}"
+        );
+        // Write and read back.
+        let out = d.join("out");
+        std::fs::create_dir_all(&out).unwrap();
+        write_voc_xml(a, &ds.class_names, "a.jpg", &out.join("a.xml")).unwrap();
+        let (back, r2) =
+            read_voc(&out, &img, Some(&ds.class_names), &LabelCheck::default()).unwrap();
+        assert!(r2.issues.is_empty(), "{r2}");
+        assert_eq!(back.samples[0].labels, a.labels);
+        let _ = std::fs::remove_dir_all(&d);
+    }
+}
