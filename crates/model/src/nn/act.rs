@@ -24,9 +24,9 @@ impl ActKind {
     /// Applies the activation element-wise. Shapes: `[...]` -> `[...]`.
     pub fn forward<const D: usize>(&self, x: Tensor<D>) -> Tensor<D> {
         match self {
-            ActKind::Mish => activation::mish(x),
+            ActKind::Mish => mish(x),
             ActKind::Leaky => activation::leaky_relu(x, 0.1),
-            ActKind::Silu => activation::silu(x),
+            ActKind::Silu => silu(x),
             ActKind::Relu => activation::relu(x),
             ActKind::Relu6 => activation::relu6(x),
             ActKind::HardSwish => activation::hard_swish(x),
@@ -35,9 +35,46 @@ impl ActKind {
     }
 }
 
+/// Mish `x * tanh(softplus(x))` in the closed form `x * n / (n + 2)`, `n = e^x (e^x + 2)`
+/// (since `tanh(ln(1 + e^x)) = ((1 + e^x)^2 - 1) / ((1 + e^x)^2 + 1)`): one `exp` and four
+/// cheap element-wise ops instead of burn's softplus + tanh chain, which measured about 5x
+/// slower on Flex (the backward pass is composed of the same cheap ops). `x` is clamped at 20
+/// inside the exponential only, where `n / (n + 2)` is 1 to f32 precision.
+pub fn mish<const D: usize>(x: Tensor<D>) -> Tensor<D> {
+    let e = x.clone().clamp_max(20.0).exp();
+    let n = e.clone() * (e + 2.0);
+    x * n.clone() / (n + 2.0)
+}
+
+/// SiLU `x * sigmoid(x)` as `x / (1 + e^-x)`; `-x` is clamped at 80 so `e^-x` stays finite.
+pub fn silu<const D: usize>(x: Tensor<D>) -> Tensor<D> {
+    x.clone() / (x.neg().clamp_max(80.0).exp() + 1.0)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn fast_forms_match_burns_mish_and_silu_with_gradients() {
+        let device = Device::flex().autodiff();
+        let v: Vec<f32> = (0..400).map(|i| (i as f32 - 200.0) * 0.25).collect(); // -50..50
+        let x = || Tensor::<1>::from_floats(v.as_slice(), &device).require_grad();
+        for (ours, theirs) in [
+            (mish as fn(Tensor<1>) -> Tensor<1>, activation::mish as fn(Tensor<1>) -> Tensor<1>),
+            (silu, activation::silu),
+        ] {
+            let (a, b) = (x(), x());
+            let (ya, yb) = (ours(a.clone()), theirs(b.clone()));
+            let ga = ya.clone().sum().backward();
+            let gb = yb.clone().sum().backward();
+            let diff = |p: Tensor<1>, q: Tensor<1>| -> f32 {
+                (p - q).abs().max().into_scalar::<f32>()
+            };
+            assert!(diff(ya, yb) < 1e-5);
+            assert!(diff(a.grad(&ga).unwrap(), b.grad(&gb).unwrap()) < 1e-4);
+        }
+    }
 
     #[test]
     fn mish_and_leaky_match_closed_forms() {
