@@ -81,10 +81,10 @@ fn unreachable_pose_and_weights_are_clear_errors() {
     let (ok, _, err) = deploy(&["ik", "--pose", "1.5", "0", "0.5", "0", "1.57", "0"]);
     assert!(!ok);
     assert!(err.contains("not reachable"), "{err}");
-    let (ok, _, err) = deploy(&["simulate", "--weights", "w.safetensors"]);
+    let (ok, _, err) = deploy(&["simulate", "--weights", "missing-w.safetensors"]);
     assert!(!ok);
     assert!(
-        err.contains("detector weights need the model crate (not wired yet)"),
+        err.contains("cannot open checkpoint missing-w.safetensors"),
         "{err}"
     );
     let (ok, _, err) = deploy(&["fk", "--joints", "0", "0"]);
@@ -109,4 +109,52 @@ fn handeye_synthetic_reports_both_solvers() {
         assert!(x["rotation_error_deg"].as_f64().unwrap() < 0.2);
         assert!(x["translation_error_mm"].as_f64().unwrap() < 3.0);
     }
+}
+
+#[test]
+fn simulate_writes_the_report() {
+    let dir = std::env::temp_dir().join(format!("citrus-sim-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let json = dir.join("r.json");
+    let cfg = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/robot.toml");
+    let out = Command::new(env!("CARGO_BIN_EXE_deploy"))
+        .args([
+            "--robot-config",
+            cfg,
+            "simulate",
+            "--seed",
+            "3",
+            "--fruits",
+            "15",
+            "--json",
+        ])
+        .arg(&json)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("87.15%") && text.contains("82.40%"), "{text}");
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(v["n_fruits"], 15);
+    assert_eq!(v["fruits"].as_array().unwrap().len(), 15);
+    let total: u64 = v["outcomes"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|x| x.as_u64().unwrap())
+        .sum();
+    assert_eq!(total, 15);
+    for k in ["positioning_success_rate", "picking_success_rate", "fps"] {
+        assert!(v[k].is_number(), "{k}");
+    }
+    for a in ["x", "y", "z"] {
+        assert!(v["localization"]["mae_mm"][a].is_number());
+        assert!(v["localization"]["mape_pct"][a].is_number());
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
 }

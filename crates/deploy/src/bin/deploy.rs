@@ -16,7 +16,9 @@ use citrus_deploy::robot::config::RobotConfig;
 use citrus_deploy::robot::handeye::{
     HandEyeMethod, HandEyeMode, SyntheticSession, calibrate, evaluate_synthetic,
 };
-use citrus_deploy::robot::trial::{GroundTruthDetector, TrialOptions, run_trial};
+use citrus_deploy::detect::robot::ModelDetector;
+use citrus_deploy::detect::{PredictConfig, Predictor};
+use citrus_deploy::robot::trial::{Detector, GroundTruthDetector, TrialOptions, run_trial};
 
 #[derive(Parser)]
 #[command(
@@ -91,9 +93,16 @@ enum Cmd {
         /// Target fruit to attempt in total.
         #[arg(long, default_value_t = 100)]
         fruits: usize,
-        /// Detector weights (needs the model crate; not wired yet).
+        /// Detect with these trained weights on the rendered RGB frames (default: the
+        /// renderer's true boxes with the configured misses and jitter).
         #[arg(long)]
         weights: Option<PathBuf>,
+        /// With --weights: minimum box score.
+        #[arg(long, default_value_t = 0.25, requires = "weights")]
+        conf: f32,
+        /// With --weights: model input side.
+        #[arg(long, default_value_t = 640, requires = "weights")]
+        imgsz: u32,
         /// Write the JSON report here.
         #[arg(long)]
         json: Option<PathBuf>,
@@ -271,25 +280,40 @@ fn run(cli: Cli) -> Result<()> {
             seed,
             fruits,
             weights,
+            conf,
+            imgsz,
             json,
             max_scenes,
         } => {
-            if weights.is_some() {
-                bail!(
-                    "detector weights need the model crate (not wired yet); run without --weights to detect from the true boxes"
-                );
-            }
             anyhow::ensure!(fruits > 0, "--fruits must be at least 1");
             let cfg = load_robot_config(&cli.robot_config)?;
             let robot = cfg.build()?;
-            let mut detector = GroundTruthDetector::new(&robot.cfg.simulation, seed ^ 0x5eed);
+            let mut detector: Box<dyn Detector> = match &weights {
+                Some(w) => {
+                    let pc = PredictConfig {
+                        imgsz,
+                        conf,
+                        ..PredictConfig::default()
+                    };
+                    let device = citrus_model::device::device(None)?;
+                    Box::new(ModelDetector {
+                        predictor: Predictor::load(w, pc, device)?,
+                        tile: None,
+                        label: w.display().to_string(),
+                    })
+                }
+                None => Box::new(GroundTruthDetector::new(
+                    &robot.cfg.simulation,
+                    seed ^ 0x5eed,
+                )),
+            };
             let mut render = citrus_deploy::robot::scenes::renderer(&robot)?;
             let opts = TrialOptions {
                 seed,
                 n_fruits: fruits,
                 max_scenes,
             };
-            let report = run_trial(&robot, &opts, &mut detector, &mut render)?;
+            let report = run_trial(&robot, &opts, detector.as_mut(), &mut render)?;
             print!("{}", report.summary());
             if let Some(path) = json {
                 std::fs::write(&path, serde_json::to_string_pretty(&report)?)

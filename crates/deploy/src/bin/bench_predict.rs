@@ -1,0 +1,219 @@
+//! `bench_predict`: CPU inference speed. Milliseconds per 640x640 image at batch 1 (median
+//! after warm-up, split into preprocess / forward + decode / NMS) for each model config, and
+//! seconds per 4032x3024 photo in panorama mode (tiles of 640 with overlap 0.2) for the
+//! first config. Random-init weights: speed does not depend on the weights' values, except
+//! through the number of boxes reaching NMS, which the YOLO bias prior keeps small.
+//!
+//!     bench_predict --configs configs/ac-yolo-n.toml configs/ac-yolo.toml --out runs/bench/predict.json
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Instant;
+
+use anyhow::{Context, Result, ensure};
+use burn::module::Module;
+use clap::Parser;
+use image::{Rgb, RgbImage};
+use serde::Serialize;
+
+use citrus_data::imageio::load_rgb;
+use citrus_deploy::detect::{PredictConfig, Predictor, TileConfig, Timings, detect_tiled};
+use citrus_model::{Detector, ModelConfig};
+
+#[derive(Parser, Debug)]
+#[command(name = "bench_predict", about = "CPU inference benchmark (batch 1 and panorama mode)")]
+struct Args {
+    #[arg(long, num_args = 1.., default_values = ["configs/ac-yolo-n.toml", "configs/ac-yolo.toml"])]
+    configs: Vec<PathBuf>,
+    #[arg(long, default_value_t = 640)]
+    imgsz: u32,
+    /// Timed runs per model (after the warm-up).
+    #[arg(long, default_value_t = 10)]
+    runs: usize,
+    #[arg(long, default_value_t = 2)]
+    warmup: usize,
+    /// Photo for the panorama timing (default: a synthetic 4032x3024 image).
+    #[arg(long)]
+    photo: Option<PathBuf>,
+    /// Timed panorama runs (0 skips the panorama timing).
+    #[arg(long, default_value_t = 2)]
+    tile_runs: usize,
+    #[arg(long, default_value_t = 640)]
+    tile: u32,
+    #[arg(long, default_value_t = 0.2)]
+    overlap: f32,
+    #[arg(long, default_value = "runs/bench/predict.json")]
+    out: PathBuf,
+}
+
+#[derive(Serialize)]
+struct ModelResult {
+    config: String,
+    name: String,
+    params: usize,
+    imgsz: u32,
+    runs: usize,
+    /// Median over the runs of the whole call (preprocess + forward/decode + NMS).
+    median_ms: f64,
+    min_ms: f64,
+    max_ms: f64,
+    /// Means over the runs.
+    mean_split_ms: Timings,
+}
+
+#[derive(Serialize)]
+struct PanoramaResult {
+    config: String,
+    photo: String,
+    width: u32,
+    height: u32,
+    tile: u32,
+    overlap: f32,
+    tiles: usize,
+    runs: usize,
+    median_s: f64,
+    ms_per_tile: f64,
+}
+
+#[derive(Serialize)]
+struct Report {
+    threads: usize,
+    note: &'static str,
+    models: Vec<ModelResult>,
+    panorama: Option<PanoramaResult>,
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 { v[n / 2] } else { (v[n / 2 - 1] + v[n / 2]) / 2.0 }
+}
+
+/// A 640x640 test pattern: smooth colour fields with round blobs, roughly like foliage and
+/// fruit, so the model sees texture rather than a flat image.
+fn pattern(w: u32, h: u32) -> RgbImage {
+    RgbImage::from_fn(w, h, |x, y| {
+        let (fx, fy) = (x as f32 / 37.0, y as f32 / 29.0);
+        let blob = ((fx.sin() * fy.cos()) * 0.5 + 0.5) * 255.0;
+        Rgb([blob as u8, (120.0 + 60.0 * (fx * 0.3).cos()) as u8, (x ^ y) as u8 / 4])
+    })
+}
+
+fn load_model(path: &PathBuf, imgsz: u32) -> Result<Predictor> {
+    let cfg = ModelConfig::from_file(path)?;
+    let device = citrus_model::device::device(None)?;
+    let model = Detector::new(&cfg, &device);
+    Predictor::new(model, PredictConfig { imgsz, ..PredictConfig::default() }, device)
+}
+
+fn run(args: Args) -> Result<()> {
+    ensure!(args.runs >= 1, "--runs must be at least 1");
+    let img = pattern(args.imgsz, args.imgsz);
+    let mut models = Vec::new();
+    for path in &args.configs {
+        let mut p = load_model(path, args.imgsz)?;
+        for _ in 0..args.warmup {
+            p.predict(&img)?;
+        }
+        p.timings = Timings::default();
+        let mut times = Vec::with_capacity(args.runs);
+        for _ in 0..args.runs {
+            let t0 = Instant::now();
+            p.predict(&img)?;
+            times.push(t0.elapsed().as_secs_f64() * 1e3);
+        }
+        let (min, max) = times.iter().fold((f64::MAX, 0.0f64), |(a, b), &t| (a.min(t), b.max(t)));
+        let r = ModelResult {
+            config: path.display().to_string(),
+            name: p.model.config.name.clone(),
+            params: p.model.num_params(),
+            imgsz: args.imgsz,
+            runs: args.runs,
+            median_ms: median(&mut times),
+            min_ms: min,
+            max_ms: max,
+            mean_split_ms: p.timings.per_image(),
+        };
+        eprintln!("{}: median {:.1} ms", r.name, r.median_ms);
+        models.push(r);
+    }
+    let panorama = if args.tile_runs > 0 {
+        let path = &args.configs[0];
+        let mut p = load_model(path, args.tile)?;
+        let (photo, label) = match &args.photo {
+            Some(f) => (load_rgb(f)?, f.display().to_string()),
+            None => (pattern(4032, 3024), "synthetic 4032x3024".to_string()),
+        };
+        let cfg = TileConfig::new(args.tile, args.overlap);
+        detect_tiled(&mut p, &photo, &cfg).context("panorama warm-up")?;
+        p.timings = Timings::default();
+        let mut times = Vec::new();
+        let mut tiles = 0;
+        for _ in 0..args.tile_runs {
+            let t0 = Instant::now();
+            tiles = detect_tiled(&mut p, &photo, &cfg)?.tiles;
+            times.push(t0.elapsed().as_secs_f64());
+        }
+        let r = PanoramaResult {
+            config: path.display().to_string(),
+            photo: label,
+            width: photo.width(),
+            height: photo.height(),
+            tile: args.tile,
+            overlap: args.overlap,
+            tiles,
+            runs: args.tile_runs,
+            median_s: median(&mut times),
+            ms_per_tile: p.timings.total_ms() / p.timings.images.max(1) as f64,
+        };
+        eprintln!("panorama: median {:.2} s", r.median_s);
+        Some(r)
+    } else {
+        None
+    };
+    let report = Report {
+        threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
+        note: "random-init weights, Flex CPU backend, batch 1",
+        models,
+        panorama,
+    };
+    println!(
+        "{:>14} {:>10} {:>8} {:>10} {:>10} {:>10} {:>10}",
+        "model", "params", "imgsz", "median ms", "pre ms", "model ms", "nms ms"
+    );
+    for m in &report.models {
+        println!(
+            "{:>14} {:>10} {:>8} {:>10.1} {:>10.1} {:>10.1} {:>10.2}",
+            m.name,
+            m.params,
+            m.imgsz,
+            m.median_ms,
+            m.mean_split_ms.preprocess_ms,
+            m.mean_split_ms.inference_ms,
+            m.mean_split_ms.nms_ms
+        );
+    }
+    if let Some(pr) = &report.panorama {
+        println!(
+            "panorama {} ({}x{}, {}): {} tiles of {} (overlap {}), {:.2} s per photo, {:.1} ms per tile",
+            pr.config, pr.width, pr.height, pr.photo, pr.tiles, pr.tile, pr.overlap, pr.median_s, pr.ms_per_tile
+        );
+    }
+    if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
+    std::fs::write(&args.out, serde_json::to_string_pretty(&report)? + "\n")
+        .with_context(|| format!("cannot write {}", args.out.display()))?;
+    println!("written to {}", args.out.display());
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    match run(Args::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

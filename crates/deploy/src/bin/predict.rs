@@ -1,0 +1,237 @@
+//! `predict`: run trained weights on images and write one JSON per image (and, with
+//! `--draw`, the image with its boxes).
+//!
+//!     predict --weights runs/x/weights/best.safetensors --source photos/ --draw
+//!     predict --weights W --source big.jpg --tile 640 --overlap 0.2 --merge nmm --match ios
+//!
+//! Boxes are xyxy in the original image's pixels. An unreadable image is reported and
+//! skipped; the run fails only if no image could be processed.
+
+use std::collections::HashSet;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use clap::Parser;
+use serde::Serialize;
+
+use citrus_data::DataConfig;
+use citrus_data::imageio::{load_rgb, save_rgb};
+use citrus_deploy::detect::cli::TileArgs;
+use citrus_deploy::detect::draw::draw_detections;
+use citrus_deploy::detect::sources::image_paths;
+use citrus_deploy::detect::{PredictConfig, Predictor, TileConfig, Timings, detect_tiled};
+
+#[derive(Parser, Debug)]
+#[command(name = "predict", about = "Detect fruit in images with trained weights")]
+struct Args {
+    /// Weights (SafeTensors written by `train`, the model config inside).
+    #[arg(long)]
+    weights: PathBuf,
+    /// An image, a folder of images, or a .txt list of image paths.
+    #[arg(long)]
+    source: PathBuf,
+    /// Minimum score of a box.
+    #[arg(long, default_value_t = 0.25)]
+    conf: f32,
+    /// NMS IoU threshold.
+    #[arg(long, default_value_t = 0.45)]
+    iou: f32,
+    /// Model input side (a multiple of the model's stride).
+    #[arg(long, default_value_t = 640)]
+    imgsz: u32,
+    #[arg(long, default_value_t = 300)]
+    max_det: usize,
+    /// Where the JSON (and drawn images) go.
+    #[arg(long, default_value = "runs/predict")]
+    save_dir: PathBuf,
+    /// Also write each image with its boxes drawn (JPEG).
+    #[arg(long)]
+    draw: bool,
+    /// Class names, comma-separated (default: from the weights, else class0, class1, ...).
+    #[arg(long, value_delimiter = ',', conflicts_with = "data")]
+    names: Option<Vec<String>>,
+    /// Take the class names from this data.yaml.
+    #[arg(long)]
+    data: Option<PathBuf>,
+    /// Backend: flex (CPU), or ndarray/wgpu when compiled in.
+    #[arg(long)]
+    device: Option<String>,
+    #[command(flatten)]
+    tiles: TileArgs,
+}
+
+#[derive(Serialize)]
+struct BoxOut<'a> {
+    bbox: [f32; 4],
+    score: f32,
+    class: usize,
+    name: &'a str,
+}
+
+#[derive(Serialize)]
+struct ImageOut<'a> {
+    image: String,
+    width: u32,
+    height: u32,
+    model: &'a str,
+    weights: String,
+    imgsz: u32,
+    conf: f32,
+    iou: f32,
+    tiling: Option<TileConfig>,
+    /// Tiles detected (1 without tiling).
+    tiles: usize,
+    /// Boxes before merging (tiling only).
+    raw_boxes: Option<usize>,
+    detections: Vec<BoxOut<'a>>,
+    /// This image: model time split, and the whole of it (decode to JSON) as `total_ms`.
+    timings_ms: Timings,
+    total_ms: f64,
+}
+
+/// A file name for `path`'s outputs, unique within this run (list files may repeat stems).
+fn unique_stem(path: &Path, used: &mut HashSet<String>) -> String {
+    let stem = path
+        .file_stem()
+        .map_or("image".to_string(), |s| s.to_string_lossy().to_string());
+    let mut name = stem.clone();
+    let mut k = 2;
+    while !used.insert(name.clone()) {
+        name = format!("{stem}_{k}");
+        k += 1;
+    }
+    name
+}
+
+fn run(args: Args) -> Result<()> {
+    let tile = args.tiles.config()?;
+    let device = citrus_model::device::device(args.device.as_deref())?;
+    let cfg = PredictConfig {
+        imgsz: args.imgsz,
+        conf: args.conf,
+        iou: args.iou,
+        max_det: args.max_det,
+    };
+    let mut p = Predictor::load(&args.weights, cfg, device)?;
+    if let Some(names) = args.names.clone() {
+        p = p.with_names(names)?;
+    } else if let Some(yaml) = &args.data {
+        let names = DataConfig::from_yaml(yaml)?.class_names;
+        p = p.with_names(names).with_context(|| yaml.display().to_string())?;
+    }
+    let paths = image_paths(&args.source)?;
+    std::fs::create_dir_all(&args.save_dir)
+        .with_context(|| format!("cannot create {}", args.save_dir.display()))?;
+    let model_name = p.model.config.name.clone();
+    let mut used = HashSet::new();
+    let (mut done, mut failed, mut boxes) = (0usize, Vec::new(), 0usize);
+    let t_run = Instant::now();
+    for path in &paths {
+        let t0 = Instant::now();
+        let img = match load_rgb(path) {
+            Ok(img) if img.width() > 0 && img.height() > 0 => img,
+            Ok(_) => {
+                eprintln!("skipped {}: empty image", path.display());
+                failed.push(path.clone());
+                continue;
+            }
+            Err(e) => {
+                eprintln!("skipped {}: {e:#}", path.display());
+                failed.push(path.clone());
+                continue;
+            }
+        };
+        let before = p.timings;
+        let (dets, tiles, raw) = match &tile {
+            Some(t) => {
+                let r = detect_tiled(&mut p, &img, t)?;
+                (r.detections, r.tiles, Some(r.raw.len()))
+            }
+            None => (p.predict(&img)?, 1, None),
+        };
+        let t = Timings {
+            images: 1,
+            preprocess_ms: p.timings.preprocess_ms - before.preprocess_ms,
+            inference_ms: p.timings.inference_ms - before.inference_ms,
+            nms_ms: p.timings.nms_ms - before.nms_ms,
+        };
+        let stem = unique_stem(path, &mut used);
+        if args.draw {
+            let mut canvas = img.clone();
+            draw_detections(&mut canvas, &dets, &p.names);
+            let out = args.save_dir.join(format!("{stem}.jpg"));
+            save_rgb(&canvas, &out, 90)?;
+        }
+        let out = ImageOut {
+            image: path.display().to_string(),
+            width: img.width(),
+            height: img.height(),
+            model: &model_name,
+            weights: args.weights.display().to_string(),
+            imgsz: args.imgsz,
+            conf: args.conf,
+            iou: args.iou,
+            tiling: tile,
+            tiles,
+            raw_boxes: raw,
+            detections: dets
+                .iter()
+                .map(|d| BoxOut {
+                    bbox: d.bbox,
+                    score: d.score,
+                    class: d.class,
+                    name: p.name(d.class),
+                })
+                .collect(),
+            timings_ms: t,
+            total_ms: t0.elapsed().as_secs_f64() * 1e3,
+        };
+        let json_path = args.save_dir.join(format!("{stem}.json"));
+        std::fs::write(&json_path, serde_json::to_string_pretty(&out)? + "\n")
+            .with_context(|| format!("cannot write {}", json_path.display()))?;
+        println!(
+            "{}: {}x{}, {} boxes{}, {:.1} ms (pre {:.1}, model {:.1}, nms {:.1})",
+            path.display(),
+            img.width(),
+            img.height(),
+            dets.len(),
+            if tiles > 1 {
+                format!(" from {tiles} tiles")
+            } else {
+                String::new()
+            },
+            out.total_ms,
+            t.preprocess_ms,
+            t.inference_ms,
+            t.nms_ms
+        );
+        done += 1;
+        boxes += dets.len();
+    }
+    println!(
+        "{done} images, {boxes} boxes, {:.2} s; results in {}{}",
+        t_run.elapsed().as_secs_f64(),
+        args.save_dir.display(),
+        if failed.is_empty() {
+            String::new()
+        } else {
+            format!("; {} skipped (see above)", failed.len())
+        }
+    );
+    if done == 0 {
+        bail!("no image of {} could be read", args.source.display());
+    }
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    match run(Args::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

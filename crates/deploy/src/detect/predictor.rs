@@ -1,0 +1,304 @@
+//! The trained detector on plain images: letterbox to the model's input size, forward,
+//! decode, class-aware NMS, and boxes mapped back to the original image's pixels.
+
+use std::path::Path;
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail, ensure};
+use burn::prelude::*;
+use citrus_data::letterbox::{Letterbox, letterbox};
+use citrus_model::{Detection, Detector, checkpoint, decode, nms};
+use image::RgbImage;
+use serde::{Deserialize, Serialize};
+
+use super::tiling::ImageDetector;
+
+/// Grey of the letterbox padding, as in training (YOLO's 114).
+const PAD: u8 = 114;
+
+/// Checkpoint metadata key that may hold the class names as a JSON list.
+pub const NAMES_KEY: &str = "citrus.class_names";
+
+/// Thresholds and size of a prediction.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PredictConfig {
+    /// Square input side in pixels, a multiple of the model's largest stride.
+    pub imgsz: u32,
+    /// Minimum score `obj * p(class)` of a box.
+    pub conf: f32,
+    /// NMS IoU threshold (per class).
+    pub iou: f32,
+    /// At most this many boxes per image.
+    pub max_det: usize,
+}
+
+impl Default for PredictConfig {
+    /// ultralytics' predict defaults.
+    fn default() -> Self {
+        Self {
+            imgsz: 640,
+            conf: 0.25,
+            iou: 0.45,
+            max_det: 300,
+        }
+    }
+}
+
+/// Time spent, summed over `images` images, milliseconds.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct Timings {
+    pub images: usize,
+    /// Letterbox and conversion to the input tensor.
+    pub preprocess_ms: f64,
+    /// Forward pass and decoding of the head maps.
+    pub inference_ms: f64,
+    /// NMS and mapping back to the original pixels.
+    pub nms_ms: f64,
+}
+
+impl Timings {
+    /// Mean per image (the counts of `self` divided by `images`).
+    pub fn per_image(&self) -> Timings {
+        let n = self.images.max(1) as f64;
+        Timings {
+            images: self.images,
+            preprocess_ms: self.preprocess_ms / n,
+            inference_ms: self.inference_ms / n,
+            nms_ms: self.nms_ms / n,
+        }
+    }
+
+    pub fn total_ms(&self) -> f64 {
+        self.preprocess_ms + self.inference_ms + self.nms_ms
+    }
+}
+
+/// A loaded model with its thresholds, class names and accumulated timings.
+pub struct Predictor {
+    pub model: Detector,
+    pub device: Device,
+    pub cfg: PredictConfig,
+    /// Class names, index = class id (`class0`, ... unless the checkpoint or the caller says).
+    pub names: Vec<String>,
+    pub timings: Timings,
+}
+
+impl Predictor {
+    /// Wraps a model (random init for benchmarks, or loaded elsewhere).
+    pub fn new(model: Detector, cfg: PredictConfig, device: Device) -> Result<Self> {
+        let s = model.max_stride() as u32;
+        if cfg.imgsz == 0 || cfg.imgsz % s != 0 {
+            bail!(
+                "--imgsz {} must be a positive multiple of the model's stride {s}",
+                cfg.imgsz
+            );
+        }
+        ensure!(
+            (0.0..=1.0).contains(&cfg.conf) && (0.0..=1.0).contains(&cfg.iou),
+            "--conf {} and --iou {} must be in 0..=1",
+            cfg.conf,
+            cfg.iou
+        );
+        ensure!(cfg.max_det > 0, "max detections must be at least 1");
+        let names = (0..model.config.num_classes)
+            .map(|i| format!("class{i}"))
+            .collect();
+        Ok(Self {
+            model,
+            device,
+            cfg,
+            names,
+            timings: Timings::default(),
+        })
+    }
+
+    /// Loads a checkpoint written by `citrus_model::checkpoint::save` (class names from its
+    /// metadata when present).
+    pub fn load(weights: &Path, cfg: PredictConfig, device: Device) -> Result<Self> {
+        let model = checkpoint::load(weights, &device)?;
+        let mut p = Self::new(model, cfg, device)?;
+        let meta = checkpoint::read_metadata(weights)?;
+        if let Some(json) = meta.get(NAMES_KEY) {
+            let names: Vec<String> = serde_json::from_str(json)
+                .with_context(|| format!("{}: bad {NAMES_KEY} metadata", weights.display()))?;
+            p = p.with_names(names).with_context(|| weights.display().to_string())?;
+        }
+        Ok(p)
+    }
+
+    /// Sets the class names; there must be one per model class.
+    pub fn with_names(mut self, names: Vec<String>) -> Result<Self> {
+        ensure!(
+            names.len() == self.model.config.num_classes,
+            "{} class names ({}) for a model of {} classes",
+            names.len(),
+            names.join(", "),
+            self.model.config.num_classes
+        );
+        self.names = names;
+        Ok(self)
+    }
+
+    pub fn name(&self, class: usize) -> &str {
+        self.names.get(class).map_or("?", String::as_str)
+    }
+
+    /// Detects one image; boxes xyxy in its pixels, best first.
+    pub fn predict(&mut self, img: &RgbImage) -> Result<Vec<Detection>> {
+        Ok(self.predict_batch(std::slice::from_ref(img))?.remove(0))
+    }
+
+    /// Detects images as one batch (each letterboxed to `imgsz`).
+    pub fn predict_batch(&mut self, imgs: &[RgbImage]) -> Result<Vec<Vec<Detection>>> {
+        if imgs.is_empty() {
+            return Ok(vec![]);
+        }
+        for img in imgs {
+            ensure!(
+                img.width() > 0 && img.height() > 0,
+                "empty image ({}x{})",
+                img.width(),
+                img.height()
+            );
+        }
+        let t0 = Instant::now();
+        let s = self.cfg.imgsz as usize;
+        let plane = s * s;
+        let mut data = vec![0f32; imgs.len() * 3 * plane];
+        let mut boxes = Vec::with_capacity(imgs.len());
+        for (img, chunk) in imgs.iter().zip(data.chunks_mut(3 * plane)) {
+            let (lb_img, lb) = letterbox(img, self.cfg.imgsz, PAD);
+            to_chw(&lb_img, chunk);
+            boxes.push(lb);
+        }
+        let x = Tensor::<4>::from_data(TensorData::new(data, [imgs.len(), 3, s, s]), &self.device);
+        let t1 = Instant::now();
+        let maps = self.model.forward(x);
+        let cands = decode::decode(maps, &self.model.spec(), self.cfg.conf);
+        let t2 = Instant::now();
+        let out = cands
+            .iter()
+            .zip(&boxes)
+            .map(|(c, lb)| postprocess(c, lb, self.cfg.iou, self.cfg.max_det))
+            .collect();
+        self.timings.images += imgs.len();
+        self.timings.preprocess_ms += (t1 - t0).as_secs_f64() * 1e3;
+        self.timings.inference_ms += (t2 - t1).as_secs_f64() * 1e3;
+        self.timings.nms_ms += t2.elapsed().as_secs_f64() * 1e3;
+        Ok(out)
+    }
+}
+
+impl ImageDetector for Predictor {
+    fn detect(&mut self, img: &RgbImage) -> Result<Vec<Detection>> {
+        self.predict(img)
+    }
+    fn detect_many(&mut self, imgs: &[RgbImage]) -> Result<Vec<Vec<Detection>>> {
+        self.predict_batch(imgs)
+    }
+}
+
+/// NMS on the candidates of one letterboxed image, then boxes mapped to the original
+/// image's pixels (clipped to it). Boxes that end up empty after clipping (wholly in the
+/// padding) are dropped.
+pub fn postprocess(cands: &[Detection], lb: &Letterbox, iou: f32, max_det: usize) -> Vec<Detection> {
+    nms::nms(cands, iou, max_det)
+        .into_iter()
+        .map(|d| Detection {
+            bbox: lb.to_original(d.bbox),
+            ..d
+        })
+        .filter(|d| d.bbox[2] > d.bbox[0] && d.bbox[3] > d.bbox[1])
+        .collect()
+}
+
+/// HWC u8 to CHW f32 in 0..1 (as the training loader).
+fn to_chw(img: &RgbImage, out: &mut [f32]) {
+    let plane = (img.width() * img.height()) as usize;
+    let (r, rest) = out.split_at_mut(plane);
+    let (g, b) = rest.split_at_mut(plane);
+    for (k, px) in img.pixels().enumerate() {
+        r[k] = px[0] as f32 * (1.0 / 255.0);
+        g[k] = px[1] as f32 * (1.0 / 255.0);
+        b[k] = px[2] as f32 * (1.0 / 255.0);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use citrus_model::ModelConfig;
+
+    /// A box found on the letterboxed image comes back at its place in the original.
+    #[test]
+    fn boxes_map_back_to_original_pixels() {
+        // 1280x720 into 640: ratio 0.5, 360 px tall, 140 px grey above and below.
+        let (_, lb) = letterbox(&RgbImage::new(1280, 720), 640, PAD);
+        assert_eq!((lb.ratio, lb.pad_x, lb.pad_y), (0.5, 0.0, 140.0));
+        let orig = [200.0, 100.0, 400.0, 300.0];
+        let on_input = lb.to_letterboxed(orig);
+        assert_eq!(on_input, [100.0, 190.0, 200.0, 290.0]);
+        let cands = [
+            Detection { bbox: on_input, score: 0.9, class: 0 },
+            // Same fruit, lower score: suppressed.
+            Detection { bbox: [101.0, 190.0, 201.0, 291.0], score: 0.5, class: 0 },
+            // Wholly in the top padding: nothing of it is in the image.
+            Detection { bbox: [10.0, 10.0, 50.0, 100.0], score: 0.8, class: 0 },
+        ];
+        let out = postprocess(&cands, &lb, 0.45, 300);
+        assert_eq!(out.len(), 1, "{out:?}");
+        assert_eq!(out[0].bbox, orig);
+        assert_eq!(out[0].score, 0.9);
+    }
+
+    fn tiny() -> Predictor {
+        let text = std::fs::read_to_string(
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/ac-yolo-n.toml"),
+        )
+        .unwrap();
+        let cfg = ModelConfig::from_toml(&text).unwrap();
+        let device = Device::default();
+        let model = Detector::new(&cfg, &device);
+        let pc = PredictConfig { imgsz: 64, conf: 0.0, iou: 0.45, max_det: 50 };
+        Predictor::new(model, pc, device).unwrap()
+    }
+
+    /// End to end with a random model: boxes inside the original image, best first, at most
+    /// `max_det`, and timings counted.
+    #[test]
+    fn random_model_gives_boxes_inside_the_image() {
+        let mut p = tiny();
+        let img = RgbImage::from_fn(100, 60, |x, y| image::Rgb([x as u8, y as u8, 90]));
+        let batch = p.predict_batch(&[img.clone(), img.clone()]).unwrap();
+        assert_eq!(batch.len(), 2);
+        assert_eq!(batch[0], batch[1]);
+        let d = &batch[0];
+        assert!(!d.is_empty() && d.len() <= 50);
+        for x in d {
+            let b = x.bbox;
+            assert!(b[0] >= 0.0 && b[1] >= 0.0 && b[2] <= 100.0 && b[3] <= 60.0, "{b:?}");
+            assert!(b[2] > b[0] && b[3] > b[1]);
+        }
+        assert!(d.windows(2).all(|w| w[0].score >= w[1].score));
+        assert_eq!(p.timings.images, 2);
+        assert!(p.timings.inference_ms > 0.0);
+        assert_eq!(p.name(0), "class0");
+    }
+
+    #[test]
+    fn bad_sizes_and_names_are_errors() {
+        let p = tiny();
+        let model = p.model.clone();
+        let bad = PredictConfig { imgsz: 100, ..p.cfg };
+        let e = Predictor::new(model.clone(), bad, Device::default()).err().unwrap();
+        assert!(e.to_string().contains("multiple of the model's stride 16"), "{e}");
+        let e = p.with_names(vec!["a".into(), "b".into()]).err().unwrap();
+        assert!(e.to_string().contains("for a model of 1 classes"), "{e}");
+        let mut p = Predictor::new(model, PredictConfig { imgsz: 64, ..Default::default() }, Device::default()).unwrap();
+        assert!(p.predict(&RgbImage::new(0, 5)).is_err());
+        let e = Predictor::load(Path::new("/nonexistent/w.safetensors"), p.cfg, Device::default())
+            .err()
+            .unwrap();
+        assert!(format!("{e:#}").contains("/nonexistent/w.safetensors"), "{e:#}");
+    }
+}

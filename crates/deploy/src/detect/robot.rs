@@ -1,0 +1,52 @@
+//! The trained model as the simulated field trial's detector: it sees only the rendered RGB
+//! frame, like the robot's camera, not the renderer's true boxes.
+
+use anyhow::{Result, ensure};
+use image::RgbImage;
+
+use super::predictor::Predictor;
+use super::tiling::TileConfig;
+use crate::robot::trial::{Detection, Detector, Frame};
+
+/// A [`Predictor`] (optionally tiled) behind the trial's [`Detector`] trait. All classes
+/// are fruit.
+pub struct ModelDetector {
+    pub predictor: Predictor,
+    pub tile: Option<TileConfig>,
+    /// Label shown in the trial report (the weights file).
+    pub label: String,
+}
+
+impl Detector for ModelDetector {
+    fn name(&self) -> String {
+        format!(
+            "{} ({}, imgsz {}, conf {}{})",
+            self.label,
+            self.predictor.model.config.name,
+            self.predictor.cfg.imgsz,
+            self.predictor.cfg.conf,
+            self.tile
+                .map_or(String::new(), |t| format!(", tiles {} overlap {}", t.tile, t.overlap))
+        )
+    }
+
+    fn detect(&mut self, frame: &Frame) -> Result<Vec<Detection>> {
+        ensure!(
+            frame.rgb.len() == frame.width as usize * frame.height as usize * 3,
+            "frame is {}x{} but holds {} RGB bytes (a neural detector needs the rendered image)",
+            frame.width,
+            frame.height,
+            frame.rgb.len()
+        );
+        let img = RgbImage::from_raw(frame.width, frame.height, frame.rgb.clone())
+            .expect("length checked above");
+        let dets = super::detect_image(&mut self.predictor, &img, self.tile.as_ref())?;
+        Ok(dets
+            .into_iter()
+            .map(|d| Detection {
+                bbox: d.bbox.map(f64::from),
+                score: f64::from(d.score),
+            })
+            .collect())
+    }
+}

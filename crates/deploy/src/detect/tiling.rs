@@ -1,0 +1,218 @@
+//! Panorama mode (AC-YOLO paper, as SAHI's sliced prediction): a large image is cut into
+//! tiles of the model's input size that overlap by a fraction, each tile is detected at full
+//! resolution, the boxes are shifted back into the whole image, an optional full-image pass
+//! at the model size adds the fruit larger than a tile, and [`merge`] joins the boxes of one
+//! fruit cut by tile borders.
+//!
+//! Tiles are cut from the original pixels without resizing, so a tile box maps back by an
+//! integer shift and the mapping is exact.
+
+use anyhow::{Result, ensure};
+use citrus_model::Detection;
+use image::RgbImage;
+use serde::{Deserialize, Serialize};
+
+use super::merge::{MergeConfig, merge_tiles};
+
+/// Something that finds boxes in an image, in that image's pixels. The [`Predictor`]
+/// letterboxes each image to its input size; tests use plain functions of the pixels.
+///
+/// [`Predictor`]: super::predictor::Predictor
+pub trait ImageDetector {
+    fn detect(&mut self, img: &RgbImage) -> Result<Vec<Detection>>;
+
+    /// Detects several images; a model runs them as one batch.
+    fn detect_many(&mut self, imgs: &[RgbImage]) -> Result<Vec<Vec<Detection>>> {
+        imgs.iter().map(|i| self.detect(i)).collect()
+    }
+}
+
+impl<F: FnMut(&RgbImage) -> Result<Vec<Detection>>> ImageDetector for F {
+    fn detect(&mut self, img: &RgbImage) -> Result<Vec<Detection>> {
+        self(img)
+    }
+}
+
+/// Settings of the panorama mode.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TileConfig {
+    /// Tile side in pixels (the model's input size, so tiles are not rescaled).
+    pub tile: u32,
+    /// Overlap of neighbouring tiles, a fraction of the tile side in `0..1`.
+    pub overlap: f32,
+    /// Also detect the whole image letterboxed to the model size (fruit larger than a tile).
+    pub full_pass: bool,
+    /// Tiles per forward pass.
+    pub batch: usize,
+    pub merge: MergeConfig,
+}
+
+impl TileConfig {
+    pub fn new(tile: u32, overlap: f32) -> Self {
+        Self {
+            tile,
+            overlap,
+            full_pass: false,
+            batch: 1,
+            merge: MergeConfig::default(),
+        }
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        ensure!(self.tile >= 32, "--tile {} must be at least 32 px", self.tile);
+        ensure!(
+            (0.0..1.0).contains(&self.overlap),
+            "--overlap {} must be in 0..1 (a fraction of the tile)",
+            self.overlap
+        );
+        ensure!(self.batch >= 1, "tile batch must be at least 1");
+        self.merge.validate()
+    }
+}
+
+/// Start offsets of tiles of side `tile` along a side of `len` px: step
+/// `tile * (1 - overlap)` (rounded, at least 1 px), the last tile flush with the far border.
+/// A side no longer than a tile gets one tile at 0.
+pub fn tile_starts(len: u32, tile: u32, overlap: f32) -> Vec<u32> {
+    if len <= tile {
+        return vec![0];
+    }
+    let step = ((tile as f32 * (1.0 - overlap)).round() as u32).clamp(1, tile);
+    let last = len - tile;
+    let mut starts: Vec<u32> = (0..).map(|k| k * step).take_while(|&s| s < last).collect();
+    starts.push(last);
+    starts
+}
+
+/// A tile: its top-left corner and size in whole-image pixels.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct Tile {
+    pub x: u32,
+    pub y: u32,
+    pub width: u32,
+    pub height: u32,
+}
+
+/// The tiles covering a `width` x `height` image, row by row. Tiles are `tile` x `tile`
+/// except on an image side shorter than a tile.
+pub fn tiles(width: u32, height: u32, tile: u32, overlap: f32) -> Vec<Tile> {
+    let xs = tile_starts(width, tile, overlap);
+    let ys = tile_starts(height, tile, overlap);
+    ys.iter()
+        .flat_map(|&y| {
+            xs.iter().map(move |&x| Tile {
+                x,
+                y,
+                width: tile.min(width),
+                height: tile.min(height),
+            })
+        })
+        .collect()
+}
+
+/// Shifts a box found in `tile` into whole-image pixels.
+pub fn to_image(t: &Tile, d: Detection) -> Detection {
+    let (x, y) = (t.x as f32, t.y as f32);
+    Detection {
+        bbox: [d.bbox[0] + x, d.bbox[1] + y, d.bbox[2] + x, d.bbox[3] + y],
+        ..d
+    }
+}
+
+/// What a tiled detection found, before and after merging.
+#[derive(Debug, Clone)]
+pub struct TiledResult {
+    /// Merged boxes in whole-image pixels, best first.
+    pub detections: Vec<Detection>,
+    /// All boxes before merging (tiles, then the full pass), whole-image pixels.
+    pub raw: Vec<Detection>,
+    /// For each raw box, the tile it came from (`tiles` for the full pass).
+    pub sources: Vec<usize>,
+    pub tiles: usize,
+}
+
+/// Detects `img` tile by tile (and whole with `full_pass`) and merges the boxes.
+pub fn detect_tiled(
+    det: &mut dyn ImageDetector,
+    img: &RgbImage,
+    cfg: &TileConfig,
+) -> Result<TiledResult> {
+    cfg.validate()?;
+    let grid = tiles(img.width(), img.height(), cfg.tile, cfg.overlap);
+    let (mut raw, mut sources) = (Vec::new(), Vec::new());
+    for (c, chunk) in grid.chunks(cfg.batch).enumerate() {
+        let crops: Vec<RgbImage> = chunk
+            .iter()
+            .map(|t| image::imageops::crop_imm(img, t.x, t.y, t.width, t.height).to_image())
+            .collect();
+        let found = det.detect_many(&crops)?;
+        ensure!(
+            found.len() == chunk.len(),
+            "detector returned {} results for {} tiles",
+            found.len(),
+            chunk.len()
+        );
+        for (k, (t, ds)) in chunk.iter().zip(found).enumerate() {
+            sources.extend(std::iter::repeat_n(c * cfg.batch + k, ds.len()));
+            raw.extend(ds.into_iter().map(|d| to_image(t, d)));
+        }
+    }
+    // The whole image at model size: one tile is already the whole image when it fits.
+    if cfg.full_pass && grid.len() > 1 {
+        let whole = det.detect(img)?;
+        sources.extend(std::iter::repeat_n(grid.len(), whole.len()));
+        raw.extend(whole);
+    }
+    let detections = merge_tiles(&raw, &sources, &cfg.merge);
+    Ok(TiledResult {
+        detections,
+        raw,
+        sources,
+        tiles: grid.len(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn starts_cover_the_side_with_the_last_tile_flush() {
+        assert_eq!(tile_starts(640, 640, 0.2), vec![0]);
+        assert_eq!(tile_starts(300, 640, 0.2), vec![0]);
+        // step 512: 0, 512, 1024, ..., then 4032 - 640 = 3392 flush with the border.
+        let s = tile_starts(4032, 640, 0.2);
+        assert_eq!(s, vec![0, 512, 1024, 1536, 2048, 2560, 3072, 3392]);
+        assert_eq!(tile_starts(3024, 640, 0.2), vec![0, 512, 1024, 1536, 2048, 2384]);
+        // A start that lands exactly on the last position is not repeated.
+        assert_eq!(tile_starts(1152, 640, 0.2), vec![0, 512]);
+        assert_eq!(tile_starts(1280, 640, 0.0), vec![0, 640]);
+        for len in [641, 1000, 1919, 4032] {
+            for ov in [0.0, 0.1, 0.25, 0.5, 0.9] {
+                let s = tile_starts(len, 640, ov);
+                assert_eq!(*s.last().unwrap() + 640, len);
+                assert!(s.windows(2).all(|w| w[0] < w[1] && w[1] - w[0] <= 640));
+            }
+        }
+    }
+
+    #[test]
+    fn grid_is_row_major_and_clipped_to_small_images() {
+        let g = tiles(1000, 500, 640, 0.2);
+        assert_eq!(g.len(), 2);
+        assert_eq!(g[1], Tile { x: 360, y: 0, width: 640, height: 500 });
+        assert_eq!(tiles(4032, 3024, 640, 0.2).len(), 8 * 6);
+    }
+
+    #[test]
+    fn shift_is_exact_and_bad_settings_are_errors() {
+        let t = Tile { x: 512, y: 1024, width: 640, height: 640 };
+        let d = Detection { bbox: [0.5, 1.25, 10.0, 639.75], score: 0.5, class: 0 };
+        assert_eq!(to_image(&t, d).bbox, [512.5, 1025.25, 522.0, 1663.75]);
+        let mut f = |_: &RgbImage| -> Result<Vec<Detection>> { Ok(vec![]) };
+        let img = RgbImage::new(100, 100);
+        for bad in [TileConfig::new(640, 1.0), TileConfig::new(8, 0.2)] {
+            assert!(detect_tiled(&mut f, &img, &bad).is_err());
+        }
+    }
+}

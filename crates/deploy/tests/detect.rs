@@ -1,0 +1,245 @@
+//! Detection end to end: the panorama mode on a large synthetic image with a pixel-reading
+//! fake detector (boxes cut by tile borders come back as one exact box each), the real
+//! predictor in tiles, and the `predict` and `deploy simulate --weights` binaries with a
+//! tiny random-init checkpoint.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use anyhow::Result;
+use citrus_deploy::detect::merge::{MatchMetric, MergeConfig, Postprocess};
+use citrus_deploy::detect::tiling::{TileConfig, detect_tiled, tiles};
+use citrus_deploy::detect::{PredictConfig, Predictor};
+use citrus_model::{Detection, Detector, ModelConfig};
+use image::{Rgb, RgbImage};
+
+/// A fake detector that reads the pixels: every non-black colour is one fruit, its box the
+/// bounding box of that colour's pixels in the image it is given (so a fruit cut by the tile
+/// border gives the visible part), scored higher the more of it is visible.
+fn colour_boxes(img: &RgbImage) -> Result<Vec<Detection>> {
+    let mut boxes: BTreeMap<[u8; 3], [u32; 4]> = BTreeMap::new();
+    for (x, y, p) in img.enumerate_pixels() {
+        if p.0 == [0, 0, 0] {
+            continue;
+        }
+        let b = boxes.entry(p.0).or_insert([x, y, x, y]);
+        *b = [b[0].min(x), b[1].min(y), b[2].max(x), b[3].max(y)];
+    }
+    Ok(boxes
+        .values()
+        .map(|b| {
+            let bbox = [b[0] as f32, b[1] as f32, (b[2] + 1) as f32, (b[3] + 1) as f32];
+            let area = (bbox[2] - bbox[0]) * (bbox[3] - bbox[1]);
+            Detection {
+                bbox,
+                score: area / (area + 1000.0),
+                class: 0,
+            }
+        })
+        .collect())
+}
+
+/// 2000x1500 black image with coloured fruit rectangles; tiles of 640, overlap 0.2 start at
+/// x 0, 512, 1024, 1360 and y 0, 512, 860.
+fn scene() -> (RgbImage, Vec<[f32; 4]>) {
+    let fruits: Vec<[u32; 4]> = vec![
+        [100, 100, 160, 170],   // inside tile (0, 0) only
+        [610, 200, 680, 260],   // across x = 640 (end of the first column of tiles)
+        [500, 480, 560, 540],   // across both x = 512 and y = 512: seen by four tiles
+        [450, 900, 700, 1000],  // wider than the overlap: no tile holds it whole
+        [1100, 1130, 1180, 1200], // across y = 1152 and in the last row
+        [1950, 1440, 2000, 1500], // in the corner, flush with both borders
+        [1300, 600, 1420, 640], // across x = 1360 (start of the last column)
+    ];
+    let mut img = RgbImage::new(2000, 1500);
+    for (k, f) in fruits.iter().enumerate() {
+        let c = Rgb([40 + 30 * k as u8, 200 - 20 * k as u8, 90 + k as u8]);
+        for y in f[1]..f[3] {
+            for x in f[0]..f[2] {
+                img.put_pixel(x, y, c);
+            }
+        }
+    }
+    let truth = fruits.iter().map(|f| f.map(|v| v as f32)).collect();
+    (img, truth)
+}
+
+fn assert_one_exact_box_each(found: &[Detection], truth: &[[f32; 4]], what: &str) {
+    assert_eq!(found.len(), truth.len(), "{what}: {found:?}");
+    for t in truth {
+        let n = found.iter().filter(|d| d.bbox == *t).count();
+        assert_eq!(n, 1, "{what}: fruit {t:?} found {n} times exactly in {found:?}");
+    }
+}
+
+#[test]
+fn fruit_cut_by_tile_borders_come_back_as_one_exact_box() {
+    let (img, truth) = scene();
+    let grid = tiles(2000, 1500, 640, 0.2);
+    assert_eq!(grid.len(), 4 * 3);
+    for metric in [MatchMetric::Ios] {
+        for postprocess in [Postprocess::GreedyNmm, Postprocess::Nmm] {
+            let cfg = TileConfig {
+                merge: MergeConfig {
+                    postprocess,
+                    metric,
+                    ..MergeConfig::default()
+                },
+                ..TileConfig::new(640, 0.2)
+            };
+            let mut det = colour_boxes;
+            let r = detect_tiled(&mut det, &img, &cfg).unwrap();
+            assert_eq!(r.tiles, 12);
+            // Before merging, the cut fruit are seen several times.
+            assert!(r.raw.len() > truth.len() + 5, "{}", r.raw.len());
+            assert_one_exact_box_each(&r.detections, &truth, &format!("{postprocess:?}"));
+            // The full pass sees every fruit whole too; still one box each.
+            let full = TileConfig { full_pass: true, batch: 5, ..cfg };
+            let r = detect_tiled(&mut det, &img, &full).unwrap();
+            assert_one_exact_box_each(&r.detections, &truth, "full pass");
+        }
+    }
+    // Without merging the overlaps give duplicates; NMS keeps one box per fruit, but a
+    // part where no tile holds the fruit whole.
+    let nms = TileConfig {
+        merge: MergeConfig {
+            postprocess: Postprocess::Nms,
+            ..MergeConfig::default()
+        },
+        ..TileConfig::new(640, 0.2)
+    };
+    let r = detect_tiled(&mut colour_boxes, &img, &nms).unwrap();
+    assert_eq!(r.detections.len(), truth.len(), "{:?}", r.detections);
+    assert!(!r.detections.iter().any(|d| d.bbox == truth[3]));
+}
+
+fn tiny_model() -> Detector {
+    let text = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/ac-yolo-n.toml"),
+    )
+    .unwrap();
+    Detector::new(&ModelConfig::from_toml(&text).unwrap(), &Default::default())
+}
+
+/// The real predictor in tiles: boxes within the image, each tile one forward pass.
+#[test]
+fn predictor_in_tiles_keeps_boxes_inside_the_image() {
+    let pc = PredictConfig { imgsz: 64, conf: 0.0, iou: 0.45, max_det: 20 };
+    let mut p = Predictor::new(tiny_model(), pc, Default::default()).unwrap();
+    let img = RgbImage::from_fn(200, 150, |x, y| Rgb([(x % 256) as u8, (y % 256) as u8, 60]));
+    let cfg = TileConfig { batch: 4, full_pass: true, ..TileConfig::new(64, 0.25) };
+    let r = detect_tiled(&mut p, &img, &cfg).unwrap();
+    // x starts 0, 48, 96, 136; y 0, 48, 86: 12 tiles, plus the full pass.
+    assert_eq!(r.tiles, 12);
+    assert_eq!(p.timings.images, 13);
+    assert!(!r.detections.is_empty());
+    for d in &r.raw {
+        let b = d.bbox;
+        assert!(b[0] >= 0.0 && b[1] >= 0.0 && b[2] <= 200.0 && b[3] <= 150.0, "{b:?}");
+    }
+}
+
+fn tmpdir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("citrus-detect-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn save_tiny_checkpoint(dir: &Path) -> PathBuf {
+    let w = dir.join("tiny.safetensors");
+    citrus_model::checkpoint::save(&tiny_model(), &w, &[]).unwrap();
+    w
+}
+
+#[test]
+fn predict_writes_json_and_drawings_and_skips_bad_images() {
+    let d = tmpdir("predict");
+    let w = save_tiny_checkpoint(&d);
+    let imgs = d.join("imgs");
+    std::fs::create_dir_all(&imgs).unwrap();
+    let img = RgbImage::from_fn(120, 90, |x, y| Rgb([(x * 2) as u8, (y * 2) as u8, 80]));
+    citrus_data::imageio::save_rgb(&img, &imgs.join("a.png"), 90).unwrap();
+    std::fs::write(imgs.join("broken.jpg"), b"not a jpeg").unwrap();
+    let out = d.join("out");
+    for tiled in [false, true] {
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_predict"));
+        cmd.args(["--weights"]).arg(&w).arg("--source").arg(&imgs);
+        cmd.args(["--imgsz", "64", "--conf", "0.01", "--draw", "--names", "orange"]);
+        cmd.arg("--save-dir").arg(&out);
+        if tiled {
+            cmd.args(["--tile", "64", "--overlap", "0.2", "--merge", "nmm", "--match", "iou"]);
+        }
+        let o = cmd.output().unwrap();
+        let (stdout, stderr) = (
+            String::from_utf8_lossy(&o.stdout),
+            String::from_utf8_lossy(&o.stderr),
+        );
+        assert!(o.status.success(), "{stdout}\n{stderr}");
+        assert!(stderr.contains("skipped") && stderr.contains("broken.jpg"), "{stderr}");
+        assert!(stdout.contains("1 skipped"), "{stdout}");
+        let v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join("a.json")).unwrap()).unwrap();
+        assert_eq!((v["width"].as_u64(), v["height"].as_u64()), (Some(120), Some(90)));
+        assert_eq!(v["tiles"].as_u64(), Some(if tiled { 6 } else { 1 }));
+        for b in v["detections"].as_array().unwrap() {
+            assert_eq!(b["name"], "orange");
+            let xy: Vec<f64> = b["bbox"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
+            assert!(xy[0] >= 0.0 && xy[2] <= 120.0 && xy[1] >= 0.0 && xy[3] <= 90.0, "{xy:?}");
+        }
+        let drawn = citrus_data::imageio::load_rgb(&out.join("a.jpg")).unwrap();
+        assert_eq!((drawn.width(), drawn.height()), (120, 90));
+    }
+    // Only bad images: a clear failure.
+    let o = Command::new(env!("CARGO_BIN_EXE_predict"))
+        .args(["--weights"])
+        .arg(&w)
+        .arg("--source")
+        .arg(imgs.join("broken.jpg"))
+        .arg("--save-dir")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("could be read"), "{err}");
+    // Wrong names count and a bad merge name are clear errors.
+    let o = Command::new(env!("CARGO_BIN_EXE_predict"))
+        .args(["--weights"])
+        .arg(&w)
+        .arg("--source")
+        .arg(&imgs)
+        .args(["--names", "a,b"])
+        .output()
+        .unwrap();
+    assert!(String::from_utf8_lossy(&o.stderr).contains("2 class names"));
+    let o = Command::new(env!("CARGO_BIN_EXE_predict"))
+        .args(["--weights", "x", "--source", "y", "--tile", "640", "--merge", "soft"])
+        .output()
+        .unwrap();
+    assert!(String::from_utf8_lossy(&o.stderr).contains("greedy-nmm"));
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
+fn simulate_runs_the_trained_model_on_rendered_frames() {
+    let d = tmpdir("simulate");
+    let w = save_tiny_checkpoint(&d);
+    let json = d.join("r.json");
+    let cfg = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/robot.toml");
+    let o = Command::new(env!("CARGO_BIN_EXE_deploy"))
+        .args(["--robot-config", cfg, "simulate", "--seed", "1", "--fruits", "3"])
+        .args(["--max-scenes", "2", "--imgsz", "64", "--weights"])
+        .arg(&w)
+        .arg("--json")
+        .arg(&json)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let text = serde_json::to_string(&v).unwrap();
+    assert!(text.contains("tiny.safetensors"), "the report names the model detector");
+    let _ = std::fs::remove_dir_all(&d);
+}
