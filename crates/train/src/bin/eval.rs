@@ -1,28 +1,46 @@
 //! `eval`: evaluate detections.
 //!
+//! Weights mode runs trained weights over a dataset split and writes a report (P, R, F1 at
+//! the best-F1 confidence, AP50, AP75, mAP50-95, APs/m/l, ARs/m/l, per-class AP, PR and F1
+//! curves, confusion matrix, time per image, model size) to `runs/eval/<name>/`:
+//!
+//!     eval --weights runs/x/weights/best.safetensors --data data.yaml --split test
+//!
+//! With `--tile 640 --overlap 0.2` each image is detected in tiles that are merged back
+//! (the deploy crate's panorama mode), so the mAP is that of the merged whole images.
+//!
 //! COCO mode compares a COCO results file with COCO ground truth exactly as
 //! pycocotools' `COCOeval` (bbox) does, prints its summary table and writes the
 //! 12 numbers as JSON:
 //!
 //!     eval --coco-gt instances_val.json --coco-dt results.json --json metrics.json
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
+use burn::prelude::*;
 use clap::Parser;
+use serde_json::json;
 
-use citrus_train::metrics::CocoParams;
+use citrus_data::imageio::load_rgb;
+use citrus_data::{DataConfig, Loader};
+use citrus_deploy::detect::cli::TileArgs;
+use citrus_deploy::detect::{PredictConfig, Predictor, TileConfig, detect_tiled};
 use citrus_train::metrics::coco_json::load_dataset;
+use citrus_train::metrics::report::format_table;
+use citrus_train::metrics::{CocoParams, Detection, EvalConfig, Evaluator, Summary, write_report};
+use citrus_train::validator::{ValSettings, ground_truth, validate};
 
 #[derive(Parser, Debug)]
 #[command(
     name = "eval",
-    about = "Evaluate detections (COCO mode: pycocotools-compatible bbox mAP)"
+    about = "Evaluate trained weights on a dataset split, or COCO results files (pycocotools-compatible bbox mAP)"
 )]
 struct Args {
     /// COCO ground truth (images, annotations, categories).
-    #[arg(long, value_name = "GT.json", requires = "coco_dt")]
+    #[arg(long, value_name = "GT.json", requires = "coco_dt", conflicts_with = "weights")]
     coco_gt: Option<PathBuf>,
     /// COCO results: a list of {image_id, category_id, bbox [x,y,w,h], score}.
     #[arg(long, value_name = "DT.json", requires = "coco_gt")]
@@ -30,11 +48,52 @@ struct Args {
     /// Write the 12 summary numbers (AP AP50 AP75 APs APm APl AR1 AR10 AR100 ARs ARm ARl) here.
     #[arg(long, value_name = "OUT.json")]
     json: Option<PathBuf>,
+
+    /// Weights to evaluate (SafeTensors written by `train`).
+    #[arg(long, requires = "data")]
+    weights: Option<PathBuf>,
+    /// The dataset's data.yaml.
+    #[arg(long, value_name = "DATA_YAML", requires = "weights")]
+    data: Option<PathBuf>,
+    /// Split of the data.yaml to evaluate.
+    #[arg(long, default_value = "test")]
+    split: String,
+    /// Model input side (a multiple of the model's stride).
+    #[arg(long, default_value_t = 640)]
+    imgsz: u32,
+    /// Minimum score kept (low, so the PR curve is complete).
+    #[arg(long, default_value_t = 0.001)]
+    conf: f32,
+    /// NMS IoU threshold.
+    #[arg(long, default_value_t = 0.6)]
+    iou: f32,
+    /// Boxes per image after NMS (and after merging, with --tile).
+    #[arg(long, default_value_t = 300)]
+    max_det: usize,
+    /// Images per forward pass (whole-image mode).
+    #[arg(long, default_value_t = 8)]
+    batch: usize,
+    /// Report folder name under --project (default: model-split, numbered if taken).
+    #[arg(long)]
+    name: Option<String>,
+    #[arg(long, default_value = "runs/eval")]
+    project: PathBuf,
+    /// Backend: flex (CPU), or ndarray/wgpu when compiled in.
+    #[arg(long)]
+    device: Option<String>,
+    #[command(flatten)]
+    tiles: TileArgs,
 }
 
 fn run(args: Args) -> Result<()> {
+    if let (Some(w), Some(d)) = (&args.weights, &args.data) {
+        return run_weights(&args, w, d);
+    }
     let (Some(gt), Some(dt)) = (&args.coco_gt, &args.coco_dt) else {
-        bail!("nothing to evaluate: give --coco-gt GT.json --coco-dt DT.json");
+        bail!(
+            "nothing to evaluate: give --weights W --data DATA_YAML [--split test], \
+             or --coco-gt GT.json --coco-dt DT.json"
+        );
     };
     let ds = load_dataset(gt, dt)?;
     for w in &ds.warnings {
@@ -58,6 +117,197 @@ fn run(args: Args) -> Result<()> {
         std::fs::write(out, text).with_context(|| format!("writing {}", out.display()))?;
     }
     Ok(())
+}
+
+/// The report folder: `--name` as given (overwritten), else `model-split`, numbered
+/// (`-2`, `-3`, ...) so an earlier report is never overwritten.
+fn report_dir(args: &Args, model: &str) -> PathBuf {
+    if let Some(n) = &args.name {
+        return args.project.join(n);
+    }
+    let base = format!("{model}-{}{}", args.split, if args.tiles.tile.is_some() { "-tiled" } else { "" });
+    let mut dir = args.project.join(&base);
+    let mut k = 2;
+    while dir.exists() {
+        dir = args.project.join(format!("{base}-{k}"));
+        k += 1;
+    }
+    dir
+}
+
+fn run_weights(args: &Args, weights: &Path, yaml: &Path) -> Result<()> {
+    let tile = args.tiles.config()?;
+    let device = citrus_model::device::device(args.device.as_deref())?;
+    let data = DataConfig::from_yaml(yaml)?;
+    let (ds, check) = data.split(&args.split)?;
+    eprintln!("{check}");
+    if ds.is_empty() {
+        bail!("{}: split `{}` has no usable images", yaml.display(), args.split);
+    }
+    let cfg = PredictConfig {
+        imgsz: args.imgsz,
+        conf: args.conf,
+        iou: args.iou,
+        max_det: args.max_det,
+    };
+    let mut p = Predictor::load(weights, cfg, device.clone())?;
+    if p.model.config.num_classes != ds.class_names.len() {
+        bail!(
+            "{} has {} classes but {} names {} ({})",
+            weights.display(),
+            p.model.config.num_classes,
+            yaml.display(),
+            ds.class_names.len(),
+            ds.class_names.join(", ")
+        );
+    }
+    let params = p.model.num_params();
+    let file_bytes = std::fs::metadata(weights).map(|m| m.len()).unwrap_or(0);
+    let model_name = p.model.config.name.clone();
+    let n = ds.len();
+    eprintln!(
+        "{model_name}: {n} images of `{}`{}",
+        args.split,
+        tile.map_or(String::new(), |t| format!(
+            ", tiles of {} px with overlap {}",
+            t.tile, t.overlap
+        ))
+    );
+    let t_run = Instant::now();
+    let (summary, timings, extra_tiling) = match &tile {
+        None => {
+            let settings = ValSettings {
+                conf: args.conf,
+                iou: args.iou,
+                max_det: args.max_det,
+            };
+            let loader = Loader::validation(ds, args.imgsz, args.batch)?;
+            let (summary, t) = validate(&p.model, &loader, settings, &device);
+            let timings = json!({
+                "preprocess_ms": t.preprocess_ms,
+                "inference_ms": t.inference_ms,
+                "nms_ms": t.nms_ms,
+                "total_ms": t.preprocess_ms + t.inference_ms + t.nms_ms,
+            });
+            (summary, timings, serde_json::Value::Null)
+        }
+        Some(t) => evaluate_tiled(&mut p, &ds, t, args.max_det)?,
+    };
+    let wall_s = t_run.elapsed().as_secs_f64();
+    let dir = report_dir(args, &model_name);
+    let extra = json!({
+        "weights": weights.display().to_string(),
+        "data": yaml.display().to_string(),
+        "split": args.split,
+        "settings": {
+            "imgsz": args.imgsz, "conf": args.conf, "iou": args.iou, "max_det": args.max_det,
+        },
+        "model": {
+            "name": model_name,
+            "params": params,
+            "weights_mb": params as f64 * 4.0 / 1e6,
+            "file_mb": file_bytes as f64 / 1e6,
+        },
+        "timings_per_image": timings,
+        "tiling": extra_tiling,
+        "wall_s": wall_s,
+    });
+    write_report(&dir, &summary, &extra)?;
+    print!("{}", format_table(&summary));
+    println!(
+        "\n{model_name}: {params} parameters ({:.2} MB f32, file {:.2} MB)",
+        params as f64 * 4.0 / 1e6,
+        file_bytes as f64 / 1e6
+    );
+    let tm = |k: &str| timings[k].as_f64().unwrap_or(0.0);
+    println!(
+        "per image: {:.1} ms preprocess, {:.1} ms inference, {:.1} ms NMS{}; {:.1} s in all",
+        tm("preprocess_ms"),
+        tm("inference_ms"),
+        tm("nms_ms"),
+        if tile.is_some() {
+            format!(", {:.1} ms merge, {:.1} ms whole image", tm("merge_ms"), tm("total_ms"))
+        } else {
+            String::new()
+        },
+        wall_s
+    );
+    println!("report written to {}", dir.display());
+    Ok(())
+}
+
+/// Evaluates whole images detected in tiles and merged. Returns the summary, the time per
+/// image (the sums over its tiles, the merge, and all of it) and the tiling settings.
+fn evaluate_tiled(
+    p: &mut Predictor,
+    ds: &citrus_data::Dataset,
+    t: &TileConfig,
+    max_det: usize,
+) -> Result<(Summary, serde_json::Value, serde_json::Value)> {
+    let mut ev = Evaluator::with_config(ds.class_names.clone(), EvalConfig::default());
+    let (mut decode_ms, mut whole_ms, mut tiles, mut raw, mut skipped) = (0.0, 0.0, 0usize, 0usize, 0usize);
+    for i in 0..ds.len() {
+        let path = &ds.samples[i].image;
+        let t0 = Instant::now();
+        let img = match load_rgb(path) {
+            Ok(img) => img,
+            Err(e) => {
+                // The split was checked on load; an image that still fails is left out
+                // (and said), not counted as an image with no detections.
+                eprintln!("skipped {}: {e:#}", path.display());
+                skipped += 1;
+                continue;
+            }
+        };
+        let t1 = Instant::now();
+        let r = detect_tiled(p, &img, t)?;
+        whole_ms += t1.elapsed().as_secs_f64() * 1e3;
+        decode_ms += (t1 - t0).as_secs_f64() * 1e3;
+        tiles += r.tiles;
+        raw += r.raw.len();
+        let dets: Vec<Detection> = r
+            .detections
+            .iter()
+            .take(max_det)
+            .map(|d| Detection {
+                bbox: d.bbox,
+                score: d.score,
+                class: d.class,
+            })
+            .collect();
+        ev.add_image(&dets, &ground_truth(ds, i));
+        eprintln!(
+            "{}/{}: {} tiles, {} boxes merged into {}",
+            i + 1,
+            ds.len(),
+            r.tiles,
+            r.raw.len(),
+            r.detections.len()
+        );
+    }
+    let n = ev.num_images();
+    if n == 0 {
+        bail!("no image of split `{}` could be read", ds.split);
+    }
+    let per = |v: f64| v / n as f64;
+    let model = p.timings;
+    let model_ms = model.total_ms();
+    let timings = json!({
+        "image_decode_ms": per(decode_ms),
+        "preprocess_ms": per(model.preprocess_ms),
+        "inference_ms": per(model.inference_ms),
+        "nms_ms": per(model.nms_ms),
+        "merge_ms": per(whole_ms - model_ms).max(0.0),
+        "total_ms": per(whole_ms),
+        "tiles_per_image": tiles as f64 / n as f64,
+        "ms_per_tile": model_ms / model.images.max(1) as f64,
+    });
+    let tiling = json!({
+        "config": t,
+        "raw_boxes": raw,
+        "skipped_images": skipped,
+    });
+    Ok((ev.summary(), timings, tiling))
 }
 
 fn main() -> ExitCode {

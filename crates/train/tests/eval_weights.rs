@@ -1,0 +1,115 @@
+//! The `eval` binary's weights mode on a small generated dataset and a tiny random-init
+//! checkpoint: whole images and tiled (merged) images both write the full report.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use citrus_model::{Detector, ModelConfig};
+use image::{Rgb, RgbImage};
+
+fn tmp_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("citrus-eval-w-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// `images/` + `labels/` + `data.yaml` with a test split of three images, one orange
+/// square each.
+fn dataset(dir: &Path, w: u32, h: u32) -> PathBuf {
+    std::fs::create_dir_all(dir.join("images")).unwrap();
+    std::fs::create_dir_all(dir.join("labels")).unwrap();
+    for k in 0..3u32 {
+        let (x0, y0, s) = (10 + 20 * k, 15 + 10 * k, 30);
+        let img = RgbImage::from_fn(w, h, |x, y| {
+            if (x0..x0 + s).contains(&x) && (y0..y0 + s).contains(&y) {
+                Rgb([250, 140, 20])
+            } else {
+                Rgb([30, 90, 40])
+            }
+        });
+        citrus_data::imageio::save_rgb(&img, &dir.join(format!("images/{k}.png")), 90).unwrap();
+        let (cx, cy) = ((x0 + s / 2) as f32 / w as f32, (y0 + s / 2) as f32 / h as f32);
+        let row = format!("0 {cx} {cy} {} {}\n", s as f32 / w as f32, s as f32 / h as f32);
+        std::fs::write(dir.join(format!("labels/{k}.txt")), row).unwrap();
+    }
+    let yaml = dir.join("data.yaml");
+    std::fs::write(&yaml, "path: .\ntest: images\nnames:\n  0: orange\n").unwrap();
+    yaml
+}
+
+fn checkpoint(dir: &Path) -> PathBuf {
+    let text = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/ac-yolo-n.toml"),
+    )
+    .unwrap();
+    let model = Detector::new(&ModelConfig::from_toml(&text).unwrap(), &Default::default());
+    let w = dir.join("tiny.safetensors");
+    citrus_model::checkpoint::save(&model, &w, &[]).unwrap();
+    w
+}
+
+#[test]
+fn weights_mode_writes_the_report_whole_and_tiled() {
+    let d = tmp_dir("report");
+    let yaml = dataset(&d.join("ds"), 160, 120);
+    let w = checkpoint(&d);
+    for (name, tiled) in [("whole", false), ("tiled", true)] {
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_eval"));
+        cmd.arg("--weights").arg(&w).arg("--data").arg(&yaml);
+        cmd.args(["--split", "test", "--imgsz", "64", "--name", name]);
+        cmd.arg("--project").arg(d.join("runs"));
+        if tiled {
+            cmd.args(["--tile", "64", "--overlap", "0.2", "--full-pass"]);
+        }
+        let o = cmd.output().unwrap();
+        let stdout = String::from_utf8_lossy(&o.stdout);
+        assert!(o.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&o.stderr));
+        assert!(stdout.contains("mAP50-95") && stdout.contains("parameters"), "{stdout}");
+        let dir = d.join("runs").join(name);
+        let v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("metrics.json")).unwrap())
+                .unwrap();
+        assert_eq!(v["images"], 3);
+        assert_eq!(v["instances"], 3);
+        for k in ["precision", "recall", "f1", "best_conf", "map50", "map75", "map50_95"] {
+            assert!(v[k].is_number(), "{k}");
+        }
+        for k in ["APs", "APm", "APl", "ARs", "ARm", "ARl"] {
+            assert!(v["coco"][k].is_number(), "{k}");
+        }
+        assert!(v["per_class"][0]["ap50"].is_number());
+        assert!(v["model"]["params"].as_u64().unwrap() > 1000);
+        assert!(v["model"]["weights_mb"].as_f64().unwrap() > 0.0);
+        assert!(v["timings_per_image"]["inference_ms"].as_f64().unwrap() > 0.0);
+        assert_eq!(v["tiling"].is_null(), !tiled);
+        if tiled {
+            // 160x120 in tiles of 64 with step 51: x 0, 51, 96; y 0, 51, 56.
+            assert_eq!(v["timings_per_image"]["tiles_per_image"], 9.0);
+        }
+        for f in ["metrics.txt", "PR_curve.png", "F1_curve.png", "confusion_matrix.png"] {
+            assert!(dir.join(f).exists(), "{f}");
+        }
+    }
+    // Errors name what is wrong.
+    let o = Command::new(env!("CARGO_BIN_EXE_eval"))
+        .arg("--weights")
+        .arg(&w)
+        .arg("--data")
+        .arg(&yaml)
+        .args(["--split", "val"])
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("no split `val`"), "{err}");
+    let o = Command::new(env!("CARGO_BIN_EXE_eval"))
+        .arg("--weights")
+        .arg(d.join("missing.safetensors"))
+        .arg("--data")
+        .arg(&yaml)
+        .output()
+        .unwrap();
+    assert!(String::from_utf8_lossy(&o.stderr).contains("missing.safetensors"));
+    let _ = std::fs::remove_dir_all(&d);
+}
