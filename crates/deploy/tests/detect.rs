@@ -188,7 +188,7 @@ fn predict_writes_json_and_drawings_and_skips_bad_images() {
             let xy: Vec<f64> = b["bbox"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
             assert!(xy[0] >= 0.0 && xy[2] <= 120.0 && xy[1] >= 0.0 && xy[3] <= 90.0, "{xy:?}");
         }
-        let drawn = citrus_data::imageio::load_rgb(&out.join("a.jpg")).unwrap();
+        let drawn = citrus_data::imageio::load_rgb(&out.join("a.png")).unwrap();
         assert_eq!((drawn.width(), drawn.height()), (120, 90));
     }
     // Only bad images: a clear failure.

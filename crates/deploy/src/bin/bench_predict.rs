@@ -44,6 +44,10 @@ struct Args {
     overlap: f32,
     #[arg(long, default_value = "runs/bench/predict.json")]
     out: PathBuf,
+    /// Only write the first config's random-init weights here (a checkpoint to try
+    /// `predict` and `eval` with before any training) and exit.
+    #[arg(long, value_name = "W.safetensors")]
+    save_init: Option<PathBuf>,
 }
 
 #[derive(Serialize)]
@@ -108,6 +112,12 @@ fn load_model(path: &PathBuf, imgsz: u32) -> Result<Predictor> {
 
 fn run(args: Args) -> Result<()> {
     ensure!(args.runs >= 1, "--runs must be at least 1");
+    if let Some(w) = &args.save_init {
+        let p = load_model(&args.configs[0], args.imgsz)?;
+        citrus_model::checkpoint::save(&p.model, w, &[("init", "random".to_string())])?;
+        println!("random-init {} written to {}", p.model.config.name, w.display());
+        return Ok(());
+    }
     let img = pattern(args.imgsz, args.imgsz);
     let mut models = Vec::new();
     for path in &args.configs {

@@ -46,7 +46,7 @@ struct Args {
     /// Where the JSON (and drawn images) go.
     #[arg(long, default_value = "runs/predict")]
     save_dir: PathBuf,
-    /// Also write each image with its boxes drawn (JPEG).
+    /// Also write each image with its boxes drawn (PNG for PNG sources, else JPEG).
     #[arg(long)]
     draw: bool,
     /// Class names, comma-separated (default: from the weights, else class0, class1, ...).
@@ -161,7 +161,13 @@ fn run(args: Args) -> Result<()> {
         if args.draw {
             let mut canvas = img.clone();
             draw_detections(&mut canvas, &dets, &p.names);
-            let out = args.save_dir.join(format!("{stem}.jpg"));
+            // PNG stays PNG (lossless sources, e.g. the synthetic orchard), the rest JPEG.
+            let png = path
+                .extension()
+                .is_some_and(|e| e.eq_ignore_ascii_case("png"));
+            let out = args
+                .save_dir
+                .join(format!("{stem}.{}", if png { "png" } else { "jpg" }));
             save_rgb(&canvas, &out, 90)?;
         }
         let out = ImageOut {
