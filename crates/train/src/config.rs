@@ -15,6 +15,7 @@ use crate::loss::LossConfig;
 pub enum OptimizerKind {
     /// SGD with Nesterov momentum (YOLOv5/v7 default).
     Sgd,
+    #[serde(rename = "adamw", alias = "adam-w")]
     AdamW,
 }
 
@@ -36,6 +37,7 @@ pub struct SynthData {
     pub images: usize,
     pub seed: u64,
     pub val_fraction: f64,
+    pub test_fraction: f64,
 }
 
 impl Default for SynthData {
@@ -45,6 +47,7 @@ impl Default for SynthData {
             images: 600,
             seed: 0,
             val_fraction: 0.2,
+            test_fraction: 0.1,
         }
     }
 }

@@ -78,11 +78,10 @@ impl YoloLr {
             epochs: t.epochs,
             batches_per_epoch: batches_per_epoch.max(1),
             accumulate: cfg.accumulate(),
-            // YOLOv5 warms up for at least 100 batches; a short run warms up over at most a
-            // third of its batches so it still reaches its schedule.
+            // YOLOv5 warms up for at least 100 batches; a short run keeps that floor under a
+            // tenth of its batches so most of it runs at the schedule's rate.
             warmup_batches: ((t.warmup_epochs * batches_per_epoch as f64).round() as usize)
-                .max(100)
-                .min(batches_per_epoch * t.epochs / 3),
+                .max(100.min(batches_per_epoch * t.epochs / 10)),
             warmup_start: if bias { t.warmup_bias_lr } else { 0.0 },
             schedule: t.schedule,
             step,

@@ -88,7 +88,20 @@ pub fn resolve_data(cfg: &RunConfig) -> anyhow::Result<PathBuf> {
         std::fs::remove_dir_all(&s.dir)
             .with_context(|| format!("cannot clear {}", s.dir.display()))?;
     }
-    bail!("SYNTH_PENDING {}", s.val_fraction);
+    let summary = citrus_data::synth::write_dataset(
+        &s.dir,
+        &citrus_data::synth::SynthOptions {
+            images: s.images,
+            seed: s.seed,
+            val_fraction: s.val_fraction,
+            test_fraction: s.test_fraction,
+            ..Default::default()
+        },
+    )?;
+    eprintln!(
+        "  {} train / {} val / {} test images, {} labelled fruit",
+        summary.train, summary.val, summary.test, summary.labelled
+    );
     write_atomic(&stamp, want.as_bytes())?;
     Ok(yaml)
 }
@@ -140,6 +153,8 @@ pub struct TrainOptions {
     pub runs_root: PathBuf,
     /// Stop (resumably) after this many epochs of this session, e.g. to fit a time box.
     pub stop_after: Option<usize>,
+    /// Backend (`flex` by default; `wgpu` or `ndarray` when compiled in).
+    pub device: Option<String>,
 }
 
 impl Default for TrainOptions {
@@ -147,6 +162,7 @@ impl Default for TrainOptions {
         Self {
             runs_root: PathBuf::from("runs"),
             stop_after: None,
+            device: None,
         }
     }
 }
@@ -207,7 +223,7 @@ pub fn train(
     let nb = loader.len();
     let accumulate = cfg.accumulate();
 
-    let device = Device::flex();
+    let device = citrus_model::device::device(opts.device.as_deref())?;
     device.seed(t.seed);
     let ad = device.clone().autodiff();
     let mut model = Detector::new(&cfg.model, &ad);
@@ -439,6 +455,27 @@ pub fn train(
         "params": best_model.num_params(),
     });
     metrics::write_report(run_dir.join("val"), &summary, &extra)?;
+    // The held-out test split, when the dataset has one: val chose the best epoch.
+    if DataConfig::from_yaml(&yaml)?.split_names().contains(&"test") {
+        let test_ds = load_split(&yaml, "test")?;
+        let test_loader =
+            Loader::validation(test_ds, imgsz, t.batch.max(8))?.with_ram_cache(false);
+        let (test, timings) = validate(&best_model, &test_loader, val, &device);
+        let mut extra = extra.clone();
+        extra["split"] = "test".into();
+        extra["timing_ms_per_image"] = serde_json::to_value(timings)?;
+        metrics::write_report(run_dir.join("test"), &test, &extra)?;
+        eprintln!(
+            "test: P {:.3}  R {:.3}  F1 {:.3}  mAP50 {:.3}  mAP50-95 {:.3}  ({} images; report {})",
+            test.precision,
+            test.recall,
+            test.f1,
+            test.map50,
+            test.map50_95,
+            test_loader.dataset().len(),
+            run_dir.join("test").display()
+        );
+    }
     Ok(TrainOutcome {
         run_dir: run_dir.clone(),
         best,

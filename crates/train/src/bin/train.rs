@@ -35,6 +35,9 @@ struct Args {
     /// Parent folder of run folders.
     #[arg(long, default_value = "runs")]
     runs: PathBuf,
+    /// Backend: flex (default, CPU), or wgpu / ndarray when built with that feature.
+    #[arg(long)]
+    device: Option<String>,
 }
 
 fn main() -> anyhow::Result<()> {
@@ -42,6 +45,7 @@ fn main() -> anyhow::Result<()> {
     let opts = trainer::TrainOptions {
         runs_root: a.runs.clone(),
         stop_after: a.stop_after,
+        device: a.device.clone(),
     };
     let outcome = match &a.resume {
         Some(dir) => trainer::train(
