@@ -91,6 +91,22 @@ fn weights_mode_writes_the_report_whole_and_tiled() {
             assert!(dir.join(f).exists(), "{f}");
         }
     }
+    // A folder of images/ and labels/ without a data.yaml.
+    std::fs::remove_file(&yaml).unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_eval"))
+        .arg("--weights")
+        .arg(&w)
+        .arg("--data")
+        .arg(d.join("ds"))
+        .args(["--imgsz", "64", "--name", "folder"])
+        .arg("--project")
+        .arg(d.join("runs"))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let m = std::fs::read_to_string(d.join("runs/folder/metrics.json")).unwrap();
+    assert!(m.contains("\"class0\""), "{m}");
+    let yaml = dataset(&d.join("ds"), 160, 120);
     // Errors name what is wrong.
     let o = Command::new(env!("CARGO_BIN_EXE_eval"))
         .arg("--weights")

@@ -28,6 +28,7 @@ use citrus_data::imageio::load_rgb;
 use citrus_data::{DataConfig, Loader};
 use citrus_deploy::detect::cli::TileArgs;
 use citrus_deploy::detect::{PredictConfig, Predictor, TileConfig, detect_tiled};
+use citrus_model::checkpoint;
 use citrus_train::metrics::coco_json::load_dataset;
 use citrus_train::metrics::report::format_table;
 use citrus_train::metrics::{CocoParams, Detection, EvalConfig, Evaluator, Summary, write_report};
@@ -52,7 +53,7 @@ struct Args {
     /// Weights to evaluate (SafeTensors written by `train`).
     #[arg(long, requires = "data")]
     weights: Option<PathBuf>,
-    /// The dataset's data.yaml.
+    /// The dataset's data.yaml (or a folder with one, or a folder of images/ and labels/).
     #[arg(long, value_name = "DATA_YAML", requires = "weights")]
     data: Option<PathBuf>,
     /// Split of the data.yaml to evaluate.
@@ -135,10 +136,29 @@ fn report_dir(args: &Args, model: &str) -> PathBuf {
     dir
 }
 
+/// `--data`: a data.yaml, or a folder holding one, or a folder of YOLO images and labels
+/// (`images/` + `labels/`, or the images themselves) taken as every split, with the class
+/// names `class0, ...` for the weights' classes.
+fn data_config(data: &Path, weights: &Path) -> Result<DataConfig> {
+    if !data.is_dir() {
+        return DataConfig::from_yaml(data);
+    }
+    let yaml = data.join("data.yaml");
+    if yaml.exists() {
+        return DataConfig::from_yaml(&yaml);
+    }
+    let images = if data.join("images").is_dir() { "images" } else { "." };
+    let nc = checkpoint::read_config(weights)?.num_classes;
+    let names: String = (0..nc).map(|i| format!("  {i}: class{i}\n")).collect();
+    let text = format!("path: .\ntrain: {images}\nval: {images}\ntest: {images}\nnames:\n{names}");
+    DataConfig::from_yaml_str(&text, &yaml)
+        .with_context(|| format!("{} as a folder of images and labels", data.display()))
+}
+
 fn run_weights(args: &Args, weights: &Path, yaml: &Path) -> Result<()> {
     let tile = args.tiles.config()?;
     let device = citrus_model::device::device(args.device.as_deref())?;
-    let data = DataConfig::from_yaml(yaml)?;
+    let data = data_config(yaml, weights)?;
     let (ds, check) = data.split(&args.split)?;
     eprintln!("{check}");
     if ds.is_empty() {
