@@ -8,6 +8,7 @@ use burn::prelude::*;
 
 use super::act::ActKind;
 use super::conv::{ConvBnAct, ConvBnActConfig};
+use super::fused;
 use crate::flops;
 
 /// Transposed conv (k2, s2) + BN + activation: an exact 2x learned upsampling.
@@ -37,7 +38,11 @@ impl DeconvBnAct {
 
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         flops::record_conv_transpose(&self.deconv.weight.dims(), &x.dims());
-        self.act.forward(self.bn.forward(self.deconv.forward(x)))
+        let y = self.deconv.forward(x);
+        if fused::applies(&y) {
+            return fused::bn_act(y, &self.bn, self.act);
+        }
+        self.act.forward(self.bn.forward(y))
     }
 }
 

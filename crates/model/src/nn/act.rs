@@ -5,6 +5,8 @@ use burn::prelude::*;
 use burn::tensor::activation;
 use serde::{Deserialize, Serialize};
 
+use super::fused;
+
 /// Which non-linearity a block applies.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "kebab-case")]
@@ -22,7 +24,19 @@ pub enum ActKind {
 
 impl ActKind {
     /// Applies the activation element-wise. Shapes: `[...]` -> `[...]`.
+    ///
+    /// Without autodiff (inference) this is one in-place pass ([`fused::act`]); with it, burn's
+    /// ops ([`Self::forward_generic`]), whose backward training needs.
     pub fn forward<const D: usize>(&self, x: Tensor<D>) -> Tensor<D> {
+        match self {
+            ActKind::Identity => x,
+            _ if fused::applies(&x) => fused::act(x, *self),
+            _ => self.forward_generic(x),
+        }
+    }
+
+    /// The activation composed of burn's tensor ops (any backend, differentiable).
+    pub fn forward_generic<const D: usize>(&self, x: Tensor<D>) -> Tensor<D> {
         match self {
             ActKind::Mish => mish(x),
             ActKind::Leaky => activation::leaky_relu(x, 0.1),
@@ -61,16 +75,18 @@ mod tests {
         let v: Vec<f32> = (0..400).map(|i| (i as f32 - 200.0) * 0.25).collect(); // -50..50
         let x = || Tensor::<1>::from_floats(v.as_slice(), &device).require_grad();
         for (ours, theirs) in [
-            (mish as fn(Tensor<1>) -> Tensor<1>, activation::mish as fn(Tensor<1>) -> Tensor<1>),
+            (
+                mish as fn(Tensor<1>) -> Tensor<1>,
+                activation::mish as fn(Tensor<1>) -> Tensor<1>,
+            ),
             (silu, activation::silu),
         ] {
             let (a, b) = (x(), x());
             let (ya, yb) = (ours(a.clone()), theirs(b.clone()));
             let ga = ya.clone().sum().backward();
             let gb = yb.clone().sum().backward();
-            let diff = |p: Tensor<1>, q: Tensor<1>| -> f32 {
-                (p - q).abs().max().into_scalar::<f32>()
-            };
+            let diff =
+                |p: Tensor<1>, q: Tensor<1>| -> f32 { (p - q).abs().max().into_scalar::<f32>() };
             assert!(diff(ya, yb) < 1e-5);
             assert!(diff(a.grad(&ga).unwrap(), b.grad(&gb).unwrap()) < 1e-4);
         }

@@ -6,6 +6,7 @@ use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig2d};
 use burn::prelude::*;
 
 use super::act::ActKind;
+use super::fused;
 use crate::flops;
 
 /// Configuration of a [`ConvBnAct`].
@@ -63,6 +64,10 @@ impl ConvBnActConfig {
 impl ConvBnAct {
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         let y = conv2d(&self.conv, x);
+        // Without autodiff BN uses its running statistics: one fused pass does BN and act.
+        if fused::applies(&y) {
+            return fused::bn_act(y, &self.bn, self.act);
+        }
         self.act.forward(self.bn.forward(y))
     }
 

@@ -7,6 +7,7 @@ pub mod conv;
 pub mod coord_attention;
 pub mod csp;
 pub mod elan;
+pub mod fused;
 pub mod head;
 pub mod inverted_residual;
 pub mod mp;

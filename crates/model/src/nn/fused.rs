@@ -1,0 +1,252 @@
+//! The inference fast path of conv + BatchNorm + activation: BN folded into a per-channel
+//! scale and shift, applied together with the activation in one in-place pass over the conv
+//! output.
+//!
+//! Why: on Flex every element-wise op is its own single-threaded pass over memory, and BN at
+//! inference is four of them (sub, div, mul, add), Mish seven more, each with libm's scalar
+//! `exp`. One pass with a vectorisable `exp`, split over the cores, does the same arithmetic.
+//! Only for tensors without autodiff (inference, validation): training keeps burn's ops, whose
+//! backward it needs, and BN's batch statistics.
+
+use burn::nn::BatchNorm;
+use burn::prelude::*;
+use burn::tensor::DType;
+
+use super::act::ActKind;
+
+/// Tensors smaller than this many elements per thread are not split across threads (spawning
+/// costs tens of microseconds).
+const MIN_PER_THREAD: usize = 1 << 15;
+
+/// True where the fast path applies: f32 data on a device without autodiff.
+pub fn applies<const D: usize>(x: &Tensor<D>) -> bool {
+    x.dtype() == DType::F32 && !x.device().is_autodiff()
+}
+
+/// `bn(x) = x * scale + shift` per channel, with BN's running statistics.
+pub fn bn_affine(bn: &BatchNorm) -> (Vec<f32>, Vec<f32>) {
+    let v = |t: Tensor<1>| t.into_data().try_into_vec_as::<f32>().unwrap();
+    let (gamma, beta) = (v(bn.gamma.val()), v(bn.beta.val()));
+    let (mean, var) = (v(bn.running_mean.value()), v(bn.running_var.value()));
+    let scale: Vec<f32> = gamma
+        .iter()
+        .zip(&var)
+        .map(|(g, v)| g / (v + bn.epsilon as f32).sqrt())
+        .collect();
+    let shift = beta
+        .iter()
+        .zip(&mean)
+        .zip(&scale)
+        .map(|((b, m), s)| b - m * s)
+        .collect();
+    (scale, shift)
+}
+
+/// `act(bn(x))` at inference for `x: [B, C, ...]`, in one pass. Callers check [`applies`].
+pub fn bn_act<const D: usize>(x: Tensor<D>, bn: &BatchNorm, act: ActKind) -> Tensor<D> {
+    let (scale, shift) = bn_affine(bn);
+    let plane: usize = x.dims()[2..].iter().product();
+    map_in_place(x, plane, &move |c, v: &mut [f32]| {
+        let (s, t) = (scale[c], shift[c]);
+        apply(act, v, |x| x * s + t);
+    })
+}
+
+/// Work unit of [`act`], which has no per-channel parameters: a multiple of any SIMD width.
+const ACT_BLOCK: usize = 4096;
+
+/// `act(x)` at inference, in one pass. Callers check [`applies`].
+pub fn act<const D: usize>(x: Tensor<D>, act: ActKind) -> Tensor<D> {
+    map_in_place(x, ACT_BLOCK, &move |_, v: &mut [f32]| apply(act, v, |x| x))
+}
+
+/// Runs `f(channel, plane)` over every `[.., plane]` run of the tensor's contiguous data (the
+/// buffer is reused when the tensor owns it alone), planes shared out among the threads.
+fn map_in_place<const D: usize>(
+    x: Tensor<D>,
+    plane: usize,
+    f: &(dyn Fn(usize, &mut [f32]) + Sync),
+) -> Tensor<D> {
+    let device = x.device();
+    let channels = if D > 1 { x.dims()[1] } else { 1 };
+    let mut data = x.into_data();
+    let values: &mut [f32] = data
+        .as_mut_slice()
+        .expect("f32 data (checked by `applies`)");
+    let plane = plane.max(1);
+    let planes = values.len().div_ceil(plane);
+    let threads = threads()
+        .min(values.len() / MIN_PER_THREAD)
+        .clamp(1, planes.max(1));
+    // Whole planes per thread, so a plane's channel is known from its index.
+    let per_thread = planes.div_ceil(threads).max(1) * plane;
+    let chunks = values.len().div_ceil(per_thread);
+    std::thread::scope(|s| {
+        for (t, chunk) in values.chunks_mut(per_thread).enumerate() {
+            let mut work = move || {
+                for (i, p) in chunk.chunks_mut(plane).enumerate() {
+                    f((t * per_thread / plane + i) % channels, p);
+                }
+            };
+            // The calling thread takes the last share instead of idling at the join.
+            if t + 1 == chunks {
+                work();
+            } else {
+                s.spawn(work);
+            }
+        }
+    });
+    Tensor::from_data(data, &device)
+}
+
+/// The worker count of the compute pool: `RAYON_NUM_THREADS`, which also sizes the rayon pool
+/// Flex runs on, else every available core.
+fn threads() -> usize {
+    std::env::var("RAYON_NUM_THREADS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .filter(|&n| n > 0)
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+}
+
+/// `v = act(pre(v))` element-wise; one loop per activation so each one vectorises.
+#[inline(always)]
+fn apply(act: ActKind, v: &mut [f32], pre: impl Fn(f32) -> f32) {
+    match act {
+        ActKind::Mish => v.iter_mut().for_each(|x| *x = mish(pre(*x))),
+        ActKind::Silu => v.iter_mut().for_each(|x| *x = silu(pre(*x))),
+        ActKind::Leaky => v.iter_mut().for_each(|x| {
+            let y = pre(*x);
+            *x = if y > 0.0 { y } else { 0.1 * y };
+        }),
+        ActKind::Relu => v.iter_mut().for_each(|x| *x = pre(*x).max(0.0)),
+        ActKind::Relu6 => v.iter_mut().for_each(|x| *x = pre(*x).clamp(0.0, 6.0)),
+        ActKind::HardSwish => v.iter_mut().for_each(|x| {
+            let y = pre(*x);
+            *x = y * (y / 6.0 + 0.5).clamp(0.0, 1.0);
+        }),
+        ActKind::Identity => v.iter_mut().for_each(|x| *x = pre(*x)),
+    }
+}
+
+/// Mish in the closed form of [`super::act::mish`]: `x n / (n + 2)`, `n = e^x (e^x + 2)`.
+#[inline(always)]
+pub fn mish(x: f32) -> f32 {
+    let e = exp(x.min(20.0));
+    let n = e * (e + 2.0);
+    x * n / (n + 2.0)
+}
+
+/// SiLU `x / (1 + e^-x)`.
+#[inline(always)]
+pub fn silu(x: f32) -> f32 {
+    x / (1.0 + exp(-x))
+}
+
+/// `e^x` without branches or calls, so loops over it vectorise: `x = k ln2 + r` with
+/// `|r| <= ln2 / 2`, `e^r` by its degree-6 Taylor polynomial (relative error below 2e-7 there),
+/// `2^k` built in the exponent bits. `x` is clamped to the normal range of f32.
+#[inline(always)]
+pub fn exp(x: f32) -> f32 {
+    // Cody-Waite split of ln 2: LN2_HI has few significant bits, so k * LN2_HI is exact.
+    const LN2_HI: f32 = 0.693_359_4;
+    const LN2_LO: f32 = -2.121_944_4e-4;
+    // Adding 1.5 * 2^23 rounds to an integer k held in the low mantissa bits (|k| < 2^22), so
+    // k is read off as an integer without a float-to-int conversion, which does not vectorise.
+    const ROUND: f32 = 12_582_912.0;
+    let x = x.clamp(-87.0, 88.0);
+    let shifted = x * std::f32::consts::LOG2_E + ROUND;
+    let k = shifted - ROUND;
+    let k_int = shifted.to_bits().wrapping_sub(ROUND.to_bits());
+    let r = (x - k * LN2_HI) - k * LN2_LO;
+    let p = 1.0
+        + r * (1.0
+            + r * (0.5
+                + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
+    p * f32::from_bits(k_int.wrapping_add(127) << 23)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nn::conv::ConvBnActConfig;
+    use burn::module::{Param, RunningState};
+    use burn::tensor::Distribution;
+
+    #[test]
+    fn exp_is_accurate_over_the_range() {
+        let mut worst = 0.0f64;
+        // Below about -87 e^x is subnormal in f32 and keeps fewer bits anyway.
+        for i in -86_000..88_000 {
+            let x = i as f32 * 1e-3;
+            let want = (x as f64).exp();
+            worst = worst.max(((exp(x) as f64 - want) / want).abs());
+        }
+        assert!(worst < 5e-7, "relative error {worst}");
+        assert!((0.0..1e-37).contains(&exp(-1000.0)));
+        assert!(exp(1000.0).is_finite());
+    }
+
+    fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+        t.into_data().try_into_vec_as::<f32>().unwrap()
+    }
+
+    fn close(a: &[f32], b: &[f32], tol: f32) {
+        assert_eq!(a.len(), b.len());
+        for (i, (x, y)) in a.iter().zip(b).enumerate() {
+            assert!(
+                (x - y).abs() <= tol * (1.0 + y.abs()),
+                "element {i}: {x} vs {y}"
+            );
+        }
+    }
+
+    const ALL: [ActKind; 7] = [
+        ActKind::Mish,
+        ActKind::Leaky,
+        ActKind::Silu,
+        ActKind::Relu,
+        ActKind::Relu6,
+        ActKind::HardSwish,
+        ActKind::Identity,
+    ];
+
+    /// The fused pass equals burn's BN (running statistics) followed by the activation, for
+    /// every activation, with non-trivial statistics, on a tensor large enough to be split
+    /// across threads and with a shared buffer (copied, not overwritten).
+    #[test]
+    fn bn_act_matches_burns_ops() {
+        let device = Device::default();
+        let c = 5;
+        let mut m = ConvBnActConfig::new(3, c).with_kernel(3).init(&device);
+        let per = |v: [f32; 5]| Tensor::<1>::from_floats(v, &device);
+        m.bn.gamma = Param::from_tensor(per([1.5, -0.5, 0.8, 2.0, 1.0]));
+        m.bn.beta = Param::from_tensor(per([0.1, -1.0, 0.0, 3.0, -0.2]));
+        m.bn.running_mean = RunningState::new(per([0.3, -2.0, 1.0, 0.0, 0.5]));
+        m.bn.running_var = RunningState::new(per([0.5, 2.0, 1.0, 4.0, 0.01]));
+        let x = Tensor::<4>::random([2, c, 80, 90], Distribution::Normal(0.0, 4.0), &device);
+        assert!(applies(&x));
+        let keep = x.clone();
+        for act in ALL {
+            let want = to_vec(act.forward_generic(m.bn.forward(x.clone())));
+            let got = to_vec(bn_act(x.clone(), &m.bn, act));
+            close(&got, &want, 2e-5);
+        }
+        assert_eq!(to_vec(keep), to_vec(x));
+    }
+
+    #[test]
+    fn act_matches_burns_ops_including_extremes() {
+        let device = Device::default();
+        let mut v: Vec<f32> = (0..100_000).map(|i| (i as f32 - 50_000.0) * 2e-3).collect();
+        v.extend([-1e4, -100.0, -30.0, 30.0, 100.0, 1e4]);
+        let x = Tensor::<1>::from_floats(v.as_slice(), &device);
+        for a in ALL {
+            close(
+                &to_vec(act(x.clone(), a)),
+                &to_vec(a.forward_generic(x.clone())),
+                2e-6,
+            );
+        }
+    }
+}
