@@ -1,0 +1,205 @@
+"""PyTorch reference of the `bench` rows (crates/train/src/bin/bench): the same networks
+(models.py), blocks, shapes, loss (loss.py) and optimizer, timed the same way (warm-up, then
+repetitions within a time budget, median), each row in a child process with its peak RSS.
+
+    python bench.py [--rows a,b] [--threads 2] [--json out.json]
+"""
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F
+
+sys.path.insert(0, str(Path(__file__).parent))
+import models  # noqa: E402
+from loss import YoloLoss  # noqa: E402
+
+ROWS = [
+    "gemm", "infer/ac-yolo-n", "infer/ac-yolo", "infer/ca-yolov7-n", "train/ac-yolo-n",
+    "block/conv-bn-act", "block/csp", "block/cbam", "block/ac-fusion", "block/upsample-concat",
+    "op/batchnorm", "op/mish", "op/silu",
+]
+BLOCK_MODEL = "ac-yolo-n"
+TARGETS_PER_IMAGE = 4
+
+
+def synthetic_targets(batch):
+    """The same boxes as `synthetic_targets` in rows.rs."""
+    frac = lambda v: v - int(v // 1)
+    out = []
+    for i in range(batch * TARGETS_PER_IMAGE):
+        size = 0.04 + 0.12 * frac(i * 0.569840291)
+        out.append((i // TARGETS_PER_IMAGE, 0, 0.1 + 0.8 * frac(i * 0.6180339887),
+                    0.1 + 0.8 * frac(i * 0.7548776662), size, size * 1.2))
+    return out
+
+
+def config(a, name):
+    return models.Config(Path(a.configs) / f"{name}.toml")
+
+
+def prepare(row, a):
+    """Returns (closure, params, shape description)."""
+    torch.manual_seed(0)
+    kind, _, name = row.partition("/")
+    if row == "gemm":
+        n = a.gemm
+        x, y = torch.rand(n, n) * 2 - 1, torch.rand(n, n) * 2 - 1
+        return (lambda: torch.matmul(x, y)), None, f"{n}x{n} @ {n}x{n}"
+    if kind == "infer":
+        m = models.Detector(config(a, name)).eval()
+        x = torch.rand(1, 3, a.imgsz, a.imgsz)
+
+        def run():
+            with torch.inference_mode():
+                m(x)
+        return run, models.num_params(m), str(list(x.shape))
+    if kind == "train":
+        cfg = config(a, name)
+        m = models.Detector(cfg).train()
+        loss = YoloLoss(cfg, a.train_imgsz)
+        # build_optimizer: SGD, Nesterov momentum 0.937; weight decay (5e-4 scaled to the
+        # nominal batch 64) on the conv kernels only, not on BN parameters, biases or implicits.
+        decay = [p for p in m.parameters() if p.ndim == 4 and p.shape[0] > 1 or p.ndim == 4
+                 and p.shape[1] > 1]
+        ids = {id(p) for p in decay}
+        plain = [p for p in m.parameters() if id(p) not in ids]
+        accumulate = max(round(64 / a.train_batch), 1)
+        wd = 5e-4 * a.train_batch * accumulate / 64
+        opt = torch.optim.SGD([{"params": plain}, {"params": decay, "weight_decay": wd}],
+                              lr=0.01, momentum=0.937, nesterov=True)
+        x = torch.rand(a.train_batch, 3, a.train_imgsz, a.train_imgsz)
+        targets = synthetic_targets(a.train_batch)
+
+        def run():
+            opt.zero_grad(set_to_none=True)
+            loss(m(x), targets).backward()
+            opt.step()
+        return run, models.num_params(m), str(list(x.shape))
+    # Block and op rows: modules of the block model at the shapes they see inside it.
+    cfg = config(a, BLOCK_MODEL)
+    m = models.Detector(cfg).eval()
+    bb, neck = m.net.backbone, m.net.neck
+    l0 = cfg.levels[0]
+    side = lambda l: a.imgsz >> l
+    conv = bb.stages[l0 - 1].blocks[0].cv2
+    conv_in = [1, conv.conv.in_channels, side(l0), side(l0)]
+    conv_out = [1, conv.conv.out_channels, side(l0), side(l0)]
+    lowest = [1, bb.stages[l0 - 1].fuse.conv.out_channels, side(l0), side(l0)]
+
+    def timed(mod, *xs):
+        def run():
+            with torch.inference_mode():
+                mod(*xs)
+        return run
+    if name == "conv-bn-act":
+        return (timed(conv, torch.rand(conv_in)), models.num_params(conv),
+                f"{conv_in} k{conv.conv.kernel_size[0]}")
+    if name == "csp":
+        st = bb.stages[l0]
+        return timed(st, torch.rand(lowest)), models.num_params(st), \
+            f"{lowest}, {len(st.blocks)} res units"
+    if name == "cbam":
+        return timed(neck.cbam, torch.rand(lowest)), models.num_params(neck.cbam), str(lowest)
+    if name == "ac-fusion":
+        l, w = cfg.levels[1], lambda l: models.Panet.width(cfg, l)
+        shapes = [[1, w(l), side(l), side(l)], [1, w(l - 1), side(l - 1), side(l - 1)],
+                  [1, w(l + 1), side(l + 1), side(l + 1)]]
+        xs = [torch.rand(s) for s in shapes]
+        return timed(neck.ac[1], *xs), models.num_params(neck.ac[1]), " + ".join(map(str, shapes))
+    if name == "upsample-concat":
+        c = models.Panet.width(cfg, l0)
+        up, lat = [1, c, side(l0 + 1), side(l0 + 1)], [1, c, side(l0), side(l0)]
+        u, x = torch.rand(up), torch.rand(lat)
+        return timed(lambda: torch.cat([x, models.upsample2(u)], 1)), 0, f"up {up}, cat {lat}"
+    x = torch.rand(conv_out)
+    fn = {"batchnorm": conv.bn, "mish": F.mish, "silu": F.silu}[name]
+    return timed(fn, x), 0, str(conv_out)
+
+
+def peak_rss_mib():
+    for line in open("/proc/self/status"):
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024.0
+    return None
+
+
+def run_row(row, a):
+    torch.set_num_threads(a.threads)
+    torch.set_num_interop_threads(1)
+    run, params, shape = prepare(row, a)
+    last = float("inf")
+    for _ in range(max(a.warmup, 1)):
+        t = time.perf_counter()
+        run()
+        last = time.perf_counter() - t
+    reps = min(max(int(a.budget / max(last, 1e-9)), max(a.min_reps, 1)), max(a.reps, 1))
+    try:
+        Path("/proc/self/clear_refs").write_text("5")
+    except OSError:
+        pass
+    secs, cpu0 = [], time.process_time()
+    for _ in range(reps):
+        t = time.perf_counter()
+        run()
+        secs.append(time.perf_counter() - t)
+    return dict(row=row, implementation="pytorch", backend=f"torch {torch.__version__}",
+                threads=a.threads, shape=shape, median_ms=statistics.median(secs) * 1e3,
+                min_ms=min(secs) * 1e3, reps=reps,
+                cpu_ms=(time.process_time() - cpu0) * 1e3 / reps, peak_rss_mib=peak_rss_mib(), params=params,
+                gflops=None, gflops_per_s=None)
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--rows", default=",".join(ROWS))
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--configs", default=str(Path(__file__).parents[2] / "configs"))
+    p.add_argument("--imgsz", type=int, default=640)
+    p.add_argument("--train-imgsz", type=int, default=320)
+    p.add_argument("--train-batch", type=int, default=8)
+    p.add_argument("--gemm", type=int, default=2048)
+    p.add_argument("--warmup", type=int, default=2)
+    p.add_argument("--reps", type=int, default=15)
+    p.add_argument("--min-reps", type=int, default=3)
+    p.add_argument("--budget", type=float, default=10.0)
+    p.add_argument("--json")
+    p.add_argument("--child", action="store_true")
+    a = p.parse_args()
+    rows = [r for r in a.rows.split(",") if r]
+    for r in rows:
+        if r not in ROWS:
+            sys.exit(f"unknown row {r!r} (rows: {', '.join(ROWS)})")
+    if a.child:
+        print(json.dumps(run_row(rows[0], a)))
+        return
+    results = []
+    env = dict(os.environ, OMP_NUM_THREADS=str(a.threads), MKL_NUM_THREADS=str(a.threads))
+    # OpenMP threads that spin at a barrier wait for a peer that another job has descheduled:
+    # on a shared machine that costs PyTorch up to 10x on small ops (measured: mish 12 ms
+    # active vs 1.7 ms passive). Passive waiting is PyTorch's best setting here.
+    env.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    for r in rows:
+        args = [sys.executable, __file__, "--child", "--rows", r] + [
+            x for k in ("threads", "configs", "imgsz", "train_imgsz", "train_batch", "gemm",
+                        "warmup", "reps", "min_reps", "budget")
+            for x in (f"--{k.replace('_', '-')}", str(getattr(a, k)))]
+        out = subprocess.run(args, env=env, capture_output=True, text=True)
+        if out.returncode != 0:
+            sys.exit(f"row {r} failed:\n{out.stderr}")
+        res = json.loads(out.stdout.strip().splitlines()[-1])
+        print(f"{r:<24} {res['median_ms']:>10.2f} ms  params {res['params']}", file=sys.stderr)
+        results.append(res)
+    if a.json:
+        Path(a.json).write_text(json.dumps({"implementation": "pytorch", "rows": results}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
