@@ -29,7 +29,12 @@ fn colour_boxes(img: &RgbImage) -> Result<Vec<Detection>> {
     Ok(boxes
         .values()
         .map(|b| {
-            let bbox = [b[0] as f32, b[1] as f32, (b[2] + 1) as f32, (b[3] + 1) as f32];
+            let bbox = [
+                b[0] as f32,
+                b[1] as f32,
+                (b[2] + 1) as f32,
+                (b[3] + 1) as f32,
+            ];
             let area = (bbox[2] - bbox[0]) * (bbox[3] - bbox[1]);
             Detection {
                 bbox,
@@ -44,13 +49,13 @@ fn colour_boxes(img: &RgbImage) -> Result<Vec<Detection>> {
 /// x 0, 512, 1024, 1360 and y 0, 512, 860.
 fn scene() -> (RgbImage, Vec<[f32; 4]>) {
     let fruits: Vec<[u32; 4]> = vec![
-        [100, 100, 160, 170],   // inside tile (0, 0) only
-        [610, 200, 680, 260],   // across x = 640 (end of the first column of tiles)
-        [500, 480, 560, 540],   // across both x = 512 and y = 512: seen by four tiles
-        [450, 900, 700, 1000],  // wider than the overlap: no tile holds it whole
+        [100, 100, 160, 170],     // inside tile (0, 0) only
+        [610, 200, 680, 260],     // across x = 640 (end of the first column of tiles)
+        [500, 480, 560, 540],     // across both x = 512 and y = 512: seen by four tiles
+        [450, 900, 700, 1000],    // wider than the overlap: no tile holds it whole
         [1100, 1130, 1180, 1200], // across y = 1152 and in the last row
         [1950, 1440, 2000, 1500], // in the corner, flush with both borders
-        [1300, 600, 1420, 640], // across x = 1360 (start of the last column)
+        [1300, 600, 1420, 640],   // across x = 1360 (start of the last column)
     ];
     let mut img = RgbImage::new(2000, 1500);
     for (k, f) in fruits.iter().enumerate() {
@@ -69,7 +74,10 @@ fn assert_one_exact_box_each(found: &[Detection], truth: &[[f32; 4]], what: &str
     assert_eq!(found.len(), truth.len(), "{what}: {found:?}");
     for t in truth {
         let n = found.iter().filter(|d| d.bbox == *t).count();
-        assert_eq!(n, 1, "{what}: fruit {t:?} found {n} times exactly in {found:?}");
+        assert_eq!(
+            n, 1,
+            "{what}: fruit {t:?} found {n} times exactly in {found:?}"
+        );
     }
 }
 
@@ -95,7 +103,11 @@ fn fruit_cut_by_tile_borders_come_back_as_one_exact_box() {
             assert!(r.raw.len() > truth.len() + 5, "{}", r.raw.len());
             assert_one_exact_box_each(&r.detections, &truth, &format!("{postprocess:?}"));
             // The full pass sees every fruit whole too; still one box each.
-            let full = TileConfig { full_pass: true, batch: 5, ..cfg };
+            let full = TileConfig {
+                full_pass: true,
+                batch: 5,
+                ..cfg
+            };
             let r = detect_tiled(&mut det, &img, &full).unwrap();
             assert_one_exact_box_each(&r.detections, &truth, "full pass");
         }
@@ -125,10 +137,19 @@ fn tiny_model() -> Detector {
 /// The real predictor in tiles: boxes within the image, each tile one forward pass.
 #[test]
 fn predictor_in_tiles_keeps_boxes_inside_the_image() {
-    let pc = PredictConfig { imgsz: 64, conf: 0.0, iou: 0.45, max_det: 20 };
+    let pc = PredictConfig {
+        imgsz: 64,
+        conf: 0.0,
+        iou: 0.45,
+        max_det: 20,
+    };
     let mut p = Predictor::new(tiny_model(), pc, Default::default()).unwrap();
     let img = RgbImage::from_fn(200, 150, |x, y| Rgb([(x % 256) as u8, (y % 256) as u8, 60]));
-    let cfg = TileConfig { batch: 4, full_pass: true, ..TileConfig::new(64, 0.25) };
+    let cfg = TileConfig {
+        batch: 4,
+        full_pass: true,
+        ..TileConfig::new(64, 0.25)
+    };
     let r = detect_tiled(&mut p, &img, &cfg).unwrap();
     // x starts 0, 48, 96, 136; y 0, 48, 86: 12 tiles, plus the full pass.
     assert_eq!(r.tiles, 12);
@@ -136,7 +157,10 @@ fn predictor_in_tiles_keeps_boxes_inside_the_image() {
     assert!(!r.detections.is_empty());
     for d in &r.raw {
         let b = d.bbox;
-        assert!(b[0] >= 0.0 && b[1] >= 0.0 && b[2] <= 200.0 && b[3] <= 150.0, "{b:?}");
+        assert!(
+            b[0] >= 0.0 && b[1] >= 0.0 && b[2] <= 200.0 && b[3] <= 150.0,
+            "{b:?}"
+        );
     }
 }
 
@@ -166,10 +190,21 @@ fn predict_writes_json_and_drawings_and_skips_bad_images() {
     for tiled in [false, true] {
         let mut cmd = Command::new(env!("CARGO_BIN_EXE_predict"));
         cmd.args(["--weights"]).arg(&w).arg("--source").arg(&imgs);
-        cmd.args(["--imgsz", "64", "--conf", "0.01", "--draw", "--names", "orange"]);
+        cmd.args([
+            "--imgsz", "64", "--conf", "0.01", "--draw", "--names", "orange",
+        ]);
         cmd.arg("--save-dir").arg(&out);
         if tiled {
-            cmd.args(["--tile", "64", "--overlap", "0.2", "--merge", "nmm", "--match", "iou"]);
+            cmd.args([
+                "--tile",
+                "64",
+                "--overlap",
+                "0.2",
+                "--merge",
+                "nmm",
+                "--match",
+                "iou",
+            ]);
         }
         let o = cmd.output().unwrap();
         let (stdout, stderr) = (
@@ -177,16 +212,30 @@ fn predict_writes_json_and_drawings_and_skips_bad_images() {
             String::from_utf8_lossy(&o.stderr),
         );
         assert!(o.status.success(), "{stdout}\n{stderr}");
-        assert!(stderr.contains("skipped") && stderr.contains("broken.jpg"), "{stderr}");
+        assert!(
+            stderr.contains("skipped") && stderr.contains("broken.jpg"),
+            "{stderr}"
+        );
         assert!(stdout.contains("1 skipped"), "{stdout}");
         let v: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(out.join("a.json")).unwrap()).unwrap();
-        assert_eq!((v["width"].as_u64(), v["height"].as_u64()), (Some(120), Some(90)));
+        assert_eq!(
+            (v["width"].as_u64(), v["height"].as_u64()),
+            (Some(120), Some(90))
+        );
         assert_eq!(v["tiles"].as_u64(), Some(if tiled { 6 } else { 1 }));
         for b in v["detections"].as_array().unwrap() {
             assert_eq!(b["name"], "orange");
-            let xy: Vec<f64> = b["bbox"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
-            assert!(xy[0] >= 0.0 && xy[2] <= 120.0 && xy[1] >= 0.0 && xy[3] <= 90.0, "{xy:?}");
+            let xy: Vec<f64> = b["bbox"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|x| x.as_f64().unwrap())
+                .collect();
+            assert!(
+                xy[0] >= 0.0 && xy[2] <= 120.0 && xy[1] >= 0.0 && xy[3] <= 90.0,
+                "{xy:?}"
+            );
         }
         let drawn = citrus_data::imageio::load_rgb(&out.join("a.png")).unwrap();
         assert_eq!((drawn.width(), drawn.height()), (120, 90));
@@ -215,7 +264,16 @@ fn predict_writes_json_and_drawings_and_skips_bad_images() {
         .unwrap();
     assert!(String::from_utf8_lossy(&o.stderr).contains("2 class names"));
     let o = Command::new(env!("CARGO_BIN_EXE_predict"))
-        .args(["--weights", "x", "--source", "y", "--tile", "640", "--merge", "soft"])
+        .args([
+            "--weights",
+            "x",
+            "--source",
+            "y",
+            "--tile",
+            "640",
+            "--merge",
+            "soft",
+        ])
         .output()
         .unwrap();
     assert!(String::from_utf8_lossy(&o.stderr).contains("greedy-nmm"));
@@ -229,7 +287,15 @@ fn simulate_runs_the_trained_model_on_rendered_frames() {
     let json = d.join("r.json");
     let cfg = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/robot.toml");
     let o = Command::new(env!("CARGO_BIN_EXE_deploy"))
-        .args(["--robot-config", cfg, "simulate", "--seed", "1", "--fruits", "3"])
+        .args([
+            "--robot-config",
+            cfg,
+            "simulate",
+            "--seed",
+            "1",
+            "--fruits",
+            "3",
+        ])
         .args(["--max-scenes", "2", "--imgsz", "64", "--weights"])
         .arg(&w)
         .arg("--json")
@@ -240,6 +306,9 @@ fn simulate_runs_the_trained_model_on_rendered_frames() {
     let v: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     let text = serde_json::to_string(&v).unwrap();
-    assert!(text.contains("tiny.safetensors"), "the report names the model detector");
+    assert!(
+        text.contains("tiny.safetensors"),
+        "the report names the model detector"
+    );
     let _ = std::fs::remove_dir_all(&d);
 }

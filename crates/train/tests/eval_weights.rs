@@ -29,8 +29,15 @@ fn dataset(dir: &Path, w: u32, h: u32) -> PathBuf {
             }
         });
         citrus_data::imageio::save_rgb(&img, &dir.join(format!("images/{k}.png")), 90).unwrap();
-        let (cx, cy) = ((x0 + s / 2) as f32 / w as f32, (y0 + s / 2) as f32 / h as f32);
-        let row = format!("0 {cx} {cy} {} {}\n", s as f32 / w as f32, s as f32 / h as f32);
+        let (cx, cy) = (
+            (x0 + s / 2) as f32 / w as f32,
+            (y0 + s / 2) as f32 / h as f32,
+        );
+        let row = format!(
+            "0 {cx} {cy} {} {}\n",
+            s as f32 / w as f32,
+            s as f32 / h as f32
+        );
         std::fs::write(dir.join(format!("labels/{k}.txt")), row).unwrap();
     }
     let yaml = dir.join("data.yaml");
@@ -64,15 +71,30 @@ fn weights_mode_writes_the_report_whole_and_tiled() {
         }
         let o = cmd.output().unwrap();
         let stdout = String::from_utf8_lossy(&o.stdout);
-        assert!(o.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&o.stderr));
-        assert!(stdout.contains("mAP50-95") && stdout.contains("parameters"), "{stdout}");
+        assert!(
+            o.status.success(),
+            "{stdout}\n{}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        assert!(
+            stdout.contains("mAP50-95") && stdout.contains("parameters"),
+            "{stdout}"
+        );
         let dir = d.join("runs").join(name);
         let v: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(dir.join("metrics.json")).unwrap())
                 .unwrap();
         assert_eq!(v["images"], 3);
         assert_eq!(v["instances"], 3);
-        for k in ["precision", "recall", "f1", "best_conf", "map50", "map75", "map50_95"] {
+        for k in [
+            "precision",
+            "recall",
+            "f1",
+            "best_conf",
+            "map50",
+            "map75",
+            "map50_95",
+        ] {
             assert!(v[k].is_number(), "{k}");
         }
         for k in ["APs", "APm", "APl", "ARs", "ARm", "ARl"] {
@@ -87,7 +109,12 @@ fn weights_mode_writes_the_report_whole_and_tiled() {
             // 160x120 in tiles of 64 with step 51: x 0, 51, 96; y 0, 51, 56.
             assert_eq!(v["timings_per_image"]["tiles_per_image"], 9.0);
         }
-        for f in ["metrics.txt", "PR_curve.png", "F1_curve.png", "confusion_matrix.png"] {
+        for f in [
+            "metrics.txt",
+            "PR_curve.png",
+            "F1_curve.png",
+            "confusion_matrix.png",
+        ] {
             assert!(dir.join(f).exists(), "{f}");
         }
     }

@@ -21,7 +21,10 @@ use citrus_deploy::detect::{PredictConfig, Predictor, TileConfig, Timings, detec
 use citrus_model::{Detector, ModelConfig};
 
 #[derive(Parser, Debug)]
-#[command(name = "bench_predict", about = "CPU inference benchmark (batch 1 and panorama mode)")]
+#[command(
+    name = "bench_predict",
+    about = "CPU inference benchmark (batch 1 and panorama mode)"
+)]
 struct Args {
     #[arg(long, num_args = 1.., default_values = ["configs/ac-yolo-n.toml", "configs/ac-yolo.toml"])]
     configs: Vec<PathBuf>,
@@ -90,7 +93,11 @@ struct Report {
 fn median(v: &mut [f64]) -> f64 {
     v.sort_by(f64::total_cmp);
     let n = v.len();
-    if n % 2 == 1 { v[n / 2] } else { (v[n / 2 - 1] + v[n / 2]) / 2.0 }
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        (v[n / 2 - 1] + v[n / 2]) / 2.0
+    }
 }
 
 /// A 640x640 test pattern: smooth colour fields with round blobs, roughly like foliage and
@@ -99,7 +106,11 @@ fn pattern(w: u32, h: u32) -> RgbImage {
     RgbImage::from_fn(w, h, |x, y| {
         let (fx, fy) = (x as f32 / 37.0, y as f32 / 29.0);
         let blob = ((fx.sin() * fy.cos()) * 0.5 + 0.5) * 255.0;
-        Rgb([blob as u8, (120.0 + 60.0 * (fx * 0.3).cos()) as u8, (x ^ y) as u8 / 4])
+        Rgb([
+            blob as u8,
+            (120.0 + 60.0 * (fx * 0.3).cos()) as u8,
+            (x ^ y) as u8 / 4,
+        ])
     })
 }
 
@@ -107,7 +118,14 @@ fn load_model(path: &PathBuf, imgsz: u32) -> Result<Predictor> {
     let cfg = ModelConfig::from_file(path)?;
     let device = citrus_model::device::device(None)?;
     let model = Detector::new(&cfg, &device);
-    Predictor::new(model, PredictConfig { imgsz, ..PredictConfig::default() }, device)
+    Predictor::new(
+        model,
+        PredictConfig {
+            imgsz,
+            ..PredictConfig::default()
+        },
+        device,
+    )
 }
 
 fn run(args: Args) -> Result<()> {
@@ -115,7 +133,11 @@ fn run(args: Args) -> Result<()> {
     if let Some(w) = &args.save_init {
         let p = load_model(&args.configs[0], args.imgsz)?;
         citrus_model::checkpoint::save(&p.model, w, &[("init", "random".to_string())])?;
-        println!("random-init {} written to {}", p.model.config.name, w.display());
+        println!(
+            "random-init {} written to {}",
+            p.model.config.name,
+            w.display()
+        );
         return Ok(());
     }
     let img = pattern(args.imgsz, args.imgsz);
@@ -132,7 +154,9 @@ fn run(args: Args) -> Result<()> {
             p.predict(&img)?;
             times.push(t0.elapsed().as_secs_f64() * 1e3);
         }
-        let (min, max) = times.iter().fold((f64::MAX, 0.0f64), |(a, b), &t| (a.min(t), b.max(t)));
+        let (min, max) = times
+            .iter()
+            .fold((f64::MAX, 0.0f64), |(a, b), &t| (a.min(t), b.max(t)));
         let r = ModelResult {
             config: path.display().to_string(),
             name: p.model.config.name.clone(),
@@ -206,7 +230,15 @@ fn run(args: Args) -> Result<()> {
     if let Some(pr) = &report.panorama {
         println!(
             "panorama {} ({}x{}, {}): {} tiles of {} (overlap {}), {:.2} s per photo, {:.1} ms per tile",
-            pr.config, pr.width, pr.height, pr.photo, pr.tiles, pr.tile, pr.overlap, pr.median_s, pr.ms_per_tile
+            pr.config,
+            pr.width,
+            pr.height,
+            pr.photo,
+            pr.tiles,
+            pr.tile,
+            pr.overlap,
+            pr.median_s,
+            pr.ms_per_tile
         );
     }
     if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {

@@ -11,13 +11,13 @@ use nalgebra::Isometry3;
 use serde_json::json;
 use std::path::{Path, PathBuf};
 
+use citrus_deploy::detect::robot::ModelDetector;
+use citrus_deploy::detect::{PredictConfig, Predictor};
 use citrus_deploy::robot::arm::{AuboI5, pose_error, pose_from_xyz_rpy, rotation_rows};
 use citrus_deploy::robot::config::RobotConfig;
 use citrus_deploy::robot::handeye::{
     HandEyeMethod, HandEyeMode, SyntheticSession, calibrate, evaluate_synthetic,
 };
-use citrus_deploy::detect::robot::ModelDetector;
-use citrus_deploy::detect::{PredictConfig, Predictor};
 use citrus_deploy::robot::trial::{Detector, GroundTruthDetector, TrialOptions, run_trial};
 
 #[derive(Parser)]

@@ -24,7 +24,10 @@ use citrus_deploy::detect::sources::image_paths;
 use citrus_deploy::detect::{PredictConfig, Predictor, TileConfig, Timings, detect_tiled};
 
 #[derive(Parser, Debug)]
-#[command(name = "predict", about = "Detect fruit in images with trained weights")]
+#[command(
+    name = "predict",
+    about = "Detect fruit in images with trained weights"
+)]
 struct Args {
     /// Weights (SafeTensors written by `train`, the model config inside).
     #[arg(long)]
@@ -119,7 +122,9 @@ fn run(args: Args) -> Result<()> {
         p = p.with_names(names)?;
     } else if let Some(yaml) = &args.data {
         let names = DataConfig::from_yaml(yaml)?.class_names;
-        p = p.with_names(names).with_context(|| yaml.display().to_string())?;
+        p = p
+            .with_names(names)
+            .with_context(|| yaml.display().to_string())?;
     }
     let paths = image_paths(&args.source)?;
     std::fs::create_dir_all(&args.save_dir)

@@ -34,7 +34,11 @@ pub fn draw_detections(img: &mut RgbImage, dets: &[Detection], names: &[String])
             if bw <= 0 || bh <= 0 {
                 break;
             }
-            draw_hollow_rect_mut(img, Rect::at(x1 + t, y1 + t).of_size(bw as u32, bh as u32), colour);
+            draw_hollow_rect_mut(
+                img,
+                Rect::at(x1 + t, y1 + t).of_size(bw as u32, bh as u32),
+                colour,
+            );
         }
         let Some(font) = &font else { continue };
         let name = names.get(d.class).map_or("?", String::as_str);
@@ -48,7 +52,15 @@ pub fn draw_detections(img: &mut RgbImage, dets: &[Detection], names: &[String])
             Rect::at(x1, top).of_size(tw + 2 * pad as u32, strip_h as u32),
             colour,
         );
-        draw_text_mut(img, Rgb([255, 255, 255]), x1 + pad, top + pad, scale, font, &label);
+        draw_text_mut(
+            img,
+            Rgb([255, 255, 255]),
+            x1 + pad,
+            top + pad,
+            scale,
+            font,
+            &label,
+        );
     }
 }
 
@@ -60,10 +72,22 @@ mod tests {
     fn frame_is_drawn_in_the_class_colour_and_nothing_panics_at_borders() {
         let mut img = RgbImage::new(200, 100);
         let dets = [
-            Detection { bbox: [50.0, 40.0, 150.0, 90.0], score: 0.9, class: 0 },
+            Detection {
+                bbox: [50.0, 40.0, 150.0, 90.0],
+                score: 0.9,
+                class: 0,
+            },
             // Touching the borders and degenerate: must not panic.
-            Detection { bbox: [0.0, 0.0, 200.0, 100.0], score: 0.5, class: 9 },
-            Detection { bbox: [10.0, 10.0, 10.0, 10.0], score: 0.5, class: 1 },
+            Detection {
+                bbox: [0.0, 0.0, 200.0, 100.0],
+                score: 0.5,
+                class: 9,
+            },
+            Detection {
+                bbox: [10.0, 10.0, 10.0, 10.0],
+                score: 0.5,
+                class: 1,
+            },
         ];
         draw_detections(&mut img, &dets, &["orange".into()]);
         assert_eq!(img.get_pixel(100, 89).0, PALETTE[0]);

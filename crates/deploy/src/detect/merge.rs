@@ -333,7 +333,10 @@ mod tests {
         assert_eq!(g.len(), 3, "{g:?}");
         let n = merge(&dets, &cfg(Postprocess::Nmm, MatchMetric::Ios, 0.5));
         assert_eq!(n.len(), 2, "{n:?}");
-        assert_eq!((n[0].bbox, n[0].score), ([100.0, 100.0, 161.0, 160.0], 0.95));
+        assert_eq!(
+            (n[0].bbox, n[0].score),
+            ([100.0, 100.0, 161.0, 160.0], 0.95)
+        );
     }
 
     #[test]
@@ -360,7 +363,13 @@ mod tests {
         assert_eq!(g.len(), 2, "{g:?}");
         assert_eq!(g[0].bbox, [0.0, 0.0, 16.0, 10.0]);
         assert_eq!(g[1], c);
-        let n = merge(&[a, b, c], &MergeConfig { postprocess: Postprocess::Nmm, ..k });
+        let n = merge(
+            &[a, b, c],
+            &MergeConfig {
+                postprocess: Postprocess::Nmm,
+                ..k
+            },
+        );
         // c joins a's group through b; it is folded in because it matches the union a+b.
         assert_eq!(n.len(), 1, "{n:?}");
         assert_eq!(n[0].bbox, [0.0, 0.0, 22.0, 10.0]);
@@ -376,7 +385,10 @@ mod tests {
         let c = MergeConfig::default();
         assert_eq!(merge_tiles(&[big, small], &[3, 3], &c).len(), 2);
         assert_eq!(merge_tiles(&[big, small], &[3, 4], &c), vec![big]);
-        let all = MergeConfig { cross_tile_only: false, ..c };
+        let all = MergeConfig {
+            cross_tile_only: false,
+            ..c
+        };
         assert_eq!(merge_tiles(&[big, small], &[3, 3], &all), vec![big]);
     }
 
@@ -386,7 +398,10 @@ mod tests {
         let bad = det([f32::NAN, 0.0, 10.0, 10.0], 0.99, 0);
         assert_eq!(merge(&[a, bad], &MergeConfig::default()), vec![a]);
         assert!(merge(&[], &MergeConfig::default()).is_empty());
-        assert_eq!("greedy-nmm".parse::<Postprocess>().unwrap(), Postprocess::GreedyNmm);
+        assert_eq!(
+            "greedy-nmm".parse::<Postprocess>().unwrap(),
+            Postprocess::GreedyNmm
+        );
         assert_eq!("IOS".parse::<MatchMetric>().unwrap(), MatchMetric::Ios);
         let e = "soft".parse::<Postprocess>().unwrap_err().to_string();
         assert!(e.contains("soft") && e.contains("greedy-nmm"), "{e}");

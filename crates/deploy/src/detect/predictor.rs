@@ -121,7 +121,9 @@ impl Predictor {
         if let Some(json) = meta.get(NAMES_KEY) {
             let names: Vec<String> = serde_json::from_str(json)
                 .with_context(|| format!("{}: bad {NAMES_KEY} metadata", weights.display()))?;
-            p = p.with_names(names).with_context(|| weights.display().to_string())?;
+            p = p
+                .with_names(names)
+                .with_context(|| weights.display().to_string())?;
         }
         Ok(p)
     }
@@ -201,7 +203,12 @@ impl ImageDetector for Predictor {
 /// NMS on the candidates of one letterboxed image, then boxes mapped to the original
 /// image's pixels (clipped to it). Boxes that end up empty after clipping (wholly in the
 /// padding) are dropped.
-pub fn postprocess(cands: &[Detection], lb: &Letterbox, iou: f32, max_det: usize) -> Vec<Detection> {
+pub fn postprocess(
+    cands: &[Detection],
+    lb: &Letterbox,
+    iou: f32,
+    max_det: usize,
+) -> Vec<Detection> {
     nms::nms(cands, iou, max_det)
         .into_iter()
         .map(|d| Detection {
@@ -239,11 +246,23 @@ mod tests {
         let on_input = lb.to_letterboxed(orig);
         assert_eq!(on_input, [100.0, 190.0, 200.0, 290.0]);
         let cands = [
-            Detection { bbox: on_input, score: 0.9, class: 0 },
+            Detection {
+                bbox: on_input,
+                score: 0.9,
+                class: 0,
+            },
             // Same fruit, lower score: suppressed.
-            Detection { bbox: [101.0, 190.0, 201.0, 291.0], score: 0.5, class: 0 },
+            Detection {
+                bbox: [101.0, 190.0, 201.0, 291.0],
+                score: 0.5,
+                class: 0,
+            },
             // Wholly in the top padding: nothing of it is in the image.
-            Detection { bbox: [10.0, 10.0, 50.0, 100.0], score: 0.8, class: 0 },
+            Detection {
+                bbox: [10.0, 10.0, 50.0, 100.0],
+                score: 0.8,
+                class: 0,
+            },
         ];
         let out = postprocess(&cands, &lb, 0.45, 300);
         assert_eq!(out.len(), 1, "{out:?}");
@@ -259,7 +278,12 @@ mod tests {
         let cfg = ModelConfig::from_toml(&text).unwrap();
         let device = Device::default();
         let model = Detector::new(&cfg, &device);
-        let pc = PredictConfig { imgsz: 64, conf: 0.0, iou: 0.45, max_det: 50 };
+        let pc = PredictConfig {
+            imgsz: 64,
+            conf: 0.0,
+            iou: 0.45,
+            max_det: 50,
+        };
         Predictor::new(model, pc, device).unwrap()
     }
 
@@ -276,7 +300,10 @@ mod tests {
         assert!(!d.is_empty() && d.len() <= 50);
         for x in d {
             let b = x.bbox;
-            assert!(b[0] >= 0.0 && b[1] >= 0.0 && b[2] <= 100.0 && b[3] <= 60.0, "{b:?}");
+            assert!(
+                b[0] >= 0.0 && b[1] >= 0.0 && b[2] <= 100.0 && b[3] <= 60.0,
+                "{b:?}"
+            );
             assert!(b[2] > b[0] && b[3] > b[1]);
         }
         assert!(d.windows(2).all(|w| w[0].score >= w[1].score));
@@ -289,16 +316,39 @@ mod tests {
     fn bad_sizes_and_names_are_errors() {
         let p = tiny();
         let model = p.model.clone();
-        let bad = PredictConfig { imgsz: 100, ..p.cfg };
-        let e = Predictor::new(model.clone(), bad, Device::default()).err().unwrap();
-        assert!(e.to_string().contains("multiple of the model's stride 16"), "{e}");
-        let e = p.with_names(vec!["a".into(), "b".into()]).err().unwrap();
-        assert!(e.to_string().contains("for a model of 1 classes"), "{e}");
-        let mut p = Predictor::new(model, PredictConfig { imgsz: 64, ..Default::default() }, Device::default()).unwrap();
-        assert!(p.predict(&RgbImage::new(0, 5)).is_err());
-        let e = Predictor::load(Path::new("/nonexistent/w.safetensors"), p.cfg, Device::default())
+        let bad = PredictConfig {
+            imgsz: 100,
+            ..p.cfg
+        };
+        let e = Predictor::new(model.clone(), bad, Device::default())
             .err()
             .unwrap();
-        assert!(format!("{e:#}").contains("/nonexistent/w.safetensors"), "{e:#}");
+        assert!(
+            e.to_string().contains("multiple of the model's stride 16"),
+            "{e}"
+        );
+        let e = p.with_names(vec!["a".into(), "b".into()]).err().unwrap();
+        assert!(e.to_string().contains("for a model of 1 classes"), "{e}");
+        let mut p = Predictor::new(
+            model,
+            PredictConfig {
+                imgsz: 64,
+                ..Default::default()
+            },
+            Device::default(),
+        )
+        .unwrap();
+        assert!(p.predict(&RgbImage::new(0, 5)).is_err());
+        let e = Predictor::load(
+            Path::new("/nonexistent/w.safetensors"),
+            p.cfg,
+            Device::default(),
+        )
+        .err()
+        .unwrap();
+        assert!(
+            format!("{e:#}").contains("/nonexistent/w.safetensors"),
+            "{e:#}"
+        );
     }
 }

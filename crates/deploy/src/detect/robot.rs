@@ -25,8 +25,10 @@ impl Detector for ModelDetector {
             self.predictor.model.config.name,
             self.predictor.cfg.imgsz,
             self.predictor.cfg.conf,
-            self.tile
-                .map_or(String::new(), |t| format!(", tiles {} overlap {}", t.tile, t.overlap))
+            self.tile.map_or(String::new(), |t| format!(
+                ", tiles {} overlap {}",
+                t.tile, t.overlap
+            ))
         )
     }
 

@@ -73,18 +73,29 @@ mod tests {
             std::fs::write(d.join("imgs").join(n), b"x").unwrap();
         }
         let got = image_paths(&d.join("imgs")).unwrap();
-        let names: Vec<_> = got.iter().map(|p| p.file_name().unwrap().to_str().unwrap()).collect();
+        let names: Vec<_> = got
+            .iter()
+            .map(|p| p.file_name().unwrap().to_str().unwrap())
+            .collect();
         assert_eq!(names, ["a.PNG", "b.jpg"]);
         std::fs::write(d.join("list.txt"), "# test\nimgs/b.jpg\n\n/abs/c.jpg\n").unwrap();
         assert_eq!(
             image_paths(&d.join("list.txt")).unwrap(),
             vec![d.join("imgs/b.jpg"), PathBuf::from("/abs/c.jpg")]
         );
-        assert_eq!(image_paths(&d.join("imgs/b.jpg")).unwrap(), vec![d.join("imgs/b.jpg")]);
+        assert_eq!(
+            image_paths(&d.join("imgs/b.jpg")).unwrap(),
+            vec![d.join("imgs/b.jpg")]
+        );
         let e = image_paths(&d.join("missing")).unwrap_err().to_string();
         assert!(e.contains("does not exist"), "{e}");
         std::fs::create_dir_all(d.join("empty")).unwrap();
-        assert!(image_paths(&d.join("empty")).unwrap_err().to_string().contains("no images"));
+        assert!(
+            image_paths(&d.join("empty"))
+                .unwrap_err()
+                .to_string()
+                .contains("no images")
+        );
         std::fs::write(d.join("x.bmp"), b"x").unwrap();
         assert!(image_paths(&d.join("x.bmp")).is_err());
         let _ = std::fs::remove_dir_all(&d);

@@ -59,7 +59,11 @@ impl TileConfig {
     }
 
     pub fn validate(&self) -> Result<()> {
-        ensure!(self.tile >= 32, "--tile {} must be at least 32 px", self.tile);
+        ensure!(
+            self.tile >= 32,
+            "--tile {} must be at least 32 px",
+            self.tile
+        );
         ensure!(
             (0.0..1.0).contains(&self.overlap),
             "--overlap {} must be in 0..1 (a fraction of the tile)",
@@ -183,7 +187,10 @@ mod tests {
         // step 512: 0, 512, 1024, ..., then 4032 - 640 = 3392 flush with the border.
         let s = tile_starts(4032, 640, 0.2);
         assert_eq!(s, vec![0, 512, 1024, 1536, 2048, 2560, 3072, 3392]);
-        assert_eq!(tile_starts(3024, 640, 0.2), vec![0, 512, 1024, 1536, 2048, 2384]);
+        assert_eq!(
+            tile_starts(3024, 640, 0.2),
+            vec![0, 512, 1024, 1536, 2048, 2384]
+        );
         // A start that lands exactly on the last position is not repeated.
         assert_eq!(tile_starts(1152, 640, 0.2), vec![0, 512]);
         assert_eq!(tile_starts(1280, 640, 0.0), vec![0, 640]);
@@ -200,14 +207,31 @@ mod tests {
     fn grid_is_row_major_and_clipped_to_small_images() {
         let g = tiles(1000, 500, 640, 0.2);
         assert_eq!(g.len(), 2);
-        assert_eq!(g[1], Tile { x: 360, y: 0, width: 640, height: 500 });
+        assert_eq!(
+            g[1],
+            Tile {
+                x: 360,
+                y: 0,
+                width: 640,
+                height: 500
+            }
+        );
         assert_eq!(tiles(4032, 3024, 640, 0.2).len(), 8 * 6);
     }
 
     #[test]
     fn shift_is_exact_and_bad_settings_are_errors() {
-        let t = Tile { x: 512, y: 1024, width: 640, height: 640 };
-        let d = Detection { bbox: [0.5, 1.25, 10.0, 639.75], score: 0.5, class: 0 };
+        let t = Tile {
+            x: 512,
+            y: 1024,
+            width: 640,
+            height: 640,
+        };
+        let d = Detection {
+            bbox: [0.5, 1.25, 10.0, 639.75],
+            score: 0.5,
+            class: 0,
+        };
         assert_eq!(to_image(&t, d).bbox, [512.5, 1025.25, 522.0, 1663.75]);
         let mut f = |_: &RgbImage| -> Result<Vec<Detection>> { Ok(vec![]) };
         let img = RgbImage::new(100, 100);

@@ -41,7 +41,12 @@ use citrus_train::validator::{ValSettings, ground_truth, validate};
 )]
 struct Args {
     /// COCO ground truth (images, annotations, categories).
-    #[arg(long, value_name = "GT.json", requires = "coco_dt", conflicts_with = "weights")]
+    #[arg(
+        long,
+        value_name = "GT.json",
+        requires = "coco_dt",
+        conflicts_with = "weights"
+    )]
     coco_gt: Option<PathBuf>,
     /// COCO results: a list of {image_id, category_id, bbox [x,y,w,h], score}.
     #[arg(long, value_name = "DT.json", requires = "coco_gt")]
@@ -126,7 +131,15 @@ fn report_dir(args: &Args, model: &str) -> PathBuf {
     if let Some(n) = &args.name {
         return args.project.join(n);
     }
-    let base = format!("{model}-{}{}", args.split, if args.tiles.tile.is_some() { "-tiled" } else { "" });
+    let base = format!(
+        "{model}-{}{}",
+        args.split,
+        if args.tiles.tile.is_some() {
+            "-tiled"
+        } else {
+            ""
+        }
+    );
     let mut dir = args.project.join(&base);
     let mut k = 2;
     while dir.exists() {
@@ -147,7 +160,11 @@ fn data_config(data: &Path, weights: &Path) -> Result<DataConfig> {
     if yaml.exists() {
         return DataConfig::from_yaml(&yaml);
     }
-    let images = if data.join("images").is_dir() { "images" } else { "." };
+    let images = if data.join("images").is_dir() {
+        "images"
+    } else {
+        "."
+    };
     let nc = checkpoint::read_config(weights)?.num_classes;
     let names: String = (0..nc).map(|i| format!("  {i}: class{i}\n")).collect();
     let text = format!("path: .\ntrain: {images}\nval: {images}\ntest: {images}\nnames:\n{names}");
@@ -162,7 +179,11 @@ fn run_weights(args: &Args, weights: &Path, yaml: &Path) -> Result<()> {
     let (ds, check) = data.split(&args.split)?;
     eprintln!("{check}");
     if ds.is_empty() {
-        bail!("{}: split `{}` has no usable images", yaml.display(), args.split);
+        bail!(
+            "{}: split `{}` has no usable images",
+            yaml.display(),
+            args.split
+        );
     }
     let cfg = PredictConfig {
         imgsz: args.imgsz,
@@ -246,7 +267,11 @@ fn run_weights(args: &Args, weights: &Path, yaml: &Path) -> Result<()> {
         tm("inference_ms"),
         tm("nms_ms"),
         if tile.is_some() {
-            format!(", {:.1} ms merge, {:.1} ms whole image", tm("merge_ms"), tm("total_ms"))
+            format!(
+                ", {:.1} ms merge, {:.1} ms whole image",
+                tm("merge_ms"),
+                tm("total_ms")
+            )
         } else {
             String::new()
         },
@@ -265,7 +290,8 @@ fn evaluate_tiled(
     max_det: usize,
 ) -> Result<(Summary, serde_json::Value, serde_json::Value)> {
     let mut ev = Evaluator::with_config(ds.class_names.clone(), EvalConfig::default());
-    let (mut decode_ms, mut whole_ms, mut tiles, mut raw, mut skipped) = (0.0, 0.0, 0usize, 0usize, 0usize);
+    let (mut decode_ms, mut whole_ms, mut tiles, mut raw, mut skipped) =
+        (0.0, 0.0, 0usize, 0usize, 0usize);
     for i in 0..ds.len() {
         let path = &ds.samples[i].image;
         let t0 = Instant::now();
