@@ -156,3 +156,79 @@ fn weights_mode_writes_the_report_whole_and_tiled() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("missing.safetensors"));
     let _ = std::fs::remove_dir_all(&d);
 }
+
+/// mAP after merging, with a detector that is exact on every tile (it reads the fruit's
+/// colours): the merged whole-image boxes score mAP 1, the raw tile boxes (duplicates and
+/// cut parts) do not.
+#[test]
+fn merged_tile_boxes_score_full_map_and_raw_tile_boxes_do_not() {
+    use citrus_deploy::detect::{TileConfig, detect_tiled};
+    use citrus_train::metrics::{Detection as EvalDet, Evaluator, GroundTruth};
+
+    let fruits: [[u32; 4]; 4] = [
+        [100, 100, 160, 170],
+        [610, 200, 680, 260],
+        [500, 480, 560, 540],
+        [450, 900, 700, 1000],
+    ];
+    let mut img = RgbImage::new(1400, 1100);
+    for (k, f) in fruits.iter().enumerate() {
+        for y in f[1]..f[3] {
+            for x in f[0]..f[2] {
+                img.put_pixel(x, y, Rgb([60 + 40 * k as u8, 200, 100]));
+            }
+        }
+    }
+    let mut colour_boxes = |tile: &RgbImage| -> anyhow::Result<Vec<citrus_model::Detection>> {
+        let mut boxes = std::collections::BTreeMap::<[u8; 3], [u32; 4]>::new();
+        for (x, y, p) in tile.enumerate_pixels() {
+            if p.0 != [0, 0, 0] {
+                let b = boxes.entry(p.0).or_insert([x, y, x, y]);
+                *b = [b[0].min(x), b[1].min(y), b[2].max(x), b[3].max(y)];
+            }
+        }
+        Ok(boxes
+            .values()
+            .map(|b| {
+                let area = ((b[2] + 1 - b[0]) * (b[3] + 1 - b[1])) as f32;
+                citrus_model::Detection {
+                    bbox: [
+                        b[0] as f32,
+                        b[1] as f32,
+                        (b[2] + 1) as f32,
+                        (b[3] + 1) as f32,
+                    ],
+                    score: area / (area + 1000.0),
+                    class: 0,
+                }
+            })
+            .collect())
+    };
+    let r = detect_tiled(&mut colour_boxes, &img, &TileConfig::new(640, 0.2)).unwrap();
+    let gts: Vec<GroundTruth> = fruits
+        .iter()
+        .map(|f| GroundTruth {
+            bbox: f.map(|v| v as f32),
+            class: 0,
+        })
+        .collect();
+    let as_eval = |ds: &[citrus_model::Detection]| -> Vec<EvalDet> {
+        ds.iter()
+            .map(|d| EvalDet {
+                bbox: d.bbox,
+                score: d.score,
+                class: d.class,
+            })
+            .collect()
+    };
+    let map = |ds: &[citrus_model::Detection]| {
+        let mut ev = Evaluator::new(vec!["orange".into()]);
+        ev.add_image(&as_eval(ds), &gts);
+        ev.summary()
+    };
+    let merged = map(&r.detections);
+    assert!((merged.map50_95 - 1.0).abs() < 1e-9, "{}", merged.map50_95);
+    assert!((merged.precision - 1.0).abs() < 1e-9 && (merged.recall - 1.0).abs() < 1e-9);
+    let raw = map(&r.raw);
+    assert!(raw.map50_95 < 0.9, "{}", raw.map50_95);
+}
