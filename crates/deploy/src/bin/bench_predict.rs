@@ -45,6 +45,9 @@ struct Args {
     tile: u32,
     #[arg(long, default_value_t = 0.2)]
     overlap: f32,
+    /// Tiles per forward pass in the panorama timing.
+    #[arg(long, default_value_t = 1)]
+    tile_batch: usize,
     #[arg(long, default_value = "runs/bench/predict.json")]
     out: PathBuf,
     /// Only write the first config's random-init weights here (a checkpoint to try
@@ -76,6 +79,7 @@ struct PanoramaResult {
     height: u32,
     tile: u32,
     overlap: f32,
+    tile_batch: usize,
     tiles: usize,
     runs: usize,
     median_s: f64,
@@ -178,7 +182,10 @@ fn run(args: Args) -> Result<()> {
             Some(f) => (load_rgb(f)?, f.display().to_string()),
             None => (pattern(4032, 3024), "synthetic 4032x3024".to_string()),
         };
-        let cfg = TileConfig::new(args.tile, args.overlap);
+        let cfg = TileConfig {
+            batch: args.tile_batch,
+            ..TileConfig::new(args.tile, args.overlap)
+        };
         detect_tiled(&mut p, &photo, &cfg).context("panorama warm-up")?;
         p.timings = Timings::default();
         let mut times = Vec::new();
@@ -195,6 +202,7 @@ fn run(args: Args) -> Result<()> {
             height: photo.height(),
             tile: args.tile,
             overlap: args.overlap,
+            tile_batch: args.tile_batch,
             tiles,
             runs: args.tile_runs,
             median_s: median(&mut times),
