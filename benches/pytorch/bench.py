@@ -1,11 +1,13 @@
 """PyTorch reference of the `bench` rows (crates/train/src/bin/bench): the same networks
 (models.py), blocks, shapes, loss (loss.py) and optimizer, timed the same way (warm-up, then
 repetitions within a time budget, median), each row in a child process with its peak RSS.
+Inference rows run BN folded into the convs (ultralytics' `fuse()`), as ours do.
 
     python bench.py [--rows a,b] [--threads 2] [--json out.json]
 """
 
 import argparse
+import copy
 import json
 import os
 import statistics
@@ -55,12 +57,14 @@ def prepare(row, a):
         return (lambda: torch.matmul(x, y)), None, f"{n}x{n} @ {n}x{n}"
     if kind == "infer":
         m = models.Detector(config(a, name)).eval()
+        params = models.num_params(m)
+        models.fuse(m)
         x = torch.rand(1, 3, a.imgsz, a.imgsz)
 
         def run():
             with torch.inference_mode():
                 m(x)
-        return run, models.num_params(m), str(list(x.shape))
+        return run, params, str(list(x.shape))
     if kind == "train":
         cfg = config(a, name)
         m = models.Detector(cfg).train()
@@ -85,8 +89,12 @@ def prepare(row, a):
         return run, models.num_params(m), str(list(x.shape))
     # Block and op rows: modules of the block model at the shapes they see inside it.
     cfg = config(a, BLOCK_MODEL)
-    m = models.Detector(cfg).eval()
+    # Parameter counts and the BN of op/batchnorm from the model as built; the blocks timed
+    # from its fused copy, as the inference rows run.
+    plain = models.Detector(cfg).eval()
+    m = models.fuse(copy.deepcopy(plain))
     bb, neck = m.net.backbone, m.net.neck
+    pb, pn = plain.net.backbone, plain.net.neck
     l0 = cfg.levels[0]
     side = lambda l: a.imgsz >> l
     conv = bb.stages[l0 - 1].blocks[0].cv2
@@ -100,27 +108,27 @@ def prepare(row, a):
                 mod(*xs)
         return run
     if name == "conv-bn-act":
-        return (timed(conv, torch.rand(conv_in)), models.num_params(conv),
+        return (timed(conv, torch.rand(conv_in)), models.num_params(pb.stages[l0 - 1].blocks[0].cv2),
                 f"{conv_in} k{conv.conv.kernel_size[0]}")
     if name == "csp":
         st = bb.stages[l0]
-        return timed(st, torch.rand(lowest)), models.num_params(st), \
+        return timed(st, torch.rand(lowest)), models.num_params(pb.stages[l0]), \
             f"{lowest}, {len(st.blocks)} res units"
     if name == "cbam":
-        return timed(neck.cbam, torch.rand(lowest)), models.num_params(neck.cbam), str(lowest)
+        return timed(neck.cbam, torch.rand(lowest)), models.num_params(pn.cbam), str(lowest)
     if name == "ac-fusion":
         l, w = cfg.levels[1], lambda l: models.Panet.width(cfg, l)
         shapes = [[1, w(l), side(l), side(l)], [1, w(l - 1), side(l - 1), side(l - 1)],
                   [1, w(l + 1), side(l + 1), side(l + 1)]]
         xs = [torch.rand(s) for s in shapes]
-        return timed(neck.ac[1], *xs), models.num_params(neck.ac[1]), " + ".join(map(str, shapes))
+        return timed(neck.ac[1], *xs), models.num_params(pn.ac[1]), " + ".join(map(str, shapes))
     if name == "upsample-concat":
         c = models.Panet.width(cfg, l0)
         up, lat = [1, c, side(l0 + 1), side(l0 + 1)], [1, c, side(l0), side(l0)]
         u, x = torch.rand(up), torch.rand(lat)
         return timed(lambda: torch.cat([x, models.upsample2(u)], 1)), 0, f"up {up}, cat {lat}"
     x = torch.rand(conv_out)
-    fn = {"batchnorm": conv.bn, "mish": F.mish, "silu": F.silu}[name]
+    fn = {"batchnorm": pb.stages[l0 - 1].blocks[0].cv2.bn, "mish": F.mish, "silu": F.silu}[name]
     return timed(fn, x), 0, str(conv_out)
 
 

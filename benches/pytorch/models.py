@@ -578,3 +578,31 @@ def num_params(m):
     float tensor of a module, its running statistics included, and so do we, to compare."""
     stats = sum(b.numel() for n, b in m.named_buffers() if n.endswith(("running_mean", "running_var")))
     return sum(p.numel() for p in m.parameters()) + stats
+
+
+# --- inference fusion (ultralytics' `model.fuse()`) ---------------------------------------
+
+
+@torch.no_grad()
+def _fold(conv, bn, transposed):
+    """Folds an eval-mode BN into the preceding conv's weight and bias."""
+    scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
+    shape = (1, -1, 1, 1) if transposed else (-1, 1, 1, 1)
+    conv.weight.mul_(scale.view(shape))
+    bias = bn.bias - bn.running_mean * scale
+    if conv.bias is not None:
+        bias = bias + conv.bias * scale
+    conv.bias = nn.Parameter(bias)
+
+
+def fuse(model):
+    """BN folded into every conv + BN pair, as ultralytics does before inference, so the
+    PyTorch side gets the same advantage our inference path has. Call on an eval model."""
+    for m in model.modules():
+        if isinstance(m, ConvBnAct):
+            _fold(m.conv, m.bn, False)
+            m.bn = nn.Identity()
+        elif isinstance(m, DeconvBnAct):
+            _fold(m.deconv, m.bn, True)
+            m.bn = nn.Identity()
+    return model
