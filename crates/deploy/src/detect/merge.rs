@@ -8,13 +8,16 @@
 //!
 //! - [`Postprocess::Nms`]: keep the best box of each group, drop the others (no union).
 //! - [`Postprocess::GreedyNmm`]: each box, best first, absorbs the unassigned boxes that
-//!   match it; the paper's scheme.
+//!   match it. Closest to the paper's description, and SAHI's default (with IoS at 0.5), so
+//!   the default here.
 //! - [`Postprocess::Nmm`]: like greedy NMM but transitive: a box matching a box already in a
-//!   group joins that group, so chains of partial boxes along a long cut end up as one box.
+//!   group joins that group, so chains of partial boxes along a long cut end up as one box,
+//!   and two parts of a fruit that do not touch are joined through its whole box even when
+//!   one part scores best (greedy NMM then keeps the other part apart).
 //!
 //! For NMM and greedy NMM, as in SAHI, a group's members are folded into the keeper one by
 //! one, best first, and a member is merged only if it still matches the growing union box
-//! (otherwise it is dropped with the group).
+//! (otherwise it is dropped).
 //!
 //! Boxes are [`Detection`]s in whole-image pixels. Matching is per class unless
 //! `class_agnostic`; the merged box takes the class of its best member. With
