@@ -15,9 +15,9 @@
 //!   and two parts of a fruit that do not touch are joined through its whole box even when
 //!   one part scores best (greedy NMM then keeps the other part apart).
 //!
-//! For NMM and greedy NMM, as in SAHI, a group's members are folded into the keeper one by
-//! one, best first, and a member is merged only if it still matches the growing union box
-//! (otherwise it is dropped).
+//! For NMM and greedy NMM, as in SAHI, a group's members are folded into the keeper in the
+//! order they joined (best first for greedy NMM), and a member is merged only if it still
+//! matches the growing union box (otherwise it is dropped).
 //!
 //! Boxes are [`Detection`]s in whole-image pixels. Matching is per class unless
 //! `class_agnostic`; the merged box takes the class of its best member. With
