@@ -193,7 +193,10 @@ impl Ema {
         self.updates += 1;
         let d = self.decay * (1.0 - (-(self.updates as f64) / self.tau).exp());
         let mut c = Collect(Vec::new());
-        model.visit(&mut c);
+        // `valid()` folds the BatchNorm running statistics' pending per-thread updates into
+        // their values (a plain visit reads them one step stale) and so also makes the
+        // training model's checkpoint current: without it a resumed run drifts.
+        model.valid().visit(&mut c);
         let mut blend = Blend {
             src: c.0.into_iter(),
             d,
@@ -260,5 +263,66 @@ mod tests {
         for i in 0..wa.len() {
             assert!((we[i] - 0.5 * (wa[i] + wb[i])).abs() < 1e-6);
         }
+    }
+
+    /// A step after saving and reloading the model and the optimizer equals the step taken
+    /// without the round trip (what `--resume` relies on: momentum kept, ids matched).
+    #[test]
+    fn optimizer_and_model_state_survive_a_checkpoint() {
+        use burn::optim::GradientsParams;
+        use burn::store::{BurnpackStore, ModuleSnapshot};
+        let mut c = cfg();
+        c.model.width = 0.125;
+        c.train.batch = 1;
+        c.train.nbs = 1;
+        let device = Device::flex().autodiff();
+        let input = || Tensor::<4>::ones([1, 3, 32, 32], &device) * 0.3;
+        let grads = |m: &Detector| {
+            let loss = m
+                .forward(input())
+                .into_iter()
+                .map(|t| t.powi_scalar(2).sum())
+                .reduce(|a, b| a + b)
+                .unwrap();
+            GradientsParams::from_grads(loss.backward(), m)
+        };
+        let out = |m: &Detector| -> Vec<f32> {
+            m.forward(input())
+                .into_iter()
+                .flat_map(|t| t.into_data().to_vec::<f32>().unwrap())
+                .collect()
+        };
+        let mut model = Detector::new(&c.model, &device);
+        let mut optim = build_optimizer(&c).unwrap();
+        let g = grads(&model);
+        model = optim.step(1e-3, model, g);
+        let dir = std::env::temp_dir().join(format!("citrus-optim-rt-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        model
+            .save_into(&mut BurnpackStore::from_file(dir.join("m.bpk")).overwrite(true))
+            .unwrap();
+        optim.save(dir.join("o.bpk")).unwrap();
+        // Straight on.
+        let g = grads(&model);
+        let straight = optim.step(1e-3, model, g);
+        // Reloaded into a fresh model and optimizer.
+        let mut fresh = Detector::new(&c.model, &device);
+        fresh
+            .load_from(&mut BurnpackStore::from_file(dir.join("m.bpk")))
+            .unwrap();
+        let mut optim2 = build_optimizer(&c)
+            .unwrap()
+            .load(dir.join("o.bpk"))
+            .unwrap();
+        let g = grads(&fresh);
+        let resumed = optim2.step(1e-3, fresh, g);
+        let (a, b) = (out(&straight), out(&resumed));
+        let d = a
+            .iter()
+            .zip(&b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0f32, f32::max);
+        std::fs::remove_dir_all(&dir).unwrap();
+        assert!(d == 0.0, "outputs differ by {d} after the round trip");
     }
 }

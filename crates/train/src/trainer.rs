@@ -456,10 +456,13 @@ pub fn train(
     });
     metrics::write_report(run_dir.join("val"), &summary, &extra)?;
     // The held-out test split, when the dataset has one: val chose the best epoch.
-    if DataConfig::from_yaml(&yaml)?.split_names().contains(&"test") {
-        let test_ds = load_split(&yaml, "test")?;
-        let test_loader =
-            Loader::validation(test_ds, imgsz, t.batch.max(8))?.with_ram_cache(false);
+    let dc = DataConfig::from_yaml(&yaml)?;
+    let test_ds = match dc.split_names().contains(&"test") {
+        true => Some(dc.split("test")?.0).filter(|ds| !ds.is_empty()),
+        false => None,
+    };
+    if let Some(test_ds) = test_ds {
+        let test_loader = Loader::validation(test_ds, imgsz, t.batch.max(8))?.with_ram_cache(false);
         let (test, timings) = validate(&best_model, &test_loader, val, &device);
         let mut extra = extra.clone();
         extra["split"] = "test".into();
