@@ -104,6 +104,12 @@ fn report_files_are_written_and_consistent() {
     assert_eq!(json["per_class"][1]["name"], "lemon");
     let txt = std::fs::read_to_string(dir.join("metrics.txt")).unwrap();
     assert!(txt.contains("orange") && txt.contains("mAP50-95") && txt.contains("Average Recall"));
-    // Extra fields must be an object.
+    // Keys keep the Summary's field order (pycocotools' order inside "coco").
+    let text = std::fs::read_to_string(dir.join("metrics.json")).unwrap();
+    let pos = |k: &str| text.find(&format!("\"{k}\"")).unwrap();
+    assert!(pos("names") < pos("precision") && pos("AP") < pos("AP50") && pos("AP50") < pos("APs"));
+    assert!(pos("fitness") < pos("weights"));
+    // Extra fields must be an object and must not shadow a metric.
     assert!(write_report(&dir, &summary, &serde_json::json!([1, 2])).is_err());
+    assert!(write_report(&dir, &summary, &serde_json::json!({"map50": 1})).is_err());
 }

@@ -93,6 +93,10 @@ pub struct Curves {
 }
 
 /// Result of an evaluation.
+///
+/// P/R/F1 and the confidence curves use the COCO matches at IoU 0.5 (area
+/// "all", the top `max_dets[2]` = 100 detections per image and class, crowd
+/// matches left out), so they count the same true positives as AP50.
 #[derive(Clone, Debug, Serialize)]
 pub struct Summary {
     pub names: Vec<String>,

@@ -62,22 +62,37 @@ pub fn format_table(summary: &Summary) -> String {
     s
 }
 
-/// `metrics.json`: the summary (without curves), with `fitness` and the fields
-/// of `extra` (an object, or null) merged in at the top level.
-pub fn metrics_json(summary: &Summary, extra: &Value) -> Result<Value> {
-    let mut v = serde_json::to_value(summary)?;
-    let obj = v.as_object_mut().expect("Summary serializes to an object");
-    obj.insert("fitness".into(), summary.fitness().into());
-    match extra {
-        Value::Null => {}
-        Value::Object(m) => {
-            for (k, val) in m {
-                obj.insert(k.clone(), val.clone());
-            }
-        }
+#[derive(serde::Serialize)]
+struct MetricsFile<'a> {
+    #[serde(flatten)]
+    summary: &'a Summary,
+    fitness: f64,
+    #[serde(flatten)]
+    extra: &'a serde_json::Map<String, Value>,
+}
+
+/// `metrics.json`: the summary (without curves) in field order, `fitness`, then
+/// the fields of `extra` (a JSON object, or null).
+pub fn metrics_json(summary: &Summary, extra: &Value) -> Result<String> {
+    let empty = serde_json::Map::new();
+    let extra = match extra {
+        Value::Null => &empty,
+        Value::Object(m) => m,
         other => bail!("extra report fields must be a JSON object, got {other}"),
+    };
+    let own = serde_json::to_value(summary)?;
+    if let Some(k) = extra
+        .keys()
+        .find(|k| k.as_str() == "fitness" || own.get(k.as_str()).is_some())
+    {
+        bail!("extra report field `{k}` would overwrite a metric of the same name");
     }
-    Ok(v)
+    let file = MetricsFile {
+        summary,
+        fitness: summary.fitness(),
+        extra,
+    };
+    Ok(serde_json::to_string_pretty(&file)? + "\n")
 }
 
 fn class_color(i: usize, n: usize) -> RGBColor {
@@ -94,8 +109,7 @@ pub fn write_report(dir: impl AsRef<Path>, summary: &Summary, extra: &Value) -> 
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let json = metrics_json(summary, extra)?;
     let path = dir.join("metrics.json");
-    std::fs::write(&path, serde_json::to_string_pretty(&json)? + "\n")
-        .with_context(|| format!("writing {}", path.display()))?;
+    std::fs::write(&path, json).with_context(|| format!("writing {}", path.display()))?;
     let path = dir.join("metrics.txt");
     std::fs::write(&path, format_table(summary))
         .with_context(|| format!("writing {}", path.display()))?;
