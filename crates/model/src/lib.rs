@@ -5,8 +5,10 @@
 //! - [`detector`]: a full network from a [`config::ModelConfig`], with the shared head.
 //! - [`decode`], [`nms`]: raw head maps to detections.
 //! - [`checkpoint`]: SafeTensors weights with the config inside; [`summary`]: size and FLOPs.
+//! - [`alloc`]: a caching global allocator for binaries (no page faults on reused tensors).
 
 pub mod ac_yolo;
+pub mod alloc;
 pub mod checkpoint;
 pub mod config;
 pub mod decode;

@@ -20,8 +20,15 @@ use std::path::PathBuf;
 use std::process::Command;
 
 use anyhow::{Context, bail};
+use citrus_model::alloc::CachingAlloc;
 use clap::Parser;
 use serde::{Deserialize, Serialize};
+
+/// Freed tensors' blocks are reused, not unmapped and faulted in again (see
+/// `citrus_model::alloc`); the bound is a safety cap, a quarter of the 24 GiB machines the
+/// project targets, far above what the rows keep cached.
+#[global_allocator]
+static ALLOC: CachingAlloc = CachingAlloc::new(6 << 30);
 
 #[derive(Parser, Debug, Clone)]
 #[command(about = "Time inference, a training step, blocks and GEMM on the CPU")]
@@ -59,6 +66,10 @@ struct Args {
     /// Seconds of timed repetitions a row may take (slow rows get fewer, down to --min-reps).
     #[arg(long, default_value_t = 10.0)]
     budget: f64,
+    /// Turn the caching allocator off (freed blocks go back to the system allocator), to
+    /// measure what it saves.
+    #[arg(long)]
+    no_alloc_cache: bool,
     /// Write all results as JSON here.
     #[arg(long)]
     json: Option<PathBuf>,
@@ -160,6 +171,7 @@ fn spawn_child(args: &Args, row: &str) -> anyhow::Result<RowResult> {
             .iter()
             .flat_map(|(k, v)| [k.to_string(), v.clone()]),
         )
+        .args(args.no_alloc_cache.then_some("--no-alloc-cache"))
         .env("RAYON_NUM_THREADS", args.threads.to_string())
         .output()?;
     if !out.status.success() {
@@ -176,6 +188,9 @@ fn spawn_child(args: &Args, row: &str) -> anyhow::Result<RowResult> {
 
 /// Builds and times one row in this process.
 fn run_row(args: &Args, row: &str) -> anyhow::Result<RowResult> {
+    if args.no_alloc_cache {
+        ALLOC.set_max_cached(0);
+    }
     rayon::ThreadPoolBuilder::new()
         .num_threads(args.threads)
         .build_global()
