@@ -52,6 +52,8 @@ impl JointLimits {
     /// The Aubo i5 datasheet limits: +-3.04 rad, 3.14 rad/s (J1-J3) and 2.6 rad/s (J4-J6).
     /// The datasheet gives no acceleration limit; 6 rad/s^2 is a conservative figure
     /// (override it in `configs/robot.toml`).
+    // 3.14 rad/s is the datasheet's figure, not an approximation of pi.
+    #[allow(clippy::approx_constant)]
     pub const AUBO_I5: JointLimits = JointLimits {
         min: [-3.04; 6],
         max: [3.04; 6],

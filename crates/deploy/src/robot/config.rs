@@ -8,6 +8,7 @@ use anyhow::{Context, Result, ensure};
 use citrus_data::camera::Intrinsics;
 use nalgebra::Isometry3;
 use serde::{Deserialize, Serialize};
+use std::f64::consts::FRAC_PI_2;
 use std::path::{Path, PathBuf};
 
 use super::arm::{AuboI5, GraspConfig, JointLimits, Joints, pose_from_xyz_rpy};
@@ -48,11 +49,12 @@ pub struct HandEyeConfig {
 
 impl Default for HandEyeConfig {
     fn default() -> Self {
-        // Eye-to-hand: the camera on a mast behind the arm base, 0.75 m up, optical axis
+        // Eye-to-hand: the camera on a mast behind the arm base, 0.62 m up (its view centred
+        // on the reach band of a horizontal grasp), optical axis
         // horizontal along base +X (towards the tree): camera X = base -Y, camera Y = base -Z.
         HandEyeConfig {
             mode: HandEyeMode::EyeToHand,
-            translation_m: [-0.10, 0.0, 0.75],
+            translation_m: [-0.10, 0.0, 0.62],
             rpy_deg: [-90.0, 0.0, -90.0],
         }
     }
@@ -95,7 +97,7 @@ impl Default for ArmConfig {
             velocity_scale: 0.5,
             acceleration_scale: 1.0,
             max_acceleration_rad_s2: JointLimits::AUBO_I5.max_acceleration,
-            home_joints: [0.0, 0.0, 1.5708, 0.0, 1.5708, 0.0],
+            home_joints: [0.0, 0.0, FRAC_PI_2, 0.0, FRAC_PI_2, 0.0],
             min_flange_z_m: 0.10,
             profile: Profile::Trapezoidal,
             approach_tolerance_m: 0.003,

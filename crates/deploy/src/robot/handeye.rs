@@ -18,6 +18,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::arm::{gaussian, pose_from_xyz_rpy};
+use std::f64::consts::{FRAC_PI_2, PI};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -276,12 +277,12 @@ impl SyntheticSession {
         let (truth, other) = match self.mode {
             // Camera 0.9 m up looking forward; target 0.1 m out of the flange.
             HandEyeMode::EyeToHand => (
-                pose_from_xyz_rpy([-0.15, 0.02, 0.85], [-1.5708, 0.0, -1.5708]),
+                pose_from_xyz_rpy([-0.15, 0.02, 0.85], [-FRAC_PI_2, 0.0, -FRAC_PI_2]),
                 pose_from_xyz_rpy([0.0, 0.0, 0.10], [0.0, 0.0, 0.3]),
             ),
             // Camera on the flange looking along its Z; target on the ground in front.
             HandEyeMode::EyeInHand => (
-                pose_from_xyz_rpy([0.05, -0.03, 0.06], [0.02, -0.03, 1.5708]),
+                pose_from_xyz_rpy([0.05, -0.03, 0.06], [0.02, -0.03, FRAC_PI_2]),
                 pose_from_xyz_rpy([0.55, 0.05, 0.0], [0.0, 0.0, 0.2]),
             ),
         };
@@ -291,9 +292,9 @@ impl SyntheticSession {
             // Flange poses spread over +-0.15 m and +-30 deg about a central working pose.
             let centre = match self.mode {
                 HandEyeMode::EyeToHand => {
-                    pose_from_xyz_rpy([0.45, 0.0, 0.7], [0.0, -1.5708, 3.1416])
+                    pose_from_xyz_rpy([0.45, 0.0, 0.7], [0.0, -FRAC_PI_2, PI])
                 }
-                HandEyeMode::EyeInHand => pose_from_xyz_rpy([0.5, 0.0, 0.45], [3.1416, 0.0, 0.0]),
+                HandEyeMode::EyeInHand => pose_from_xyz_rpy([0.5, 0.0, 0.45], [PI, 0.0, 0.0]),
             };
             let dp = Vector3::new(
                 rng.random_range(-0.15..0.15),

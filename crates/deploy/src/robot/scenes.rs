@@ -1,17 +1,94 @@
-//! Scene source for `deploy simulate`: the synthetic orchard of `citrus_data`, converted to
-//! the trial's `Frame` (camera frame in mm, depth in the camera's depth units).
+//! Scene source for `deploy simulate`: the synthetic orchard of `citrus_data::synth`,
+//! rendered through the robot's camera and converted to the trial's `Frame` (camera frame in
+//! mm, depth in mm).
 
-use anyhow::Result;
+use anyhow::{Result, ensure};
+use citrus_data::synth::{Scene, SceneConfig, render_scene};
 
 use super::config::Robot;
-use super::trial::Frame;
+use super::localization::DepthImage;
+use super::trial::{Frame, TrueFruit};
 
 /// A scene renderer: `(scene index, scene seed) -> Frame`.
 pub type Renderer = Box<dyn FnMut(usize, u64) -> Result<Frame>>;
 
+/// The orchard's scene settings for this robot: its camera, the trial's fruit distances and
+/// counts, the renderer's defaults for everything else.
+pub fn scene_config(robot: &Robot) -> SceneConfig {
+    let s = &robot.cfg.simulation;
+    SceneConfig {
+        intrinsics: robot.intrinsics,
+        distance_mm: s.scene_distance_mm,
+        fruit_count: s.scene_fruit_count,
+        ..SceneConfig::default()
+    }
+}
+
+/// Converts a rendered scene. The renderer writes millimetres; the camera's depth scale
+/// must agree.
+pub fn frame_from_scene(scene: Scene) -> Result<Frame> {
+    ensure!(
+        (scene.intrinsics.depth_scale - 0.001).abs() < 1e-12,
+        "the orchard renders depth in mm but the camera's depth scale is {}",
+        scene.intrinsics.depth_scale
+    );
+    let (w, h) = (scene.depth.width(), scene.depth.height());
+    let truth = scene
+        .fruits
+        .iter()
+        .map(|f| TrueFruit {
+            centre_mm: f.center_mm,
+            radius_mm: f.radius_mm,
+            visible_box: f.bbox.map(|b| b.map(f64::from)),
+            visible_fraction: f.visible_fraction,
+        })
+        .collect();
+    Ok(Frame {
+        width: w,
+        height: h,
+        rgb: scene.rgb.into_raw(),
+        depth: DepthImage::new(w, h, scene.depth.into_raw())?,
+        truth,
+    })
+}
+
 /// The synthetic orchard renderer for this robot's camera.
-pub fn renderer(_robot: &Robot) -> Result<Renderer> {
-    anyhow::bail!(
-        "the synthetic orchard renderer (citrus_data::synth) is not in citrus-data yet; `simulate` needs it"
-    )
+pub fn renderer(robot: &Robot) -> Result<Renderer> {
+    let cfg = scene_config(robot);
+    Ok(Box::new(move |_, seed| {
+        frame_from_scene(render_scene(&cfg, seed))
+    }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::robot::config::RobotConfig;
+    use crate::robot::localization::localize;
+
+    #[test]
+    fn orchard_scenes_convert_and_localize_against_their_truth() {
+        let robot = RobotConfig::default().build().unwrap();
+        let mut render = renderer(&robot).unwrap();
+        let mut errs = Vec::new();
+        for seed in 0..4 {
+            let f = render(seed as usize, seed).unwrap();
+            assert_eq!((f.width, f.height), (640, 480));
+            assert_eq!(f.rgb.len(), 640 * 480 * 3);
+            for t in f.truth.iter().filter(|t| t.visible_fraction > 0.9) {
+                let b = t.visible_box.unwrap();
+                if let Ok(l) = localize(b, &f.depth, &robot.intrinsics, &robot.cfg.localization) {
+                    errs.push((l.centre_mm[2] - t.centre_mm[2]).abs() / t.centre_mm[2]);
+                }
+            }
+        }
+        assert!(!errs.is_empty());
+        let mean = errs.iter().sum::<f64>() / errs.len() as f64;
+        // Unoccluded fruit: depth error a few percent at most.
+        assert!(
+            mean < 0.03,
+            "mean relative Z error {mean} over {}",
+            errs.len()
+        );
+    }
 }

@@ -962,7 +962,7 @@ pub(crate) mod tests {
         cfg.build().unwrap()
     }
 
-    /// Fruit in front of the default camera (0.75 m up, looking along base +X) at
+    /// Fruit in front of the default camera (0.62 m up, looking along base +X) at
     /// camera-frame (X right, Y down, Z forward), mm.
     fn reachable_scene(seed: u64) -> Vec<([f64; 3], f64)> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
