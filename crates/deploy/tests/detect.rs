@@ -86,22 +86,25 @@ fn fruit_cut_by_tile_borders_come_back_as_one_exact_box() {
     let (img, truth) = scene();
     let grid = tiles(2000, 1500, 640, 0.2);
     assert_eq!(grid.len(), 4 * 3);
-    for metric in [MatchMetric::Ios] {
+    for cut_aware in [false, true] {
         for postprocess in [Postprocess::GreedyNmm, Postprocess::Nmm] {
             let cfg = TileConfig {
                 merge: MergeConfig {
                     postprocess,
-                    metric,
+                    metric: MatchMetric::Ios,
+                    cut_aware,
                     ..MergeConfig::default()
                 },
                 ..TileConfig::new(640, 0.2)
             };
+            let what = format!("{postprocess:?}, cut-aware {cut_aware}");
             let mut det = colour_boxes;
             let r = detect_tiled(&mut det, &img, &cfg).unwrap();
             assert_eq!(r.tiles, 12);
             // Before merging, the cut fruit are seen several times.
             assert!(r.raw.len() > truth.len() + 5, "{}", r.raw.len());
-            assert_one_exact_box_each(&r.detections, &truth, &format!("{postprocess:?}"));
+            assert!(r.cut.iter().any(|&c| c) && r.cut.iter().any(|&c| !c));
+            assert_one_exact_box_each(&r.detections, &truth, &what);
             // The full pass sees every fruit whole too; still one box each.
             let full = TileConfig {
                 full_pass: true,
@@ -109,7 +112,7 @@ fn fruit_cut_by_tile_borders_come_back_as_one_exact_box() {
                 ..cfg
             };
             let r = detect_tiled(&mut det, &img, &full).unwrap();
-            assert_one_exact_box_each(&r.detections, &truth, "full pass");
+            assert_one_exact_box_each(&r.detections, &truth, &format!("{what}, full pass"));
         }
     }
     // Without merging the overlaps give duplicates; NMS keeps one box per fruit, but a

@@ -32,6 +32,9 @@ pub struct TileArgs {
     /// different tiles merge, since NMS inside a tile already separated its fruit).
     #[arg(long)]
     pub merge_within_tiles: bool,
+    /// Union only boxes cut by a tile border; a box whole inside its tile is kept as found.
+    #[arg(long)]
+    pub cut_aware: bool,
     /// Also detect the whole image at the model size (fruit larger than a tile).
     #[arg(long)]
     pub full_pass: bool,
@@ -65,6 +68,7 @@ impl TileArgs {
                 threshold: self.match_thresh,
                 class_agnostic: self.class_agnostic,
                 cross_tile_only: !self.merge_within_tiles,
+                cut_aware: self.cut_aware,
             },
         };
         cfg.validate()?;

@@ -23,7 +23,10 @@
 //! `class_agnostic`; the merged box takes the class of its best member. With
 //! `cross_tile_only` (the default) two boxes from the same tile never match: NMS inside the
 //! tile has already decided they are two fruit (a small fruit in front of a large one has
-//! an IoS near 1 with it), so only boxes seen from different tiles are merged.
+//! an IoS near 1 with it), so only boxes seen from different tiles are merged. With
+//! `cut_aware`, only boxes cut by an inner tile border grow into a union: a box that lies
+//! whole inside its tile is kept as found (the best-scoring of such duplicates wins) and
+//! replaces the cut parts it matches, so low-score neighbours cannot inflate a fruit's box.
 
 use citrus_model::Detection;
 use serde::{Deserialize, Serialize};
@@ -81,6 +84,9 @@ pub struct MergeConfig {
     pub class_agnostic: bool,
     /// Never match two boxes of the same tile (see the module docs).
     pub cross_tile_only: bool,
+    /// Union only boxes cut by a tile border; whole boxes win (see the module docs).
+    #[serde(default)]
+    pub cut_aware: bool,
 }
 
 impl Default for MergeConfig {
@@ -92,6 +98,7 @@ impl Default for MergeConfig {
             threshold: 0.5,
             class_agnostic: false,
             cross_tile_only: true,
+            cut_aware: false,
         }
     }
 }
@@ -170,26 +177,34 @@ fn order_by_score(dets: &[Detection]) -> Vec<usize> {
     order
 }
 
-/// Merges `dets` as if each box came from its own tile (every pair may match).
+/// Merges `dets` as if each box came from its own tile (every pair may match) and were cut
+/// (every match may grow the union).
 pub fn merge(dets: &[Detection], cfg: &MergeConfig) -> Vec<Detection> {
     let sources: Vec<usize> = (0..dets.len()).collect();
-    merge_tiles(dets, &sources, cfg)
+    merge_tiles(dets, &sources, &vec![true; dets.len()], cfg)
 }
 
-/// Merges `dets` (whole-image boxes; `sources[i]` is the tile box i was found in) by `cfg`.
-/// Returns boxes by descending score. Boxes with a non-finite score or coordinate are
-/// dropped (a diverging model must not poison a merge group).
+/// Merges `dets` (whole-image boxes; `sources[i]` is the tile box i was found in, `cut[i]`
+/// whether it touches an inner tile border) by `cfg`. Returns boxes by descending score.
+/// Boxes with a non-finite score or coordinate are dropped (a diverging model must not
+/// poison a merge group).
 ///
 /// # Panics
-/// If `sources` is not as long as `dets`.
-pub fn merge_tiles(dets: &[Detection], sources: &[usize], cfg: &MergeConfig) -> Vec<Detection> {
+/// If `sources` or `cut` is not as long as `dets`.
+pub fn merge_tiles(
+    dets: &[Detection],
+    sources: &[usize],
+    cut: &[bool],
+    cfg: &MergeConfig,
+) -> Vec<Detection> {
     assert_eq!(dets.len(), sources.len(), "one source per box");
-    let (dets, sources): (Vec<Detection>, Vec<usize>) = dets
-        .iter()
-        .zip(sources)
-        .filter(|(d, _)| d.score.is_finite() && d.bbox.iter().all(|v| v.is_finite()))
-        .map(|(d, s)| (*d, *s))
-        .unzip();
+    assert_eq!(dets.len(), cut.len(), "one cut flag per box");
+    let keep: Vec<usize> = (0..dets.len())
+        .filter(|&i| dets[i].score.is_finite() && dets[i].bbox.iter().all(|v| v.is_finite()))
+        .collect();
+    let cut: Vec<bool> = keep.iter().map(|&i| cut[i]).collect();
+    let sources: Vec<usize> = keep.iter().map(|&i| sources[i]).collect();
+    let dets: Vec<Detection> = keep.iter().map(|&i| dets[i]).collect();
     let b = Boxes {
         dets: &dets,
         sources: &sources,
@@ -208,10 +223,26 @@ pub fn merge_tiles(dets: &[Detection], sources: &[usize], cfg: &MergeConfig) -> 
     let mut out: Vec<Detection> = groups
         .into_iter()
         .map(|(keep, members)| {
-            let mut m = dets[keep];
+            let (mut m, mut m_cut) = (dets[keep], cut[keep]);
             for j in members {
-                if b.matches(&m, sources[keep], j) {
-                    m = merge_pair(&m, &dets[j]);
+                if !b.matches(&m, sources[keep], j) {
+                    continue;
+                }
+                let d = &dets[j];
+                if !cfg.cut_aware || (m_cut && cut[j]) {
+                    m = merge_pair(&m, d);
+                } else if m_cut {
+                    // A whole view of the fruit replaces the cut part(s) found so far.
+                    let class = if d.score > m.score { d.class } else { m.class };
+                    m = Detection {
+                        bbox: d.bbox,
+                        score: m.score.max(d.score),
+                        class,
+                    };
+                    m_cut = false;
+                } else {
+                    // Whole already: a cut part or a duplicate only lends its score.
+                    m.score = m.score.max(d.score);
                 }
             }
             m
@@ -292,6 +323,7 @@ mod tests {
             threshold,
             class_agnostic: false,
             cross_tile_only: true,
+            cut_aware: false,
         }
     }
 
@@ -386,13 +418,50 @@ mod tests {
         let big = det([0.0, 0.0, 100.0, 100.0], 0.9, 0);
         let small = det([10.0, 10.0, 40.0, 40.0], 0.8, 0);
         let c = MergeConfig::default();
-        assert_eq!(merge_tiles(&[big, small], &[3, 3], &c).len(), 2);
-        assert_eq!(merge_tiles(&[big, small], &[3, 4], &c), vec![big]);
+        assert_eq!(
+            merge_tiles(&[big, small], &[3, 3], &[true, true], &c).len(),
+            2
+        );
+        assert_eq!(
+            merge_tiles(&[big, small], &[3, 4], &[true, true], &c),
+            vec![big]
+        );
         let all = MergeConfig {
             cross_tile_only: false,
             ..c
         };
-        assert_eq!(merge_tiles(&[big, small], &[3, 3], &all), vec![big]);
+        assert_eq!(
+            merge_tiles(&[big, small], &[3, 3], &[true, true], &all),
+            vec![big]
+        );
+    }
+
+    /// Cut-aware: the whole view of a fruit wins over its cut parts and over a looser
+    /// duplicate; only cut parts grow a union.
+    #[test]
+    fn cut_aware_keeps_whole_boxes_and_unites_cut_parts() {
+        let c = MergeConfig {
+            cut_aware: true,
+            ..MergeConfig::default()
+        };
+        let whole = det([100.0, 100.0, 160.0, 160.0], 0.8, 0);
+        let loose = det([95.0, 98.0, 170.0, 162.0], 0.3, 0); // whole too, from another tile
+        let part = det([100.0, 100.0, 130.0, 160.0], 0.9, 0); // cut, scores best
+        let m = merge_tiles(&[whole, loose, part], &[0, 1, 2], &[false, false, true], &c);
+        assert_eq!(m, vec![det(whole.bbox, 0.9, 0)]);
+        // Two cut parts and no whole view: their union.
+        let left = det([450.0, 900.0, 640.0, 1000.0], 0.7, 0);
+        let right = det([512.0, 900.0, 700.0, 1000.0], 0.6, 0);
+        let m = merge_tiles(&[left, right], &[0, 1], &[true, true], &c);
+        assert_eq!(m, vec![det([450.0, 900.0, 700.0, 1000.0], 0.7, 0)]);
+        // Without cut_aware the loose duplicate inflates the box.
+        let plain = merge_tiles(
+            &[whole, loose, part],
+            &[0, 1, 2],
+            &[false, false, true],
+            &MergeConfig::default(),
+        );
+        assert_eq!(plain[0].bbox, [95.0, 98.0, 170.0, 162.0]);
     }
 
     #[test]

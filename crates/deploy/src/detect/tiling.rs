@@ -114,6 +114,20 @@ pub fn tiles(width: u32, height: u32, tile: u32, overlap: f32) -> Vec<Tile> {
         .collect()
 }
 
+/// A box within this fraction of the tile side (at least 2 px) of an inner tile border is
+/// taken as cut by it.
+pub const CUT_MARGIN: f32 = 0.01;
+
+/// Is a box found in `tile` (tile pixels) cut by one of the tile's borders that lies inside
+/// the `width` x `height` image?
+pub fn is_cut(t: &Tile, b: &[f32; 4], width: u32, height: u32) -> bool {
+    let m = (CUT_MARGIN * t.width.max(t.height) as f32).max(2.0);
+    (t.x > 0 && b[0] <= m)
+        || (t.y > 0 && b[1] <= m)
+        || (t.x + t.width < width && b[2] >= t.width as f32 - m)
+        || (t.y + t.height < height && b[3] >= t.height as f32 - m)
+}
+
 /// Shifts a box found in `tile` into whole-image pixels.
 pub fn to_image(t: &Tile, d: Detection) -> Detection {
     let (x, y) = (t.x as f32, t.y as f32);
@@ -132,6 +146,8 @@ pub struct TiledResult {
     pub raw: Vec<Detection>,
     /// For each raw box, the tile it came from (`tiles` for the full pass).
     pub sources: Vec<usize>,
+    /// For each raw box, whether an inner tile border cuts it ([`is_cut`]).
+    pub cut: Vec<bool>,
     pub tiles: usize,
 }
 
@@ -143,7 +159,8 @@ pub fn detect_tiled(
 ) -> Result<TiledResult> {
     cfg.validate()?;
     let grid = tiles(img.width(), img.height(), cfg.tile, cfg.overlap);
-    let (mut raw, mut sources) = (Vec::new(), Vec::new());
+    let (mut raw, mut sources, mut cut) = (Vec::new(), Vec::new(), Vec::new());
+    let (w, h) = (img.width(), img.height());
     for (c, chunk) in grid.chunks(cfg.batch).enumerate() {
         let crops: Vec<RgbImage> = chunk
             .iter()
@@ -158,6 +175,7 @@ pub fn detect_tiled(
         );
         for (k, (t, ds)) in chunk.iter().zip(found).enumerate() {
             sources.extend(std::iter::repeat_n(c * cfg.batch + k, ds.len()));
+            cut.extend(ds.iter().map(|d| is_cut(t, &d.bbox, w, h)));
             raw.extend(ds.into_iter().map(|d| to_image(t, d)));
         }
     }
@@ -165,13 +183,15 @@ pub fn detect_tiled(
     if cfg.full_pass && grid.len() > 1 {
         let whole = det.detect(img)?;
         sources.extend(std::iter::repeat_n(grid.len(), whole.len()));
+        cut.extend(std::iter::repeat_n(false, whole.len()));
         raw.extend(whole);
     }
-    let detections = merge_tiles(&raw, &sources, &cfg.merge);
+    let detections = merge_tiles(&raw, &sources, &cut, &cfg.merge);
     Ok(TiledResult {
         detections,
         raw,
         sources,
+        cut,
         tiles: grid.len(),
     })
 }
@@ -217,6 +237,29 @@ mod tests {
             }
         );
         assert_eq!(tiles(4032, 3024, 640, 0.2).len(), 8 * 6);
+    }
+
+    #[test]
+    fn only_inner_borders_cut() {
+        // Tile at the image's left and top border of a 1000x1000 image.
+        let t = Tile {
+            x: 0,
+            y: 0,
+            width: 640,
+            height: 640,
+        };
+        assert!(!is_cut(&t, &[0.0, 0.0, 50.0, 50.0], 1000, 1000));
+        assert!(is_cut(&t, &[600.0, 10.0, 640.0, 50.0], 1000, 1000));
+        assert!(is_cut(&t, &[10.0, 600.0, 50.0, 635.0], 1000, 1000));
+        // The last tile: its right and bottom borders are the image's.
+        let t = Tile {
+            x: 360,
+            y: 360,
+            width: 640,
+            height: 640,
+        };
+        assert!(!is_cut(&t, &[600.0, 600.0, 640.0, 640.0], 1000, 1000));
+        assert!(is_cut(&t, &[1.0, 100.0, 50.0, 150.0], 1000, 1000));
     }
 
     #[test]
