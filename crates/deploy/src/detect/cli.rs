@@ -32,9 +32,10 @@ pub struct TileArgs {
     /// different tiles merge, since NMS inside a tile already separated its fruit).
     #[arg(long)]
     pub merge_within_tiles: bool,
-    /// Union only boxes cut by a tile border; a box whole inside its tile is kept as found.
+    /// Grow unions from every matched box, as SAHI does (by default only boxes cut by an
+    /// inner tile border are united; a box whole inside its tile is kept as found).
     #[arg(long)]
-    pub cut_aware: bool,
+    pub union_all: bool,
     /// Also detect the whole image at the model size (fruit larger than a tile).
     #[arg(long)]
     pub full_pass: bool,
@@ -68,7 +69,7 @@ impl TileArgs {
                 threshold: self.match_thresh,
                 class_agnostic: self.class_agnostic,
                 cross_tile_only: !self.merge_within_tiles,
-                cut_aware: self.cut_aware,
+                cut_aware: !self.union_all,
             },
         };
         cfg.validate()?;

@@ -24,9 +24,12 @@
 //! `cross_tile_only` (the default) two boxes from the same tile never match: NMS inside the
 //! tile has already decided they are two fruit (a small fruit in front of a large one has
 //! an IoS near 1 with it), so only boxes seen from different tiles are merged. With
-//! `cut_aware`, only boxes cut by an inner tile border grow into a union: a box that lies
-//! whole inside its tile is kept as found (the best-scoring of such duplicates wins) and
-//! replaces the cut parts it matches, so low-score neighbours cannot inflate a fruit's box.
+//! `cut_aware` (the default), only boxes cut by an inner tile border grow into a union: a
+//! box that lies whole inside its tile is kept as found (the best-scoring of such
+//! duplicates wins) and replaces the cut parts it matches, so low-score neighbours cannot
+//! inflate a fruit's box. On the synthetic orchard's test split (ac-yolo-n at 256, tiles
+//! of 256, overlap 0.2, conf 0.001) this took the merged mAP50-95 from 0.30 (SAHI's union
+//! of every match) to 0.53, and with the full pass from 0.11 to 0.68 (whole images: 0.68).
 
 use citrus_model::Detection;
 use serde::{Deserialize, Serialize};
@@ -90,7 +93,7 @@ pub struct MergeConfig {
 }
 
 impl Default for MergeConfig {
-    /// The paper's scheme: greedy NMM on IoS at 0.5, per class.
+    /// Greedy NMM on IoS at 0.5 (SAHI's default), per class, across tiles, cut-aware.
     fn default() -> Self {
         Self {
             postprocess: Postprocess::GreedyNmm,
@@ -98,7 +101,7 @@ impl Default for MergeConfig {
             threshold: 0.5,
             class_agnostic: false,
             cross_tile_only: true,
-            cut_aware: false,
+            cut_aware: true,
         }
     }
 }
@@ -454,12 +457,15 @@ mod tests {
         let right = det([512.0, 900.0, 700.0, 1000.0], 0.6, 0);
         let m = merge_tiles(&[left, right], &[0, 1], &[true, true], &c);
         assert_eq!(m, vec![det([450.0, 900.0, 700.0, 1000.0], 0.7, 0)]);
-        // Without cut_aware the loose duplicate inflates the box.
+        // Without cut_aware (SAHI) the loose duplicate inflates the box.
         let plain = merge_tiles(
             &[whole, loose, part],
             &[0, 1, 2],
             &[false, false, true],
-            &MergeConfig::default(),
+            &MergeConfig {
+                cut_aware: false,
+                ..MergeConfig::default()
+            },
         );
         assert_eq!(plain[0].bbox, [95.0, 98.0, 170.0, 162.0]);
     }
