@@ -47,8 +47,7 @@ pub fn bn_act<const D: usize>(x: Tensor<D>, bn: &BatchNorm, act: ActKind) -> Ten
     let (scale, shift) = bn_affine(bn);
     let plane: usize = x.dims()[2..].iter().product();
     map_in_place(x, plane, &move |c, v: &mut [f32]| {
-        let (s, t) = (scale[c], shift[c]);
-        apply(act, v, |x| x * s + t);
+        apply_wide(act, v, scale[c], shift[c])
     })
 }
 
@@ -57,7 +56,39 @@ const ACT_BLOCK: usize = 4096;
 
 /// `act(x)` at inference, in one pass. Callers check [`applies`].
 pub fn act<const D: usize>(x: Tensor<D>, act: ActKind) -> Tensor<D> {
-    map_in_place(x, ACT_BLOCK, &move |_, v: &mut [f32]| apply(act, v, |x| x))
+    map_in_place(x, ACT_BLOCK, &move |_, v: &mut [f32]| {
+        apply_wide(act, v, 1.0, 0.0)
+    })
+}
+
+/// `v = act(v * scale + shift)` compiled for the widest vector unit the CPU has: the crate is
+/// built for baseline x86-64 (4 lanes), AVX2 has 8 and AVX-512 16.
+fn apply_wide(act: ActKind, v: &mut [f32], scale: f32, shift: f32) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has AVX-512F, checked just above.
+            return unsafe { apply_avx512(act, v, scale, shift) };
+        }
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: the CPU has AVX2 and FMA, checked just above.
+            return unsafe { apply_avx2(act, v, scale, shift) };
+        }
+    }
+    apply(act, v, |x| x * scale + shift)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn apply_avx512(act: ActKind, v: &mut [f32], scale: f32, shift: f32) {
+    apply(act, v, |x| x * scale + shift)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn apply_avx2(act: ActKind, v: &mut [f32], scale: f32, shift: f32) {
+    apply(act, v, |x| x * scale + shift)
 }
 
 /// Runs `f(channel, plane)` over every `[.., plane]` run of the tensor's contiguous data (the
