@@ -89,9 +89,18 @@ struct PanoramaResult {
 #[derive(Serialize)]
 struct Report {
     threads: usize,
+    /// `/proc/loadavg` before and after (the CPU may be shared; empty where unavailable).
+    loadavg_before: String,
+    loadavg_after: String,
     note: &'static str,
     models: Vec<ModelResult>,
     panorama: Option<PanoramaResult>,
+}
+
+fn loadavg() -> String {
+    std::fs::read_to_string("/proc/loadavg")
+        .map(|s| s.trim().to_string())
+        .unwrap_or_default()
 }
 
 fn median(v: &mut [f64]) -> f64 {
@@ -134,6 +143,7 @@ fn load_model(path: &PathBuf, imgsz: u32) -> Result<Predictor> {
 
 fn run(args: Args) -> Result<()> {
     ensure!(args.runs >= 1, "--runs must be at least 1");
+    let loadavg_before = loadavg();
     if let Some(w) = &args.save_init {
         let p = load_model(&args.configs[0], args.imgsz)?;
         citrus_model::checkpoint::save(&p.model, w, &[("init", "random".to_string())])?;
@@ -215,6 +225,8 @@ fn run(args: Args) -> Result<()> {
     };
     let report = Report {
         threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
+        loadavg_before,
+        loadavg_after: loadavg(),
         note: "random-init weights, Flex CPU backend, batch 1",
         models,
         panorama,
@@ -254,6 +266,10 @@ fn run(args: Args) -> Result<()> {
     }
     std::fs::write(&args.out, serde_json::to_string_pretty(&report)? + "\n")
         .with_context(|| format!("cannot write {}", args.out.display()))?;
+    println!(
+        "load average before: {}, after: {}",
+        report.loadavg_before, report.loadavg_after
+    );
     println!("written to {}", args.out.display());
     Ok(())
 }
