@@ -150,7 +150,10 @@ impl Predictor {
         Ok(self.predict_batch(std::slice::from_ref(img))?.remove(0))
     }
 
-    /// Detects images as one batch (each letterboxed to `imgsz`).
+    /// Detects images as one batch: each is letterboxed to `imgsz` (grey 114 padding) into
+    /// an input `[B, 3, imgsz, imgsz]` of RGB in 0..1, as in training; the head maps
+    /// `[B, 3 * (5 + nc), imgsz / s, imgsz / s]` are decoded at `conf`, NMS-ed per image and
+    /// mapped back through each image's letterbox. Returns per image its boxes, best first.
     pub fn predict_batch(&mut self, imgs: &[RgbImage]) -> Result<Vec<Vec<Detection>>> {
         if imgs.is_empty() {
             return Ok(vec![]);
