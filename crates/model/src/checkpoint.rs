@@ -67,6 +67,17 @@ pub fn read_metadata(path: &Path) -> anyhow::Result<HashMap<String, String>> {
     Ok(out)
 }
 
+/// Metadata key of the input size a checkpoint was trained at (written by the trainer).
+pub const IMGSZ_KEY: &str = "citrus.imgsz";
+/// Metadata key of the class names (a JSON list), written by the trainer.
+pub const NAMES_KEY: &str = "citrus.class_names";
+
+/// The input size the checkpoint was trained at, when its metadata records one: the natural
+/// default for inference (a model trained at 256 sees fruit 2.5x smaller at 640).
+pub fn trained_imgsz(path: &Path) -> Option<u32> {
+    read_metadata(path).ok()?.get(IMGSZ_KEY)?.parse().ok()
+}
+
 /// The model config stored in a checkpoint.
 pub fn read_config(path: &Path) -> anyhow::Result<ModelConfig> {
     let meta = read_metadata(path)?;

@@ -393,6 +393,12 @@ pub fn train(
         let meta = [
             ("epoch", (epoch + 1).to_string()),
             ("fitness", format!("{fitness:.6}")),
+            // The training size and class names: predict, eval and simulate default to them.
+            (checkpoint::IMGSZ_KEY, t.imgsz.to_string()),
+            (
+                checkpoint::NAMES_KEY,
+                serde_json::to_string(&loader.dataset().class_names)?,
+            ),
         ];
         let rel = format!("ckpt/epoch-{}", epoch + 1);
         let ck = run_dir.join(&rel);

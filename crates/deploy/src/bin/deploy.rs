@@ -100,9 +100,10 @@ enum Cmd {
         /// With --weights: minimum box score.
         #[arg(long, default_value_t = 0.25, requires = "weights")]
         conf: f32,
-        /// With --weights: model input side.
-        #[arg(long, default_value_t = 640, requires = "weights")]
-        imgsz: u32,
+        /// With --weights: model input side (default: the size the weights were trained at,
+        /// else 640).
+        #[arg(long, requires = "weights")]
+        imgsz: Option<u32>,
         /// Write the JSON report here.
         #[arg(long)]
         json: Option<PathBuf>,
@@ -291,7 +292,9 @@ fn run(cli: Cli) -> Result<()> {
             let mut detector: Box<dyn Detector> = match &weights {
                 Some(w) => {
                     let pc = PredictConfig {
-                        imgsz,
+                        imgsz: imgsz
+                            .or_else(|| citrus_model::checkpoint::trained_imgsz(w))
+                            .unwrap_or(640),
                         conf,
                         ..PredictConfig::default()
                     };

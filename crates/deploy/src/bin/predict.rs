@@ -41,9 +41,10 @@ struct Args {
     /// NMS IoU threshold.
     #[arg(long, default_value_t = 0.45)]
     iou: f32,
-    /// Model input side (a multiple of the model's stride).
-    #[arg(long, default_value_t = 640)]
-    imgsz: u32,
+    /// Model input side, a multiple of the model's stride (default: the size the weights were
+    /// trained at, else 640).
+    #[arg(long)]
+    imgsz: Option<u32>,
     #[arg(long, default_value_t = 300)]
     max_det: usize,
     /// Where the JSON (and drawn images) go.
@@ -109,10 +110,14 @@ fn unique_stem(path: &Path, used: &mut HashSet<String>) -> String {
 }
 
 fn run(args: Args) -> Result<()> {
+    let imgsz = args
+        .imgsz
+        .or_else(|| citrus_model::checkpoint::trained_imgsz(&args.weights))
+        .unwrap_or(640);
     let tile = args.tiles.config()?;
     let device = citrus_model::device::device(args.device.as_deref())?;
     let cfg = PredictConfig {
-        imgsz: args.imgsz,
+        imgsz,
         conf: args.conf,
         iou: args.iou,
         max_det: args.max_det,
@@ -181,7 +186,7 @@ fn run(args: Args) -> Result<()> {
             height: img.height(),
             model: &model_name,
             weights: args.weights.display().to_string(),
-            imgsz: args.imgsz,
+            imgsz,
             conf: args.conf,
             iou: args.iou,
             tiling: tile,

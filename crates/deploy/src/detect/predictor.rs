@@ -17,7 +17,7 @@ use super::tiling::ImageDetector;
 const PAD: u8 = 114;
 
 /// Checkpoint metadata key that may hold the class names as a JSON list.
-pub const NAMES_KEY: &str = "citrus.class_names";
+pub use citrus_model::checkpoint::NAMES_KEY;
 
 /// Thresholds and size of a prediction.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

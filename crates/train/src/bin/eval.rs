@@ -64,9 +64,10 @@ struct Args {
     /// Split of the data.yaml to evaluate.
     #[arg(long, default_value = "test")]
     split: String,
-    /// Model input side (a multiple of the model's stride).
-    #[arg(long, default_value_t = 640)]
-    imgsz: u32,
+    /// Model input side, a multiple of the model's stride (default: the size the weights were
+    /// trained at, else 640).
+    #[arg(long)]
+    imgsz: Option<u32>,
     /// Minimum score kept (low, so the PR curve is complete).
     #[arg(long, default_value_t = 0.001)]
     conf: f32,
@@ -173,6 +174,10 @@ fn data_config(data: &Path, weights: &Path) -> Result<DataConfig> {
 }
 
 fn run_weights(args: &Args, weights: &Path, yaml: &Path) -> Result<()> {
+    let imgsz = args
+        .imgsz
+        .or_else(|| citrus_model::checkpoint::trained_imgsz(weights))
+        .unwrap_or(640);
     let tile = args.tiles.config()?;
     let device = citrus_model::device::device(args.device.as_deref())?;
     let data = data_config(yaml, weights)?;
@@ -186,7 +191,7 @@ fn run_weights(args: &Args, weights: &Path, yaml: &Path) -> Result<()> {
         );
     }
     let cfg = PredictConfig {
-        imgsz: args.imgsz,
+        imgsz,
         conf: args.conf,
         iou: args.iou,
         max_det: args.max_det,
@@ -222,7 +227,7 @@ fn run_weights(args: &Args, weights: &Path, yaml: &Path) -> Result<()> {
                 iou: args.iou,
                 max_det: args.max_det,
             };
-            let loader = Loader::validation(ds, args.imgsz, args.batch)?;
+            let loader = Loader::validation(ds, imgsz, args.batch)?;
             let (summary, t) = validate(&p.model, &loader, settings, &device);
             let timings = json!({
                 "preprocess_ms": t.preprocess_ms,
@@ -241,7 +246,7 @@ fn run_weights(args: &Args, weights: &Path, yaml: &Path) -> Result<()> {
         "data": yaml.display().to_string(),
         "split": args.split,
         "settings": {
-            "imgsz": args.imgsz, "conf": args.conf, "iou": args.iou, "max_det": args.max_det,
+            "imgsz": imgsz, "conf": args.conf, "iou": args.iou, "max_det": args.max_det,
         },
         "model": {
             "name": model_name,
