@@ -52,6 +52,10 @@ impl ModuleVisitor for GradCheck<'_> {
 #[test]
 fn every_model_backward_reaches_every_parameter() {
     let device = Device::flex().autodiff();
+    // Seeded: at nano width CBAM's channel MLP has one hidden ReLU unit, which an unlucky
+    // random init can leave dead for a given input (exactly zero gradients upstream of it):
+    // a fact of the init, not a broken graph, so the check uses a fixed draw.
+    device.seed(7);
     for name in CONFIGS {
         let cfg = config(name);
         let model = Detector::new(&cfg, &device);
