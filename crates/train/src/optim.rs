@@ -289,7 +289,7 @@ mod tests {
         let out = |m: &Detector| -> Vec<f32> {
             m.forward(input())
                 .into_iter()
-                .flat_map(|t| t.into_data().to_vec::<f32>().unwrap())
+                .flat_map(|t| t.into_data().try_to_vec::<f32>().unwrap())
                 .collect()
         };
         let mut model = Detector::new(&c.model, &device);

@@ -74,8 +74,7 @@ pub fn predict_batch(
                     bbox: letterboxes
                         .get(i)
                         .map_or(d.bbox, |lb| lb.to_original(d.bbox)),
-                    score: d.score,
-                    class: d.class,
+                    ..d
                 })
                 .collect()
         })

@@ -163,7 +163,7 @@ fn weights_mode_writes_the_report_whole_and_tiled() {
 #[test]
 fn merged_tile_boxes_score_full_map_and_raw_tile_boxes_do_not() {
     use citrus_deploy::detect::{TileConfig, detect_tiled};
-    use citrus_train::metrics::{Detection as EvalDet, Evaluator, GroundTruth};
+    use citrus_train::metrics::{Evaluator, GroundTruth};
 
     let fruits: [[u32; 4]; 4] = [
         [100, 100, 160, 170],
@@ -212,18 +212,9 @@ fn merged_tile_boxes_score_full_map_and_raw_tile_boxes_do_not() {
             class: 0,
         })
         .collect();
-    let as_eval = |ds: &[citrus_model::Detection]| -> Vec<EvalDet> {
-        ds.iter()
-            .map(|d| EvalDet {
-                bbox: d.bbox,
-                score: d.score,
-                class: d.class,
-            })
-            .collect()
-    };
     let map = |ds: &[citrus_model::Detection]| {
         let mut ev = Evaluator::new(vec!["orange".into()]);
-        ev.add_image(&as_eval(ds), &gts);
+        ev.add_image(ds, &gts);
         ev.summary()
     };
     let merged = map(&r.detections);

@@ -113,7 +113,7 @@ fn resumed_run_ends_where_a_straight_run_does() {
         let x = burn::prelude::Tensor::<4>::ones([1, 3, 64, 64], &device) * 0.5;
         m.forward(x)
             .into_iter()
-            .flat_map(|t| t.into_data().to_vec::<f32>().unwrap())
+            .flat_map(|t| t.into_data().try_to_vec::<f32>().unwrap())
             .collect()
     };
     assert!(

@@ -31,7 +31,7 @@ use citrus_deploy::detect::{PredictConfig, Predictor, TileConfig, detect_tiled};
 use citrus_model::checkpoint;
 use citrus_train::metrics::coco_json::load_dataset;
 use citrus_train::metrics::report::format_table;
-use citrus_train::metrics::{CocoParams, Detection, EvalConfig, Evaluator, Summary, write_report};
+use citrus_train::metrics::{CocoParams, EvalConfig, Evaluator, Summary, write_report};
 use citrus_train::validator::{ValSettings, ground_truth, validate};
 
 #[derive(Parser, Debug)]
@@ -316,17 +316,8 @@ fn evaluate_tiled(
         decode_ms += (t1 - t0).as_secs_f64() * 1e3;
         tiles += r.tiles;
         raw += r.raw.len();
-        let dets: Vec<Detection> = r
-            .detections
-            .iter()
-            .take(max_det)
-            .map(|d| Detection {
-                bbox: d.bbox,
-                score: d.score,
-                class: d.class,
-            })
-            .collect();
-        ev.add_image(&dets, &ground_truth(ds, i));
+        let dets = &r.detections[..r.detections.len().min(max_det)];
+        ev.add_image(dets, &ground_truth(ds, i));
         eprintln!(
             "{}/{}: {} tiles, {} boxes merged into {}",
             i + 1,

@@ -3,9 +3,9 @@
 
 use std::path::PathBuf;
 
+use citrus_model::alloc::CachingAlloc;
 use citrus_train::config::RunConfig;
 use citrus_train::trainer;
-use citrus_model::alloc::CachingAlloc;
 use clap::Parser;
 
 // Reuse large freed blocks: a training step frees and reallocates the same activation and

@@ -23,13 +23,8 @@ pub use coco::{CocoParams, CocoStats};
 pub use confusion::ConfusionMatrix;
 pub use report::write_report;
 
-/// A predicted box, `[x1, y1, x2, y2]` in original-image pixels.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Detection {
-    pub bbox: [f32; 4],
-    pub score: f32,
-    pub class: usize,
-}
+/// A predicted box, `[x1, y1, x2, y2]` in original-image pixels: the model crate's type.
+pub use citrus_model::Detection;
 
 /// A ground-truth box, `[x1, y1, x2, y2]` in original-image pixels.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
