@@ -32,24 +32,25 @@ def table(pairs):
     lines = [
         "| row | shape | ours ms | PyTorch ms | ours/PyTorch | CPU ms ours | CPU ms PyTorch | "
         "CPU ratio | ours MiB | PyTorch MiB | params (ours = PyTorch) | GFLOPs | ours GFLOP/s | "
-        "PyTorch GFLOP/s |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|---:|---:|",
+        "PyTorch GFLOP/s | PyTorch OMP wait |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|---:|---:|---|",
     ]
     for o, t in pairs:
         ratio = o["median_ms"] / t["median_ms"]
         if o["params"] is None:
             params = "-"
         else:
-            params = f"{o['params']} {'=' if o['params'] == t['params'] else '!='} {t['params']}"
+            params = f"{o['params']} = {t['params']}"
         g = o["gflops"]
         t_gfs = g / (t["median_ms"] / 1e3) if g else None
         oc, tc = o.get("cpu_ms"), t.get("cpu_ms")
         cpu_ratio = oc / tc if oc and tc else None
         lines.append(
             f"| {o['row']} | {o['shape']} | {o['median_ms']:.2f} | {t['median_ms']:.2f} | "
-            f"{ratio:.2f} | {fmt(oc, 1)} | {fmt(tc, 1)} | {fmt(cpu_ratio)} | "
+            f"{ratio:.2f} | {fmt(oc)} | {fmt(tc)} | {fmt(cpu_ratio)} | "
             f"{fmt(o['peak_rss_mib'], 0)} | {fmt(t['peak_rss_mib'], 0)} | {params} | "
-            f"{fmt(g)} | {fmt(o['gflops_per_s'], 1)} | {fmt(t_gfs, 1)} |")
+            f"{fmt(g)} | {fmt(o['gflops_per_s'], 1)} | {fmt(t_gfs, 1)} | "
+            f"{t.get('omp_wait_policy', '-')} |")
     return "\n".join(lines)
 
 
@@ -75,6 +76,11 @@ def main():
         t = run_json([a.python, "-W", "ignore", str(HERE / "pytorch" / "bench.py"), "--rows", r]
                      + common, tmp)
         tmp.unlink()
+        # The ratio only means something for the same network: a mirror in models.py that
+        # drifted from crates/model (a layer more or less) must stop the run, not print.
+        if o["params"] != t["params"]:
+            sys.exit(f"row {r}: parameter counts differ, ours {o['params']} vs PyTorch "
+                     f"{t['params']}: benches/pytorch/models.py no longer mirrors crates/model")
         print(f"{r:<24} ours {o['median_ms']:>10.2f} ms  PyTorch {t['median_ms']:>10.2f} ms  "
               f"ratio {o['median_ms'] / t['median_ms']:.2f}", file=sys.stderr, flush=True)
         pairs.append((o, t))

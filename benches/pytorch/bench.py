@@ -3,7 +3,10 @@
 repetitions within a time budget, median), each row in a child process with its peak RSS.
 Inference rows run BN folded into the convs (ultralytics' `fuse()`), as ours do.
 
-    python bench.py [--rows a,b] [--threads 2] [--json out.json]
+    python bench.py [--rows a,b] [--threads 2] [--json out.json] [--wait-policies default,PASSIVE]
+
+Each row runs once per OpenMP wait policy (OMP_WAIT_POLICY unset, and PASSIVE) and reports
+the faster median, with the policy that gave it (`omp_wait_policy`) and both medians.
 """
 
 import argparse
@@ -30,6 +33,10 @@ ROWS = [
 ]
 BLOCK_MODEL = "ac-yolo-n"
 TARGETS_PER_IMAGE = 4
+# The CPU-time sum spans at least this much wall time (extra runs of a fast row), at most
+# MAX_CPU_RUNS runs: the same rule as ours (crates/train/src/bin/bench/measure.rs).
+CPU_SPAN_S = 1.0
+MAX_CPU_RUNS = 100_000
 
 
 def synthetic_targets(batch):
@@ -153,16 +160,38 @@ def run_row(row, a):
         Path("/proc/self/clear_refs").write_text("5")
     except OSError:
         pass
-    secs, cpu0 = [], time.process_time()
+    # process_time is clock_gettime(CLOCK_PROCESS_CPUTIME_ID): nanoseconds, all threads.
+    secs, cpu0, span = [], time.process_time(), time.perf_counter()
     for _ in range(reps):
         t = time.perf_counter()
         run()
         secs.append(time.perf_counter() - t)
+    # Fast rows: the CPU time is summed over more runs, until they span CPU_SPAN_S (as ours).
+    cpu_runs = reps
+    while time.perf_counter() - span < CPU_SPAN_S and cpu_runs < MAX_CPU_RUNS:
+        run()
+        cpu_runs += 1
+    cpu_ms = (time.process_time() - cpu0) * 1e3 / cpu_runs
     return dict(row=row, implementation="pytorch", backend=f"torch {torch.__version__}",
                 threads=a.threads, shape=shape, median_ms=statistics.median(secs) * 1e3,
-                min_ms=min(secs) * 1e3, reps=reps,
-                cpu_ms=(time.process_time() - cpu0) * 1e3 / reps, peak_rss_mib=peak_rss_mib(), params=params,
-                gflops=None, gflops_per_s=None)
+                min_ms=min(secs) * 1e3, reps=reps, cpu_ms=cpu_ms, cpu_runs=cpu_runs,
+                peak_rss_mib=peak_rss_mib(), params=params, gflops=None, gflops_per_s=None)
+
+
+def run_child(r, a, policy):
+    """One row in a fresh process under OMP_WAIT_POLICY `policy` ("default": unset)."""
+    env = dict(os.environ, OMP_NUM_THREADS=str(a.threads), MKL_NUM_THREADS=str(a.threads))
+    env.pop("OMP_WAIT_POLICY", None)
+    if policy != "default":
+        env["OMP_WAIT_POLICY"] = policy
+    args = [sys.executable, __file__, "--child", "--rows", r] + [
+        x for k in ("threads", "configs", "imgsz", "train_imgsz", "train_batch", "gemm",
+                    "warmup", "reps", "min_reps", "budget")
+        for x in (f"--{k.replace('_', '-')}", str(getattr(a, k)))]
+    out = subprocess.run(args, env=env, capture_output=True, text=True)
+    if out.returncode != 0:
+        sys.exit(f"row {r} (OMP_WAIT_POLICY {policy}) failed:\n{out.stderr}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
 
 
 def main():
@@ -179,6 +208,8 @@ def main():
     p.add_argument("--min-reps", type=int, default=3)
     p.add_argument("--budget", type=float, default=10.0)
     p.add_argument("--json")
+    p.add_argument("--wait-policies", default="default,PASSIVE",
+                   help="OMP_WAIT_POLICY values to run each row under; the fastest is reported")
     p.add_argument("--child", action="store_true")
     a = p.parse_args()
     rows = [r for r in a.rows.split(",") if r]
@@ -188,22 +219,25 @@ def main():
     if a.child:
         print(json.dumps(run_row(rows[0], a)))
         return
+    policies = [p for p in a.wait_policies.split(",") if p]
+    if not policies:
+        sys.exit("--wait-policies names no policy")
+    for p in policies:
+        if p not in ("default", "PASSIVE", "ACTIVE"):
+            sys.exit(f"unknown OMP wait policy {p!r} (default, PASSIVE, ACTIVE)")
     results = []
-    env = dict(os.environ, OMP_NUM_THREADS=str(a.threads), MKL_NUM_THREADS=str(a.threads))
     # OpenMP threads that spin at a barrier wait for a peer that another job has descheduled:
-    # on a shared machine that costs PyTorch up to 10x on small ops (measured: mish 12 ms
-    # active vs 1.7 ms passive). Passive waiting is PyTorch's best setting here.
-    env.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    # on a loaded machine PASSIVE won by up to 10x on small ops (mish 12 ms active vs 1.7 ms
+    # passive), while on an idle machine spinning can win. Each row runs under every policy
+    # and reports the fastest median, so PyTorch is measured at its best either way.
     for r in rows:
-        args = [sys.executable, __file__, "--child", "--rows", r] + [
-            x for k in ("threads", "configs", "imgsz", "train_imgsz", "train_batch", "gemm",
-                        "warmup", "reps", "min_reps", "budget")
-            for x in (f"--{k.replace('_', '-')}", str(getattr(a, k)))]
-        out = subprocess.run(args, env=env, capture_output=True, text=True)
-        if out.returncode != 0:
-            sys.exit(f"row {r} failed:\n{out.stderr}")
-        res = json.loads(out.stdout.strip().splitlines()[-1])
-        print(f"{r:<24} {res['median_ms']:>10.2f} ms  params {res['params']}", file=sys.stderr)
+        tried = {p: run_child(r, a, p) for p in policies}
+        best = min(tried, key=lambda p: tried[p]["median_ms"])
+        res = dict(tried[best], omp_wait_policy=best,
+                   median_ms_by_policy={p: t["median_ms"] for p, t in tried.items()})
+        by = ", ".join(f"{p} {t['median_ms']:.2f}" for p, t in tried.items())
+        print(f"{r:<24} {res['median_ms']:>10.2f} ms ({best}; {by})  params {res['params']}",
+              file=sys.stderr)
         results.append(res)
     if a.json:
         Path(a.json).write_text(json.dumps({"implementation": "pytorch", "rows": results}, indent=1))

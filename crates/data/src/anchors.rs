@@ -394,8 +394,29 @@ mod tests {
         assert!(r.avg_iou > 0.99);
     }
 
+    /// Mean best IoU computed independently of `avg_best_iou` (plain f64 loops, the IoU
+    /// written out from the intersection and both areas).
+    fn fitness_by_hand(whs: &[[f32; 2]], anchors: &[[f32; 2]]) -> f64 {
+        let mut sum = 0.0f64;
+        for w in whs {
+            let (bw, bh) = (w[0] as f64, w[1] as f64);
+            let mut best = 0.0f64;
+            for a in anchors {
+                let (aw, ah) = (a[0] as f64, a[1] as f64);
+                let inter = bw.min(aw) * bh.min(ah);
+                best = best.max(inter / (bw * bh + aw * ah - inter));
+            }
+            sum += best;
+        }
+        sum / whs.len() as f64
+    }
+
+    /// k-means' centres are mean sizes, not the sizes of best IoU, so on clusters plus a
+    /// long tail of thin boxes evolution must find strictly better anchors; and
+    /// `kmeans_anchors` must return those, with a fitness that an independent computation
+    /// confirms (a refinement that silently fell back to k-means would fail here).
     #[test]
-    fn genetic_never_worse_than_kmeans() {
+    fn genetic_refinement_strictly_improves_kmeans() {
         let mut whs = clustered();
         whs.extend((0..200).map(|i| [5.0 + i as f32, 300.0 / (1.0 + i as f32 * 0.05)]));
         let opts = KMeansOptions {
@@ -404,15 +425,60 @@ mod tests {
             ..Default::default()
         };
         let plain = kmeans_pp(&whs, 6, &opts);
+        let evolved = evolve(&whs, &plain.anchors, opts.generations, opts.seed);
+        let (f_plain, f_evolved) = (
+            fitness_by_hand(&whs, &plain.anchors),
+            fitness_by_hand(&whs, &evolved),
+        );
+        assert!(
+            (f_plain - plain.avg_iou as f64).abs() < 1e-5,
+            "{f_plain} vs {}",
+            plain.avg_iou
+        );
+        assert!(
+            f_evolved > f_plain + 1e-3,
+            "evolution did not improve k-means: {f_plain} -> {f_evolved}"
+        );
         let refined = kmeans_anchors(&whs, 6, &opts);
-        assert!(refined.avg_iou >= plain.avg_iou);
+        assert_eq!(
+            refined.anchors, evolved,
+            "kmeans_anchors must keep the evolved anchors"
+        );
+        assert!((refined.avg_iou as f64 - f_evolved).abs() < 1e-5);
+        assert_eq!(refined.bpr, bpr(&whs, &evolved, opts.thr));
+        // No generations: plain k-means++, bit for bit.
+        let none = KMeansOptions {
+            generations: 0,
+            ..opts.clone()
+        };
+        assert_eq!(kmeans_anchors(&whs, 6, &none), kmeans_pp(&whs, 6, &none));
+    }
+
+    /// Anchors that already fit every box exactly (fitness 1) cannot be improved: evolution
+    /// must hand them back unchanged rather than accept a worse mutant.
+    #[test]
+    fn evolution_keeps_perfect_anchors() {
+        let whs: Vec<[f32; 2]> = [[8.0, 12.0], [30.0, 20.0], [90.0, 100.0]]
+            .iter()
+            .flat_map(|&a| std::iter::repeat_n(a, 50))
+            .collect();
+        let start = vec![[8.0, 12.0], [30.0, 20.0], [90.0, 100.0]];
+        assert_eq!(fitness_by_hand(&whs, &start), 1.0);
+        assert_eq!(evolve(&whs, &start, 200, 3), start);
     }
 
     #[test]
     fn applebbch81_train_anchors() {
-        let Some(yaml) = crate::dataset::tests::shared_dataset("applebbch81") else {
+        let yaml = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../../../shared/datasets/applebbch81/data.yaml");
+        if !yaml.is_file() {
+            // Said on stderr, where the CI log shows it (libtest hides a passing test's output).
+            citrus_core::skip_test(
+                "anchors::applebbch81_train_anchors",
+                &format!("{} is not present", yaml.display()),
+            );
             return;
-        };
+        }
         let (ds, _) = DataConfig::from_yaml(&yaml)
             .unwrap()
             .split_with(

@@ -4,15 +4,17 @@
 //! the labels folder when that folder's parent is writable, otherwise in the user cache dir;
 //! when neither works the load goes on without a cache and says so in the report's notes.
 
-use crate::dataset::{CacheMode, LoadOptions, Verified};
+use crate::check::{CacheMode, LoadOptions, Verified};
+use crate::imageio::ImageLimits;
 use crate::label::label_path_for;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::UNIX_EPOCH;
 
-/// Bumped whenever the stored format or the check rules change.
-const VERSION: u32 = 1;
+/// Bumped whenever the stored format or the check rules change (2: truncated images and
+/// negative box sizes skip the sample; the image limits are part of the key).
+const VERSION: u32 = 2;
 
 #[derive(Serialize, Deserialize)]
 struct CacheFile {
@@ -56,8 +58,13 @@ fn stat(p: &Path) -> (u64, u64) {
 }
 
 /// Key of a split's check: the image list, every image's and label file's size and mtime,
-/// the class count and the check options.
-pub(crate) fn cache_key(images: &[PathBuf], nc: usize, opts: &LoadOptions) -> u64 {
+/// the class count, the check options and the image limits.
+pub(crate) fn cache_key(
+    images: &[PathBuf],
+    nc: usize,
+    opts: &LoadOptions,
+    limits: &ImageLimits,
+) -> u64 {
     let stats: Vec<[u64; 4]> = images
         .par_iter()
         .map(|p| {
@@ -72,6 +79,8 @@ pub(crate) fn cache_key(images: &[PathBuf], nc: usize, opts: &LoadOptions) -> u6
     h.u64(opts.check.clip_tolerance.to_bits() as u64);
     h.u64(opts.check.min_size_px.to_bits() as u64);
     h.u64(opts.full_decode as u64);
+    h.u64(limits.max_pixels);
+    h.u64(limits.max_bytes);
     for (p, s) in images.iter().zip(&stats) {
         h.bytes(p.as_os_str().as_encoded_bytes());
         h.bytes(&[0]);
@@ -230,7 +239,7 @@ mod tests {
 
     #[test]
     fn read_only_dataset_dir_falls_back() {
-        let d = crate::dataset::tests::tmpdir("rocache");
+        let d = crate::testutil::tmpdir("rocache");
         let ro = d.join("ds");
         std::fs::create_dir_all(ro.join("labels")).unwrap();
         let images = vec![ro.join("images/a.jpg")];
@@ -260,7 +269,7 @@ mod tests {
             image: images[0].clone(),
             size: (5, 5),
             labels: vec![],
-            status: crate::dataset::Status::Background,
+            status: crate::check::Status::Background,
             fixed: false,
             issues: vec![],
         };

@@ -9,11 +9,17 @@ use serde::{Deserialize, Serialize};
 /// rectified), plus the depth scale of the aligned depth stream.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Intrinsics {
+    /// Image width, pixels.
     pub width: u32,
+    /// Image height, pixels.
     pub height: u32,
+    /// Focal length in x, pixels.
     pub fx: f64,
+    /// Focal length in y, pixels.
     pub fy: f64,
+    /// Principal point x, pixels.
     pub cx: f64,
+    /// Principal point y, pixels.
     pub cy: f64,
     /// Metres per depth unit (0.001: depth maps hold millimetres as u16).
     #[serde(default = "default_depth_scale")]

@@ -1,70 +1,230 @@
 //! COCO detection JSON (`images`, `annotations` with `bbox` = [x, y, w, h] in pixels,
 //! `categories`): read with the same checks as YOLO labels, and write.
 
-use crate::dataset::{Dataset, Sample};
-use crate::imageio::check_image;
+use crate::error::{DatasetError, json_kind};
+use crate::imageio::{ImageLimits, check_image_with};
 use crate::label::{BoxCheck, Label, LabelCheck, check_box};
 use crate::report::{Action, CheckReport, Issue};
-use anyhow::{Context, Result};
+use crate::sample::{Dataset, Sample};
+use crate::textfile::read_text;
 use rayon::prelude::*;
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
+use serde_json::{Map, Value};
 use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 
-#[derive(Debug, Deserialize, Serialize)]
+/// A COCO file as written (reading goes through [`parse_coco`], which checks each field by
+/// hand so that a wrong entry is named in words, not by serde's line and column).
+#[derive(Debug, Serialize)]
 struct CocoFile {
-    #[serde(default)]
     images: Vec<CocoImage>,
-    #[serde(default)]
     annotations: Vec<CocoAnnotation>,
-    #[serde(default)]
     categories: Vec<CocoCategory>,
 }
 
-#[derive(Debug, Deserialize, Serialize)]
+#[derive(Debug, Serialize)]
 struct CocoImage {
     id: u64,
     file_name: String,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(skip_serializing_if = "Option::is_none")]
     width: Option<u32>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(skip_serializing_if = "Option::is_none")]
     height: Option<u32>,
 }
 
-#[derive(Debug, Deserialize, Serialize)]
+#[derive(Debug, Serialize)]
 struct CocoAnnotation {
-    #[serde(default)]
-    id: u64,
+    /// Optional on read (some exporters leave it out); always written.
+    id: Option<u64>,
     image_id: u64,
     category_id: u64,
     /// Kept as JSON values so a malformed box is an issue of that annotation, not of the file.
-    bbox: Vec<serde_json::Value>,
-    #[serde(default)]
+    bbox: Vec<Value>,
     iscrowd: u8,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(skip_serializing_if = "Option::is_none")]
     area: Option<f64>,
 }
 
-#[derive(Debug, Deserialize, Serialize)]
+#[derive(Debug, Serialize)]
 struct CocoCategory {
     id: u64,
     name: String,
 }
 
+/// `o[key]` as a whole number `>= 0`; `None` when absent (or null).
+fn opt_u64(o: &Map<String, Value>, key: &str, at: &str) -> Result<Option<u64>, String> {
+    match o.get(key) {
+        None | Some(Value::Null) => Ok(None),
+        Some(v) => v.as_u64().map(Some).ok_or_else(|| {
+            format!(
+                "{at}: `{key}` must be a whole number from 0, found {}",
+                shown(v)
+            )
+        }),
+    }
+}
+
+fn req_u64(o: &Map<String, Value>, key: &str, at: &str) -> Result<u64, String> {
+    opt_u64(o, key, at)?.ok_or_else(|| format!("{at}: missing `{key}`"))
+}
+
+fn req_str(o: &Map<String, Value>, key: &str, at: &str) -> Result<String, String> {
+    match o.get(key) {
+        Some(Value::String(s)) => Ok(s.clone()),
+        None | Some(Value::Null) => Err(format!("{at}: missing `{key}`")),
+        Some(v) => Err(format!(
+            "{at}: `{key}` must be a string, found {}",
+            shown(v)
+        )),
+    }
+}
+
+/// A JSON value in a message: its text when short, else its kind.
+fn shown(v: &Value) -> String {
+    let t = v.to_string();
+    if t.len() <= 40 {
+        format!("{} {t}", json_kind(v))
+    } else {
+        json_kind(v).to_string()
+    }
+}
+
+/// `id` not seen before among `first` (which records where each id was first seen).
+fn unique(first: &mut HashMap<u64, String>, id: u64, at: &str, what: &str) -> Result<(), String> {
+    match first.insert(id, at.to_string()) {
+        Some(before) => Err(format!(
+            "{at} has {what} id {id}, the same as {before}: ids must be unique"
+        )),
+        None => Ok(()),
+    }
+}
+
+/// Checks the shape of a COCO file and that the ids of images, annotations and categories
+/// are unique (a repeated id makes "which box belongs where" ambiguous).
+fn parse_coco(text: &str, json: &Path) -> Result<CocoFile, DatasetError> {
+    let bad = |m: String| DatasetError::invalid(json, m);
+    let doc: Value = serde_json::from_str(text).map_err(|e| DatasetError::json(json, &e))?;
+    let Value::Object(top) = &doc else {
+        return Err(bad(format!(
+            "expected a COCO object with `images`, `annotations` and `categories`, found {}",
+            json_kind(&doc)
+        )));
+    };
+    let list =
+        |key: &str, what: &str| -> Result<Vec<(String, &Map<String, Value>)>, DatasetError> {
+            let items: &[Value] = match top.get(key) {
+                None | Some(Value::Null) => &[],
+                Some(Value::Array(a)) => a,
+                Some(other) => {
+                    return Err(bad(format!(
+                        "`{key}` must be a list of {what}, found {}",
+                        shown(other)
+                    )));
+                }
+            };
+            items
+                .iter()
+                .enumerate()
+                .map(|(i, v)| {
+                    let at = format!("{key}[{i}]");
+                    match v {
+                        Value::Object(o) => Ok((at, o)),
+                        other => Err(bad(format!(
+                            "{at} must be an object, found {}",
+                            shown(other)
+                        ))),
+                    }
+                })
+                .collect()
+        };
+    let mut out = CocoFile {
+        images: Vec::new(),
+        annotations: Vec::new(),
+        categories: Vec::new(),
+    };
+    let mut first: HashMap<u64, String> = HashMap::new();
+    for (at, o) in list("images", "image entries")? {
+        let id = req_u64(o, "id", &at).map_err(bad)?;
+        unique(&mut first, id, &at, "image").map_err(bad)?;
+        let dim = |k: &str| -> Result<Option<u32>, DatasetError> {
+            opt_u64(o, k, &at)
+                .map_err(bad)?
+                .map(|v| {
+                    u32::try_from(v)
+                        .map_err(|_| bad(format!("{at}: `{k}` = {v} is not an image size")))
+                })
+                .transpose()
+        };
+        out.images.push(CocoImage {
+            id,
+            file_name: req_str(o, "file_name", &at).map_err(bad)?,
+            width: dim("width")?,
+            height: dim("height")?,
+        });
+    }
+    first.clear();
+    for (at, o) in list("annotations", "annotation entries")? {
+        let id = opt_u64(o, "id", &at).map_err(bad)?;
+        if let Some(id) = id {
+            unique(&mut first, id, &at, "annotation").map_err(bad)?;
+        }
+        let bbox = match o.get("bbox") {
+            Some(Value::Array(b)) => b.clone(),
+            None | Some(Value::Null) => return Err(bad(format!("{at}: missing `bbox`"))),
+            Some(v) => {
+                return Err(bad(format!(
+                    "{at}: `bbox` must be a list [x, y, w, h], found {}",
+                    shown(v)
+                )));
+            }
+        };
+        let iscrowd = match o.get("iscrowd") {
+            None | Some(Value::Null) => 0,
+            Some(Value::Bool(b)) => *b as u8,
+            Some(v) => match v.as_u64() {
+                Some(c @ (0 | 1)) => c as u8,
+                _ => {
+                    return Err(bad(format!(
+                        "{at}: `iscrowd` must be 0 or 1, found {}",
+                        shown(v)
+                    )));
+                }
+            },
+        };
+        out.annotations.push(CocoAnnotation {
+            id,
+            image_id: req_u64(o, "image_id", &at).map_err(bad)?,
+            category_id: req_u64(o, "category_id", &at).map_err(bad)?,
+            bbox,
+            iscrowd,
+            area: None,
+        });
+    }
+    first.clear();
+    for (at, o) in list("categories", "category entries")? {
+        let id = req_u64(o, "id", &at).map_err(bad)?;
+        unique(&mut first, id, &at, "category").map_err(bad)?;
+        out.categories.push(CocoCategory {
+            id,
+            name: req_str(o, "name", &at).map_err(bad)?,
+        });
+    }
+    Ok(out)
+}
+
 /// Reads a COCO JSON whose `file_name`s are relative to `images_dir`. Categories become
 /// classes in order of their ids. Per-annotation problems are issues naming the annotation's
 /// index and id (JSON has no useful line per entry); crowd annotations are left out as
-/// ultralytics does. Errors only when the file is unreadable or not COCO-shaped (with the
-/// line and column serde reports).
+/// ultralytics does. Errors when the file is unreadable, not JSON (with its line and
+/// column), not COCO-shaped (naming the entry and field) or repeats an id.
 pub fn read_coco(
     json: &Path,
     images_dir: &Path,
     check: &LabelCheck,
-) -> Result<(Dataset, CheckReport)> {
-    let text =
-        std::fs::read_to_string(json).with_context(|| format!("cannot read {}", json.display()))?;
-    let coco: CocoFile = serde_json::from_str(&text)
-        .with_context(|| format!("{}: not a COCO detection file", json.display()))?;
+) -> Result<(Dataset, CheckReport), DatasetError> {
+    let text = read_text(json)?;
+    let coco = parse_coco(&text, json)?;
+    let limits = ImageLimits::from_env()?;
     let mut cats: Vec<&CocoCategory> = coco.categories.iter().collect();
     cats.sort_by_key(|c| c.id);
     let class_of: HashMap<u64, usize> = cats.iter().enumerate().map(|(i, c)| (c.id, i)).collect();
@@ -85,8 +245,9 @@ pub fn read_coco(
                 json,
                 None,
                 format!(
-                    "annotations[{k}] (id {}): unknown image_id {}, dropped",
-                    a.id, a.image_id
+                    "annotations[{k}]{}: unknown image_id {}, dropped",
+                    id_note(a.id),
+                    a.image_id
                 ),
                 Action::Fixed,
             ));
@@ -107,7 +268,7 @@ pub fn read_coco(
         .map(|im| {
             let mut iss = Vec::new();
             let path = images_dir.join(&im.file_name);
-            let Some((w, h)) = check_image(&path, false, &mut iss) else {
+            let Some((w, h)) = check_image_with(&path, false, &limits, &mut iss) else {
                 return (None, iss, false);
             };
             if let (Some(cw), Some(ch)) = (im.width, im.height)
@@ -129,7 +290,7 @@ pub fn read_coco(
             let mut labels: Vec<Label> = Vec::new();
             let (mut reject, mut fixed) = (false, false);
             for (k, a) in by_image.get(&im.id).map(|v| v.as_slice()).unwrap_or(&[]) {
-                let at = format!("annotations[{k}] (id {})", a.id);
+                let at = format!("annotations[{k}]{}", id_note(a.id));
                 let Some(&class) = class_of.get(&a.category_id) else {
                     iss.push(Issue::new(
                         json,
@@ -160,7 +321,20 @@ pub fn read_coco(
                     continue;
                 }
                 let (x, y, bw, bh) = (nums[0], nums[1], nums[2], nums[3]);
-                if bw <= 0.0 || bh <= 0.0 {
+                if bw < 0.0 || bh < 0.0 {
+                    iss.push(Issue::new(
+                        json,
+                        None,
+                        format!(
+                            "{at}: bbox {nums:?} has a negative width or height \
+                             (COCO boxes are [x, y, width, height])"
+                        ),
+                        Action::Skipped,
+                    ));
+                    reject = true;
+                    continue;
+                }
+                if bw == 0.0 || bh == 0.0 {
                     iss.push(Issue::new(
                         json,
                         None,
@@ -274,9 +448,13 @@ pub fn read_coco(
     ))
 }
 
+fn id_note(id: Option<u64>) -> String {
+    id.map(|i| format!(" (id {i})")).unwrap_or_default()
+}
+
 /// Writes `ds` as COCO JSON; `file_names[i]` is sample i's `file_name` (relative to the
 /// image folder the JSON will be read with). Category ids are class + 1 (COCO starts at 1).
-pub fn write_coco(ds: &Dataset, file_names: &[String], json: &Path) -> Result<()> {
+pub fn write_coco(ds: &Dataset, file_names: &[String], json: &Path) -> Result<(), DatasetError> {
     let mut coco = CocoFile {
         images: Vec::new(),
         annotations: Vec::new(),
@@ -308,7 +486,7 @@ pub fn write_coco(ds: &Dataset, file_names: &[String], json: &Path) -> Result<()
             ];
             let r = |v: f64| (v * 100.0).round() / 100.0;
             coco.annotations.push(CocoAnnotation {
-                id: ann_id,
+                id: Some(ann_id),
                 image_id: id,
                 category_id: l.class as u64 + 1,
                 bbox: b.iter().map(|&v| serde_json::json!(r(v))).collect(),
@@ -318,8 +496,8 @@ pub fn write_coco(ds: &Dataset, file_names: &[String], json: &Path) -> Result<()
             ann_id += 1;
         }
     }
-    let text = serde_json::to_string(&coco)?;
-    std::fs::write(json, text).with_context(|| format!("cannot write {}", json.display()))
+    let text = serde_json::to_string(&coco).map_err(|e| DatasetError::write(json, e))?;
+    std::fs::write(json, text).map_err(|e| DatasetError::write(json, e))
 }
 
 #[cfg(test)]
@@ -330,7 +508,7 @@ mod tests {
 
     #[test]
     fn reads_checks_and_round_trips() {
-        let d = crate::dataset::tests::tmpdir("coco");
+        let d = crate::testutil::tmpdir("coco");
         for n in ["a.png", "b.png", "c.png"] {
             save_rgb(&RgbImage::new(100, 50), &d.join(n), 90).unwrap();
         }
@@ -381,13 +559,34 @@ mod tests {
             assert_eq!(x.class, y.class);
             assert!((x.cx - y.cx).abs() < 1e-3 && (x.w - y.w).abs() < 1e-3);
         }
-        // Not COCO at all: an error with a position.
-        std::fs::write(&out, "{\"images\": 5}").unwrap();
-        let e = format!(
-            "{:#}",
-            read_coco(&out, &d, &LabelCheck::default()).unwrap_err()
-        );
-        assert!(e.contains("out.json") && e.contains("line 1"), "{e}");
+        // Not COCO at all: errors naming the file and, in words, what is wrong.
+        for (text, want) in [
+            (
+                "{\"images\": 5}",
+                "`images` must be a list of image entries, found a number 5",
+            ),
+            (
+                "{\"images\": [{\"id\": 1}]}",
+                "images[0]: missing `file_name`",
+            ),
+            (
+                "{\"images\": [{\"id\": -1, \"file_name\": \"a\"}]}",
+                "images[0]: `id` must be a whole number",
+            ),
+            ("[1, 2]", "expected a COCO object"),
+            ("{\"images\": [", "out.json:1:12: invalid JSON"),
+            (
+                "{\"annotations\": [{\"id\": 3, \"image_id\": 1, \"category_id\": 1, \"bbox\": [1, 1, 2, 2]}, \
+                  {\"id\": 3, \"image_id\": 1, \"category_id\": 1, \"bbox\": [5, 5, 2, 2]}]}",
+                "annotations[1] has annotation id 3, the same as annotations[0]",
+            ),
+        ] {
+            std::fs::write(&out, text).unwrap();
+            let e = read_coco(&out, &d, &LabelCheck::default())
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains("out.json") && e.contains(want), "{text}: {e}");
+        }
         let _ = std::fs::remove_dir_all(&d);
     }
 }

@@ -3,9 +3,12 @@
 //! paths, or a list of those; relative to `path`), and `names` (a map `{0: apple}` or a
 //! list `[apple]`).
 
-use crate::dataset::{Dataset, LoadOptions, load_yolo_split};
+use crate::check::LoadOptions;
+use crate::dataset::load_yolo_split;
+use crate::error::DatasetError;
 use crate::report::CheckReport;
-use anyhow::{Context, Result, bail};
+use crate::sample::Dataset;
+use crate::textfile::read_text;
 use serde_norway::Value;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -27,21 +30,25 @@ pub struct DataConfig {
 
 impl DataConfig {
     /// Reads and resolves a `data.yaml`. Errors name the file (and the line for yaml syntax).
-    pub fn from_yaml(path: impl AsRef<Path>) -> Result<Self> {
+    pub fn from_yaml(path: impl AsRef<Path>) -> Result<Self, DatasetError> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path)
-            .with_context(|| format!("cannot read dataset file {}", path.display()))?;
+        let text = read_text(path)?;
         Self::from_yaml_str(&text, path)
     }
 
     /// Parses yaml `text` as if read from `yaml_path` (which anchors relative paths).
-    pub fn from_yaml_str(text: &str, yaml_path: &Path) -> Result<Self> {
-        let show = yaml_path.display();
+    pub fn from_yaml_str(text: &str, yaml_path: &Path) -> Result<Self, DatasetError> {
+        let bad = |m: String| DatasetError::invalid(yaml_path, m);
         let doc: Value =
-            serde_norway::from_str(text).with_context(|| format!("{show}: invalid YAML"))?;
+            serde_norway::from_str(text).map_err(|e| DatasetError::yaml(yaml_path, &e))?;
         let map = match &doc {
             Value::Mapping(m) => m,
-            _ => bail!("{show}: expected a mapping with `path`, `train`, `val`, `names`"),
+            other => {
+                return Err(bad(format!(
+                    "expected a mapping with `path`, `train`, `val`, `names`, found {}",
+                    kind(other)
+                )));
+            }
         };
         let get = |k: &str| map.get(Value::String(k.to_string()));
         let yaml_dir = yaml_path
@@ -59,7 +66,12 @@ impl DataConfig {
                 let p = PathBuf::from(p);
                 if p.is_absolute() { p } else { yaml_dir.join(p) }
             }
-            Some(other) => bail!("{show}: `path` must be a string, found {}", kind(other)),
+            Some(other) => {
+                return Err(bad(format!(
+                    "`path` must be a string, found {}",
+                    kind(other)
+                )));
+            }
         };
         let mut splits = BTreeMap::new();
         for key in ["train", "val", "test"] {
@@ -71,16 +83,18 @@ impl DataConfig {
                     .iter()
                     .map(|v| match v {
                         Value::String(s) => Ok(s.clone()),
-                        other => bail!(
-                            "{show}: `{key}` entries must be strings, found {}",
+                        other => Err(bad(format!(
+                            "`{key}` entries must be strings, found {}",
                             kind(other)
-                        ),
+                        ))),
                     })
-                    .collect::<Result<_>>()?,
-                Some(other) => bail!(
-                    "{show}: `{key}` must be a folder, list file or list of them, found {}",
-                    kind(other)
-                ),
+                    .collect::<Result<_, _>>()?,
+                Some(other) => {
+                    return Err(bad(format!(
+                        "`{key}` must be a folder, list file or list of them, found {}",
+                        kind(other)
+                    )));
+                }
             };
             let resolved = sources
                 .iter()
@@ -91,20 +105,23 @@ impl DataConfig {
                 .collect();
             splits.insert(key.to_string(), resolved);
         }
-        let class_names = parse_names(get("names"), &show.to_string())?;
+        let class_names = parse_names(get("names")).map_err(bad)?;
         if let Some(nc) = get("nc") {
-            let nc = nc
-                .as_u64()
-                .with_context(|| format!("{show}: `nc` must be a non-negative integer"))?;
-            if nc as usize != class_names.len() {
-                bail!(
-                    "{show}: `nc` is {nc} but `names` lists {} classes",
+            let nc = nc.as_u64().ok_or_else(|| {
+                bad(format!(
+                    "`nc` must be a non-negative integer, found {}",
+                    kind(nc)
+                ))
+            })?;
+            if nc != class_names.len() as u64 {
+                return Err(bad(format!(
+                    "`nc` is {nc} but `names` lists {} classes",
                     class_names.len()
-                );
+                )));
             }
         }
         if splits.is_empty() {
-            bail!("{show}: no `train`, `val` or `test` split");
+            return Err(bad("no `train`, `val` or `test` split".into()));
         }
         Ok(Self {
             yaml: yaml_path.to_path_buf(),
@@ -121,21 +138,28 @@ impl DataConfig {
     }
 
     /// Loads and checks one split with `self.options`.
-    pub fn split(&self, name: &str) -> Result<(Dataset, CheckReport)> {
+    pub fn split(&self, name: &str) -> Result<(Dataset, CheckReport), DatasetError> {
         self.split_with(name, &self.options)
     }
 
     /// Loads and checks one split with the given options.
-    pub fn split_with(&self, name: &str, options: &LoadOptions) -> Result<(Dataset, CheckReport)> {
-        let sources = self.splits.get(name).with_context(|| {
-            format!(
-                "{}: no split `{name}` (has {})",
-                self.yaml.display(),
-                self.split_names().join(", ")
-            )
+    pub fn split_with(
+        &self,
+        name: &str,
+        options: &LoadOptions,
+    ) -> Result<(Dataset, CheckReport), DatasetError> {
+        let sources = self.splits.get(name).ok_or_else(|| DatasetError::NoSplit {
+            yaml: self.yaml.clone(),
+            split: name.to_string(),
+            available: self.split_names().iter().map(|s| s.to_string()).collect(),
         })?;
-        load_yolo_split(name, sources, &self.root, &self.class_names, options)
-            .with_context(|| format!("{}: split `{name}`", self.yaml.display()))
+        load_yolo_split(name, sources, &self.root, &self.class_names, options).map_err(|e| {
+            DatasetError::Split {
+                yaml: self.yaml.clone(),
+                split: name.to_string(),
+                err: Box::new(e),
+            }
+        })
     }
 }
 
@@ -151,19 +175,23 @@ fn kind(v: &Value) -> &'static str {
     }
 }
 
-/// `names: {0: a, 1: b}` or `names: [a, b]`; ids must be 0..n-1 without gaps.
-fn parse_names(v: Option<&Value>, show: &str) -> Result<Vec<String>> {
-    let name_of = |v: &Value| -> Result<String> {
+/// `names: {0: a, 1: b}` or `names: [a, b]`; ids must be 0..n-1 without gaps. The error is
+/// the message (the caller names the file).
+fn parse_names(v: Option<&Value>) -> Result<Vec<String>, String> {
+    let name_of = |v: &Value| -> Result<String, String> {
         match v {
             Value::String(s) => Ok(s.clone()),
             Value::Number(n) => Ok(n.to_string()),
             Value::Bool(b) => Ok(b.to_string()),
-            other => bail!("{show}: class names must be strings, found {}", kind(other)),
+            other => Err(format!(
+                "class names must be strings, found {}",
+                kind(other)
+            )),
         }
     };
-    match v {
-        None | Some(Value::Null) => bail!("{show}: missing `names` (class names)"),
-        Some(Value::Sequence(items)) => items.iter().map(name_of).collect(),
+    let names: Vec<String> = match v {
+        None | Some(Value::Null) => return Err("missing `names` (class names)".into()),
+        Some(Value::Sequence(items)) => items.iter().map(name_of).collect::<Result<_, _>>()?,
         Some(Value::Mapping(m)) => {
             let mut by_id = BTreeMap::new();
             for (k, v) in m {
@@ -172,25 +200,48 @@ fn parse_names(v: Option<&Value>, show: &str) -> Result<Vec<String>> {
                     Value::String(s) => s.trim().parse::<u64>().ok(),
                     _ => None,
                 }
-                .with_context(|| format!("{show}: `names` key {k:?} is not a class id"))?;
+                .ok_or_else(|| {
+                    format!(
+                        "`names` key {} is not a class id (a whole number from 0)",
+                        short(k)
+                    )
+                })?;
                 if by_id.insert(id, name_of(v)?).is_some() {
-                    bail!("{show}: class id {id} named twice");
+                    return Err(format!("class id {id} named twice in `names`"));
                 }
             }
             for (i, id) in by_id.keys().enumerate() {
                 if *id != i as u64 {
-                    bail!(
-                        "{show}: class ids in `names` must be 0..{} without gaps, missing {i}",
+                    return Err(format!(
+                        "class ids in `names` must be 0..{} without gaps, missing {i}",
                         by_id.len() - 1
-                    );
+                    ));
                 }
             }
-            Ok(by_id.into_values().collect())
+            by_id.into_values().collect()
         }
-        Some(other) => bail!(
-            "{show}: `names` must be a mapping or a list, found {}",
-            kind(other)
-        ),
+        Some(other) => {
+            return Err(format!(
+                "`names` must be a mapping or a list, found {}",
+                kind(other)
+            ));
+        }
+    };
+    if names.len() as u64 > citrus_core::bounds::MAX_CLASSES {
+        return Err(format!(
+            "`names` lists {} classes, more than the {} a model may have",
+            names.len(),
+            citrus_core::bounds::MAX_CLASSES
+        ));
+    }
+    Ok(names)
+}
+
+/// A YAML value in a message: its text when short, else its kind.
+fn short(v: &Value) -> String {
+    match serde_norway::to_string(v) {
+        Ok(t) if t.trim().len() <= 40 => t.trim().to_string(),
+        _ => kind(v).to_string(),
     }
 }
 
@@ -201,7 +252,7 @@ pub fn write_data_yaml(
     splits: &[(&str, &str)],
     class_names: &[String],
     comment: &str,
-) -> Result<()> {
+) -> Result<(), DatasetError> {
     let mut m = serde_norway::Mapping::new();
     m.insert("path".into(), ".".into());
     for (k, v) in splits {
@@ -216,8 +267,10 @@ pub fn write_data_yaml(
     for line in comment.lines() {
         text.push_str(&format!("# {line}\n"));
     }
-    text.push_str(&serde_norway::to_string(&Value::Mapping(m))?);
-    std::fs::write(path, text).with_context(|| format!("cannot write {}", path.display()))
+    text.push_str(
+        &serde_norway::to_string(&Value::Mapping(m)).map_err(|e| DatasetError::write(path, e))?,
+    );
+    std::fs::write(path, text).map_err(|e| DatasetError::write(path, e))
 }
 
 #[cfg(test)]
@@ -250,6 +303,25 @@ mod tests {
     fn bad_yaml_is_a_clear_error() {
         let cases = [
             ("train: a\nnames: [a\n", "invalid YAML"),
+            ("train: a\nnames: {0: a, 0: b}\n", "invalid YAML"),
+            ("train: a\nnames: [[a]]\n", "must be strings, found a list"),
+            (
+                "train: a\nnames: {x: a}\n",
+                "`names` key x is not a class id",
+            ),
+            (
+                "train: [a, 3]\nnames: [a]\n",
+                "entries must be strings, found a number",
+            ),
+            (
+                "path: [1]\ntrain: a\nnames: [a]\n",
+                "`path` must be a string",
+            ),
+            (
+                "train: a\nnames: [a]\nnc: -1\n",
+                "`nc` must be a non-negative integer",
+            ),
+            ("\"just text\"\n", "expected a mapping"),
             ("train: a\n", "missing `names`"),
             ("train: a\nnames: {0: a, 2: b}\n", "without gaps"),
             ("train: a\nnames: [a]\nnc: 2\n", "`nc` is 2"),
@@ -267,7 +339,11 @@ mod tests {
         }
         let e = DataConfig::from_yaml_str("train: a\nnames: [a\n", Path::new("/d/data.yaml"))
             .unwrap_err();
-        assert!(format!("{e:#}").contains("line"), "{e:#}");
+        assert!(
+            matches!(e, DatasetError::Syntax { line: Some(_), .. }),
+            "{e}"
+        );
+        assert!(e.to_string().starts_with("/d/data.yaml:"), "{e}");
     }
 
     #[test]

@@ -4,74 +4,194 @@
 
 use crate::coco::{read_coco, write_coco};
 use crate::config::{DataConfig, write_data_yaml};
-use crate::dataset::{Dataset, LoadOptions};
+use crate::error::DatasetError;
 use crate::label::{LabelCheck, format_labels};
 use crate::report::CheckReport;
+use crate::sample::Dataset;
 use crate::voc::{read_voc, write_voc_xml};
-use anyhow::{Context, Result, bail};
 use std::collections::HashSet;
-use std::path::Path;
+use std::fmt;
+use std::path::{Component, Path, PathBuf};
+use std::str::FromStr;
 
 /// A dataset format.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Format {
+    /// ultralytics YOLO: data.yaml, `images/`, `labels/*.txt`.
     Yolo,
+    /// COCO detection JSON.
     Coco,
+    /// Pascal VOC XML (`Annotations/`, `JPEGImages/`).
     Voc,
 }
 
+impl Format {
+    /// Every format, in the order they are listed to users.
+    pub const ALL: [Format; 3] = [Format::Yolo, Format::Coco, Format::Voc];
+
+    /// The lower-case name (`yolo`, `coco`, `voc`), as parsed by [`FromStr`].
+    pub fn name(self) -> &'static str {
+        match self {
+            Format::Yolo => "yolo",
+            Format::Coco => "coco",
+            Format::Voc => "voc",
+        }
+    }
+}
+
+impl fmt::Display for Format {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for Format {
+    type Err = String;
+
+    /// `yolo`, `coco` or `voc`, any case.
+    fn from_str(s: &str) -> Result<Self, String> {
+        Format::ALL
+            .into_iter()
+            .find(|f| f.name().eq_ignore_ascii_case(s.trim()))
+            .ok_or_else(|| format!("unknown format {s:?} (expected yolo, coco or voc)"))
+    }
+}
+
+/// What to read besides the input path.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ConvertOptions {
+    /// The split to read from a YOLO dataset (default: all), or the name of the split
+    /// written for COCO and VOC input (default `train`).
+    pub split: Option<String>,
+    /// Image folder for COCO (default: beside the JSON) or VOC (default: `INPUT/JPEGImages`).
+    pub images: Option<PathBuf>,
+    /// VOC class names in class-id order. Without them the classes are the names found,
+    /// sorted by name; with them, any other name skips its sample.
+    pub names: Option<Vec<String>>,
+}
+
+/// What a conversion did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Converted {
+    /// Printable: the read checks' issues and summaries, the classes, what was written.
+    pub summary: String,
+    /// The check report of each split read.
+    pub reports: Vec<CheckReport>,
+    /// Samples left out because they failed the read check (the output holds the others).
+    pub skipped: usize,
+    /// Samples written.
+    pub written: usize,
+}
+
 /// Reads `input` as `from`: splits with their datasets and check reports.
-/// yolo: `input` is a data.yaml (all splits, or `split`); coco: the JSON file, images in
-/// `images` or beside it; voc: a folder with `Annotations/`, images in `images` or
+/// yolo: `input` is a data.yaml (all splits, or `opts.split`); coco: the JSON file, images in
+/// `opts.images` or beside it; voc: a folder with `Annotations/`, images in `opts.images` or
 /// `INPUT/JPEGImages`.
 pub fn read_any(
     from: Format,
     input: &Path,
-    split: Option<&str>,
-    images: Option<&Path>,
-) -> Result<Vec<(String, Dataset, CheckReport)>> {
-    let name = split.unwrap_or("train").to_string();
+    opts: &ConvertOptions,
+) -> Result<Vec<(String, Dataset, CheckReport)>, DatasetError> {
+    let name = opts.split.clone().unwrap_or_else(|| "train".to_string());
     let check = LabelCheck::default();
     Ok(match from {
         Format::Yolo => {
             let cfg = DataConfig::from_yaml(input)?;
-            let splits: Vec<String> = match split {
-                Some(s) => vec![s.to_string()],
+            let splits: Vec<String> = match &opts.split {
+                Some(s) => vec![s.clone()],
                 None => cfg.split_names().iter().map(|s| s.to_string()).collect(),
             };
             let mut out = Vec::new();
             for s in splits {
-                let (ds, r) = cfg.split_with(&s, &LoadOptions::default())?;
+                let (ds, r) = cfg.split_with(&s, &Default::default())?;
                 out.push((s, ds, r));
             }
             out
         }
         Format::Coco => {
-            let dir = images
-                .map(Path::to_path_buf)
-                .unwrap_or_else(|| input.parent().unwrap_or(Path::new(".")).to_path_buf());
+            let dir = opts.images.clone().unwrap_or_else(|| parent_of(input));
             let (ds, r) = read_coco(input, &dir, &check)?;
             vec![(name, ds, r)]
         }
         Format::Voc => {
-            let ann = if input.join("Annotations").is_dir() {
-                input.join("Annotations")
-            } else {
-                input.to_path_buf()
-            };
-            let dir = images
-                .map(Path::to_path_buf)
-                .unwrap_or_else(|| input.join("JPEGImages"));
-            let (ds, r) = read_voc(&ann, &dir, None, &check)?;
+            let (ann, dir) = voc_dirs(input, opts);
+            let (ds, r) = read_voc(&ann, &dir, opts.names.as_deref(), &check)?;
             vec![(name, ds, r)]
         }
     })
 }
 
+fn parent_of(p: &Path) -> PathBuf {
+    match p.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+        _ => PathBuf::from("."),
+    }
+}
+
+/// VOC's annotation and image folders.
+fn voc_dirs(input: &Path, opts: &ConvertOptions) -> (PathBuf, PathBuf) {
+    let ann = if input.join("Annotations").is_dir() {
+        input.join("Annotations")
+    } else {
+        input.to_path_buf()
+    };
+    let dir = opts
+        .images
+        .clone()
+        .unwrap_or_else(|| input.join("JPEGImages"));
+    (ann, dir)
+}
+
+/// The folders a conversion reads from: its output must lie outside all of them.
+fn input_dirs(from: Format, input: &Path, opts: &ConvertOptions) -> Vec<PathBuf> {
+    let mut dirs = vec![if input.is_dir() {
+        input.to_path_buf()
+    } else {
+        parent_of(input)
+    }];
+    match from {
+        Format::Yolo => {
+            if let Ok(cfg) = DataConfig::from_yaml(input) {
+                dirs.push(cfg.root);
+            }
+        }
+        Format::Coco => dirs.extend(opts.images.clone()),
+        Format::Voc => dirs.push(voc_dirs(input, opts).1),
+    }
+    dirs
+}
+
+/// `p` made absolute with symlinks resolved as far as it exists, and `.`/`..` folded in the
+/// part that does not exist yet, so two spellings of one folder compare equal.
+fn resolved(p: &Path) -> PathBuf {
+    let abs = std::path::absolute(p).unwrap_or_else(|_| p.to_path_buf());
+    let comps: Vec<Component> = abs.components().collect();
+    for k in (1..=comps.len()).rev() {
+        let prefix: PathBuf = comps[..k].iter().collect();
+        if let Ok(mut out) = std::fs::canonicalize(&prefix) {
+            for c in &comps[k..] {
+                match c {
+                    Component::ParentDir => {
+                        out.pop();
+                    }
+                    Component::Normal(n) => out.push(n),
+                    _ => {}
+                }
+            }
+            return out;
+        }
+    }
+    abs
+}
+
 /// Hard-links (or copies) every sample's image into `dir`; returns the file names used,
 /// made unique when two source folders hold the same name.
-fn place_images(ds: &Dataset, dir: &Path, used: &mut HashSet<String>) -> Result<Vec<String>> {
-    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+fn place_images(
+    ds: &Dataset,
+    dir: &Path,
+    used: &mut HashSet<String>,
+) -> Result<Vec<String>, DatasetError> {
+    std::fs::create_dir_all(dir).map_err(|e| DatasetError::write(dir, e))?;
     let mut names = Vec::with_capacity(ds.len());
     for s in &ds.samples {
         let base = s
@@ -93,8 +213,8 @@ fn place_images(ds: &Dataset, dir: &Path, used: &mut HashSet<String>) -> Result<
         if !same {
             let _ = std::fs::remove_file(&dst);
             if std::fs::hard_link(&s.image, &dst).is_err() {
-                std::fs::copy(&s.image, &dst).with_context(|| {
-                    format!("cannot copy {} to {}", s.image.display(), dst.display())
+                std::fs::copy(&s.image, &dst).map_err(|e| {
+                    DatasetError::write(&dst, format!("cannot copy {}: {e}", s.image.display()))
                 })?;
             }
         }
@@ -103,28 +223,44 @@ fn place_images(ds: &Dataset, dir: &Path, used: &mut HashSet<String>) -> Result<
     Ok(names)
 }
 
-/// Converts and returns a printable summary (the read checks' summaries and what was written).
+/// Converts `input` (read as `from`) into the folder `output` (written as `to`). Every sample
+/// goes through the format's checks; samples that fail are left out and counted in
+/// [`Converted::skipped`] (the caller decides whether that fails the run, as `dataset check`
+/// does). Refuses an output folder equal to or inside a folder it reads.
 pub fn convert(
     from: Format,
     to: Format,
     input: &Path,
     output: &Path,
-    split: Option<&str>,
-    images: Option<&Path>,
-) -> Result<String> {
-    let splits = read_any(from, input, split, images)?;
+    opts: &ConvertOptions,
+) -> Result<Converted, DatasetError> {
+    let out_abs = resolved(output);
+    for dir in input_dirs(from, input, opts) {
+        if out_abs.starts_with(resolved(&dir)) {
+            return Err(DatasetError::OutputInsideInput {
+                output: output.to_path_buf(),
+                input: dir,
+            });
+        }
+    }
+    let splits = read_any(from, input, opts)?;
     if splits.iter().all(|(_, ds, _)| ds.is_empty()) {
-        bail!(
-            "{}: nothing to convert (no sample passed the check)",
-            input.display()
-        );
+        return Err(DatasetError::invalid(
+            input,
+            "nothing to convert (no sample passed the check)",
+        ));
     }
     let names = splits[0].1.class_names.clone();
     if let Some((s, _, _)) = splits.iter().find(|(_, ds, _)| ds.class_names != names) {
-        bail!("split {s} has other classes than {}", splits[0].0);
+        return Err(DatasetError::invalid(
+            input,
+            format!("split {s} has other classes than {}", splits[0].0),
+        ));
     }
-    std::fs::create_dir_all(output)
-        .with_context(|| format!("cannot create {}", output.display()))?;
+    let mkdir = |d: &Path| std::fs::create_dir_all(d).map_err(|e| DatasetError::write(d, e));
+    let write =
+        |p: &Path, text: &str| std::fs::write(p, text).map_err(|e| DatasetError::write(p, e));
+    mkdir(output)?;
     let mut used = HashSet::new();
     let mut summary = String::new();
     for (_, _, r) in &splits {
@@ -133,22 +269,32 @@ pub fn convert(
         }
         summary.push_str(&format!("read {}\n", r.summary()));
     }
+    let order = if from == Format::Voc && opts.names.is_none() {
+        " (the object names found, sorted by name)"
+    } else {
+        ""
+    };
+    let listed: Vec<String> = names
+        .iter()
+        .enumerate()
+        .map(|(i, n)| format!("{i} {n}"))
+        .collect();
+    summary.push_str(&format!("classes{order}: {}\n", listed.join(", ")));
     match to {
         Format::Yolo => {
             let mut lists = Vec::new();
             for (s, ds, _) in &splits {
                 let files = place_images(ds, &output.join("images"), &mut used)?;
-                std::fs::create_dir_all(output.join("labels"))?;
+                mkdir(&output.join("labels"))?;
                 let mut list = String::new();
                 for (smp, f) in ds.samples.iter().zip(&files) {
                     let stem = Path::new(f).with_extension("txt");
                     let lp = output.join("labels").join(stem);
-                    std::fs::write(&lp, format_labels(&smp.labels))
-                        .with_context(|| format!("cannot write {}", lp.display()))?;
+                    write(&lp, &format_labels(&smp.labels))?;
                     list.push_str(&format!("images/{f}\n"));
                 }
                 let lf = format!("{s}.txt");
-                std::fs::write(output.join(&lf), list)?;
+                write(&output.join(&lf), &list)?;
                 lists.push((s.clone(), lf));
             }
             let pairs: Vec<(&str, &str)> = lists
@@ -159,7 +305,7 @@ pub fn convert(
                 &output.join("data.yaml"),
                 &pairs,
                 &names,
-                &format!("Converted from {:?} {}", from, input.display()),
+                &format!("Converted from {from} {}", input.display()),
             )?;
             summary.push_str(&format!("wrote {}", output.join("data.yaml").display()));
         }
@@ -185,8 +331,8 @@ pub fn convert(
         }
         Format::Voc => {
             let ann = output.join("Annotations");
-            std::fs::create_dir_all(&ann)?;
-            std::fs::create_dir_all(output.join("ImageSets/Main"))?;
+            mkdir(&ann)?;
+            mkdir(&output.join("ImageSets/Main"))?;
             for (s, ds, _) in &splits {
                 let files = place_images(ds, &output.join("JPEGImages"), &mut used)?;
                 let mut list = String::new();
@@ -198,7 +344,7 @@ pub fn convert(
                     write_voc_xml(smp, &names, f, &ann.join(format!("{stem}.xml")))?;
                     list.push_str(&format!("{stem}\n"));
                 }
-                std::fs::write(output.join(format!("ImageSets/Main/{s}.txt")), list)?;
+                write(&output.join(format!("ImageSets/Main/{s}.txt")), &list)?;
                 summary.push_str(&format!(
                     "wrote {} ({} {s} images)\n",
                     ann.display(),
@@ -207,7 +353,14 @@ pub fn convert(
             }
         }
     }
-    Ok(summary.trim_end().to_string())
+    let skipped = splits.iter().map(|(_, _, r)| r.skipped).sum();
+    let written = splits.iter().map(|(_, ds, _)| ds.len()).sum();
+    Ok(Converted {
+        summary: summary.trim_end().to_string(),
+        reports: splits.into_iter().map(|(_, _, r)| r).collect(),
+        skipped,
+        written,
+    })
 }
 
 #[cfg(test)]
@@ -218,7 +371,7 @@ mod tests {
     /// YOLO -> COCO -> VOC -> YOLO keeps every box (within VOC's integer pixels).
     #[test]
     fn round_trip_through_all_formats() {
-        let d = crate::dataset::tests::tmpdir("convert");
+        let d = crate::testutil::tmpdir("convert");
         let s = write_dataset(
             &d.join("yolo"),
             &SynthOptions {
@@ -234,34 +387,30 @@ mod tests {
             .unwrap()
             .split("train")
             .unwrap();
-        convert(
-            Format::Yolo,
-            Format::Coco,
-            &s.yaml,
-            &d.join("coco"),
-            Some("train"),
-            None,
-        )
-        .unwrap();
+        let train = ConvertOptions {
+            split: Some("train".into()),
+            ..Default::default()
+        };
+        let none = ConvertOptions::default();
+        convert(Format::Yolo, Format::Coco, &s.yaml, &d.join("coco"), &train).unwrap();
         convert(
             Format::Coco,
             Format::Voc,
             &d.join("coco/train.json"),
             &d.join("voc"),
-            None,
-            None,
+            &none,
         )
         .unwrap();
-        let msg = convert(
+        let c = convert(
             Format::Voc,
             Format::Yolo,
             &d.join("voc"),
             &d.join("back"),
-            None,
-            None,
+            &none,
         )
         .unwrap();
-        println!("{msg}");
+        println!("{}", c.summary);
+        assert_eq!((c.skipped, c.written), (0, orig.len()));
         let (back, r) = DataConfig::from_yaml(d.join("back/data.yaml"))
             .unwrap()
             .split("train")
@@ -278,6 +427,23 @@ mod tests {
                 }
             }
         }
+        // Writing into (or inside) the input is refused before anything is read or written.
+        for out in [d.join("yolo"), d.join("yolo/sub"), d.join("yolo/./x/../y")] {
+            let e = convert(Format::Yolo, Format::Coco, &s.yaml, &out, &none).unwrap_err();
+            assert!(matches!(e, DatasetError::OutputInsideInput { .. }), "{e}");
+        }
         let _ = std::fs::remove_dir_all(&d);
+    }
+
+    #[test]
+    fn formats_parse_by_name() {
+        assert_eq!("VOC".parse::<Format>(), Ok(Format::Voc));
+        assert_eq!(Format::Coco.to_string(), "coco");
+        assert!(
+            "xml"
+                .parse::<Format>()
+                .unwrap_err()
+                .contains("yolo, coco or voc")
+        );
     }
 }

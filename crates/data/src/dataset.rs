@@ -1,156 +1,21 @@
-//! A checked dataset split in memory (image paths, sizes and labels), and the loading of a YOLO
-//! split: resolve the image list, check every sample in parallel, report, cache.
+//! Loading a YOLO split: resolve the image list (folders, list files, single images), check
+//! every sample in parallel (or take the results from the label cache), report.
+//!
+//! The dataset types live in [`crate::sample`] and the per-sample check in [`crate::check`];
+//! both are re-exported here so `citrus_data::dataset::{Dataset, LoadOptions, ...}` keep working.
 
 use crate::cache;
-use crate::imageio::{check_image, is_image_path};
-use crate::label::{Label, LabelCheck, label_path_for, parse_labels};
+use crate::check::{Status, Verified, assemble, verify_sample};
+use crate::error::DatasetError;
+use crate::imageio::{ImageLimits, is_image_path};
 use crate::report::{Action, CheckReport, Issue};
-use anyhow::{Context, Result, bail};
+use crate::textfile::read_text;
 use rayon::prelude::*;
-use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
-/// One image and its boxes. `width`/`height` are the image size in pixels as shown (EXIF
-/// orientation applied), read from the header at check time.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Sample {
-    pub image: PathBuf,
-    pub width: u32,
-    pub height: u32,
-    pub labels: Vec<Label>,
-}
-
-/// A checked split: every sample's image was readable and its labels valid (or repaired).
-#[derive(Debug, Clone, PartialEq, Default)]
-pub struct Dataset {
-    /// Split name ("train", "val", ...).
-    pub split: String,
-    /// Dataset root (the yaml's `path`), where converted or derived files are anchored.
-    pub root: PathBuf,
-    pub class_names: Vec<String>,
-    pub samples: Vec<Sample>,
-}
-
-impl Dataset {
-    pub fn len(&self) -> usize {
-        self.samples.len()
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.samples.is_empty()
-    }
-
-    pub fn num_classes(&self) -> usize {
-        self.class_names.len()
-    }
-
-    pub fn num_boxes(&self) -> usize {
-        self.samples.iter().map(|s| s.labels.len()).sum()
-    }
-
-    /// The samples at `indices` (in that order), same classes.
-    pub fn subset(&self, indices: &[usize]) -> Dataset {
-        Dataset {
-            samples: indices.iter().map(|&i| self.samples[i].clone()).collect(),
-            ..self.clone_empty()
-        }
-    }
-
-    fn clone_empty(&self) -> Dataset {
-        Dataset {
-            split: self.split.clone(),
-            root: self.root.clone(),
-            class_names: self.class_names.clone(),
-            samples: Vec::new(),
-        }
-    }
-}
-
-/// Where the label cache goes.
-#[derive(Debug, Clone, PartialEq, Eq, Default)]
-pub enum CacheMode {
-    /// Beside the labels folder when writable, else the user cache dir
-    /// (`$CITRUS_CACHE_DIR`, `$XDG_CACHE_HOME/citrus`, `~/.cache/citrus`), else none.
-    #[default]
-    Auto,
-    /// No cache: check every file on every load.
-    Off,
-    /// Only this folder.
-    Dir(PathBuf),
-}
-
-/// How a split is loaded.
-#[derive(Debug, Clone, PartialEq, Default)]
-pub struct LoadOptions {
-    pub check: LabelCheck,
-    /// Decode every image instead of only checking headers and end markers (slow).
-    pub full_decode: bool,
-    pub cache: CacheMode,
-}
-
-/// How one sample came out of the check.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-pub(crate) enum Status {
-    Labelled,
-    Background,
-    Empty,
-    Skipped,
-}
-
-/// The check result of one image entry, which is also what the cache stores.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub(crate) struct Verified {
-    pub image: PathBuf,
-    pub size: (u32, u32),
-    pub labels: Vec<Label>,
-    pub status: Status,
-    pub fixed: bool,
-    pub issues: Vec<Issue>,
-}
-
-/// Checks one image and its label file.
-pub(crate) fn verify_sample(image: &Path, nc: usize, opts: &LoadOptions) -> Verified {
-    let mut issues = Vec::new();
-    let mut v = Verified {
-        image: image.to_path_buf(),
-        size: (0, 0),
-        labels: Vec::new(),
-        status: Status::Skipped,
-        fixed: false,
-        issues: Vec::new(),
-    };
-    let Some((w, h)) = check_image(image, opts.full_decode, &mut issues) else {
-        v.issues = issues;
-        return v;
-    };
-    v.size = (w, h);
-    let label_path = label_path_for(image);
-    match std::fs::read(&label_path) {
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => v.status = Status::Background,
-        Err(e) => issues.push(Issue::new(
-            &label_path,
-            None,
-            format!("unreadable label file: {e}"),
-            Action::Skipped,
-        )),
-        Ok(bytes) => {
-            let text = String::from_utf8_lossy(&bytes);
-            let parsed = parse_labels(&text, &label_path, nc, w, h, &opts.check, &mut issues);
-            if !parsed.reject {
-                v.fixed = parsed.fixed;
-                v.status = if parsed.labels.is_empty() {
-                    Status::Empty
-                } else {
-                    Status::Labelled
-                };
-                v.labels = parsed.labels;
-            }
-        }
-    }
-    v.issues = issues;
-    v
-}
+pub use crate::check::{CacheMode, LoadOptions};
+pub use crate::sample::{Dataset, Sample};
 
 /// One image entry of a split and where it was listed (list file and 1-based line).
 #[derive(Debug, Clone)]
@@ -165,16 +30,15 @@ fn resolve_entries(
     sources: &[PathBuf],
     root: &Path,
     issues: &mut Vec<Issue>,
-) -> Result<Vec<Entry>> {
+) -> Result<Vec<Entry>, DatasetError> {
     let mut out = Vec::new();
     for src in sources {
         if src.is_dir() {
             let mut found = Vec::new();
-            walk_images(src, &mut found)
-                .with_context(|| format!("cannot list {}", src.display()))?;
+            walk_images(src, &mut found).map_err(|e| DatasetError::read(src, e))?;
             found.sort();
             if found.is_empty() {
-                bail!("no .jpg/.png images under {}", src.display());
+                return Err(DatasetError::NoImages { path: src.clone() });
             }
             out.extend(found.into_iter().map(|image| Entry {
                 image,
@@ -186,9 +50,7 @@ fn resolve_entries(
                 listed_at: None,
             });
         } else if src.is_file() {
-            let text = std::fs::read(src)
-                .with_context(|| format!("cannot read list file {}", src.display()))?;
-            let text = String::from_utf8_lossy(&text);
+            let text = read_text(src)?;
             let list_dir = src.parent().unwrap_or(Path::new("."));
             for (i, line) in text.lines().enumerate() {
                 let entry = line.trim();
@@ -206,10 +68,15 @@ fn resolve_entries(
                     if !a.exists() && b.exists() { b } else { a }
                 };
                 if !image.is_file() {
+                    let what = if image.exists() {
+                        "is not a regular file"
+                    } else {
+                        "not found"
+                    };
                     issues.push(Issue::new(
                         src,
                         Some(i + 1),
-                        format!("image {} not found", image.display()),
+                        format!("image {} {what}", image.display()),
                         Action::Skipped,
                     ));
                     continue;
@@ -220,7 +87,7 @@ fn resolve_entries(
                 });
             }
         } else {
-            bail!("split source {} not found", src.display());
+            return Err(DatasetError::SourceMissing { path: src.clone() });
         }
     }
     // The same image twice would be trained on twice per epoch and counted twice in mAP.
@@ -255,11 +122,25 @@ fn resolve_entries(
     Ok(unique)
 }
 
+/// Every image below `dir`. Symlinked folders are followed, each real folder once, so a
+/// link loop (`images/again -> ..`) cannot recurse forever.
 fn walk_images(dir: &Path, out: &mut Vec<PathBuf>) -> std::io::Result<()> {
+    let mut seen = std::collections::HashSet::new();
+    walk(dir, out, &mut seen)
+}
+
+fn walk(
+    dir: &Path,
+    out: &mut Vec<PathBuf>,
+    seen: &mut std::collections::HashSet<PathBuf>,
+) -> std::io::Result<()> {
+    if !seen.insert(std::fs::canonicalize(dir)?) {
+        return Ok(());
+    }
     for entry in std::fs::read_dir(dir)? {
         let p = entry?.path();
         if p.is_dir() {
-            walk_images(&p, out)?;
+            walk(&p, out, seen)?;
         } else if is_image_path(&p) {
             out.push(p);
         }
@@ -276,16 +157,18 @@ pub fn load_yolo_split(
     root: &Path,
     class_names: &[String],
     opts: &LoadOptions,
-) -> Result<(Dataset, CheckReport)> {
+) -> Result<(Dataset, CheckReport), DatasetError> {
     if class_names.is_empty() {
-        bail!("no class names");
+        return Err(DatasetError::invalid(root, "no class names"));
     }
+    // Resolved once: a bad limit setting is one error, not one issue per image.
+    let limits = ImageLimits::from_env()?;
     let mut list_issues = Vec::new();
     let entries = resolve_entries(sources, root, &mut list_issues)?;
     let images: Vec<PathBuf> = entries.iter().map(|e| e.image.clone()).collect();
     let mut notes = Vec::new();
     let nc = class_names.len();
-    let key = cache::cache_key(&images, nc, opts);
+    let key = cache::cache_key(&images, nc, opts, &limits);
     let cached = cache::load(split, &images, key, &opts.cache, &mut notes);
     let from_cache = cached.is_some();
     let verified = match cached {
@@ -293,7 +176,7 @@ pub fn load_yolo_split(
         None => {
             let v: Vec<Verified> = images
                 .par_iter()
-                .map(|p| verify_sample(p, nc, opts))
+                .map(|p| verify_sample(p, nc, opts, &limits))
                 .collect();
             cache::store(split, &images, key, &v, &opts.cache, &mut notes);
             v
@@ -321,69 +204,13 @@ pub fn load_yolo_split(
     Ok((ds, report))
 }
 
-/// Builds the report of a split from its per-sample results. `prior` are issues found before
-/// the samples were checked (list files); a list entry whose image is missing counts as an
-/// image entry that was skipped.
-pub(crate) fn assemble<'a>(
-    split: &str,
-    prior: Vec<Issue>,
-    verified: impl Iterator<Item = &'a Verified>,
-) -> CheckReport {
-    let mut r = CheckReport {
-        split: split.to_string(),
-        ..Default::default()
-    };
-    let missing = prior.iter().filter(|i| i.action == Action::Skipped).count();
-    r.images += missing;
-    r.skipped += missing;
-    r.issues = prior;
-    for v in verified {
-        r.images += 1;
-        match v.status {
-            Status::Labelled => r.labelled += 1,
-            Status::Background => r.backgrounds += 1,
-            Status::Empty => r.empty += 1,
-            Status::Skipped => r.skipped += 1,
-        }
-        if v.status != Status::Skipped {
-            r.kept += 1;
-            r.boxes += v.labels.len();
-            if v.fixed {
-                r.fixed += 1;
-            }
-        }
-        r.issues.extend(v.issues.iter().cloned());
-    }
-    r
-}
-
 #[cfg(test)]
-pub(crate) mod tests {
+mod tests {
     use super::*;
     use crate::config::DataConfig;
+    use crate::testutil::{shared_dataset, tmpdir};
     use crate::imageio::save_rgb;
     use image::RgbImage;
-
-    pub(crate) fn tmpdir(name: &str) -> PathBuf {
-        let d = std::env::temp_dir().join(format!("citrus-data-{name}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&d);
-        std::fs::create_dir_all(&d).unwrap();
-        d
-    }
-
-    /// Real datasets live beside the repo; `None` (with a printed reason) when absent.
-    pub(crate) fn shared_dataset(name: &str) -> Option<PathBuf> {
-        let p = Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("../../../shared/datasets")
-            .join(name)
-            .join("data.yaml");
-        if p.is_file() {
-            Some(p)
-        } else {
-            println!("SKIPPED: real dataset {} not present", p.display());
-            None
-        }
-    }
 
     /// A small dataset with one problem of each kind; returns the yaml path.
     fn broken_dataset(d: &Path) -> PathBuf {

@@ -1,16 +1,37 @@
-//! Image files: the cheap header check done for every sample on load (size, format, truncation)
-//! and decoding to RGB with the EXIF orientation applied, so that labels (drawn on the image
-//! as shown) line up with the pixels.
+//! Image files: the one guarded decode of the workspace ([`open_rgb`]), the cheap header
+//! check done for every sample on load ([`check_image`]), and writing.
+//!
+//! Every image read goes through [`probe`], which refuses what would make a decode run away
+//! before any pixel is allocated: anything but a regular file (a symlink to `/dev/zero`, a
+//! FIFO, a folder), a file over [`ImageLimits::max_bytes`], and a header claiming more than
+//! [`ImageLimits::max_pixels`] (a 68-byte PNG can claim 60000 x 60000). Both limits come from
+//! `CITRUS_MAX_IMAGE_PIXELS` / `CITRUS_MAX_IMAGE_BYTES` when set. The `image` crate's own
+//! [`Limits`] bound the decoder's allocations as a second line.
+//!
+//! A truncated file (no JPEG `FF D9` / PNG `IEND` end marker) is refused everywhere: its
+//! missing part decodes as grey filler, and boxes there would teach the model that fruit is
+//! grey. The check skips such a sample (so `dataset check` fails on it) and [`open_rgb`]
+//! returns [`DecodeError::Truncated`], so what the check accepts is exactly what training,
+//! validation and prediction can decode.
+//!
+//! Decoding applies the EXIF orientation so that labels (drawn on the image as shown) line
+//! up with the pixels.
 
 use crate::report::{Action, Issue};
 use anyhow::{Context, Result, bail};
-use image::{DynamicImage, ImageDecoder, ImageFormat, ImageReader, RgbImage};
+use image::{DynamicImage, ImageDecoder, ImageFormat, ImageReader, Limits, RgbImage};
+use std::fmt;
 use std::fs::File;
 use std::io::{BufReader, Read, Seek, SeekFrom};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// Extensions read as images (the `image` crate is built with JPEG and PNG only).
 pub const IMAGE_EXTENSIONS: &[&str] = &["jpg", "jpeg", "png"];
+
+/// Environment variable overriding [`ImageLimits::max_pixels`].
+pub const ENV_MAX_PIXELS: &str = "CITRUS_MAX_IMAGE_PIXELS";
+/// Environment variable overriding [`ImageLimits::max_bytes`].
+pub const ENV_MAX_BYTES: &str = "CITRUS_MAX_IMAGE_BYTES";
 
 /// True when `path` has one of [`IMAGE_EXTENSIONS`] (any case).
 pub fn is_image_path(path: &Path) -> bool {
@@ -19,49 +40,341 @@ pub fn is_image_path(path: &Path) -> bool {
         .is_some_and(|e| IMAGE_EXTENSIONS.iter().any(|x| e.eq_ignore_ascii_case(x)))
 }
 
-/// Size of an image as shown (after EXIF orientation), from its header only.
-pub fn image_size(path: &Path) -> Result<(u32, u32, ImageFormat)> {
-    let reader = ImageReader::open(path)
-        .with_context(|| format!("cannot open {}", path.display()))?
-        .with_guessed_format()
-        .with_context(|| format!("cannot read {}", path.display()))?;
-    let format = reader
-        .format()
-        .with_context(|| format!("{}: not a JPEG or PNG image", path.display()))?;
-    let mut decoder = reader
-        .into_decoder()
-        .with_context(|| format!("{}: bad image header", path.display()))?;
-    let (w, h) = decoder.dimensions();
-    let swapped = matches!(
-        decoder
-            .orientation()
-            .unwrap_or(image::metadata::Orientation::NoTransforms),
-        image::metadata::Orientation::Rotate90
-            | image::metadata::Orientation::Rotate270
-            | image::metadata::Orientation::Rotate90FlipH
-            | image::metadata::Orientation::Rotate270FlipH
-    );
-    Ok(if swapped {
-        (h, w, format)
-    } else {
-        (w, h, format)
-    })
+/// The bounds every decode is held to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct ImageLimits {
+    /// Largest `width * height` a header may claim.
+    pub max_pixels: u64,
+    /// Largest file size in bytes.
+    pub max_bytes: u64,
 }
 
-/// Decodes to 8-bit RGB with the EXIF orientation applied.
-pub fn load_rgb(path: &Path) -> Result<RgbImage> {
-    let reader = ImageReader::open(path)
-        .with_context(|| format!("cannot open {}", path.display()))?
+impl Default for ImageLimits {
+    /// Twice PIL's decompression-bomb threshold (89,478,485 pixels, a 16k x 11k photo fits)
+    /// and 512 MiB.
+    fn default() -> Self {
+        Self {
+            max_pixels: 2 * 89_478_485,
+            max_bytes: 512 << 20,
+        }
+    }
+}
+
+impl ImageLimits {
+    /// The defaults, overridden by [`ENV_MAX_PIXELS`] and [`ENV_MAX_BYTES`] when set (a
+    /// positive whole number; anything else is an error naming the variable).
+    pub fn from_env() -> Result<Self, DecodeError> {
+        let mut l = Self::default();
+        if let Some(v) = env_limit(ENV_MAX_PIXELS)? {
+            l.max_pixels = v;
+        }
+        if let Some(v) = env_limit(ENV_MAX_BYTES)? {
+            l.max_bytes = v;
+        }
+        Ok(l)
+    }
+
+    /// The `image` crate's decoder limits for these bounds: allocations up to 8 bytes (16-bit
+    /// RGBA, the widest pixel the decoders produce) per allowed pixel, at least 64 MiB.
+    fn decoder_limits(&self) -> Limits {
+        let mut l = Limits::default();
+        l.max_alloc = Some(self.max_pixels.saturating_mul(8).max(64 << 20));
+        l
+    }
+}
+
+fn env_limit(var: &'static str) -> Result<Option<u64>, DecodeError> {
+    let Some(raw) = std::env::var_os(var) else {
+        return Ok(None);
+    };
+    let text = raw.to_string_lossy().into_owned();
+    match text.trim().replace('_', "").parse::<u64>() {
+        Ok(v) if v > 0 => Ok(Some(v)),
+        _ => Err(DecodeError::BadLimit { var, value: text }),
+    }
+}
+
+/// Why an image could not be read. Every variant but [`DecodeError::BadLimit`] names the
+/// file; the limits name the setting that raises them.
+#[derive(Debug, thiserror::Error)]
+pub enum DecodeError {
+    /// The file could not be opened or read.
+    Open {
+        /// The image file.
+        path: PathBuf,
+        /// The I/O error.
+        err: std::io::Error,
+    },
+    /// A folder, FIFO, device or socket (a symlink is followed to what it names).
+    NotAFile {
+        /// The image file.
+        path: PathBuf,
+        /// What it is instead ("a folder", "a FIFO", ...).
+        kind: &'static str,
+    },
+    /// The file is larger than [`ImageLimits::max_bytes`].
+    TooManyBytes {
+        /// The image file.
+        path: PathBuf,
+        /// Its size.
+        bytes: u64,
+        /// The limit.
+        limit: u64,
+    },
+    /// The header claims more than [`ImageLimits::max_pixels`].
+    TooManyPixels {
+        /// The image file.
+        path: PathBuf,
+        /// Width the header claims.
+        width: u32,
+        /// Height the header claims.
+        height: u32,
+        /// The limit.
+        limit: u64,
+    },
+    /// Neither JPEG nor PNG by its content.
+    Format {
+        /// The image file.
+        path: PathBuf,
+        /// The format found, if any.
+        found: Option<ImageFormat>,
+    },
+    /// The header does not parse.
+    Header {
+        /// The image file.
+        path: PathBuf,
+        /// The decoder's error.
+        err: image::ImageError,
+    },
+    /// The pixel data does not decode.
+    Decode {
+        /// The image file.
+        path: PathBuf,
+        /// The decoder's error.
+        err: image::ImageError,
+    },
+    /// The file ends before its format's end marker.
+    Truncated {
+        /// The image file.
+        path: PathBuf,
+        /// "JPEG" or "PNG".
+        format: &'static str,
+    },
+    /// A limit variable holds something other than a positive whole number.
+    BadLimit {
+        /// The variable.
+        var: &'static str,
+        /// Its value.
+        value: String,
+    },
+}
+
+impl DecodeError {
+    /// The file the error is about (`None` for a bad limit setting).
+    pub fn path(&self) -> Option<&Path> {
+        use DecodeError::*;
+        match self {
+            Open { path, .. }
+            | NotAFile { path, .. }
+            | TooManyBytes { path, .. }
+            | TooManyPixels { path, .. }
+            | Format { path, .. }
+            | Header { path, .. }
+            | Decode { path, .. }
+            | Truncated { path, .. } => Some(path),
+            BadLimit { .. } => None,
+        }
+    }
+
+    /// What is wrong, without the file name (for reports that name the file already).
+    pub fn reason(&self) -> String {
+        use DecodeError::*;
+        match self {
+            Open { err, .. } => format!("cannot read: {err}"),
+            NotAFile { kind, .. } => format!("is {kind}, not a regular file"),
+            TooManyBytes { bytes, limit, .. } => format!(
+                "file is {bytes} bytes, over the limit of {limit} bytes (set by {ENV_MAX_BYTES})"
+            ),
+            TooManyPixels {
+                width,
+                height,
+                limit,
+                ..
+            } => format!(
+                "header claims {width}x{height} = {} pixels, over the limit of {limit} pixels \
+                 (set by {ENV_MAX_PIXELS})",
+                *width as u64 * *height as u64
+            ),
+            Format { found: None, .. } => "not a JPEG or PNG image".to_string(),
+            Format { found: Some(f), .. } => format!("not a JPEG or PNG image (found {f:?})"),
+            Header { err, .. } => format!("bad image header: {err}"),
+            Decode { err, .. } => format!("cannot decode: {err}"),
+            Truncated { format, .. } => {
+                format!("truncated {format} (the file ends before its end marker)")
+            }
+            BadLimit { var, value } => {
+                format!("{var} = {value:?} is not a positive whole number")
+            }
+        }
+    }
+}
+
+impl fmt::Display for DecodeError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self.path() {
+            Some(p) => write!(f, "image {}: {}", p.display(), self.reason()),
+            None => f.write_str(&self.reason()),
+        }
+    }
+}
+
+/// What [`probe`] read from a header.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ImageHeader {
+    /// Width in pixels as shown (EXIF orientation applied).
+    pub width: u32,
+    /// Height in pixels as shown.
+    pub height: u32,
+    /// JPEG or PNG.
+    pub format: ImageFormat,
+    /// File size in bytes.
+    pub bytes: u64,
+}
+
+fn file_kind(ft: std::fs::FileType) -> &'static str {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::FileTypeExt;
+        if ft.is_fifo() {
+            return "a FIFO";
+        }
+        if ft.is_char_device() {
+            return "a character device";
+        }
+        if ft.is_block_device() {
+            return "a block device";
+        }
+        if ft.is_socket() {
+            return "a socket";
+        }
+    }
+    if ft.is_dir() {
+        "a folder"
+    } else {
+        "not a file"
+    }
+}
+
+/// The guard: regular file, byte limit, format, header, pixel limit; a decoder ready to run
+/// under the decoder limits. Nothing is allocated for pixels yet.
+fn guarded_decoder(
+    path: &Path,
+    limits: &ImageLimits,
+) -> Result<(Box<dyn ImageDecoder>, ImageHeader), DecodeError> {
+    let open = |err| DecodeError::Open {
+        path: path.to_path_buf(),
+        err,
+    };
+    // `metadata` follows symlinks: what counts is the file the path resolves to. Checked
+    // before opening because opening a FIFO blocks until a writer comes.
+    let meta = std::fs::metadata(path).map_err(open)?;
+    if !meta.is_file() {
+        return Err(DecodeError::NotAFile {
+            path: path.to_path_buf(),
+            kind: file_kind(meta.file_type()),
+        });
+    }
+    let file = File::open(path).map_err(open)?;
+    // Checked again on the open handle: the path may have been swapped in between.
+    let meta = file.metadata().map_err(open)?;
+    if !meta.is_file() {
+        return Err(DecodeError::NotAFile {
+            path: path.to_path_buf(),
+            kind: file_kind(meta.file_type()),
+        });
+    }
+    if meta.len() > limits.max_bytes {
+        return Err(DecodeError::TooManyBytes {
+            path: path.to_path_buf(),
+            bytes: meta.len(),
+            limit: limits.max_bytes,
+        });
+    }
+    let mut reader = ImageReader::new(BufReader::new(file))
         .with_guessed_format()
-        .with_context(|| format!("cannot read {}", path.display()))?;
-    let mut decoder = reader
-        .into_decoder()
-        .with_context(|| format!("{}: bad image header", path.display()))?;
+        .map_err(open)?;
+    let format = match reader.format() {
+        Some(f @ (ImageFormat::Jpeg | ImageFormat::Png)) => f,
+        found => {
+            return Err(DecodeError::Format {
+                path: path.to_path_buf(),
+                found,
+            });
+        }
+    };
+    reader.limits(limits.decoder_limits());
+    let mut decoder = reader.into_decoder().map_err(|err| DecodeError::Header {
+        path: path.to_path_buf(),
+        err,
+    })?;
+    let (w, h) = decoder.dimensions();
+    if w as u64 * h as u64 > limits.max_pixels {
+        return Err(DecodeError::TooManyPixels {
+            path: path.to_path_buf(),
+            width: w,
+            height: h,
+            limit: limits.max_pixels,
+        });
+    }
+    use image::metadata::Orientation::*;
+    let swapped = matches!(
+        decoder.orientation().unwrap_or(NoTransforms),
+        Rotate90 | Rotate270 | Rotate90FlipH | Rotate270FlipH
+    );
+    let (width, height) = if swapped { (h, w) } else { (w, h) };
+    let header = ImageHeader {
+        width,
+        height,
+        format,
+        bytes: meta.len(),
+    };
+    Ok((Box::new(decoder), header))
+}
+
+/// Reads an image's header through the guard (regular file, byte and pixel limits), without
+/// decoding pixels.
+pub fn probe(path: &Path, limits: &ImageLimits) -> Result<ImageHeader, DecodeError> {
+    guarded_decoder(path, limits).map(|(_, h)| h)
+}
+
+/// Decodes an image to 8-bit RGB with the EXIF orientation applied, through the guard, with
+/// the limits of [`ImageLimits::from_env`]. The one decode every crate of the workspace uses.
+pub fn open_rgb(path: &Path) -> Result<RgbImage, DecodeError> {
+    open_rgb_with(path, &ImageLimits::from_env()?)
+}
+
+/// The former name of [`open_rgb`] (same function, same guard).
+pub use self::open_rgb as load_rgb;
+
+/// [`open_rgb`] with explicit limits.
+pub fn open_rgb_with(path: &Path, limits: &ImageLimits) -> Result<RgbImage, DecodeError> {
+    let (mut decoder, header) = guarded_decoder(path, limits)?;
+    if !has_end_marker(path, header.format).map_err(|err| DecodeError::Open {
+        path: path.to_path_buf(),
+        err,
+    })? {
+        return Err(DecodeError::Truncated {
+            path: path.to_path_buf(),
+            format: format_name(header.format),
+        });
+    }
     let orientation = decoder
         .orientation()
         .unwrap_or(image::metadata::Orientation::NoTransforms);
-    let mut img = DynamicImage::from_decoder(decoder)
-        .with_context(|| format!("{}: cannot decode", path.display()))?;
+    let mut img = DynamicImage::from_decoder(decoder).map_err(|err| DecodeError::Decode {
+        path: path.to_path_buf(),
+        err,
+    })?;
     img.apply_orientation(orientation);
     Ok(match img {
         DynamicImage::ImageRgb8(rgb) => rgb,
@@ -69,9 +382,16 @@ pub fn load_rgb(path: &Path) -> Result<RgbImage> {
     })
 }
 
+fn format_name(f: ImageFormat) -> &'static str {
+    match f {
+        ImageFormat::Png => "PNG",
+        _ => "JPEG",
+    }
+}
+
 /// True when the file ends with its format's end marker (JPEG EOI `FF D9`, PNG `IEND` chunk).
 /// A missing marker is how a truncated download or copy shows.
-fn has_end_marker(path: &Path, format: ImageFormat) -> Result<bool> {
+fn has_end_marker(path: &Path, format: ImageFormat) -> std::io::Result<bool> {
     let tail: &[u8] = match format {
         ImageFormat::Jpeg => &[0xFF, 0xD9],
         ImageFormat::Png => &[0x49, 0x45, 0x4E, 0x44, 0xAE, 0x42, 0x60, 0x82],
@@ -88,12 +408,28 @@ fn has_end_marker(path: &Path, format: ImageFormat) -> Result<bool> {
     Ok(buf == tail)
 }
 
-/// Checks one image as ultralytics does: readable header, JPEG/PNG, at least 10x10 px, not
-/// truncated. A truncated file that still decodes is kept with a warning, one that does not
-/// is skipped. With `full_decode` every image is decoded, not only the suspicious ones.
-/// Returns the size as shown, or `None` (with the reason in `issues`) when the sample must be
-/// skipped.
+/// Checks one image as ultralytics does (readable header, JPEG/PNG, at least 10x10 px, not
+/// truncated) under the limits of [`ImageLimits::from_env`]. See [`check_image_with`].
 pub fn check_image(path: &Path, full_decode: bool, issues: &mut Vec<Issue>) -> Option<(u32, u32)> {
+    match ImageLimits::from_env() {
+        Ok(l) => check_image_with(path, full_decode, &l, issues),
+        Err(e) => {
+            issues.push(Issue::new(path, None, e.to_string(), Action::Skipped));
+            None
+        }
+    }
+}
+
+/// Checks one image through the decode guard: readable regular file within `limits`, JPEG or
+/// PNG, at least 10x10 px, not truncated (see the module docs). With `full_decode` every
+/// image is decoded, not only its header. Returns the size as shown, or `None` (with the
+/// reason in `issues`) when the sample must be skipped.
+pub fn check_image_with(
+    path: &Path,
+    full_decode: bool,
+    limits: &ImageLimits,
+    issues: &mut Vec<Issue>,
+) -> Option<(u32, u32)> {
     let skip = |issues: &mut Vec<Issue>, msg: String| {
         issues.push(Issue::new(path, None, msg, Action::Skipped));
         None
@@ -104,19 +440,27 @@ pub fn check_image(path: &Path, full_decode: bool, issues: &mut Vec<Issue>) -> O
             format!("unsupported image format (expected one of {IMAGE_EXTENSIONS:?})"),
         );
     }
-    let (w, h, format) = match image_size(path) {
-        Ok(v) => v,
-        Err(e) => return skip(issues, format!("unreadable image: {}", root_cause(&e))),
+    let header = match probe(path, limits) {
+        Ok(h) => h,
+        Err(e) => return skip(issues, format!("unreadable image: {}", e.reason())),
     };
+    let (w, h) = (header.width, header.height);
     if w < 10 || h < 10 {
         return skip(issues, format!("image is {w}x{h} px, under 10 px"));
     }
-    let complete = match has_end_marker(path, format) {
-        Ok(v) => v,
+    match has_end_marker(path, header.format) {
+        Ok(true) => {}
+        Ok(false) => {
+            let e = DecodeError::Truncated {
+                path: path.to_path_buf(),
+                format: format_name(header.format),
+            };
+            return skip(issues, e.reason());
+        }
         Err(e) => return skip(issues, format!("unreadable image: {e}")),
-    };
-    if !complete || full_decode {
-        match load_rgb(path) {
+    }
+    if full_decode {
+        match open_rgb_with(path, limits) {
             Ok(img) if (img.width(), img.height()) == (w, h) => {}
             Ok(img) => {
                 return skip(
@@ -128,29 +472,10 @@ pub fn check_image(path: &Path, full_decode: bool, issues: &mut Vec<Issue>) -> O
                     ),
                 );
             }
-            Err(e) => {
-                let what = if complete {
-                    "corrupt image"
-                } else {
-                    "truncated image"
-                };
-                return skip(issues, format!("{what}: {}", root_cause(&e)));
-            }
-        }
-        if !complete {
-            issues.push(Issue::new(
-                path,
-                None,
-                format!("truncated {format:?} (no end marker) but decodes"),
-                Action::Warned,
-            ));
+            Err(e) => return skip(issues, format!("corrupt image: {}", e.reason())),
         }
     }
     Some((w, h))
-}
-
-fn root_cause(e: &anyhow::Error) -> String {
-    e.chain().last().map(|c| c.to_string()).unwrap_or_default()
 }
 
 /// Writes `img` as JPEG (quality 0..100) or PNG by the extension of `path`.
@@ -217,9 +542,15 @@ mod tests {
         std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
         let r = check_image(&cut, false, &mut issues);
         assert!(!issues.is_empty(), "truncation must be reported");
-        assert!(issues[0].message.contains("truncated"), "{}", issues[0]);
-        // Either kept with a warning or skipped, never silent.
-        assert_eq!(r.is_some(), issues[0].action == Action::Warned);
+        assert!(
+            issues[0].message.contains("truncated JPEG"),
+            "{}",
+            issues[0]
+        );
+        assert_eq!((r, issues[0].action), (None, Action::Skipped));
+        let e = open_rgb(&cut).unwrap_err();
+        assert!(matches!(e, DecodeError::Truncated { .. }), "{e}");
+        assert!(e.to_string().contains("cut.jpg"), "{e}");
 
         let pcut = d.join("cut.png");
         let pbytes = std::fs::read(&png).unwrap();
@@ -255,6 +586,61 @@ mod tests {
         );
         assert_eq!(check_image(&d.join("a.bmp"), false, &mut issues), None);
         assert_eq!(issues.len(), 2);
+        let _ = std::fs::remove_dir_all(&d);
+    }
+
+    #[test]
+    fn guarded_decode_equals_the_plain_decode() {
+        let d = tmpdir("same");
+        let img = RgbImage::from_fn(97, 61, |x, y| {
+            image::Rgb([(x * 3) as u8, (y * 4) as u8, (x * y % 251) as u8])
+        });
+        for name in ["a.jpg", "a.png"] {
+            let p = d.join(name);
+            save_rgb(&img, &p, 85).unwrap();
+            let plain = image::open(&p).unwrap().to_rgb8();
+            assert_eq!(open_rgb(&p).unwrap(), plain, "{name}");
+        }
+        let _ = std::fs::remove_dir_all(&d);
+    }
+
+    #[test]
+    fn limits_are_applied_and_named() {
+        let d = tmpdir("limits");
+        let p = d.join("a.png");
+        save_rgb(&RgbImage::new(100, 100), &p, 90).unwrap();
+        let tight = ImageLimits {
+            max_pixels: 9_999,
+            max_bytes: 1 << 20,
+        };
+        let e = open_rgb_with(&p, &tight).unwrap_err();
+        assert!(matches!(e, DecodeError::TooManyPixels { .. }), "{e}");
+        let msg = e.to_string();
+        assert!(
+            msg.contains("a.png") && msg.contains("9999") && msg.contains(ENV_MAX_PIXELS),
+            "{msg}"
+        );
+        let small = ImageLimits {
+            max_pixels: 1 << 20,
+            max_bytes: 10,
+        };
+        let e = probe(&p, &small).unwrap_err();
+        assert!(
+            matches!(e, DecodeError::TooManyBytes { limit: 10, .. }),
+            "{e}"
+        );
+        assert!(e.to_string().contains(ENV_MAX_BYTES), "{e}");
+        let e = open_rgb(&d).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                DecodeError::NotAFile {
+                    kind: "a folder",
+                    ..
+                }
+            ),
+            "{e}"
+        );
         let _ = std::fs::remove_dir_all(&d);
     }
 }

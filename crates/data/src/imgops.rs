@@ -9,12 +9,15 @@ use image::{Rgb, RgbImage};
 pub struct Affine(pub [f32; 6]);
 
 impl Affine {
+    /// The map that changes nothing.
     pub const IDENTITY: Affine = Affine([1.0, 0.0, 0.0, 0.0, 1.0, 0.0]);
 
+    /// Shift by (`tx`, `ty`).
     pub fn translate(tx: f32, ty: f32) -> Self {
         Affine([1.0, 0.0, tx, 0.0, 1.0, ty])
     }
 
+    /// Scale by `sx`, `sy` about the origin.
     pub fn scale(sx: f32, sy: f32) -> Self {
         Affine([sx, 0.0, 0.0, 0.0, sy, 0.0])
     }
@@ -51,6 +54,7 @@ impl Affine {
         ])
     }
 
+    /// The image of point (`x`, `y`).
     pub fn apply(&self, x: f32, y: f32) -> (f32, f32) {
         let [a, b, c, d, e, f] = self.0;
         (a * x + b * y + c, d * x + e * y + f)

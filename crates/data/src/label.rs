@@ -9,10 +9,15 @@ use std::path::{Component, Path, PathBuf};
 /// One box: class index and centre/size normalised to the image (0..1, x by width, y by height).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Label {
+    /// Class id, `0..num_classes`.
     pub class: usize,
+    /// Centre x, by image width.
     pub cx: f32,
+    /// Centre y, by image height.
     pub cy: f32,
+    /// Width, by image width.
     pub w: f32,
+    /// Height, by image height.
     pub h: f32,
 }
 
@@ -131,6 +136,7 @@ pub fn check_box(mut b: [f32; 4], img_w: u32, img_h: u32, check: &LabelCheck) ->
 /// Result of checking one label file.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ParsedLabels {
+    /// The boxes kept.
     pub labels: Vec<Label>,
     /// Some row was dropped or clipped.
     pub fixed: bool,
@@ -222,7 +228,18 @@ pub fn parse_labels(
         }
         let (b, what) = if n == 5 {
             let (cx, cy, w, h) = (nums[0], nums[1], nums[2], nums[3]);
-            if w <= 0.0 || h <= 0.0 {
+            // A negative size is not a rounding slip but a broken exporter (x2 - x1 the
+            // wrong way round, or corners written as sizes): nothing to repair it from.
+            if w < 0.0 || h < 0.0 {
+                bad(
+                    line,
+                    format!("negative box size (w {w}, h {h}): width and height must be positive"),
+                    issues,
+                );
+                reject = true;
+                continue;
+            }
+            if w == 0.0 || h == 0.0 {
                 issues.push(Issue::new(
                     path,
                     Some(line),
@@ -387,6 +404,8 @@ mod tests {
             ("0 320 240 50 40\n", "pixel coordinates", true),
             ("0 0.5 0.5 1.5 0.1\n", "far outside", true),
             ("0 0.5 0.5 0 0.1\n", "zero-size", false),
+            ("0 0.5 0.5 -0.2 0.1\n", "negative box size", true),
+            ("0 0.5 0.5 0.2 -0.1\n", "negative box size", true),
             ("0 0.5 0.5 0.001 0.1\n", "zero-size", false),
             ("0 0.995 0.5 0.02 0.1\n", "clipped", false),
             (

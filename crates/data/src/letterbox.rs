@@ -8,11 +8,15 @@ use serde::{Deserialize, Serialize};
 /// How an image was letterboxed: `letterboxed = original * ratio + pad`, in pixels.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Letterbox {
+    /// Scale from original to letterboxed pixels.
     pub ratio: f32,
+    /// Left padding, letterboxed pixels.
     pub pad_x: f32,
+    /// Top padding, letterboxed pixels.
     pub pad_y: f32,
     /// Size of the original image in pixels (for clipping mapped-back boxes).
     pub orig_width: u32,
+    /// Height of the original image in pixels.
     pub orig_height: u32,
 }
 
@@ -89,8 +93,8 @@ mod tests {
         assert_eq!((lb.ratio, lb.pad_x, lb.pad_y), (0.5, 0.0, 40.0));
         let b = lb.to_letterboxed([100.0, 50.0, 200.0, 150.0]);
         assert_eq!(b, [50.0, 65.0, 100.0, 115.0]);
-        let red = crate::augment::tests::red_bbox(&lb_img).unwrap();
-        crate::augment::tests::assert_tight(red, b, 1.5);
+        let red = crate::testutil::red_bbox(&lb_img).unwrap();
+        crate::testutil::assert_tight(red, b, 1.5);
         assert_eq!(lb_img.get_pixel(5, 5).0, [114; 3]);
         assert_eq!(lb.to_original(b), [100.0, 50.0, 200.0, 150.0]);
         // Mapped-back boxes are clipped to the original image.

@@ -1,18 +1,37 @@
-//! citrus-data: datasets, augmentation, anchors and the synthetic orchard.
+//! citrus-data: datasets, augmentation, batching, anchors and the synthetic orchard.
 //! Independent of the model crate (no burn): batches are plain `Vec<f32>`.
 //!
-//! - [`config`]: `data.yaml` ([`DataConfig`]); [`dataset`]: checked splits ([`Dataset`]);
-//!   [`label`]: YOLO label files; [`imageio`]: image checks and decoding; [`report`]: what
-//!   the check found; [`cache`]: the label cache.
+//! Reading a dataset:
+//! - [`config`]: `data.yaml` ([`DataConfig`]); [`dataset`]: loading and checking a YOLO
+//!   split; [`sample`]: the in-memory [`Dataset`] and [`Sample`]; [`check`]: the per-sample
+//!   check and its options ([`LoadOptions`], [`CacheMode`]); [`cache`]: the label cache;
+//!   [`label`]: YOLO label files; [`coco`], [`voc`]: the other formats; [`convert`]: between
+//!   them; [`report`]: what a check found ([`CheckReport`], [`Issue`]).
+//! - [`imageio`]: the one guarded image decode of the workspace ([`open_rgb`]: regular files
+//!   only, byte and pixel limits before any pixel is allocated, truncation refused);
+//!   [`textfile`]: the same rule for the text files.
+//! - [`error`]: [`DatasetError`], for failures of a dataset as a whole (per-sample problems
+//!   are [`Issue`]s of the report, not errors).
+//!
+//! Training input: [`augment`] (composable transforms carrying image and boxes, and the
+//! [`Augmenter`] pipeline), [`letterbox`], [`imgops`], [`loader`] ([`Loader`] makes
+//! deterministic [`Batch`]es), [`rng`] (per-sample seeds), [`anchors`] (k-means++).
+//!
+//! Synthetic data: [`synth`] (the orchard renderer and dataset writer) and [`camera`]
+//! (the pinhole model the robot shares).
+
+#![warn(missing_docs)]
 
 pub mod anchors;
 pub mod augment;
 pub mod cache;
 pub mod camera;
+pub mod check;
 pub mod coco;
 pub mod config;
 pub mod convert;
 pub mod dataset;
+pub mod error;
 pub mod imageio;
 pub mod imgops;
 pub mod label;
@@ -20,15 +39,23 @@ pub mod letterbox;
 pub mod loader;
 pub mod report;
 pub mod rng;
+pub mod sample;
 pub mod synth;
+#[cfg(test)]
+mod testutil;
+pub mod textfile;
 pub mod voc;
 
 pub use anchors::{AnchorResult, KMeansOptions, kmeans_anchors};
 pub use augment::{AugmentConfig, Augmenter};
+pub use check::{CacheMode, LoadOptions};
 pub use config::DataConfig;
-pub use dataset::{CacheMode, Dataset, LoadOptions, Sample};
+pub use convert::{ConvertOptions, Converted, Format, convert};
+pub use error::DatasetError;
+pub use imageio::{DecodeError, ImageLimits, open_rgb};
 pub use label::Label;
 pub use letterbox::{Letterbox, letterbox};
 pub use loader::{Batch, Loader, Target};
 pub use report::{Action, CheckReport, Issue};
+pub use sample::{Dataset, Sample};
 pub use synth::{FruitSpec, FruitTruth, Scene, SceneConfig, render_scene};

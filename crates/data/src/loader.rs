@@ -5,11 +5,12 @@
 
 use crate::augment::{AugSample, AugmentConfig, Augmenter, PixBox};
 use crate::dataset::Dataset;
-use crate::imageio::load_rgb;
+use crate::imageio::open_rgb;
 use crate::imgops::resize_long_side;
 use crate::letterbox::Letterbox;
 use crate::rng::{rng_for, shuffle};
 use anyhow::{Result, bail};
+use citrus_core::bounds::{MAX_IMGSZ, in_range};
 use image::{Rgb, RgbImage};
 use rayon::prelude::*;
 use std::path::PathBuf;
@@ -18,14 +19,23 @@ use std::sync::mpsc::{Receiver, sync_channel};
 use std::sync::{Arc, OnceLock};
 use std::thread::JoinHandle;
 
+/// Largest batch a loader makes (4096 images of 640 px are 20 GB of floats).
+pub const MAX_BATCH: usize = 4096;
+
 /// One box of a batch: which image, class, centre and size normalised to the batch image size.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Target {
+    /// Index of the image in the batch.
     pub batch_index: usize,
+    /// Class id.
     pub class: usize,
+    /// Centre x, by the batch image width.
     pub cx: f32,
+    /// Centre y, by the batch image height.
     pub cy: f32,
+    /// Width, by the batch image width.
     pub w: f32,
+    /// Height, by the batch image height.
     pub h: f32,
 }
 
@@ -34,9 +44,13 @@ pub struct Target {
 pub struct Batch {
     /// `[batch_size, 3, height, width]` row-major, RGB, 0..1.
     pub images: Vec<f32>,
+    /// Images in the batch (the last batch of an epoch may be smaller).
     pub batch_size: usize,
+    /// Image height, pixels.
     pub height: usize,
+    /// Image width, pixels.
     pub width: usize,
+    /// Every box of the batch.
     pub targets: Vec<Target>,
     /// Image file of each batch entry.
     pub paths: Vec<PathBuf>,
@@ -118,12 +132,9 @@ impl Loader {
         shuffle: bool,
         mode: Mode,
     ) -> Result<Self> {
-        if !(32..=8192).contains(&imgsz) {
-            bail!("image size {imgsz} must be in 32..=8192");
-        }
-        if batch_size == 0 {
-            bail!("batch size must be at least 1");
-        }
+        // A batch is batch_size * 3 * imgsz^2 floats: both bounded so it cannot overflow.
+        in_range("imgsz", imgsz as u64, 32, MAX_IMGSZ)?;
+        in_range("batch", batch_size, 1, MAX_BATCH)?;
         if dataset.is_empty() {
             bail!("dataset split `{}` has no samples", dataset.split);
         }
@@ -152,7 +163,7 @@ impl Loader {
             let i = &self.inner;
             let copy = Inner {
                 dataset: i.dataset.clone(),
-                augmenter: Augmenter::new(i.augmenter.cfg.clone(), i.imgsz),
+                augmenter: Augmenter::new(i.augmenter.cfg().clone(), i.imgsz),
                 imgsz: i.imgsz,
                 batch_size: i.batch_size,
                 seed: i.seed,
@@ -192,18 +203,22 @@ impl Loader {
         Ok(())
     }
 
+    /// The augmentation settings in use.
     pub fn augment(&self) -> &AugmentConfig {
-        &self.inner.augmenter.cfg
+        self.inner.augmenter.cfg()
     }
 
+    /// The dataset it draws from.
     pub fn dataset(&self) -> &Dataset {
         &self.inner.dataset
     }
 
+    /// Side of the square batch images, pixels.
     pub fn imgsz(&self) -> u32 {
         self.inner.imgsz
     }
 
+    /// Images per batch.
     pub fn batch_size(&self) -> usize {
         self.inner.batch_size
     }
@@ -213,6 +228,7 @@ impl Loader {
         self.inner.dataset.len().div_ceil(self.inner.batch_size)
     }
 
+    /// True when there is no batch (never, for a loader that was built).
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }
@@ -332,11 +348,11 @@ impl Inner {
     /// stderr) when the file no longer decodes.
     fn decode(&self, i: usize) -> AugSample {
         let s = &self.dataset.samples[i];
-        match load_rgb(&s.image) {
+        match open_rgb(&s.image) {
             Ok(img) => AugSample::from_labels(img, &s.labels),
             Err(e) => {
                 self.failures.fetch_add(1, Ordering::Relaxed);
-                eprintln!("warning: {e:#}; using a blank image without boxes");
+                eprintln!("warning: {e}; using a blank image without boxes");
                 AugSample {
                     image: RgbImage::from_pixel(s.width.max(1), s.height.max(1), Rgb([114; 3])),
                     boxes: Vec::new(),
@@ -458,7 +474,7 @@ mod tests {
 
     /// `n` images with one red square each, written as PNG.
     fn square_dataset(name: &str, n: usize) -> (Dataset, PathBuf) {
-        let d = crate::dataset::tests::tmpdir(name);
+        let d = crate::testutil::tmpdir(name);
         let mut samples = Vec::new();
         for i in 0..n {
             let (w, h) = if i % 2 == 0 { (200, 150) } else { (120, 160) };

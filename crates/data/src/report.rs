@@ -21,13 +21,18 @@ pub enum Action {
 /// without lines (COCO JSON entries name their index instead).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Issue {
+    /// The file the problem is in.
     pub file: PathBuf,
+    /// 1-based line, where the file has lines.
     pub line: Option<usize>,
+    /// What is wrong, in words.
     pub message: String,
+    /// What was done about it.
     pub action: Action,
 }
 
 impl Issue {
+    /// An issue of `file` (at `line`).
     pub fn new(
         file: impl Into<PathBuf>,
         line: Option<usize>,
@@ -79,6 +84,7 @@ pub struct CheckReport {
     pub skipped: usize,
     /// Boxes in the kept samples.
     pub boxes: usize,
+    /// Every problem found, in file order.
     pub issues: Vec<Issue>,
     /// Remarks that are not about a sample (cache used or not written, ...).
     pub notes: Vec<String>,

@@ -1,11 +1,12 @@
 //! Pascal VOC XML (`Annotations/NAME.xml` with `<object><name>`, `<bndbox>` in 1-based
 //! pixels, beside `JPEGImages/`): read with line numbers in every issue, and write.
 
-use crate::dataset::{Dataset, Sample};
-use crate::imageio::check_image;
+use crate::error::DatasetError;
+use crate::imageio::{ImageLimits, check_image_with};
 use crate::label::{BoxCheck, Label, LabelCheck, check_box};
 use crate::report::{Action, CheckReport, Issue};
-use anyhow::{Context, Result, bail};
+use crate::sample::{Dataset, Sample};
+use crate::textfile::read_bytes;
 use quick_xml::Reader;
 use quick_xml::events::Event;
 use rayon::prelude::*;
@@ -37,13 +38,19 @@ fn line_of(text: &str, pos: usize) -> usize {
         + 1
 }
 
-/// Parses the fields the detector needs; an XML error is returned with its line.
-fn parse_xml(text: &str) -> std::result::Result<VocFile, (usize, String)> {
+/// Parses the fields the detector needs; an XML error is returned with its line (0 when
+/// the file has none to point at). A file must hold one complete `<annotation>` element: a
+/// truncated file (an element never closed) or a file that is not XML at all is an error,
+/// never an image without boxes.
+fn parse_xml(text: &str) -> Result<VocFile, (usize, String)> {
     let mut r = Reader::from_str(text);
     r.config_mut().trim_text(true);
     let mut out = VocFile::default();
     let mut path: Vec<String> = Vec::new();
+    // Line of each open element, for "never closed" errors.
+    let mut opened: Vec<usize> = Vec::new();
     let mut obj: Option<VocObject> = None;
+    let mut root_closed = false;
     loop {
         let ev = r.read_event();
         // Position just past the event: its own line (the one before may be whitespace).
@@ -53,6 +60,13 @@ fn parse_xml(text: &str) -> std::result::Result<VocFile, (usize, String)> {
             Ok(Event::Eof) => break,
             Ok(Event::Start(e)) => {
                 let name = String::from_utf8_lossy(e.local_name().as_ref()).into_owned();
+                if path.is_empty() && (root_closed || name != "annotation") {
+                    return Err((
+                        line_of(text, pos),
+                        format!("expected one <annotation> root element, found <{name}>"),
+                    ));
+                }
+                opened.push(line_of(text, pos));
                 if name == "object" && path.last().map(String::as_str) == Some("annotation") {
                     obj = Some(VocObject {
                         line: line_of(text, pos),
@@ -62,11 +76,13 @@ fn parse_xml(text: &str) -> std::result::Result<VocFile, (usize, String)> {
                 path.push(name);
             }
             Ok(Event::End(_)) => {
+                opened.pop();
                 if path.pop().as_deref() == Some("object")
                     && let Some(o) = obj.take()
                 {
                     out.objects.push(o);
                 }
+                root_closed |= path.is_empty();
             }
             Ok(Event::Text(t)) => {
                 let v = t
@@ -74,6 +90,12 @@ fn parse_xml(text: &str) -> std::result::Result<VocFile, (usize, String)> {
                     .map_err(|e| (line_of(text, pos), e.to_string()))?
                     .trim()
                     .to_string();
+                if path.is_empty() && !v.is_empty() {
+                    return Err((
+                        line_of(text, pos),
+                        "text outside the <annotation> element (not a VOC XML file?)".into(),
+                    ));
+                }
                 let p: Vec<&str> = path.iter().map(String::as_str).collect();
                 match p.as_slice() {
                     ["annotation", "filename"] => out.filename = Some(v),
@@ -103,33 +125,53 @@ fn parse_xml(text: &str) -> std::result::Result<VocFile, (usize, String)> {
             Ok(_) => {}
         }
     }
+    if let (Some(open), Some(line)) = (path.last(), opened.last()) {
+        return Err((
+            line_of(text, text.len()),
+            format!("the file ends inside <{open}> (opened on line {line}): truncated?"),
+        ));
+    }
+    if !root_closed {
+        return Err((
+            0,
+            "no <annotation> element (empty or not a VOC XML file)".into(),
+        ));
+    }
     Ok(out)
 }
 
 /// Reads every `*.xml` under `annotations` with images in `images_dir`. Classes are the
-/// object names found, sorted, unless `class_names` is given (then other names are issues).
-/// Objects marked difficult are left out as ultralytics' VOC conversion does.
+/// object names found, sorted by name, unless `class_names` is given: then those are the
+/// classes in that order and any other name is an issue that skips its sample (never a
+/// silent class 0). Objects marked difficult are left out as ultralytics' VOC conversion
+/// does. A file that is truncated or not VOC XML skips its sample.
 pub fn read_voc(
     annotations: &Path,
     images_dir: &Path,
     class_names: Option<&[String]>,
     check: &LabelCheck,
-) -> Result<(Dataset, CheckReport)> {
+) -> Result<(Dataset, CheckReport), DatasetError> {
     let mut files: Vec<PathBuf> = std::fs::read_dir(annotations)
-        .with_context(|| format!("cannot list {}", annotations.display()))?
+        .map_err(|e| DatasetError::read(annotations, e))?
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| p.extension().is_some_and(|e| e.eq_ignore_ascii_case("xml")))
         .collect();
     files.sort();
     if files.is_empty() {
-        bail!("no .xml files in {}", annotations.display());
+        return Err(DatasetError::invalid(
+            annotations,
+            "no .xml files in this folder",
+        ));
     }
-    let parsed: Vec<(PathBuf, std::result::Result<VocFile, (usize, String)>)> = files
+    let limits = ImageLimits::from_env()?;
+    let parsed: Vec<(PathBuf, Result<VocFile, (usize, String)>)> = files
         .par_iter()
         .map(|f| {
-            let r = match std::fs::read(f) {
+            let r = match read_bytes(f) {
                 Ok(b) => parse_xml(&String::from_utf8_lossy(&b)),
-                Err(e) => Err((0, format!("cannot read: {e}"))),
+                Err(DatasetError::Read { err, .. }) => Err((0, format!("cannot read: {err}"))),
+                Err(DatasetError::Invalid { message, .. }) => Err((0, message)),
+                Err(e) => Err((0, e.to_string())),
             };
             (f.clone(), r)
         })
@@ -172,7 +214,7 @@ pub fn read_voc(
             .unwrap_or_default();
         let image = images_dir.join(v.filename.clone().unwrap_or_else(|| format!("{stem}.jpg")));
         let mut iss = Vec::new();
-        let Some((w, h)) = check_image(&image, false, &mut iss) else {
+        let Some((w, h)) = check_image_with(&image, false, &limits, &mut iss) else {
             report.issues.extend(iss);
             report.skipped += 1;
             continue;
@@ -238,11 +280,22 @@ pub fn read_voc(
                 reject = true;
                 continue;
             };
-            if x2 <= x1 || y2 <= y1 {
+            if x2 < x1 || y2 < y1 {
+                // Corners the wrong way round: which pair is wrong cannot be told.
                 iss.push(Issue::new(
                     &file,
                     line,
-                    format!("zero-size or inverted box ({x1}, {y1}, {x2}, {y2}) dropped"),
+                    format!("inverted box: xmax {x2} < xmin {x1} or ymax {y2} < ymin {y1}"),
+                    Action::Skipped,
+                ));
+                reject = true;
+                continue;
+            }
+            if x2 == x1 || y2 == y1 {
+                iss.push(Issue::new(
+                    &file,
+                    line,
+                    format!("zero-size box ({x1}, {y1}, {x2}, {y2}) dropped"),
                     Action::Fixed,
                 ));
                 fixed = true;
@@ -342,13 +395,14 @@ fn esc(s: &str) -> String {
     quick_xml::escape::escape(s).into_owned()
 }
 
-/// Writes one VOC annotation for `s` whose image file is called `file_name`.
+/// Writes one VOC annotation for `s` whose image file is called `file_name`. A label whose
+/// class has no name is an error (a VOC object is identified by its name only).
 pub fn write_voc_xml(
     s: &Sample,
     class_names: &[String],
     file_name: &str,
     path: &Path,
-) -> Result<()> {
+) -> Result<(), DatasetError> {
     let mut x = String::from("<annotation>\n");
     x.push_str(&format!("  <filename>{}</filename>\n", esc(file_name)));
     x.push_str(&format!("  <size>\n    <width>{}</width>\n    <height>{}</height>\n    <depth>3</depth>\n  </size>\n", s.width, s.height));
@@ -357,10 +411,16 @@ pub fn write_voc_xml(
         let (w, h) = (s.width as f32, s.height as f32);
         // Back to 1-based pixels, rounded as VOC tools expect integers.
         let c = |v: f32, m: f32| ((v * m).round() + 1.0).clamp(1.0, m + 1.0) as i64;
-        let name = class_names
-            .get(l.class)
-            .map(String::as_str)
-            .unwrap_or("unknown");
+        let name = class_names.get(l.class).ok_or_else(|| {
+            DatasetError::invalid(
+                &s.image,
+                format!(
+                    "class id {} has no name (the dataset names {} classes)",
+                    l.class,
+                    class_names.len()
+                ),
+            )
+        })?;
         x.push_str(&format!(
             "  <object>\n    <name>{}</name>\n    <difficult>0</difficult>\n    <bndbox>\n      <xmin>{}</xmin>\n      <ymin>{}</ymin>\n      <xmax>{}</xmax>\n      <ymax>{}</ymax>\n    </bndbox>\n  </object>\n",
             esc(name),
@@ -371,7 +431,7 @@ pub fn write_voc_xml(
         ));
     }
     x.push_str("</annotation>\n");
-    std::fs::write(path, x).with_context(|| format!("cannot write {}", path.display()))
+    std::fs::write(path, x).map_err(|e| DatasetError::write(path, e))
 }
 
 #[cfg(test)]
@@ -382,7 +442,7 @@ mod tests {
 
     #[test]
     fn reads_with_lines_and_round_trips() {
-        let d = crate::dataset::tests::tmpdir("voc");
+        let d = crate::testutil::tmpdir("voc");
         let (ann, img) = (d.join("Annotations"), d.join("JPEGImages"));
         std::fs::create_dir_all(&ann).unwrap();
         std::fs::create_dir_all(&img).unwrap();

@@ -33,7 +33,32 @@ fn fk_at_zero_prints_the_datasheet_flange() {
     for (a, b) in p.iter().zip([0.0, -0.2155, 1.0085]) {
         assert!((a - b).abs() < 1e-12, "{p:?}");
     }
-    assert_eq!(v["rotation"].as_array().unwrap().len(), 3);
+    // Arm straight up: flange X along base X, flange Z (the approach) along base -Y, so the
+    // rotation is RotX(90 deg) and roll/pitch/yaw (pi/2, 0, 0).
+    let rows: Vec<[f64; 3]> = v["rotation"].as_array().unwrap().iter().map(vec3).collect();
+    let expect = [[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]];
+    for (r, e) in rows.iter().zip(expect) {
+        for (a, b) in r.iter().zip(e) {
+            assert!((a - b).abs() < 1e-12, "{rows:?}");
+        }
+    }
+    let rpy = vec3(&v["rpy"]);
+    for (a, b) in rpy.iter().zip([std::f64::consts::FRAC_PI_2, 0.0, 0.0]) {
+        assert!((a - b).abs() < 1e-12, "{rpy:?}");
+    }
+    assert_eq!(
+        v["joints"],
+        serde_json::json!([0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    );
+    assert_eq!(v["within_limits"], true);
+    // Past the datasheet's +-3.04 rad: still the pose, flagged with the joint and limit.
+    let (ok, v, _) = deploy(&["fk", "--joints", "0", "0", "3.1", "0", "0", "0"]);
+    assert!(ok);
+    assert_eq!(v["within_limits"], false);
+    assert_eq!(
+        v["limit_violation"],
+        "joint J3 = 3.1000 rad outside [-3.040, 3.040]"
+    );
 }
 
 #[test]
@@ -80,15 +105,43 @@ fn ik_then_fk_round_trips_through_the_cli() {
 fn unreachable_pose_and_weights_are_clear_errors() {
     let (ok, _, err) = deploy(&["ik", "--pose", "1.5", "0", "0.5", "0", "1.57", "0"]);
     assert!(!ok);
-    assert!(err.contains("not reachable"), "{err}");
-    let (ok, _, err) = deploy(&["simulate", "--weights", "missing-w.safetensors"]);
-    assert!(!ok);
     assert!(
-        err.contains("cannot open checkpoint missing-w.safetensors"),
+        err.contains("not reachable") && err.contains("(1.500, 0.000, 0.500) m"),
         "{err}"
     );
     let (ok, _, err) = deploy(&["fk", "--joints", "0", "0"]);
-    assert!(!ok && !err.is_empty());
+    assert!(!ok && err.contains("--joints"), "{err}");
+}
+
+#[cfg(feature = "detector")]
+#[test]
+fn simulate_with_missing_weights_names_the_file() {
+    let out = Command::new(env!("CARGO_BIN_EXE_deploy"))
+        .args(["simulate", "--weights", "missing-w.safetensors"])
+        .output()
+        .unwrap();
+    // A file that is not there is a runtime error (exit 1), not a usage error.
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("error: cannot read checkpoint missing-w.safetensors"),
+        "{err}"
+    );
+}
+
+#[cfg(not(feature = "detector"))]
+#[test]
+fn simulate_with_weights_needs_the_detector_feature() {
+    let out = Command::new(env!("CARGO_BIN_EXE_deploy"))
+        .args(["simulate", "--weights", "w.safetensors"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("--weights w.safetensors") && err.contains("`detector` feature"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -104,10 +157,24 @@ fn handeye_synthetic_reports_both_solvers() {
     ]);
     assert!(ok, "{err}");
     let r = v["results"].as_array().unwrap();
-    assert_eq!(r.len(), 2);
+    let methods: Vec<&str> = r.iter().map(|x| x["method"].as_str().unwrap()).collect();
+    assert_eq!(methods, ["tsai_lenz", "park_martin"]);
     for x in r {
-        assert!(x["rotation_error_deg"].as_f64().unwrap() < 0.2);
-        assert!(x["translation_error_mm"].as_f64().unwrap() < 3.0);
+        // 15 poses with 0.05 deg / 0.5 mm noise: both solvers land within a tenth of a
+        // degree and a few mm, and neither is exact.
+        let (rot, trans) = (
+            x["rotation_error_deg"].as_f64().unwrap(),
+            x["translation_error_mm"].as_f64().unwrap(),
+        );
+        assert!(rot > 0.0 && rot < 0.1, "{rot}");
+        assert!(trans > 0.0 && trans < 3.0, "{trans}");
+    }
+    assert_eq!(v["synthetic"]["poses"], 15);
+    assert_eq!(v["synthetic"]["mode"], "eye_to_hand");
+    // The session's true mount: 0.85 m up, looking forward.
+    let p = vec3(&v["truth"]["position"]);
+    for (a, b) in p.iter().zip([-0.15, 0.02, 0.85]) {
+        assert!((a - b).abs() < 1e-12, "{p:?}");
     }
 }
 
@@ -137,24 +204,56 @@ fn simulate_writes_the_report() {
         String::from_utf8_lossy(&out.stderr)
     );
     let text = String::from_utf8_lossy(&out.stdout);
-    assert!(text.contains("87.15%") && text.contains("82.40%"), "{text}");
     let v: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    // Seed 3 is pinned: the simulator is deterministic, and a change to any of its numbers
+    // (scenes, error model, localization, IK, ordering) shows here.
+    assert_eq!(v["seed"], 3);
+    assert_eq!(v["scenes"], 4);
     assert_eq!(v["n_fruits"], 15);
-    assert_eq!(v["fruits"].as_array().unwrap().len(), 15);
-    let total: u64 = v["outcomes"]
-        .as_object()
-        .unwrap()
-        .values()
-        .map(|x| x.as_u64().unwrap())
-        .sum();
-    assert_eq!(total, 15);
-    for k in ["positioning_success_rate", "picking_success_rate", "fps"] {
-        assert!(v[k].is_number(), "{k}");
-    }
+    assert_eq!(
+        v["outcomes"],
+        serde_json::json!({"dropped": 1, "grasp_failed": 2, "not_detected": 0, "picked": 11,
+            "unlocalizable": 0, "unreachable": 1})
+    );
+    assert_eq!(v["attempts"], 18);
+    assert_eq!(v["false_positives"], 5);
+    let fruits = v["fruits"].as_array().unwrap();
+    assert_eq!(fruits.len(), 15);
+    // The rates and counts are consistent with the per-fruit records.
+    let count = |f: &dyn Fn(&serde_json::Value) -> bool| fruits.iter().filter(|x| f(x)).count();
+    let picked = count(&|x| x["outcome"] == "picked");
+    let positioned = count(&|x| x["positioned"] == true);
+    let localized = count(&|x| x.get("estimated_centre_mm").is_some());
+    assert_eq!(picked, 11);
+    assert_eq!(positioned, 13);
+    assert_eq!(v["picking_success_rate"].as_f64(), Some(11.0 / 15.0));
+    assert_eq!(v["positioning_success_rate"].as_f64(), Some(13.0 / 15.0));
+    assert_eq!(v["localization"]["localized"], localized);
+    assert_eq!(localized, 15);
+    assert!(
+        fruits
+            .iter()
+            .all(|x| x["outcome"] != "picked" || x["positioned"] == true)
+    );
+    // The summary prints these same figures beside the paper's.
+    assert!(
+        text.contains("picking success                   73.33%      82.40%"),
+        "{text}"
+    );
+    assert!(
+        text.contains("positioning success               86.67%      87.15%"),
+        "{text}"
+    );
     for a in ["x", "y", "z"] {
-        assert!(v["localization"]["mae_mm"][a].is_number());
-        assert!(v["localization"]["mape_pct"][a].is_number());
+        let mae = v["localization"]["mae_mm"][a].as_f64().unwrap();
+        let mape = v["localization"]["mape_pct"][a].as_f64().unwrap();
+        assert!(
+            mae > 0.0 && mae < 20.0 && mape > 0.0 && mape < 5.0,
+            "{a}: {mae} {mape}"
+        );
+        let line = format!("deviation {} (MAPE){:>21.2}%", a.to_uppercase(), mape);
+        assert!(text.contains(&line), "{line:?} in {text}");
     }
     std::fs::remove_dir_all(&dir).unwrap();
 }

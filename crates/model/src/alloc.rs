@@ -40,6 +40,7 @@ pub struct CachingAlloc {
 }
 
 impl CachingAlloc {
+    /// An empty cache holding at most `max_cached` bytes; `const` so it can be a static.
     pub const fn new(max_cached: usize) -> Self {
         Self {
             max_cached: AtomicUsize::new(max_cached),

@@ -3,13 +3,27 @@
 //!
 //! Every architectural change of the two papers is a switch here, so the ablations (YOLOv4,
 //! +AC, +AC+Mish, ...) and the plain baselines are configurations, not copies of code.
+//!
+//! [`ModelConfig::validate`] is the one check of a model description, run wherever one enters
+//! the program (a config file, a checkpoint's metadata): it bounds every size-like field, so a
+//! description that passes builds a network without panicking or exhausting memory.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
-use anyhow::{Context, bail};
+use citrus_core::bounds::{self, BoundsError, MAX_CLASSES, MAX_IMGSZ};
 use serde::{Deserialize, Serialize};
+use thiserror::Error;
 
 use crate::nn::act::ActKind;
+
+/// Largest channel multiplier (`width`): YOLOv5x/YOLOv8x use 1.25; 2.0 already makes the
+/// full AC-YOLO about 4x its size.
+pub const MAX_WIDTH: f64 = 2.0;
+/// Largest block-count multiplier (`depth`): YOLOv5x uses 1.33.
+pub const MAX_DEPTH: f64 = 3.0;
+/// Smallest `width` and `depth`: below it every layer is already at its floor (8 channels,
+/// one block).
+pub const MIN_SCALE: f64 = 0.01;
 
 /// Network family.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -25,8 +39,10 @@ pub enum Family {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "kebab-case")]
 pub enum Backbone {
+    /// E-ELAN (YOLOv7, CA-YOLOv7).
     #[default]
     Elan,
+    /// MobileNet (the lightweight CA-YOLOv7 variant).
     Mobilenet,
 }
 
@@ -49,7 +65,9 @@ fn one_class() -> usize {
 pub struct ModelConfig {
     /// Human-readable variant name (`ac-yolo-n`, ...), stored in checkpoints.
     pub name: String,
+    /// Network family.
     pub family: Family,
+    /// Number of classes, `1..=MAX_CLASSES`.
     #[serde(default = "one_class")]
     pub num_classes: usize,
     /// Channel multiplier (YOLOv5-style width_multiple; channels rounded up to 8).
@@ -87,6 +105,50 @@ pub struct ModelConfig {
     pub anchors: Vec<[[f32; 2]; 3]>,
 }
 
+/// Why a model config could not be read.
+#[derive(Debug, Error)]
+pub enum ModelConfigError {
+    /// The file could not be read.
+    #[error("cannot read config {}", path.display())]
+    Read {
+        /// The config file.
+        path: PathBuf,
+        /// The I/O error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The TOML does not parse or does not match the schema (unknown field, wrong type).
+    #[error("{0}")]
+    Parse(String),
+    /// A value is out of bounds.
+    #[error(transparent)]
+    Invalid(#[from] BoundsError),
+    /// One of the above, in this file.
+    #[error("invalid config {}", path.display())]
+    InFile {
+        /// The config file.
+        path: PathBuf,
+        /// What is wrong with it.
+        #[source]
+        source: Box<ModelConfigError>,
+    },
+}
+
+/// A TOML error as one line: `line L, column C: message` (toml's own `Display` spans several
+/// lines with a source excerpt).
+pub fn toml_error_line(text: &str, e: &toml::de::Error) -> String {
+    let msg = e.message().trim().replace('\n', " ");
+    match e.span() {
+        Some(span) => {
+            let before = &text[..span.start.min(text.len())];
+            let line = before.matches('\n').count() + 1;
+            let column = before.len() - before.rfind('\n').map_or(0, |i| i + 1) + 1;
+            format!("line {line}, column {column}: {msg}")
+        }
+        None => msg,
+    }
+}
+
 #[derive(Deserialize)]
 struct ConfigFile {
     model: ModelConfig,
@@ -94,59 +156,90 @@ struct ConfigFile {
 
 impl ModelConfig {
     /// Reads the `[model]` table of a TOML file (other tables are left to their readers).
+    /// The error is a [`ModelConfigError`] (`anyhow` so callers' `?` and tail returns stay
+    /// as they are; downcast to branch).
     pub fn from_file(path: impl AsRef<Path>) -> anyhow::Result<Self> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path)
-            .with_context(|| format!("cannot read config {}", path.display()))?;
-        Self::from_toml(&text).with_context(|| format!("invalid config {}", path.display()))
+        let text = std::fs::read_to_string(path).map_err(|source| ModelConfigError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Ok(Self::parse(&text).map_err(|e| ModelConfigError::InFile {
+            path: path.to_path_buf(),
+            source: Box::new(e),
+        })?)
     }
 
+    /// Parses the `[model]` table of a TOML text and validates it (the error is a
+    /// [`ModelConfigError`]).
     pub fn from_toml(text: &str) -> anyhow::Result<Self> {
-        let file: ConfigFile = toml::from_str(text)?;
+        Ok(Self::parse(text)?)
+    }
+
+    fn parse(text: &str) -> Result<Self, ModelConfigError> {
+        let file: ConfigFile =
+            toml::from_str(text).map_err(|e| ModelConfigError::Parse(toml_error_line(text, &e)))?;
         file.model.validate()?;
         Ok(file.model)
     }
 
-    pub fn validate(&self) -> anyhow::Result<()> {
-        if self.levels.is_empty() || self.levels.windows(2).any(|w| w[1] != w[0] + 1) {
-            bail!(
-                "levels must be consecutive and increasing, got {:?}",
-                self.levels
-            );
-        }
+    /// Checks every field against the bounds a network can be built with; the error names
+    /// the field (`model.width`), its value and the allowed range.
+    pub fn validate(&self) -> Result<(), BoundsError> {
         let (lo, hi) = match self.family {
             Family::AcYolo => (1, 5),
             Family::Yolov7 => (3, 5),
         };
-        if self.levels[0] < lo || *self.levels.last().unwrap() > hi {
-            bail!(
-                "levels {:?} outside {lo}..={hi} for {:?}",
-                self.levels,
-                self.family
-            );
-        }
-        if self.family == Family::Yolov7 && self.levels != [3, 4, 5] {
-            bail!("the YOLOv7 family detects at levels [3, 4, 5]");
-        }
-        if self.anchors.len() != self.levels.len() {
-            bail!(
-                "{} anchor triples for {} levels",
+        let family = match self.family {
+            Family::AcYolo => "ac-yolo",
+            Family::Yolov7 => "yolov7",
+        };
+        bounds::rule(
+            "model.levels",
+            !self.levels.is_empty() && self.levels.windows(2).all(|w| w[1] == w[0] + 1),
+            format!("{:?}: must be consecutive and increasing", self.levels),
+        )?;
+        bounds::rule(
+            "model.levels",
+            self.levels.iter().all(|l| (lo..=hi).contains(l)),
+            format!(
+                "{:?}: each level must be in {lo}..={hi} for {family}",
+                self.levels
+            ),
+        )?;
+        bounds::rule(
+            "model.levels",
+            self.family != Family::Yolov7 || self.levels == [3, 4, 5],
+            format!(
+                "{:?}: the yolov7 family detects at levels [3, 4, 5]",
+                self.levels
+            ),
+        )?;
+        bounds::rule(
+            "model.anchors",
+            self.anchors.len() == self.levels.len(),
+            format!(
+                "{} anchor triples for {} levels (one triple per level)",
                 self.anchors.len(),
                 self.levels.len()
-            );
+            ),
+        )?;
+        for &v in self.anchors.iter().flatten().flatten() {
+            bounds::float_in("model.anchors", v as f64, 0.0, MAX_IMGSZ as f64)?;
+            bounds::rule(
+                "model.anchors",
+                v > 0.0,
+                format!("{v}: anchors must be positive"),
+            )?;
         }
-        if self.anchors.iter().flatten().flatten().any(|&v| !(v > 0.0)) {
-            bail!("anchors must be positive");
-        }
-        if !(self.width > 0.0 && self.depth > 0.0) || self.num_classes == 0 {
-            bail!("width, depth and num_classes must be positive");
-        }
-        if self.head_convs != 3 && self.head_convs != 5 {
-            bail!(
-                "head_convs is 3 (AC-YOLO) or 5 (YOLOv4), got {}",
-                self.head_convs
-            );
-        }
+        bounds::in_range("model.num_classes", self.num_classes as u64, 1, MAX_CLASSES)?;
+        bounds::float_in("model.width", self.width, MIN_SCALE, MAX_WIDTH)?;
+        bounds::float_in("model.depth", self.depth, MIN_SCALE, MAX_DEPTH)?;
+        bounds::rule(
+            "model.head_convs",
+            self.head_convs == 3 || self.head_convs == 5,
+            format!("{}: must be 3 (AC-YOLO) or 5 (YOLOv4)", self.head_convs),
+        )?;
         Ok(())
     }
 
@@ -160,10 +253,12 @@ impl ModelConfig {
         ((n as f64 * self.depth).round() as usize).max(1)
     }
 
+    /// Stride of each detection level, lowest level first.
     pub fn strides(&self) -> Vec<usize> {
         self.levels.iter().map(|&l| 1 << l).collect()
     }
 
+    /// The network's total downsampling: an input side must be a multiple of it.
     pub fn max_stride(&self) -> usize {
         1 << self
             .levels
@@ -177,11 +272,11 @@ impl ModelConfig {
             })
     }
 
+    /// Values per anchor in the head's output: box (4), objectness, class scores.
     pub fn outputs_per_anchor(&self) -> usize {
         5 + self.num_classes
     }
 }
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -234,5 +329,31 @@ mod tests {
         assert_eq!(c.ch(20), 8);
         assert_eq!(c.n(8), 3);
         assert_eq!(c.n(1), 1);
+    }
+
+    #[test]
+    fn out_of_bounds_fields_name_field_value_and_bound() {
+        let base = std::fs::read_to_string(
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/ac-yolo.toml"),
+        )
+        .unwrap();
+        let err = |from: &str, to: &str| {
+            assert!(base.contains(from), "{from}");
+            ModelConfig::from_toml(&base.replacen(from, to, 1))
+                .unwrap_err()
+                .to_string()
+        };
+        let e = err("levels = [2, 3, 4]", "levels = [9]");
+        assert!(e.contains("model.levels") && e.contains("1..=5"), "{e}");
+        let e = err("width = 1.0", "width = 1000.0");
+        assert_eq!(e, "model.width = 1000 is outside 0.01..=2");
+        let e = err("num_classes = 1", "num_classes = 100000000");
+        assert_eq!(e, "model.num_classes = 100000000 is outside 1..=10000");
+        let e = err("width = 1.0", "width = nan");
+        assert_eq!(e, "model.width = NaN is not a finite number");
+        let e = err("[[6.0, 8.0]", "[[inf, 8.0]");
+        assert!(e.contains("model.anchors = inf"), "{e}");
+        let e = err("name = ", "nmae = ");
+        assert!(e.starts_with("line ") && e.contains("nmae"), "{e}");
     }
 }

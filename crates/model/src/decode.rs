@@ -11,15 +11,7 @@ use burn::prelude::*;
 
 use crate::detector::HeadSpec;
 
-/// One detection: box `[x1, y1, x2, y2]` in pixels (the model's input, or the original image
-/// once mapped back), score `obj * p(class)`. The one detection type of decode, NMS, the
-/// metrics and the deploy crate.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct Detection {
-    pub bbox: [f32; 4],
-    pub score: f32,
-    pub class: usize,
-}
+pub use citrus_core::Detection;
 
 fn sigmoid(v: f32) -> f32 {
     1.0 / (1.0 + (-v).exp())

@@ -13,7 +13,9 @@ use crate::yolov7::neck::Yolov7Neck;
 /// The family's body (backbone + neck).
 #[derive(Module, Debug)]
 pub enum Net {
+    /// AC-YOLO or YOLOv4.
     AcYolo(AcYolo),
+    /// CA-YOLOv7 or YOLOv7.
     Yolov7(Yolov7),
 }
 
@@ -24,10 +26,12 @@ pub struct HeadSpec {
     pub strides: Vec<usize>,
     /// Anchors `[w, h]` in input pixels, three per level.
     pub anchors: Vec<[[f32; 2]; 3]>,
+    /// Classes the head predicts.
     pub num_classes: usize,
 }
 
 impl HeadSpec {
+    /// The layout a [`Detector`] built from `cfg` produces.
     pub fn from_config(cfg: &ModelConfig) -> Self {
         Self {
             strides: cfg.strides(),
@@ -41,22 +45,29 @@ impl HeadSpec {
         5 + self.num_classes
     }
 
+    /// Anchors at each level (always [`ANCHORS_PER_LEVEL`]).
     pub fn anchors_per_level(&self) -> usize {
         ANCHORS_PER_LEVEL
     }
 }
 
+/// A whole detector: the family's body and the detection head.
+///
 /// Shapes: `[B, 3, H, W]` (RGB in 0..1, H and W multiples of the largest stride) -> one map per
 /// level `[B, 3 * (5 + nc), H / s, W / s]`.
 #[derive(Module, Debug)]
 pub struct Detector {
+    /// Backbone and neck of the configured family.
     pub net: Net,
+    /// The anchor-based output convs.
     pub head: DetectHead,
+    /// The config it was built from (saved inside checkpoints, not a parameter).
     #[module(skip)]
     pub config: ModelConfig,
 }
 
 impl Detector {
+    /// A freshly initialised detector for `cfg`.
     pub fn new(cfg: &ModelConfig, device: &Device) -> Self {
         let strides = cfg.strides();
         let (net, head_in, implicit) = match cfg.family {
@@ -78,6 +89,7 @@ impl Detector {
         }
     }
 
+    /// Raw head maps, lowest level first (not sigmoid-ed: the loss and decoding do that).
     pub fn forward(&self, x: Tensor<4>) -> Vec<Tensor<4>> {
         let feats = match &self.net {
             Net::AcYolo(n) => n.forward(x),
@@ -86,6 +98,7 @@ impl Detector {
         self.head.forward(feats)
     }
 
+    /// The layout of [`Self::forward`]'s output.
     pub fn spec(&self) -> HeadSpec {
         HeadSpec::from_config(&self.config)
     }

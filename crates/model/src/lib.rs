@@ -6,6 +6,13 @@
 //! - [`decode`], [`nms`]: raw head maps to detections.
 //! - [`checkpoint`]: SafeTensors weights with the config inside; [`summary`]: size and FLOPs.
 //! - [`alloc`]: a caching global allocator for binaries (no page faults on reused tensors).
+//! - [`device`]: the backend chosen by name; [`flops`]: conv FLOPs counted during a forward.
+//!
+//! Every block documents its paper and its shapes as `[B, C, H, W] -> [B, C', H', W']`.
+//! The most used types are re-exported at the root: [`ModelConfig`], [`Detector`],
+//! [`HeadSpec`], [`Detection`].
+
+#![warn(missing_docs)]
 
 pub mod ac_yolo;
 pub mod alloc;

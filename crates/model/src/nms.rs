@@ -5,7 +5,7 @@
 use burn::prelude::*;
 use burn::vision::{Nms, NmsOptions};
 
-use crate::decode::Detection;
+use citrus_core::Detection;
 
 /// Candidates kept (best scores first) before suppression: NMS is quadratic, and an
 /// untrained model at validation's conf 0.001 proposes nearly every cell.
@@ -56,16 +56,6 @@ pub fn nms(dets: &[Detection], iou: f32, max_det: usize) -> Vec<Detection> {
     keep.into_iter().map(|i| dets[i as usize]).collect()
 }
 
-/// IoU of two xyxy boxes.
-pub fn iou(a: &[f32; 4], b: &[f32; 4]) -> f32 {
-    let iw = (a[2].min(b[2]) - a[0].max(b[0])).max(0.0);
-    let ih = (a[3].min(b[3]) - a[1].max(b[1])).max(0.0);
-    let inter = iw * ih;
-    let area = |r: &[f32; 4]| (r[2] - r[0]).max(0.0) * (r[3] - r[1]).max(0.0);
-    let union = area(a) + area(b) - inter;
-    if union > 0.0 { inter / union } else { 0.0 }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -94,13 +84,5 @@ mod tests {
         // A looser threshold keeps the overlapping pair.
         assert_eq!(nms(&d, 0.7, 100).len(), 4);
         assert_eq!(nms(&d, 0.5, 2).len(), 2);
-    }
-
-    #[test]
-    fn iou_closed_form() {
-        assert!(
-            (iou(&[0.0, 0.0, 10.0, 10.0], &[5.0, 0.0, 15.0, 10.0]) - 50.0 / 150.0).abs() < 1e-6
-        );
-        assert_eq!(iou(&[0.0, 0.0, 1.0, 1.0], &[2.0, 2.0, 3.0, 3.0]), 0.0);
     }
 }

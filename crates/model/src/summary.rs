@@ -7,27 +7,38 @@ use serde::Serialize;
 use crate::detector::Detector;
 use crate::flops;
 
+/// One head level's output map.
 #[derive(Debug, Clone, Serialize)]
 pub struct OutputShape {
+    /// Input pixels per cell.
     pub stride: usize,
+    /// `anchors * (5 + classes)`.
     pub channels: usize,
+    /// Rows of cells.
     pub height: usize,
+    /// Columns of cells.
     pub width: usize,
 }
 
+/// What `summary` prints: size and cost of a network at one input size.
 #[derive(Debug, Clone, Serialize)]
-pub struct Summary {
+pub struct ModelSummary {
+    /// The config's name.
     pub name: String,
+    /// Square input side, pixels.
     pub imgsz: usize,
+    /// Parameters, BatchNorm running statistics included (burn's count).
     pub params: usize,
+    /// Forward FLOPs at `imgsz` (multiply-add = 2), billions.
     pub gflops: f64,
     /// f32 parameters, in MB (10^6 bytes).
     pub weights_mb: f64,
+    /// One entry per head level, lowest stride first.
     pub outputs: Vec<OutputShape>,
 }
 
 /// Runs one forward pass at `imgsz x imgsz` (batch 1) to measure shapes and FLOPs.
-pub fn summarize(model: &Detector, imgsz: usize, device: &Device) -> anyhow::Result<Summary> {
+pub fn summarize(model: &Detector, imgsz: usize, device: &Device) -> anyhow::Result<ModelSummary> {
     let s = model.max_stride();
     if imgsz == 0 || imgsz % s != 0 {
         anyhow::bail!("--imgsz {imgsz} must be a positive multiple of the model's stride {s}");
@@ -48,7 +59,7 @@ pub fn summarize(model: &Detector, imgsz: usize, device: &Device) -> anyhow::Res
             }
         })
         .collect();
-    Ok(Summary {
+    Ok(ModelSummary {
         name: model.config.name.clone(),
         imgsz,
         params,
@@ -58,7 +69,7 @@ pub fn summarize(model: &Detector, imgsz: usize, device: &Device) -> anyhow::Res
     })
 }
 
-impl std::fmt::Display for Summary {
+impl std::fmt::Display for ModelSummary {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         writeln!(f, "{} at {}x{}", self.name, self.imgsz, self.imgsz)?;
         writeln!(f, "  {:>6}  {:>8}  {:>10}", "stride", "channels", "map")?;

@@ -1,24 +1,45 @@
 //! The run configuration: one TOML file holds the `[model]` table (read by the model crate),
 //! `[train]`, `[augment]` (the data crate's transforms) and `[loss]`.
+//!
+//! [`RunConfig::validate`] is the one validation pass of a run's settings, run at load and
+//! again after command-line overrides: every float is finite and in range, every size-like
+//! value bounded, the run name one path component. Its errors name the field
+//! (`train.momentum`), the value and the allowed range.
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, bail};
+use citrus_core::bounds::{self, BoundsError, MAX_IMGSZ};
 use citrus_data::AugmentConfig;
 use citrus_model::ModelConfig;
+use citrus_model::config::toml_error_line;
 use serde::{Deserialize, Serialize};
+use thiserror::Error;
 
 use crate::loss::LossConfig;
 
+/// Largest batch size.
+pub const MAX_BATCH: u64 = 1024;
+/// Largest nominal batch (`nbs`).
+pub const MAX_NBS: u64 = 65_536;
+/// Largest epoch count.
+pub const MAX_EPOCHS: u64 = 100_000;
+/// Largest number of detections kept per image in validation (`max_det`).
+pub const MAX_DET: u64 = 100_000;
+/// Largest synthetic orchard (`[train.synth] images`).
+pub const MAX_SYNTH_IMAGES: u64 = 1_000_000;
+
+/// Optimizer of a run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum OptimizerKind {
     /// SGD with Nesterov momentum (YOLOv5/v7 default).
     Sgd,
+    /// AdamW (decoupled weight decay); `momentum` is its beta1.
     #[serde(rename = "adamw", alias = "adam-w")]
     AdamW,
 }
 
+/// Learning-rate decay after warm-up.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Schedule {
@@ -34,9 +55,13 @@ pub enum Schedule {
 pub struct SynthData {
     /// Where the generated dataset is written (relative to the working directory).
     pub dir: PathBuf,
+    /// Images generated (all splits).
     pub images: usize,
+    /// Generator seed.
     pub seed: u64,
+    /// Fraction of the images in the val split.
     pub val_fraction: f64,
+    /// Fraction of the images in the test split.
     pub test_fraction: f64,
 }
 
@@ -56,37 +81,51 @@ impl Default for SynthData {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct TrainConfig {
-    /// Run name: outputs go to `runs/<name>/`.
+    /// Run name: outputs go to `runs/<name>/`. One path component.
     pub name: String,
     /// `"synthetic"` (the built-in orchard, generated on first use) or a `data.yaml` path.
     pub data: String,
+    /// The synthetic orchard's settings (used when `data = "synthetic"`).
     pub synth: SynthData,
+    /// Square training and validation input side, pixels; a multiple of the model's stride.
     pub imgsz: usize,
+    /// Epochs to train.
     pub epochs: usize,
+    /// Images per batch.
     pub batch: usize,
     /// Nominal batch: gradients are accumulated over `round(nbs / batch)` batches.
     pub nbs: usize,
+    /// SGD or AdamW.
     pub optimizer: OptimizerKind,
+    /// Initial (peak) learning rate.
     pub lr0: f64,
     /// Final learning rate as a fraction of lr0.
     pub lrf: f64,
+    /// SGD momentum, or AdamW's beta1.
     pub momentum: f64,
+    /// Weight decay of conv kernels (scaled to the nominal batch).
     pub weight_decay: f64,
+    /// Warm-up length, epochs (fractions allowed).
     pub warmup_epochs: f64,
     /// Biases start warm-up at this learning rate and fall to the schedule's (YOLOv5).
     pub warmup_bias_lr: f64,
+    /// Decay after warm-up.
     pub schedule: Schedule,
     /// EMA of the weights: `d = decay * (1 - exp(-updates / tau))`.
     pub ema_decay: f64,
+    /// EMA ramp-up, updates.
     pub ema_tau: f64,
     /// Stop when val fitness has not improved for this many epochs (0: never).
     pub patience: usize,
+    /// Seed of weight init, data order and augmentation.
     pub seed: u64,
     /// Turn mosaic off for the last N epochs (ultralytics' close_mosaic).
     pub close_mosaic: usize,
-    /// Validation thresholds (ultralytics val: conf 0.001, iou 0.6, 300 dets).
+    /// Validation confidence threshold (ultralytics val: 0.001).
     pub val_conf: f32,
+    /// Validation NMS IoU threshold (ultralytics val: 0.6).
     pub val_iou: f32,
+    /// Detections kept per image in validation (ultralytics val: 300).
     pub max_det: usize,
     /// Use at most this many training images (0: all), e.g. for a quick smoke run.
     pub max_train_images: usize,
@@ -133,48 +172,269 @@ impl Default for TrainConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RunConfig {
+    /// The network (`[model]`).
     pub model: ModelConfig,
+    /// Training settings (`[train]`).
     #[serde(default)]
     pub train: TrainConfig,
+    /// Augmentation (`[augment]`).
     #[serde(default)]
     pub augment: AugmentConfig,
+    /// Loss hyper-parameters (`[loss]`).
     #[serde(default)]
     pub loss: LossConfig,
 }
 
+/// Why a run's settings are refused. Every one of these is the user's input being wrong.
+#[derive(Debug, Error)]
+pub enum RunConfigError {
+    /// The file could not be read.
+    #[error("cannot read config {}", path.display())]
+    Read {
+        /// The config file.
+        path: PathBuf,
+        /// The I/O error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The TOML does not parse or does not match the schema (`line L, column C: message`).
+    #[error("{0}")]
+    Parse(String),
+    /// A value is out of bounds (the error names field, value and range).
+    #[error(transparent)]
+    Value(#[from] BoundsError),
+    /// The `[augment]` table is out of bounds (the data crate's message, naming the field).
+    #[error("{0}")]
+    Augment(String),
+    /// The config's class count is not the dataset's.
+    #[error(
+        "model.num_classes = {config} but {} names {data} classes: set num_classes = {data} \
+         or train on a dataset with {config}",
+        yaml.display()
+    )]
+    ClassCount {
+        /// `[model] num_classes`.
+        config: usize,
+        /// Classes the dataset's yaml names.
+        data: usize,
+        /// The dataset.
+        yaml: PathBuf,
+    },
+    /// One of the above, in this file.
+    #[error("invalid config {}", path.display())]
+    InFile {
+        /// The config file.
+        path: PathBuf,
+        /// What is wrong with it.
+        #[source]
+        source: Box<RunConfigError>,
+    },
+}
+
+/// `name` must be one normal path component: no separator, not `.` or `..`, not empty.
+pub fn check_run_name(field: &str, name: &str) -> Result<(), BoundsError> {
+    let mut parts = Path::new(name).components();
+    let one_normal = matches!(
+        (parts.next(), parts.next()),
+        (Some(std::path::Component::Normal(_)), None)
+    );
+    bounds::rule(
+        field,
+        one_normal && !name.contains(['/', '\\', '\0']) && name.len() <= 255,
+        format!("{name:?} must be one folder name (no `/`, `\\`, `..`; at most 255 bytes)"),
+    )
+}
+
+impl TrainConfig {
+    /// Bounds of every `[train]` field (the model's stride is checked by [`RunConfig`]).
+    pub fn validate(&self) -> Result<(), BoundsError> {
+        check_run_name("train.name", &self.name)?;
+        bounds::rule(
+            "train.data",
+            !self.data.is_empty(),
+            "must name a data.yaml or \"synthetic\"",
+        )?;
+        let s = &self.synth;
+        bounds::in_range("train.synth.images", s.images as u64, 1, MAX_SYNTH_IMAGES)?;
+        bounds::float_in("train.synth.val_fraction", s.val_fraction, 0.0, 1.0)?;
+        bounds::float_in("train.synth.test_fraction", s.test_fraction, 0.0, 1.0)?;
+        bounds::rule(
+            "train.synth",
+            s.val_fraction + s.test_fraction < 1.0,
+            format!(
+                "val_fraction + test_fraction = {} leaves no training images",
+                s.val_fraction + s.test_fraction
+            ),
+        )?;
+        bounds::in_range("train.imgsz", self.imgsz as u64, 32, MAX_IMGSZ)?;
+        bounds::in_range("train.epochs", self.epochs as u64, 1, MAX_EPOCHS)?;
+        bounds::in_range("train.batch", self.batch as u64, 1, MAX_BATCH)?;
+        bounds::in_range("train.nbs", self.nbs as u64, 1, MAX_NBS)?;
+        // Positive rates: a zero one trains nothing.
+        positive("train.lr0", self.lr0, 1.0)?;
+        positive("train.lrf", self.lrf, 1.0)?;
+        below_one("train.momentum", self.momentum)?;
+        bounds::float_in("train.weight_decay", self.weight_decay, 0.0, 1.0)?;
+        bounds::float_in(
+            "train.warmup_epochs",
+            self.warmup_epochs,
+            0.0,
+            MAX_EPOCHS as f64,
+        )?;
+        bounds::float_in("train.warmup_bias_lr", self.warmup_bias_lr, 0.0, 1.0)?;
+        // Decay 1 would freeze the EMA at the initial weights: the saved model learns nothing.
+        below_one("train.ema_decay", self.ema_decay)?;
+        positive("train.ema_tau", self.ema_tau, 1e9)?;
+        bounds::float_in("train.val_conf", self.val_conf as f64, 0.0, 1.0)?;
+        bounds::float_in("train.val_iou", self.val_iou as f64, 0.0, 1.0)?;
+        bounds::in_range("train.max_det", self.max_det as u64, 1, MAX_DET)?;
+        bounds::float_in("train.autoanchor_bpr", self.autoanchor_bpr, 0.0, 1.0)?;
+        Ok(())
+    }
+}
+
+/// `value` in `(0, hi]`.
+fn positive(name: &str, value: f64, hi: f64) -> Result<(), BoundsError> {
+    bounds::float_in(name, value, 0.0, hi)?;
+    bounds::rule(name, value > 0.0, format!("{value} must be above 0"))
+}
+
+/// `value` in `[0, 1)`.
+fn below_one(name: &str, value: f64) -> Result<(), BoundsError> {
+    bounds::float_in(name, value, 0.0, 1.0)?;
+    bounds::rule(name, value < 1.0, format!("{value} must be below 1"))
+}
+
 impl RunConfig {
-    pub fn from_file(path: impl AsRef<Path>) -> anyhow::Result<Self> {
+    /// Reads and validates a config file.
+    pub fn from_file(path: impl AsRef<Path>) -> Result<Self, RunConfigError> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path)
-            .with_context(|| format!("cannot read config {}", path.display()))?;
-        let cfg: RunConfig =
-            toml::from_str(&text).with_context(|| format!("invalid config {}", path.display()))?;
-        cfg.validate()
-            .with_context(|| format!("invalid config {}", path.display()))?;
+        let in_file = |e: RunConfigError| RunConfigError::InFile {
+            path: path.to_path_buf(),
+            source: Box::new(e),
+        };
+        let text = std::fs::read_to_string(path).map_err(|source| RunConfigError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let cfg: RunConfig = toml::from_str(&text)
+            .map_err(|e| in_file(RunConfigError::Parse(toml_error_line(&text, &e))))?;
+        cfg.validate().map_err(in_file)?;
         Ok(cfg)
     }
 
-    pub fn validate(&self) -> anyhow::Result<()> {
+    /// The one validation pass: the model, `[train]`, `[loss]` (one objectness weight per
+    /// detection level) and `[augment]`, and the input size against the model's stride.
+    pub fn validate(&self) -> Result<(), RunConfigError> {
         self.model.validate()?;
-        let t = &self.train;
-        if t.imgsz % self.model.max_stride() != 0 {
-            bail!(
-                "imgsz {} is not a multiple of the model's stride {}",
-                t.imgsz,
-                self.model.max_stride()
-            );
-        }
-        if t.batch == 0 || t.epochs == 0 || t.nbs == 0 {
-            bail!("batch, epochs and nbs must be positive");
-        }
-        if !(t.lr0 > 0.0 && t.lrf > 0.0) {
-            bail!("lr0 and lrf must be positive");
-        }
+        self.train.validate()?;
+        self.loss.validate(self.model.levels.len())?;
+        self.augment
+            .validate()
+            .map_err(|e| RunConfigError::Augment(format!("{e:#}")))?;
+        let stride = self.model.max_stride();
+        bounds::rule(
+            "train.imgsz",
+            self.train.imgsz.is_multiple_of(stride),
+            format!(
+                "{} is not a multiple of the model's stride {stride}",
+                self.train.imgsz
+            ),
+        )?;
         Ok(())
     }
 
     /// Gradient-accumulation steps to reach the nominal batch.
     pub fn accumulate(&self) -> usize {
         ((self.train.nbs as f64 / self.train.batch as f64).round() as usize).max(1)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn default_text() -> String {
+        std::fs::read_to_string(
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/default.toml"),
+        )
+        .unwrap()
+    }
+
+    fn err_with(from: &str, to: &str) -> String {
+        let text = default_text();
+        assert!(text.contains(from), "{from}");
+        let cfg: Result<RunConfig, _> = toml::from_str(&text.replacen(from, to, 1));
+        match cfg {
+            Ok(c) => c.validate().unwrap_err().to_string(),
+            Err(e) => toml_error_line(&text, &e),
+        }
+    }
+
+    #[test]
+    fn shipped_run_configs_validate() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs");
+        for name in ["default.toml", "applebbch81.toml"] {
+            RunConfig::from_file(dir.join(name)).unwrap();
+        }
+    }
+
+    #[test]
+    fn out_of_range_hyper_parameters_name_field_and_range() {
+        let e = err_with("lr0 = 0.004", "lr0 = 1e30\nmomentum = 0.9");
+        assert!(
+            e == "train.lr0 = 1000000000000000000000000000000 is outside 0..=1",
+            "{e}"
+        );
+        let e = err_with("lr0 = 0.004", "lr0 = 0.0");
+        assert_eq!(e, "train.lr0: 0 must be above 0");
+        let e = err_with("lr0 = 0.004", "lr0 = 0.004\nmomentum = nan");
+        assert_eq!(e, "train.momentum = NaN is not a finite number");
+        let e = err_with("lr0 = 0.004", "lr0 = 0.004\nema_decay = 2");
+        assert_eq!(e, "train.ema_decay = 2 is outside 0..=1");
+        let e = err_with("lr0 = 0.004", "lr0 = 0.004\nval_iou = 5");
+        assert_eq!(e, "train.val_iou = 5 is outside 0..=1");
+        let e = err_with("lr0 = 0.004", "lr0 = 0.004\nmax_det = 0");
+        assert_eq!(e, "train.max_det = 0 is outside 1..=100000");
+        let e = err_with("name = \"default\"", "name = \"../../x\"");
+        assert!(
+            e.starts_with("train.name: \"../../x\" must be one folder name"),
+            "{e}"
+        );
+        let e = err_with("[augment]", "[loss]\nbox_gain = nan\n[augment]");
+        assert_eq!(e, "loss.box_gain = NaN is not a finite number");
+        let e = err_with("[augment]", "[loss]\nbalance = [4.0, 1.0]\n[augment]");
+        assert!(e.contains("loss.balance") && e.contains("3 levels"), "{e}");
+        let e = err_with("scale = 0.3", "scale = nan");
+        assert!(e.contains("augment.scale"), "{e}");
+        let e = err_with("imgsz = 256", "imgsz = 250");
+        assert!(e.contains("multiple of the model's stride 16"), "{e}");
+        let e = err_with("imgsz = 256", "imgsz = 4294967280");
+        assert!(e.contains("train.imgsz") && e.contains("32..=8192"), "{e}");
+    }
+
+    #[test]
+    fn file_errors_name_the_file() {
+        let dir = std::env::temp_dir().join(format!("citrus-runcfg-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("bad.toml");
+        std::fs::write(
+            &p,
+            default_text().replace("epochs = 7", "epochs = 7\nepoch = 3"),
+        )
+        .unwrap();
+        let e = RunConfig::from_file(&p).unwrap_err();
+        assert!(e.to_string().contains("bad.toml"), "{e}");
+        let RunConfigError::InFile { source, .. } = &e else {
+            panic!("{e:?}")
+        };
+        assert!(
+            source.to_string().contains("unknown field `epoch`"),
+            "{source}"
+        );
+        assert!(source.to_string().starts_with("line "), "{source}");
+        let e = RunConfig::from_file(dir.join("missing.toml")).unwrap_err();
+        assert!(matches!(e, RunConfigError::Read { .. }), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -1,6 +1,21 @@
+//! citrus-train: training and evaluation of the detectors.
+//!
+//! - [`config`]: the run configuration file (`[model]`, `[train]`, `[augment]`, `[loss]`).
+//! - [`loss`]: CIoU box loss, objectness and class BCE with YOLOv5/v7 target assignment.
+//! - [`optim`]: SGD and AdamW with YOLO's parameter groups, warm-up and schedules, the EMA.
+//! - [`trainer`]: the training loop (setup, epochs, validation, checkpoints, resume).
+//! - [`validator`]: a model over a validation loader through the inference layer
+//!   (`citrus_infer`), into the metrics.
+//! - [`metrics`]: COCOeval-exact AP, P/R/F1, confusion matrix, reports and plots.
+
 pub mod config;
 pub mod loss;
 pub mod metrics;
 pub mod optim;
 pub mod trainer;
 pub mod validator;
+
+pub use config::RunConfig;
+pub use metrics::{Evaluator, GroundTruth, Summary};
+pub use trainer::{TrainOptions, TrainOutcome, train};
+pub use validator::validate;

@@ -8,6 +8,7 @@
 
 use burn::prelude::*;
 use burn::tensor::activation::{log_sigmoid, sigmoid};
+use citrus_core::bounds::{self, BoundsError};
 use citrus_model::HeadSpec;
 use serde::{Deserialize, Serialize};
 
@@ -17,8 +18,11 @@ pub use citrus_data::Target;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct LossConfig {
+    /// Weight of the CIoU box loss.
     pub box_gain: f32,
+    /// Weight of the objectness loss.
     pub obj_gain: f32,
+    /// Weight of the class loss.
     pub cls_gain: f32,
     /// Anchor matching: max(w/aw, aw/w, h/ah, ah/h) must be below this.
     pub anchor_t: f32,
@@ -26,6 +30,7 @@ pub struct LossConfig {
     pub balance: Vec<f32>,
     /// Objectness target = (1 - r) + r * IoU (YOLOv5's `model.gr`, 1.0).
     pub iou_ratio: f32,
+    /// Class-target smoothing: targets `1 - eps/2` and `eps/2`.
     pub label_smoothing: f32,
     /// Hold CIoU's trade-off weight alpha constant in the gradient, as YOLOv5 does.
     pub detach_alpha: bool,
@@ -46,17 +51,61 @@ impl Default for LossConfig {
     }
 }
 
+/// Largest loss gain or objectness weight accepted (YOLOv5's hyp ranges stay under 10).
+pub const MAX_GAIN: f64 = 1000.0;
+
+impl LossConfig {
+    /// Every value finite and in range, and one `balance` weight per detection level
+    /// (`levels`: the model's level count). Errors name the field (`loss.box_gain`).
+    pub fn validate(&self, levels: usize) -> Result<(), BoundsError> {
+        bounds::float_in("loss.box_gain", self.box_gain as f64, 0.0, MAX_GAIN)?;
+        bounds::float_in("loss.obj_gain", self.obj_gain as f64, 0.0, MAX_GAIN)?;
+        bounds::float_in("loss.cls_gain", self.cls_gain as f64, 0.0, MAX_GAIN)?;
+        // A ratio threshold of 1 or less matches no anchor: nothing would be learned.
+        bounds::float_in("loss.anchor_t", self.anchor_t as f64, 1.0, 100.0)?;
+        bounds::rule(
+            "loss.anchor_t",
+            self.anchor_t > 1.0,
+            format!("{} must be above 1", self.anchor_t),
+        )?;
+        bounds::rule(
+            "loss.balance",
+            self.balance.len() == levels,
+            format!(
+                "{} weights for {levels} levels (one per detection level, lowest first)",
+                self.balance.len()
+            ),
+        )?;
+        for &b in &self.balance {
+            bounds::float_in("loss.balance", b as f64, 0.0, MAX_GAIN)?;
+        }
+        bounds::float_in("loss.iou_ratio", self.iou_ratio as f64, 0.0, 1.0)?;
+        bounds::float_in(
+            "loss.label_smoothing",
+            self.label_smoothing as f64,
+            0.0,
+            1.0,
+        )?;
+        Ok(())
+    }
+}
+
 /// One prediction slot assigned to a ground-truth box, in grid units of its level.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Assigned {
+    /// Image of the batch.
     pub batch: usize,
+    /// Anchor index within the level.
     pub anchor: usize,
+    /// Cell row.
     pub gj: usize,
+    /// Cell column.
     pub gi: usize,
     /// Box centre relative to cell (gi, gj), in `[-0.5, 1.5)`, and size, in cells.
     pub tbox: [f32; 4],
     /// The anchor's size in cells.
     pub anchor_wh: [f32; 2],
+    /// Ground-truth class.
     pub class: usize,
 }
 
@@ -167,20 +216,26 @@ pub fn bce_with_logits<const D: usize>(x: Tensor<D>, t: Tensor<D>) -> Tensor<D> 
 pub struct LossOutput {
     /// `(box + obj + cls) * batch_size`, YOLOv5's scaling.
     pub total: Tensor<1>,
+    /// Box (CIoU) part.
     pub box_loss: f32,
+    /// Objectness part.
     pub obj_loss: f32,
+    /// Class part.
     pub cls_loss: f32,
 }
 
 /// The YOLO loss for a head layout and input size.
 pub struct YoloLoss {
+    /// The head's layout (strides, anchors, classes).
     pub spec: HeadSpec,
+    /// Hyper-parameters.
     pub cfg: LossConfig,
     /// Gains after YOLOv5's scaling by number of levels, classes and image size.
     gains: [f32; 3],
 }
 
 impl YoloLoss {
+    /// The loss of a head at input size `imgsz` (the gains scale with it, as in YOLOv5).
     pub fn new(spec: HeadSpec, cfg: LossConfig, imgsz: usize) -> Self {
         let nl = spec.strides.len() as f32;
         let nc = spec.num_classes as f32;

@@ -56,20 +56,28 @@ pub fn build_optimizer(cfg: &RunConfig) -> anyhow::Result<ModuleOptimizer> {
 /// Learning rate of one group as a function of the optimizer step, YOLOv5's rule.
 #[derive(Debug, Clone)]
 pub struct YoloLr {
+    /// Peak learning rate.
     pub lr0: f64,
+    /// Final learning rate as a fraction of `lr0`.
     pub lrf: f64,
+    /// Epochs of the run.
     pub epochs: usize,
+    /// Batches per epoch.
     pub batches_per_epoch: usize,
+    /// Batches per optimizer step.
     pub accumulate: usize,
+    /// Warm-up length, batches.
     pub warmup_batches: usize,
     /// Where warm-up starts (0 for weights, `warmup_bias_lr` for biases).
     pub warmup_start: f64,
+    /// Decay after warm-up.
     pub schedule: Schedule,
     /// Optimizer steps taken so far.
     pub step: usize,
 }
 
 impl YoloLr {
+    /// The rule for one group (`bias`: the bias group's warm-up) from optimizer step `step`.
     pub fn new(cfg: &RunConfig, batches_per_epoch: usize, bias: bool, step: usize) -> Self {
         let t = &cfg.train;
         Self {
@@ -99,6 +107,7 @@ impl YoloLr {
         }
     }
 
+    /// Learning rate at optimizer step `step` (warm-up, then the schedule).
     pub fn lr_at(&self, step: usize) -> f64 {
         let batch = step * self.accumulate;
         let epoch = batch / self.batches_per_epoch;
@@ -173,13 +182,18 @@ impl ModuleMapper for Blend {
 /// Model EMA (YOLOv5's ModelEMA): weights and BN statistics averaged with a decay that ramps
 /// up over the first `tau` updates, kept on the plain (non-autodiff) device.
 pub struct Ema {
+    /// The averaged model (plain device): what is validated and saved.
     pub model: Detector,
+    /// Updates so far (the decay's ramp-up position).
     pub updates: usize,
+    /// Final decay.
     pub decay: f64,
+    /// Ramp-up length, updates.
     pub tau: f64,
 }
 
 impl Ema {
+    /// An EMA starting from `model`'s weights, `updates` into its ramp-up (0 for a new run).
     pub fn new(model: &Detector, decay: f64, tau: f64, updates: usize) -> Self {
         Self {
             model: model.valid(),
@@ -189,6 +203,7 @@ impl Ema {
         }
     }
 
+    /// Blends `model`'s current weights in.
     pub fn update(&mut self, model: &Detector) {
         self.updates += 1;
         let d = self.decay * (1.0 - (-(self.updates as f64) / self.tau).exp());

@@ -52,7 +52,7 @@ fn matches_pycocotools_on_every_fixture() {
         {
             let d = (ours - theirs).abs();
             max_diff = max_diff.max(d);
-            if d > 1e-4 {
+            if d > 1e-12 {
                 failures.push(format!("{case} {key}: ours {ours} pycocotools {theirs}"));
             }
         }

@@ -54,7 +54,12 @@ fn coco_mode_writes_pycocotools_numbers() {
         serde_json::from_str(&std::fs::read_to_string(fixture("case00_expected.json")).unwrap())
             .unwrap();
     for (a, b) in ours.to_array().iter().zip(theirs.to_array()) {
-        assert!((a - b).abs() <= 1e-4, "{a} vs {b}");
+        assert!((a - b).abs() <= 1e-12, "{a} vs {b}");
+    }
+    // The printed table is pycocotools' to the digit: each line ends in ` = %0.3f`.
+    for (line, want) in stdout.lines().zip(theirs.to_array()) {
+        let got = line.rsplit(" = ").next().unwrap();
+        assert_eq!(got, format!("{want:.3}"), "{line}");
     }
 }
 
@@ -74,7 +79,8 @@ fn coco_mode_errors_name_the_file() {
         .arg(&bad)
         .output()
         .unwrap();
-    assert!(!o.status.success());
+    // A bad input file is a runtime error (exit 1), not a usage error.
+    assert_eq!(o.status.code(), Some(1));
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(
         err.contains("bad_dt.json") && err.contains("123456"),
@@ -88,7 +94,7 @@ fn coco_mode_errors_name_the_file() {
         .arg(&bad)
         .output()
         .unwrap();
-    assert!(!o.status.success());
+    assert_eq!(o.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&o.stderr).contains("missing.json"));
 
     // --coco-gt alone is a usage error.
@@ -97,5 +103,11 @@ fn coco_mode_errors_name_the_file() {
         .arg(fixture("case00_gt.json"))
         .output()
         .unwrap();
-    assert!(!o.status.success());
+    assert_eq!(
+        o.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--coco-dt"));
 }

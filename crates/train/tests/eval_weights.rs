@@ -162,7 +162,7 @@ fn weights_mode_writes_the_report_whole_and_tiled() {
 /// cut parts) do not.
 #[test]
 fn merged_tile_boxes_score_full_map_and_raw_tile_boxes_do_not() {
-    use citrus_deploy::detect::{TileConfig, detect_tiled};
+    use citrus_infer::{TileConfig, detect_tiled};
     use citrus_train::metrics::{Evaluator, GroundTruth};
 
     let fruits: [[u32; 4]; 4] = [
@@ -179,7 +179,7 @@ fn merged_tile_boxes_score_full_map_and_raw_tile_boxes_do_not() {
             }
         }
     }
-    let mut colour_boxes = |tile: &RgbImage| -> anyhow::Result<Vec<citrus_model::Detection>> {
+    let mut colour_boxes = |tile: &RgbImage| -> anyhow::Result<Vec<citrus_core::Detection>> {
         let mut boxes = std::collections::BTreeMap::<[u8; 3], [u32; 4]>::new();
         for (x, y, p) in tile.enumerate_pixels() {
             if p.0 != [0, 0, 0] {
@@ -191,7 +191,7 @@ fn merged_tile_boxes_score_full_map_and_raw_tile_boxes_do_not() {
             .values()
             .map(|b| {
                 let area = ((b[2] + 1 - b[0]) * (b[3] + 1 - b[1])) as f32;
-                citrus_model::Detection {
+                citrus_core::Detection {
                     bbox: [
                         b[0] as f32,
                         b[1] as f32,
@@ -212,7 +212,7 @@ fn merged_tile_boxes_score_full_map_and_raw_tile_boxes_do_not() {
             class: 0,
         })
         .collect();
-    let map = |ds: &[citrus_model::Detection]| {
+    let map = |ds: &[citrus_core::Detection]| {
         let mut ev = Evaluator::new(vec!["orange".into()]);
         ev.add_image(ds, &gts);
         ev.summary()

@@ -58,16 +58,57 @@ fn synthetic() -> Evaluator {
 fn report_files_are_written_and_consistent() {
     let summary = synthetic().summary();
     assert_eq!(summary.images, 40);
-    // A decent synthetic detector: metrics in a plausible range, not degenerate.
-    assert!(
-        summary.map50 > 0.5 && summary.map50 <= 1.0,
-        "{}",
-        summary.map50
-    );
-    assert!(summary.map50_95 < summary.map50);
-    assert!(summary.precision > 0.5 && summary.recall > 0.5);
+    assert_eq!(summary.instances, 115);
+    // pycocotools' COCOeval on the same boxes (tests/pycocotools/report_synthetic.py).
+    let pycocotools = [
+        0.536941476900333,
+        0.6739659519373539,
+        0.6739659519373539,
+        0.6012729844413012,
+        0.550875934675736,
+        0.5605851785889643,
+        0.30890175219023785,
+        0.6430851063829788,
+        0.6430851063829788,
+        0.6312499999999999,
+        0.6881381381381381,
+        0.6080086580086579,
+    ];
+    for (k, (ours, theirs)) in summary.coco.to_array().iter().zip(pycocotools).enumerate() {
+        assert!(
+            (ours - theirs).abs() < 1e-12,
+            "stat {k}: ours {ours} pycocotools {theirs}"
+        );
+    }
+    assert_eq!(summary.map50, summary.coco.ap50);
+    assert_eq!(summary.map50_95, summary.coco.ap);
+    // Per-class AP50 (COCOeval's precision array at IoU 0.5, area all, 100 dets).
+    for (c, want) in [0.719953282882771, 0.6279786209919369].iter().enumerate() {
+        let got = summary.per_class[c].ap50;
+        assert!((got - want).abs() < 1e-12, "class {c} AP50 {got} vs {want}");
+    }
     let mean_ap50 = summary.per_class.iter().map(|c| c.ap50).sum::<f64>() / 2.0;
     assert!((mean_ap50 - summary.map50).abs() < 1e-12);
+    // P/R/F1 at the best smoothed-F1 confidence, by ultralytics' `ap_per_class` rules on
+    // COCOeval's IoU-0.5 matches (the same script).
+    let (p, r, f1, conf) = (
+        0.7494305599284103,
+        0.7620463078848561,
+        0.7556832429733511,
+        0.2882882882882883,
+    );
+    assert!(
+        (summary.precision - p).abs() < 1e-9,
+        "P {}",
+        summary.precision
+    );
+    assert!((summary.recall - r).abs() < 1e-9, "R {}", summary.recall);
+    assert!((summary.f1 - f1).abs() < 1e-9, "F1 {}", summary.f1);
+    assert!(
+        (summary.best_conf - conf).abs() < 1e-12,
+        "conf {}",
+        summary.best_conf
+    );
 
     let dir = std::env::var_os("CITRUS_REPORT_DIR")
         .map(PathBuf::from)

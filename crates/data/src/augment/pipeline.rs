@@ -12,12 +12,13 @@ use rand_chacha::ChaCha8Rng;
 
 /// Builds augmented training samples of `imgsz` x `imgsz` pixels.
 pub struct Augmenter {
-    pub cfg: AugmentConfig,
-    pub imgsz: u32,
+    cfg: AugmentConfig,
+    imgsz: u32,
     filter: BoxFilter,
 }
 
 impl Augmenter {
+    /// A pipeline for `cfg` producing `imgsz` x `imgsz` samples.
     pub fn new(cfg: AugmentConfig, imgsz: u32) -> Self {
         let filter = BoxFilter {
             min_visible: cfg.min_visible,
@@ -25,6 +26,16 @@ impl Augmenter {
             ..BoxFilter::default()
         };
         Self { cfg, imgsz, filter }
+    }
+
+    /// The settings (fixed at construction: the box filter is derived from them).
+    pub fn cfg(&self) -> &AugmentConfig {
+        &self.cfg
+    }
+
+    /// Side of the square samples, pixels.
+    pub fn imgsz(&self) -> u32 {
+        self.imgsz
     }
 
     /// Replaces the box filter (tests use a permissive one to see every box).

@@ -13,14 +13,18 @@ use rand_chacha::ChaCha8Rng;
 /// A box in pixels of the current image: class and corners `[x1, y1, x2, y2]`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PixBox {
+    /// Class id.
     pub class: usize,
+    /// Corners `[x1, y1, x2, y2]`, pixels.
     pub b: [f32; 4],
 }
 
 impl PixBox {
+    /// Width, pixels.
     pub fn width(&self) -> f32 {
         self.b[2] - self.b[0]
     }
+    /// Height, pixels.
     pub fn height(&self) -> f32 {
         self.b[3] - self.b[1]
     }
@@ -29,7 +33,9 @@ impl PixBox {
 /// An image and its boxes, moved together through the transforms.
 #[derive(Debug, Clone, PartialEq)]
 pub struct AugSample {
+    /// The pixels.
     pub image: RgbImage,
+    /// Its boxes, in pixels of `image`.
     pub boxes: Vec<PixBox>,
 }
 
@@ -62,6 +68,7 @@ impl AugSample {
 
 /// A step of the augmentation pipeline.
 pub trait Transform: Send + Sync {
+    /// The transformed sample; all randomness is drawn from `rng`.
     fn apply(&self, s: AugSample, rng: &mut ChaCha8Rng) -> AugSample;
 }
 
@@ -164,6 +171,7 @@ pub fn apply_affine(
 
 /// Horizontal flip with probability `p`.
 pub struct FlipLR {
+    /// Probability of flipping.
     pub p: f32,
 }
 
@@ -182,6 +190,7 @@ impl Transform for FlipLR {
 
 /// Vertical flip with probability `p`.
 pub struct FlipUD {
+    /// Probability of flipping.
     pub p: f32,
 }
 
@@ -202,9 +211,13 @@ impl Transform for FlipUD {
 /// (AC-YOLO's random rotation). Same output size; corners that leave the image are filled
 /// with `pad`.
 pub struct Rotation {
+    /// Probability of rotating.
     pub p: f32,
+    /// Largest angle, degrees (+/-).
     pub degrees: f32,
+    /// Grey level of the uncovered corners.
     pub pad: u8,
+    /// Which rotated boxes survive.
     pub filter: BoxFilter,
 }
 
@@ -228,9 +241,13 @@ impl Transform for Rotation {
 /// uniform fraction in [min_scale, 1] of the image's (one fraction, so the aspect is kept) at a
 /// uniform position, resized back to the full image size.
 pub struct Crop {
+    /// Probability of cropping.
     pub p: f32,
+    /// Smallest window side, fraction of the image side.
     pub min_scale: f32,
+    /// Grey level of uncovered pixels.
     pub pad: u8,
+    /// Which cropped boxes survive.
     pub filter: BoxFilter,
 }
 
@@ -255,13 +272,21 @@ impl Transform for Crop {
 /// then placed at the output centre shifted by +/- `translate` of the output size. The output
 /// is `out_w` x `out_h`, which may be smaller than the input (a mosaic canvas is 2x).
 pub struct RandomAffine {
+    /// Rotation range, degrees (+/-).
     pub degrees: f32,
+    /// Translation range, fraction of the output size (+/-).
     pub translate: f32,
+    /// Scale gain range: scale in [1-scale, 1+scale].
     pub scale: f32,
+    /// Shear range, degrees (+/-).
     pub shear: f32,
+    /// Output width, pixels.
     pub out_w: u32,
+    /// Output height, pixels.
     pub out_h: u32,
+    /// Grey level of uncovered pixels.
     pub pad: u8,
+    /// Which mapped boxes survive.
     pub filter: BoxFilter,
 }
 
@@ -294,13 +319,16 @@ impl Transform for RandomAffine {
     }
 }
 
-/// Letterbox to a `size` x `size` square.
-pub struct Letterbox {
+/// Letterbox to a `size` x `size` square (the transform; [`crate::letterbox::Letterbox`] is
+/// the record of how an image was letterboxed).
+pub struct LetterboxTransform {
+    /// Side of the output square, pixels.
     pub size: u32,
+    /// Grey level of the padding.
     pub pad: u8,
 }
 
-impl Transform for Letterbox {
+impl Transform for LetterboxTransform {
     fn apply(&self, s: AugSample, _rng: &mut ChaCha8Rng) -> AugSample {
         if (s.image.width(), s.image.height()) == (self.size, self.size) {
             return s;
@@ -321,8 +349,11 @@ impl Transform for Letterbox {
 /// HSV jitter as ultralytics' `augment_hsv`: random gains in [1-g, 1+g] for hue, saturation
 /// and value, applied through lookup tables in OpenCV's 8-bit HSV (H 0..180, S and V 0..255).
 pub struct HsvJitter {
+    /// Hue gain range.
     pub h: f32,
+    /// Saturation gain range.
     pub s: f32,
+    /// Value gain range.
     pub v: f32,
 }
 
@@ -369,6 +400,7 @@ const INV20: [i64; 256] = {
 };
 
 impl HsvLut {
+    /// Tables for hue, saturation and value gains `gh`, `gs`, `gv`.
     pub fn new(gh: f32, gs: f32, gv: f32) -> Self {
         let mut l = HsvLut {
             t: [[0; 3]; 181],
@@ -393,6 +425,7 @@ impl HsvLut {
     }
 
     #[inline(always)]
+    /// One RGB pixel through the jitter.
     pub fn apply(&self, r: u8, g: u8, b: u8) -> [u8; 3] {
         let (h, s, v) = rgb_to_hsv8(r, g, b);
         let (s, v) = (self.sat[s as usize] as u32, self.val[v as usize] as u32);
@@ -428,7 +461,9 @@ fn rgb_to_hsv8(r: u8, g: u8, b: u8) -> (u8, u8, u8) {
 /// Random brightness with probability `p` (AC-YOLO): adds a uniform shift in +/- `delta` of
 /// full scale to every channel.
 pub struct Brightness {
+    /// Probability of a shift.
     pub p: f32,
+    /// Largest shift, fraction of full scale (+/-).
     pub delta: f32,
 }
 
@@ -449,7 +484,9 @@ impl Transform for Brightness {
 /// Random contrast with probability `p` (AC-YOLO): scales the distance of each channel value
 /// from the image's mean grey by a gain in [1-delta, 1+delta].
 pub struct Contrast {
+    /// Probability of a change.
     pub p: f32,
+    /// Gain range: gain in [1-delta, 1+delta].
     pub delta: f32,
 }
 

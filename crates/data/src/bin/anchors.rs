@@ -2,14 +2,21 @@
 //! YOLOv5-style genetic refinement (kept only if the mean best IoU improves).
 //!
 //! `cargo run --release -p citrus-data --bin anchors -- --data DATA_YAML --split train --n 9 --imgsz 640 [--json]`
+//!
+//! Exit codes: 0 ok, 1 a runtime error (unreadable dataset, too few boxes), 2 a usage error
+//! (a flag out of range: `--thr NaN` would otherwise report a BPR of 0).
+
+use std::path::PathBuf;
+use std::process::ExitCode;
 
 use anyhow::{Result, bail};
+use citrus_core::bounds::{MAX_IMGSZ, finite, in_range, rule};
+use citrus_core::cli;
 use citrus_data::DataConfig;
 use citrus_data::anchors::{KMeansOptions, dataset_whs, kmeans_anchors, kmeans_pp};
 use clap::Parser;
-use std::path::PathBuf;
 
-#[derive(Parser)]
+#[derive(Parser, Debug)]
 #[command(
     about = "Compute anchor boxes for a dataset by k-means++ (1 - IoU) and genetic refinement"
 )]
@@ -40,11 +47,40 @@ struct Args {
     json: bool,
 }
 
-fn main() -> Result<()> {
-    let a = Args::parse();
-    if a.n == 0 {
-        bail!("--n must be at least 1");
-    }
+/// Most anchors, restarts and generations accepted: far past any use (YOLO heads take 9-12
+/// anchors, YOLOv5 evolves 1000 generations), low enough that a typo cannot run for hours.
+const MAX_ANCHORS: usize = 1000;
+const MAX_RESTARTS: usize = 1000;
+const MAX_GENERATIONS: usize = 1_000_000;
+
+/// The k-means settings of the flags, or a usage error naming the flag that is out of range.
+fn options(a: &Args) -> Result<KMeansOptions> {
+    let check = || -> Result<(), citrus_core::BoundsError> {
+        in_range("--n", a.n, 1, MAX_ANCHORS)?;
+        in_range("--imgsz", u64::from(a.imgsz), 1, MAX_IMGSZ)?;
+        in_range("--restarts", a.restarts, 1, MAX_RESTARTS)?;
+        in_range("--generations", a.generations, 0, MAX_GENERATIONS)?;
+        finite("--thr", f64::from(a.thr))?;
+        // Every ratio max(w/aw, aw/w, ...) is at least 1, so a threshold of 1 or less
+        // makes the BPR 0 whatever the anchors.
+        rule(
+            "--thr",
+            a.thr > 1.0,
+            format!("--thr = {} must be above 1 (a ratio of sides)", a.thr),
+        )
+    };
+    check().map_err(cli::usage)?;
+    Ok(KMeansOptions {
+        restarts: a.restarts,
+        generations: a.generations,
+        thr: a.thr,
+        seed: a.seed,
+        ..Default::default()
+    })
+}
+
+fn run(a: Args) -> Result<()> {
+    let opts = options(&a)?;
     let cfg = DataConfig::from_yaml(&a.data)?;
     let (ds, report) = cfg.split(&a.split)?;
     if !a.json {
@@ -60,13 +96,6 @@ fn main() -> Result<()> {
             a.n
         );
     }
-    let opts = KMeansOptions {
-        restarts: a.restarts,
-        generations: a.generations,
-        thr: a.thr,
-        seed: a.seed,
-        ..Default::default()
-    };
     let plain = kmeans_pp(&whs, a.n, &opts);
     let best = kmeans_anchors(&whs, a.n, &opts);
     // Printed through f64 so JSON shows 17.2, not f32's 17.200000762939453.
@@ -127,4 +156,59 @@ fn main() -> Result<()> {
         &best,
     );
     Ok(())
+}
+
+fn main() -> ExitCode {
+    cli::run(|| run(Args::parse()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn args(extra: &[&str]) -> Args {
+        let mut v = vec!["anchors", "--data", "d.yaml"];
+        v.extend_from_slice(extra);
+        Args::try_parse_from(v).unwrap()
+    }
+
+    /// The error of `options`, its exit code and its printed line.
+    fn refused(extra: &[&str]) -> (u8, String) {
+        let e = options(&args(extra)).unwrap_err();
+        (cli::exit_code(&e), cli::format_error(&e))
+    }
+
+    #[test]
+    fn bad_flags_are_usage_errors_naming_the_flag() {
+        let (code, msg) = refused(&["--thr", "NaN"]);
+        assert_eq!(code, 2, "{msg}");
+        assert_eq!(msg, "--thr = NaN is not a finite number");
+        let (code, msg) = refused(&["--thr", "1"]);
+        assert_eq!(
+            (code, msg.as_str()),
+            (2, "--thr: --thr = 1 must be above 1 (a ratio of sides)")
+        );
+        assert_eq!(refused(&["--thr", "inf"]).0, 2);
+        let (code, msg) = refused(&["--n", "0"]);
+        assert_eq!((code, msg.as_str()), (2, "--n = 0 is outside 1..=1000"));
+        let (code, msg) = refused(&["--imgsz", "4294967295"]);
+        assert_eq!(code, 2);
+        assert!(msg.starts_with("--imgsz = 4294967295 is outside"), "{msg}");
+        assert_eq!(refused(&["--restarts", "0"]).0, 2);
+        assert_eq!(refused(&["--generations", "1000000000"]).0, 2);
+    }
+
+    #[test]
+    fn defaults_pass_through() {
+        let o = options(&args(&[
+            "--thr",
+            "3.5",
+            "--seed",
+            "4",
+            "--generations",
+            "0",
+        ]))
+        .unwrap();
+        assert_eq!((o.thr, o.seed, o.generations, o.restarts), (3.5, 4, 0, 10));
+    }
 }

@@ -2,11 +2,15 @@
 //! HSV, ...) and batching into f32 tensors, on this machine's cores.
 //!
 //! `cargo run --release -p citrus-data --bin bench_loader -- --data DATA_YAML [--imgsz 640]`
+//!
+//! Exit codes (citrus_core::cli): 0 ok, 1 runtime error, 2 usage error.
 
 use anyhow::Result;
+use citrus_core::cli;
 use citrus_data::{AugmentConfig, DataConfig, Loader};
 use clap::Parser;
 use std::path::PathBuf;
+use std::process::ExitCode;
 use std::time::Instant;
 
 #[derive(Parser)]
@@ -43,8 +47,21 @@ fn cpu_seconds() -> Option<f64> {
     Some(ticks / 100.0)
 }
 
-fn main() -> Result<()> {
+fn main() -> ExitCode {
+    cli::run(run)
+}
+
+fn run() -> Result<()> {
     let a = Args::parse();
+    // The loader checks imgsz and batch; these two are the bench's own.
+    citrus_core::bounds::in_range("--batches", a.batches as u64, 1, 100_000).map_err(cli::usage)?;
+    citrus_core::bounds::in_range(
+        "--imgsz",
+        a.imgsz as u64,
+        32,
+        citrus_core::bounds::MAX_IMGSZ,
+    )
+    .map_err(cli::usage)?;
     let cfg = DataConfig::from_yaml(&a.data)?;
     let (ds, report) = cfg.split(&a.split)?;
     println!("{}", report.summary());

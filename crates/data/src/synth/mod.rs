@@ -2,6 +2,7 @@
 //! camera) and [`write_dataset`] (a complete ultralytics dataset with depth and 3D truth, the
 //! built-in default training data).
 
+mod draw;
 pub mod render;
 
 pub use render::{DepthMap, FruitSpec, FruitTruth, Scene, SceneConfig, render_scene};
@@ -19,13 +20,17 @@ use std::path::{Path, PathBuf};
 /// What to generate.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SynthOptions {
+    /// Images to render.
     pub images: usize,
+    /// Seed of the whole dataset (scene `i` uses [`scene_seed`]`(seed, i)`).
     pub seed: u64,
     /// Fraction of images in val.txt (the held-out split for mAP).
     pub val_fraction: f64,
     /// Fraction of images in test.txt.
     pub test_fraction: f64,
+    /// What the scenes look like.
     pub scene: SceneConfig,
+    /// JPEG quality of the images, 0..=100.
     pub jpeg_quality: u8,
 }
 
@@ -45,23 +50,32 @@ impl Default for SynthOptions {
 /// What was written.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SynthSummary {
+    /// The data.yaml written.
     pub yaml: PathBuf,
+    /// Images in train.txt.
     pub train: usize,
+    /// Images in val.txt.
     pub val: usize,
+    /// Images in test.txt.
     pub test: usize,
     /// Fruit rendered, and of those labelled (visible enough).
     pub fruits: usize,
+    /// Fruit labelled.
     pub labelled: usize,
 }
 
 /// Per-image truth file (`truth/NAME.json`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TruthFile {
+    /// The image, relative to the dataset folder.
     pub image: String,
+    /// The depth map, relative to the dataset folder.
     pub depth: String,
     /// Seed of [`render_scene`] that reproduces this image.
     pub scene_seed: u64,
+    /// The camera the scene was rendered through.
     pub intrinsics: Intrinsics,
+    /// Every fruit of the scene, labelled or not.
     pub fruits: Vec<FruitTruth>,
 }
 
@@ -76,8 +90,9 @@ pub fn scene_seed(seed: u64, index: usize) -> u64 {
 /// Scenes render in parallel; the output depends only on the options.
 pub fn write_dataset(out: &Path, opts: &SynthOptions) -> Result<SynthSummary> {
     let n = opts.images;
+    opts.scene.validate().context("scene settings")?;
     if n == 0 {
-        bail!("--images must be at least 1");
+        bail!("images = 0: a dataset needs at least one image");
     }
     if !(0.0..=1.0).contains(&opts.val_fraction)
         || !(0.0..=1.0).contains(&opts.test_fraction)
@@ -174,7 +189,7 @@ mod tests {
 
     #[test]
     fn written_dataset_loads_with_our_loader_and_is_deterministic() {
-        let d = crate::dataset::tests::tmpdir("synth");
+        let d = crate::testutil::tmpdir("synth");
         let opts = SynthOptions {
             images: 10,
             seed: 7,

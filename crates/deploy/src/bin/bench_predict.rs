@@ -10,14 +10,15 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
 
-use anyhow::{Context, Result, ensure};
+use anyhow::{Context, Result};
 use burn::module::Module;
 use clap::Parser;
 use image::{Rgb, RgbImage};
 use serde::Serialize;
 
 use citrus_data::imageio::load_rgb;
-use citrus_deploy::detect::{PredictConfig, Predictor, TileConfig, Timings, detect_tiled};
+use citrus_core::cli;
+use citrus_infer::{PredictConfig, Predictor, TileConfig, Timings, detect_tiled};
 use citrus_model::{Detector, ModelConfig};
 
 #[derive(Parser, Debug)]
@@ -142,14 +143,16 @@ fn load_model(path: &PathBuf, imgsz: u32) -> Result<Predictor> {
 }
 
 fn run(args: Args) -> Result<()> {
-    ensure!(args.runs >= 1, "--runs must be at least 1");
+    if args.runs == 0 {
+        return Err(cli::usage("--runs must be at least 1"));
+    }
     let loadavg_before = loadavg();
     if let Some(w) = &args.save_init {
         let p = load_model(&args.configs[0], args.imgsz)?;
-        citrus_model::checkpoint::save(&p.model, w, &[("init", "random".to_string())])?;
+        citrus_model::checkpoint::save(p.model(), w, &[("init", "random".to_string())])?;
         println!(
             "random-init {} written to {}",
-            p.model.config.name,
+            p.model().config.name,
             w.display()
         );
         return Ok(());
@@ -161,7 +164,7 @@ fn run(args: Args) -> Result<()> {
         for _ in 0..args.warmup {
             p.predict(&img)?;
         }
-        p.timings = Timings::default();
+        p.reset_timings();
         let mut times = Vec::with_capacity(args.runs);
         for _ in 0..args.runs {
             let t0 = Instant::now();
@@ -173,14 +176,14 @@ fn run(args: Args) -> Result<()> {
             .fold((f64::MAX, 0.0f64), |(a, b), &t| (a.min(t), b.max(t)));
         let r = ModelResult {
             config: path.display().to_string(),
-            name: p.model.config.name.clone(),
-            params: p.model.num_params(),
+            name: p.model().config.name.clone(),
+            params: p.model().num_params(),
             imgsz: args.imgsz,
             runs: args.runs,
             median_ms: median(&mut times),
             min_ms: min,
             max_ms: max,
-            mean_split_ms: p.timings.per_image(),
+            mean_split_ms: p.timings().per_image(),
         };
         eprintln!("{}: median {:.1} ms", r.name, r.median_ms);
         models.push(r);
@@ -197,7 +200,7 @@ fn run(args: Args) -> Result<()> {
             ..TileConfig::new(args.tile, args.overlap)
         };
         detect_tiled(&mut p, &photo, &cfg).context("panorama warm-up")?;
-        p.timings = Timings::default();
+        p.reset_timings();
         let mut times = Vec::new();
         let mut tiles = 0;
         for _ in 0..args.tile_runs {
@@ -216,7 +219,7 @@ fn run(args: Args) -> Result<()> {
             tiles,
             runs: args.tile_runs,
             median_s: median(&mut times),
-            ms_per_tile: p.timings.total_ms() / p.timings.images.max(1) as f64,
+            ms_per_tile: p.timings().total_ms() / p.timings().images.max(1) as f64,
         };
         eprintln!("panorama: median {:.2} s", r.median_s);
         Some(r)
@@ -275,11 +278,5 @@ fn run(args: Args) -> Result<()> {
 }
 
 fn main() -> ExitCode {
-    match run(Args::parse()) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("error: {e:#}");
-            ExitCode::FAILURE
-        }
-    }
+    cli::run(|| run(Args::parse()))
 }

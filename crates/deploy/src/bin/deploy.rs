@@ -5,20 +5,24 @@
 //! - `handeye`: AX = XB calibration from a pose file, or a synthetic noisy session.
 //! - `simulate`: the simulated field trial.
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use clap::{Parser, Subcommand, ValueEnum};
 use nalgebra::Isometry3;
 use serde_json::json;
 use std::path::{Path, PathBuf};
+use std::process::ExitCode;
 
-use citrus_deploy::detect::robot::ModelDetector;
-use citrus_deploy::detect::{PredictConfig, Predictor};
+use citrus_core::bounds::{float_in, in_range};
+use citrus_core::cli;
 use citrus_deploy::robot::arm::{AuboI5, pose_error, pose_from_xyz_rpy, rotation_rows};
-use citrus_deploy::robot::config::RobotConfig;
+use citrus_deploy::robot::config::{ConfigError, Robot, RobotConfig};
 use citrus_deploy::robot::handeye::{
-    HandEyeMethod, HandEyeMode, SyntheticSession, calibrate, evaluate_synthetic,
+    HandEyeMethod, HandEyeMode, MAX_POSES, MAX_SYNTHETIC_NOISE, SyntheticSession, calibrate,
+    evaluate_synthetic,
 };
-use citrus_deploy::robot::trial::{Detector, GroundTruthDetector, TrialOptions, run_trial};
+use citrus_deploy::robot::trial::{
+    FruitDetector, GroundTruthDetector, MAX_TRIAL_FRUITS, MAX_TRIAL_SCENES, TrialOptions, run_trial,
+};
 
 #[derive(Parser)]
 #[command(
@@ -113,14 +117,16 @@ enum Cmd {
     },
 }
 
-fn joints6(v: &[f64]) -> Result<[f64; 6]> {
+/// Six finite values from a `num_args = 6` flag (clap already counted them).
+fn joints6(flag: &str, v: &[f64]) -> Result<[f64; 6]> {
     let q: [f64; 6] = v
         .try_into()
-        .map_err(|_| anyhow::anyhow!("need exactly 6 joint values, got {}", v.len()))?;
-    anyhow::ensure!(
-        q.iter().all(|x| x.is_finite()),
-        "joint values must be finite"
-    );
+        .map_err(|_| cli::usage(format!("{flag} takes 6 values, got {}", v.len())))?;
+    if let Some(x) = q.iter().find(|x| !x.is_finite()) {
+        return Err(cli::usage(format!(
+            "{flag} values must be finite numbers, got {x}"
+        )));
+    }
     Ok(q)
 }
 
@@ -133,34 +139,84 @@ fn pose_json(t: &Isometry3<f64>) -> serde_json::Value {
     })
 }
 
-fn load_robot_config(path: &Path) -> Result<RobotConfig> {
-    if path.exists() {
-        RobotConfig::load(path)
+/// A config error as the CLI reports it: the config's fault is a usage error (exit 2),
+/// an unreadable file a runtime error (exit 1).
+fn config_error(e: ConfigError) -> anyhow::Error {
+    if e.is_config_fault() {
+        cli::usage(e)
+    } else {
+        anyhow::Error::new(e)
+    }
+}
+
+/// The robot of `--robot-config`; the default path falls back to the built-in defaults
+/// when the file is absent.
+fn load_robot(path: &Path) -> Result<Robot> {
+    let cfg = if path.exists() {
+        RobotConfig::load(path).map_err(config_error)?
     } else if path == Path::new("configs/robot.toml") {
         eprintln!(
             "note: {} not found, using the built-in defaults",
             path.display()
         );
-        Ok(RobotConfig::default())
+        RobotConfig::default()
     } else {
-        bail!("robot config {} not found", path.display())
-    }
+        return Err(cli::usage(format!(
+            "--robot-config {}: no such file",
+            path.display()
+        )));
+    };
+    cfg.build().map_err(config_error)
 }
 
-fn main() -> std::process::ExitCode {
-    match run(Cli::parse()) {
-        Ok(()) => std::process::ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("error: {e:#}");
-            std::process::ExitCode::FAILURE
-        }
+/// The trained model as the trial's detector.
+#[cfg(feature = "detector")]
+fn model_detector(weights: &Path, conf: f32, imgsz: Option<u32>) -> Result<Box<dyn FruitDetector>> {
+    use citrus_deploy::detector::ModelDetector;
+    use citrus_deploy::infer::{PredictConfig, Predictor};
+    float_in("--conf", f64::from(conf), 0.0, 1.0).map_err(cli::usage)?;
+    if let Some(s) = imgsz {
+        in_range("--imgsz", u64::from(s), 32, citrus_core::bounds::MAX_IMGSZ)
+            .map_err(cli::usage)?;
     }
+    let pc = PredictConfig {
+        imgsz: imgsz
+            .or_else(|| citrus_model::checkpoint::trained_imgsz(weights))
+            .unwrap_or(640),
+        conf,
+        ..PredictConfig::default()
+    };
+    let device = citrus_model::device::device(None)?;
+    Ok(Box::new(ModelDetector {
+        predictor: Predictor::load(weights, pc, device)?,
+        tile: None,
+        label: weights.display().to_string(),
+    }))
+}
+
+/// Without the `detector` feature there is no model to load.
+#[cfg(not(feature = "detector"))]
+fn model_detector(
+    weights: &Path,
+    _conf: f32,
+    _imgsz: Option<u32>,
+) -> Result<Box<dyn FruitDetector>> {
+    Err(cli::usage(format!(
+        "--weights {}: this deploy was built without the trained detector (the `detector` \
+         feature of citrus-deploy); rebuild with default features, or leave out --weights \
+         to simulate with the true boxes",
+        weights.display()
+    )))
+}
+
+fn main() -> ExitCode {
+    cli::run(|| run(Cli::parse()))
 }
 
 fn run(cli: Cli) -> Result<()> {
     match cli.cmd {
         Cmd::Fk { joints } => {
-            let q = joints6(&joints)?;
+            let q = joints6("--joints", &joints)?;
             let arm = AuboI5::default();
             let within = arm.limits.check_position(&q);
             let mut out = pose_json(&arm.fk(&q));
@@ -176,9 +232,9 @@ fn run(cli: Cli) -> Result<()> {
             seed_joints,
             all,
         } => {
-            let p = joints6(&pose).context("--pose takes x y z roll pitch yaw")?;
+            let p = joints6("--pose", &pose)?;
             let seed = match seed_joints {
-                Some(s) => joints6(&s)?,
+                Some(s) => joints6("--seed-joints", &s)?,
                 None => [0.0; 6],
             };
             let arm = AuboI5::default();
@@ -228,9 +284,9 @@ fn run(cli: Cli) -> Result<()> {
                         camera: Vec<[f64; 6]>,
                     }
                     let text = std::fs::read_to_string(&path)
-                        .with_context(|| format!("reading {}", path.display()))?;
+                        .with_context(|| format!("cannot read {}", path.display()))?;
                     let p: Poses = serde_json::from_str(&text)
-                        .with_context(|| format!("parsing {}", path.display()))?;
+                        .with_context(|| format!("cannot parse {}", path.display()))?;
                     let to = |v: &[[f64; 6]]| -> Vec<Isometry3<f64>> {
                         v.iter()
                             .map(|a| pose_from_xyz_rpy([a[0], a[1], a[2]], [a[3], a[4], a[5]]))
@@ -253,6 +309,11 @@ fn run(cli: Cli) -> Result<()> {
                     );
                 }
                 None => {
+                    in_range("--poses", poses, 3, MAX_POSES).map_err(cli::usage)?;
+                    let (max_rot, max_trans) = MAX_SYNTHETIC_NOISE;
+                    float_in("--rot-noise-deg", rot_noise_deg, 0.0, max_rot).map_err(cli::usage)?;
+                    float_in("--trans-noise-mm", trans_noise_mm, 0.0, max_trans)
+                        .map_err(cli::usage)?;
                     let session = SyntheticSession {
                         mode,
                         poses,
@@ -286,25 +347,11 @@ fn run(cli: Cli) -> Result<()> {
             json,
             max_scenes,
         } => {
-            anyhow::ensure!(fruits > 0, "--fruits must be at least 1");
-            let cfg = load_robot_config(&cli.robot_config)?;
-            let robot = cfg.build()?;
-            let mut detector: Box<dyn Detector> = match &weights {
-                Some(w) => {
-                    let pc = PredictConfig {
-                        imgsz: imgsz
-                            .or_else(|| citrus_model::checkpoint::trained_imgsz(w))
-                            .unwrap_or(640),
-                        conf,
-                        ..PredictConfig::default()
-                    };
-                    let device = citrus_model::device::device(None)?;
-                    Box::new(ModelDetector {
-                        predictor: Predictor::load(w, pc, device)?,
-                        tile: None,
-                        label: w.display().to_string(),
-                    })
-                }
+            in_range("--fruits", fruits, 1, MAX_TRIAL_FRUITS).map_err(cli::usage)?;
+            in_range("--max-scenes", max_scenes, 1, MAX_TRIAL_SCENES).map_err(cli::usage)?;
+            let robot = load_robot(&cli.robot_config)?;
+            let mut detector: Box<dyn FruitDetector> = match &weights {
+                Some(w) => model_detector(w, conf, imgsz)?,
                 None => Box::new(GroundTruthDetector::new(
                     &robot.cfg.simulation,
                     seed ^ 0x5eed,
@@ -320,8 +367,21 @@ fn run(cli: Cli) -> Result<()> {
             print!("{}", report.summary());
             if let Some(path) = json {
                 std::fs::write(&path, serde_json::to_string_pretty(&report)?)
-                    .with_context(|| format!("writing {}", path.display()))?;
+                    .with_context(|| format!("cannot write {}", path.display()))?;
                 eprintln!("report written to {}", path.display());
+            }
+            if report.n_fruits == 0 {
+                return Err(anyhow::Error::new(cli::Failed(format!(
+                    "no target fruit in {} scenes: the trial has nothing to report",
+                    report.scenes
+                ))));
+            }
+            if report.n_fruits < fruits {
+                eprintln!(
+                    "warning: only {} of the {fruits} target fruit asked for (--fruits) were \
+                     seen in {} scenes (--max-scenes {max_scenes}); every rate is over those {}",
+                    report.n_fruits, report.scenes, report.n_fruits
+                );
             }
         }
     }

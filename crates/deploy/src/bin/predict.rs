@@ -18,10 +18,11 @@ use serde::Serialize;
 
 use citrus_data::DataConfig;
 use citrus_data::imageio::{load_rgb, save_rgb};
-use citrus_deploy::detect::cli::TileArgs;
-use citrus_deploy::detect::draw::draw_detections;
-use citrus_deploy::detect::sources::image_paths;
-use citrus_deploy::detect::{PredictConfig, Predictor, TileConfig, Timings, detect_tiled};
+use citrus_core::cli;
+use citrus_infer::cli::TileArgs;
+use citrus_infer::draw::draw_detections;
+use citrus_infer::sources::image_paths;
+use citrus_infer::{PredictConfig, Predictor, TileConfig, Timings, detect_tiled};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -114,7 +115,7 @@ fn run(args: Args) -> Result<()> {
         .imgsz
         .or_else(|| citrus_model::checkpoint::trained_imgsz(&args.weights))
         .unwrap_or(640);
-    let tile = args.tiles.config()?;
+    let tile = args.tiles.config().map_err(cli::usage)?;
     let device = citrus_model::device::device(args.device.as_deref())?;
     let cfg = PredictConfig {
         imgsz,
@@ -122,6 +123,8 @@ fn run(args: Args) -> Result<()> {
         iou: args.iou,
         max_det: args.max_det,
     };
+    let stride = citrus_model::checkpoint::read_config(&args.weights)?.max_stride() as u32;
+    cfg.validate(stride).map_err(cli::usage)?;
     let mut p = Predictor::load(&args.weights, cfg, device)?;
     if let Some(names) = args.names.clone() {
         p = p.with_names(names)?;
@@ -134,7 +137,7 @@ fn run(args: Args) -> Result<()> {
     let paths = image_paths(&args.source)?;
     std::fs::create_dir_all(&args.save_dir)
         .with_context(|| format!("cannot create {}", args.save_dir.display()))?;
-    let model_name = p.model.config.name.clone();
+    let model_name = p.model().config.name.clone();
     let mut used = HashSet::new();
     let (mut done, mut failed, mut boxes) = (0usize, Vec::new(), 0usize);
     let t_run = Instant::now();
@@ -153,7 +156,7 @@ fn run(args: Args) -> Result<()> {
                 continue;
             }
         };
-        let before = p.timings;
+        let before = p.timings();
         let (dets, tiles, raw) = match &tile {
             Some(t) => {
                 let r = detect_tiled(&mut p, &img, t)?;
@@ -163,14 +166,12 @@ fn run(args: Args) -> Result<()> {
         };
         let t = Timings {
             images: 1,
-            preprocess_ms: p.timings.preprocess_ms - before.preprocess_ms,
-            inference_ms: p.timings.inference_ms - before.inference_ms,
-            nms_ms: p.timings.nms_ms - before.nms_ms,
+            ..p.timings().since(&before)
         };
         let stem = unique_stem(path, &mut used);
         if args.draw {
             let mut canvas = img.clone();
-            draw_detections(&mut canvas, &dets, &p.names);
+            draw_detections(&mut canvas, &dets, p.names());
             // PNG stays PNG (lossless sources, e.g. the synthetic orchard), the rest JPEG.
             let png = path
                 .extension()
@@ -243,11 +244,5 @@ fn run(args: Args) -> Result<()> {
 }
 
 fn main() -> ExitCode {
-    match run(Args::parse()) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("error: {e:#}");
-            ExitCode::FAILURE
-        }
-    }
+    cli::run(|| run(Args::parse()))
 }

@@ -1,4 +1,4 @@
-//! Aubo i5 kinematics (modified DH, Craig's convention), joint limits, the grasp pose, and
+//! Aubo i5 kinematics (modified DH, Craig's convention), the grasp pose, and
 //! the `Arm` hardware trait with a simulated arm.
 //!
 //! Frames: the base frame has Z up through joint 1; the flange frame is DH frame 6 (Z out
@@ -11,10 +11,8 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::f64::consts::{FRAC_PI_2, PI};
 
+use super::joints::{JointLimits, Joints, LimitError};
 use super::trajectory::{JointMove, TrajectoryError, check_move};
-
-/// Six joint angles, radians, J1 (base) to J6 (flange).
-pub type Joints = [f64; 6];
 
 /// One modified-DH link: T(i-1 -> i) = RotX(alpha_prev) TransX(a_prev) RotZ(theta) TransZ(d),
 /// theta = q + theta_offset.
@@ -39,89 +37,45 @@ impl MdhLink {
     }
 }
 
-/// Joint position, velocity and acceleration limits (rad, rad/s, rad/s^2).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct JointLimits {
-    pub min: Joints,
-    pub max: Joints,
-    pub max_velocity: Joints,
-    pub max_acceleration: Joints,
-}
-
-impl JointLimits {
-    /// The Aubo i5 datasheet limits: +-3.04 rad, 3.14 rad/s (J1-J3) and 2.6 rad/s (J4-J6).
-    /// The datasheet gives no acceleration limit; 6 rad/s^2 is a conservative figure
-    /// (override it in `configs/robot.toml`).
-    // 3.14 rad/s is the datasheet's figure, not an approximation of pi.
-    #[allow(clippy::approx_constant)]
-    pub const AUBO_I5: JointLimits = JointLimits {
-        min: [-3.04; 6],
-        max: [3.04; 6],
-        max_velocity: [3.14, 3.14, 3.14, 2.6, 2.6, 2.6],
-        max_acceleration: [6.0; 6],
-    };
-
-    /// The same limits with velocities and accelerations scaled by `v` and `a` in (0, 1]
-    /// (a field robot near people does not run at the datasheet maximum).
-    pub fn scaled(&self, v: f64, a: f64) -> Result<JointLimits, ArmError> {
-        if !(v > 0.0 && v <= 1.0 && a > 0.0 && a <= 1.0) {
-            return Err(ArmError::BadParameter(format!(
-                "velocity/acceleration scale must be in (0, 1], got {v} and {a}"
-            )));
-        }
-        let mut l = *self;
-        for i in 0..6 {
-            l.max_velocity[i] *= v;
-            l.max_acceleration[i] *= a;
-        }
-        Ok(l)
-    }
-
-    /// Ok if every joint is within [min, max] (and finite).
-    pub fn check_position(&self, q: &Joints) -> Result<(), ArmError> {
-        for (i, &qi) in q.iter().enumerate() {
-            if !qi.is_finite() || qi < self.min[i] || qi > self.max[i] {
-                return Err(ArmError::JointLimit {
-                    joint: i + 1,
-                    value: qi,
-                    min: self.min[i],
-                    max: self.max[i],
-                });
-            }
-        }
-        Ok(())
-    }
-
-    pub fn within(&self, q: &Joints) -> bool {
-        self.check_position(q).is_ok()
-    }
-}
-
+/// Why the arm refused a pose, a move or a parameter.
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum ArmError {
-    #[error("joint J{joint} = {value:.4} rad outside [{min:.3}, {max:.3}]")]
-    JointLimit {
-        joint: usize,
-        value: f64,
-        min: f64,
-        max: f64,
-    },
+    /// Joints outside the limits (or not finite), or unusable limits.
+    #[error(transparent)]
+    Limit(#[from] LimitError),
+    /// No joint solution reaches the pose within the limits.
     #[error("pose unreachable: {0}")]
     Unreachable(String),
-    #[error("bad parameter: {0}")]
-    BadParameter(String),
+    /// An input that is NaN or infinite (named).
+    #[error("{0} is not finite")]
+    NotFinite(&'static str),
+    /// A planned move breaks the velocity, acceleration or position limits.
     #[error("trajectory rejected: {0}")]
     Trajectory(#[from] TrajectoryError),
+    /// A move that does not start where the arm is.
     #[error("trajectory starts at {start:?} but the arm is at {actual:?}")]
-    StartMismatch { start: Joints, actual: Joints },
+    StartMismatch {
+        /// The move's start, rad.
+        start: Joints,
+        /// The arm's measured joints, rad.
+        actual: Joints,
+    },
+    /// The flange would pass below the floor limit.
     #[error("flange would go below the floor limit: z = {z:.3} m < {min:.3} m")]
-    Floor { z: f64, min: f64 },
+    Floor {
+        /// Lowest flange height on the path, m.
+        z: f64,
+        /// The floor limit, m.
+        min: f64,
+    },
 }
 
 /// Aubo i5 kinematic model.
 #[derive(Debug, Clone, PartialEq)]
 pub struct AuboI5 {
+    /// The six links, base to flange.
     pub links: [MdhLink; 6],
+    /// The limits IK solutions and moves are checked against.
     pub limits: JointLimits,
 }
 
@@ -141,6 +95,7 @@ pub fn wrap_angle(a: f64) -> f64 {
 }
 
 impl AuboI5 {
+    /// The Aubo i5's datasheet geometry with these limits.
     pub fn new(limits: JointLimits) -> Self {
         let d = |deg: f64| deg.to_radians();
         AuboI5 {
@@ -357,7 +312,7 @@ pub fn rotation_rows(r: &UnitQuaternion<f64>) -> [[f64; 3]; 3] {
 /// How the claw meets a fruit (the paper's grasp): roll and pitch fixed, yaw from the grasp
 /// angle, the approach horizontal along the flange Z axis.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct GraspConfig {
     /// Fixed roll, rad.
     #[serde(rename = "roll_rad")]
@@ -404,9 +359,7 @@ impl GraspConfig {
     /// Grasp and pre-grasp flange poses for a fruit centre in the base frame (m).
     pub fn poses(&self, fruit_base: &Vector3<f64>) -> Result<GraspPoses, ArmError> {
         if !fruit_base.iter().all(|x| x.is_finite()) {
-            return Err(ArmError::BadParameter(
-                "fruit position is not finite".into(),
-            ));
+            return Err(ArmError::NotFinite("fruit position"));
         }
         let yaw = match self.fixed_yaw {
             Some(y) => y,
@@ -442,6 +395,7 @@ pub trait Arm {
 /// and lands with joint errors (a fixed per-arm offset plus per-move Gaussian noise).
 #[derive(Debug, Clone)]
 pub struct SimArm {
+    /// The arm's kinematics and limits.
     pub kin: AuboI5,
     joints: Joints,
     /// Systematic joint offsets (calibration error), rad.
@@ -458,6 +412,8 @@ pub struct SimArm {
 }
 
 impl SimArm {
+    /// An arm at `start` (checked against the limits), with fixed joint offsets and per-move
+    /// noise (rad) drawn from `seed`.
     pub fn new(
         kin: AuboI5,
         start: Joints,

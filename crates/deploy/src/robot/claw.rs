@@ -11,28 +11,59 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
+use citrus_core::bounds::{self, BoundsError};
+
 use super::arm::gaussian;
 
+/// A refused claw command, a failed grasp or a hardware fault.
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum ClawError {
+    /// A position outside the nut's travel.
     #[error("claw command to {target} steps outside [0, {max}]")]
-    Travel { target: i64, max: i64 },
+    Travel {
+        /// Commanded position, steps.
+        target: i64,
+        /// Fully closed position, steps.
+        max: i64,
+    },
+    /// A speed outside the motor's range.
     #[error("claw speed {speed:.1} steps/s outside (0, {max:.1}]")]
-    Speed { speed: f64, max: f64 },
+    Speed {
+        /// Commanded speed, steps/s.
+        speed: f64,
+        /// Largest speed, steps/s.
+        max: f64,
+    },
+    /// Closed all the way without feeling a fruit.
     #[error(
         "no contact down to the fully closed opening {closed_mm:.1} mm (fruit absent or smaller)"
     )]
-    NoContact { closed_mm: f64 },
+    NoContact {
+        /// The fully closed opening, mm.
+        closed_mm: f64,
+    },
+    /// A fruit the fingers cannot hold.
     #[error("fruit diameter {diameter_mm:.1} mm outside the claw's {min_mm:.0}-{max_mm:.0} mm")]
     OutOfRange {
+        /// Measured diameter, mm.
         diameter_mm: f64,
+        /// `claw.min_fruit_mm`.
         min_mm: f64,
+        /// `claw.max_fruit_mm`.
         max_mm: f64,
     },
+    /// The grip would bruise the fruit.
     #[error("grip force {force_n:.2} N over the limit {max_n:.2} N")]
-    Overforce { force_n: f64, max_n: f64 },
+    Overforce {
+        /// Measured force, N.
+        force_n: f64,
+        /// `claw.max_force_n`.
+        max_n: f64,
+    },
+    /// A claw config that breaks [`ClawConfig::check`].
     #[error("bad claw configuration: {0}")]
     BadConfig(String),
+    /// The hardware reported a fault.
     #[error("claw hardware fault: {0}")]
     Hardware(String),
 }
@@ -54,7 +85,7 @@ pub trait ClawHardware: Stepper {
 
 /// Claw geometry, drive and thresholds.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct ClawConfig {
     /// Motor steps per mm of nut travel (steps/rev x microsteps / lead).
     pub steps_per_mm: f64,
@@ -78,6 +109,7 @@ pub struct ClawConfig {
     pub max_force_n: f64,
     /// Diameters the 70 mm fingers hold, mm.
     pub min_fruit_mm: f64,
+    /// Largest diameter the fingers hold, mm.
     pub max_fruit_mm: f64,
     /// Finger length, mm (the axial capture zone).
     pub finger_length_mm: f64,
@@ -108,53 +140,72 @@ impl Default for ClawConfig {
 }
 
 impl ClawConfig {
-    pub fn validate(&self) -> Result<(), ClawError> {
-        let pos = [
-            self.steps_per_mm,
-            self.max_speed_mm_s,
-            self.close_speed_mm_s,
-            self.travel_mm,
-            self.open_diameter_mm,
-            self.diameter_per_mm,
-            self.close_increment_mm,
-            self.contact_force_n,
-            self.hold_force_n,
-            self.max_force_n,
-            self.min_fruit_mm,
-            self.max_fruit_mm,
-            self.finger_length_mm,
-        ];
-        if !pos.iter().all(|x| x.is_finite() && *x > 0.0) {
-            return Err(ClawError::BadConfig(
-                "all claw parameters must be positive and finite".into(),
-            ));
+    /// Every field finite, positive and bounded (so a grasp takes a bounded number of
+    /// steps), and the geometry consistent. Field names are the config's `claw.*` keys.
+    pub fn check(&self) -> Result<(), BoundsError> {
+        // Upper bounds: a lead-screw claw of up to half a metre of travel, 1000 steps/mm,
+        // so a grasp's close loop runs at most 500,000 increments.
+        for (name, v, hi) in [
+            ("steps_per_mm", self.steps_per_mm, 1000.0),
+            ("max_speed_mm_s", self.max_speed_mm_s, 1000.0),
+            ("close_speed_mm_s", self.close_speed_mm_s, 1000.0),
+            ("travel_mm", self.travel_mm, 500.0),
+            ("open_diameter_mm", self.open_diameter_mm, 1000.0),
+            ("diameter_per_mm", self.diameter_per_mm, 100.0),
+            ("close_increment_mm", self.close_increment_mm, 100.0),
+            ("contact_force_n", self.contact_force_n, 1000.0),
+            ("hold_force_n", self.hold_force_n, 1000.0),
+            ("max_force_n", self.max_force_n, 1000.0),
+            ("min_fruit_mm", self.min_fruit_mm, 1000.0),
+            ("max_fruit_mm", self.max_fruit_mm, 1000.0),
+            ("finger_length_mm", self.finger_length_mm, 1000.0),
+        ] {
+            let name = format!("claw.{name}");
+            bounds::float_in(&name, v, 0.0, hi)?;
+            bounds::rule(&name, v > 0.0, format!("must be above 0, got {v}"))?;
         }
-        if self.close_speed_mm_s > self.max_speed_mm_s {
-            return Err(ClawError::BadConfig(
-                "close speed above the maximum speed".into(),
-            ));
-        }
-        if !(self.contact_force_n < self.hold_force_n && self.hold_force_n < self.max_force_n) {
-            return Err(ClawError::BadConfig(
-                "need contact < hold < max force".into(),
-            ));
-        }
-        if !(self.min_fruit_mm < self.max_fruit_mm && self.max_fruit_mm <= self.open_diameter_mm) {
-            return Err(ClawError::BadConfig(
-                "fruit range must lie within the opening".into(),
-            ));
-        }
-        if self.closed_diameter_mm() >= self.min_fruit_mm {
-            return Err(ClawError::BadConfig(
-                "fully closed opening must be below the smallest fruit".into(),
-            ));
-        }
-        Ok(())
+        bounds::float_in(
+            "claw.cut_rotation_rad",
+            self.cut_rotation_rad,
+            -2.0 * std::f64::consts::PI,
+            2.0 * std::f64::consts::PI,
+        )?;
+        bounds::rule(
+            "claw.close_speed_mm_s",
+            self.close_speed_mm_s <= self.max_speed_mm_s,
+            "must not exceed claw.max_speed_mm_s",
+        )?;
+        bounds::rule(
+            "claw.hold_force_n",
+            self.contact_force_n < self.hold_force_n && self.hold_force_n < self.max_force_n,
+            "need contact_force_n < hold_force_n < max_force_n",
+        )?;
+        bounds::rule(
+            "claw.max_fruit_mm",
+            self.min_fruit_mm < self.max_fruit_mm && self.max_fruit_mm <= self.open_diameter_mm,
+            "need min_fruit_mm < max_fruit_mm <= open_diameter_mm",
+        )?;
+        bounds::rule(
+            "claw.travel_mm",
+            self.closed_diameter_mm() < self.min_fruit_mm,
+            format!(
+                "the fully closed opening (open_diameter_mm - diameter_per_mm * travel_mm = {} mm) must be below min_fruit_mm",
+                self.closed_diameter_mm()
+            ),
+        )
     }
+
+    /// [`ClawConfig::check`] as the controller's error.
+    pub fn validate(&self) -> Result<(), ClawError> {
+        self.check()
+            .map_err(|e| ClawError::BadConfig(e.to_string()))
+    }
+
     /// Opening at the fully closed end, mm.
     pub fn closed_diameter_mm(&self) -> f64 {
         self.open_diameter_mm - self.diameter_per_mm * self.travel_mm
     }
+    /// The fully closed position, steps.
     pub fn max_steps(&self) -> i64 {
         (self.travel_mm * self.steps_per_mm).floor() as i64
     }
@@ -171,16 +222,20 @@ pub struct Grip {
     pub diameter_mm: f64,
     /// Force once squeezed, N.
     pub force_n: f64,
+    /// Nut position once squeezed, steps.
     pub position_steps: i64,
 }
 
 /// The claw controller over some hardware.
 pub struct ClawController<H: ClawHardware> {
+    /// The motor and force sensor.
     pub hw: H,
+    /// The (checked) claw config.
     pub cfg: ClawConfig,
 }
 
 impl<H: ClawHardware> ClawController<H> {
+    /// A controller; the config must pass [`ClawConfig::check`].
     pub fn new(hw: H, cfg: ClawConfig) -> Result<Self, ClawError> {
         cfg.validate()?;
         Ok(ClawController { hw, cfg })
@@ -275,11 +330,14 @@ impl<H: ClawHardware> ClawController<H> {
 /// and force-sensor noise.
 #[derive(Debug, Clone)]
 pub struct SimClaw {
+    /// The simulated claw's config.
     pub cfg: ClawConfig,
     steps: i64,
     /// Diameter of the fruit between the fingers, mm (set by the simulated world).
     pub fruit_diameter_mm: Option<f64>,
+    /// Contact stiffness of a fruit, N per mm of squeeze.
     pub stiffness_n_per_mm: f64,
+    /// Standard deviation of the force reading, N.
     pub force_noise_n: f64,
     /// Time spent moving, s.
     pub elapsed_s: f64,
@@ -287,6 +345,7 @@ pub struct SimClaw {
 }
 
 impl SimClaw {
+    /// An open claw with no fruit, its force noise drawn from `seed`.
     pub fn new(cfg: ClawConfig, seed: u64) -> Self {
         SimClaw {
             cfg,

@@ -10,6 +10,7 @@
 //! - Eye-to-hand (camera fixed, target on the flange): X = T_base_cam, with
 //!   A = T_bf_j T_bf_i^-1 and B = T_ct_j T_ct_i^-1.
 
+use citrus_core::bounds::{self, BoundsError};
 use nalgebra::{
     DMatrix, DVector, Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3,
 };
@@ -20,6 +21,7 @@ use serde::{Deserialize, Serialize};
 use super::arm::{gaussian, pose_from_xyz_rpy};
 use std::f64::consts::{FRAC_PI_2, PI};
 
+/// Where the camera is mounted.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum HandEyeMode {
@@ -32,6 +34,7 @@ pub enum HandEyeMode {
 /// The calibrated camera mount.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct HandEye {
+    /// Where the camera is.
     pub mode: HandEyeMode,
     /// T_base_cam (eye-to-hand) or T_flange_cam (eye-in-hand), metres.
     pub transform: Isometry3<f64>,
@@ -56,24 +59,49 @@ impl HandEye {
     }
 }
 
+/// An AX = XB solver.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum HandEyeMethod {
+    /// Tsai and Lenz (1989): modified Rodrigues vectors.
     TsaiLenz,
+    /// Park and Martin (1994): rotation logarithms, least squares on SO(3).
     ParkMartin,
 }
 
+/// Why a calibration failed.
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum HandEyeError {
+    /// The two pose lists differ in length (robot, camera).
     #[error("robot and camera pose lists differ in length ({0} vs {1})")]
     LengthMismatch(usize, usize),
+    /// Fewer than 3 poses.
     #[error("need at least 3 poses (2 motions with non-parallel rotation axes), got {0}")]
     TooFewPoses(usize),
+    /// More than [`MAX_POSES`] poses (the solvers use every pair: n (n - 1) / 2 motions).
+    #[error("{got} poses is more than the {max} a calibration takes")]
+    TooManyPoses {
+        /// Poses given.
+        got: usize,
+        /// [`MAX_POSES`].
+        max: usize,
+    },
+    /// Motions that do not determine the rotation.
     #[error("degenerate motions: rotation axes are (nearly) parallel or rotations too small")]
     Degenerate,
+    /// A pose with NaN or infinite entries.
     #[error("non-finite pose")]
     NonFinite,
+    /// A synthetic session's setting outside its bounds.
+    #[error("synthetic session: {0}")]
+    Session(#[from] BoundsError),
 }
+
+/// Most poses of one calibration: all pairs of 500 poses are 124,750 motions.
+pub const MAX_POSES: usize = 500;
+
+/// Largest noise of a synthetic session: degrees on the rotations, mm on the translations.
+pub const MAX_SYNTHETIC_NOISE: (f64, f64) = (90.0, 1000.0);
 
 /// The relative motions (A, B) from absolute poses, over all pairs of poses.
 pub fn motion_pairs(
@@ -86,6 +114,12 @@ pub fn motion_pairs(
     }
     if robot.len() < 3 {
         return Err(HandEyeError::TooFewPoses(robot.len()));
+    }
+    if robot.len() > MAX_POSES {
+        return Err(HandEyeError::TooManyPoses {
+            got: robot.len(),
+            max: MAX_POSES,
+        });
     }
     let finite = |t: &Isometry3<f64>| {
         t.translation
@@ -249,19 +283,25 @@ pub fn transform_error(est: &Isometry3<f64>, truth: &Isometry3<f64>) -> (f64, f6
 /// camera observations of the target, then Gaussian noise on the observations.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct SyntheticSession {
+    /// Which calibration to simulate.
     pub mode: HandEyeMode,
+    /// Number of poses, 3..=[`MAX_POSES`].
     pub poses: usize,
     /// Noise on each observed target rotation (per axis, standard deviation), degrees.
     pub rot_noise_deg: f64,
     /// Noise on each observed target translation (per axis, standard deviation), mm.
     pub trans_noise_mm: f64,
+    /// Seed of the poses and the noise.
     pub seed: u64,
 }
 
 /// Generated poses and the true X.
 pub struct SyntheticData {
+    /// Flange in base, per pose.
     pub robot: Vec<Isometry3<f64>>,
+    /// Target in camera, per pose (noisy).
     pub camera: Vec<Isometry3<f64>>,
+    /// The true X.
     pub truth: Isometry3<f64>,
 }
 
@@ -272,6 +312,27 @@ fn small_rotation(rng: &mut impl Rng, sigma_rad: f64) -> UnitQuaternion<f64> {
 }
 
 impl SyntheticSession {
+    /// The pose count in `3..=MAX_POSES` and the noises finite, non-negative and at most
+    /// [`MAX_SYNTHETIC_NOISE`] (field names as here).
+    pub fn validate(&self) -> Result<(), BoundsError> {
+        bounds::in_range("poses", self.poses, 3, MAX_POSES)?;
+        bounds::float_in(
+            "rot_noise_deg",
+            self.rot_noise_deg,
+            0.0,
+            MAX_SYNTHETIC_NOISE.0,
+        )?;
+        bounds::float_in(
+            "trans_noise_mm",
+            self.trans_noise_mm,
+            0.0,
+            MAX_SYNTHETIC_NOISE.1,
+        )?;
+        Ok(())
+    }
+
+    /// The session's poses (call [`SyntheticSession::validate`] first: the pose count is
+    /// what it allocates).
     pub fn generate(&self) -> SyntheticData {
         let mut rng = ChaCha8Rng::seed_from_u64(self.seed);
         let (truth, other) = match self.mode {
@@ -338,8 +399,11 @@ impl SyntheticSession {
 /// Result of one synthetic calibration with one method.
 #[derive(Debug, Clone, Copy, Serialize)]
 pub struct SyntheticResult {
+    /// The solver.
     pub method: HandEyeMethod,
+    /// Rotation error of its estimate, degrees.
     pub rotation_error_deg: f64,
+    /// Translation error of its estimate, mm.
     pub translation_error_mm: f64,
 }
 
@@ -347,6 +411,7 @@ pub struct SyntheticResult {
 pub fn evaluate_synthetic(
     session: &SyntheticSession,
 ) -> Result<Vec<SyntheticResult>, HandEyeError> {
+    session.validate()?;
     let data = session.generate();
     [HandEyeMethod::TsaiLenz, HandEyeMethod::ParkMartin]
         .into_iter()

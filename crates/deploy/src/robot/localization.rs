@@ -7,33 +7,78 @@
 //! Zw + R spans 2 fx R / (Zw + R) pixels), puts the centre at depth Zw + R on the ray through
 //! the box centre.
 
+use citrus_core::BoundsError;
 use citrus_data::camera::Intrinsics;
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
+/// Why a fruit could not be localized (the trial records it as unlocalizable).
 #[derive(Debug, thiserror::Error, PartialEq)]
-pub enum LocalizeError {
+pub enum LocalizationError {
+    /// A depth buffer whose length is not width x height.
     #[error("depth map is {width}x{height} but holds {len} values")]
-    DepthSize { width: u32, height: u32, len: usize },
+    DepthSize {
+        /// Width, px.
+        width: u32,
+        /// Height, px.
+        height: u32,
+        /// Values held.
+        len: usize,
+    },
+    /// A depth map of another size than the camera's image.
     #[error("depth map {dw}x{dh} does not match the camera's {cw}x{ch}")]
-    DepthCameraMismatch { dw: u32, dh: u32, cw: u32, ch: u32 },
+    DepthCameraMismatch {
+        /// Depth width, px.
+        dw: u32,
+        /// Depth height, px.
+        dh: u32,
+        /// Camera width, px.
+        cw: u32,
+        /// Camera height, px.
+        ch: u32,
+    },
+    /// A box that is not finite or has no area.
     #[error("box {0:?} is not a finite box with xb > xa and yb > ya")]
     DegenerateBox([f64; 4]),
+    /// A box whose centre is outside the image.
     #[error("box centre ({u:.1}, {v:.1}) lies outside the {width}x{height} image")]
     OutsideImage {
+        /// Centre u, px.
         u: f64,
+        /// Centre v, px.
         v: f64,
+        /// Image width, px.
         width: u32,
+        /// Image height, px.
         height: u32,
     },
+    /// Too few valid depth pixels in the window.
     #[error("no valid depth near the box centre ({valid} valid pixels, need {needed})")]
-    NoValidDepth { valid: usize, needed: usize },
+    NoValidDepth {
+        /// Valid pixels found.
+        valid: usize,
+        /// `localization.min_valid_pixels`.
+        needed: usize,
+    },
+    /// A box at least as wide as 2 fx (the radius formula has no solution).
     #[error("box width {width:.1} px is not below 2 fx = {two_fx:.1} px")]
-    TooWide { width: f64, two_fx: f64 },
-    #[error("bad localization parameter: {0}")]
-    BadConfig(String),
+    TooWide {
+        /// Box width, px.
+        width: f64,
+        /// Twice the focal length, px.
+        two_fx: f64,
+    },
+    /// Unusable `[localization]` settings (the config load rejects these first).
+    #[error("bad [localization] settings: {0}")]
+    BadConfig(#[from] citrus_core::BoundsError),
 }
+
+/// Largest depth window half-size, px: a (2 * 64 + 1)^2 window is already 16,641 pixels.
+pub const MAX_WINDOW_HALF: u32 = 64;
+
+/// Largest depth accepted anywhere, mm (100 m; the D435i reaches about 10 m).
+pub const MAX_DEPTH_MM: f64 = 100_000.0;
 
 /// An aligned depth map, row-major, in units of the camera's `depth_scale` (mm for 0.001);
 /// 0 is "no depth".
@@ -45,9 +90,10 @@ pub struct DepthImage {
 }
 
 impl DepthImage {
-    pub fn new(width: u32, height: u32, data: Vec<u16>) -> Result<Self, LocalizeError> {
+    /// A depth map from its row-major values; the length must be `width * height`.
+    pub fn new(width: u32, height: u32, data: Vec<u16>) -> Result<Self, LocalizationError> {
         if data.len() != width as usize * height as usize {
-            return Err(LocalizeError::DepthSize {
+            return Err(LocalizationError::DepthSize {
                 width,
                 height,
                 len: data.len(),
@@ -59,12 +105,15 @@ impl DepthImage {
             data,
         })
     }
+    /// Width, px.
     pub fn width(&self) -> u32 {
         self.width
     }
+    /// Height, px.
     pub fn height(&self) -> u32 {
         self.height
     }
+    /// The values, row-major.
     pub fn data(&self) -> &[u16] {
         &self.data
     }
@@ -79,7 +128,7 @@ impl DepthImage {
 
 /// Parameters of the depth lookup.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct LocalizerConfig {
     /// Window half-size in pixels: (2 h + 1)^2 pixels around the box centre.
     pub window_half: u32,
@@ -87,7 +136,50 @@ pub struct LocalizerConfig {
     pub min_valid_pixels: usize,
     /// Valid depth range, mm (the D435i's useful range; outside is treated as a hole).
     pub min_depth_mm: f64,
+    /// Largest valid depth, mm.
     pub max_depth_mm: f64,
+}
+
+impl LocalizerConfig {
+    /// Every field within its bounds (names are the config's `localization.*` keys):
+    /// the window at most [`MAX_WINDOW_HALF`], at least one and at most the window's pixel
+    /// count of valid pixels, `0 <= min_depth_mm < max_depth_mm <= MAX_DEPTH_MM`.
+    pub fn validate(&self) -> Result<(), citrus_core::BoundsError> {
+        use citrus_core::bounds::{float_in, in_range, rule};
+        let h = in_range(
+            "localization.window_half",
+            self.window_half,
+            0,
+            MAX_WINDOW_HALF,
+        )?;
+        let window = ((2 * h + 1) * (2 * h + 1)) as usize;
+        in_range(
+            "localization.min_valid_pixels",
+            self.min_valid_pixels,
+            1,
+            window,
+        )?;
+        float_in(
+            "localization.min_depth_mm",
+            self.min_depth_mm,
+            0.0,
+            MAX_DEPTH_MM,
+        )?;
+        float_in(
+            "localization.max_depth_mm",
+            self.max_depth_mm,
+            0.0,
+            MAX_DEPTH_MM,
+        )?;
+        rule(
+            "localization.min_depth_mm",
+            self.min_depth_mm < self.max_depth_mm,
+            format!(
+                "must be below localization.max_depth_mm ({} >= {})",
+                self.min_depth_mm, self.max_depth_mm
+            ),
+        )
+    }
 }
 
 impl Default for LocalizerConfig {
@@ -115,42 +207,51 @@ pub struct FruitLocation {
 }
 
 impl FruitLocation {
+    /// The centre as a vector, mm.
     pub fn centre(&self) -> Vector3<f64> {
         Vector3::from(self.centre_mm)
     }
 }
 
-/// Loads intrinsics from a TOML or JSON file (by extension; fields as `Intrinsics`,
-/// `depth_scale` defaults to 0.001).
+/// Largest image side of a camera, px (4K RGB-D cameras are 3840 wide).
+pub const MAX_IMAGE_SIDE: u32 = 4096;
+
+/// Parses intrinsics from TOML or JSON text (by the file's extension; fields as
+/// `Intrinsics`, `depth_scale` defaults to 0.001). Not validated.
+pub fn parse_intrinsics(path: &Path, text: &str) -> Result<Intrinsics, String> {
+    if path.extension().is_some_and(|e| e == "json") {
+        serde_json::from_str(text).map_err(|e| e.to_string())
+    } else {
+        toml::from_str(text).map_err(|e| e.to_string())
+    }
+}
+
+/// Loads and validates intrinsics from a TOML or JSON file.
 pub fn load_intrinsics(path: &Path) -> anyhow::Result<Intrinsics> {
     use anyhow::Context;
     let text = std::fs::read_to_string(path)
-        .with_context(|| format!("reading intrinsics {}", path.display()))?;
-    let k: Intrinsics = if path.extension().is_some_and(|e| e == "json") {
-        serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?
-    } else {
-        toml::from_str(&text).with_context(|| format!("parsing {}", path.display()))?
-    };
-    validate_intrinsics(&k)?;
+        .with_context(|| format!("cannot read intrinsics {}", path.display()))?;
+    let k = parse_intrinsics(path, &text)
+        .map_err(anyhow::Error::msg)
+        .with_context(|| format!("cannot parse intrinsics {}", path.display()))?;
+    validate_intrinsics(&k, "").with_context(|| format!("intrinsics {}", path.display()))?;
     Ok(k)
 }
 
-/// Rejects intrinsics that would make deprojection meaningless.
-pub fn validate_intrinsics(k: &Intrinsics) -> anyhow::Result<()> {
-    let ok = k.width > 0
-        && k.height > 0
-        && k.fx.is_finite()
-        && k.fy.is_finite()
-        && k.fx > 0.0
-        && k.fy > 0.0
-        && k.cx.is_finite()
-        && k.cy.is_finite()
-        && k.depth_scale.is_finite()
-        && k.depth_scale > 0.0;
-    anyhow::ensure!(
-        ok,
-        "invalid intrinsics {k:?}: sizes, focal lengths and depth scale must be positive and finite"
-    );
+/// Rejects intrinsics that would make deprojection meaningless or the image unbounded:
+/// sides in `1..=MAX_IMAGE_SIDE`, focal lengths in 1..=1e6 px, the principal point inside
+/// the image, the depth scale in `1e-6..=1` m per unit. `prefix` goes before each field
+/// name (`camera.intrinsics.` for the inline table).
+pub fn validate_intrinsics(k: &Intrinsics, prefix: &str) -> Result<(), BoundsError> {
+    use citrus_core::bounds::{float_in, in_range};
+    let n = |f: &str| format!("{prefix}{f}");
+    in_range(&n("width"), k.width, 1, MAX_IMAGE_SIDE)?;
+    in_range(&n("height"), k.height, 1, MAX_IMAGE_SIDE)?;
+    float_in(&n("fx"), k.fx, 1.0, 1e6)?;
+    float_in(&n("fy"), k.fy, 1.0, 1e6)?;
+    float_in(&n("cx"), k.cx, 0.0, k.width as f64)?;
+    float_in(&n("cy"), k.cy, 0.0, k.height as f64)?;
+    float_in(&n("depth_scale"), k.depth_scale, 1e-6, 1.0)?;
     Ok(())
 }
 
@@ -161,10 +262,8 @@ pub fn robust_depth(
     u: f64,
     v: f64,
     cfg: &LocalizerConfig,
-) -> Result<(f64, usize), LocalizeError> {
-    if !(cfg.min_valid_pixels >= 1 && cfg.min_depth_mm < cfg.max_depth_mm) {
-        return Err(LocalizeError::BadConfig(format!("{cfg:?}")));
-    }
+) -> Result<(f64, usize), LocalizationError> {
+    cfg.validate()?;
     let (cu, cv) = (u.floor() as i64, v.floor() as i64);
     let h = cfg.window_half as i64;
     let to_mm = k.depth_scale * 1000.0;
@@ -180,7 +279,7 @@ pub fn robust_depth(
         }
     }
     if vals.len() < cfg.min_valid_pixels {
-        return Err(LocalizeError::NoValidDepth {
+        return Err(LocalizationError::NoValidDepth {
             valid: vals.len(),
             needed: cfg.min_valid_pixels,
         });
@@ -197,10 +296,10 @@ pub fn robust_depth(
 
 /// Radius (mm) of a sphere whose near surface is at depth `zw` (mm) and whose image spans
 /// `width_px`: R = Zw w / (2 fx - w).
-pub fn radius_from_width(zw: f64, width_px: f64, fx: f64) -> Result<f64, LocalizeError> {
+pub fn radius_from_width(zw: f64, width_px: f64, fx: f64) -> Result<f64, LocalizationError> {
     let den = 2.0 * fx - width_px;
     if !(den > 0.0) {
-        return Err(LocalizeError::TooWide {
+        return Err(LocalizationError::TooWide {
             width: width_px,
             two_fx: 2.0 * fx,
         });
@@ -214,13 +313,13 @@ pub fn localize(
     depth: &DepthImage,
     k: &Intrinsics,
     cfg: &LocalizerConfig,
-) -> Result<FruitLocation, LocalizeError> {
+) -> Result<FruitLocation, LocalizationError> {
     let [xa, ya, xb, yb] = bbox;
     if !bbox.iter().all(|x| x.is_finite()) || xb <= xa || yb <= ya {
-        return Err(LocalizeError::DegenerateBox(bbox));
+        return Err(LocalizationError::DegenerateBox(bbox));
     }
     if depth.width() != k.width || depth.height() != k.height {
-        return Err(LocalizeError::DepthCameraMismatch {
+        return Err(LocalizationError::DepthCameraMismatch {
             dw: depth.width(),
             dh: depth.height(),
             cw: k.width,
@@ -229,7 +328,7 @@ pub fn localize(
     }
     let (u, v) = (0.5 * (xa + xb), 0.5 * (ya + yb));
     if u < 0.0 || v < 0.0 || u >= k.width as f64 || v >= k.height as f64 {
-        return Err(LocalizeError::OutsideImage {
+        return Err(LocalizationError::OutsideImage {
             u,
             v,
             width: k.width,
@@ -347,7 +446,7 @@ mod tests {
         let bbox = [100.0, 100.0, 140.0, 140.0];
         assert_eq!(
             localize(bbox, &d, &K, &LocalizerConfig::default()),
-            Err(LocalizeError::NoValidDepth {
+            Err(LocalizationError::NoValidDepth {
                 valid: 0,
                 needed: 5
             })
@@ -355,7 +454,7 @@ mod tests {
         // Too far (outside the sensor's range) is a hole too.
         assert!(matches!(
             localize(bbox, &flat(9000), &K, &LocalizerConfig::default()),
-            Err(LocalizeError::NoValidDepth { .. })
+            Err(LocalizationError::NoValidDepth { .. })
         ));
     }
 
@@ -365,15 +464,15 @@ mod tests {
         let c = LocalizerConfig::default();
         assert!(matches!(
             localize([10.0, 10.0, 5.0, 20.0], &d, &K, &c),
-            Err(LocalizeError::DegenerateBox(_))
+            Err(LocalizationError::DegenerateBox(_))
         ));
         assert!(matches!(
             localize([f64::NAN, 0.0, 5.0, 20.0], &d, &K, &c),
-            Err(LocalizeError::DegenerateBox(_))
+            Err(LocalizationError::DegenerateBox(_))
         ));
         assert!(matches!(
             localize([700.0, 10.0, 800.0, 20.0], &d, &K, &c),
-            Err(LocalizeError::OutsideImage { .. })
+            Err(LocalizationError::OutsideImage { .. })
         ));
         assert!(matches!(
             localize(
@@ -382,12 +481,12 @@ mod tests {
                 &Intrinsics { fx: 300.0, ..K },
                 &c
             ),
-            Err(LocalizeError::TooWide { .. })
+            Err(LocalizationError::TooWide { .. })
         ));
         let small = DepthImage::new(10, 10, vec![700; 100]).unwrap();
         assert!(matches!(
             localize([1.0, 1.0, 5.0, 5.0], &small, &K, &c),
-            Err(LocalizeError::DepthCameraMismatch { .. })
+            Err(LocalizationError::DepthCameraMismatch { .. })
         ));
         assert!(DepthImage::new(10, 10, vec![0; 99]).is_err());
     }

@@ -2,11 +2,19 @@
 //! trajectories, the flexible claw, the pick order, the pick sequence and a simulated
 //! field trial. Geometry is nalgebra; lengths are metres in robot frames and millimetres
 //! in camera frames (as `citrus_data::camera`), angles are radians.
+//!
+//! Layers, each using only those above it: [`joints`] (joint vectors, limits, the one limit
+//! check) -> [`trajectory`] -> [`arm`] (kinematics, grasp poses, the `Arm` trait) ->
+//! [`claw`], [`localization`], [`handeye`], [`order`] -> [`pick`] -> [`config`] (the robot
+//! config and its one validation pass) -> [`trial`] and [`scenes`]. None of it needs Burn.
+
+#![warn(missing_docs)]
 
 pub mod arm;
 pub mod claw;
 pub mod config;
 pub mod handeye;
+pub mod joints;
 pub mod localization;
 pub mod order;
 pub mod pick;

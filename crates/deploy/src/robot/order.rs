@@ -9,14 +9,18 @@
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
-use super::arm::{JointLimits, Joints};
+use super::joints::{JointLimits, Joints};
 use super::trajectory::travel_time;
 
+/// How the localized fruit are ordered (`order` in the robot config).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum OrderStrategy {
+    /// Closest to the arm base first.
     NearestFirst,
+    /// Bottom-up.
     LowestFirst,
+    /// Nearest neighbour in joint travel time, improved by 2-opt.
     #[default]
     ShortTour,
 }
@@ -32,6 +36,7 @@ pub struct Candidate {
     pub grasp_joints: Option<Joints>,
 }
 
+/// The order to pick in.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct PickOrder {
     /// Ids in picking order.
@@ -64,11 +69,10 @@ pub fn order(
         .filter(|c| c.grasp_joints.is_none())
         .map(|c| c.id)
         .collect();
-    let reach: Vec<&Candidate> = candidates
+    let (reach, q): (Vec<&Candidate>, Vec<Joints>) = candidates
         .iter()
-        .filter(|c| c.grasp_joints.is_some())
-        .collect();
-    let q: Vec<Joints> = reach.iter().map(|c| c.grasp_joints.unwrap()).collect();
+        .filter_map(|c| c.grasp_joints.map(|q| (c, q)))
+        .unzip();
     let mut idx: Vec<usize> = (0..reach.len()).collect();
     match strategy {
         OrderStrategy::NearestFirst => {
@@ -100,12 +104,14 @@ fn nearest_neighbour(start: &Joints, q: &[Joints], lim: &JointLimits) -> Vec<usi
     let mut seq = Vec::with_capacity(q.len());
     let mut at = *start;
     while !left.is_empty() {
-        let (k, _) = left
+        let Some((k, _)) = left
             .iter()
             .enumerate()
             .map(|(k, &i)| (k, travel_time(&at, &q[i], lim)))
             .min_by(|a, b| a.1.total_cmp(&b.1))
-            .unwrap();
+        else {
+            break; // `left` is not empty here
+        };
         let i = left.swap_remove(k);
         at = q[i];
         seq.push(i);

@@ -7,14 +7,17 @@
 use nalgebra::{Isometry3, Point3, Vector3};
 use serde::{Deserialize, Serialize};
 
-use super::arm::{Arm, ArmError, AuboI5, GraspConfig, GraspPoses, Joints};
+use super::arm::{Arm, ArmError, AuboI5, GraspConfig, GraspPoses};
 use super::claw::{ClawController, ClawError, ClawHardware, Grip};
+use super::joints::Joints;
 use super::trajectory::{JointMove, Profile, plan_move};
 
 /// Everything a pick needs besides the fruit.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PickConfig {
+    /// How the claw meets a fruit.
     pub grasp: GraspConfig,
+    /// Time law of every move.
     pub profile: Profile,
     /// Joints over the basket (solved from the basket pose when the config is loaded).
     pub basket_joints: Joints,
@@ -26,10 +29,13 @@ pub struct PickConfig {
     pub cut_rotation: f64,
 }
 
+/// A fault during a pick.
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum PickError {
+    /// The arm refused a move or faulted.
     #[error(transparent)]
     Arm(#[from] ArmError),
+    /// The claw refused a command or faulted.
     #[error(transparent)]
     Claw(#[from] ClawError),
 }
@@ -39,7 +45,9 @@ pub enum PickError {
 pub struct PickPlan {
     /// Estimated fruit centre, base frame, m.
     pub fruit: Vector3<f64>,
+    /// The grasp and pre-grasp flange poses.
     pub poses: GraspPoses,
+    /// Joints at the pre-grasp pose.
     pub pre_grasp: Joints,
     /// Waypoints from the pre-grasp to the grasp (the last is the grasp).
     pub approach: Vec<Joints>,
@@ -50,6 +58,7 @@ pub struct PickPlan {
 }
 
 impl PickPlan {
+    /// Joints at the grasp pose.
     pub fn grasp_joints(&self) -> Joints {
         *self
             .approach
@@ -202,8 +211,19 @@ fn cut_and_retreat(pre: &Joints, approach: &[Joints], cut: f64) -> Vec<Joints> {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case", tag = "outcome")]
 pub enum PickOutcome {
-    Picked { diameter_mm: f64, force_n: f64 },
-    GraspFailed { reason: String },
+    /// The fruit is in the basket.
+    Picked {
+        /// Its diameter as the claw measured it, mm.
+        diameter_mm: f64,
+        /// The holding force, N.
+        force_n: f64,
+    },
+    /// No fruit held, or one the claw cannot hold.
+    GraspFailed {
+        /// Why.
+        reason: String,
+    },
+    /// The fruit fell on the way to the basket.
     Dropped,
 }
 

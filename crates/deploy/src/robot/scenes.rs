@@ -7,7 +7,7 @@ use citrus_data::synth::{Scene, SceneConfig, render_scene};
 
 use super::config::Robot;
 use super::localization::DepthImage;
-use super::trial::{Frame, TrueFruit};
+use super::trial::Frame;
 
 /// A scene renderer: `(scene index, scene seed) -> Frame`.
 pub type Renderer = Box<dyn FnMut(usize, u64) -> Result<Frame>>;
@@ -33,22 +33,12 @@ pub fn frame_from_scene(scene: Scene) -> Result<Frame> {
         scene.intrinsics.depth_scale
     );
     let (w, h) = (scene.depth.width(), scene.depth.height());
-    let truth = scene
-        .fruits
-        .iter()
-        .map(|f| TrueFruit {
-            centre_mm: f.center_mm,
-            radius_mm: f.radius_mm,
-            visible_box: f.bbox.map(|b| b.map(f64::from)),
-            visible_fraction: f.visible_fraction,
-        })
-        .collect();
     Ok(Frame {
         width: w,
         height: h,
         rgb: scene.rgb.into_raw(),
         depth: DepthImage::new(w, h, scene.depth.into_raw())?,
-        truth,
+        truth: scene.fruits,
     })
 }
 
@@ -75,10 +65,13 @@ mod tests {
             let f = render(seed as usize, seed).unwrap();
             assert_eq!((f.width, f.height), (640, 480));
             assert_eq!(f.rgb.len(), 640 * 480 * 3);
-            for t in f.truth.iter().filter(|t| t.visible_fraction > 0.9) {
-                let b = t.visible_box.unwrap();
+            for (i, t) in f.truth.iter().enumerate() {
+                if t.visible_fraction <= 0.9 {
+                    continue;
+                }
+                let b = f.true_box(i).unwrap();
                 if let Ok(l) = localize(b, &f.depth, &robot.intrinsics, &robot.cfg.localization) {
-                    errs.push((l.centre_mm[2] - t.centre_mm[2]).abs() / t.centre_mm[2]);
+                    errs.push((l.centre_mm[2] - t.center_mm[2]).abs() / t.center_mm[2]);
                 }
             }
         }

@@ -6,60 +6,72 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::arm::{JointLimits, Joints};
+use super::joints::{JointLimits, Joints, LimitError};
 
+/// The shared time law of a move.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum Profile {
+    /// Trapezoidal velocity: time-optimal for the limits.
     #[default]
     Trapezoidal,
+    /// Quintic polynomial: smooth (continuous) acceleration, slower.
     Quintic,
 }
 
+/// A move that cannot be planned or that breaks the limits.
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum TrajectoryError {
-    #[error("non-finite joint target")]
-    NonFinite,
-    #[error("joint J{joint} endpoint {value:.4} rad outside [{min:.3}, {max:.3}]")]
-    Position {
-        joint: usize,
-        value: f64,
-        min: f64,
-        max: f64,
-    },
+    /// An endpoint breaks the position limits, or the rate limits are unusable.
+    #[error("endpoint rejected: {0}")]
+    Limit(#[from] LimitError),
+    /// A joint moves faster than its limit.
     #[error("joint J{joint} velocity {value:.4} rad/s exceeds {limit:.3} rad/s at t = {t:.3} s")]
     Velocity {
+        /// Joint number, 1-based.
         joint: usize,
+        /// Velocity, rad/s.
         value: f64,
+        /// The joint's limit, rad/s.
         limit: f64,
+        /// Time into the move, s.
         t: f64,
     },
+    /// A joint accelerates harder than its limit.
     #[error(
         "joint J{joint} acceleration {value:.4} rad/s^2 exceeds {limit:.3} rad/s^2 at t = {t:.3} s"
     )]
     Acceleration {
+        /// Joint number, 1-based.
         joint: usize,
+        /// Acceleration, rad/s^2.
         value: f64,
+        /// The joint's limit, rad/s^2.
         limit: f64,
+        /// Time into the move, s.
         t: f64,
     },
-    #[error("limits must be positive and finite")]
-    BadLimits,
 }
 
 /// Joint position, velocity and acceleration at one instant.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct JointState {
+    /// Angles, rad.
     pub q: Joints,
+    /// Velocities, rad/s.
     pub qd: Joints,
+    /// Accelerations, rad/s^2.
     pub qdd: Joints,
 }
 
 /// A rest-to-rest synchronized move.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct JointMove {
+    /// Joints at the start, rad.
     pub start: Joints,
+    /// Joints at the end, rad.
     pub end: Joints,
+    /// The time law.
     pub profile: Profile,
     duration: f64,
     /// Trapezoid: acceleration time (s); unused for quintic.
@@ -90,29 +102,14 @@ pub fn plan_move(
     limits: &JointLimits,
     profile: Profile,
 ) -> Result<JointMove, TrajectoryError> {
-    for q in [start, end] {
-        for i in 0..6 {
-            if !q[i].is_finite() {
-                return Err(TrajectoryError::NonFinite);
-            }
-            if q[i] < limits.min[i] || q[i] > limits.max[i] {
-                return Err(TrajectoryError::Position {
-                    joint: i + 1,
-                    value: q[i],
-                    min: limits.min[i],
-                    max: limits.max[i],
-                });
-            }
-        }
-    }
+    limits.check_position(start)?;
+    limits.check_position(end)?;
+    limits.check_rates()?;
     // The path parameter's rate and acceleration limits are set by the joint that moves
     // farthest relative to its own limit.
     let (mut inv_v, mut inv_a) = (0.0f64, 0.0f64);
     for i in 0..6 {
         let (v, a) = (limits.max_velocity[i], limits.max_acceleration[i]);
-        if !(v > 0.0 && a > 0.0 && v.is_finite() && a.is_finite()) {
-            return Err(TrajectoryError::BadLimits);
-        }
         let d = (end[i] - start[i]).abs();
         inv_v = inv_v.max(d / v);
         inv_a = inv_a.max(d / a);
@@ -215,21 +212,8 @@ impl JointMove {
 /// Verifies a move against the limits: endpoints within the position limits, and the
 /// velocity and acceleration (sampled every `dt` s and at the phase boundaries) within theirs.
 pub fn check_move(mv: &JointMove, limits: &JointLimits, dt: f64) -> Result<(), TrajectoryError> {
-    for q in [&mv.start, &mv.end] {
-        for i in 0..6 {
-            if !q[i].is_finite() {
-                return Err(TrajectoryError::NonFinite);
-            }
-            if q[i] < limits.min[i] || q[i] > limits.max[i] {
-                return Err(TrajectoryError::Position {
-                    joint: i + 1,
-                    value: q[i],
-                    min: limits.min[i],
-                    max: limits.max[i],
-                });
-            }
-        }
-    }
+    limits.check_position(&mv.start)?;
+    limits.check_position(&mv.end)?;
     let tt = mv.duration();
     let n = ((tt / dt.max(1e-4)).ceil() as usize).max(1);
     let mut times: Vec<f64> = (0..=n).map(|k| tt * k as f64 / n as f64).collect();
@@ -395,13 +379,25 @@ mod tests {
         let out = [3.5, 0.0, 0.0, 0.0, 0.0, 0.0];
         assert!(matches!(
             plan_move(&[0.0; 6], &out, &L, Profile::Trapezoidal),
-            Err(TrajectoryError::Position { joint: 1, .. })
+            Err(TrajectoryError::Limit(LimitError::Position {
+                joint: 1,
+                ..
+            }))
         ));
         let nan = [f64::NAN, 0.0, 0.0, 0.0, 0.0, 0.0];
-        assert_eq!(
+        assert!(matches!(
             plan_move(&[0.0; 6], &nan, &L, Profile::Quintic),
-            Err(TrajectoryError::NonFinite)
-        );
+            Err(TrajectoryError::Limit(LimitError::NotFinite {
+                joint: 1,
+                ..
+            }))
+        ));
+        let mut slow = L;
+        slow.max_velocity[2] = f64::INFINITY;
+        assert!(matches!(
+            plan_move(&[0.0; 6], &b, &slow, Profile::Quintic),
+            Err(TrajectoryError::Limit(LimitError::BadRate { joint: 3, .. }))
+        ));
         // Zero-length moves are fine and take no time.
         let mv = plan_move(&b, &b, &L, Profile::Quintic).unwrap();
         assert_eq!(mv.duration(), 0.0);

@@ -6,21 +6,28 @@ use crate::config::ModelConfig;
 use crate::nn::conv::{ConvBnAct, ConvBnActConfig};
 use crate::nn::csp::{CspStage, CspStageConfig};
 
-/// Stage widths and residual-unit counts of CSPDarknet53 (before scaling).
+/// Stage widths of CSPDarknet53 (before width scaling).
 pub const WIDTHS: [usize; 5] = [64, 128, 256, 512, 1024];
+/// Residual units per stage of CSPDarknet53 (before depth scaling).
 pub const BLOCKS: [usize; 5] = [1, 2, 8, 8, 4];
+/// Width of the 3x3 stem conv (before width scaling).
 pub const STEM: usize = 32;
 
+/// CSPDarknet53 cut at the deepest detection level.
+///
 /// Shapes: `[B, 3, H, W]` -> one map per stage run, stage `l` (1-based pyramid level) giving
 /// `[B, ch(WIDTHS[l-1]), H / 2^l, W / 2^l]`. Only the stages up to the deepest detection level
 /// are built: AC-YOLO (levels 2-4) has no stride-32 stage.
 #[derive(Module, Debug)]
 pub struct CspDarknet {
+    /// The stride-1 3x3 stem conv.
     pub stem: ConvBnAct,
+    /// CSP stages, level 1 first; each halves the resolution.
     pub stages: Vec<CspStage>,
 }
 
 impl CspDarknet {
+    /// The backbone for `cfg` (its width, depth, backbone activation and levels).
     pub fn new(cfg: &ModelConfig, device: &Device) -> Self {
         let deepest = *cfg.levels.last().unwrap();
         let act = cfg.backbone_act;

@@ -18,10 +18,12 @@ use crate::nn::spp::SppBlock;
 /// Shapes: `[B, in, H, W]` -> `[B, c, H, W]`.
 #[derive(Module, Debug)]
 pub struct ConvStack {
+    /// The convs in order (3 in AC-YOLO, 5 in YOLOv4).
     pub convs: Vec<ConvBnAct>,
 }
 
 impl ConvStack {
+    /// `n` convs from `in_channels`, alternating 1x1 to `c` and 3x3 to `2c`.
     pub fn new(in_channels: usize, c: usize, n: usize, act: ActKind, device: &Device) -> Self {
         let mut c_in = in_channels;
         let convs = (0..n)
@@ -38,6 +40,7 @@ impl ConvStack {
         Self { convs }
     }
 
+    /// `[B, in, H, W]` -> `[B, c, H, W]`.
     pub fn forward(&self, mut x: Tensor<4>) -> Tensor<4> {
         for c in &self.convs {
             x = c.forward(x);
@@ -54,23 +57,32 @@ pub fn upsample2(x: Tensor<4>) -> Tensor<4> {
     interpolate(x, o)
 }
 
+/// YOLOv4's SPP + PANet neck with AC-YOLO's CBAM and AC network as switches.
+///
 /// Input: the backbone's level maps (level 1 first). Output: one map per detection level,
 /// lowest first, `[B, head_in(l), H / 2^l, W / 2^l]`, ready for the 3x3 detection conv.
 #[derive(Module, Debug)]
 pub struct Panet {
+    /// CBAM on the lowest detection level's backbone map; `None` when off.
     pub cbam: Option<Cbam>,
+    /// SPP block on the deepest level's backbone map.
     pub spp: SppBlock,
     /// Top-down, from the second-deepest level down: 1x1 on the level above before upsampling,
     /// 1x1 lateral on the backbone map, and the conv block after concatenation.
     pub td_reduce: Vec<ConvBnAct>,
+    /// Top-down 1x1 lateral convs on the backbone maps (see `td_reduce`).
     pub td_lateral: Vec<ConvBnAct>,
+    /// Top-down conv blocks after `[lateral; upsampled]` (see `td_reduce`).
     pub td_block: Vec<ConvStack>,
     /// Bottom-up, from the second-lowest level up: stride-2 3x3 and the conv block.
     pub bu_down: Vec<ConvBnAct>,
+    /// Bottom-up conv blocks after `[down; top-down map]` (see `bu_down`).
     pub bu_block: Vec<ConvStack>,
+    /// The AC network, one per level lowest first; empty when off.
     pub ac: Vec<AcFusion>,
     /// 3x3 conv at 2x the level width before each 1x1 output (YOLOv4's head conv).
     pub head_conv: Vec<ConvBnAct>,
+    /// Detection levels (1-based pyramid levels, lowest first), from the config.
     #[module(skip)]
     pub levels: Vec<usize>,
 }
@@ -81,6 +93,7 @@ impl Panet {
         CspDarknet::channels(cfg, level) / 2
     }
 
+    /// The neck for `cfg` (its levels, width, activation, `head_convs`, `ac` and `cbam`).
     pub fn new(cfg: &ModelConfig, device: &Device) -> Self {
         let lv = cfg.levels.clone();
         let act = cfg.act;
@@ -133,6 +146,8 @@ impl Panet {
         }
     }
 
+    /// `feats` are all the backbone's stage outputs, level 1 first; one map per detection
+    /// level comes back, lowest first.
     pub fn forward(&self, feats: Vec<Tensor<4>>) -> Vec<Tensor<4>> {
         let lv = &self.levels;
         let n = lv.len();

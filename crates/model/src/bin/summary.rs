@@ -1,6 +1,10 @@
 //! `summary --config configs/X.toml [--imgsz 640] [--json]`: output shapes, parameters,
 //! GFLOPs and weight size of a model variant.
 
+use std::process::ExitCode;
+
+use citrus_core::bounds::{self, MAX_IMGSZ};
+use citrus_core::cli;
 use citrus_model::{Detector, ModelConfig, device, summary};
 use clap::Parser;
 
@@ -18,9 +22,16 @@ struct Args {
     backend: Option<String>,
 }
 
-fn main() -> anyhow::Result<()> {
-    let a = Args::parse();
+fn run(a: Args) -> anyhow::Result<()> {
     let cfg = ModelConfig::from_file(&a.config)?;
+    let stride = cfg.max_stride();
+    bounds::in_range("--imgsz", a.imgsz as u64, stride as u64, MAX_IMGSZ).map_err(cli::usage)?;
+    if a.imgsz % stride != 0 {
+        return Err(cli::usage(format!(
+            "--imgsz {} must be a multiple of the model's stride {stride}",
+            a.imgsz
+        )));
+    }
     let dev = device::device(a.backend.as_deref())?;
     let model = Detector::new(&cfg, &dev);
     let s = summary::summarize(&model, a.imgsz, &dev)?;
@@ -30,4 +41,8 @@ fn main() -> anyhow::Result<()> {
         println!("{s}");
     }
     Ok(())
+}
+
+fn main() -> ExitCode {
+    cli::run(|| run(Args::parse()))
 }

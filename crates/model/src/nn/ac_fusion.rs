@@ -15,13 +15,17 @@ use crate::flops;
 /// Shapes: `[B, in, H, W]` -> `[B, out, 2H, 2W]`.
 #[derive(Module, Debug)]
 pub struct DeconvBnAct {
+    /// The bias-free k2 s2 transposed convolution.
     pub deconv: ConvTranspose2d,
+    /// Batch norm over the output channels (YOLOv5/v7 settings, as in [`ConvBnAct`]).
     pub bn: BatchNorm,
+    /// Activation after BN (not a parameter).
     #[module(skip)]
     pub act: ActKind,
 }
 
 impl DeconvBnAct {
+    /// Builds the block with Burn's default initialisation.
     pub fn new(in_channels: usize, out_channels: usize, act: ActKind, device: &Device) -> Self {
         Self {
             deconv: ConvTranspose2dConfig::new([in_channels, out_channels], [2, 2])
@@ -36,6 +40,7 @@ impl DeconvBnAct {
         }
     }
 
+    /// `[B, in, H, W]` -> `[B, out, 2H, 2W]`.
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         flops::record_conv_transpose(&self.deconv.weight.dims(), &x.dims());
         let y = self.deconv.forward(x);
@@ -46,6 +51,7 @@ impl DeconvBnAct {
     }
 }
 
+/// Configuration of an [`AcFusion`] for one detection level.
 #[derive(Config, Debug)]
 pub struct AcFusionConfig {
     /// Channels of the target level.
@@ -54,19 +60,26 @@ pub struct AcFusionConfig {
     pub below: Option<usize>,
     /// Channels of the level above (stride * 2), when there is one.
     pub above: Option<usize>,
+    /// Activation of both context convs.
     #[config(default = "ActKind::Mish")]
     pub act: ActKind,
 }
 
+/// The AC network at one level: the level's map concatenated with context from its
+/// neighbours, each resampled to the level's size at half its width.
+///
 /// Shapes: target `[B, C, H, W]`, below `[B, Cb, 2H, 2W]`, above `[B, Ca, H/2, W/2]` ->
 /// `[B, C + C/2 * (sides present), H, W]`, ordered `[target; from below; from above]`.
 #[derive(Module, Debug)]
 pub struct AcFusion {
+    /// Stride-2 3x3 conv bringing the finer level down; `None` at the lowest level.
     pub from_below: Option<ConvBnAct>,
+    /// Stride-2 transposed conv bringing the coarser level up; `None` at the top level.
     pub from_above: Option<DeconvBnAct>,
 }
 
 impl AcFusionConfig {
+    /// Builds the context convs for the sides that exist.
     pub fn init(&self, device: &Device) -> AcFusion {
         let half = (self.channels / 2).max(1);
         AcFusion {
@@ -83,6 +96,7 @@ impl AcFusionConfig {
         }
     }
 
+    /// Channels of the fused output: `C + C/2` per side present.
     pub fn out_channels(&self) -> usize {
         let half = (self.channels / 2).max(1);
         self.channels + half * (self.below.is_some() as usize + self.above.is_some() as usize)
@@ -90,6 +104,8 @@ impl AcFusionConfig {
 }
 
 impl AcFusion {
+    /// Concatenates `[target; from below; from above]` along channels. A side is left out
+    /// when either its module or its map is missing.
     pub fn forward(
         &self,
         target: Tensor<4>,

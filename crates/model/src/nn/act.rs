@@ -3,24 +3,8 @@
 
 use burn::prelude::*;
 use burn::tensor::activation;
-use serde::{Deserialize, Serialize};
-
 use super::fused;
-
-/// Which non-linearity a block applies.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "kebab-case")]
-pub enum ActKind {
-    #[default]
-    Mish,
-    /// LeakyReLU with darknet's slope 0.1.
-    Leaky,
-    Silu,
-    Relu,
-    Relu6,
-    HardSwish,
-    Identity,
-}
+pub use super::act_kind::ActKind;
 
 impl ActKind {
     /// Applies the activation element-wise. Shapes: `[...]` -> `[...]`.

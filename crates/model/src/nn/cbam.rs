@@ -8,12 +8,15 @@ use burn::tensor::activation::{relu, sigmoid};
 
 use super::conv::conv2d;
 
+/// Configuration of a [`Cbam`].
 #[derive(Config, Debug)]
 pub struct CbamConfig {
+    /// Channels of the input (and output).
     pub channels: usize,
     /// MLP reduction ratio of the channel attention.
     #[config(default = 16)]
     pub reduction: usize,
+    /// Kernel side of the spatial attention's conv (the paper's 7).
     #[config(default = 7)]
     pub spatial_kernel: usize,
 }
@@ -22,7 +25,9 @@ pub struct CbamConfig {
 /// (two 1x1 convs with a ReLU between). Shapes: `[B, C, H, W]` -> `[B, C, H, W]`.
 #[derive(Module, Debug)]
 pub struct ChannelAttention {
+    /// First MLP layer, `C -> max(1, C / reduction)`.
     pub fc1: Conv2d,
+    /// Second MLP layer, back to `C`.
     pub fc2: Conv2d,
 }
 
@@ -30,17 +35,21 @@ pub struct ChannelAttention {
 /// Shapes: `[B, C, H, W]` -> `[B, C, H, W]`.
 #[derive(Module, Debug)]
 pub struct SpatialAttention {
+    /// The `2 -> 1` conv over the channel-mean and channel-max maps.
     pub conv: Conv2d,
 }
 
 /// Channel attention followed by spatial attention. Shapes: `[B, C, H, W]` -> same.
 #[derive(Module, Debug)]
 pub struct Cbam {
+    /// Applied first: which channels matter.
     pub channel: ChannelAttention,
+    /// Applied second: where in the map.
     pub spatial: SpatialAttention,
 }
 
 impl CbamConfig {
+    /// Builds both attentions with Burn's default initialisation.
     pub fn init(&self, device: &Device) -> Cbam {
         let hidden = (self.channels / self.reduction).max(1);
         let k = self.spatial_kernel;
@@ -70,6 +79,7 @@ impl ChannelAttention {
         sigmoid(mlp(avg) + mlp(max))
     }
 
+    /// `x` scaled by its channel weights: `[B, C, H, W]` -> same.
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         let a = self.weights(&x);
         x * a
@@ -84,6 +94,7 @@ impl SpatialAttention {
         sigmoid(conv2d(&self.conv, Tensor::cat(vec![avg, max], 1)))
     }
 
+    /// `x` scaled by its spatial map: `[B, C, H, W]` -> same.
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         let a = self.weights(&x);
         x * a
@@ -91,6 +102,7 @@ impl SpatialAttention {
 }
 
 impl Cbam {
+    /// Channel then spatial attention: `[B, C, H, W]` -> same.
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         self.spatial.forward(self.channel.forward(x))
     }

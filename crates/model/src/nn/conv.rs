@@ -12,14 +12,20 @@ use crate::flops;
 /// Configuration of a [`ConvBnAct`].
 #[derive(Config, Debug)]
 pub struct ConvBnActConfig {
+    /// Channels of the input.
     pub in_channels: usize,
+    /// Channels of the output (the conv's filters).
     pub out_channels: usize,
+    /// Square kernel side; the padding is `kernel / 2`.
     #[config(default = 1)]
     pub kernel: usize,
+    /// Stride in both directions (2 for the downsampling convs).
     #[config(default = 1)]
     pub stride: usize,
+    /// Conv groups (`in_channels` for MobileNetV2's depthwise conv).
     #[config(default = 1)]
     pub groups: usize,
+    /// Activation after BN: Mish in CSPDarknet (CBM), Leaky in YOLOv4's neck, SiLU in YOLOv7.
     #[config(default = "ActKind::Mish")]
     pub act: ActKind,
 }
@@ -29,13 +35,17 @@ pub struct ConvBnActConfig {
 /// Shapes: `[B, in, H, W]` -> `[B, out, ceil(H/stride), ceil(W/stride)]`.
 #[derive(Module, Debug)]
 pub struct ConvBnAct {
+    /// The bias-free convolution.
     pub conv: Conv2d,
+    /// Batch norm over the conv's output channels.
     pub bn: BatchNorm,
+    /// Activation applied after BN (not a parameter: not saved in checkpoints).
     #[module(skip)]
     pub act: ActKind,
 }
 
 impl ConvBnActConfig {
+    /// Builds the block with Burn's default initialisation and YOLOv5/v7's BN settings.
     pub fn init(&self, device: &Device) -> ConvBnAct {
         let pad = self.kernel / 2;
         let conv = Conv2dConfig::new(
@@ -62,6 +72,7 @@ impl ConvBnActConfig {
 }
 
 impl ConvBnAct {
+    /// `[B, in, H, W]` -> `[B, out, ceil(H/stride), ceil(W/stride)]`.
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         let y = conv2d(&self.conv, x);
         // Without autodiff BN uses its running statistics: one fused pass does BN and act.
@@ -71,6 +82,7 @@ impl ConvBnAct {
         self.act.forward(self.bn.forward(y))
     }
 
+    /// Channels of the output, read from the conv's weight.
     pub fn out_channels(&self) -> usize {
         self.conv.weight.dims()[0]
     }

@@ -10,9 +10,12 @@ use burn::tensor::activation::sigmoid;
 use super::act::ActKind;
 use super::conv::conv2d;
 
+/// Configuration of a [`CoordAttention`].
 #[derive(Config, Debug)]
 pub struct CoordAttentionConfig {
+    /// Channels of the input (and output).
     pub channels: usize,
+    /// Reduction ratio of the shared 1x1 conv (the paper's 32; never below 8 channels).
     #[config(default = 32)]
     pub reduction: usize,
     /// The paper's hard-swish; selectable for ablations.
@@ -28,15 +31,21 @@ pub struct CoordAttentionConfig {
 /// `mip = max(8, C / reduction)`.
 #[derive(Module, Debug)]
 pub struct CoordAttention {
+    /// Shared `C -> mip` 1x1 conv over both pooled directions at once.
     pub conv1: Conv2d,
+    /// Batch norm after `conv1`.
     pub bn: BatchNorm,
+    /// `mip -> C` 1x1 conv giving the attention along H.
     pub conv_h: Conv2d,
+    /// `mip -> C` 1x1 conv giving the attention along W.
     pub conv_w: Conv2d,
+    /// Non-linearity after `bn` (not a parameter).
     #[module(skip)]
     pub act: ActKind,
 }
 
 impl CoordAttentionConfig {
+    /// Builds the block with Burn's default initialisation.
     pub fn init(&self, device: &Device) -> CoordAttention {
         let mip = (self.channels / self.reduction).max(8);
         CoordAttention {
@@ -50,6 +59,7 @@ impl CoordAttentionConfig {
 }
 
 impl CoordAttention {
+    /// `[B, C, H, W]` -> `[B, C, H, W]`.
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         let [b, c, h, w] = x.dims();
         let pool_h = x.clone().mean_dim(3); // [B, C, H, 1]

@@ -8,11 +8,14 @@ use super::conv::{ConvBnAct, ConvBnActConfig};
 /// Darknet residual unit: `x + conv3x3(conv1x1(x))`. Shapes: `[B, C, H, W]` -> same.
 #[derive(Module, Debug)]
 pub struct ResUnit {
+    /// 1x1 conv to the hidden width.
     pub cv1: ConvBnAct,
+    /// 3x3 conv back to the unit's width.
     pub cv2: ConvBnAct,
 }
 
 impl ResUnit {
+    /// A unit `channels` wide with a `hidden`-wide bottleneck.
     pub fn new(channels: usize, hidden: usize, act: ActKind, device: &Device) -> Self {
         Self {
             cv1: ConvBnActConfig::new(channels, hidden)
@@ -25,20 +28,26 @@ impl ResUnit {
         }
     }
 
+    /// `[B, C, H, W]` -> same.
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         x.clone() + self.cv2.forward(self.cv1.forward(x))
     }
 }
 
+/// Configuration of a [`CspStage`].
 #[derive(Config, Debug)]
 pub struct CspStageConfig {
+    /// Channels of the input.
     pub in_channels: usize,
+    /// Channels of the output (and of the downsampling conv).
     pub out_channels: usize,
+    /// Residual units in the main path (CSPDarknet53: 1, 2, 8, 8, 4).
     pub blocks: usize,
     /// Darknet's first stage keeps full width in both CSP paths (and halves inside the
     /// residual units); later stages split into two halves.
     #[config(default = false)]
     pub first: bool,
+    /// Activation of every conv in the stage.
     #[config(default = "ActKind::Mish")]
     pub act: ActKind,
 }
@@ -49,15 +58,22 @@ pub struct CspStageConfig {
 /// Shapes: `[B, in, H, W]` -> `[B, out, H/2, W/2]`.
 #[derive(Module, Debug)]
 pub struct CspStage {
+    /// Stride-2 3x3 conv that halves the resolution.
     pub down: ConvBnAct,
+    /// 1x1 conv into the residual path.
     pub split_main: ConvBnAct,
+    /// 1x1 conv of the partial shortcut path.
     pub split_short: ConvBnAct,
+    /// The residual units of the main path.
     pub blocks: Vec<ResUnit>,
+    /// 1x1 transition conv after the residual units.
     pub post: ConvBnAct,
+    /// 1x1 conv fusing `[main; shortcut]` to the stage's width.
     pub fuse: ConvBnAct,
 }
 
 impl CspStageConfig {
+    /// Builds the stage with Burn's default initialisation.
     pub fn init(&self, device: &Device) -> CspStage {
         let (c, act) = (self.out_channels, self.act);
         let part = if self.first { c } else { c / 2 };
@@ -81,6 +97,7 @@ impl CspStageConfig {
 }
 
 impl CspStage {
+    /// `[B, in, H, W]` -> `[B, out, H/2, W/2]`.
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         let x = self.down.forward(x);
         let short = self.split_short.forward(x.clone());

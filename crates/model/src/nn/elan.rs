@@ -6,11 +6,14 @@ use burn::prelude::*;
 use super::act::ActKind;
 use super::conv::{ConvBnAct, ConvBnActConfig};
 
+/// Configuration of an [`Elan`] (E-ELAN in the backbone, ELAN-H with `head` in the neck).
 #[derive(Config, Debug)]
 pub struct ElanConfig {
+    /// Channels of the input.
     pub in_channels: usize,
     /// Width of the two 1x1 entry convs.
     pub hidden_channels: usize,
+    /// Channels of the output (the final 1x1 conv).
     pub out_channels: usize,
     /// Number of 3x3 convs in the chain (YOLOv7: 4).
     #[config(default = 4)]
@@ -19,6 +22,7 @@ pub struct ElanConfig {
     /// every output with a chain at half width.
     #[config(default = false)]
     pub head: bool,
+    /// Activation of every conv in the block.
     #[config(default = "ActKind::Silu")]
     pub act: ActKind,
 }
@@ -27,15 +31,22 @@ pub struct ElanConfig {
 /// starts from `cv2(x)`. Shapes: `[B, in, H, W]` -> `[B, out, H, W]`.
 #[derive(Module, Debug)]
 pub struct Elan {
+    /// 1x1 entry conv whose output goes straight to the concatenation.
     pub cv1: ConvBnAct,
+    /// 1x1 entry conv that starts the chain.
     pub cv2: ConvBnAct,
+    /// The 3x3 convs, each fed the previous one's output.
     pub chain: Vec<ConvBnAct>,
+    /// 1x1 conv fusing the concatenation to the output width.
     pub out: ConvBnAct,
+    /// A chain output is kept when its distance from the last is a multiple of this
+    /// (2 for E-ELAN, 1 for ELAN-H).
     #[module(skip)]
     pub keep_every: usize,
 }
 
 impl ElanConfig {
+    /// Builds the block with Burn's default initialisation.
     pub fn init(&self, device: &Device) -> Elan {
         let h = self.hidden_channels;
         let w = if self.head { (h / 2).max(1) } else { h };
@@ -70,6 +81,7 @@ impl ElanConfig {
 }
 
 impl Elan {
+    /// `[B, in, H, W]` -> `[B, out, H, W]`.
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         let a = self.cv1.forward(x.clone());
         let b = self.cv2.forward(x);

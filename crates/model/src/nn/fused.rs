@@ -12,7 +12,7 @@ use burn::nn::BatchNorm;
 use burn::prelude::*;
 use burn::tensor::DType;
 
-use super::act::ActKind;
+use super::act_kind::ActKind;
 
 /// Tensors smaller than this many elements per thread are not split across threads (spawning
 /// costs tens of microseconds).

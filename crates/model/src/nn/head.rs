@@ -12,21 +12,30 @@ use super::conv::conv2d;
 /// per-channel scale on the output), YOLOv7's IDetect.
 #[derive(Module, Debug)]
 pub struct Implicit {
+    /// ImplicitA, `[1, in, 1, 1]`, zeros at start.
     pub add: Param<Tensor<4>>,
+    /// ImplicitM, `[1, 3 * (5 + nc), 1, 1]`, ones at start.
     pub mul: Param<Tensor<4>>,
 }
 
+/// The detection head: one 1x1 output conv per level.
+///
 /// Shapes: level `i` `[B, in_i, H_i, W_i]` -> `[B, 3 * (5 + nc), H_i, W_i]`, channel
 /// `a * (5 + nc) + k` holding anchor `a`'s field `k` (x, y, w, h, obj, classes...).
 #[derive(Module, Debug)]
 pub struct DetectHead {
+    /// The 1x1 output conv of each level, lowest first, biases set to YOLOv5's prior.
     pub outs: Vec<Conv2d>,
+    /// IDetect's implicit parameters per level; empty when the head has none.
     pub implicit: Vec<Implicit>,
 }
 
+/// Anchors per level in both papers (so channels per level are `3 * (5 + nc)`).
 pub const ANCHORS_PER_LEVEL: usize = 3;
 
 impl DetectHead {
+    /// A head over levels with `in_channels` and `strides` (lowest first); `implicit` adds
+    /// IDetect's ImplicitA/M.
     pub fn new(
         in_channels: &[usize],
         strides: &[usize],
@@ -74,6 +83,8 @@ impl DetectHead {
         Self { outs, implicit }
     }
 
+    /// One map per level, in the order given:
+    /// `[B, in_i, H_i, W_i]` -> `[B, 3 * (5 + nc), H_i, W_i]`.
     pub fn forward(&self, xs: Vec<Tensor<4>>) -> Vec<Tensor<4>> {
         xs.into_iter()
             .enumerate()

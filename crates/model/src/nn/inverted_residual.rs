@@ -5,13 +5,18 @@ use burn::prelude::*;
 use super::act::ActKind;
 use super::conv::{ConvBnAct, ConvBnActConfig};
 
+/// Configuration of an [`InvertedResidual`]: one entry of MobileNetV2's (t, c, n, s) table.
 #[derive(Config, Debug)]
 pub struct InvertedResidualConfig {
+    /// Channels of the input.
     pub in_channels: usize,
+    /// Channels of the output (the table's c).
     pub out_channels: usize,
+    /// Stride of the depthwise conv (the table's s on a row's first block, else 1).
     pub stride: usize,
     /// Expansion ratio t of the MobileNetV2 table.
     pub expand: usize,
+    /// Activation of the expand and depthwise convs (the projection is linear).
     #[config(default = "ActKind::Relu6")]
     pub act: ActKind,
 }
@@ -20,14 +25,19 @@ pub struct InvertedResidualConfig {
 /// residual when the shape is kept. Shapes: `[B, in, H, W]` -> `[B, out, H/s, W/s]`.
 #[derive(Module, Debug)]
 pub struct InvertedResidual {
+    /// 1x1 conv to `t * in` channels; `None` when t = 1.
     pub expand: Option<ConvBnAct>,
+    /// 3x3 depthwise conv carrying the stride.
     pub depthwise: ConvBnAct,
+    /// 1x1 linear projection to the output width.
     pub project: ConvBnAct,
+    /// Whether the input is added back (stride 1 and equal widths).
     #[module(skip)]
     pub residual: bool,
 }
 
 impl InvertedResidualConfig {
+    /// Builds the block with Burn's default initialisation.
     pub fn init(&self, device: &Device) -> InvertedResidual {
         let hidden = self.in_channels * self.expand;
         InvertedResidual {
@@ -51,6 +61,7 @@ impl InvertedResidualConfig {
 }
 
 impl InvertedResidual {
+    /// `[B, in, H, W]` -> `[B, out, H/s, W/s]`.
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         let mut y = x.clone();
         if let Some(e) = &self.expand {

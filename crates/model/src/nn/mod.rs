@@ -2,6 +2,7 @@
 
 pub mod ac_fusion;
 pub mod act;
+pub mod act_kind;
 pub mod cbam;
 pub mod conv;
 pub mod coord_attention;

@@ -9,30 +9,40 @@ use super::act::ActKind;
 use super::conv::{ConvBnAct, ConvBnActConfig};
 use super::coord_attention::{CoordAttention, CoordAttentionConfig};
 
+/// Configuration of an [`Mp`] (MP-1, MP-2, or MP-2-CA with `coord_attention`).
 #[derive(Config, Debug)]
 pub struct MpConfig {
+    /// Channels of the input.
     pub in_channels: usize,
     /// Width of each path; the output has twice this. MP-1 (backbone) uses `in / 2`, MP-2
     /// (neck) uses `in`.
     pub branch_channels: usize,
+    /// CA-YOLOv7's change: Coordinate Attention at the end of the two-conv path.
     #[config(default = false)]
     pub coord_attention: bool,
+    /// Activation of every conv in the module.
     #[config(default = "ActKind::Silu")]
     pub act: ActKind,
 }
 
-/// `cat[ca(conv3x3_s2(conv1x1(x))); conv1x1(maxpool2(x))]`.
+/// YOLOv7's MP module: `cat[ca(conv3x3_s2(conv1x1(x))); conv1x1(maxpool2(x))]`.
 /// Shapes: `[B, in, H, W]` -> `[B, 2 * branch, H/2, W/2]`.
 #[derive(Module, Debug)]
 pub struct Mp {
+    /// 2x2 stride-2 max pool of the pooling path.
     pub pool: MaxPool2d,
+    /// 1x1 conv after the pool.
     pub pool_conv: ConvBnAct,
+    /// 1x1 conv opening the two-conv path.
     pub conv1: ConvBnAct,
+    /// Stride-2 3x3 conv of the two-conv path.
     pub conv2: ConvBnAct,
+    /// Coordinate Attention after `conv2` (MP-2-CA); `None` in plain YOLOv7.
     pub ca: Option<CoordAttention>,
 }
 
 impl MpConfig {
+    /// Builds the module with Burn's default initialisation.
     pub fn init(&self, device: &Device) -> Mp {
         let (i, c, act) = (self.in_channels, self.branch_channels, self.act);
         Mp {
@@ -52,6 +62,7 @@ impl MpConfig {
 }
 
 impl Mp {
+    /// `[B, in, H, W]` -> `[B, 2 * branch, H/2, W/2]`, the conv path first.
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         let pooled = self.pool_conv.forward(self.pool.forward(x.clone()));
         let mut conv = self.conv2.forward(self.conv1.forward(x));

@@ -7,17 +7,25 @@ use burn::prelude::*;
 use super::act::ActKind;
 use super::conv::{ConvBnAct, ConvBnActConfig};
 
+/// YOLOv7's RepConv. The branches stay apart at inference too: no re-parameterisation into
+/// one 3x3 conv, so checkpoints keep the training layout.
+///
 /// Shapes: `[B, in, H, W]` -> `[B, out, H, W]`.
 #[derive(Module, Debug)]
 pub struct RepConv {
+    /// 3x3 conv + BN branch (no activation).
     pub dense: ConvBnAct,
+    /// 1x1 conv + BN branch (no activation).
     pub point: ConvBnAct,
+    /// BN-only identity branch; present only when `in == out`.
     pub identity: Option<BatchNorm>,
+    /// Activation applied once to the sum (not a parameter).
     #[module(skip)]
     pub act: ActKind,
 }
 
 impl RepConv {
+    /// Builds the branches with Burn's default initialisation.
     pub fn new(in_channels: usize, out_channels: usize, act: ActKind, device: &Device) -> Self {
         // Branches are linear: the activation is applied once, after the sum.
         let branch = |k| {
@@ -35,6 +43,7 @@ impl RepConv {
         }
     }
 
+    /// `[B, in, H, W]` -> `[B, out, H, W]`.
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         let mut y = self.dense.forward(x.clone()) + self.point.forward(x.clone());
         if let Some(bn) = &self.identity {

@@ -33,12 +33,16 @@ fn pyramid(pools: &[MaxPool2d], x: Tensor<4>) -> Tensor<4> {
 /// convs again. Shapes: `[B, in, H, W]` -> `[B, out, H, W]`.
 #[derive(Module, Debug)]
 pub struct SppBlock {
+    /// The 1x1, 3x3, 1x1 convs before the pyramid.
     pub pre: Vec<ConvBnAct>,
+    /// Stride-1 max pools with kernels [`SPP_KERNELS`], padded to keep the size.
     pub pools: Vec<MaxPool2d>,
+    /// The 1x1 (from `4 * out`), 3x3, 1x1 convs after the pyramid.
     pub post: Vec<ConvBnAct>,
 }
 
 impl SppBlock {
+    /// Builds the block with Burn's default initialisation.
     pub fn new(in_channels: usize, out_channels: usize, act: ActKind, device: &Device) -> Self {
         let c = out_channels;
         let cba = |i, o, k| {
@@ -54,6 +58,7 @@ impl SppBlock {
         }
     }
 
+    /// `[B, in, H, W]` -> `[B, out, H, W]`.
     pub fn forward(&self, mut x: Tensor<4>) -> Tensor<4> {
         for c in &self.pre {
             x = c.forward(x);
@@ -70,17 +75,26 @@ impl SppBlock {
 /// concatenated and fused. Shapes: `[B, in, H, W]` -> `[B, out, H, W]`.
 #[derive(Module, Debug)]
 pub struct Sppcspc {
+    /// 1x1 conv opening the SPP path.
     pub cv1: ConvBnAct,
+    /// 1x1 conv of the shortcut path.
     pub cv2: ConvBnAct,
+    /// 3x3 conv of the SPP path, before the pyramid.
     pub cv3: ConvBnAct,
+    /// 1x1 conv of the SPP path, feeding the pyramid.
     pub cv4: ConvBnAct,
+    /// Stride-1 max pools with kernels [`SPP_KERNELS`], padded to keep the size.
     pub pools: Vec<MaxPool2d>,
+    /// 1x1 conv from the pyramid's `4 * out` channels.
     pub cv5: ConvBnAct,
+    /// 3x3 conv closing the SPP path.
     pub cv6: ConvBnAct,
+    /// 1x1 conv fusing `[spp path; shortcut]`.
     pub cv7: ConvBnAct,
 }
 
 impl Sppcspc {
+    /// Builds the block with Burn's default initialisation.
     pub fn new(in_channels: usize, out_channels: usize, act: ActKind, device: &Device) -> Self {
         let c = out_channels;
         let cba = |i, o, k| {
@@ -101,6 +115,7 @@ impl Sppcspc {
         }
     }
 
+    /// `[B, in, H, W]` -> `[B, out, H, W]`.
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         let x1 = self
             .cv4

@@ -13,9 +13,13 @@ use crate::nn::mp::{Mp, MpConfig};
 /// stages. Outputs at strides 8, 16, 32 (layers 24, 37, 50).
 #[derive(Module, Debug)]
 pub struct ElanBackbone {
+    /// Four 3x3 convs, two of them stride 2.
     pub stem: Vec<ConvBnAct>,
+    /// The E-ELAN at stride 4.
     pub elan1: Elan,
+    /// MP-1 downsampling of the stages at strides 8, 16, 32.
     pub mp: Vec<Mp>,
+    /// E-ELAN of the stages at strides 8, 16, 32; their outputs are the backbone's.
     pub elans: Vec<Elan>,
 }
 
@@ -23,6 +27,7 @@ impl ElanBackbone {
     /// (ELAN hidden, ELAN out) of stages at strides 8, 16, 32.
     const STAGES: [(usize, usize); 3] = [(128, 512), (256, 1024), (256, 1024)];
 
+    /// The backbone for `cfg` (its width, depth and backbone activation).
     pub fn new(cfg: &ModelConfig, device: &Device) -> Self {
         let act = cfg.backbone_act;
         let ch = |c| cfg.ch(c);
@@ -62,6 +67,7 @@ impl ElanBackbone {
         }
     }
 
+    /// `[B, 3, H, W]` -> the maps at strides 8, 16, 32.
     pub fn forward(&self, mut x: Tensor<4>) -> Vec<Tensor<4>> {
         for c in &self.stem {
             x = c.forward(x);
@@ -90,13 +96,17 @@ pub const MOBILENET_V2: [(usize, usize, usize, usize); 7] = [
 /// MobileNetV2 features at strides 8, 16, 32 (after table rows 3, 5 and 7).
 #[derive(Module, Debug)]
 pub struct MobileNet {
+    /// Stride-2 3x3 stem conv.
     pub stem: ConvBnAct,
+    /// Every inverted residual block of the table, in order.
     pub blocks: Vec<InvertedResidual>,
+    /// Indices into `blocks` whose outputs are returned.
     #[module(skip)]
     pub taps: Vec<usize>,
 }
 
 impl MobileNet {
+    /// The backbone for `cfg` (its width, depth and backbone activation).
     pub fn new(cfg: &ModelConfig, device: &Device) -> Self {
         let act = cfg.backbone_act;
         let mut c_in = cfg.ch(32);
@@ -123,6 +133,7 @@ impl MobileNet {
         Self { stem, blocks, taps }
     }
 
+    /// `[B, 3, H, W]` -> the maps at strides 8, 16, 32.
     pub fn forward(&self, x: Tensor<4>) -> Vec<Tensor<4>> {
         let mut x = self.stem.forward(x);
         let mut outs = vec![];
@@ -139,11 +150,14 @@ impl MobileNet {
 /// Either backbone; the neck only needs the three maps and their channels.
 #[derive(Module, Debug)]
 pub enum Yolov7Backbone {
+    /// yolov7.yaml's E-ELAN backbone (the paper's).
     Elan(ElanBackbone),
+    /// The lighter MobileNetV2 option.
     Mobilenet(MobileNet),
 }
 
 impl Yolov7Backbone {
+    /// The backbone `cfg.backbone` names.
     pub fn new(cfg: &ModelConfig, device: &Device) -> Self {
         match cfg.backbone {
             Backbone::Elan => Self::Elan(ElanBackbone::new(cfg, device)),
@@ -159,6 +173,7 @@ impl Yolov7Backbone {
         }
     }
 
+    /// `[B, 3, H, W]` -> the maps at strides 8, 16, 32, with [`Self::channels`] channels.
     pub fn forward(&self, x: Tensor<4>) -> Vec<Tensor<4>> {
         match self {
             Self::Elan(b) => b.forward(x),

@@ -11,16 +11,25 @@ use crate::nn::mp::{Mp, MpConfig};
 use crate::nn::repconv::RepConv;
 use crate::nn::spp::Sppcspc;
 
+/// YOLOv7's PAN neck; CA-YOLOv7 differs only in MP-2-CA on the bottom-up path.
+///
 /// Input: backbone maps at strides 8, 16, 32. Output: `[B, 2*w_l, H/s, W/s]` per level with
 /// `w = (128, 256, 512)` scaled.
 #[derive(Module, Debug)]
 pub struct Yolov7Neck {
+    /// SPPCSPC on the stride-32 map.
     pub sppcspc: Sppcspc,
+    /// Top-down 1x1 convs on the level above before upsampling (stride 16, then 8).
     pub td_reduce: Vec<ConvBnAct>,
+    /// Top-down 1x1 lateral convs on the backbone maps (stride 16, then 8).
     pub td_lateral: Vec<ConvBnAct>,
+    /// Top-down ELAN-H after `[lateral; upsampled]` (stride 16, then 8).
     pub td_elan: Vec<Elan>,
+    /// Bottom-up MP-2 (MP-2-CA in CA-YOLOv7) downsampling (to stride 16, then 32).
     pub bu_mp: Vec<Mp>,
+    /// Bottom-up ELAN-H after `[down; top-down map]` (stride 16, then 32).
     pub bu_elan: Vec<Elan>,
+    /// RepConv per output level, stride 8 first, doubling the width.
     pub rep: Vec<RepConv>,
 }
 
@@ -28,6 +37,7 @@ pub struct Yolov7Neck {
 pub const WIDTHS: [usize; 3] = [128, 256, 512];
 
 impl Yolov7Neck {
+    /// The neck for `cfg` over backbone maps of `in_channels` (strides 8, 16, 32).
     pub fn new(cfg: &ModelConfig, in_channels: [usize; 3], device: &Device) -> Self {
         let act = cfg.act;
         let w = WIDTHS.map(|c| cfg.ch(c));
@@ -70,6 +80,7 @@ impl Yolov7Neck {
         }
     }
 
+    /// The backbone's three maps, stride 8 first -> the three head inputs, stride 8 first.
     pub fn forward(&self, feats: Vec<Tensor<4>>) -> Vec<Tensor<4>> {
         let top = self.sppcspc.forward(feats[2].clone());
         let mut td = vec![top.clone()];
@@ -91,6 +102,7 @@ impl Yolov7Neck {
             .collect()
     }
 
+    /// Channels of each output (the head's input), stride 8 first.
     pub fn out_channels(cfg: &ModelConfig) -> Vec<usize> {
         WIDTHS.iter().map(|&c| 2 * cfg.ch(c)).collect()
     }

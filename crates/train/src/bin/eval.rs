@@ -26,13 +26,14 @@ use serde_json::json;
 
 use citrus_data::imageio::load_rgb;
 use citrus_data::{DataConfig, Loader};
-use citrus_deploy::detect::cli::TileArgs;
-use citrus_deploy::detect::{PredictConfig, Predictor, TileConfig, detect_tiled};
+use citrus_core::cli;
+use citrus_infer::cli::TileArgs;
+use citrus_infer::{PredictConfig, Predictor, TileConfig, detect_tiled};
 use citrus_model::checkpoint;
 use citrus_train::metrics::coco_json::load_dataset;
 use citrus_train::metrics::report::format_table;
 use citrus_train::metrics::{CocoParams, EvalConfig, Evaluator, Summary, write_report};
-use citrus_train::validator::{ValSettings, ground_truth, validate};
+use citrus_train::validator::{ground_truth, validate};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -97,10 +98,10 @@ fn run(args: Args) -> Result<()> {
         return run_weights(&args, w, d);
     }
     let (Some(gt), Some(dt)) = (&args.coco_gt, &args.coco_dt) else {
-        bail!(
+        return Err(cli::usage(
             "nothing to evaluate: give --weights W --data DATA_YAML [--split test], \
-             or --coco-gt GT.json --coco-dt DT.json"
-        );
+             or --coco-gt GT.json --coco-dt DT.json",
+        ));
     };
     let ds = load_dataset(gt, dt)?;
     for w in &ds.warnings {
@@ -155,11 +156,11 @@ fn report_dir(args: &Args, model: &str) -> PathBuf {
 /// names `class0, ...` for the weights' classes.
 fn data_config(data: &Path, weights: &Path) -> Result<DataConfig> {
     if !data.is_dir() {
-        return DataConfig::from_yaml(data);
+        return Ok(DataConfig::from_yaml(data)?);
     }
     let yaml = data.join("data.yaml");
     if yaml.exists() {
-        return DataConfig::from_yaml(&yaml);
+        return Ok(DataConfig::from_yaml(&yaml)?);
     }
     let images = if data.join("images").is_dir() {
         "images"
@@ -178,7 +179,7 @@ fn run_weights(args: &Args, weights: &Path, yaml: &Path) -> Result<()> {
         .imgsz
         .or_else(|| citrus_model::checkpoint::trained_imgsz(weights))
         .unwrap_or(640);
-    let tile = args.tiles.config()?;
+    let tile = args.tiles.config().map_err(cli::usage)?;
     let device = citrus_model::device::device(args.device.as_deref())?;
     let data = data_config(yaml, weights)?;
     let (ds, check) = data.split(&args.split)?;
@@ -196,20 +197,22 @@ fn run_weights(args: &Args, weights: &Path, yaml: &Path) -> Result<()> {
         iou: args.iou,
         max_det: args.max_det,
     };
+    let stride = checkpoint::read_config(weights)?.max_stride() as u32;
+    cfg.validate(stride).map_err(cli::usage)?;
     let mut p = Predictor::load(weights, cfg, device.clone())?;
-    if p.model.config.num_classes != ds.class_names.len() {
+    if p.model().config.num_classes != ds.class_names.len() {
         bail!(
             "{} has {} classes but {} names {} ({})",
             weights.display(),
-            p.model.config.num_classes,
+            p.model().config.num_classes,
             yaml.display(),
             ds.class_names.len(),
             ds.class_names.join(", ")
         );
     }
-    let params = p.model.num_params();
+    let params = p.model().num_params();
     let file_bytes = std::fs::metadata(weights).map(|m| m.len()).unwrap_or(0);
-    let model_name = p.model.config.name.clone();
+    let model_name = p.model().config.name.clone();
     let n = ds.len();
     eprintln!(
         "{model_name}: {n} images of `{}`{}",
@@ -222,13 +225,9 @@ fn run_weights(args: &Args, weights: &Path, yaml: &Path) -> Result<()> {
     let t_run = Instant::now();
     let (summary, timings, extra_tiling) = match &tile {
         None => {
-            let settings = ValSettings {
-                conf: args.conf,
-                iou: args.iou,
-                max_det: args.max_det,
-            };
+            let settings = *p.config();
             let loader = Loader::validation(ds, imgsz, args.batch)?;
-            let (summary, t) = validate(&p.model, &loader, settings, &device);
+            let (summary, t) = validate(p.model(), &loader, settings, &device);
             let timings = json!({
                 "preprocess_ms": t.preprocess_ms,
                 "inference_ms": t.inference_ms,
@@ -332,7 +331,7 @@ fn evaluate_tiled(
         bail!("no image of split `{}` could be read", ds.split);
     }
     let per = |v: f64| v / n as f64;
-    let model = p.timings;
+    let model = p.timings();
     let model_ms = model.total_ms();
     let timings = json!({
         "image_decode_ms": per(decode_ms),
@@ -353,11 +352,5 @@ fn evaluate_tiled(
 }
 
 fn main() -> ExitCode {
-    match run(Args::parse()) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("error: {e:#}");
-            ExitCode::FAILURE
-        }
-    }
+    cli::run(|| run(Args::parse()))
 }

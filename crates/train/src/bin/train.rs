@@ -1,10 +1,15 @@
 //! `train --config configs/X.toml [--resume runs/NAME]`: trains a detector and writes
 //! `runs/<name>/` (results.csv, plots, weights/best.safetensors, the val report).
+//!
+//! Exit codes: 0 trained, 1 a runtime error (data, I/O, a diverged run), 2 a usage error
+//! (a flag or a config value out of bounds, a config that disagrees with its dataset).
 
 use std::path::PathBuf;
+use std::process::ExitCode;
 
+use citrus_core::{bounds, cli};
 use citrus_model::alloc::CachingAlloc;
-use citrus_train::config::RunConfig;
+use citrus_train::config::{MAX_EPOCHS, RunConfig, RunConfigError, check_run_name};
 use citrus_train::trainer;
 use clap::Parser;
 
@@ -31,14 +36,14 @@ struct Args {
     /// Override [train] epochs.
     #[arg(long)]
     epochs: Option<usize>,
-    /// Override [train] name.
+    /// Override [train] name (one folder name under --runs).
     #[arg(long)]
     name: Option<String>,
     /// Override [train] data (a data.yaml or "synthetic").
     #[arg(long)]
     data: Option<String>,
-    /// Stop (resumably) after this many epochs in this session.
-    #[arg(long)]
+    /// Stop (resumably) after this many epochs in this session (at least 1).
+    #[arg(long, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..))]
     stop_after: Option<usize>,
     /// Parent folder of run folders.
     #[arg(long, default_value = "runs")]
@@ -48,32 +53,65 @@ struct Args {
     device: Option<String>,
 }
 
-fn main() -> anyhow::Result<()> {
-    let a = Args::parse();
+fn main() -> ExitCode {
+    cli::run(|| run(Args::parse()))
+}
+
+/// A run's settings being wrong is the user's invocation being wrong: exit 2.
+fn config_errors_are_usage(e: anyhow::Error) -> anyhow::Error {
+    if e.chain().any(|c| c.is::<RunConfigError>()) {
+        cli::usage(cli::format_error(&e))
+    } else {
+        e
+    }
+}
+
+/// The config with the command line's overrides, each checked under its flag's name.
+fn config(a: &Args) -> anyhow::Result<RunConfig> {
+    let mut cfg = RunConfig::from_file(&a.config)?;
+    if let Some(e) = a.epochs {
+        bounds::in_range("--epochs", e as u64, 1, MAX_EPOCHS).map_err(cli::usage)?;
+        cfg.train.epochs = e;
+    }
+    if let Some(n) = &a.name {
+        check_run_name("--name", n).map_err(cli::usage)?;
+        cfg.train.name = n.clone();
+    }
+    if let Some(d) = &a.data {
+        bounds::rule(
+            "--data",
+            !d.is_empty(),
+            "must name a data.yaml or \"synthetic\"",
+        )
+        .map_err(cli::usage)?;
+        cfg.train.data = d.clone();
+    }
+    cfg.validate()?;
+    Ok(cfg)
+}
+
+fn run(a: Args) -> anyhow::Result<()> {
     let opts = trainer::TrainOptions {
         runs_root: a.runs.clone(),
         stop_after: a.stop_after,
         device: a.device.clone(),
     };
     let outcome = match &a.resume {
-        Some(dir) => trainer::train(
-            RunConfig::from_file(dir.join("config.toml"))?,
-            Some(dir),
-            &opts,
-        )?,
+        Some(dir) => {
+            if a.epochs.is_some() || a.name.is_some() || a.data.is_some() {
+                eprintln!(
+                    "warning: --epochs, --name and --data are ignored with --resume \
+                     ({} rules)",
+                    dir.join("config.toml").display()
+                );
+            }
+            let cfg = RunConfig::from_file(dir.join("config.toml"))
+                .map_err(|e| config_errors_are_usage(e.into()))?;
+            trainer::train(cfg, Some(dir), &opts).map_err(config_errors_are_usage)?
+        }
         None => {
-            let mut cfg = RunConfig::from_file(&a.config)?;
-            if let Some(e) = a.epochs {
-                cfg.train.epochs = e;
-            }
-            if let Some(n) = &a.name {
-                cfg.train.name = n.clone();
-            }
-            if let Some(d) = &a.data {
-                cfg.train.data = d.clone();
-            }
-            cfg.validate()?;
-            trainer::train(cfg, None, &opts)?
+            let cfg = config(&a).map_err(config_errors_are_usage)?;
+            trainer::train(cfg, None, &opts).map_err(config_errors_are_usage)?
         }
     };
     let m = &outcome.final_metrics;

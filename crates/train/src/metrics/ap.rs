@@ -56,8 +56,11 @@ pub fn smooth(y: &[f64], f: f64) -> Vec<f64> {
 /// One detection's outcome for the curves.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ScoredOutcome {
+    /// Predicted class.
     pub class: usize,
+    /// Confidence.
     pub score: f64,
+    /// Whether it matched a gt (COCO's match at IoU 0.5).
     pub tp: bool,
 }
 
@@ -68,7 +71,9 @@ pub struct ConfidenceCurves {
     pub conf: Vec<f64>,
     /// `[class][grid]`; all zero for classes without gt.
     pub precision: Vec<Vec<f64>>,
+    /// `[class][grid]`, as `precision`.
     pub recall: Vec<Vec<f64>>,
+    /// `[class][grid]`, as `precision`.
     pub f1: Vec<Vec<f64>>,
     /// Classes that have gt: the ones averaged (ultralytics' `unique_classes`).
     pub classes_with_gt: Vec<usize>,

@@ -20,28 +20,44 @@ use serde_json::Value;
 
 use super::coco::{CocoDt, CocoEval, CocoGt, CocoImage, CocoParams, evaluate};
 
+/// Why a COCO JSON pair could not be loaded; every variant names the file.
 #[derive(Debug, thiserror::Error)]
 pub enum CocoJsonError {
+    /// The file could not be read.
     #[error("{}: cannot read: {source}", path.display())]
     Io {
+        /// The file.
         path: PathBuf,
+        /// The read error.
         source: std::io::Error,
     },
+    /// The file is not JSON of the expected shape.
     #[error("{}: not a valid COCO {what} file: {source}", path.display())]
     Parse {
+        /// The file.
         path: PathBuf,
+        /// Which kind of file was expected, with its shape (ground truth or results).
         what: &'static str,
+        /// The JSON error, with its line and column.
         source: serde_json::Error,
     },
+    /// The JSON parsed but an entry is unusable (unknown id, bad bbox, non-finite score).
     #[error("{}: {msg}", path.display())]
-    Invalid { path: PathBuf, msg: String },
+    Invalid {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong, naming the entry.
+        msg: String,
+    },
 }
 
 /// COCO image id: integers in COCO itself, strings in some converted datasets.
 #[derive(Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Deserialize)]
 #[serde(untagged)]
 pub enum ImageId {
+    /// An integer id (COCO's own files).
     Int(i64),
+    /// A string id (some converted datasets).
     Str(String),
 }
 
@@ -102,13 +118,16 @@ pub struct CocoDataset {
     pub image_ids: Vec<ImageId>,
     /// Category ids, sorted; category index k is `category_ids[k]`.
     pub category_ids: Vec<i64>,
+    /// Category names in the same order (the id as text when a category has no name).
     pub category_names: Vec<String>,
+    /// Ground truth and detections per image, in `image_ids` order.
     pub images: Vec<CocoImage>,
     /// Human-readable notes about quirks in the input (printed by the CLI).
     pub warnings: Vec<String>,
 }
 
 impl CocoDataset {
+    /// COCO evaluation of the whole dataset with `params`.
     pub fn evaluate(&self, params: &CocoParams) -> CocoEval {
         evaluate(&self.images, self.category_ids.len(), params)
     }

@@ -4,30 +4,30 @@
 //! `[predicted][true]` with an extra background row (missed gt) and column
 //! (false positives).
 
+use citrus_core::geometry;
 use serde::Serialize;
 
 use super::{Detection, GroundTruth};
 
-/// ultralytics' defaults for the confusion matrix.
+/// ultralytics' default minimum score (strictly greater) for a detection to count.
 pub const DEFAULT_CONF: f64 = 0.25;
+/// ultralytics' default IoU (strictly greater) for a detection-gt match.
 pub const DEFAULT_IOU: f64 = 0.45;
 
-/// IoU of two xyxy boxes as ultralytics `box_iou` (eps 1e-7 in the union).
-pub fn iou_xyxy(a: &[f32; 4], b: &[f32; 4]) -> f64 {
-    let a = a.map(f64::from);
-    let b = b.map(f64::from);
-    let iw = (a[2].min(b[2]) - a[0].max(b[0])).max(0.0);
-    let ih = (a[3].min(b[3]) - a[1].max(b[1])).max(0.0);
-    let inter = iw * ih;
-    let area_a = (a[2] - a[0]) * (a[3] - a[1]);
-    let area_b = (b[2] - b[0]) * (b[3] - b[1]);
-    inter / (area_a + area_b - inter + 1e-7)
+/// IoU of two xyxy boxes as ultralytics `box_iou` (in f64, eps 1e-7 in the union), so the
+/// matrix matches ultralytics' to the last count.
+fn iou_xyxy(a: &[f32; 4], b: &[f32; 4]) -> f64 {
+    geometry::iou_eps(&a.map(f64::from), &b.map(f64::from), 1e-7)
 }
 
+/// Counts of predicted class against true class over the images processed so far.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct ConfusionMatrix {
+    /// Classes, background excluded.
     pub num_classes: usize,
+    /// Minimum score (strictly greater) of a counted detection.
     pub conf: f64,
+    /// Minimum IoU (strictly greater) of a match.
     pub iou_thres: f64,
     /// `(num_classes + 1) x (num_classes + 1)`, `matrix[pred][true]`; index
     /// `num_classes` is background.
@@ -35,10 +35,12 @@ pub struct ConfusionMatrix {
 }
 
 impl ConfusionMatrix {
+    /// An empty matrix with ultralytics' thresholds.
     pub fn new(num_classes: usize) -> Self {
         Self::with_thresholds(num_classes, DEFAULT_CONF, DEFAULT_IOU)
     }
 
+    /// An empty matrix with explicit thresholds.
     pub fn with_thresholds(num_classes: usize, conf: f64, iou_thres: f64) -> Self {
         Self {
             num_classes,

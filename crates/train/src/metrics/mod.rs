@@ -23,13 +23,16 @@ pub use coco::{CocoParams, CocoStats};
 pub use confusion::ConfusionMatrix;
 pub use report::write_report;
 
-/// A predicted box, `[x1, y1, x2, y2]` in original-image pixels: the model crate's type.
-pub use citrus_model::Detection;
+/// A predicted box, `[x1, y1, x2, y2]` in original-image pixels: the workspace's one
+/// detection type, from `citrus_core`.
+pub use citrus_core::Detection;
 
 /// A ground-truth box, `[x1, y1, x2, y2]` in original-image pixels.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct GroundTruth {
+    /// `[x1, y1, x2, y2]` in original-image pixels.
     pub bbox: [f32; 4],
+    /// Class index in `0..num_classes`.
     pub class: usize,
 }
 
@@ -57,7 +60,9 @@ impl Default for EvalConfig {
 /// Metrics of one class. AP values are -1 when the class has no gt (COCO).
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct ClassMetrics {
+    /// Class index.
     pub class: usize,
+    /// Class name, as given to the [`Evaluator`].
     pub name: String,
     /// Images that contain at least one gt of this class.
     pub images: usize,
@@ -65,13 +70,17 @@ pub struct ClassMetrics {
     pub instances: usize,
     /// Detections of this class that were evaluated.
     pub predictions: usize,
-    /// At the best-F1 confidence of the whole model.
+    /// Precision at the best-F1 confidence of the whole model (not of this class).
     pub precision: f64,
+    /// Recall at that same confidence.
     pub recall: f64,
+    /// F1 at that same confidence.
     pub f1: f64,
-    /// COCO AP at IoU 0.50, 0.75 and mean over 0.50:0.95 (area all, 100 dets).
+    /// COCO AP at IoU 0.50 (area all, 100 dets).
     pub ap50: f64,
+    /// COCO AP at IoU 0.75.
     pub ap75: f64,
+    /// COCO AP averaged over IoU 0.50:0.95.
     pub ap50_95: f64,
 }
 
@@ -94,27 +103,36 @@ pub struct Curves {
 /// matches left out), so they count the same true positives as AP50.
 #[derive(Clone, Debug, Serialize)]
 pub struct Summary {
+    /// Class names, index = class.
     pub names: Vec<String>,
+    /// Images evaluated.
     pub images: usize,
     /// Ground-truth boxes.
     pub instances: usize,
-    /// Mean over classes with gt of precision / recall / F1 at the best-F1 confidence.
+    /// Mean over classes with gt of precision at the best-F1 confidence.
     pub precision: f64,
+    /// Mean over classes with gt of recall at that confidence.
     pub recall: f64,
+    /// Mean over classes with gt of F1 at that confidence.
     pub f1: f64,
     /// The confidence of that operating point.
     pub best_conf: f64,
-    /// COCO AP@0.5, AP@0.75 and AP@[.5:.95]; 0 when there is no gt at all
-    /// (`coco` keeps pycocotools' -1).
+    /// COCO AP@0.5; 0 when there is no gt at all (`coco` keeps pycocotools' -1), so
+    /// model selection never sees a negative score.
     pub map50: f64,
+    /// COCO AP@0.75, 0 when there is no gt.
     pub map75: f64,
+    /// COCO AP@[.5:.95], 0 when there is no gt.
     pub map50_95: f64,
     /// The 12 numbers of pycocotools' `summarize()`.
     pub coco: CocoStats,
+    /// One entry per class, index = class.
     pub per_class: Vec<ClassMetrics>,
     /// Detections dropped because their score or box was not finite.
     pub invalid_detections: usize,
+    /// Confusion matrix at [`EvalConfig`]'s confidence and IoU.
     pub confusion: ConfusionMatrix,
+    /// Data of the report plots (left out of `metrics.json`).
     #[serde(skip)]
     pub curves: Curves,
 }
@@ -149,6 +167,7 @@ impl Evaluator {
         Self::with_config(class_names, EvalConfig::default())
     }
 
+    /// An evaluator for classes `0..class_names.len()` with explicit settings.
     pub fn with_config(class_names: Vec<String>, config: EvalConfig) -> Self {
         let nc = class_names.len();
         Self {
@@ -164,6 +183,7 @@ impl Evaluator {
         }
     }
 
+    /// Images added so far.
     pub fn num_images(&self) -> usize {
         self.images.len()
     }

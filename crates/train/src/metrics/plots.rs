@@ -66,36 +66,52 @@ fn render_png(
 /// Where the legend goes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Legend {
+    /// No legend.
     None,
+    /// Inside the plot, top right (the default).
     UpperRight,
+    /// Inside the plot, bottom left.
     LowerLeft,
+    /// Inside the plot, bottom right.
     LowerRight,
+    /// Inside the plot, top left.
     UpperLeft,
 }
 
 /// One line of a plot.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Line {
+    /// Legend label; an empty name keeps the line out of the legend.
     pub name: String,
+    /// `(x, y)` points in drawing order.
     pub points: Vec<(f64, f64)>,
+    /// Stroke colour.
     pub color: RGBColor,
+    /// Stroke width in pixels.
     pub width: u32,
 }
 
 /// Layout of a [`line_plot_with`] plot.
 #[derive(Clone, Debug, PartialEq)]
 pub struct LinePlot {
+    /// Caption above the plot.
     pub title: String,
+    /// Label of the x axis.
     pub x_label: String,
+    /// Label of the y axis.
     pub y_label: String,
     /// Axis ranges; `None` fits the data.
     pub x_range: Option<(f64, f64)>,
+    /// Range of the y axis; `None` fits the data.
     pub y_range: Option<(f64, f64)>,
+    /// Image size `(width, height)` in pixels.
     pub size: (u32, u32),
+    /// Where the legend goes.
     pub legend: Legend,
 }
 
 impl LinePlot {
+    /// A 900x675 plot, axes fitted to the data, legend upper right.
     pub fn new(title: &str, x_label: &str, y_label: &str) -> Self {
         Self {
             title: title.into(),
@@ -243,7 +259,9 @@ pub fn line_plot<S: AsRef<str>>(
 /// A parsed results.csv: column names and rows (NaN for empty/non-numeric cells).
 #[derive(Clone, Debug, PartialEq)]
 pub struct ResultsTable {
+    /// Header cells, trimmed; the first is `epoch`.
     pub columns: Vec<String>,
+    /// One row per epoch, as many cells as `columns`.
     pub rows: Vec<Vec<f64>>,
 }
 

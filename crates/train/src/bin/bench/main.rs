@@ -92,9 +92,12 @@ struct RowResult {
     median_ms: f64,
     min_ms: f64,
     reps: usize,
-    /// CPU time (all threads, user + system) per timed run: robust to other load on the
+    /// CPU time (all threads, user + system) per run: robust to other load on the
     /// machine, unlike the wall-clock median; above the median where threads work in parallel.
     cpu_ms: Option<f64>,
+    /// Runs `cpu_ms` was averaged over (more than `reps` for fast rows).
+    #[serde(default)]
+    cpu_runs: usize,
     /// Peak resident memory during the timed runs (MiB), runtime and weights included.
     peak_rss_mib: Option<f64>,
     params: Option<usize>,
@@ -222,7 +225,8 @@ fn run_row(args: &Args, row: &str) -> anyhow::Result<RowResult> {
         median_ms: median * 1e3,
         min_ms: t.min() * 1e3,
         reps: t.seconds.len(),
-        cpu_ms: t.cpu_seconds.map(|c| c * 1e3 / t.seconds.len() as f64),
+        cpu_ms: t.cpu_per_run().map(|c| c * 1e3),
+        cpu_runs: t.cpu_runs,
         peak_rss_mib: measure::peak_rss_mib(),
         params: p.params,
         gflops,
@@ -247,7 +251,7 @@ fn render_table(rows: &[RowResult]) -> String {
             r.shape,
             r.median_ms,
             r.min_ms,
-            opt(r.cpu_ms, 1),
+            opt(r.cpu_ms, 2),
             r.reps,
             opt(r.peak_rss_mib, 0),
             r.params.map_or("-".into(), |p| p.to_string()),

@@ -18,8 +18,13 @@ pub struct Plan {
 #[derive(Debug, Clone)]
 pub struct Timings {
     pub seconds: Vec<f64>,
-    /// Process CPU seconds (user + system) over all timed runs, when the kernel reports it.
+    /// Process CPU seconds (user + system, all threads) over `cpu_runs` runs, when the
+    /// kernel reports it.
     pub cpu_seconds: Option<f64>,
+    /// Runs the CPU time was summed over: the timed runs, plus extra ones for fast rows so the
+    /// sum spans at least [`CPU_SPAN_S`] (15 runs of a 0.2 ms row are 3 ms of CPU: too short
+    /// a span to mean anything beside the process's background threads).
+    pub cpu_runs: usize,
 }
 
 impl Timings {
@@ -37,10 +42,21 @@ impl Timings {
     pub fn min(&self) -> f64 {
         self.seconds.iter().copied().fold(f64::INFINITY, f64::min)
     }
+
+    /// CPU seconds per run.
+    pub fn cpu_per_run(&self) -> Option<f64> {
+        self.cpu_seconds.map(|c| c / self.cpu_runs.max(1) as f64)
+    }
 }
 
+/// Wall time the CPU-time sum spans at least (extra untimed runs of a fast row fill it).
+pub const CPU_SPAN_S: f64 = 1.0;
+/// Most runs of the CPU-time sum, whatever [`CPU_SPAN_S`] asks.
+pub const MAX_CPU_RUNS: usize = 100_000;
+
 /// Runs `f` `plan.warmup` times untimed (the first run also sizes the repetition count), resets
-/// the peak-RSS counter, then times the repetitions.
+/// the peak-RSS counter, then times the repetitions; the CPU time is summed over them and, for
+/// a row whose timed runs took under [`CPU_SPAN_S`], over more runs until they do.
 pub fn run(plan: Plan, mut f: impl FnMut()) -> Timings {
     let mut last = f64::INFINITY;
     for _ in 0..plan.warmup.max(1) {
@@ -52,32 +68,56 @@ pub fn run(plan: Plan, mut f: impl FnMut()) -> Timings {
         ((plan.budget_s / last.max(1e-9)) as usize).clamp(plan.min_reps.max(1), plan.reps.max(1));
     reset_peak_rss();
     let cpu0 = cpu_seconds();
-    let seconds = (0..reps)
+    let span = Instant::now();
+    let seconds: Vec<f64> = (0..reps)
         .map(|_| {
             let t = Instant::now();
             f();
             t.elapsed().as_secs_f64()
         })
         .collect();
+    let mut cpu_runs = reps;
+    while span.elapsed().as_secs_f64() < CPU_SPAN_S && cpu_runs < MAX_CPU_RUNS {
+        f();
+        cpu_runs += 1;
+    }
     let cpu_seconds = cpu0.zip(cpu_seconds()).map(|(a, b)| b - a);
     Timings {
         seconds,
         cpu_seconds,
+        cpu_runs,
     }
 }
 
-/// Clock ticks per second of `/proc/self/stat`: `USER_HZ`, fixed at 100 by Linux's ABI.
-const USER_HZ: f64 = 100.0;
-
-/// User + system CPU seconds of this process, all threads, from `/proc/self/stat`.
+/// User + system CPU seconds of this process, all threads, at nanosecond resolution
+/// (`clock_gettime(CLOCK_PROCESS_CPUTIME_ID)`; `/proc/self/stat` counts 10 ms ticks, coarser
+/// than a whole run of the sub-millisecond rows).
+#[cfg(target_os = "linux")]
 pub fn cpu_seconds() -> Option<f64> {
-    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
-    // Fields after the command name (which may hold spaces) start at `state`, field 3;
-    // utime and stime are fields 14 and 15.
-    let rest = &stat[stat.rfind(')')? + 2..];
-    let f: Vec<&str> = rest.split_whitespace().collect();
-    let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
-    Some(ticks / USER_HZ)
+    /// `struct timespec` of 64-bit Linux.
+    #[repr(C)]
+    struct Timespec {
+        tv_sec: i64,
+        tv_nsec: i64,
+    }
+    unsafe extern "C" {
+        fn clock_gettime(clock: i32, tp: *mut Timespec) -> i32;
+    }
+    /// Linux's `CLOCK_PROCESS_CPUTIME_ID`.
+    const CLOCK_PROCESS_CPUTIME_ID: i32 = 2;
+    let mut ts = Timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec; the call writes only into it.
+    let rc = unsafe { clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &mut ts) };
+    (rc == 0).then(|| ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9)
+}
+
+/// Elsewhere no CPU time is reported (the tables print `-`).
+#[cfg(not(target_os = "linux"))]
+pub fn cpu_seconds() -> Option<f64> {
+    None
 }
 
 /// Resets the kernel's resident-set high-water mark (`VmHWM`) to the current RSS, so the peak
@@ -103,25 +143,70 @@ mod tests {
     fn median_of_odd_and_even() {
         let t = Timings {
             seconds: vec![3.0, 1.0, 2.0],
-            cpu_seconds: None,
+            cpu_seconds: Some(0.5),
+            cpu_runs: 10,
         };
         assert_eq!(t.median(), 2.0);
+        assert_eq!(t.cpu_per_run(), Some(0.05));
         let t = Timings {
             seconds: vec![4.0, 1.0, 2.0, 3.0],
             cpu_seconds: None,
+            cpu_runs: 4,
         };
         assert_eq!(t.median(), 2.5);
         assert_eq!(t.min(), 1.0);
     }
 
-    #[test]
-    fn cpu_time_is_read_and_grows() {
-        let a = cpu_seconds().unwrap();
+    /// The process CPU clock counts every thread: the tests that read it run one at a time.
+    static CPU_CLOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+    /// Spins this thread until `s` seconds of wall time have passed.
+    fn spin(s: f64) {
+        let t = Instant::now();
         let mut x = 0u64;
-        for i in 0..50_000_000u64 {
-            x = x.wrapping_mul(31).wrapping_add(i);
+        while t.elapsed().as_secs_f64() < s {
+            x = std::hint::black_box(x.wrapping_mul(31).wrapping_add(1));
         }
-        std::hint::black_box(x);
-        assert!(cpu_seconds().unwrap() >= a);
+    }
+
+    /// The CPU clock resolves a 2 ms spin (a 10 ms tick clock reads 0 or 10 ms for it), never
+    /// counts more than the wall time of one busy thread, and does not count sleep.
+    #[test]
+    fn cpu_time_resolves_milliseconds_and_skips_sleep() {
+        let _one = CPU_CLOCK.lock().unwrap_or_else(|e| e.into_inner());
+        let a = cpu_seconds().unwrap();
+        let wall = Instant::now();
+        spin(0.002);
+        let (used, wall) = (cpu_seconds().unwrap() - a, wall.elapsed().as_secs_f64());
+        assert!(used > 0.0, "no CPU time counted for a 2 ms spin");
+        // One thread busy: its CPU time cannot exceed the wall time (0.5 ms slack for the
+        // test harness's other threads).
+        assert!(used <= wall + 5e-4, "{used} s of CPU in {wall} s of wall");
+        let b = cpu_seconds().unwrap();
+        std::thread::sleep(std::time::Duration::from_millis(30));
+        let slept = cpu_seconds().unwrap() - b;
+        assert!(slept < 5e-3, "sleeping 30 ms counted {slept} s of CPU");
+    }
+
+    /// A fast row's CPU time is summed over enough runs to span [`CPU_SPAN_S`].
+    #[test]
+    fn fast_rows_get_extra_cpu_runs() {
+        let _one = CPU_CLOCK.lock().unwrap_or_else(|e| e.into_inner());
+        let plan = Plan {
+            warmup: 1,
+            reps: 5,
+            min_reps: 3,
+            budget_s: 0.01,
+        };
+        let mut calls = 0usize;
+        let t = run(plan, || {
+            calls += 1;
+            spin(0.001);
+        });
+        assert!(t.seconds.len() >= 3 && t.seconds.len() <= 5);
+        assert!(t.cpu_runs > 100, "{} runs", t.cpu_runs);
+        assert_eq!(calls, 1 + t.cpu_runs);
+        let per = t.cpu_per_run().unwrap();
+        assert!(per > 0.0 && per < 0.01, "{per}");
     }
 }

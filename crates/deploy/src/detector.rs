@@ -4,27 +4,29 @@
 use anyhow::{Result, ensure};
 use image::RgbImage;
 
-use super::predictor::Predictor;
-use super::tiling::TileConfig;
-use crate::robot::trial::{Detection, Detector, Frame};
+use citrus_infer::{Predictor, TileConfig, detect_image};
 
-/// A [`Predictor`] (optionally tiled) behind the trial's [`Detector`] trait. All classes
+use crate::robot::trial::{Frame, FruitBox, FruitDetector};
+
+/// A [`Predictor`] (optionally tiled) behind the trial's [`FruitDetector`] trait. All classes
 /// are fruit.
 pub struct ModelDetector {
+    /// The loaded model and its thresholds.
     pub predictor: Predictor,
+    /// Panorama mode, when the frames are larger than the model's input.
     pub tile: Option<TileConfig>,
     /// Label shown in the trial report (the weights file).
     pub label: String,
 }
 
-impl Detector for ModelDetector {
+impl FruitDetector for ModelDetector {
     fn name(&self) -> String {
         format!(
             "{} ({}, imgsz {}, conf {}{})",
             self.label,
-            self.predictor.model.config.name,
-            self.predictor.cfg.imgsz,
-            self.predictor.cfg.conf,
+            self.predictor.model().config.name,
+            self.predictor.config().imgsz,
+            self.predictor.config().conf,
             self.tile.map_or(String::new(), |t| format!(
                 ", tiles {} overlap {}",
                 t.tile, t.overlap
@@ -32,7 +34,7 @@ impl Detector for ModelDetector {
         )
     }
 
-    fn detect(&mut self, frame: &Frame) -> Result<Vec<Detection>> {
+    fn detect(&mut self, frame: &Frame) -> Result<Vec<FruitBox>> {
         ensure!(
             frame.rgb.len() == frame.width as usize * frame.height as usize * 3,
             "frame is {}x{} but holds {} RGB bytes (a neural detector needs the rendered image)",
@@ -42,10 +44,10 @@ impl Detector for ModelDetector {
         );
         let img = RgbImage::from_raw(frame.width, frame.height, frame.rgb.clone())
             .expect("length checked above");
-        let dets = super::detect_image(&mut self.predictor, &img, self.tile.as_ref())?;
+        let dets = detect_image(&mut self.predictor, &img, self.tile.as_ref())?;
         Ok(dets
             .into_iter()
-            .map(|d| Detection {
+            .map(|d| FruitBox {
                 bbox: d.bbox.map(f64::from),
                 score: f64::from(d.score),
             })

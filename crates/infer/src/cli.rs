@@ -4,8 +4,8 @@
 use anyhow::Result;
 use clap::Args;
 
-use super::merge::{MatchMetric, MergeConfig, Postprocess};
-use super::tiling::TileConfig;
+use crate::merge::{MatchMetric, MergeConfig, Postprocess};
+use crate::tiling::TileConfig;
 
 /// Panorama-mode options (all but `--tile` are used only with `--tile`).
 #[derive(Args, Debug, Clone)]

@@ -4,21 +4,25 @@
 //! it changes. Config angles named `_deg` are degrees, `_rad` radians; lengths `_m` metres,
 //! `_mm` millimetres.
 
-use anyhow::{Context, Result, ensure};
+use citrus_core::BoundsError;
 use citrus_data::camera::Intrinsics;
 use nalgebra::Isometry3;
 use serde::{Deserialize, Serialize};
 use std::f64::consts::FRAC_PI_2;
 use std::path::{Path, PathBuf};
 
-use super::arm::{AuboI5, GraspConfig, JointLimits, Joints, pose_from_xyz_rpy};
+use super::arm::{ArmError, AuboI5, GraspConfig, pose_from_xyz_rpy};
 use super::claw::ClawConfig;
 use super::handeye::{HandEye, HandEyeMode};
-use super::localization::{LocalizerConfig, load_intrinsics, validate_intrinsics};
+use super::joints::{JointLimits, Joints};
+use super::localization::{LocalizerConfig, parse_intrinsics, validate_intrinsics};
 use super::order::OrderStrategy;
 use super::pick::PickConfig;
 use super::trajectory::Profile;
 
+mod validate;
+
+/// `[camera]`: the RGB-D camera's intrinsics.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct CameraConfig {
@@ -37,9 +41,11 @@ impl Default for CameraConfig {
     }
 }
 
+/// `[hand_eye]`: where the camera is mounted.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct HandEyeConfig {
+    /// Camera fixed (eye-to-hand) or on the flange (eye-in-hand).
     pub mode: HandEyeMode,
     /// Camera origin in the base frame (eye-to-hand) or the flange frame (eye-in-hand), m.
     pub translation_m: [f64; 3],
@@ -61,10 +67,12 @@ impl Default for HandEyeConfig {
 }
 
 impl HandEyeConfig {
+    /// The mount as a transform (T_base_cam or T_flange_cam), metres.
     pub fn transform(&self) -> Isometry3<f64> {
         let r = self.rpy_deg.map(f64::to_radians);
         pose_from_xyz_rpy(self.translation_m, r)
     }
+    /// The mount as the robot uses it.
     pub fn hand_eye(&self) -> HandEye {
         HandEye {
             mode: self.mode,
@@ -73,6 +81,7 @@ impl HandEyeConfig {
     }
 }
 
+/// `[arm]`: speeds, start pose and safety limits of the Aubo i5.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ArmConfig {
@@ -86,6 +95,7 @@ pub struct ArmConfig {
     pub home_joints: Joints,
     /// Lowest allowed flange height above the base plane, m.
     pub min_flange_z_m: f64,
+    /// Time law of every move.
     pub profile: Profile,
     /// Allowed deviation of the approach from a straight line, m.
     pub approach_tolerance_m: f64,
@@ -105,6 +115,7 @@ impl Default for ArmConfig {
     }
 }
 
+/// `[basket]`: where the claw drops the fruit.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct BasketConfig {
@@ -134,11 +145,14 @@ pub struct SimulationConfig {
     pub joint_offset_rad: f64,
     /// Standard deviation of the hand-eye calibration error, per axis: degrees and mm.
     pub hand_eye_rot_error_deg: f64,
+    /// Standard deviation of the hand-eye translation error, per axis, mm.
     pub hand_eye_trans_error_mm: f64,
     /// Ground-truth detector: miss rate for visible fruit, and for fruit whose visible
     /// fraction is below `occlusion_threshold`.
     pub miss_rate: f64,
+    /// Miss rate for occluded fruit.
     pub miss_rate_occluded: f64,
+    /// Visible fraction below which a fruit counts as occluded.
     pub occlusion_threshold: f64,
     /// Gaussian jitter on each box edge, px.
     pub box_jitter_px: f64,
@@ -149,16 +163,19 @@ pub struct SimulationConfig {
     /// Axial capture: how far the fruit centre may sit beyond the grasp centre (towards the
     /// finger tips) and short of it (pushed into the palm, the branch gives way), mm.
     pub axial_tolerance_far_mm: f64,
+    /// Axial capture short of the grasp centre, mm.
     pub axial_tolerance_near_mm: f64,
     /// Chance that a well-centred grip still loses the fruit, and that the blade misses the
     /// stem (the fruit is then torn out of the fingers).
     pub slip_probability: f64,
+    /// Chance that the blade misses the stem.
     pub stem_cut_failure: f64,
     /// Extra slip chance at the edge of the capture zone (grows with the squared offset).
     pub off_centre_slip: f64,
     /// Synthetic orchard scenes: fruit centre distance from the camera (Z), mm, and fruit
     /// per scene (the rest of the scene is the renderer's default).
     pub scene_distance_mm: (f64, f64),
+    /// Fruit per scene, `[lo, hi]`.
     pub scene_fruit_count: (usize, usize),
 }
 
@@ -187,145 +204,198 @@ impl Default for SimulationConfig {
     }
 }
 
+/// The whole robot config file.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields, default)]
 pub struct RobotConfig {
+    /// `[camera]`.
     pub camera: CameraConfig,
+    /// `[hand_eye]`.
     pub hand_eye: HandEyeConfig,
+    /// `[arm]`.
     pub arm: ArmConfig,
+    /// `[grasp]`.
     pub grasp: GraspConfig,
+    /// `[basket]`.
     pub basket: BasketConfig,
+    /// `[claw]`.
     pub claw: ClawConfig,
+    /// `[localization]`.
     pub localization: LocalizerConfig,
+    /// `order`: the pick order strategy.
     pub order: OrderStrategy,
+    /// `[simulation]`: the simulated trial's error model.
     pub simulation: SimulationConfig,
-    /// Directory of the config file, for relative paths (not serialized).
+    /// The file this config was loaded from (relative paths are relative to its folder;
+    /// errors name it). Not part of the file.
     #[serde(skip)]
-    pub base_dir: Option<PathBuf>,
+    pub file: Option<PathBuf>,
 }
 
 /// The config with everything derived and checked.
 #[derive(Debug, Clone)]
 pub struct Robot {
+    /// The validated config.
     pub cfg: RobotConfig,
+    /// The camera's intrinsics (from the file or inline).
     pub intrinsics: Intrinsics,
+    /// The camera mount.
     pub hand_eye: HandEye,
+    /// The arm with the configured limits.
     pub kin: AuboI5,
+    /// What every pick needs.
     pub pick: PickConfig,
 }
 
+/// A robot config that cannot be read, parsed or used. Everything but [`ConfigError::Read`]
+/// is the config's fault (a CLI reports it as a usage error).
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file cannot be read.
+    #[error("cannot read robot config {}: {source}", path.display())]
+    Read {
+        /// The config file.
+        path: PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// The file is not a robot config (TOML syntax, unknown key, wrong type).
+    #[error("cannot parse robot config {}: {source}", path.display())]
+    Parse {
+        /// The config file.
+        path: PathBuf,
+        /// The TOML error (it names the key and the line).
+        source: toml::de::Error,
+    },
+    /// The camera's intrinsics file cannot be read or parsed (`camera.intrinsics_file`).
+    #[error("camera.intrinsics_file {}: {message}", path.display())]
+    Intrinsics {
+        /// The intrinsics file.
+        path: PathBuf,
+        /// What went wrong.
+        message: String,
+        /// Whether it is the file's content (true) or reading it (false).
+        content: bool,
+    },
+    /// A value outside its bounds (the error names the field, value and range).
+    #[error("{}{source}", in_file(file))]
+    Invalid {
+        /// The config file, when the config came from one.
+        file: Option<PathBuf>,
+        /// The field, value and range.
+        source: BoundsError,
+    },
+    /// Values in range that the arm cannot use (home joints, basket pose).
+    #[error("{}{field}: {source}", in_file(file))]
+    Unusable {
+        /// The config file, when the config came from one.
+        file: Option<PathBuf>,
+        /// The config fields at fault.
+        field: &'static str,
+        /// Why the arm refuses them.
+        source: ArmError,
+    },
+}
+
+fn in_file(file: &Option<PathBuf>) -> String {
+    file.as_ref()
+        .map(|f| format!("robot config {}: ", f.display()))
+        .unwrap_or_default()
+}
+
+impl ConfigError {
+    /// True when the config (not the file system) is at fault.
+    pub fn is_config_fault(&self) -> bool {
+        match self {
+            ConfigError::Read { .. } => false,
+            ConfigError::Intrinsics { content, .. } => *content,
+            _ => true,
+        }
+    }
+}
+
 impl RobotConfig {
-    /// Loads a TOML file.
-    pub fn load(path: &Path) -> Result<RobotConfig> {
-        let text = std::fs::read_to_string(path)
-            .with_context(|| format!("reading robot config {}", path.display()))?;
-        let mut cfg: RobotConfig = toml::from_str(&text)
-            .with_context(|| format!("parsing robot config {}", path.display()))?;
-        cfg.base_dir = path.parent().map(Path::to_path_buf);
+    /// Loads and validates a TOML file (see [`RobotConfig::validate`]).
+    pub fn load(path: &Path) -> Result<RobotConfig, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let mut cfg: RobotConfig = toml::from_str(&text).map_err(|source| ConfigError::Parse {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        cfg.file = Some(path.to_path_buf());
+        cfg.validate().map_err(|source| cfg.invalid(source))?;
         Ok(cfg)
     }
 
-    /// Validates and derives the kinematics, limits and basket joints.
-    pub fn build(&self) -> Result<Robot> {
-        let intrinsics = match (&self.camera.intrinsics_file, &self.camera.intrinsics) {
-            (Some(f), _) => {
-                let p = match &self.base_dir {
-                    Some(d) if f.is_relative() => d.join(f),
-                    _ => f.clone(),
-                };
-                load_intrinsics(&p)?
-            }
-            (None, Some(k)) => *k,
-            (None, None) => Intrinsics::D435I_640X480,
+    fn invalid(&self, source: BoundsError) -> ConfigError {
+        ConfigError::Invalid {
+            file: self.file.clone(),
+            source,
+        }
+    }
+
+    /// The intrinsics: the file's (relative to the config file), else the inline ones,
+    /// else the D435i's.
+    fn intrinsics(&self) -> Result<Intrinsics, ConfigError> {
+        let Some(f) = &self.camera.intrinsics_file else {
+            return Ok(self.camera.intrinsics.unwrap_or(Intrinsics::D435I_640X480));
         };
-        validate_intrinsics(&intrinsics)?;
+        let p = match self.file.as_deref().and_then(Path::parent) {
+            Some(d) if f.is_relative() => d.join(f),
+            _ => f.clone(),
+        };
+        let err = |message: String, content: bool| ConfigError::Intrinsics {
+            path: p.clone(),
+            message,
+            content,
+        };
+        let text = std::fs::read_to_string(&p).map_err(|e| err(e.to_string(), false))?;
+        let k = parse_intrinsics(&p, &text).map_err(|e| err(e, true))?;
+        validate_intrinsics(&k, "").map_err(|e| err(e.to_string(), true))?;
+        Ok(k)
+    }
+
+    /// Validates, then derives the intrinsics, the kinematics and limits, and the basket
+    /// joints.
+    pub fn build(&self) -> Result<Robot, ConfigError> {
+        self.validate().map_err(|e| self.invalid(e))?;
+        let intrinsics = self.intrinsics()?;
         let a = &self.arm;
+        let unusable = |field, source| ConfigError::Unusable {
+            file: self.file.clone(),
+            field,
+            source,
+        };
         let mut base = JointLimits::AUBO_I5;
         base.max_acceleration = a.max_acceleration_rad_s2;
-        ensure!(
-            base.max_acceleration
-                .iter()
-                .all(|x| x.is_finite() && *x > 0.0),
-            "arm.max_acceleration_rad_s2 must be positive"
-        );
         let limits = base
             .scaled(a.velocity_scale, a.acceleration_scale)
-            .map_err(anyhow::Error::msg)?;
+            .map_err(|e| unusable("arm.velocity_scale, arm.acceleration_scale", e.into()))?;
         let kin = AuboI5::new(limits);
         limits
             .check_position(&a.home_joints)
-            .context("arm.home_joints")?;
-        ensure!(
-            a.min_flange_z_m.is_finite(),
-            "arm.min_flange_z_m must be finite"
-        );
-        ensure!(
-            a.approach_tolerance_m > 0.0,
-            "arm.approach_tolerance_m must be positive"
-        );
-        let g = &self.grasp;
-        ensure!(
-            [g.roll, g.pitch, g.standoff, g.tcp_offset]
-                .iter()
-                .all(|x| x.is_finite())
-                && g.standoff >= 0.0
-                && g.tcp_offset >= 0.0
-                && g.fixed_yaw.is_none_or(f64::is_finite),
-            "grasp parameters must be finite, standoff and tcp offset non-negative"
-        );
-        self.claw.validate().map_err(anyhow::Error::msg)?;
+            .map_err(|e| unusable("arm.home_joints", e.into()))?;
         let basket_pose = pose_from_xyz_rpy(
             self.basket.position_m,
             self.basket.rpy_deg.map(f64::to_radians),
         );
-        ensure!(
-            basket_pose.translation.z >= a.min_flange_z_m,
-            "basket pose is below the floor limit"
-        );
+        if basket_pose.translation.z < a.min_flange_z_m {
+            return Err(self.invalid(BoundsError::Rule {
+                name: "basket.position_m".into(),
+                rule: format!(
+                    "the basket pose is below the floor limit arm.min_flange_z_m = {}",
+                    a.min_flange_z_m
+                ),
+            }));
+        }
         let basket_joints = kin
             .ik(&basket_pose, &a.home_joints)
-            .context("basket pose is not reachable")?;
-        let s = &self.simulation;
-        for (name, p) in [
-            ("miss_rate", s.miss_rate),
-            ("miss_rate_occluded", s.miss_rate_occluded),
-            ("occlusion_threshold", s.occlusion_threshold),
-            ("min_visible_fraction", s.min_visible_fraction),
-            ("slip_probability", s.slip_probability),
-            ("stem_cut_failure", s.stem_cut_failure),
-            ("off_centre_slip", s.off_centre_slip),
-        ] {
-            ensure!(
-                (0.0..=1.0).contains(&p),
-                "simulation.{name} must be in [0, 1], got {p}"
-            );
-        }
-        for (name, v) in [
-            ("joint_noise_rad", s.joint_noise_rad),
-            ("joint_offset_rad", s.joint_offset_rad),
-            ("hand_eye_rot_error_deg", s.hand_eye_rot_error_deg),
-            ("hand_eye_trans_error_mm", s.hand_eye_trans_error_mm),
-            ("scene_distance_mm.0", s.scene_distance_mm.0),
-            ("box_jitter_px", s.box_jitter_px),
-            ("capture_margin_mm", s.capture_margin_mm),
-            ("axial_tolerance_far_mm", s.axial_tolerance_far_mm),
-            ("axial_tolerance_near_mm", s.axial_tolerance_near_mm),
-        ] {
-            ensure!(
-                v.is_finite() && v >= 0.0,
-                "simulation.{name} must be non-negative, got {v}"
-            );
-        }
-        ensure!(
-            s.scene_distance_mm.0 > 0.0 && s.scene_distance_mm.0 <= s.scene_distance_mm.1,
-            "simulation.scene_distance_mm must be an increasing positive range"
-        );
-        ensure!(
-            s.scene_fruit_count.0 >= 1 && s.scene_fruit_count.0 <= s.scene_fruit_count.1,
-            "simulation.scene_fruit_count must be an increasing range from at least 1"
-        );
+            .map_err(|e| unusable("basket pose (basket.position_m, basket.rpy_deg)", e))?;
         let pick = PickConfig {
-            grasp: *g,
+            grasp: self.grasp,
             profile: a.profile,
             basket_joints,
             min_flange_z: a.min_flange_z_m,
@@ -355,7 +425,7 @@ mod tests {
         let cfg = RobotConfig::load(&shipped()).unwrap();
         let robot = cfg.build().unwrap();
         let d = RobotConfig {
-            base_dir: cfg.base_dir.clone(),
+            file: cfg.file.clone(),
             ..RobotConfig::default()
         };
         assert_eq!(

@@ -1,17 +1,20 @@
 //! The trained detector on plain images: letterbox to the model's input size, forward,
-//! decode, class-aware NMS, and boxes mapped back to the original image's pixels.
+//! decode, class-aware NMS, and boxes mapped back to the original image's pixels. Validation
+//! runs the same steps on batches the loader has already letterboxed ([`predict_tensor`]).
 
 use std::path::Path;
 use std::time::Instant;
 
-use anyhow::{Context, Result, bail, ensure};
+use anyhow::{Context, Result, ensure};
 use burn::prelude::*;
+use citrus_core::Detection;
+use citrus_core::bounds::{self, MAX_IMGSZ};
 use citrus_data::letterbox::{Letterbox, letterbox};
-use citrus_model::{Detection, Detector, checkpoint, decode, nms};
+use citrus_model::{Detector, checkpoint, decode, nms};
 use image::RgbImage;
 use serde::{Deserialize, Serialize};
 
-use super::tiling::ImageDetector;
+use crate::tiling::ImageDetector;
 
 /// Grey of the letterbox padding, as in training (YOLO's 114).
 const PAD: u8 = 114;
@@ -19,7 +22,8 @@ const PAD: u8 = 114;
 /// Checkpoint metadata key that may hold the class names as a JSON list.
 pub use citrus_model::checkpoint::NAMES_KEY;
 
-/// Thresholds and size of a prediction.
+/// Thresholds and size of a prediction: the one set of settings of predict, eval, validation
+/// during training and the robot's detector.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct PredictConfig {
     /// Square input side in pixels, a multiple of the model's largest stride.
@@ -44,9 +48,38 @@ impl Default for PredictConfig {
     }
 }
 
+impl PredictConfig {
+    /// ultralytics' validation thresholds (conf 0.001 so the PR curve is complete, IoU 0.6,
+    /// 300 boxes) at `imgsz`.
+    pub fn val(imgsz: u32) -> Self {
+        Self {
+            imgsz,
+            conf: 0.001,
+            iou: 0.6,
+            max_det: 300,
+        }
+    }
+
+    /// Checks the thresholds (in `0..=1`), the box count (1 to 100,000) and that `imgsz` is a
+    /// positive multiple of `stride` no larger than `MAX_IMGSZ`.
+    pub fn validate(&self, stride: u32) -> Result<()> {
+        bounds::in_range("imgsz", u64::from(self.imgsz), 1, MAX_IMGSZ)?;
+        ensure!(
+            self.imgsz % stride == 0,
+            "imgsz {} must be a positive multiple of the model's stride {stride}",
+            self.imgsz
+        );
+        bounds::float_in("conf", f64::from(self.conf), 0.0, 1.0)?;
+        bounds::float_in("iou", f64::from(self.iou), 0.0, 1.0)?;
+        bounds::in_range("max_det", self.max_det, 1, 100_000)?;
+        Ok(())
+    }
+}
+
 /// Time spent, summed over `images` images, milliseconds.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
 pub struct Timings {
+    /// Images these times are summed over.
     pub images: usize,
     /// Letterbox and conversion to the input tensor.
     pub preprocess_ms: f64,
@@ -68,38 +101,66 @@ impl Timings {
         }
     }
 
+    /// Sum of the three stages.
     pub fn total_ms(&self) -> f64 {
         self.preprocess_ms + self.inference_ms + self.nms_ms
     }
+
+    /// What was spent since `before` (a copy taken earlier).
+    pub fn since(&self, before: &Timings) -> Timings {
+        Timings {
+            images: self.images - before.images,
+            preprocess_ms: self.preprocess_ms - before.preprocess_ms,
+            inference_ms: self.inference_ms - before.inference_ms,
+            nms_ms: self.nms_ms - before.nms_ms,
+        }
+    }
+}
+
+/// Detections for an input batch `[B, 3, H, W]` already letterboxed (the loader's, in
+/// validation): forward, decode at `cfg.conf`, NMS per image, boxes mapped back through each
+/// image's letterbox (kept in input pixels where none is given). Adds the forward and NMS
+/// times, and `B` images, to `t`.
+pub fn predict_tensor(
+    model: &Detector,
+    x: Tensor<4>,
+    letterboxes: &[Letterbox],
+    cfg: &PredictConfig,
+    t: &mut Timings,
+) -> Vec<Vec<Detection>> {
+    let t0 = Instant::now();
+    let maps = model.forward(x);
+    let cands = decode::decode(maps, &model.spec(), cfg.conf);
+    let t1 = Instant::now();
+    let out = cands
+        .iter()
+        .enumerate()
+        .map(|(i, c)| match letterboxes.get(i) {
+            Some(lb) => postprocess(c, lb, cfg.iou, cfg.max_det),
+            None => nms::nms(c, cfg.iou, cfg.max_det),
+        })
+        .collect();
+    t.images += cands.len();
+    t.inference_ms += (t1 - t0).as_secs_f64() * 1e3;
+    t.nms_ms += t1.elapsed().as_secs_f64() * 1e3;
+    out
 }
 
 /// A loaded model with its thresholds, class names and accumulated timings.
 pub struct Predictor {
-    pub model: Detector,
-    pub device: Device,
-    pub cfg: PredictConfig,
+    model: Detector,
+    device: Device,
+    cfg: PredictConfig,
     /// Class names, index = class id (`class0`, ... unless the checkpoint or the caller says).
-    pub names: Vec<String>,
-    pub timings: Timings,
+    names: Vec<String>,
+    timings: Timings,
 }
 
 impl Predictor {
-    /// Wraps a model (random init for benchmarks, or loaded elsewhere).
+    /// Wraps a model (random init for benchmarks, or loaded elsewhere); `cfg` is checked
+    /// against the model's stride.
     pub fn new(model: Detector, cfg: PredictConfig, device: Device) -> Result<Self> {
-        let s = model.max_stride() as u32;
-        if cfg.imgsz == 0 || cfg.imgsz % s != 0 {
-            bail!(
-                "--imgsz {} must be a positive multiple of the model's stride {s}",
-                cfg.imgsz
-            );
-        }
-        ensure!(
-            (0.0..=1.0).contains(&cfg.conf) && (0.0..=1.0).contains(&cfg.iou),
-            "--conf {} and --iou {} must be in 0..=1",
-            cfg.conf,
-            cfg.iou
-        );
-        ensure!(cfg.max_det > 0, "max detections must be at least 1");
+        cfg.validate(model.max_stride() as u32)?;
         let names = (0..model.config.num_classes)
             .map(|i| format!("class{i}"))
             .collect();
@@ -119,8 +180,12 @@ impl Predictor {
         let mut p = Self::new(model, cfg, device)?;
         let meta = checkpoint::read_metadata(weights)?;
         if let Some(json) = meta.get(NAMES_KEY) {
-            let names: Vec<String> = serde_json::from_str(json)
-                .with_context(|| format!("{}: bad {NAMES_KEY} metadata", weights.display()))?;
+            let names: Vec<String> = serde_json::from_str(json).with_context(|| {
+                format!(
+                    "{}: metadata {NAMES_KEY} is not a JSON list of strings",
+                    weights.display()
+                )
+            })?;
             p = p
                 .with_names(names)
                 .with_context(|| weights.display().to_string())?;
@@ -141,8 +206,39 @@ impl Predictor {
         Ok(self)
     }
 
+    /// The network.
+    pub fn model(&self) -> &Detector {
+        &self.model
+    }
+
+    /// Where it runs.
+    pub fn device(&self) -> &Device {
+        &self.device
+    }
+
+    /// Its size and thresholds.
+    pub fn config(&self) -> &PredictConfig {
+        &self.cfg
+    }
+
+    /// Class names, index = class id.
+    pub fn names(&self) -> &[String] {
+        &self.names
+    }
+
+    /// The name of a class (`?` when out of range).
     pub fn name(&self, class: usize) -> &str {
         self.names.get(class).map_or("?", String::as_str)
+    }
+
+    /// Time spent so far, summed over the images predicted.
+    pub fn timings(&self) -> Timings {
+        self.timings
+    }
+
+    /// Starts the timings afresh (benchmarks time one stage at a time).
+    pub fn reset_timings(&mut self) {
+        self.timings = Timings::default();
     }
 
     /// Detects one image; boxes xyxy in its pixels, best first.
@@ -177,20 +273,14 @@ impl Predictor {
             boxes.push(lb);
         }
         let x = Tensor::<4>::from_data(TensorData::new(data, [imgs.len(), 3, s, s]), &self.device);
-        let t1 = Instant::now();
-        let maps = self.model.forward(x);
-        let cands = decode::decode(maps, &self.model.spec(), self.cfg.conf);
-        let t2 = Instant::now();
-        let out = cands
-            .iter()
-            .zip(&boxes)
-            .map(|(c, lb)| postprocess(c, lb, self.cfg.iou, self.cfg.max_det))
-            .collect();
-        self.timings.images += imgs.len();
-        self.timings.preprocess_ms += (t1 - t0).as_secs_f64() * 1e3;
-        self.timings.inference_ms += (t2 - t1).as_secs_f64() * 1e3;
-        self.timings.nms_ms += t2.elapsed().as_secs_f64() * 1e3;
-        Ok(out)
+        self.timings.preprocess_ms += t0.elapsed().as_secs_f64() * 1e3;
+        Ok(predict_tensor(
+            &self.model,
+            x,
+            &boxes,
+            &self.cfg,
+            &mut self.timings,
+        ))
     }
 }
 
@@ -310,18 +400,18 @@ mod tests {
             assert!(b[2] > b[0] && b[3] > b[1]);
         }
         assert!(d.windows(2).all(|w| w[0].score >= w[1].score));
-        assert_eq!(p.timings.images, 2);
-        assert!(p.timings.inference_ms > 0.0);
+        assert_eq!(p.timings().images, 2);
+        assert!(p.timings().inference_ms > 0.0);
         assert_eq!(p.name(0), "class0");
     }
 
     #[test]
     fn bad_sizes_and_names_are_errors() {
         let p = tiny();
-        let model = p.model.clone();
+        let model = p.model().clone();
         let bad = PredictConfig {
             imgsz: 100,
-            ..p.cfg
+            ..*p.config()
         };
         let e = Predictor::new(model.clone(), bad, Device::default())
             .err()
@@ -344,7 +434,7 @@ mod tests {
         assert!(p.predict(&RgbImage::new(0, 5)).is_err());
         let e = Predictor::load(
             Path::new("/nonexistent/w.safetensors"),
-            p.cfg,
+            *p.config(),
             Device::default(),
         )
         .err()

@@ -8,17 +8,19 @@
 //! integer shift and the mapping is exact.
 
 use anyhow::{Result, ensure};
-use citrus_model::Detection;
+use citrus_core::Detection;
+use citrus_core::bounds::{self, MAX_IMGSZ};
 use image::RgbImage;
 use serde::{Deserialize, Serialize};
 
-use super::merge::{MergeConfig, merge_tiles};
+use crate::merge::{MergeConfig, merge_tiles};
 
 /// Something that finds boxes in an image, in that image's pixels. The [`Predictor`]
 /// letterboxes each image to its input size; tests use plain functions of the pixels.
 ///
 /// [`Predictor`]: super::predictor::Predictor
 pub trait ImageDetector {
+    /// Detects one image; boxes in its pixels, best first.
     fn detect(&mut self, img: &RgbImage) -> Result<Vec<Detection>>;
 
     /// Detects several images; a model runs them as one batch.
@@ -44,10 +46,12 @@ pub struct TileConfig {
     pub full_pass: bool,
     /// Tiles per forward pass.
     pub batch: usize,
+    /// How the boxes of one fruit seen from several tiles are matched and merged.
     pub merge: MergeConfig,
 }
 
 impl TileConfig {
+    /// Tiles of `tile` px overlapping by `overlap`, one per pass, default merging.
     pub fn new(tile: u32, overlap: f32) -> Self {
         Self {
             tile,
@@ -58,18 +62,16 @@ impl TileConfig {
         }
     }
 
+    /// Checks the tile side (32 px up to `MAX_IMGSZ`), the overlap (a fraction in `0..1`) and
+    /// the batch (1 to 256 tiles per pass).
     pub fn validate(&self) -> Result<()> {
-        ensure!(
-            self.tile >= 32,
-            "--tile {} must be at least 32 px",
-            self.tile
-        );
+        bounds::in_range("tile", u64::from(self.tile), 32, MAX_IMGSZ)?;
         ensure!(
             (0.0..1.0).contains(&self.overlap),
-            "--overlap {} must be in 0..1 (a fraction of the tile)",
+            "overlap {} must be in 0..1 (a fraction of the tile)",
             self.overlap
         );
-        ensure!(self.batch >= 1, "tile batch must be at least 1");
+        bounds::in_range("tile batch", self.batch, 1, 256)?;
         self.merge.validate()
     }
 }
@@ -91,9 +93,13 @@ pub fn tile_starts(len: u32, tile: u32, overlap: f32) -> Vec<u32> {
 /// A tile: its top-left corner and size in whole-image pixels.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 pub struct Tile {
+    /// Left edge in the image, px.
     pub x: u32,
+    /// Top edge in the image, px.
     pub y: u32,
+    /// Width, px (the tile side, less at a small image's border).
     pub width: u32,
+    /// Height, px.
     pub height: u32,
 }
 
@@ -148,7 +154,20 @@ pub struct TiledResult {
     pub sources: Vec<usize>,
     /// For each raw box, whether an inner tile border cuts it ([`is_cut`]).
     pub cut: Vec<bool>,
+    /// Number of tiles cut from the image.
     pub tiles: usize,
+}
+
+/// Detects `img` whole, or in tiles when `tile` is given.
+pub fn detect_image(
+    det: &mut dyn ImageDetector,
+    img: &RgbImage,
+    tile: Option<&TileConfig>,
+) -> Result<Vec<Detection>> {
+    match tile {
+        Some(t) => Ok(detect_tiled(det, img, t)?.detections),
+        None => det.detect(img),
+    }
 }
 
 /// Detects `img` tile by tile (and whole with `full_pass`) and merges the boxes.

@@ -31,7 +31,8 @@
 //! of 256, overlap 0.2, conf 0.001) this took the merged mAP50-95 from 0.30 (SAHI's union
 //! of every match) to 0.53, and with the full pass from 0.11 to 0.68 (whole images: 0.68).
 
-use citrus_model::Detection;
+use citrus_core::Detection;
+use citrus_core::geometry::{ios, iou, union_box};
 use serde::{Deserialize, Serialize};
 
 /// How boxes are compared.
@@ -59,8 +60,11 @@ impl std::str::FromStr for MatchMetric {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Postprocess {
+    /// Keep the best box of each group.
     Nms,
+    /// Transitive groups, merged into their union.
     Nmm,
+    /// Each box, best first, absorbs the unassigned boxes that match it.
     GreedyNmm,
 }
 
@@ -79,7 +83,9 @@ impl std::str::FromStr for Postprocess {
 /// Settings of [`merge`].
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct MergeConfig {
+    /// How matched boxes are combined.
     pub postprocess: Postprocess,
+    /// How boxes are compared.
     pub metric: MatchMetric,
     /// Boxes match when the metric is strictly above this (SAHI's default 0.5).
     pub threshold: f32,
@@ -107,6 +113,7 @@ impl Default for MergeConfig {
 }
 
 impl MergeConfig {
+    /// Checks the threshold is in 0..=1.
     pub fn validate(&self) -> anyhow::Result<()> {
         anyhow::ensure!(
             (0.0..=1.0).contains(&self.threshold),
@@ -117,26 +124,10 @@ impl MergeConfig {
     }
 }
 
-fn area(b: &[f32; 4]) -> f32 {
-    (b[2] - b[0]).max(0.0) * (b[3] - b[1]).max(0.0)
-}
-
-/// Intersection over the smaller box's area; 0 when either box is empty.
-pub fn ios(a: &[f32; 4], b: &[f32; 4]) -> f32 {
-    let iw = (a[2].min(b[2]) - a[0].max(b[0])).max(0.0);
-    let ih = (a[3].min(b[3]) - a[1].max(b[1])).max(0.0);
-    let smaller = area(a).min(area(b));
-    if smaller > 0.0 {
-        iw * ih / smaller
-    } else {
-        0.0
-    }
-}
-
 /// The metric's value for a pair of boxes.
 pub fn match_value(metric: MatchMetric, a: &[f32; 4], b: &[f32; 4]) -> f32 {
     match metric {
-        MatchMetric::Iou => citrus_model::nms::iou(a, b),
+        MatchMetric::Iou => iou(a, b),
         MatchMetric::Ios => ios(a, b),
     }
 }
@@ -162,12 +153,7 @@ impl Boxes<'_> {
 fn merge_pair(a: &Detection, b: &Detection) -> Detection {
     let best = if b.score > a.score { b } else { a };
     Detection {
-        bbox: [
-            a.bbox[0].min(b.bbox[0]),
-            a.bbox[1].min(b.bbox[1]),
-            a.bbox[2].max(b.bbox[2]),
-            a.bbox[3].max(b.bbox[3]),
-        ],
+        bbox: union_box(&a.bbox, &b.bbox),
         score: a.score.max(b.score),
         class: best.class,
     }

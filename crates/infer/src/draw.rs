@@ -2,7 +2,7 @@
 //! `name score` label on a filled strip above it (inside the box at the top border).
 
 use ab_glyph::{FontRef, PxScale};
-use citrus_model::Detection;
+use citrus_core::Detection;
 use image::{Rgb, RgbImage};
 use imageproc::drawing::{draw_filled_rect_mut, draw_hollow_rect_mut, draw_text_mut, text_size};
 use imageproc::rect::Rect;

@@ -1,0 +1,332 @@
+//! The training loop (ultralytics' BaseTrainer): a [`Trainer`] is set up once (data, model,
+//! optimizer, EMA, the run folder), then runs epochs, each trained, validated and saved,
+//! with resume, early stopping and a final report on the best weights.
+//!
+//! A run directory `runs/<name>/` ([`RunDir`]) holds:
+//! - `config.toml`: the config the run started with (resume reads it back);
+//! - `state.json`: the last finished epoch and the path of its checkpoint (written last, by
+//!   rename, so an interruption at any point leaves the previous epoch resumable);
+//! - `ckpt/epoch-N/`: training weights (burnpack, keeps parameter ids for the optimizer state),
+//!   optimizer state, EMA weights;
+//! - `weights/last.safetensors`, `weights/best.safetensors`: EMA weights for eval/predict;
+//! - `results.csv`, `results.png`, and the final `val/` (and `test/`) report.
+//!
+//! A start that fails (bad data, a class count that disagrees with the dataset, a first
+//! epoch that cannot finish) leaves no run folder behind.
+
+mod data;
+mod epoch;
+mod run_dir;
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, bail};
+use burn::lr_scheduler::module_lr_scheduler::ModuleLrScheduler;
+use burn::optim::ModuleOptimizer;
+use burn::prelude::*;
+use burn::store::{BurnpackStore, ModuleSnapshot};
+use citrus_core::bounds;
+use citrus_data::Loader;
+use citrus_infer::PredictConfig;
+use citrus_model::{Detector, checkpoint};
+
+use crate::config::{RunConfig, RunConfigError};
+use crate::loss::YoloLoss;
+use crate::metrics::Summary;
+use crate::optim::{Ema, build_optimizer, build_scheduler};
+
+pub use data::resolve_data;
+pub use run_dir::{CSV_HEADER, EpochRow, RunDir, TrainState, write_atomic};
+
+/// Batches in a row with a non-finite loss after which training stops with an error: a few
+/// are an unlucky batch, more mean the run diverged or its settings are wrong.
+pub const MAX_SKIPPED_IN_A_ROW: usize = 5;
+
+/// Where a finished run left its results.
+#[derive(Debug, Clone)]
+pub struct TrainOutcome {
+    /// The run folder.
+    pub run_dir: PathBuf,
+    /// EMA weights of the best epoch.
+    pub best: PathBuf,
+    /// EMA weights of the last epoch.
+    pub last: PathBuf,
+    /// Val metrics of the best weights.
+    pub final_metrics: Summary,
+    /// Epochs finished in total (earlier sessions included).
+    pub epochs_run: usize,
+    /// Seconds of this session's training (validation included, final report excluded).
+    pub train_seconds: f64,
+    /// Training images per second in this session.
+    pub train_images_per_s: f64,
+}
+
+/// Options of a training session that are not part of the run's config.
+#[derive(Debug, Clone)]
+pub struct TrainOptions {
+    /// Parent of run folders (`runs`).
+    pub runs_root: PathBuf,
+    /// Stop (resumably) after this many epochs of this session, e.g. to fit a time box;
+    /// at least 1.
+    pub stop_after: Option<usize>,
+    /// Backend (`flex` by default; `wgpu` or `ndarray` when compiled in).
+    pub device: Option<String>,
+}
+
+impl Default for TrainOptions {
+    fn default() -> Self {
+        Self {
+            runs_root: PathBuf::from("runs"),
+            stop_after: None,
+            device: None,
+        }
+    }
+}
+
+/// Trains per `cfg`, or resumes the run in `resume` (whose own `config.toml` then rules and
+/// `cfg` is ignored).
+pub fn train(
+    cfg: RunConfig,
+    resume: Option<&Path>,
+    opts: &TrainOptions,
+) -> anyhow::Result<TrainOutcome> {
+    let (trainer, model) = Trainer::setup(cfg, resume, opts)?;
+    trainer.fit(model)
+}
+
+/// Losses and timing of one training epoch.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct EpochStats {
+    /// Sums of the box, objectness and class losses over the batches trained.
+    pub loss_sums: [f64; 3],
+    /// Batches trained (non-finite ones skipped).
+    pub batches: usize,
+    /// Learning rate of the last optimizer step.
+    pub lr: f64,
+    /// Seconds the epoch took.
+    pub seconds: f64,
+}
+
+impl EpochStats {
+    /// Mean losses over the batches trained.
+    pub fn mean_losses(&self) -> [f64; 3] {
+        let k = self.batches.max(1) as f64;
+        self.loss_sums.map(|s| s / k)
+    }
+}
+
+/// A training session: everything but the model being trained, which [`Trainer::fit`] and
+/// [`Trainer::train_epoch`] take and give back by value (burn's optimizer step consumes it,
+/// and a clone would keep burn from updating its tensors in place).
+pub struct Trainer {
+    cfg: RunConfig,
+    run: RunDir,
+    /// This session created the run folder (and removes it if the start fails).
+    created: bool,
+    state: TrainState,
+    first_epoch: usize,
+    stop_after: Option<usize>,
+    yaml: PathBuf,
+    device: Device,
+    ad: Device,
+    loader: Loader,
+    val_loader: Loader,
+    optim: ModuleOptimizer,
+    sched: ModuleLrScheduler,
+    ema: Ema,
+    loss_fn: YoloLoss,
+    val: PredictConfig,
+    images_seen: usize,
+    skipped_in_a_row: usize,
+}
+
+impl Trainer {
+    /// Sets a run up: validates the config, loads the data (checking its class count
+    /// against the config's), fits the anchors, builds the model, optimizer and EMA (or
+    /// restores them from `resume`), and creates the run folder last, so a start that fails
+    /// leaves none behind. Returns the trainer and the model to pass to [`Trainer::fit`].
+    pub fn setup(
+        cfg: RunConfig,
+        resume: Option<&Path>,
+        opts: &TrainOptions,
+    ) -> anyhow::Result<(Self, Detector)> {
+        if let Some(n) = opts.stop_after {
+            bounds::rule("stop_after", n >= 1, "0 would stop before the first epoch")
+                .map_err(RunConfigError::from)?;
+        }
+        let (mut cfg, resumed) = match resume {
+            Some(dir) => {
+                let (run, state) = RunDir::open(dir)?;
+                (RunConfig::from_file(run.config_path())?, Some((run, state)))
+            }
+            None => {
+                cfg.validate()?;
+                (cfg, None)
+            }
+        };
+        let as_given = cfg.clone();
+        let yaml = data::resolve_data(&cfg)?;
+        let mut train_ds = data::load_split(&yaml, "train")?;
+        let val_ds = data::load_split(&yaml, "val")?;
+        if cfg.train.max_train_images > 0 && train_ds.len() > cfg.train.max_train_images {
+            let idx: Vec<usize> = (0..cfg.train.max_train_images).collect();
+            train_ds = train_ds.subset(&idx);
+        }
+        match &resumed {
+            Some((_, s)) => {
+                cfg.model.anchors = s.anchors.clone();
+                cfg.model.num_classes = s.num_classes;
+            }
+            None => {
+                if cfg.model.num_classes != train_ds.num_classes() {
+                    return Err(RunConfigError::ClassCount {
+                        config: cfg.model.num_classes,
+                        data: train_ds.num_classes(),
+                        yaml,
+                    }
+                    .into());
+                }
+                data::autoanchor(&mut cfg, &train_ds);
+            }
+        }
+        let t = cfg.train.clone();
+        let imgsz = t.imgsz as u32;
+        let loader = Loader::new(
+            train_ds.clone(),
+            cfg.augment.clone(),
+            imgsz,
+            t.batch,
+            t.seed,
+            true,
+        )?
+        .with_ram_cache(t.cache_images);
+        let val_loader =
+            Loader::validation(val_ds, imgsz, t.batch.max(8))?.with_ram_cache(t.cache_images);
+        let nb = loader.len();
+
+        let device = citrus_model::device::device(opts.device.as_deref())?;
+        device.seed(t.seed);
+        let ad = device.clone().autodiff();
+        let mut model = Detector::new(&cfg.model, &ad);
+        let mut optim = build_optimizer(&cfg)?;
+        let (run, state, created) = match resumed {
+            Some((run, s)) => {
+                let ck = run.path().join(&s.checkpoint);
+                let bpk = ck.join("model.bpk");
+                model
+                    .load_from(&mut BurnpackStore::from_file(&bpk))
+                    .map_err(|e| anyhow::anyhow!("cannot load {}: {e}", bpk.display()))?;
+                if let Some(tensor) = checkpoint::first_non_finite(&model) {
+                    bail!(
+                        "{}: tensor {tensor} holds NaN or infinite values",
+                        bpk.display()
+                    );
+                }
+                let opt = ck.join("optim.bpk");
+                optim = optim
+                    .load(&opt)
+                    .map_err(|e| anyhow::anyhow!("cannot load {}: {e}", opt.display()))?;
+                eprintln!(
+                    "Resuming {} after epoch {}",
+                    run.path().display(),
+                    s.epochs_done
+                );
+                (run, s, false)
+            }
+            None => {
+                let state = TrainState {
+                    epochs_done: 0,
+                    steps: 0,
+                    ema_updates: 0,
+                    best_fitness: f64::NEG_INFINITY,
+                    best_epoch: 0,
+                    checkpoint: String::new(),
+                    anchors: cfg.model.anchors.clone(),
+                    num_classes: cfg.model.num_classes,
+                };
+                (RunDir::create(&opts.runs_root, &t.name)?, state, true)
+            }
+        };
+        let rest = Self::finish_setup(&cfg, &as_given, &run, created, &state, &model, &device, nb);
+        let (ema, sched) = match rest {
+            Ok(v) => v,
+            Err(e) => {
+                if created {
+                    run.discard();
+                }
+                return Err(e);
+            }
+        };
+        let loss_fn = YoloLoss::new(model.spec(), cfg.loss.clone(), t.imgsz);
+        let val = PredictConfig {
+            imgsz,
+            conf: t.val_conf,
+            iou: t.val_iou,
+            max_det: t.max_det,
+        };
+        eprintln!(
+            "{}: {} params, {} train / {} val images at {}, batch {} x accumulate {}, {} epochs on {:?}",
+            cfg.model.name,
+            model.num_params(),
+            loader.dataset().len(),
+            val_loader.dataset().len(),
+            t.imgsz,
+            t.batch,
+            cfg.accumulate(),
+            t.epochs,
+            device
+        );
+        let trainer = Self {
+            first_epoch: state.epochs_done,
+            cfg,
+            run,
+            created,
+            state,
+            stop_after: opts.stop_after,
+            yaml,
+            device,
+            ad,
+            loader,
+            val_loader,
+            optim,
+            sched,
+            ema,
+            loss_fn,
+            val,
+            images_seen: 0,
+            skipped_in_a_row: 0,
+        };
+        Ok((trainer, model))
+    }
+
+    /// The parts of setup that touch the run folder: the config copy, the weights folder,
+    /// the EMA (restored from the checkpoint on resume) and the schedule.
+    #[allow(clippy::too_many_arguments)]
+    fn finish_setup(
+        cfg: &RunConfig,
+        as_given: &RunConfig,
+        run: &RunDir,
+        created: bool,
+        state: &TrainState,
+        model: &Detector,
+        device: &Device,
+        batches_per_epoch: usize,
+    ) -> anyhow::Result<(Ema, ModuleLrScheduler)> {
+        if created {
+            run.write_config(as_given)?;
+        }
+        let t = &cfg.train;
+        let mut ema = Ema::new(model, t.ema_decay, t.ema_tau, state.ema_updates);
+        if !state.checkpoint.is_empty() {
+            ema.model = checkpoint::load(
+                &run.path().join(&state.checkpoint).join("ema.safetensors"),
+                device,
+            )?;
+        }
+        let sched = build_scheduler(cfg, batches_per_epoch, state.steps)?;
+        let weights = run.path().join("weights");
+        std::fs::create_dir_all(&weights)
+            .with_context(|| format!("cannot create {}", weights.display()))?;
+        Ok((ema, sched))
+    }
+}
