@@ -32,6 +32,7 @@ pub struct KMeansOptions {
     pub generations: usize,
     /// Anchor-to-box ratio threshold of the BPR (YOLOv5's anchor_t).
     pub thr: f32,
+    /// Seed of the k-means++ draws and of the evolution's mutations.
     pub seed: u64,
 }
 

@@ -154,7 +154,8 @@ pub(crate) fn load(
     notes: &mut Vec<String>,
 ) -> Option<Vec<Verified>> {
     for path in locations(split, images, mode) {
-        let Ok(bytes) = std::fs::read(&path) else {
+        // Through the text-file guard: a FIFO or device in the cache's place is skipped.
+        let Ok(bytes) = crate::textfile::read_bytes(&path) else {
             continue;
         };
         match serde_json::from_slice::<CacheFile>(&bytes) {

@@ -89,6 +89,9 @@ fn shown(v: &Value) -> String {
     }
 }
 
+/// One object of a COCO list and where it is (`images[3]`).
+type Entry<'a> = (String, &'a Map<String, Value>);
+
 /// `id` not seen before among `first` (which records where each id was first seen).
 fn unique(first: &mut HashMap<u64, String>, id: u64, at: &str, what: &str) -> Result<(), String> {
     match first.insert(id, at.to_string()) {
@@ -110,33 +113,32 @@ fn parse_coco(text: &str, json: &Path) -> Result<CocoFile, DatasetError> {
             json_kind(&doc)
         )));
     };
-    let list =
-        |key: &str, what: &str| -> Result<Vec<(String, &Map<String, Value>)>, DatasetError> {
-            let items: &[Value] = match top.get(key) {
-                None | Some(Value::Null) => &[],
-                Some(Value::Array(a)) => a,
-                Some(other) => {
-                    return Err(bad(format!(
-                        "`{key}` must be a list of {what}, found {}",
-                        shown(other)
-                    )));
-                }
-            };
-            items
-                .iter()
-                .enumerate()
-                .map(|(i, v)| {
-                    let at = format!("{key}[{i}]");
-                    match v {
-                        Value::Object(o) => Ok((at, o)),
-                        other => Err(bad(format!(
-                            "{at} must be an object, found {}",
-                            shown(other)
-                        ))),
-                    }
-                })
-                .collect()
+    let list = |key: &str, what: &str| -> Result<Vec<Entry<'_>>, DatasetError> {
+        let items: &[Value] = match top.get(key) {
+            None | Some(Value::Null) => &[],
+            Some(Value::Array(a)) => a,
+            Some(other) => {
+                return Err(bad(format!(
+                    "`{key}` must be a list of {what}, found {}",
+                    shown(other)
+                )));
+            }
         };
+        items
+            .iter()
+            .enumerate()
+            .map(|(i, v)| {
+                let at = format!("{key}[{i}]");
+                match v {
+                    Value::Object(o) => Ok((at, o)),
+                    other => Err(bad(format!(
+                        "{at} must be an object, found {}",
+                        shown(other)
+                    ))),
+                }
+            })
+            .collect()
+    };
     let mut out = CocoFile {
         images: Vec::new(),
         annotations: Vec::new(),

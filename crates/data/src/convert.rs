@@ -152,6 +152,14 @@ fn input_dirs(from: Format, input: &Path, opts: &ConvertOptions) -> Vec<PathBuf>
     match from {
         Format::Yolo => {
             if let Ok(cfg) = DataConfig::from_yaml(input) {
+                // The split sources may lie outside the root (absolute paths).
+                for src in cfg.splits.values().flatten() {
+                    dirs.push(if src.is_dir() {
+                        src.clone()
+                    } else {
+                        parent_of(src)
+                    });
+                }
                 dirs.push(cfg.root);
             }
         }

@@ -2,29 +2,15 @@
 //! that no module's tests reach into another module's tests.
 
 use image::RgbImage;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
+/// A fresh, empty folder for one test.
 pub(crate) fn tmpdir(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("citrus-data-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
     d
 }
-
-/// Real datasets live beside the repo; `None` (with a printed reason) when absent.
-pub(crate) fn shared_dataset(name: &str) -> Option<PathBuf> {
-    let p = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../../../shared/datasets")
-        .join(name)
-        .join("data.yaml");
-    if p.is_file() {
-        Some(p)
-    } else {
-        println!("SKIPPED: real dataset {} not present", p.display());
-        None
-    }
-}
-
 
 /// True for the clearly red pixels the geometry tests draw.
 pub(crate) fn is_red(p: &[u8]) -> bool {
@@ -63,4 +49,3 @@ pub(crate) fn assert_tight(red: [f32; 4], b: [f32; 4], tol: f32) {
         && b[3] <= red[3] + tol;
     assert!(inside && tight, "red {red:?} vs box {b:?} (tol {tol})");
 }
-

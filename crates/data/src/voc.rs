@@ -30,6 +30,9 @@ struct VocFile {
     objects: Vec<VocObject>,
 }
 
+/// A parsed file, or the line (0: none) and text of its XML error.
+type Parsed = Result<VocFile, (usize, String)>;
+
 fn line_of(text: &str, pos: usize) -> usize {
     text.as_bytes()[..pos.min(text.len())]
         .iter()
@@ -42,7 +45,7 @@ fn line_of(text: &str, pos: usize) -> usize {
 /// the file has none to point at). A file must hold one complete `<annotation>` element: a
 /// truncated file (an element never closed) or a file that is not XML at all is an error,
 /// never an image without boxes.
-fn parse_xml(text: &str) -> Result<VocFile, (usize, String)> {
+fn parse_xml(text: &str) -> Parsed {
     let mut r = Reader::from_str(text);
     r.config_mut().trim_text(true);
     let mut out = VocFile::default();
@@ -164,7 +167,7 @@ pub fn read_voc(
         ));
     }
     let limits = ImageLimits::from_env()?;
-    let parsed: Vec<(PathBuf, Result<VocFile, (usize, String)>)> = files
+    let parsed: Vec<(PathBuf, Parsed)> = files
         .par_iter()
         .map(|f| {
             let r = match read_bytes(f) {

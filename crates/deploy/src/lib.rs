@@ -9,6 +9,8 @@
 //! The binaries: `deploy` (kinematics, hand-eye, simulate), `predict` and `bench_predict`
 //! (the latter two need the `detector` feature).
 
+#![warn(missing_docs)]
+
 #[cfg(feature = "detector")]
 pub mod detector;
 pub mod robot;

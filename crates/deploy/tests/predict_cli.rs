@@ -162,3 +162,75 @@ fn simulate_runs_the_trained_model_on_rendered_frames() {
     );
     let _ = std::fs::remove_dir_all(&d);
 }
+
+/// Runs `predict` with `args` after `--weights W`; returns (exit code, stderr).
+fn predict(w: &Path, args: &[&str]) -> (i32, String) {
+    let o = Command::new(env!("CARGO_BIN_EXE_predict"))
+        .arg("--weights")
+        .arg(w)
+        .args(args)
+        .output()
+        .unwrap();
+    (
+        o.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    )
+}
+
+/// Issue 16's hostile sizes and sources through `predict`: each a one-line error with the
+/// bound, the right exit code, no panic and no runaway allocation.
+#[test]
+fn predict_refuses_hostile_sizes_and_sources() {
+    let d = tmpdir("hostile");
+    let w = save_tiny_checkpoint(&d);
+    let img = d.join("a.png");
+    citrus_data::imageio::save_rgb(&RgbImage::new(40, 30), &img, 90).unwrap();
+    let src = img.to_str().unwrap();
+    // Sizes: capacity overflow (exit 101) and OOM aborts (134) before; usage errors now.
+    for imgsz in ["4294967280", "1000000", "65536"] {
+        let (code, err) = predict(&w, &["--source", src, "--imgsz", imgsz]);
+        assert_eq!(code, 2, "--imgsz {imgsz}: {err}");
+        assert!(
+            err.contains(&format!("imgsz = {imgsz} is outside 1..=8192")),
+            "{err}"
+        );
+        assert!(!err.contains("panicked"), "{err}");
+    }
+    let (code, err) = predict(&w, &["--source", src, "--imgsz", "100"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("multiple of the model's stride 16"), "{err}");
+    let (code, err) = predict(&w, &["--source", src, "--imgsz", "64", "--conf", "NaN"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("conf = NaN is not a finite number"), "{err}");
+    let (code, err) = predict(&w, &["--source", src, "--imgsz", "64", "--max-det", "0"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("max_det = 0 is outside 1..=100000"), "{err}");
+    let (code, err) = predict(&w, &["--source", src, "--tile", "8"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("tile = 8 is outside 32..=8192"), "{err}");
+    // One line, no Debug dump, no backtrace even when asked for.
+    let o = Command::new(env!("CARGO_BIN_EXE_predict"))
+        .env("RUST_BACKTRACE", "1")
+        .arg("--weights")
+        .arg(d.join("missing.safetensors"))
+        .args(["--source", src])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert_eq!(err.lines().count(), 1, "{err}");
+    assert!(err.starts_with("error: ") && err.contains("missing.safetensors"), "{err}");
+    assert!(!err.contains("stack backtrace"), "{err}");
+    // A `.jpg` that is a link to /dev/zero: refused at once, not read forever.
+    #[cfg(unix)]
+    {
+        let dev = d.join("zero.jpg");
+        std::os::unix::fs::symlink("/dev/zero", &dev).unwrap();
+        let t0 = std::time::Instant::now();
+        let (code, err) = predict(&w, &["--source", dev.to_str().unwrap(), "--imgsz", "64"]);
+        assert!(t0.elapsed().as_secs() < 30, "took {:?}", t0.elapsed());
+        assert_eq!(code, 1, "{err}");
+        assert!(err.contains("zero.jpg") && err.contains("regular file"), "{err}");
+    }
+    std::fs::remove_dir_all(&d).unwrap();
+}

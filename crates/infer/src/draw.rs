@@ -1,11 +1,9 @@
 //! Boxes drawn on the image for `predict --draw`: a coloured frame per detection and a
 //! `name score` label on a filled strip above it (inside the box at the top border).
 
-use ab_glyph::{FontRef, PxScale};
+use ab_glyph::{Font, FontRef, GlyphId, PxScale, ScaleFont, point};
 use citrus_core::Detection;
 use image::{Rgb, RgbImage};
-use imageproc::drawing::{draw_filled_rect_mut, draw_hollow_rect_mut, draw_text_mut, text_size};
-use imageproc::rect::Rect;
 
 /// ultralytics' first colours, one per class.
 const PALETTE: [[u8; 3]; 8] = [
@@ -34,33 +32,103 @@ pub fn draw_detections(img: &mut RgbImage, dets: &[Detection], names: &[String])
             if bw <= 0 || bh <= 0 {
                 break;
             }
-            draw_hollow_rect_mut(
-                img,
-                Rect::at(x1 + t, y1 + t).of_size(bw as u32, bh as u32),
-                colour,
-            );
+            hollow_rect(img, x1 + t, y1 + t, bw, bh, colour);
         }
         let Some(font) = &font else { continue };
         let name = names.get(d.class).map_or("?", String::as_str);
         let label = format!("{name} {:.2}", d.score);
-        let (tw, th) = text_size(scale, font, &label);
-        let pad = (th as i32 / 4).max(1);
-        let strip_h = th as i32 + 2 * pad;
+        let (tw, th) = text_size(font, scale, &label);
+        let pad = (th / 4).max(1);
+        let strip_h = th + 2 * pad;
         let top = if y1 - strip_h >= 0 { y1 - strip_h } else { y1 };
-        draw_filled_rect_mut(
-            img,
-            Rect::at(x1, top).of_size(tw + 2 * pad as u32, strip_h as u32),
-            colour,
-        );
-        draw_text_mut(
-            img,
-            Rgb([255, 255, 255]),
-            x1 + pad,
-            top + pad,
-            scale,
-            font,
-            &label,
-        );
+        filled_rect(img, x1, top, tw + 2 * pad, strip_h, colour);
+        draw_text(img, Rgb([255, 255, 255]), x1 + pad, top + pad, scale, font, &label);
+    }
+}
+
+/// Sets the pixel if it lies inside the image.
+fn put(img: &mut RgbImage, x: i32, y: i32, c: Rgb<u8>) {
+    if x >= 0 && y >= 0 && (x as u32) < img.width() && (y as u32) < img.height() {
+        img.put_pixel(x as u32, y as u32, c);
+    }
+}
+
+/// One-pixel frame of a `w` x `h` rectangle at `(x, y)`, clipped to the image.
+fn hollow_rect(img: &mut RgbImage, x: i32, y: i32, w: i32, h: i32, c: Rgb<u8>) {
+    for i in x..x + w {
+        put(img, i, y, c);
+        put(img, i, y + h - 1, c);
+    }
+    for j in y..y + h {
+        put(img, x, j, c);
+        put(img, x + w - 1, j, c);
+    }
+}
+
+/// Filled `w` x `h` rectangle at `(x, y)`, clipped to the image.
+fn filled_rect(img: &mut RgbImage, x: i32, y: i32, w: i32, h: i32, c: Rgb<u8>) {
+    let (x0, y0) = (x.max(0), y.max(0));
+    let x1 = (x + w).min(img.width() as i32);
+    let y1 = (y + h).min(img.height() as i32);
+    for j in y0..y1 {
+        for i in x0..x1 {
+            img.put_pixel(i as u32, j as u32, c);
+        }
+    }
+}
+
+/// Glyphs of a one-line `text` with their pen positions (baseline at the font's ascent),
+/// and the line's width and height in pixels.
+fn layout(font: &FontRef, scale: PxScale, text: &str) -> (Vec<(GlyphId, f32)>, i32, i32) {
+    let sf = font.as_scaled(scale);
+    let (mut caret, mut prev, mut glyphs) = (0.0f32, None::<GlyphId>, Vec::new());
+    for ch in text.chars() {
+        let id = sf.glyph_id(ch);
+        if let Some(p) = prev {
+            caret += sf.kern(p, id);
+        }
+        glyphs.push((id, caret));
+        caret += sf.h_advance(id);
+        prev = Some(id);
+    }
+    let height = (sf.ascent() - sf.descent()).ceil() as i32;
+    (glyphs, caret.ceil() as i32, height)
+}
+
+/// Width and height of `text` in pixels.
+fn text_size(font: &FontRef, scale: PxScale, text: &str) -> (i32, i32) {
+    let (_, w, h) = layout(font, scale, text);
+    (w, h)
+}
+
+/// Draws `text` with its top-left corner at `(x, y)`, each pixel blended by glyph coverage.
+fn draw_text(
+    img: &mut RgbImage,
+    c: Rgb<u8>,
+    x: i32,
+    y: i32,
+    scale: PxScale,
+    font: &FontRef,
+    text: &str,
+) {
+    let ascent = font.as_scaled(scale).ascent();
+    let (glyphs, _, _) = layout(font, scale, text);
+    for (id, pen) in glyphs {
+        let g = id.with_scale_and_position(scale, point(pen, ascent));
+        let Some(og) = font.outline_glyph(g) else {
+            continue;
+        };
+        let b = og.px_bounds();
+        og.draw(|gx, gy, cov| {
+            let (px, py) = (x + b.min.x as i32 + gx as i32, y + b.min.y as i32 + gy as i32);
+            if px < 0 || py < 0 || px as u32 >= img.width() || py as u32 >= img.height() {
+                return;
+            }
+            let under = img.get_pixel(px as u32, py as u32).0;
+            let a = cov.clamp(0.0, 1.0);
+            let mix = |k: usize| (under[k] as f32 * (1.0 - a) + c.0[k] as f32 * a).round() as u8;
+            img.put_pixel(px as u32, py as u32, Rgb([mix(0), mix(1), mix(2)]));
+        });
     }
 }
 
@@ -93,5 +161,10 @@ mod tests {
         assert_eq!(img.get_pixel(100, 89).0, PALETTE[0]);
         assert_eq!(img.get_pixel(149, 60).0, PALETTE[0]);
         assert_eq!(img.get_pixel(100, 70).0, [0, 0, 0]);
+        // The label strip above the first box holds white text on the class colour.
+        let strip = (50..120).flat_map(|x| (20..40).map(move |y| (x, y)));
+        let px: Vec<[u8; 3]> = strip.map(|(x, y)| img.get_pixel(x, y).0).collect();
+        assert!(px.contains(&PALETTE[0]), "no label strip");
+        assert!(px.iter().any(|p| p[1] > 200 && p[2] > 200), "no white text");
     }
 }

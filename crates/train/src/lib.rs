@@ -8,6 +8,8 @@
 //!   (`citrus_infer`), into the metrics.
 //! - [`metrics`]: COCOeval-exact AP, P/R/F1, confusion matrix, reports and plots.
 
+#![warn(missing_docs)]
+
 pub mod config;
 pub mod loss;
 pub mod metrics;

@@ -101,6 +101,22 @@ fn weights_mode_writes_the_report_whole_and_tiled() {
             assert!(v["coco"][k].is_number(), "{k}");
         }
         assert!(v["per_class"][0]["ap50"].is_number());
+        // The random-init weights' figures are not known, but how they relate is: one class,
+        // so its AP is the mean AP; COCO's AP50/AP are mAP50 and mAP50-95; F1 is P and R's.
+        let f = |x: &serde_json::Value| x.as_f64().unwrap();
+        let close = |a: f64, b: f64| (a - b).abs() < 1e-12;
+        assert!(close(f(&v["per_class"][0]["ap50"]), f(&v["map50"])), "{v}");
+        assert!(close(f(&v["coco"]["AP50"]).max(0.0), f(&v["map50"])), "{v}");
+        assert!(
+            close(f(&v["coco"]["AP"]).max(0.0), f(&v["map50_95"])),
+            "{v}"
+        );
+        let (p, r) = (f(&v["precision"]), f(&v["recall"]));
+        assert!(
+            (f(&v["f1"]) - 2.0 * p * r / (p + r + 1e-16)).abs() < 1e-9,
+            "{v}"
+        );
+        assert!((0.0..=1.0).contains(&f(&v["best_conf"])));
         assert!(v["model"]["params"].as_u64().unwrap() > 1000);
         assert!(v["model"]["weights_mb"].as_f64().unwrap() > 0.0);
         assert!(v["timings_per_image"]["inference_ms"].as_f64().unwrap() > 0.0);

@@ -13,6 +13,7 @@ use std::process::Command;
 
 use citrus_data::synth::{SceneConfig, SynthOptions, render_scene, scene_seed, write_dataset};
 use citrus_train::config::RunConfig;
+use rayon::prelude::*;
 
 /// Largest accepted |measured - recorded| of a figure (the README records 4 decimals).
 const TOL: f64 = 0.002;
@@ -83,13 +84,13 @@ fn released() -> Vec<String> {
 }
 
 /// Writes images `range` of the synthetic dataset `opts` exactly as `write_dataset` does
-/// (image and label files only) and lists them in `list`; returns nothing, the files are
-/// what `write_dataset` would write (checked by `subset_writer_matches_write_dataset`).
+/// (image and label files only; checked by `subset_writer_matches_write_dataset`) and lists
+/// them in `list`.
 fn write_subset(out: &Path, opts: &SynthOptions, range: std::ops::Range<usize>, list: &str) {
     std::fs::create_dir_all(out.join("images")).unwrap();
     std::fs::create_dir_all(out.join("labels")).unwrap();
-    let mut names = String::new();
-    for i in range {
+    // Scenes render in parallel, as in `write_dataset`; each depends only on seed and index.
+    range.clone().into_par_iter().for_each(|i| {
         let name = format!("synth_{i:06}");
         let scene = render_scene(&opts.scene, scene_seed(opts.seed, i));
         citrus_data::imageio::save_rgb(
@@ -103,8 +104,10 @@ fn write_subset(out: &Path, opts: &SynthOptions, range: std::ops::Range<usize>, 
             citrus_data::label::format_labels(&scene.labels()),
         )
         .unwrap();
-        names.push_str(&format!("images/{name}.jpg\n"));
-    }
+    });
+    let names: String = range
+        .map(|i| format!("images/synth_{i:06}.jpg\n"))
+        .collect();
     std::fs::write(out.join(list), names).unwrap();
 }
 

@@ -20,10 +20,6 @@ mod tests {
 
     const RED: Rgb<u8> = Rgb([250, 10, 10]);
 
-    fn is_red(p: &[u8]) -> bool {
-        p[0] > 200 && p[1] < 70 && p[2] < 70
-    }
-
     /// Grey noise-free image with a red square; its box.
     fn square_sample(w: u32, h: u32, sq: [u32; 4]) -> AugSample {
         let mut img = RgbImage::from_pixel(w, h, Rgb([90, 120, 90]));

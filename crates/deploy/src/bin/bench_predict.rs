@@ -16,7 +16,7 @@ use clap::Parser;
 use image::{Rgb, RgbImage};
 use serde::Serialize;
 
-use citrus_data::imageio::load_rgb;
+use citrus_data::imageio::open_rgb;
 use citrus_core::cli;
 use citrus_infer::{PredictConfig, Predictor, TileConfig, Timings, detect_tiled};
 use citrus_model::{Detector, ModelConfig};
@@ -192,7 +192,7 @@ fn run(args: Args) -> Result<()> {
         let path = &args.configs[0];
         let mut p = load_model(path, args.tile)?;
         let (photo, label) = match &args.photo {
-            Some(f) => (load_rgb(f)?, f.display().to_string()),
+            Some(f) => (open_rgb(f)?, f.display().to_string()),
             None => (pattern(4032, 3024), "synthetic 4032x3024".to_string()),
         };
         let cfg = TileConfig {

@@ -4,6 +4,8 @@
 //!   kinematics as JSON (metres, radians, R = Rz(yaw) Ry(pitch) Rx(roll), flange in base).
 //! - `handeye`: AX = XB calibration from a pose file, or a synthetic noisy session.
 //! - `simulate`: the simulated field trial.
+//! - `aubo-sim --listen HOST:PORT`: an AUBO controller simulator (the simulated arm over the
+//!   vendor's RPC protocol) for the vendor SDK and our client.
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand, ValueEnum};
@@ -114,6 +116,28 @@ enum Cmd {
         /// Stop after this many scenes.
         #[arg(long, default_value_t = 1000)]
         max_scenes: usize,
+    },
+    /// AUBO controller simulator: serves the simulated Aubo i5 over the AUBO RPC protocol
+    /// (JSON-RPC 2.0 in SOF frames) until killed. Prints `listening on ADDR` first.
+    AuboSim {
+        /// Address to listen on (port 0 picks a free port, printed at start).
+        #[arg(long, default_value = "127.0.0.1:30004")]
+        listen: String,
+        /// User the login must name.
+        #[arg(long, default_value = "aubo")]
+        user: String,
+        /// Password the login must carry.
+        #[arg(long, default_value = "123456")]
+        password: String,
+        /// Name of the served robot.
+        #[arg(long, default_value = "rob1")]
+        robot_name: String,
+        /// Simulated seconds per wall-clock second (10: a 2 s move arrives in 0.2 s).
+        #[arg(long, default_value_t = 1.0)]
+        time_scale: f64,
+        /// Append every received frame to this file as a JSON line.
+        #[arg(long)]
+        log_frames: Option<PathBuf>,
     },
 }
 
@@ -383,6 +407,42 @@ fn run(cli: Cli) -> Result<()> {
                     report.n_fruits, report.scenes, report.n_fruits
                 );
             }
+        }
+        Cmd::AuboSim {
+            listen,
+            user,
+            password,
+            robot_name,
+            time_scale,
+            log_frames,
+        } => {
+            use citrus_deploy::robot::aubo::sim::{SimOptions, SimServer};
+            float_in("--time-scale", time_scale, 0.0, 1000.0).map_err(cli::usage)?;
+            if time_scale <= 0.0 {
+                return Err(cli::usage(format!(
+                    "--time-scale must be above 0, got {time_scale}"
+                )));
+            }
+            // The served arm is the configured one: its joint limits, floor and home pose.
+            let robot = load_robot(&cli.robot_config)?;
+            let opts = SimOptions {
+                kin: robot.kin.clone(),
+                min_flange_z: robot.cfg.arm.min_flange_z_m,
+                start: robot.cfg.arm.home_joints,
+                user,
+                password,
+                robot_name,
+                time_scale,
+                log_frames,
+            };
+            let server = SimServer::start(&listen, opts).with_context(|| "aubo-sim --listen")?;
+            {
+                use std::io::Write;
+                let mut out = std::io::stdout().lock();
+                writeln!(out, "listening on {}", server.addr())?;
+                out.flush()?;
+            }
+            server.wait();
         }
     }
     Ok(())

@@ -17,7 +17,7 @@ use clap::Parser;
 use serde::Serialize;
 
 use citrus_data::DataConfig;
-use citrus_data::imageio::{load_rgb, save_rgb};
+use citrus_data::imageio::{open_rgb, save_rgb};
 use citrus_core::cli;
 use citrus_infer::cli::TileArgs;
 use citrus_infer::draw::draw_detections;
@@ -143,7 +143,7 @@ fn run(args: Args) -> Result<()> {
     let t_run = Instant::now();
     for path in &paths {
         let t0 = Instant::now();
-        let img = match load_rgb(path) {
+        let img = match open_rgb(path) {
             Ok(img) if img.width() > 0 && img.height() > 0 => img,
             Ok(_) => {
                 eprintln!("skipped {}: empty image", path.display());
@@ -151,7 +151,7 @@ fn run(args: Args) -> Result<()> {
                 continue;
             }
             Err(e) => {
-                eprintln!("skipped {}: {e:#}", path.display());
+                eprintln!("skipped: {e:#}");
                 failed.push(path.clone());
                 continue;
             }

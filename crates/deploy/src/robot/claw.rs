@@ -66,6 +66,9 @@ pub enum ClawError {
     /// The hardware reported a fault.
     #[error("claw hardware fault: {0}")]
     Hardware(String),
+    /// The serial link to the claw failed (timeout, bad checksum, refused command).
+    #[error(transparent)]
+    Serial(#[from] super::claw_serial::LinkError),
 }
 
 /// A stepper motor with an absolute step count (0 = the open end stop).

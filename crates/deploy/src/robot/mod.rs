@@ -7,11 +7,16 @@
 //! check) -> [`trajectory`] -> [`arm`] (kinematics, grasp poses, the `Arm` trait) ->
 //! [`claw`], [`localization`], [`handeye`], [`order`] -> [`pick`] -> [`config`] (the robot
 //! config and its one validation pass) -> [`trial`] and [`scenes`]. None of it needs Burn.
+//! The hardware links: [`aubo`] (the AUBO controller's RPC protocol: client and controller
+//! simulator, over [`arm`] and [`trajectory`]) and [`claw_serial`] (the claw's serial
+//! protocol: master and device simulator, over [`claw`], whose errors carry its link error).
 
 #![warn(missing_docs)]
 
 pub mod arm;
+pub mod aubo;
 pub mod claw;
+pub mod claw_serial;
 pub mod config;
 pub mod handeye;
 pub mod joints;

@@ -24,7 +24,7 @@ use burn::prelude::*;
 use clap::Parser;
 use serde_json::json;
 
-use citrus_data::imageio::load_rgb;
+use citrus_data::imageio::open_rgb;
 use citrus_data::{DataConfig, Loader};
 use citrus_core::cli;
 use citrus_infer::cli::TileArgs;
@@ -299,12 +299,12 @@ fn evaluate_tiled(
     for i in 0..ds.len() {
         let path = &ds.samples[i].image;
         let t0 = Instant::now();
-        let img = match load_rgb(path) {
+        let img = match open_rgb(path) {
             Ok(img) => img,
             Err(e) => {
                 // The split was checked on load; an image that still fails is left out
                 // (and said), not counted as an image with no detections.
-                eprintln!("skipped {}: {e:#}", path.display());
+                eprintln!("skipped: {e:#}");
                 skipped += 1;
                 continue;
             }
