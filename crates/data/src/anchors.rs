@@ -412,20 +412,32 @@ mod tests {
         sum / whs.len() as f64
     }
 
-    /// k-means' centres are mean sizes, not the sizes of best IoU, so on clusters plus a
-    /// long tail of thin boxes evolution must find strictly better anchors; and
-    /// `kmeans_anchors` must return those, with a fitness that an independent computation
-    /// confirms (a refinement that silently fell back to k-means would fail here).
+    /// k-means' centres are mean sizes, not the sizes of best IoU: one anchor for boxes of
+    /// side 10 and 40 in equal numbers lands near the mean side 25 (mean best IoU ~0.28) while
+    /// an anchor at either size scores ~0.53. Evolution must find strictly better anchors,
+    /// `kmeans_anchors` must return those, and an independent computation must confirm the
+    /// fitness it reports (a refinement that silently fell back to k-means fails here).
     #[test]
     fn genetic_refinement_strictly_improves_kmeans() {
-        let mut whs = clustered();
-        whs.extend((0..200).map(|i| [5.0 + i as f32, 300.0 / (1.0 + i as f32 * 0.05)]));
+        let mut rng = rng_for(2, &[]);
+        let whs: Vec<[f32; 2]> = (0..400)
+            .map(|i| {
+                let side = if i % 2 == 0 { 10.0 } else { 40.0 };
+                let j = [1.0 + 0.03 * randn(&mut rng), 1.0 + 0.03 * randn(&mut rng)];
+                [side * j[0], side * j[1]]
+            })
+            .collect();
         let opts = KMeansOptions {
             generations: 300,
             restarts: 3,
             ..Default::default()
         };
-        let plain = kmeans_pp(&whs, 6, &opts);
+        let plain = kmeans_pp(&whs, 1, &opts);
+        let a = plain.anchors[0];
+        assert!(
+            (a[0] - 25.0).abs() < 1.5 && (a[1] - 25.0).abs() < 1.5,
+            "{a:?}"
+        );
         let evolved = evolve(&whs, &plain.anchors, opts.generations, opts.seed);
         let (f_plain, f_evolved) = (
             fitness_by_hand(&whs, &plain.anchors),
@@ -437,10 +449,10 @@ mod tests {
             plain.avg_iou
         );
         assert!(
-            f_evolved > f_plain + 1e-3,
-            "evolution did not improve k-means: {f_plain} -> {f_evolved}"
+            f_evolved > f_plain + 0.15,
+            "evolution did not improve k-means enough: {f_plain} -> {f_evolved} ({evolved:?})"
         );
-        let refined = kmeans_anchors(&whs, 6, &opts);
+        let refined = kmeans_anchors(&whs, 1, &opts);
         assert_eq!(
             refined.anchors, evolved,
             "kmeans_anchors must keep the evolved anchors"
@@ -452,7 +464,7 @@ mod tests {
             generations: 0,
             ..opts.clone()
         };
-        assert_eq!(kmeans_anchors(&whs, 6, &none), kmeans_pp(&whs, 6, &none));
+        assert_eq!(kmeans_anchors(&whs, 1, &none), kmeans_pp(&whs, 1, &none));
     }
 
     /// Anchors that already fit every box exactly (fitness 1) cannot be improved: evolution

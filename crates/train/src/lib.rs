@@ -3,7 +3,8 @@
 //! - [`config`]: the run configuration file (`[model]`, `[train]`, `[augment]`, `[loss]`).
 //! - [`loss`]: CIoU box loss, objectness and class BCE with YOLOv5/v7 target assignment.
 //! - [`optim`]: SGD and AdamW with YOLO's parameter groups, warm-up and schedules, the EMA.
-//! - [`trainer`]: the training loop (setup, epochs, validation, checkpoints, resume).
+//! - [`trainer`]: the [`Trainer`] (setup, epoch, validate, save) and its [`RunDir`] (the run
+//!   folder: results.csv, state, atomic checkpoints, resume).
 //! - [`validator`]: a model over a validation loader through the inference layer
 //!   (`citrus_infer`), into the metrics.
 //! - [`metrics`]: COCOeval-exact AP, P/R/F1, confusion matrix, reports and plots.
@@ -17,7 +18,7 @@ pub mod optim;
 pub mod trainer;
 pub mod validator;
 
-pub use config::RunConfig;
+pub use config::{RunConfig, RunConfigError};
 pub use metrics::{Evaluator, GroundTruth, Summary};
-pub use trainer::{TrainOptions, TrainOutcome, train};
+pub use trainer::{RunDir, TrainOptions, TrainOutcome, Trainer, train};
 pub use validator::validate;

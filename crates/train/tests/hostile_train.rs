@@ -14,7 +14,7 @@ use burn::module::{Module, ModuleMapper, Param};
 use burn::prelude::*;
 use citrus_model::checkpoint::{self, CheckpointError};
 use citrus_model::{Detector, ModelConfig};
-use citrus_train::config::RunConfig;
+use citrus_train::config::{RunConfig, RunConfigError};
 use citrus_train::trainer::{TrainOptions, Trainer};
 use serde_json::Value;
 
@@ -89,6 +89,8 @@ struct Outcome {
 fn train_bin(cwd: &Path, args: &[&str]) -> Outcome {
     let o = Command::new(env!("CARGO_BIN_EXE_train"))
         .current_dir(cwd)
+        // Errors are one line even when a backtrace is asked for.
+        .env("RUST_BACKTRACE", "1")
         .args(args)
         .output()
         .unwrap();
@@ -117,6 +119,11 @@ fn refused(case: &str, text: &str, extra: &[&str], code: i32, words: &[&str]) ->
         assert!(o.stderr.contains(w), "{case}: no {w:?} in:\n{}", o.stderr);
     }
     assert!(!o.stderr.contains("panicked"), "{case}: {}", o.stderr);
+    assert!(
+        !o.stderr.to_lowercase().contains("backtrace"),
+        "{case}: {}",
+        o.stderr
+    );
     assert_eq!(
         entries(&dir.join("runs")),
         0,
@@ -247,6 +254,23 @@ fn names_and_flags_that_escape_or_do_nothing_are_usage_errors() {
         2,
         &["--epochs = 0 is outside 1..="],
     );
+
+    // The library refuses a zero `stop_after` too, as a settings error.
+    let root = tmp_dir("stop-after-lib");
+    let opts = TrainOptions {
+        runs_root: root.join("runs"),
+        stop_after: Some(0),
+        ..Default::default()
+    };
+    let cfg: RunConfig = toml::from_str(&good).unwrap();
+    let e = citrus_train::trainer::train(cfg, None, &opts).unwrap_err();
+    assert!(e.is::<RunConfigError>(), "{e:#}");
+    assert!(
+        e.to_string().starts_with("stop_after: 0 would stop"),
+        "{e:#}"
+    );
+    assert_eq!(entries(&root.join("runs")), 0);
+    std::fs::remove_dir_all(&root).unwrap();
 }
 
 #[test]

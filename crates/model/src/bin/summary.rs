@@ -23,7 +23,14 @@ struct Args {
 }
 
 fn run(a: Args) -> anyhow::Result<()> {
-    let cfg = ModelConfig::from_file(&a.config)?;
+    let cfg = ModelConfig::from_file(&a.config).map_err(|e| {
+        // A config that parses but holds a refused value is the user's to fix (exit 2).
+        if e.chain().any(|c| c.is::<citrus_core::BoundsError>()) {
+            cli::usage(format!("{e:#}"))
+        } else {
+            e
+        }
+    })?;
     let stride = cfg.max_stride();
     bounds::in_range("--imgsz", a.imgsz as u64, stride as u64, MAX_IMGSZ).map_err(cli::usage)?;
     if a.imgsz % stride != 0 {
