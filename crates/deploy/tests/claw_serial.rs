@@ -209,11 +209,22 @@ fn the_port_opens_by_path_as_in_the_field() {
     // /dev/pts/N, reopened after the pair's own handle is closed).
     let (pty_master, tty) = TTYPort::pair().unwrap();
     let path = serialport::SerialPort::name(&tty).expect("the pty's path");
-    drop(tty);
+    // Some sandboxes mount a devpts instance whose nodes are not visible by name: the wire
+    // tests above cover the protocol; only opening by path needs the node.
+    if !std::path::Path::new(&path).exists() {
+        citrus_core::skip_test(
+            "the_port_opens_by_path_as_in_the_field",
+            &format!("the pty {path} has no node in this /dev/pts"),
+        );
+        return;
+    }
+    // The pair's own slave handle stays open until the port is opened by name, so the
+    // node cannot go away in between.
     let mut claw = SimClaw::new(ClawConfig::default(), 3);
     claw.fruit_diameter_mm = Some(70.0);
     let dev = ClawDevice::new(claw, 1, 1000.0).spawn(pty_master);
     let port = open_port(&path, 115_200).unwrap();
+    drop(tty);
     let mut m = SerialClaw::new(port, ClawConfig::default(), opts()).unwrap();
     let s = m.close_until_contact(10.0, 1.0).unwrap();
     assert!(s.contact, "{s:?}");

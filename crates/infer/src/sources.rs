@@ -26,7 +26,7 @@ pub fn image_paths(source: &Path) -> Result<Vec<PathBuf>> {
         return Ok(out);
     }
     if !source.exists() {
-        bail!("--source {} does not exist", source.display());
+        bail!("{} does not exist", source.display());
     }
     if is_image_path(source) {
         return Ok(vec![source.to_path_buf()]);
@@ -37,7 +37,7 @@ pub fn image_paths(source: &Path) -> Result<Vec<PathBuf>> {
         .is_some_and(|e| e.eq_ignore_ascii_case("txt"));
     if !is_list {
         bail!(
-            "--source {}: not an image ({}), a folder or a .txt list of images",
+            "{}: not an image ({}), a folder or a .txt list of images",
             source.display(),
             IMAGE_EXTENSIONS.join(", ")
         );

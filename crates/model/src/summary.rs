@@ -41,7 +41,7 @@ pub struct ModelSummary {
 pub fn summarize(model: &Detector, imgsz: usize, device: &Device) -> anyhow::Result<ModelSummary> {
     let s = model.max_stride();
     if imgsz == 0 || imgsz % s != 0 {
-        anyhow::bail!("--imgsz {imgsz} must be a positive multiple of the model's stride {s}");
+        anyhow::bail!("imgsz {imgsz} must be a positive multiple of the model's stride {s}");
     }
     let x = Tensor::<4>::zeros([1, 3, imgsz, imgsz], device);
     let (maps, f) = flops::count(|| model.forward(x));

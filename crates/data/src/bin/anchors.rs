@@ -66,7 +66,7 @@ fn options(a: &Args) -> Result<KMeansOptions> {
         rule(
             "--thr",
             a.thr > 1.0,
-            format!("--thr = {} must be above 1 (a ratio of sides)", a.thr),
+            format!("must be above 1 (a ratio of sides), got {}", a.thr),
         )
     };
     check().map_err(cli::usage)?;
@@ -186,7 +186,7 @@ mod tests {
         let (code, msg) = refused(&["--thr", "1"]);
         assert_eq!(
             (code, msg.as_str()),
-            (2, "--thr: --thr = 1 must be above 1 (a ratio of sides)")
+            (2, "--thr: must be above 1 (a ratio of sides), got 1")
         );
         assert_eq!(refused(&["--thr", "inf"]).0, 2);
         let (code, msg) = refused(&["--n", "0"]);

@@ -3,9 +3,13 @@
 //! - `fk --joints q1..q6` / `ik --pose x y z roll pitch yaw [--seed-joints ...]`: Aubo i5
 //!   kinematics as JSON (metres, radians, R = Rz(yaw) Ry(pitch) Rx(roll), flange in base).
 //! - `handeye`: AX = XB calibration from a pose file, or a synthetic noisy session.
-//! - `simulate`: the simulated field trial.
+//! - `simulate`: the simulated field trial (synthetic orchard scenes, or a RealSense
+//!   recording with `--camera FILE --camera-truth TRUTH`).
 //! - `aubo-sim --listen HOST:PORT`: an AUBO controller simulator (the simulated arm over the
 //!   vendor's RPC protocol) for the vendor SDK and our client.
+//! - `camera --camera FILE [--json OUT]`: a RealSense recording (rosbag2 `.db3`) at a glance.
+//! - `run --camera FILE --arm sim|aubo://HOST:PORT --claw sim|serial:PATH [--weights W]
+//!   [--dry-run]`: the field loop over a recording, a JSON line per fruit on stdout.
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand, ValueEnum};
@@ -116,6 +120,14 @@ enum Cmd {
         /// Stop after this many scenes.
         #[arg(long, default_value_t = 1000)]
         max_scenes: usize,
+        /// Scenes from this RealSense recording (rosbag2 `.db3`) instead of the synthetic
+        /// orchard: its colour frames with depth aligned to them, its colour intrinsics.
+        #[arg(long, requires = "camera_truth")]
+        camera: Option<PathBuf>,
+        /// With --camera: the recording's fruit truth (JSON, see
+        /// `citrus_deploy::robot::realsense::replay`), which the trial scores against.
+        #[arg(long, requires = "camera")]
+        camera_truth: Option<PathBuf>,
     },
     /// AUBO controller simulator: serves the simulated Aubo i5 over the AUBO RPC protocol
     /// (JSON-RPC 2.0 in SOF frames) until killed. Prints `listening on ADDR` first.
@@ -138,6 +150,61 @@ enum Cmd {
         /// Append every received frame to this file as a JSON line.
         #[arg(long)]
         log_frames: Option<PathBuf>,
+    },
+    /// The field loop: perceive, localize, order, pick, record per fruit, over a RealSense
+    /// recording, with the simulated arm or an AUBO controller and the simulated or the
+    /// serial claw. A JSON line per fruit on stdout, the summary on stderr.
+    Run {
+        /// The recording (rosbag2 `.db3`).
+        #[arg(long)]
+        camera: PathBuf,
+        /// The recording's fruit truth: without --weights, its boxes (with the configured
+        /// detector errors) are the detections.
+        #[arg(long)]
+        camera_truth: Option<PathBuf>,
+        /// `sim` (the simulated Aubo i5) or `aubo://HOST:PORT` (an AUBO controller).
+        #[arg(long, default_value = "sim")]
+        arm: String,
+        /// `sim` (a simulated claw, with no fruit between its fingers) or `serial:PATH`.
+        #[arg(long, default_value = "sim")]
+        claw: String,
+        /// Detect with these trained weights.
+        #[arg(long)]
+        weights: Option<PathBuf>,
+        /// With --weights: minimum box score.
+        #[arg(long, default_value_t = 0.25, requires = "weights")]
+        conf: f32,
+        /// With --weights: model input side.
+        #[arg(long, requires = "weights")]
+        imgsz: Option<u32>,
+        /// Plan and print every pick without moving the arm or the claw.
+        #[arg(long)]
+        dry_run: bool,
+        /// AUBO controller login.
+        #[arg(long, default_value = "aubo")]
+        aubo_user: String,
+        /// AUBO controller password.
+        #[arg(long, default_value = "123456")]
+        aubo_password: String,
+        /// Serial claw baud rate.
+        #[arg(long, default_value_t = 115_200)]
+        baud: u32,
+        /// Seed of the simulated parts (detector errors, claw noise).
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Also write the summary JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+    /// A RealSense recording (librealsense's rosbag2 `.db3`): frame counts, both streams'
+    /// intrinsics, depth units, extrinsics, timestamps and the first depth frame's median.
+    Camera {
+        /// The recording.
+        #[arg(long)]
+        camera: PathBuf,
+        /// Also write the JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
     },
 }
 
@@ -231,6 +298,102 @@ fn model_detector(
          to simulate with the true boxes",
         weights.display()
     )))
+}
+
+/// The arm of `--arm`.
+enum RunArm {
+    Sim(Box<citrus_deploy::robot::arm::SimArm>),
+    Aubo(citrus_deploy::robot::field::aubo_arm::AuboArm),
+}
+
+/// Opens the recording, the detector, the arm and the claw of `deploy run`, and runs.
+#[allow(clippy::too_many_arguments)]
+fn run_field(
+    robot: &mut Robot,
+    camera: &Path,
+    camera_truth: Option<&Path>,
+    arm: &str,
+    claw: &str,
+    detector: Option<Box<dyn FruitDetector>>,
+    opts: citrus_deploy::robot::field::RunOptions,
+    login: (&str, &str),
+    baud: u32,
+    seed: u64,
+) -> Result<citrus_deploy::robot::field::RunSummary> {
+    use citrus_deploy::robot::claw::{ClawController, ClawHardware, SimClaw};
+    use citrus_deploy::robot::claw_serial::{master::LinkOptions, master::SerialClaw, open_port};
+    use citrus_deploy::robot::field::{aubo_arm::AuboArm, run};
+    use citrus_deploy::robot::realsense::Recording;
+    use citrus_deploy::robot::realsense::replay::{self, RecordingTruth, TruthFrame};
+    let rec = Recording::open(camera).context("--camera")?;
+    let truth = match camera_truth {
+        Some(p) => replay::load_truth(p, &rec).context("--camera-truth")?,
+        None => RecordingTruth {
+            frames: vec![TruthFrame { fruits: Vec::new() }; rec.color_frames.len()],
+        },
+    };
+    let mut detector = match (detector, camera_truth) {
+        (Some(d), _) => d,
+        (None, Some(_)) => Box::new(GroundTruthDetector::new(&robot.cfg.simulation, seed)),
+        (None, None) => {
+            return Err(cli::usage(
+                "give --weights, or --camera-truth to detect with its boxes",
+            ));
+        }
+    };
+    robot.intrinsics = replay::camera(&rec);
+    let kin = robot.kin.clone();
+    let floor = robot.cfg.arm.min_flange_z_m;
+    let mut arm = if arm == "sim" {
+        let mut a = citrus_deploy::robot::arm::SimArm::new(
+            kin,
+            robot.cfg.arm.home_joints,
+            [0.0; 6],
+            0.0,
+            seed,
+        )?;
+        a.min_flange_z = floor;
+        RunArm::Sim(Box::new(a))
+    } else if let Some(addr) = arm.strip_prefix("aubo://") {
+        let mut a = AuboArm::connect(addr, kin, floor, login.0, login.1).context("--arm")?;
+        a.interrupt = opts.stop.clone();
+        RunArm::Aubo(a)
+    } else {
+        return Err(cli::usage(format!(
+            "--arm {arm}: expected sim or aubo://HOST:PORT"
+        )));
+    };
+    let hw: Box<dyn ClawHardware> = if claw == "sim" {
+        Box::new(SimClaw::new(robot.cfg.claw, seed))
+    } else if let Some(path) = claw.strip_prefix("serial:") {
+        let port = open_port(path, baud).context("--claw")?;
+        Box::new(SerialClaw::new(port, robot.cfg.claw, LinkOptions::default()).context("--claw")?)
+    } else {
+        return Err(cli::usage(format!(
+            "--claw {claw}: expected sim or serial:PATH"
+        )));
+    };
+    let mut claw = ClawController::new(hw, robot.cfg.claw)?;
+    let mut frames = |i: usize| (i < rec.pairs().len()).then(|| replay::frame(&rec, i, &truth));
+    let mut emit = |l: &citrus_deploy::robot::field::FruitLine| -> Result<()> {
+        use std::io::Write;
+        let mut out = std::io::stdout().lock();
+        writeln!(out, "{}", serde_json::to_string(l)?)?;
+        Ok(out.flush()?)
+    };
+    let (robot, d) = (&*robot, detector.as_mut());
+    let res = match &mut arm {
+        RunArm::Sim(a) => run(robot, &mut frames, d, &mut **a, &mut claw, opts, &mut emit),
+        RunArm::Aubo(a) => {
+            let r = run(robot, &mut frames, d, a, &mut claw, opts, &mut emit);
+            if r.is_err() {
+                // Whatever stopped the loop, the arm stops (a lost link refuses to send).
+                let _ = a.stop();
+            }
+            r
+        }
+    };
+    Ok(res?)
 }
 
 fn main() -> ExitCode {
@@ -369,11 +532,25 @@ fn run(cli: Cli) -> Result<()> {
             conf,
             imgsz,
             json,
-            max_scenes,
+            mut max_scenes,
+            camera,
+            camera_truth,
         } => {
             in_range("--fruits", fruits, 1, MAX_TRIAL_FRUITS).map_err(cli::usage)?;
             in_range("--max-scenes", max_scenes, 1, MAX_TRIAL_SCENES).map_err(cli::usage)?;
-            let robot = load_robot(&cli.robot_config)?;
+            let mut robot = load_robot(&cli.robot_config)?;
+            let mut render = match (&camera, &camera_truth) {
+                (Some(cam), Some(truth)) => {
+                    use citrus_deploy::robot::realsense::{Recording, replay};
+                    let rec = Recording::open(cam).context("--camera")?;
+                    let truth = replay::load_truth(truth, &rec).context("--camera-truth")?;
+                    // The recording's camera is the robot's camera; it has so many scenes.
+                    robot.intrinsics = replay::camera(&rec);
+                    max_scenes = max_scenes.min(rec.pairs().len());
+                    replay::renderer(rec, truth)
+                }
+                _ => citrus_deploy::robot::scenes::renderer(&robot)?,
+            };
             let mut detector: Box<dyn FruitDetector> = match &weights {
                 Some(w) => model_detector(w, conf, imgsz)?,
                 None => Box::new(GroundTruthDetector::new(
@@ -381,7 +558,6 @@ fn run(cli: Cli) -> Result<()> {
                     seed ^ 0x5eed,
                 )),
             };
-            let mut render = citrus_deploy::robot::scenes::renderer(&robot)?;
             let opts = TrialOptions {
                 seed,
                 n_fruits: fruits,
@@ -443,6 +619,71 @@ fn run(cli: Cli) -> Result<()> {
                 out.flush()?;
             }
             server.wait();
+        }
+        Cmd::Run {
+            camera,
+            camera_truth,
+            arm,
+            claw,
+            weights,
+            conf,
+            imgsz,
+            dry_run,
+            aubo_user,
+            aubo_password,
+            baud,
+            seed,
+            json,
+        } => {
+            let mut robot = load_robot(&cli.robot_config)?;
+            let detector = match &weights {
+                Some(w) => Some(model_detector(w, conf, imgsz)?),
+                None => None,
+            };
+            // SIGINT: the loop stops before the next command, a running AUBO move stops at
+            // once; a second SIGINT ends the process.
+            let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+            let flag = stop.clone();
+            ctrlc::set_handler(move || {
+                if flag.swap(true, std::sync::atomic::Ordering::SeqCst) {
+                    std::process::exit(130);
+                }
+            })
+            .context("cannot install the SIGINT handler")?;
+            let opts = citrus_deploy::robot::field::RunOptions {
+                dry_run,
+                stop: Some(stop),
+            };
+            let login = (aubo_user.as_str(), aubo_password.as_str());
+            let summary = run_field(
+                &mut robot,
+                &camera,
+                camera_truth.as_deref(),
+                &arm,
+                &claw,
+                detector,
+                opts,
+                login,
+                baud,
+                seed,
+            )?;
+            let text = serde_json::to_string(&summary)?;
+            eprintln!("{text}");
+            if let Some(path) = json {
+                std::fs::write(&path, text + "\n")
+                    .with_context(|| format!("cannot write {}", path.display()))?;
+            }
+        }
+        Cmd::Camera { camera, json } => {
+            use citrus_deploy::robot::realsense::Recording;
+            let rec = Recording::open(&camera).context("--camera")?;
+            let summary = rec.summary().context("--camera")?;
+            let text = serde_json::to_string_pretty(&summary)?;
+            println!("{text}");
+            if let Some(path) = json {
+                std::fs::write(&path, text + "\n")
+                    .with_context(|| format!("cannot write {}", path.display()))?;
+            }
         }
     }
     Ok(())

@@ -68,6 +68,10 @@ pub enum ArmError {
         /// The floor limit, m.
         min: f64,
     },
+    /// The link to the arm's controller failed (connection lost, no arrival, a controller
+    /// error): the arm's state is not known, so nothing more may be commanded over it.
+    #[error("arm link failed: {0}")]
+    Link(String),
 }
 
 /// Aubo i5 kinematic model.

@@ -9,7 +9,10 @@
 //! config and its one validation pass) -> [`trial`] and [`scenes`]. None of it needs Burn.
 //! The hardware links: [`aubo`] (the AUBO controller's RPC protocol: client and controller
 //! simulator, over [`arm`] and [`trajectory`]) and [`claw_serial`] (the claw's serial
-//! protocol: master and device simulator, over [`claw`], whose errors carry its link error).
+//! protocol: master and device simulator, over [`claw`], whose errors carry its link error)
+//! and [`realsense`] (RealSense rosbag2 recordings: colour, depth, intrinsics, extrinsics,
+//! depth aligned to colour, over [`localization`]). [`field`] is `deploy run`'s loop over
+//! any arm and claw, with the [`arm::Arm`] over the AUBO controller.
 
 #![warn(missing_docs)]
 
@@ -18,11 +21,13 @@ pub mod aubo;
 pub mod claw;
 pub mod claw_serial;
 pub mod config;
+pub mod field;
 pub mod handeye;
 pub mod joints;
 pub mod localization;
 pub mod order;
 pub mod pick;
+pub mod realsense;
 pub mod scenes;
 pub mod trajectory;
 pub mod trial;

@@ -12,7 +12,9 @@ Writes, next to this script:
   default (`.../image/data/compressedDepth` and `.../compressed`: PNG);
 - `orchard_raw.db3`: the same with compression off (`.../image/data`: sensor_msgs/Image);
 - `color_only.db3`: the colour stream alone (a recording without depth);
-- `orchard_truth.json`: the intrinsics, depth units, extrinsics, per-frame sphere centres
+- `orchard_truth.json`: per frame the fruit truth `deploy simulate --camera-truth` reads
+  (`frames[i].fruits[j]`: `center_mm` and `radius_mm` in the colour camera frame, `bbox` of
+  its visible colour pixels), the intrinsics, depth units, extrinsics, per-frame sphere centres
   (depth and colour camera frames, mm) and each depth frame's median of valid pixels, mm,
   computed here from the very u16 values handed to librealsense, and what librealsense's
   own playback (rs.context().load_device) reads back from `orchard.db3`.
@@ -31,21 +33,22 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 W, H = 64, 48
 FPS = 30
 FRAMES = 3
-PLANE_MM = 600.0
+PLANE_MM = 900.0
 # The canopy plane Z = PLANE_MM + PLANE_TILT * Y (mm): tilted, so medians are not round.
 PLANE_TILT = 0.25
 # 0.1 mm per unit (not the D435's default 1 mm) so that a reader ignoring Depth_Units fails.
 DEPTH_UNITS_M = 0.0001
-DEPTH_K = dict(fx=60.0, fy=60.0, ppx=32.0, ppy=24.0)
-COLOR_K = dict(fx=62.0, fy=61.0, ppx=31.5, ppy=23.5)
+DEPTH_K = dict(fx=100.0, fy=100.0, ppx=32.0, ppy=24.0)
+COLOR_K = dict(fx=102.0, fy=101.0, ppx=31.5, ppy=23.5)
 # Depth-to-colour extrinsics (librealsense: p_color = R p_depth + t, R column-major, t in m):
 # the colour imager 15 mm to the right of the depth imager, as on a D435.
 EXTR_T_M = [-0.015, 0.0, 0.0]
 # Sphere (fruit) per frame: centre in the depth camera frame, mm, and radius, mm.
+# At 0.7-0.8 m, inside the Aubo i5's reach from the default eye-to-hand mount.
 SPHERES = [
-    ([0.0, 0.0, 450.0], 40.0),
-    ([60.0, -30.0, 480.0], 40.0),
-    ([-70.0, 40.0, 500.0], 45.0),
+    ([0.0, 0.0, 700.0], 40.0),
+    ([60.0, -30.0, 750.0], 40.0),
+    ([-70.0, 40.0, 800.0], 45.0),
 ]
 PLANE_RGB = (40, 110, 40)
 FRUIT_RGB = (240, 140, 20)
@@ -93,12 +96,18 @@ def render_color(sphere):
     k = COLOR_K
     origin = [-EXTR_T_M[j] * 1000.0 for j in range(3)]
     out = bytearray()
+    us, vs = [], []
     for v in range(H):
         for u in range(W):
             d = [(u - k["ppx"]) / k["fx"], (v - k["ppy"]) / k["fy"], 1.0]
             _, fruit = hit(origin, d, sphere)
             out += bytes(FRUIT_RGB if fruit else PLANE_RGB)
-    return bytes(out)
+            if fruit:
+                us.append(u)
+                vs.append(v)
+    # The fruit's visible box, pixel edges [x1, y1, x2, y2].
+    box = [min(us), min(vs), max(us) + 1, max(vs) + 1]
+    return bytes(out), box
 
 
 def median_mm(values):
@@ -158,7 +167,7 @@ def record(path, with_depth, compress=True):
             f.profile = profiles["depth"].as_video_stream_profile()
             depth_sensor.on_video_frame(f)
         f = rs.software_video_frame()
-        f.pixels = render_color(sphere)
+        f.pixels, box = render_color(sphere)
         f.bpp, f.stride = 3, 3 * W
         f.timestamp, f.domain, f.frame_number = ts, rs.timestamp_domain.hardware_clock, i + 1
         f.profile = profiles["color"].as_video_stream_profile()
@@ -166,7 +175,9 @@ def record(path, with_depth, compress=True):
         c, r = sphere
         c_color = [c[j] + EXTR_T_M[j] * 1000.0 for j in range(3)]
         entry = {"timestamp_ms": ts, "sphere_depth_mm": c, "sphere_color_mm": c_color,
-                 "radius_mm": r}
+                 "radius_mm": r,
+                 # What `deploy simulate --camera-truth` reads: colour camera frame.
+                 "fruits": [{"center_mm": c_color, "radius_mm": r, "bbox": box}]}
         if with_depth:
             entry["depth_median_mm"] = median_mm(depth)
         truth["frames"].append(entry)

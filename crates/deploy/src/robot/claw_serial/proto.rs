@@ -163,7 +163,7 @@ pub fn encode(addr: u8, command: u8, payload: &[u8]) -> Option<Vec<u8>> {
 
 /// A decoded frame.
 #[derive(Debug, Clone, PartialEq, Eq)]
-pub struct Frame {
+pub struct ClawFrame {
     /// Device address.
     pub addr: u8,
     /// Command byte.
@@ -191,7 +191,7 @@ pub enum Parsed {
     /// A good frame, `len` bytes long.
     Frame {
         /// The frame.
-        frame: Frame,
+        frame: ClawFrame,
         /// Frame length, bytes.
         len: usize,
     },
@@ -227,7 +227,7 @@ pub fn parse(buf: &[u8]) -> Parsed {
         return Parsed::BadCrc { len, got, want };
     }
     Parsed::Frame {
-        frame: Frame {
+        frame: ClawFrame {
             addr: buf[1],
             command: buf[2],
             payload: buf[4..4 + n].to_vec(),

@@ -137,7 +137,9 @@ impl<'a> Cdr<'a> {
         let at = self.pos;
         let b = self.take(n, 1, what)?;
         match b.split_last() {
-            Some((0, s)) => String::from_utf8(s.to_vec()).map_err(|_| CdrError::BadString { what, at }),
+            Some((0, s)) => {
+                String::from_utf8(s.to_vec()).map_err(|_| CdrError::BadString { what, at })
+            }
             None => Ok(String::new()),
             Some(_) => Err(CdrError::BadString { what, at }),
         }
@@ -169,28 +171,39 @@ mod tests {
 
     #[test]
     fn reads_aligned_fields_and_rejects_short_messages() {
-        // LE: u8 7, pad 3, u32 5, string "ab", pad to 8 (rel 12 -> 16), f64 1.5.
-        let mut m = vec![0, 1, 0, 0, 7, 0, 0, 0, 5, 0, 0, 0, 3, 0, 0, 0, b'a', b'b', 0];
-        m.extend([0; 5]);
+        // LE: u8 7, pad 3, u32 5, string "ab" (rel 8..15), pad to rel 16, f64 1.5.
+        let mut m = vec![
+            0, 1, 0, 0, 7, 0, 0, 0, 5, 0, 0, 0, 3, 0, 0, 0, b'a', b'b', 0,
+        ];
+        m.push(0);
         m.extend(1.5f64.to_le_bytes());
         let mut c = Cdr::new(&m).unwrap();
         assert_eq!(c.u8("a").unwrap(), 7);
         assert_eq!(c.u32("b").unwrap(), 5);
         assert_eq!(c.string("c").unwrap(), "ab");
         assert_eq!(c.f64("d").unwrap(), 1.5);
-        assert!(matches!(c.u8("e"), Err(CdrError::Truncated { what: "e", .. })));
+        assert!(matches!(
+            c.u8("e"),
+            Err(CdrError::Truncated { what: "e", .. })
+        ));
         // A huge sequence count is an error, not an allocation.
         let m = [0, 1, 0, 0, 0xff, 0xff, 0xff, 0xff];
         assert!(matches!(
             Cdr::new(&m).unwrap().bytes("data"),
             Err(CdrError::Truncated { .. })
         ));
-        assert_eq!(Cdr::new(&[0, 1]).err().unwrap(), CdrError::Truncated {
-            what: "encapsulation header",
-            at: 0,
-            len: 2
-        });
-        assert_eq!(Cdr::new(&[0, 7, 0, 0]).err().unwrap(), CdrError::Encapsulation([0, 7]));
+        assert_eq!(
+            Cdr::new(&[0, 1]).err().unwrap(),
+            CdrError::Truncated {
+                what: "encapsulation header",
+                at: 0,
+                len: 2
+            }
+        );
+        assert_eq!(
+            Cdr::new(&[0, 7, 0, 0]).err().unwrap(),
+            CdrError::Encapsulation([0, 7])
+        );
         // Big-endian encapsulation.
         let m = [0, 0, 0, 0, 0, 0, 0, 9];
         assert_eq!(Cdr::new(&m).unwrap().u32("x").unwrap(), 9);

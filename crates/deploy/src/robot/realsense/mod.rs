@@ -21,10 +21,12 @@
 //!
 //! Frames are decoded on demand (a minute of 640x480 at 30 fps is gigabytes decoded).
 //! A damaged file (truncated, not SQLite) fails its integrity check at [`Recording::open`].
+//! [`replay`] turns a recording (and a truth sidecar) into the trial's scenes.
 
 pub mod align;
 pub mod cdr;
 pub mod msgs;
+pub mod replay;
 
 mod reader;
 
@@ -73,10 +75,11 @@ impl Extrinsics {
             rotation,
             translation_m: [0.0; 3],
         };
+        // No translation in `inv` yet: this is R^T t (units unchanged).
         let t = inv.apply_mm(self.translation_m);
         Extrinsics {
             rotation,
-            translation_m: t.map(|x| -x / 1000.0),
+            translation_m: t.map(|x| -x),
         }
     }
 
@@ -88,10 +91,15 @@ impl Extrinsics {
                 rotation[j * 3 + i] = (0..3).map(|k| self.r(i, k) * first.r(k, j)).sum();
             }
         }
-        let t = self.apply_mm(first.translation_m);
+        let t = std::array::from_fn(|i| {
+            (0..3)
+                .map(|k| self.r(i, k) * first.translation_m[k])
+                .sum::<f64>()
+                + self.translation_m[i]
+        });
         Extrinsics {
             rotation,
-            translation_m: t.map(|x| x / 1000.0),
+            translation_m: t,
         }
     }
 }
@@ -116,7 +124,9 @@ pub enum CameraError {
         detail: String,
     },
     /// A recording with no stream of this kind.
-    #[error("recording {path} has no {stream} stream (no /device_*/sensor_*/{stream}_*/image/data topic)")]
+    #[error(
+        "recording {path} has no {stream} stream (no /device_*/sensor_*/{stream}_*/image/data topic)"
+    )]
     NoStream {
         /// The recording.
         path: PathBuf,
@@ -160,8 +170,8 @@ pub enum CameraError {
         path: PathBuf,
         /// The stream's topic.
         topic: String,
-        /// The bound broken.
-        source: BoundsError,
+        /// The bound broken (boxed: it is large, and rare).
+        source: Box<BoundsError>,
     },
     /// A value outside its range.
     #[error("recording {path}: {what} in {topic} is {value}, expected {range}")]
@@ -178,7 +188,9 @@ pub enum CameraError {
         range: &'static str,
     },
     /// A frame whose size is not its stream's.
-    #[error("recording {path}: frame {index} of {topic} is {width}x{height}, the stream is {sw}x{sh}")]
+    #[error(
+        "recording {path}: frame {index} of {topic} is {width}x{height}, the stream is {sw}x{sh}"
+    )]
     FrameSize {
         /// The recording.
         path: PathBuf,

@@ -263,7 +263,12 @@ pub fn numbers(text: &str) -> Option<Vec<f64>> {
 
 /// `width=..;height=..;fx=..;ppx=..;fy=..;ppy=..` (the stream-level `camera_info` string).
 pub fn intrinsics_from_text(text: &str) -> Option<StreamIntrinsics> {
-    let f = |k| text_field(text, k)?.parse::<f64>().ok().filter(|x| x.is_finite());
+    let f = |k| {
+        text_field(text, k)?
+            .parse::<f64>()
+            .ok()
+            .filter(|x| x.is_finite())
+    };
     let u = |k| text_field(text, k)?.parse::<u32>().ok();
     Some(StreamIntrinsics {
         width: u("width")?,
@@ -332,7 +337,10 @@ mod tests {
             }
         );
         let m = image_msg("mono16", 2, 2, 4, &[0; 6]);
-        assert!(matches!(decode_image(&m), Err(ImageError::Size { len: 6, .. })));
+        assert!(matches!(
+            decode_image(&m),
+            Err(ImageError::Size { len: 6, .. })
+        ));
         let m = image_msg("yuyv", 1, 1, 2, &[0; 2]);
         assert_eq!(decode_image(&m), Err(ImageError::Encoding("yuyv".into())));
     }
@@ -341,7 +349,10 @@ mod tests {
     fn text_conventions_parse() {
         let t = "width=64;height=48;fx=60;ppx=32;fy=61.5;ppy=24;model=None";
         let k = intrinsics_from_text(t).unwrap();
-        assert_eq!((k.width, k.height, k.fx, k.fy, k.cx, k.cy), (64, 48, 60.0, 61.5, 32.0, 24.0));
+        assert_eq!(
+            (k.width, k.height, k.fx, k.fy, k.cx, k.cy),
+            (64, 48, 60.0, 61.5, 32.0, 24.0)
+        );
         let (r, tr) =
             extrinsics_from_text("rotation=1,0,0,0,1,0,0,0,1;translation=-0.015,0,0").unwrap();
         assert_eq!(r[4], 1.0);

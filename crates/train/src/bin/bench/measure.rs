@@ -16,7 +16,7 @@ pub struct Plan {
 
 /// Seconds of each timed run, in order, and the CPU time they took on all threads together.
 #[derive(Debug, Clone)]
-pub struct Timings {
+pub struct RowTimes {
     pub seconds: Vec<f64>,
     /// Process CPU seconds (user + system, all threads) over `cpu_runs` runs, when the
     /// kernel reports it.
@@ -27,7 +27,7 @@ pub struct Timings {
     pub cpu_runs: usize,
 }
 
-impl Timings {
+impl RowTimes {
     pub fn median(&self) -> f64 {
         let mut v = self.seconds.clone();
         v.sort_by(|a, b| a.total_cmp(b));
@@ -57,7 +57,7 @@ pub const MAX_CPU_RUNS: usize = 100_000;
 /// Runs `f` `plan.warmup` times untimed (the first run also sizes the repetition count), resets
 /// the peak-RSS counter, then times the repetitions; the CPU time is summed over them and, for
 /// a row whose timed runs took under [`CPU_SPAN_S`], over more runs until they do.
-pub fn run(plan: Plan, mut f: impl FnMut()) -> Timings {
+pub fn run(plan: Plan, mut f: impl FnMut()) -> RowTimes {
     let mut last = f64::INFINITY;
     for _ in 0..plan.warmup.max(1) {
         let t = Instant::now();
@@ -82,7 +82,7 @@ pub fn run(plan: Plan, mut f: impl FnMut()) -> Timings {
         cpu_runs += 1;
     }
     let cpu_seconds = cpu0.zip(cpu_seconds()).map(|(a, b)| b - a);
-    Timings {
+    RowTimes {
         seconds,
         cpu_seconds,
         cpu_runs,
@@ -141,14 +141,14 @@ mod tests {
 
     #[test]
     fn median_of_odd_and_even() {
-        let t = Timings {
+        let t = RowTimes {
             seconds: vec![3.0, 1.0, 2.0],
             cpu_seconds: Some(0.5),
             cpu_runs: 10,
         };
         assert_eq!(t.median(), 2.0);
         assert_eq!(t.cpu_per_run(), Some(0.05));
-        let t = Timings {
+        let t = RowTimes {
             seconds: vec![4.0, 1.0, 2.0, 3.0],
             cpu_seconds: None,
             cpu_runs: 4,
