@@ -103,7 +103,10 @@ mod tests {
     #[test]
     fn messages_name_field_value_and_range() {
         let e = float_in("lr0", 1e30, 0.0, 10.0).unwrap_err();
-        assert_eq!(e.to_string(), "lr0 = 1000000000000000000000000000000 is outside 0..=10");
+        assert_eq!(
+            e.to_string(),
+            "lr0 = 1000000000000000000000000000000 is outside 0..=10"
+        );
         let e = finite("momentum", f64::NAN).unwrap_err();
         assert_eq!(e.to_string(), "momentum = NaN is not a finite number");
         assert_eq!(in_range("batch", 4usize, 1, 1024), Ok(4));

@@ -82,17 +82,28 @@ mod tests {
     fn usage_errors_exit_2_and_others_1() {
         let e = usage("--imgsz 0 must be positive");
         assert_eq!(exit_code(&e), 2);
-        let e: anyhow::Error = Err::<(), _>(usage("bad flag")).context("predict").unwrap_err();
-        assert_eq!(exit_code(&e), 2, "a context above a usage error keeps exit 2");
+        let e: anyhow::Error = Err::<(), _>(usage("bad flag"))
+            .context("predict")
+            .unwrap_err();
+        assert_eq!(
+            exit_code(&e),
+            2,
+            "a context above a usage error keeps exit 2"
+        );
         let e = anyhow::anyhow!("cannot read x.png");
         assert_eq!(exit_code(&e), 1);
-        assert_eq!(exit_code(&anyhow::Error::new(Failed("3 samples skipped".into()))), 1);
+        assert_eq!(
+            exit_code(&anyhow::Error::new(Failed("3 samples skipped".into()))),
+            1
+        );
     }
 
     #[test]
     fn one_line_with_causes() {
         let io = std::io::Error::new(std::io::ErrorKind::NotFound, "No such file");
-        let e = Err::<(), _>(io).context("cannot read config a.toml").unwrap_err();
+        let e = Err::<(), _>(io)
+            .context("cannot read config a.toml")
+            .unwrap_err();
         assert_eq!(format_error(&e), "cannot read config a.toml: No such file");
     }
 }

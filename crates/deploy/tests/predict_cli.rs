@@ -219,7 +219,10 @@ fn predict_refuses_hostile_sizes_and_sources() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(1), "{err}");
     assert_eq!(err.lines().count(), 1, "{err}");
-    assert!(err.starts_with("error: ") && err.contains("missing.safetensors"), "{err}");
+    assert!(
+        err.starts_with("error: ") && err.contains("missing.safetensors"),
+        "{err}"
+    );
     assert!(!err.contains("stack backtrace"), "{err}");
     // A `.jpg` that is a link to /dev/zero: refused at once, not read forever.
     #[cfg(unix)]
@@ -230,7 +233,10 @@ fn predict_refuses_hostile_sizes_and_sources() {
         let (code, err) = predict(&w, &["--source", dev.to_str().unwrap(), "--imgsz", "64"]);
         assert!(t0.elapsed().as_secs() < 30, "took {:?}", t0.elapsed());
         assert_eq!(code, 1, "{err}");
-        assert!(err.contains("zero.jpg") && err.contains("regular file"), "{err}");
+        assert!(
+            err.contains("zero.jpg") && err.contains("regular file"),
+            "{err}"
+        );
     }
     std::fs::remove_dir_all(&d).unwrap();
 }

@@ -80,6 +80,17 @@ fn run_fixture(
     (res, lines)
 }
 
+/// Returns once the controller has received a move (a real-time move then runs for
+/// seconds), failing after 20 s.
+fn wait_for_a_move(log: &Path) {
+    let t0 = std::time::Instant::now();
+    while moves_logged(log) == 0 {
+        assert!(t0.elapsed() < Duration::from_secs(20), "no move sent");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    std::thread::sleep(Duration::from_millis(100));
+}
+
 fn dry() -> RunOptions {
     RunOptions {
         dry_run: true,
@@ -150,14 +161,14 @@ fn dry_run_plans_every_fruit_and_sends_no_move() {
 fn a_lost_connection_stops_the_loop_with_nothing_commanded_after_it() {
     let mut robot = robot();
     let log = scratch("lost.jsonl");
-    // Real time: the first move takes seconds, the connection drops during it.
+    // Real time: the first move takes seconds; the connection drops while it runs.
     let sim = controller(&robot, 1.0, Some(log.clone()));
     let floor = robot.cfg.arm.min_flange_z_m;
     let addr = sim.addr().to_string();
     let mut arm = AuboArm::connect(&addr, robot.kin.clone(), floor, "aubo", "123456").unwrap();
     let (res, lines) = std::thread::scope(|s| {
         s.spawn(|| {
-            std::thread::sleep(Duration::from_millis(400));
+            wait_for_a_move(&log);
             sim.disconnect_all();
         });
         run_fixture(&mut robot, &mut arm, RunOptions::default())
@@ -199,7 +210,7 @@ fn an_interrupt_stops_the_moving_arm_at_once() {
     };
     let (res, lines) = std::thread::scope(|s| {
         s.spawn(|| {
-            std::thread::sleep(Duration::from_millis(400));
+            wait_for_a_move(&log);
             stop.store(true, Ordering::SeqCst);
         });
         run_fixture(&mut robot, &mut arm, opts)
@@ -312,11 +323,7 @@ fn sigint_stops_the_arm_before_deploy_run_exits() {
         .spawn()
         .unwrap();
     // Interrupt once the first move runs.
-    let t0 = std::time::Instant::now();
-    while moves_logged(&log) == 0 {
-        assert!(t0.elapsed() < Duration::from_secs(20), "no move sent");
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    wait_for_a_move(&log);
     let kill = std::process::Command::new("kill")
         .args(["-INT", &child.id().to_string()])
         .status()

@@ -42,7 +42,15 @@ pub fn draw_detections(img: &mut RgbImage, dets: &[Detection], names: &[String])
         let strip_h = th + 2 * pad;
         let top = if y1 - strip_h >= 0 { y1 - strip_h } else { y1 };
         filled_rect(img, x1, top, tw + 2 * pad, strip_h, colour);
-        draw_text(img, Rgb([255, 255, 255]), x1 + pad, top + pad, scale, font, &label);
+        draw_text(
+            img,
+            Rgb([255, 255, 255]),
+            x1 + pad,
+            top + pad,
+            scale,
+            font,
+            &label,
+        );
     }
 }
 
@@ -120,7 +128,10 @@ fn draw_text(
         };
         let b = og.px_bounds();
         og.draw(|gx, gy, cov| {
-            let (px, py) = (x + b.min.x as i32 + gx as i32, y + b.min.y as i32 + gy as i32);
+            let (px, py) = (
+                x + b.min.x as i32 + gx as i32,
+                y + b.min.y as i32 + gy as i32,
+            );
             if px < 0 || py < 0 || px as u32 >= img.width() || py as u32 >= img.height() {
                 return;
             }

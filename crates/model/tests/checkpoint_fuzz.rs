@@ -48,8 +48,15 @@ fn read_all(path: &Path, bytes: &[u8], what: &str) {
     });
     let errors = r.unwrap_or_else(|_| panic!("a reader panicked on {what}"));
     for e in errors.into_iter().flatten() {
-        assert!(e.contains(&name), "{what}: error does not name the file: {e}");
-        assert!(e.len() < 2000, "{what}: a {}-byte message: {e:.200}", e.len());
+        assert!(
+            e.contains(&name),
+            "{what}: error does not name the file: {e}"
+        );
+        assert!(
+            e.len() < 2000,
+            "{what}: a {}-byte message: {e:.200}",
+            e.len()
+        );
     }
 }
 

@@ -23,8 +23,10 @@ fn summary(config_text: &str, args: &[&str]) -> (i32, String, String) {
 }
 
 fn nano() -> String {
-    std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/ac-yolo-n.toml"))
-        .unwrap()
+    std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/ac-yolo-n.toml"),
+    )
+    .unwrap()
 }
 
 #[test]
@@ -32,7 +34,11 @@ fn summary_refuses_hostile_configs_and_sizes() {
     let n = nano();
     // Out-of-memory aborts (exit 134) before; usage errors with the bound now.
     for (from, to, words) in [
-        ("width = 0.25", "width = 1000", "model.width = 1000 is outside 0.01..=2"),
+        (
+            "width = 0.25",
+            "width = 1000",
+            "model.width = 1000 is outside 0.01..=2",
+        ),
         (
             "num_classes = 1",
             "num_classes = 100000000",
@@ -44,7 +50,11 @@ fn summary_refuses_hostile_configs_and_sizes() {
         assert!(err.contains(words), "{to}: {err}");
         assert_eq!(err.lines().count(), 1, "{err}");
     }
-    for (imgsz, words) in [("0", "--imgsz = 0 is outside 16..=8192"), ("1000000", "is outside 16..=8192"), ("40", "multiple of the model's stride 16")] {
+    for (imgsz, words) in [
+        ("0", "--imgsz = 0 is outside 16..=8192"),
+        ("1000000", "is outside 16..=8192"),
+        ("40", "multiple of the model's stride 16"),
+    ] {
         let (code, _, err) = summary(&n, &["--imgsz", imgsz]);
         assert_eq!(code, 2, "--imgsz {imgsz}: {err}");
         assert!(err.contains(words), "--imgsz {imgsz}: {err}");

@@ -5,6 +5,8 @@
 //! Exit codes of `train`: 2 for a usage error (a flag or config value out of bounds, a
 //! config that disagrees with its dataset), 1 for a runtime error (missing data, I/O).
 
+mod common;
+
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -18,17 +20,7 @@ use citrus_train::config::{RunConfig, RunConfigError};
 use citrus_train::trainer::{TrainOptions, Trainer};
 use serde_json::Value;
 
-const MODEL: &str = r#"[model]
-name = "tiny"
-family = "ac-yolo"
-num_classes = 1
-width = 0.125
-depth = 0.33
-act = "mish"
-backbone_act = "mish"
-levels = [2, 3, 4]
-anchors = [[[4.0, 4.0], [6.0, 6.0], [8.0, 8.0]], [[10.0, 10.0], [12.0, 12.0], [16.0, 16.0]], [[20.0, 20.0], [26.0, 26.0], [32.0, 32.0]]]
-"#;
+use common::TINY_MODEL as MODEL;
 
 /// A whole run config on `data`, with `train_extra` lines added to `[train]` and `tables`
 /// appended.
@@ -55,10 +47,7 @@ mosaic = 0.0
 }
 
 fn tmp_dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("citrus-hostile-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+    common::tmp_dir("hostile", name)
 }
 
 /// The shared 8-image synthetic orchard (6 train, 2 val), written once per test binary.

@@ -7,6 +7,8 @@
 //! assignment, the optimizer, the EMA, decoding) stops the learning and fails here, where
 //! `pinned_default.rs` would only say that some number changed.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -19,25 +21,10 @@ use citrus_train::optim::build_optimizer;
 use citrus_train::trainer::{TrainOptions, train};
 
 fn tmp_dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("citrus-learns-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+    common::tmp_dir("learns", name)
 }
 
-/// The tiny network of these tests: AC-YOLO at width 0.125 (about 50k parameters).
-const MODEL: &str = r#"
-[model]
-name = "tiny"
-family = "ac-yolo"
-num_classes = 1
-width = 0.125
-depth = 0.33
-act = "mish"
-backbone_act = "mish"
-levels = [2, 3, 4]
-anchors = [[[4.0, 4.0], [6.0, 6.0], [8.0, 8.0]], [[10.0, 10.0], [12.0, 12.0], [16.0, 16.0]], [[20.0, 20.0], [26.0, 26.0], [32.0, 32.0]]]
-"#;
+use common::TINY_MODEL as MODEL;
 
 const IMGSZ: u32 = 128;
 const EPOCHS: usize = 12;

@@ -3,6 +3,8 @@
 //! per-epoch losses and metrics and, bit for bit, identical training weights, optimizer state
 //! (AdamW's moments and step counts) and EMA weights in their last checkpoints.
 
+mod common;
+
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -12,25 +14,12 @@ use citrus_train::config::RunConfig;
 use citrus_train::trainer::{TrainOptions, train};
 
 fn tmp_dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("citrus-resume-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+    common::tmp_dir("resume", name)
 }
 
 fn config(yaml: &Path) -> RunConfig {
     let text = format!(
-        r#"
-[model]
-name = "tiny"
-family = "ac-yolo"
-num_classes = 1
-width = 0.125
-depth = 0.33
-act = "mish"
-backbone_act = "mish"
-levels = [2, 3, 4]
-anchors = [[[4.0, 4.0], [6.0, 6.0], [8.0, 8.0]], [[10.0, 10.0], [12.0, 12.0], [16.0, 16.0]], [[20.0, 20.0], [26.0, 26.0], [32.0, 32.0]]]
+        r#"{}
 
 [train]
 name = "r"
@@ -48,6 +37,7 @@ seed = 3
 [augment]
 mosaic = 1.0
 "#,
+        common::TINY_MODEL,
         yaml.display()
     );
     let cfg: RunConfig = toml::from_str(&text).unwrap();

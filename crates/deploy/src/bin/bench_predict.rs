@@ -16,8 +16,8 @@ use clap::Parser;
 use image::{Rgb, RgbImage};
 use serde::Serialize;
 
-use citrus_data::imageio::open_rgb;
 use citrus_core::cli;
+use citrus_data::imageio::open_rgb;
 use citrus_infer::{PredictConfig, Predictor, TileConfig, Timings, detect_tiled};
 use citrus_model::{Detector, ModelConfig};
 

@@ -303,7 +303,7 @@ fn model_detector(
 /// The arm of `--arm`.
 enum RunArm {
     Sim(Box<citrus_deploy::robot::arm::SimArm>),
-    Aubo(citrus_deploy::robot::field::aubo_arm::AuboArm),
+    Aubo(Box<citrus_deploy::robot::field::aubo_arm::AuboArm>),
 }
 
 /// Opens the recording, the detector, the arm and the claw of `deploy run`, and runs.
@@ -357,7 +357,7 @@ fn run_field(
     } else if let Some(addr) = arm.strip_prefix("aubo://") {
         let mut a = AuboArm::connect(addr, kin, floor, login.0, login.1).context("--arm")?;
         a.interrupt = opts.stop.clone();
-        RunArm::Aubo(a)
+        RunArm::Aubo(Box::new(a))
     } else {
         return Err(cli::usage(format!(
             "--arm {arm}: expected sim or aubo://HOST:PORT"
@@ -385,7 +385,7 @@ fn run_field(
     let res = match &mut arm {
         RunArm::Sim(a) => run(robot, &mut frames, d, &mut **a, &mut claw, opts, &mut emit),
         RunArm::Aubo(a) => {
-            let r = run(robot, &mut frames, d, a, &mut claw, opts, &mut emit);
+            let r = run(robot, &mut frames, d, &mut **a, &mut claw, opts, &mut emit);
             if r.is_err() {
                 // Whatever stopped the loop, the arm stops (a lost link refuses to send).
                 let _ = a.stop();

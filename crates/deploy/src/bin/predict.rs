@@ -16,9 +16,9 @@ use anyhow::{Context, Result, bail};
 use clap::Parser;
 use serde::Serialize;
 
+use citrus_core::cli;
 use citrus_data::DataConfig;
 use citrus_data::imageio::{open_rgb, save_rgb};
-use citrus_core::cli;
 use citrus_infer::cli::TileArgs;
 use citrus_infer::draw::draw_detections;
 use citrus_infer::sources::image_paths;

@@ -20,6 +20,10 @@ Writes, next to this script:
   own playback (rs.context().load_device) reads back from `orchard.db3`.
 
 Usage: python3 make_fixture.py   (needs `pip install pyrealsense2`, `libusb-1.0-0`)
+
+The committed fixtures were made with pyrealsense2 2.59.1.11053 (the PyPI wheel, librealsense
+2.59.1) on CPython 3.11.7, Debian 12 with libusb-1.0-0 2:1.0.26-1. librealsense 2.59 writes
+only `.db3` ("Output file must have .db3 extension" for a `.bag`), so no ROS1 fixture.
 """
 
 import json

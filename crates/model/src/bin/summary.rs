@@ -5,6 +5,7 @@ use std::process::ExitCode;
 
 use citrus_core::bounds::{self, MAX_IMGSZ};
 use citrus_core::cli;
+use citrus_model::config::ModelConfigError;
 use citrus_model::{Detector, ModelConfig, device, summary};
 use clap::Parser;
 
@@ -25,7 +26,11 @@ struct Args {
 fn run(a: Args) -> anyhow::Result<()> {
     let cfg = ModelConfig::from_file(&a.config).map_err(|e| {
         // A config that parses but holds a refused value is the user's to fix (exit 2).
-        if e.chain().any(|c| c.is::<citrus_core::BoundsError>()) {
+        let refused = |c: &(dyn std::error::Error + 'static)| {
+            c.is::<citrus_core::BoundsError>()
+                || matches!(c.downcast_ref(), Some(ModelConfigError::Invalid(_)))
+        };
+        if e.chain().any(refused) {
             cli::usage(format!("{e:#}"))
         } else {
             e

@@ -1,10 +1,10 @@
 //! Activation selector: the papers switch between Mish (AC-YOLO), LeakyReLU (YOLOv4's neck,
 //! darknet), SiLU (YOLOv7) and ReLU6 / hard-swish (MobileNet), so it is a config value.
 
+pub use super::act_kind::ActKind;
+use super::fused;
 use burn::prelude::*;
 use burn::tensor::activation;
-use super::fused;
-pub use super::act_kind::ActKind;
 
 impl ActKind {
     /// Applies the activation element-wise. Shapes: `[...]` -> `[...]`.

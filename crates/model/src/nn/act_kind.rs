@@ -23,4 +23,3 @@ pub enum ActKind {
     /// No activation.
     Identity,
 }
-

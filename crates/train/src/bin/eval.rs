@@ -24,9 +24,9 @@ use burn::prelude::*;
 use clap::Parser;
 use serde_json::json;
 
+use citrus_core::cli;
 use citrus_data::imageio::open_rgb;
 use citrus_data::{DataConfig, Loader};
-use citrus_core::cli;
 use citrus_infer::cli::TileArgs;
 use citrus_infer::{PredictConfig, Predictor, TileConfig, detect_tiled};
 use citrus_model::checkpoint;
