@@ -134,6 +134,18 @@ pub enum ModelConfigError {
     },
 }
 
+impl ModelConfigError {
+    /// The config parsed but holds a refused value (a [`BoundsError`]), possibly inside
+    /// [`ModelConfigError::InFile`]: the user's to fix, so binaries exit 2 on it.
+    pub fn is_refused_value(&self) -> bool {
+        match self {
+            Self::Invalid(_) => true,
+            Self::InFile { source, .. } => source.is_refused_value(),
+            _ => false,
+        }
+    }
+}
+
 /// A TOML error as one line: `line L, column C: message` (toml's own `Display` spans several
 /// lines with a source excerpt).
 pub fn toml_error_line(text: &str, e: &toml::de::Error) -> String {

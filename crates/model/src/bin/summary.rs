@@ -26,11 +26,10 @@ struct Args {
 fn run(a: Args) -> anyhow::Result<()> {
     let cfg = ModelConfig::from_file(&a.config).map_err(|e| {
         // A config that parses but holds a refused value is the user's to fix (exit 2).
-        let refused = |c: &(dyn std::error::Error + 'static)| {
-            c.is::<citrus_core::BoundsError>()
-                || matches!(c.downcast_ref(), Some(ModelConfigError::Invalid(_)))
-        };
-        if e.chain().any(refused) {
+        let refused = e
+            .downcast_ref::<ModelConfigError>()
+            .is_some_and(ModelConfigError::is_refused_value);
+        if refused {
             cli::usage(format!("{e:#}"))
         } else {
             e

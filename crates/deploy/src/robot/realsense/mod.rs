@@ -1,4 +1,6 @@
-//! RealSense recordings as librealsense (2.57+) writes them: a rosbag2 SQLite `.db3`
+//! RealSense recordings as librealsense writes them: the ROS1 `.bag` of older RealSense
+//! Viewers ([`bag`], [`ros1`]; chosen by its `#ROSBAG V2.0` magic line) or (2.57+) a
+//! rosbag2 SQLite `.db3`
 //! (tables `topics` and `messages`, CDR-serialized ROS 2 messages, read by [`cdr`] and
 //! [`msgs`]). What is read, verified against recordings pyrealsense2 2.59.1 itself wrote
 //! (`crates/deploy/tests/realsense/make_fixture.py`):
@@ -24,9 +26,11 @@
 //! [`replay`] turns a recording (and a truth sidecar) into the trial's scenes.
 
 pub mod align;
+pub mod bag;
 pub mod cdr;
 pub mod msgs;
 pub mod replay;
+pub mod ros1;
 
 mod reader;
 
@@ -206,6 +210,28 @@ pub enum CameraError {
         sw: u32,
         /// Stream height, px.
         sh: u32,
+    },
+    /// A ROS1 bag whose records do not hold together (truncated, damaged).
+    #[error("recording {path} is a damaged ROS1 bag (truncated?): at byte {at}: {detail}")]
+    BadBag {
+        /// The recording.
+        path: PathBuf,
+        /// Offset of the record at fault, bytes.
+        at: u64,
+        /// The reason.
+        detail: String,
+    },
+    /// A ROS1 bag chunk compressed with a method this reader lacks.
+    #[error(
+        "recording {path}: the chunk at byte {at} is {compression}-compressed; only uncompressed bags are read (re-record without compression, or `rosbag decompress`)"
+    )]
+    UnsupportedCompression {
+        /// The recording.
+        path: PathBuf,
+        /// Offset of the chunk record, bytes.
+        at: u64,
+        /// The chunk's `compression` field (`lz4`, `bz2`).
+        compression: String,
     },
     /// A frame index past the stream's end.
     #[error("recording {path}: {stream} frame {index} requested, the stream has {len}")]

@@ -1,5 +1,5 @@
-//! Opening a rosbag2 `.db3` RealSense recording and reading its frames (layout in the
-//! parent module's docs).
+//! Opening a RealSense recording and reading its frames: a rosbag2 `.db3` (layout in the
+//! parent module's docs) or, by its magic line, a ROS1 `.bag` ([`super::ros1`]).
 
 use citrus_data::camera::Intrinsics;
 use rusqlite::{Connection, OpenFlags, OptionalExtension};
@@ -25,22 +25,28 @@ pub struct FrameRef {
 
 /// One image stream's topics.
 #[derive(Debug, Clone)]
-struct Stream {
+pub(super) struct Stream {
     /// `/device_0/sensor_0` .
-    sensor: String,
+    pub(super) sensor: String,
     /// `/device_0/sensor_0/Depth_0` .
-    base: String,
+    pub(super) base: String,
     /// The image topic.
-    topic: String,
-    topic_id: i64,
-    compressed: bool,
+    pub(super) topic: String,
+    pub(super) topic_id: i64,
+    pub(super) compressed: bool,
+}
+
+/// Where the messages are: SQLite (`.db3`) or a ROS1 bag.
+enum Source {
+    Db3(Connection),
+    Bag(super::bag::Bag),
 }
 
 /// An opened recording: both streams' intrinsics, the depth units, the depth-to-colour
 /// extrinsics and the frame lists; frames decode on demand.
 pub struct Recording {
     path: PathBuf,
-    conn: Connection,
+    source: Source,
     topics: HashMap<String, i64>,
     color_stream: Stream,
     depth_stream: Stream,
@@ -73,6 +79,9 @@ impl Recording {
                 detail: e.to_string(),
             });
         }
+        if is_ros1_bag(path) {
+            return Self::open_bag(path);
+        }
         let flags = OpenFlags::SQLITE_OPEN_READ_ONLY | OpenFlags::SQLITE_OPEN_NO_MUTEX;
         let conn = Connection::open_with_flags(path, flags).map_err(|e| CameraError::Open {
             path: p.clone(),
@@ -103,7 +112,7 @@ impl Recording {
         })?;
         let mut rec = Recording {
             path: p,
-            conn,
+            source: Source::Db3(conn),
             topics,
             color_stream,
             depth_stream,
@@ -137,9 +146,40 @@ impl Recording {
         Ok(rec)
     }
 
+    /// A ROS1 `.bag`, read by [`super::ros1`].
+    fn open_bag(path: &Path) -> Result<Recording, CameraError> {
+        let b = super::ros1::open(path)?;
+        let pairs = pair_frames(&b.color_frames, &b.depth_frames);
+        Ok(Recording {
+            path: path.to_path_buf(),
+            topics: b.bag.topics.clone(),
+            source: Source::Bag(b.bag),
+            color_stream: b.color_stream,
+            depth_stream: b.depth_stream,
+            color: b.color,
+            depth: b.depth,
+            depth_units_m: b.depth_units_m,
+            depth_to_color: b.depth_to_color,
+            color_frames: b.color_frames,
+            depth_frames: b.depth_frames,
+            pairs,
+        })
+    }
+
     /// The recording's path.
     pub fn path(&self) -> &Path {
         &self.path
+    }
+
+    /// The SQLite connection of a `.db3` (the `.db3`-only steps of [`Recording::open`]).
+    fn conn(&self) -> Result<&Connection, CameraError> {
+        match &self.source {
+            Source::Db3(c) => Ok(c),
+            Source::Bag(_) => Err(CameraError::Corrupt {
+                path: self.path.clone(),
+                detail: "a ROS1 bag has no SQLite tables".into(),
+            }),
+        }
     }
 
     fn sql_err(&self, e: rusqlite::Error) -> CameraError {
@@ -171,7 +211,7 @@ impl Recording {
         let Some(&id) = self.topics.get(topic) else {
             return Ok(None);
         };
-        self.conn
+        self.conn()?
             .query_row(
                 "SELECT id, data FROM messages WHERE topic_id = ?1 ORDER BY timestamp, id LIMIT 1",
                 [id],
@@ -195,7 +235,7 @@ impl Recording {
         // Metadata and frame share the bag timestamp.
         let mut meta: HashMap<i64, (Option<f64>, Option<u64>)> = HashMap::new();
         if let Some(&mid) = self.topics.get(&format!("{}/image/metadata", s.base)) {
-            for (row, ts, data) in self.rows(mid).map_err(|e| self.sql_err(e))? {
+            for (row, ts, data) in self.rows(mid)? {
                 let text = cdr::string_msg(&data).map_err(|e| self.bad("metadata", row, e))?;
                 let t = msgs::text_field(&text, "timestamp").and_then(|v| v.parse::<f64>().ok());
                 let n = msgs::text_field(&text, "Frame number").and_then(|v| v.parse().ok());
@@ -203,7 +243,7 @@ impl Recording {
             }
         }
         let mut stmt = self
-            .conn
+            .conn()?
             .prepare(
                 "SELECT id, timestamp FROM messages WHERE topic_id = ?1 ORDER BY timestamp, id",
             )
@@ -233,8 +273,13 @@ impl Recording {
         Ok(frames)
     }
 
-    fn rows(&self, topic_id: i64) -> Sql<Vec<(i64, i64, Vec<u8>)>> {
-        let mut stmt = self.conn.prepare(
+    fn rows(&self, topic_id: i64) -> Result<Vec<(i64, i64, Vec<u8>)>, CameraError> {
+        self.rows_sql(self.conn()?, topic_id)
+            .map_err(|e| self.sql_err(e))
+    }
+
+    fn rows_sql(&self, conn: &Connection, topic_id: i64) -> Sql<Vec<(i64, i64, Vec<u8>)>> {
+        let mut stmt = conn.prepare(
             "SELECT id, timestamp, data FROM messages WHERE topic_id = ?1 ORDER BY timestamp, id",
         )?;
         stmt.query_map([topic_id], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)))?
@@ -334,8 +379,13 @@ impl Recording {
         k: &Intrinsics,
         index: usize,
     ) -> Result<Pixels, CameraError> {
-        let data: Vec<u8> = self
-            .conn
+        let conn = match &self.source {
+            Source::Db3(conn) => conn,
+            Source::Bag(bag) => {
+                return self.check_size(s, super::ros1::frame_pixels(bag, s, f)?, k, index);
+            }
+        };
+        let data: Vec<u8> = conn
             .query_row("SELECT data FROM messages WHERE id = ?1", [f.row], |r| {
                 r.get(0)
             })
@@ -346,6 +396,16 @@ impl Recording {
             msgs::decode_image(&data)
         }
         .map_err(|e| self.bad(&s.topic, f.row, e))?;
+        self.check_size(s, px, k, index)
+    }
+
+    fn check_size(
+        &self,
+        s: &Stream,
+        px: Pixels,
+        k: &Intrinsics,
+        index: usize,
+    ) -> Result<Pixels, CameraError> {
         let (w, h) = match &px {
             Pixels::Rgb8 { width, height, .. } | Pixels::Depth16 { width, height, .. } => {
                 (*width, *height)
@@ -514,8 +574,17 @@ fn list_topics(conn: &Connection) -> Sql<HashMap<String, i64>> {
         .collect()
 }
 
+/// Whether the file starts with the ROS1 bag v2.0 magic line.
+fn is_ros1_bag(path: &Path) -> bool {
+    use std::io::Read;
+    let mut magic = [0u8; super::bag::MAGIC.len()];
+    std::fs::File::open(path)
+        .and_then(|mut f| f.read_exact(&mut magic))
+        .is_ok_and(|_| magic == super::bag::MAGIC)
+}
+
 /// The first (`/device_0` before `/device_1`, ...) `<kind>_N/image/data[/compressed*]` topic.
-fn find_stream(topics: &HashMap<String, i64>, kind: &str) -> Option<Stream> {
+pub(super) fn find_stream(topics: &HashMap<String, i64>, kind: &str) -> Option<Stream> {
     let mut found: Vec<Stream> = topics
         .iter()
         .filter_map(|(name, &id)| {
