@@ -16,7 +16,8 @@ What librealsense's ROS1 writer (ros_writer.cpp) puts where, and what this write
 - `<sensor>/option/Depth Units/value`: std_msgs/Float32 (the option's display name);
 - `<stream>/tf/<reference id>`: geometry_msgs/Transform, the rotation as librealsense's
   `rot2quat` turns a column-major rs2_extrinsics rotation into a quaternion.
-Chunks are uncompressed (rosbags' default, as librealsense's own default).
+orchard.bag and color_only.bag have uncompressed chunks (rosbags' default);
+orchard_lz4.bag has LZ4 chunks, as librealsense's recorder writes with compression on.
 """
 
 import math
@@ -152,9 +153,15 @@ def convert(rows, with_depth):
     return out
 
 
-def write(path, msgs):
+def write(path, msgs, lz4=False):
     path.unlink(missing_ok=True)
-    with Writer(path) as w:
+    w = Writer(path)
+    if lz4:
+        # As librealsense's recorder with compression on (its default): LZ4 chunks; small
+        # chunks so that messages span several of them.
+        w.set_compression(Writer.CompressionFormat.LZ4)
+        w.chunk_threshold = 16 * 1024
+    with w:
         conns = {}
         for topic, typ, ts, m in msgs:
             if topic not in conns:
@@ -167,6 +174,7 @@ def main():
     rows = db3_messages(HERE / "orchard_raw.db3")
     write(HERE / "orchard.bag", convert(rows, with_depth=True))
     write(HERE / "color_only.bag", convert(rows, with_depth=False))
+    write(HERE / "orchard_lz4.bag", convert(rows, with_depth=True), lz4=True)
 
 
 if __name__ == "__main__":

@@ -2,7 +2,9 @@
 //! `#ROSBAG V2.0\n`, then records, each a u32 header length, header fields (u32 length,
 //! `name=value`), a u32 data length and the data (all little-endian). Op codes: bag header
 //! 0x03, chunk 0x05 (holding connection 0x07 and message data 0x02 records), index 0x04,
-//! chunk info 0x06. Only the records are read (the index is derived data): every length
+//! chunk info 0x06. Chunks are uncompressed or LZ4 (the LZ4 frame format, what
+//! librealsense's recorder writes by default); bz2 is refused with a typed error.
+//! Only the records are read (the index is derived data): every length
 //! is checked against the bytes left, so a truncated or damaged file is a
 //! [`CameraError::BadBag`], never a panic or an allocation the file cannot back.
 
@@ -28,7 +30,10 @@ pub struct BagMessage {
     pub conn: u32,
     /// Bag (receive) time, ns.
     pub time_ns: i64,
-    /// Offset of its serialized bytes in the file.
+    /// The LZ4 chunk holding it (an index into the bag's compressed chunks), `None` where
+    /// it lies uncompressed in the file.
+    pub chunk: Option<u32>,
+    /// Offset of its serialized bytes in the file, or in its decompressed chunk.
     pub offset: u64,
     /// Length of its serialized bytes.
     pub len: u32,
@@ -46,6 +51,8 @@ pub struct Bag {
     /// Every message, in bag-time order (file order among equal times).
     pub messages: Vec<BagMessage>,
     conn_topic: HashMap<u32, String>,
+    /// LZ4 chunks: (data offset, compressed length, decompressed size).
+    lz4_chunks: Vec<(u64, u64, u32)>,
 }
 
 /// `name=value` header fields of one record.
@@ -154,6 +161,7 @@ impl Bag {
             topics: HashMap::new(),
             messages: Vec::new(),
             conn_topic: HashMap::new(),
+            lz4_chunks: Vec::new(),
         };
         let mut magic = [0u8; MAGIC.len()];
         file.read_exact(&mut magic)
@@ -174,18 +182,30 @@ impl Bag {
                 }
                 OP_CHUNK => {
                     let compression = field_str(&f, "compression").map_err(|e| bag.bad(at, e))?;
-                    if compression != "none" {
-                        return Err(CameraError::UnsupportedCompression {
-                            path: bag.path.clone(),
-                            at,
-                            compression,
-                        });
-                    }
+                    let lz4 = match compression.as_str() {
+                        "none" => false,
+                        "lz4" => true,
+                        _ => {
+                            return Err(CameraError::UnsupportedCompression {
+                                path: bag.path.clone(),
+                                at,
+                                compression,
+                            });
+                        }
+                    };
                     let mut chunk = vec![0u8; data_len as usize];
                     file.seek(SeekFrom::Start(data_at))
                         .and_then(|_| file.read_exact(&mut chunk))
                         .map_err(|e| bag.bad(data_at, e))?;
-                    bag.chunk(&chunk, data_at)?;
+                    if lz4 {
+                        let size = field_u32(&f, "size").map_err(|e| bag.bad(at, e))?;
+                        let plain = bag.unlz4(&chunk, size, at)?;
+                        let id = bag.lz4_chunks.len() as u32;
+                        bag.lz4_chunks.push((data_at, data_len, size));
+                        bag.chunk(&plain, data_at, Some(id))?;
+                    } else {
+                        bag.chunk(&chunk, data_at, None)?;
+                    }
                 }
                 OP_CONNECTION => {
                     let mut d = vec![0u8; data_len as usize];
@@ -201,7 +221,7 @@ impl Bag {
         }
         // A bag cut at a record boundary still lacks what its header points to.
         match index_pos {
-            None => return Err(bag.bad(at, "no bag header record")),
+            None => return Err(bag.bad(at, "no bag header record (truncated?)")),
             Some(i) if i > size || i < MAGIC.len() as u64 => {
                 return Err(bag.bad(
                     size,
@@ -290,7 +310,7 @@ impl Bag {
     }
 
     /// The connection and message records of an uncompressed chunk starting at `base`.
-    fn chunk(&mut self, chunk: &[u8], base: u64) -> Result<(), CameraError> {
+    fn chunk(&mut self, chunk: &[u8], base: u64, lz4: Option<u32>) -> Result<(), CameraError> {
         let mut at = 0;
         while at < chunk.len() {
             let pos = base + at as u64;
@@ -301,10 +321,12 @@ impl Bag {
                 OP_MESSAGE => {
                     let conn = field_u32(&f, "conn").map_err(|e| self.bad(pos, e))?;
                     let time_ns = field_time(&f).map_err(|e| self.bad(pos, e))?;
+                    let inner = (end - d.len()) as u64;
                     self.messages.push(BagMessage {
                         conn,
                         time_ns,
-                        offset: base + (end - d.len()) as u64,
+                        chunk: lz4,
+                        offset: if lz4.is_some() { inner } else { base + inner },
                         len: d.len() as u32,
                     });
                 }
@@ -313,6 +335,26 @@ impl Bag {
             at = end;
         }
         Ok(())
+    }
+
+    /// An LZ4-frame chunk, decompressed to exactly its `size` bytes (read at most one
+    /// byte more, so a lying size cannot make it allocate without bound).
+    fn unlz4(&self, data: &[u8], size: u32, at: u64) -> Result<Vec<u8>, CameraError> {
+        let mut out = Vec::with_capacity((size as usize).min(data.len().saturating_mul(255)));
+        lz4_flex::frame::FrameDecoder::new(data)
+            .take(size as u64 + 1)
+            .read_to_end(&mut out)
+            .map_err(|e| self.bad(at, format!("LZ4 chunk does not decompress: {e}")))?;
+        if out.len() != size as usize {
+            return Err(self.bad(
+                at,
+                format!(
+                    "LZ4 chunk decompresses to {} bytes, its header says {size}",
+                    out.len()
+                ),
+            ));
+        }
+        Ok(out)
     }
 
     /// The topic a message was published on.
@@ -353,7 +395,26 @@ impl Bag {
                 ),
             )
         })?;
-        let mut buf = vec![0u8; (m.len as usize).min(max)];
+        let n = (m.len as usize).min(max);
+        if let Some(c) = m.chunk {
+            // Compressed: the chunk is decompressed again (bounded by its stated size).
+            let &(at, len, size) = self
+                .lz4_chunks
+                .get(c as usize)
+                .ok_or_else(|| self.bad(0, format!("no compressed chunk {c}")))?;
+            let mut data = vec![0u8; len as usize];
+            let mut f = &self.file;
+            f.seek(SeekFrom::Start(at))
+                .and_then(|_| f.read_exact(&mut data))
+                .map_err(|e| self.bad(at, e))?;
+            let plain = self.unlz4(&data, size, at)?;
+            let start = m.offset as usize;
+            return plain
+                .get(start..start + n)
+                .map(<[u8]>::to_vec)
+                .ok_or_else(|| self.bad(at, "message past its chunk's end"));
+        }
+        let mut buf = vec![0u8; n];
         // `&File` reads without `&mut self`; each read seeks first.
         let mut f = &self.file;
         f.seek(SeekFrom::Start(m.offset))

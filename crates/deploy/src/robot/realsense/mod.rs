@@ -212,7 +212,7 @@ pub enum CameraError {
         sh: u32,
     },
     /// A ROS1 bag whose records do not hold together (truncated, damaged).
-    #[error("recording {path} is a damaged ROS1 bag (truncated?): at byte {at}: {detail}")]
+    #[error("recording {path} is a damaged ROS1 bag: at byte {at}: {detail}")]
     BadBag {
         /// The recording.
         path: PathBuf,
@@ -221,9 +221,9 @@ pub enum CameraError {
         /// The reason.
         detail: String,
     },
-    /// A ROS1 bag chunk compressed with a method this reader lacks.
+    /// A ROS1 bag chunk compressed with a method this reader lacks (bz2).
     #[error(
-        "recording {path}: the chunk at byte {at} is {compression}-compressed; only uncompressed bags are read (re-record without compression, or `rosbag decompress`)"
+        "recording {path}: the chunk at byte {at} is {compression:?}-compressed; only uncompressed and lz4 chunks are read (`rosbag decompress` converts it)"
     )]
     UnsupportedCompression {
         /// The recording.
