@@ -17,9 +17,10 @@ mod rows;
 
 use std::io::Write;
 use std::path::PathBuf;
-use std::process::Command;
+use std::process::{Command, ExitCode};
 
 use anyhow::{Context, bail};
+use citrus_core::cli;
 use citrus_model::alloc::CachingAlloc;
 use clap::Parser;
 use serde::{Deserialize, Serialize};
@@ -107,8 +108,11 @@ struct RowResult {
     gflops_per_s: Option<f64>,
 }
 
-fn main() -> anyhow::Result<()> {
-    let args = Args::parse();
+fn main() -> ExitCode {
+    cli::run(|| run(Args::parse()))
+}
+
+fn run(args: Args) -> anyhow::Result<()> {
     if args.list {
         println!("{}", rows::ROWS.join("\n"));
         return Ok(());
@@ -120,12 +124,15 @@ fn main() -> anyhow::Result<()> {
     };
     for r in &selected {
         if !rows::ROWS.contains(&r.as_str()) {
-            bail!("unknown row '{r}' (rows: {})", rows::ROWS.join(", "));
+            return Err(cli::usage(format!(
+                "unknown row '{r}' (rows: {})",
+                rows::ROWS.join(", ")
+            )));
         }
     }
     if args.child {
         let [row] = selected.as_slice() else {
-            bail!("--child runs exactly one row");
+            return Err(cli::usage("--child runs exactly one row"));
         };
         let result = run_row(&args, row)?;
         println!("{}", serde_json::to_string(&result)?);
