@@ -77,6 +77,20 @@ pub fn decode_image(buf: &[u8]) -> Result<Pixels, ImageError> {
     let big = c.u8("Image.is_bigendian")? != 0;
     let step = c.u32("Image.step")?;
     let data = c.bytes("Image.data")?;
+    pixels_from_raw(width, height, encoding, big, step, data)
+}
+
+/// The pixels of a raw `sensor_msgs/Image` body, the same in ROS1 and ROS2: `height` rows of
+/// `step` bytes, each holding `width` pixels of `encoding` (16-bit depth in the byte order
+/// `big` says, or 8-bit RGB/BGR with or without alpha); checked against `data`'s length.
+pub fn pixels_from_raw(
+    width: u32,
+    height: u32,
+    encoding: String,
+    big: bool,
+    step: u32,
+    data: &[u8],
+) -> Result<Pixels, ImageError> {
     let (w, h) = (width as usize, height as usize);
     let bpp = match encoding.as_str() {
         "mono16" | "16UC1" | "z16" => 2,

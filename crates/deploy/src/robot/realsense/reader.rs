@@ -132,17 +132,11 @@ impl Recording {
         rec.depth = rec.intrinsics(&rec.depth_stream.clone())?;
         let tc = rec.extrinsics(&rec.color_stream.clone())?;
         let td = rec.extrinsics(&rec.depth_stream.clone())?;
-        // Both are from a common reference stream: depth -> ref -> colour.
-        rec.depth_to_color = tc.1.after(&td.1.inverse());
-        if tc.0 != td.0 {
-            return Err(rec.missing(
-                "extrinsics of both streams to one reference stream",
-                format!(
-                    "{}/tf/{} and {}/tf/{}",
-                    rec.color_stream.base, tc.0, rec.depth_stream.base, td.0
-                ),
-            ));
-        }
+        rec.depth_to_color = depth_to_color(
+            &rec.path,
+            (&rec.color_stream, &tc),
+            (&rec.depth_stream, &td),
+        )?;
         Ok(rec)
     }
 
@@ -324,35 +318,14 @@ impl Recording {
                     .ok_or_else(|| self.missing("the stream's intrinsics", info.clone()))?
             }
         };
-        let k = Intrinsics {
-            width: k.width,
-            height: k.height,
-            fx: k.fx,
-            fy: k.fy,
-            cx: k.cx,
-            cy: k.cy,
-            depth_scale: self.depth_units_m,
-        };
-        validate_intrinsics(&k, "").map_err(|source| CameraError::BadIntrinsics {
-            path: self.path.clone(),
-            topic: info,
-            source: Box::new(source),
-        })?;
-        Ok(k)
+        checked_intrinsics(&self.path, info, k, self.depth_units_m)
     }
 
     /// (reference name, reference-to-stream extrinsics) from `<stream>/tf/<ref>`.
     fn extrinsics(&self, s: &Stream) -> Result<(String, Extrinsics), CameraError> {
-        let prefix = format!("{}/tf/", s.base);
-        let mut names: Vec<&String> = self
-            .topics
-            .keys()
-            .filter(|n| n.starts_with(&prefix))
-            .collect();
-        names.sort();
-        let topic = names
-            .first()
-            .ok_or_else(|| self.missing("the stream's extrinsics", format!("{prefix}*")))?;
+        let (topic, prefix) = tf_topic(&self.topics, s);
+        let topic =
+            topic.ok_or_else(|| self.missing("the stream's extrinsics", format!("{prefix}*")))?;
         let text = self.text(topic)?.unwrap_or_default();
         let (rotation, translation_m) =
             msgs::extrinsics_from_text(&text).ok_or_else(|| CameraError::BadValue {
@@ -581,6 +554,59 @@ fn is_ros1_bag(path: &Path) -> bool {
     std::fs::File::open(path)
         .and_then(|mut f| f.read_exact(&mut magic))
         .is_ok_and(|_| magic == super::bag::MAGIC)
+}
+
+/// The stream's extrinsics topic `<stream>/tf/<ref>` (the first by name when there are
+/// several), and the prefix before `<ref>`.
+pub(super) fn tf_topic<'a>(
+    topics: &'a HashMap<String, i64>,
+    s: &Stream,
+) -> (Option<&'a String>, String) {
+    let prefix = format!("{}/tf/", s.base);
+    let first = topics.keys().filter(|n| n.starts_with(&prefix)).min();
+    (first, prefix)
+}
+
+/// A stream's intrinsics with the recording's depth units, checked (`topic` is where they
+/// were read, for the error).
+pub(super) fn checked_intrinsics(
+    path: &Path,
+    topic: String,
+    k: StreamIntrinsics,
+    depth_units_m: f64,
+) -> Result<Intrinsics, CameraError> {
+    let k = Intrinsics {
+        width: k.width,
+        height: k.height,
+        fx: k.fx,
+        fy: k.fy,
+        cx: k.cx,
+        cy: k.cy,
+        depth_scale: depth_units_m,
+    };
+    validate_intrinsics(&k, "").map_err(|source| CameraError::BadIntrinsics {
+        path: path.to_path_buf(),
+        topic,
+        source: Box::new(source),
+    })?;
+    Ok(k)
+}
+
+/// Depth-to-colour extrinsics from both streams' `(reference, reference-to-stream)`:
+/// depth -> reference -> colour; both must name the same reference stream.
+pub(super) fn depth_to_color(
+    path: &Path,
+    (color, tc): (&Stream, &(String, Extrinsics)),
+    (depth, td): (&Stream, &(String, Extrinsics)),
+) -> Result<Extrinsics, CameraError> {
+    if tc.0 != td.0 {
+        return Err(CameraError::Missing {
+            path: path.to_path_buf(),
+            what: "extrinsics of both streams to one reference stream",
+            topic: format!("{}/tf/{} and {}/tf/{}", color.base, tc.0, depth.base, td.0),
+        });
+    }
+    Ok(tc.1.after(&td.1.inverse()))
 }
 
 /// The first (`/device_0` before `/device_1`, ...) `<kind>_N/image/data[/compressed*]` topic.

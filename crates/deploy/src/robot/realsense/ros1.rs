@@ -19,10 +19,9 @@ use std::path::Path;
 
 use super::bag::Bag;
 use super::cdr::CdrError;
-use super::msgs::{ImageError, Pixels, StreamIntrinsics};
-use super::reader::{FrameRef, Stream, find_stream};
+use super::msgs::{self, ImageError, Pixels, StreamIntrinsics};
+use super::reader::{FrameRef, Stream, checked_intrinsics, depth_to_color, find_stream, tf_topic};
 use super::{CameraError, Extrinsics};
-use crate::robot::localization::validate_intrinsics;
 
 /// A cursor over one ROS1-serialized message; every read is bounds-checked.
 pub struct Ros1<'a> {
@@ -121,58 +120,7 @@ pub fn decode_image(buf: &[u8]) -> Result<Pixels, ImageError> {
     let big = c.u8("Image.is_bigendian")? != 0;
     let step = c.u32("Image.step")?;
     let data = c.bytes("Image.data")?;
-    let bpp = match encoding.as_str() {
-        "mono16" | "16UC1" | "z16" => 2,
-        "rgb8" | "bgr8" => 3,
-        "rgba8" | "bgra8" => 4,
-        _ => return Err(ImageError::Encoding(encoding)),
-    };
-    let size_err = ImageError::Size {
-        width,
-        height,
-        encoding: encoding.clone(),
-        step,
-        len: data.len(),
-    };
-    let (w, h, st) = (width as usize, height as usize, step as usize);
-    let Some(row) = w.checked_mul(bpp).filter(|&r| r <= st) else {
-        return Err(size_err);
-    };
-    if st.checked_mul(h) != Some(data.len()) {
-        return Err(size_err);
-    }
-    let rows = (0..h).map(|y| &data[y * st..y * st + row]);
-    Ok(if bpp == 2 {
-        let conv = |b: &[u8]| {
-            let b = [b[0], b[1]];
-            if big {
-                u16::from_be_bytes(b)
-            } else {
-                u16::from_le_bytes(b)
-            }
-        };
-        let data = rows.flat_map(|r| r.chunks_exact(2).map(conv)).collect();
-        Pixels::Depth16 {
-            width,
-            height,
-            data,
-        }
-    } else {
-        let bgr = encoding.starts_with("bgr");
-        let mut out = Vec::with_capacity(w * h * 3);
-        for px in rows.flat_map(|r| r.chunks_exact(bpp)) {
-            if bgr {
-                out.extend([px[2], px[1], px[0]]);
-            } else {
-                out.extend(&px[..3]);
-            }
-        }
-        Pixels::Rgb8 {
-            width,
-            height,
-            data: out,
-        }
-    })
+    msgs::pixels_from_raw(width, height, encoding, big, step, data)
 }
 
 /// `sensor_msgs/CameraInfo` (ROS1): header, height, width, distortion_model, D (variable),
@@ -318,35 +266,13 @@ impl Ctx<'_> {
             .first(&info)?
             .ok_or_else(|| self.missing("the stream's intrinsics", info.clone()))?;
         let k = decode_camera_info(&data).map_err(|e| self.bad(&info, i, e))?;
-        let k = Intrinsics {
-            width: k.width,
-            height: k.height,
-            fx: k.fx,
-            fy: k.fy,
-            cx: k.cx,
-            cy: k.cy,
-            depth_scale: units,
-        };
-        validate_intrinsics(&k, "").map_err(|source| CameraError::BadIntrinsics {
-            path: self.path(),
-            topic: info,
-            source: Box::new(source),
-        })?;
-        Ok(k)
+        checked_intrinsics(self.bag.path(), info, k, units)
     }
 
     fn extrinsics(&self, s: &Stream) -> Result<(String, Extrinsics), CameraError> {
-        let prefix = format!("{}/tf/", s.base);
-        let mut names: Vec<&String> = self
-            .bag
-            .topics
-            .keys()
-            .filter(|n| n.starts_with(&prefix))
-            .collect();
-        names.sort();
-        let topic = names
-            .first()
-            .ok_or_else(|| self.missing("the stream's extrinsics", format!("{prefix}*")))?;
+        let (topic, prefix) = tf_topic(&self.bag.topics, s);
+        let topic =
+            topic.ok_or_else(|| self.missing("the stream's extrinsics", format!("{prefix}*")))?;
         let (i, data) = self
             .bag
             .first(topic)?
@@ -388,17 +314,7 @@ pub(super) fn open(path: &Path) -> Result<BagParts, CameraError> {
     let depth = cx.intrinsics(&depth_stream, depth_units_m)?;
     let tc = cx.extrinsics(&color_stream)?;
     let td = cx.extrinsics(&depth_stream)?;
-    if tc.0 != td.0 {
-        return Err(cx.missing(
-            "extrinsics of both streams to one reference stream",
-            format!(
-                "{}/tf/{} and {}/tf/{}",
-                color_stream.base, tc.0, depth_stream.base, td.0
-            ),
-        ));
-    }
-    // Both are from a common reference stream: depth -> ref -> colour.
-    let depth_to_color = tc.1.after(&td.1.inverse());
+    let depth_to_color = depth_to_color(path, (&color_stream, &tc), (&depth_stream, &td))?;
     Ok(BagParts {
         bag,
         color_stream,
