@@ -49,8 +49,17 @@ impl ModuleVisitor for GradCheck<'_> {
     }
 }
 
+/// Burn's seeded generator is global: the tests of this file that draw weights or inputs
+/// hold this lock, so the seeded test's draw does not depend on how threads interleave.
+static RNG: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn rng_lock() -> std::sync::MutexGuard<'static, ()> {
+    RNG.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 #[test]
 fn every_model_backward_reaches_every_parameter() {
+    let _rng = rng_lock();
     let device = Device::flex().autodiff();
     // Seeded: at nano width CBAM's channel MLP has one hidden ReLU unit, which an unlucky
     // random init can leave dead for a given input (exactly zero gradients upstream of it):
@@ -105,6 +114,7 @@ fn tmp(name: &str) -> PathBuf {
 
 #[test]
 fn checkpoint_round_trip_gives_identical_outputs() {
+    let _rng = rng_lock();
     let ad = Device::flex().autodiff();
     let cfg = config("ac-yolo-n");
     // A training-mode forward moves the BatchNorm running statistics off their initial values,
@@ -134,6 +144,7 @@ fn checkpoint_round_trip_gives_identical_outputs() {
 
 #[test]
 fn wrong_architecture_is_a_clear_error() {
+    let _rng = rng_lock();
     let device = Device::flex();
     let path = tmp("arch.safetensors");
     checkpoint::save(&Detector::new(&config("ac-yolo-n"), &device), &path, &[]).unwrap();
