@@ -4,6 +4,7 @@
 //!   [`Detection`] type of decode, NMS, merging, the metrics and the robot.
 //! - [`bounds`]: the bounds policy: every size-like or float input is checked against a
 //!   named range, and the error names the field, the value and the range.
+//! - [`tiles`]: panorama tile geometry (tile starts, the grid of tiles of an image).
 //! - [`cli`]: the CLI edge: one error printer and one exit-code policy for every binary
 //!   (0 ok, 1 runtime error, 2 usage error).
 
@@ -12,6 +13,7 @@
 pub mod bounds;
 pub mod cli;
 pub mod geometry;
+pub mod tiles;
 
 pub use bounds::BoundsError;
 pub use geometry::Detection;

@@ -44,6 +44,7 @@ pub mod synth;
 #[cfg(test)]
 mod testutil;
 pub mod textfile;
+pub mod tile_cut;
 pub mod voc;
 
 pub use anchors::{AnchorResult, KMeansOptions, kmeans_anchors};

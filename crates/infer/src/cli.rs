@@ -1,7 +1,11 @@
 //! Command-line options shared by `predict`, `eval` and `deploy simulate`, so the panorama
 //! mode is spelled the same everywhere.
 
-use anyhow::Result;
+use std::path::Path;
+use std::str::FromStr;
+
+use anyhow::{Result, bail};
+use citrus_model::checkpoint;
 use clap::Args;
 
 use crate::merge::{MatchMetric, MergeConfig, Postprocess};
@@ -10,12 +14,14 @@ use crate::tiling::TileConfig;
 /// Panorama-mode options (all but `--tile` are used only with `--tile`).
 #[derive(Args, Debug, Clone)]
 pub struct TileArgs {
-    /// Detect in tiles of this side (px; the model's input size) and merge the boxes.
-    #[arg(long, value_name = "PX")]
-    pub tile: Option<u32>,
-    /// Overlap of neighbouring tiles, a fraction of the tile side.
-    #[arg(long, default_value_t = 0.2)]
-    pub overlap: f32,
+    /// Detect in tiles of this side (px of the photo; each letterboxed to the model's input
+    /// size) and merge the boxes; `auto`: the tiling the checkpoint records (`citrus.tiling`).
+    #[arg(long, value_name = "PX|auto")]
+    pub tile: Option<TileSide>,
+    /// Overlap of neighbouring tiles, a fraction of the tile side [default: 0.2, or the
+    /// checkpoint's with `--tile auto`].
+    #[arg(long)]
+    pub overlap: Option<f32>,
     /// How boxes of one fruit from several tiles are combined: nms, nmm or greedy-nmm.
     #[arg(long, default_value = "greedy-nmm", value_parser = parse_postprocess)]
     pub merge: Postprocess,
@@ -36,12 +42,34 @@ pub struct TileArgs {
     /// inner tile border are united; a box whole inside its tile is kept as found).
     #[arg(long)]
     pub union_all: bool,
-    /// Also detect the whole image at the model size (fruit larger than a tile).
+    /// Also detect the whole image at the model size (fruit larger than a tile; on by
+    /// default with `--tile auto` when the checkpoint asks for it).
     #[arg(long)]
     pub full_pass: bool,
     /// Tiles per forward pass.
     #[arg(long, default_value_t = 1)]
     pub tile_batch: usize,
+}
+
+/// `--tile`: a side in pixels, or `auto`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TileSide {
+    /// The tiling recorded in the checkpoint's metadata.
+    Auto,
+    /// Tiles of this many pixels.
+    Px(u32),
+}
+
+impl FromStr for TileSide {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        if s == "auto" {
+            return Ok(Self::Auto);
+        }
+        s.parse()
+            .map(Self::Px)
+            .map_err(|_| format!("{s:?} is neither a tile side in pixels nor `auto`"))
+    }
 }
 
 fn parse_postprocess(s: &str) -> Result<Postprocess, String> {
@@ -53,15 +81,31 @@ fn parse_metric(s: &str) -> Result<MatchMetric, String> {
 }
 
 impl TileArgs {
-    /// The tile settings, or `None` without `--tile`; checked.
-    pub fn config(&self) -> Result<Option<TileConfig>> {
-        let Some(tile) = self.tile else {
-            return Ok(None);
+    /// The tile settings, or `None` without `--tile`; checked. `--tile auto` reads the
+    /// tiling recorded in `weights` (an error naming the file when it records none).
+    pub fn config(&self, weights: &Path) -> Result<Option<TileConfig>> {
+        let (tile, overlap, full_pass) = match self.tile {
+            None => return Ok(None),
+            Some(TileSide::Px(px)) => (px, self.overlap.unwrap_or(0.2), self.full_pass),
+            Some(TileSide::Auto) => {
+                let Some(h) = checkpoint::tiling_hint(weights)? else {
+                    bail!(
+                        "--tile auto: {} records no tiling (metadata {}); give --tile PX",
+                        weights.display(),
+                        checkpoint::TILING_KEY
+                    );
+                };
+                (
+                    h.tile,
+                    self.overlap.unwrap_or(h.overlap),
+                    self.full_pass || h.full_pass,
+                )
+            }
         };
         let cfg = TileConfig {
             tile,
-            overlap: self.overlap,
-            full_pass: self.full_pass,
+            overlap,
+            full_pass,
             batch: self.tile_batch,
             merge: MergeConfig {
                 postprocess: self.merge,

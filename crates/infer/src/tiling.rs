@@ -4,8 +4,9 @@
 //! at the model size adds the fruit larger than a tile, and [`merge`] joins the boxes of one
 //! fruit cut by tile borders.
 //!
-//! Tiles are cut from the original pixels without resizing, so a tile box maps back by an
-//! integer shift and the mapping is exact.
+//! Tiles are cut from the original pixels, so a tile box maps back by an integer shift; the
+//! detector letterboxes each tile to its input size (a tile larger than the input size is
+//! seen downscaled: how a model trained on downscaled photos sees a whole tree).
 
 use anyhow::{Result, ensure};
 use citrus_core::Detection;
@@ -14,6 +15,8 @@ use image::RgbImage;
 use serde::{Deserialize, Serialize};
 
 use crate::merge::{MergeConfig, merge_tiles};
+
+pub use citrus_core::tiles::{Tile, tile_starts, tiles};
 
 /// Something that finds boxes in an image, in that image's pixels. The [`Predictor`]
 /// letterboxes each image to its input size; tests use plain functions of the pixels.
@@ -38,7 +41,8 @@ impl<F: FnMut(&RgbImage) -> Result<Vec<Detection>>> ImageDetector for F {
 /// Settings of the panorama mode.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct TileConfig {
-    /// Tile side in pixels (the model's input size, so tiles are not rescaled).
+    /// Tile side in the image's pixels (the model's input size sees tiles at full
+    /// resolution; a larger side sees them downscaled to it).
     pub tile: u32,
     /// Overlap of neighbouring tiles, a fraction of the tile side in `0..1`.
     pub overlap: f32,
@@ -74,50 +78,6 @@ impl TileConfig {
         bounds::in_range("tile batch", self.batch, 1, 256)?;
         self.merge.validate()
     }
-}
-
-/// Start offsets of tiles of side `tile` along a side of `len` px: step
-/// `tile * (1 - overlap)` (rounded, at least 1 px), the last tile flush with the far border.
-/// A side no longer than a tile gets one tile at 0.
-pub fn tile_starts(len: u32, tile: u32, overlap: f32) -> Vec<u32> {
-    if len <= tile {
-        return vec![0];
-    }
-    let step = ((tile as f32 * (1.0 - overlap)).round() as u32).clamp(1, tile);
-    let last = len - tile;
-    let mut starts: Vec<u32> = (0..).map(|k| k * step).take_while(|&s| s < last).collect();
-    starts.push(last);
-    starts
-}
-
-/// A tile: its top-left corner and size in whole-image pixels.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-pub struct Tile {
-    /// Left edge in the image, px.
-    pub x: u32,
-    /// Top edge in the image, px.
-    pub y: u32,
-    /// Width, px (the tile side, less at a small image's border).
-    pub width: u32,
-    /// Height, px.
-    pub height: u32,
-}
-
-/// The tiles covering a `width` x `height` image, row by row. Tiles are `tile` x `tile`
-/// except on an image side shorter than a tile.
-pub fn tiles(width: u32, height: u32, tile: u32, overlap: f32) -> Vec<Tile> {
-    let xs = tile_starts(width, tile, overlap);
-    let ys = tile_starts(height, tile, overlap);
-    ys.iter()
-        .flat_map(|&y| {
-            xs.iter().map(move |&x| Tile {
-                x,
-                y,
-                width: tile.min(width),
-                height: tile.min(height),
-            })
-        })
-        .collect()
 }
 
 /// A box within this fraction of the tile side (at least 2 px) of an inner tile border is
@@ -218,29 +178,6 @@ pub fn detect_tiled(
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn starts_cover_the_side_with_the_last_tile_flush() {
-        assert_eq!(tile_starts(640, 640, 0.2), vec![0]);
-        assert_eq!(tile_starts(300, 640, 0.2), vec![0]);
-        // step 512: 0, 512, 1024, ..., then 4032 - 640 = 3392 flush with the border.
-        let s = tile_starts(4032, 640, 0.2);
-        assert_eq!(s, vec![0, 512, 1024, 1536, 2048, 2560, 3072, 3392]);
-        assert_eq!(
-            tile_starts(3024, 640, 0.2),
-            vec![0, 512, 1024, 1536, 2048, 2384]
-        );
-        // A start that lands exactly on the last position is not repeated.
-        assert_eq!(tile_starts(1152, 640, 0.2), vec![0, 512]);
-        assert_eq!(tile_starts(1280, 640, 0.0), vec![0, 640]);
-        for len in [641, 1000, 1919, 4032] {
-            for ov in [0.0, 0.1, 0.25, 0.5, 0.9] {
-                let s = tile_starts(len, 640, ov);
-                assert_eq!(*s.last().unwrap() + 640, len);
-                assert!(s.windows(2).all(|w| w[0] < w[1] && w[1] - w[0] <= 640));
-            }
-        }
-    }
 
     #[test]
     fn grid_is_row_major_and_clipped_to_small_images() {

@@ -306,6 +306,51 @@ pub const IMGSZ_KEY: &str = "citrus.imgsz";
 /// Metadata key of the class names (a JSON list), written by the trainer.
 pub const NAMES_KEY: &str = "citrus.class_names";
 
+/// Metadata key of the tiling a checkpoint wants on whole images (a JSON [`TilingHint`]).
+pub const TILING_KEY: &str = "citrus.tiling";
+
+/// How a checkpoint trained on tiles wants a whole photo cut: tiles of `tile` pixels of the
+/// photo (each letterboxed to the checkpoint's `citrus.imgsz`), neighbours overlapping by
+/// `overlap` of the side, and optionally a pass over the whole image for fruit larger than a
+/// tile. Recorded by the trainer from `[train] tiling`, read by `--tile auto`.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TilingHint {
+    /// Tile side in the photo's pixels.
+    pub tile: u32,
+    /// Overlap of neighbouring tiles, a fraction of the side in `[0, 0.9]`.
+    pub overlap: f32,
+    /// Also detect on the whole image at the model size.
+    #[serde(default)]
+    pub full_pass: bool,
+}
+
+impl TilingHint {
+    /// Bounds: a tile of 32 px to [`citrus_core::bounds::MAX_IMGSZ`], overlap in `[0, 0.9]`.
+    pub fn validate(&self) -> Result<(), citrus_core::bounds::BoundsError> {
+        use citrus_core::bounds;
+        bounds::in_range("tiling.tile", self.tile as u64, 32, bounds::MAX_IMGSZ)?;
+        bounds::float_in("tiling.overlap", self.overlap as f64, 0.0, 0.9)?;
+        Ok(())
+    }
+}
+
+/// The tiling recorded in a checkpoint's metadata: `Ok(None)` when it records none, an error
+/// naming the file when the entry is not a valid [`TilingHint`].
+pub fn tiling_hint(path: &Path) -> Result<Option<TilingHint>, CheckpointError> {
+    let meta = read_metadata(path)?;
+    let Some(json) = meta.get(TILING_KEY) else {
+        return Ok(None);
+    };
+    let bad = |reason: String| CheckpointError::BadConfig {
+        path: path.to_path_buf(),
+        reason: format!("metadata {TILING_KEY}: {reason}"),
+    };
+    let hint: TilingHint = serde_json::from_str(json).map_err(|e| bad(e.to_string()))?;
+    hint.validate().map_err(|e| bad(e.to_string()))?;
+    Ok(Some(hint))
+}
+
 /// The input size the checkpoint was trained at, when its metadata records one: the natural
 /// default for inference (a model trained at 256 sees fruit 2.5x smaller at 640).
 pub fn trained_imgsz(path: &Path) -> Option<u32> {

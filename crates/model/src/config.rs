@@ -59,6 +59,29 @@ fn one_class() -> usize {
     1
 }
 
+/// Largest darknet `scale_x_y` accepted (darknet's configs use 1.0 to 2.0).
+pub const MAX_SCALE_X_Y: f64 = 4.0;
+
+/// How the head's raw maps become boxes (see [`crate::decode`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum DecodeKind {
+    /// YOLOv5/v7: `cx = (2 sigmoid(tx) - 0.5 + gx) * stride`, `w = (2 sigmoid(tw))^2 * anchor`;
+    /// the parameterization the loss trains.
+    #[default]
+    Yolov5,
+    /// darknet's `[yolo]` layer: `cx = (s sigmoid(tx) - (s - 1) / 2 + gx) * stride` with the
+    /// level's `scale_x_y` s, `w = exp(tw) * anchor` (so imported darknet weights detect as
+    /// darknet does).
+    Darknet,
+}
+
+impl DecodeKind {
+    fn is_default(&self) -> bool {
+        *self == Self::default()
+    }
+}
+
 /// `[model]` table of a config file.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -103,6 +126,15 @@ pub struct ModelConfig {
     pub implicit: bool,
     /// Anchors `[w, h]` in input pixels, three per level, lowest level first.
     pub anchors: Vec<[[f32; 2]; 3]>,
+    /// Box decoding of the head (default `yolov5`). Left out of serialized configs when it is
+    /// the default, so configs and checkpoints written before it existed read and write
+    /// unchanged.
+    #[serde(default, skip_serializing_if = "DecodeKind::is_default")]
+    pub decode: DecodeKind,
+    /// `decode = "darknet"` only: darknet's `scale_x_y` per level, lowest first (yolov4.cfg:
+    /// 1.2, 1.1, 1.05); empty means 1.0 at every level (darknet's default).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub scale_x_y: Vec<f32>,
 }
 
 /// Why a model config could not be read.
@@ -252,7 +284,40 @@ impl ModelConfig {
             self.head_convs == 3 || self.head_convs == 5,
             format!("{}: must be 3 (AC-YOLO) or 5 (YOLOv4)", self.head_convs),
         )?;
+        match self.decode {
+            DecodeKind::Yolov5 => bounds::rule(
+                "model.scale_x_y",
+                self.scale_x_y.is_empty(),
+                format!(
+                    "{:?}: only decode = \"darknet\" reads scale_x_y (yolov5's is fixed at 2)",
+                    self.scale_x_y
+                ),
+            )?,
+            DecodeKind::Darknet => {
+                bounds::rule(
+                    "model.scale_x_y",
+                    self.scale_x_y.is_empty() || self.scale_x_y.len() == self.levels.len(),
+                    format!(
+                        "{} values for {} levels (one per level, or none for 1.0)",
+                        self.scale_x_y.len(),
+                        self.levels.len()
+                    ),
+                )?;
+                for &s in &self.scale_x_y {
+                    bounds::float_in("model.scale_x_y", s as f64, 1.0, MAX_SCALE_X_Y)?;
+                }
+            }
+        }
         Ok(())
+    }
+
+    /// darknet's `scale_x_y` of each level, lowest first (1.0 where the config gives none).
+    pub fn scale_x_y_per_level(&self) -> Vec<f32> {
+        if self.scale_x_y.is_empty() {
+            vec![1.0; self.levels.len()]
+        } else {
+            self.scale_x_y.clone()
+        }
     }
 
     /// Scaled channel count: `ceil(c * width / 8) * 8`, at least 8.
@@ -326,6 +391,30 @@ mod tests {
         assert!(ModelConfig::from_toml("[model]\nname = 1").is_err());
     }
 
+    /// The decode option defaults to today's decoding and stays out of serialized configs, so
+    /// checkpoints written before it and after it carry the same config text.
+    #[test]
+    fn decode_option_defaults_and_round_trips() {
+        let base = std::fs::read_to_string(
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/yolov4.toml"),
+        )
+        .unwrap();
+        let c = ModelConfig::from_toml(&base).unwrap();
+        assert_eq!(c.decode, DecodeKind::Yolov5);
+        assert!(c.scale_x_y.is_empty());
+        let json = serde_json::to_string(&c).unwrap();
+        assert!(!json.contains("decode") && !json.contains("scale_x_y"), "{json}");
+        let text = base.replace(
+            "head_convs = 5",
+            "head_convs = 5\ndecode = \"darknet\"\nscale_x_y = [1.2, 1.1, 1.05]",
+        );
+        let d = ModelConfig::from_toml(&text).unwrap();
+        assert_eq!(d.decode, DecodeKind::Darknet);
+        assert_eq!(d.scale_x_y_per_level(), vec![1.2, 1.1, 1.05]);
+        let back: ModelConfig = serde_json::from_str(&serde_json::to_string(&d).unwrap()).unwrap();
+        assert_eq!(back, d);
+    }
+
     #[test]
     fn scaling_rounds_like_yolov5() {
         let mut c = ModelConfig::from_toml(
@@ -365,6 +454,17 @@ mod tests {
         assert_eq!(e, "model.width = NaN is not a finite number");
         let e = err("[[6.0, 8.0]", "[[inf, 8.0]");
         assert!(e.contains("model.anchors = inf"), "{e}");
+        let e = err("head_convs = 3", "head_convs = 3\nscale_x_y = [1.2, 1.1, 1.05]");
+        assert!(e.contains("model.scale_x_y") && e.contains("darknet"), "{e}");
+        let e = err("head_convs = 3", "head_convs = 3\ndecode = \"darknet\"\nscale_x_y = [1.2]");
+        assert!(e.contains("model.scale_x_y") && e.contains("1 values for 3"), "{e}");
+        let e = err(
+            "head_convs = 3",
+            "head_convs = 3\ndecode = \"darknet\"\nscale_x_y = [1.2, 9.0, 1.0]",
+        );
+        assert_eq!(e, "model.scale_x_y = 9 is outside 1..=4");
+        let e = err("head_convs = 3", "head_convs = 3\ndecode = \"yolov3\"");
+        assert!(e.contains("yolov3"), "{e}");
         let e = err("name = ", "nmae = ");
         assert!(e.starts_with("line ") && e.contains("nmae"), "{e}");
     }

@@ -1,30 +1,114 @@
-//! Raw head maps -> boxes. YOLOv4's scaled-sigmoid centre (scale_x_y = 2, so a centre can
-//! reach the neighbouring cells that the loss assigns) and YOLOv5/v7's bounded size
-//! `(2 sigmoid)^2 * anchor` (at most 4x the anchor, the loss's matching ratio):
+//! Raw head maps -> boxes. By default ([`DecodeKind::Yolov5`]) YOLOv4's scaled-sigmoid centre
+//! (scale_x_y = 2, so a centre can reach the neighbouring cells that the loss assigns) and
+//! YOLOv5/v7's bounded size `(2 sigmoid)^2 * anchor` (at most 4x the anchor, the loss's
+//! matching ratio):
 //!
 //! `cx = (2 sigmoid(tx) - 0.5 + gx) * stride`, `w = (2 sigmoid(tw))^2 * anchor_w`.
+//!
+//! [`DecodeKind::Darknet`] is darknet's `[yolo]` layer, for imported darknet weights:
+//! `cx = (s sigmoid(tx) - (s - 1) / 2 + gx) * stride` with the level's `scale_x_y` s, and
+//! `w = exp(tw) * anchor_w`.
 //!
 //! Decoding runs on the host: objectness is tested first, so the vast majority of cells
 //! (background) cost one sigmoid.
 
 use burn::prelude::*;
 
+use crate::config::{DecodeKind, ModelConfig};
 use crate::detector::HeadSpec;
 
 pub use citrus_core::Detection;
+
+/// darknet's `exp(tw)` is unbounded; the exponent is clamped here so that a wild logit gives a
+/// huge but finite box (e^20 is about 5e8 anchors) instead of an infinity that NMS and IoU
+/// cannot order.
+const MAX_EXP: f32 = 20.0;
+
+/// The box parameterization of one level.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum LevelDecode {
+    /// [`DecodeKind::Yolov5`].
+    Yolov5,
+    /// [`DecodeKind::Darknet`] with this level's `scale_x_y`.
+    Darknet {
+        /// darknet's `scale_x_y` (1.0: the plain sigmoid centre).
+        scale_x_y: f32,
+    },
+}
+
+impl LevelDecode {
+    /// Every level's decoding for `cfg`, lowest level first.
+    pub fn per_level(cfg: &ModelConfig) -> Vec<Self> {
+        match cfg.decode {
+            DecodeKind::Yolov5 => vec![Self::Yolov5; cfg.levels.len()],
+            DecodeKind::Darknet => cfg
+                .scale_x_y_per_level()
+                .into_iter()
+                .map(|scale_x_y| Self::Darknet { scale_x_y })
+                .collect(),
+        }
+    }
+
+    /// `(cx, cy, w, h)` in input pixels from the raw `t = (tx, ty, tw, th)` of the cell at
+    /// column `gx`, row `gy` of a level with `stride`, for `anchor` `[w, h]` in pixels.
+    pub fn cxcywh(self, t: [f32; 4], gx: f32, gy: f32, stride: f32, anchor: [f32; 2]) -> [f32; 4] {
+        match self {
+            Self::Yolov5 => [
+                (2.0 * sigmoid(t[0]) - 0.5 + gx) * stride,
+                (2.0 * sigmoid(t[1]) - 0.5 + gy) * stride,
+                (2.0 * sigmoid(t[2])).powi(2) * anchor[0],
+                (2.0 * sigmoid(t[3])).powi(2) * anchor[1],
+            ],
+            Self::Darknet { scale_x_y: s } => {
+                let off = (s - 1.0) / 2.0;
+                [
+                    (s * sigmoid(t[0]) - off + gx) * stride,
+                    (s * sigmoid(t[1]) - off + gy) * stride,
+                    t[2].min(MAX_EXP).exp() * anchor[0],
+                    t[3].min(MAX_EXP).exp() * anchor[1],
+                ]
+            }
+        }
+    }
+}
 
 fn sigmoid(v: f32) -> f32 {
     1.0 / (1.0 + (-v).exp())
 }
 
-/// Decodes one level's map given as row-major `[B, A * no, H, W]` values.
-/// Returns per image the candidates whose score `obj * cls` is at least `conf`.
+/// Decodes one level's map given as row-major `[B, A * no, H, W]` values with the default
+/// ([`LevelDecode::Yolov5`]) boxes; see [`decode_level_with`].
 pub fn decode_level(
     data: &[f32],
     dims: [usize; 4],
     stride: usize,
     anchors: &[[f32; 2]; 3],
     num_classes: usize,
+    conf: f32,
+    out: &mut [Vec<Detection>],
+) {
+    decode_level_with(
+        data,
+        dims,
+        stride,
+        anchors,
+        num_classes,
+        LevelDecode::Yolov5,
+        conf,
+        out,
+    )
+}
+
+/// Decodes one level's map given as row-major `[B, A * no, H, W]` values with the boxes of
+/// `how`. Pushes per image the candidates whose score `obj * cls` is at least `conf`.
+#[allow(clippy::too_many_arguments)]
+pub fn decode_level_with(
+    data: &[f32],
+    dims: [usize; 4],
+    stride: usize,
+    anchors: &[[f32; 2]; 3],
+    num_classes: usize,
+    how: LevelDecode,
     conf: f32,
     out: &mut [Vec<Detection>],
 ) {
@@ -59,10 +143,8 @@ pub fn decode_level(
                     continue;
                 }
                 let (gy, gx) = ((cell / w) as f32, (cell % w) as f32);
-                let cx = (2.0 * sigmoid(field(0, cell)) - 0.5 + gx) * s;
-                let cy = (2.0 * sigmoid(field(1, cell)) - 0.5 + gy) * s;
-                let bw = (2.0 * sigmoid(field(2, cell))).powi(2) * anchor[0];
-                let bh = (2.0 * sigmoid(field(3, cell))).powi(2) * anchor[1];
+                let t = [field(0, cell), field(1, cell), field(2, cell), field(3, cell)];
+                let [cx, cy, bw, bh] = how.cxcywh(t, gx, gy, s, *anchor);
                 out[bi].push(Detection {
                     bbox: [cx - bw / 2.0, cy - bh / 2.0, cx + bw / 2.0, cy + bh / 2.0],
                     score,
@@ -73,19 +155,33 @@ pub fn decode_level(
     }
 }
 
-/// Decodes all levels of a forward pass. Returns one candidate list per image.
+/// Decodes all levels of a forward pass with the default ([`LevelDecode::Yolov5`]) boxes.
+/// Returns one candidate list per image.
 pub fn decode(maps: Vec<Tensor<4>>, spec: &HeadSpec, conf: f32) -> Vec<Vec<Detection>> {
+    let how = vec![LevelDecode::Yolov5; maps.len()];
+    decode_with(maps, spec, &how, conf)
+}
+
+/// Decodes all levels of a forward pass, level `i` with `how[i]` (one entry per map, from
+/// [`LevelDecode::per_level`] of the model's config). Returns one candidate list per image.
+pub fn decode_with(
+    maps: Vec<Tensor<4>>,
+    spec: &HeadSpec,
+    how: &[LevelDecode],
+    conf: f32,
+) -> Vec<Vec<Detection>> {
     let batch = maps.first().map_or(0, |m| m.dims()[0]);
     let mut out = vec![Vec::new(); batch];
     for (i, m) in maps.into_iter().enumerate() {
         let dims = m.dims();
         let data: Vec<f32> = m.into_data().try_into_vec_as::<f32>().expect("f32 map");
-        decode_level(
+        decode_level_with(
             &data,
             dims,
             spec.strides[i],
             &spec.anchors[i],
             spec.num_classes,
+            how[i],
             conf,
             &mut out,
         );
@@ -138,6 +234,54 @@ mod tests {
         }
         assert!((d.score - 0.72).abs() < 1e-5);
         assert_eq!(d.class, 0);
+    }
+
+    /// darknet's `[yolo]` box: `(s sigmoid - (s - 1) / 2 + g) * stride`, `exp(t) * anchor`.
+    #[test]
+    fn darknet_boxes_follow_its_closed_form() {
+        let how = LevelDecode::Darknet { scale_x_y: 1.2 };
+        let t = [logit(0.75), 0.0, 0.5f32.ln(), 0.0];
+        let b = how.cxcywh(t, 3.0, 1.0, 16.0, [10.0, 20.0]);
+        let want = [
+            (1.2 * 0.75 - 0.1 + 3.0) * 16.0,
+            (1.2 * 0.5 - 0.1 + 1.0) * 16.0,
+            5.0,
+            20.0,
+        ];
+        for k in 0..4 {
+            assert!((b[k] - want[k]).abs() < 1e-4, "{b:?} vs {want:?}");
+        }
+        // scale_x_y = 1 is the plain sigmoid centre; a wild size logit stays finite.
+        let b = LevelDecode::Darknet { scale_x_y: 1.0 }.cxcywh(
+            [0.0, 0.0, 1e4, -1e4],
+            0.0,
+            0.0,
+            8.0,
+            [1.0, 1.0],
+        );
+        assert_eq!(b[0], 4.0);
+        assert!(b[2].is_finite() && b[2] > 1e8 && b[3] == 0.0, "{b:?}");
+        // The default decoding is unchanged by the option.
+        let y = LevelDecode::Yolov5.cxcywh(t, 3.0, 1.0, 16.0, [10.0, 20.0]);
+        assert!((y[0] - (2.0 * 0.75 - 0.5 + 3.0) * 16.0).abs() < 1e-4);
+        assert!((y[2] - (2.0 * sigmoid(t[2])).powi(2) * 10.0).abs() < 1e-4);
+    }
+
+    #[test]
+    fn per_level_reads_the_config() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/yolov4.toml");
+        let mut cfg = ModelConfig::from_file(path).unwrap();
+        assert_eq!(LevelDecode::per_level(&cfg), vec![LevelDecode::Yolov5; 3]);
+        cfg.decode = DecodeKind::Darknet;
+        assert_eq!(
+            LevelDecode::per_level(&cfg),
+            vec![LevelDecode::Darknet { scale_x_y: 1.0 }; 3]
+        );
+        cfg.scale_x_y = vec![1.2, 1.1, 1.05];
+        assert_eq!(
+            LevelDecode::per_level(&cfg)[2],
+            LevelDecode::Darknet { scale_x_y: 1.05 }
+        );
     }
 
     #[test]

@@ -19,12 +19,16 @@ pub mod alloc;
 pub mod checkpoint;
 pub mod config;
 pub mod decode;
+pub mod decode_dense;
 pub mod detector;
 pub mod device;
 pub mod flops;
 pub mod nms;
 pub mod nn;
+pub mod npy;
+pub mod onnx;
 pub mod summary;
+pub mod weights;
 pub mod yolov7;
 
 pub use config::ModelConfig;

@@ -133,6 +133,20 @@ pub struct TrainConfig {
     pub autoanchor_bpr: f64,
     /// Keep decoded images in RAM between epochs.
     pub cache_images: bool,
+    /// Fine-tune from these weights (a citrus checkpoint, e.g. one written by `train` or by
+    /// `weights import`): tensors are loaded by name and shape; a head for another class
+    /// count is left freshly initialised (and said). Relative paths are from the working
+    /// directory. Ignored on resume (the checkpoint holds the weights).
+    pub pretrained: Option<PathBuf>,
+    /// Freeze the stem and the first `freeze` stages of the backbone (CSPDarknet's CSP
+    /// stages, E-ELAN's MP + ELAN stages, MobileNet's blocks) for the first `freeze_epochs`
+    /// epochs; 0: nothing frozen.
+    pub freeze: usize,
+    /// Epochs the `freeze` stages stay frozen (then the whole network trains).
+    pub freeze_epochs: usize,
+    /// The tiling a whole photo wants at inference (recorded in the checkpoints' metadata,
+    /// read by `predict`/`eval --tile auto`): for models trained on tiles of larger photos.
+    pub tiling: Option<citrus_model::checkpoint::TilingHint>,
 }
 
 impl Default for TrainConfig {
@@ -164,6 +178,10 @@ impl Default for TrainConfig {
             max_train_images: 0,
             autoanchor_bpr: 0.98,
             cache_images: true,
+            pretrained: None,
+            freeze: 0,
+            freeze_epochs: 0,
+            tiling: None,
         }
     }
 }
@@ -289,6 +307,28 @@ impl TrainConfig {
         bounds::float_in("train.val_iou", self.val_iou as f64, 0.0, 1.0)?;
         bounds::in_range("train.max_det", self.max_det as u64, 1, MAX_DET)?;
         bounds::float_in("train.autoanchor_bpr", self.autoanchor_bpr, 0.0, 1.0)?;
+        bounds::in_range("train.freeze", self.freeze as u64, 0, 64)?;
+        bounds::in_range(
+            "train.freeze_epochs",
+            self.freeze_epochs as u64,
+            0,
+            MAX_EPOCHS,
+        )?;
+        bounds::rule(
+            "train.freeze_epochs",
+            self.freeze == 0 || self.freeze_epochs > 0,
+            "freeze > 0 needs freeze_epochs > 0 (how long the stages stay frozen)",
+        )?;
+        if let Some(p) = &self.pretrained {
+            bounds::rule(
+                "train.pretrained",
+                p.is_file(),
+                format!("{} is not a file", p.display()),
+            )?;
+        }
+        if let Some(h) = &self.tiling {
+            h.validate()?;
+        }
         Ok(())
     }
 }

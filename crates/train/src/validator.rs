@@ -1,12 +1,14 @@
 //! Validation: run a model over a loader without augmentation, through the inference layer's
 //! [`predict_tensor`] (decode, NMS, boxes mapped back to the original images), and accumulate
-//! the metrics (ultralytics' validator).
+//! the metrics (ultralytics' validator); or detect whole photos in tiles merged back
+//! ([`validate_tiled`], the panorama mode).
 
 use std::time::Instant;
 
 use burn::prelude::*;
+use citrus_data::imageio::open_rgb;
 use citrus_data::{Dataset, Loader};
-use citrus_infer::{PredictConfig, Timings, predict_tensor};
+use citrus_infer::{PredictConfig, Predictor, TileConfig, Timings, detect_tiled, predict_tensor};
 use citrus_model::Detector;
 
 use crate::metrics::{EvalConfig, Evaluator, GroundTruth, Summary};
@@ -55,4 +57,91 @@ pub fn validate(
         t_pre = Instant::now();
     }
     (ev.summary(), t.per_image())
+}
+
+/// What [`validate_tiled`] measured besides the metrics.
+#[derive(Debug, Clone)]
+pub struct TiledRun {
+    /// Time per image (decode, the model's stages summed over its tiles, merge, total) and
+    /// tiles per image, as JSON for the report.
+    pub timings: serde_json::Value,
+    /// The tiling settings and box counts, as JSON for the report.
+    pub tiling: serde_json::Value,
+    /// Images evaluated.
+    pub images: usize,
+}
+
+/// Detects the images `indices` of `ds` in tiles merged back into whole images
+/// (`citrus_infer::detect_tiled`) and adds them to `ev`, so several calls (the folds of a
+/// leave-one-out protocol) can pool their images into one evaluation. An image that cannot be
+/// decoded is left out and said; none readable at all is an error.
+pub fn validate_tiled(
+    p: &mut Predictor,
+    ds: &Dataset,
+    indices: &[usize],
+    t: &TileConfig,
+    max_det: usize,
+    ev: &mut Evaluator,
+) -> anyhow::Result<TiledRun> {
+    let before = ev.num_images();
+    p.reset_timings();
+    let (mut decode_ms, mut whole_ms, mut tiles, mut raw, mut skipped) =
+        (0.0, 0.0, 0usize, 0usize, 0usize);
+    for (k, &i) in indices.iter().enumerate() {
+        let path = &ds.samples[i].image;
+        let t0 = Instant::now();
+        let img = match open_rgb(path) {
+            Ok(img) => img,
+            Err(e) => {
+                // The split was checked on load; an image that still fails is left out
+                // (and said), not counted as an image with no detections.
+                eprintln!("skipped: {e:#}");
+                skipped += 1;
+                continue;
+            }
+        };
+        let t1 = Instant::now();
+        let r = detect_tiled(p, &img, t)?;
+        whole_ms += t1.elapsed().as_secs_f64() * 1e3;
+        decode_ms += (t1 - t0).as_secs_f64() * 1e3;
+        tiles += r.tiles;
+        raw += r.raw.len();
+        let dets = &r.detections[..r.detections.len().min(max_det)];
+        ev.add_image(dets, &ground_truth(ds, i));
+        eprintln!(
+            "{}/{}: {} tiles, {} boxes merged into {}",
+            k + 1,
+            indices.len(),
+            r.tiles,
+            r.raw.len(),
+            r.detections.len()
+        );
+    }
+    let n = ev.num_images() - before;
+    if n == 0 {
+        anyhow::bail!("no image of split `{}` could be read", ds.split);
+    }
+    let per = |v: f64| v / n as f64;
+    let model = p.timings();
+    let model_ms = model.total_ms();
+    let timings = serde_json::json!({
+        "image_decode_ms": per(decode_ms),
+        "preprocess_ms": per(model.preprocess_ms),
+        "inference_ms": per(model.inference_ms),
+        "nms_ms": per(model.nms_ms),
+        "merge_ms": per(whole_ms - model_ms).max(0.0),
+        "total_ms": per(whole_ms),
+        "tiles_per_image": tiles as f64 / n as f64,
+        "ms_per_tile": model_ms / model.images.max(1) as f64,
+    });
+    let tiling = serde_json::json!({
+        "config": t,
+        "raw_boxes": raw,
+        "skipped_images": skipped,
+    });
+    Ok(TiledRun {
+        timings,
+        tiling,
+        images: n,
+    })
 }

@@ -6,6 +6,9 @@
 //!   exit 1 when samples were skipped (the output holds the others), 2 when the output folder
 //!   is inside the input.
 //! - `dataset synth --out DIR --images N --seed S [--val-fraction 0.2]`
+//! - `dataset synth --generator v2 --out DIR [--panoramas N] [--crops N] [--size WxH]...
+//!   [--crop-size 640] [--depth] [--options FILE.json]`: the synthetic orchard v2 (whole-tree
+//!   panoramas and crops, `names: {0: orange}`); v1 stays the default.
 //!
 //! Exit codes (citrus_core::cli): 0 ok, 1 runtime error or failed check, 2 usage error.
 
@@ -14,6 +17,7 @@ use citrus_core::bounds::float_in;
 use citrus_core::cli;
 use citrus_data::convert::{ConvertOptions, Format, convert};
 use citrus_data::dataset::{CacheMode, LoadOptions};
+use citrus_data::synth::v2::{SynthV2Options, generate as generate_v2};
 use citrus_data::synth::{SynthOptions, write_dataset};
 use citrus_data::{DataConfig, DatasetError};
 use clap::{Parser, Subcommand, ValueEnum};
@@ -90,15 +94,83 @@ enum Cmd {
     Synth {
         #[arg(long)]
         out: PathBuf,
-        #[arg(long, default_value_t = 500)]
-        images: usize,
+        /// v1: 640x480 robot-camera scenes with depth (the default training data); v2:
+        /// whole-tree panoramas and crops made to transfer to real photos.
+        #[arg(long, value_enum, default_value_t = Generator::V1)]
+        generator: Generator,
+        /// v1 only: images to render (default 500).
+        #[arg(long)]
+        images: Option<usize>,
         #[arg(long, default_value_t = 0)]
         seed: u64,
-        #[arg(long, default_value_t = 0.2)]
-        val_fraction: f64,
-        #[arg(long, default_value_t = 0.1)]
-        test_fraction: f64,
+        /// Default: 0.2 (v1), 0.1 of the scenes (v2).
+        #[arg(long)]
+        val_fraction: Option<f64>,
+        /// Default: 0.1 (v1), 0 (v2).
+        #[arg(long)]
+        test_fraction: Option<f64>,
+        #[command(flatten)]
+        v2: SynthV2Args,
     },
+}
+
+/// Which synthetic orchard.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum Generator {
+    V1,
+    V2,
+}
+
+/// Flags of `synth --generator v2`.
+#[derive(Debug, clap::Args)]
+struct SynthV2Args {
+    /// v2: whole-sensor panoramas to render.
+    #[arg(long)]
+    panoramas: Option<usize>,
+    /// v2: crops to render (windows of a scene's sensor, at its pixel scale).
+    #[arg(long)]
+    crops: Option<usize>,
+    /// v2: sensor size WxH (repeat for several; each scene draws one). Default 4032x3024
+    /// and 6048x3024.
+    #[arg(long, value_parser = parse_size)]
+    size: Vec<(u32, u32)>,
+    /// v2: side of a square crop, pixels (default 640).
+    #[arg(long)]
+    crop_size: Option<u32>,
+    /// v2: crops cut from one scene (default 4).
+    #[arg(long)]
+    crops_per_scene: Option<usize>,
+    /// v2: also write depth/*.png (16-bit mm).
+    #[arg(long)]
+    depth: bool,
+    /// v2: every setting as JSON (the library's SynthV2Options; flags override it).
+    #[arg(long)]
+    options: Option<PathBuf>,
+}
+
+impl SynthV2Args {
+    fn any(&self) -> bool {
+        self.panoramas.is_some()
+            || self.crops.is_some()
+            || !self.size.is_empty()
+            || self.crop_size.is_some()
+            || self.crops_per_scene.is_some()
+            || self.depth
+            || self.options.is_some()
+    }
+}
+
+/// `WxH`, e.g. `4032x3024`.
+fn parse_size(s: &str) -> Result<(u32, u32), String> {
+    let (w, h) = s
+        .split_once(['x', 'X'])
+        .ok_or_else(|| format!("{s:?}: expected WIDTHxHEIGHT, e.g. 4032x3024"))?;
+    let n = |v: &str| {
+        v.trim()
+            .parse::<u32>()
+            .map_err(|e| format!("{s:?}: {v:?} is not a pixel count: {e}"))
+    };
+    Ok((n(w)?, n(h)?))
 }
 
 /// Largest `synth --images` (a 640x480 scene is about 60 kB of JPEG and depth: 6 GB).
@@ -160,11 +232,37 @@ fn run() -> Result<()> {
         }
         Cmd::Synth {
             out,
+            generator: Generator::V2,
             images,
             seed,
             val_fraction,
             test_fraction,
+            v2,
         } => {
+            if images.is_some() {
+                return Err(cli::usage(
+                    "--images is v1's; v2 takes --panoramas and --crops",
+                ));
+            }
+            synth_v2(out, seed, val_fraction, test_fraction, v2)
+        }
+        Cmd::Synth {
+            out,
+            generator: Generator::V1,
+            images,
+            seed,
+            val_fraction,
+            test_fraction,
+            v2,
+        } => {
+            if v2.any() {
+                return Err(cli::usage(
+                    "--panoramas, --crops, --size, --crop-size, --crops-per-scene, --depth and --options need --generator v2",
+                ));
+            }
+            let images = images.unwrap_or(500);
+            let val_fraction = val_fraction.unwrap_or(0.2);
+            let test_fraction = test_fraction.unwrap_or(0.1);
             citrus_core::bounds::in_range("--images", images as u64, 1, MAX_SYNTH_IMAGES)
                 .map_err(cli::usage)?;
             float_in("--val-fraction", val_fraction, 0.0, 1.0).map_err(cli::usage)?;
@@ -196,6 +294,83 @@ fn run() -> Result<()> {
             Ok(())
         }
     }
+}
+
+/// `synth --generator v2`: options from `--options` (JSON) if given, then the flags.
+fn synth_v2(
+    out: PathBuf,
+    seed: u64,
+    val_fraction: Option<f64>,
+    test_fraction: Option<f64>,
+    a: SynthV2Args,
+) -> Result<()> {
+    let mut opts = match &a.options {
+        Some(p) => {
+            let text = std::fs::read_to_string(p)
+                .with_context(|| format!("cannot read {}", p.display()))?;
+            serde_json::from_str::<SynthV2Options>(&text)
+                .map_err(|e| cli::usage(format!("--options {}: {e}", p.display())))?
+        }
+        None => SynthV2Options::default(),
+    };
+    opts.seed = seed;
+    if a.panoramas.is_some() || a.crops.is_some() {
+        opts.panoramas = a.panoramas.unwrap_or(0);
+        opts.crops = a.crops.unwrap_or(0);
+    }
+    if !a.size.is_empty() {
+        opts.panorama_sizes = a.size;
+    }
+    if let Some(c) = a.crop_size {
+        opts.crop_size = c;
+    }
+    if let Some(k) = a.crops_per_scene {
+        opts.crops_per_scene = k;
+    }
+    opts.write_depth |= a.depth;
+    if let Some(v) = val_fraction {
+        opts.val_fraction = v;
+    }
+    if let Some(v) = test_fraction {
+        opts.test_fraction = v;
+    }
+    // Name the flag where a flag set the field (settings from --options keep their names).
+    opts.validate().map_err(|e| {
+        let m = e.to_string();
+        let field = m.split([' ', ':']).next().unwrap_or("");
+        let flag = match field {
+            "panoramas" | "crops" | "crop_size" | "crops_per_scene" | "val_fraction"
+            | "test_fraction" => format!("--{}", field.replace('_', "-")),
+            "panorama_sizes.width" | "panorama_sizes.height" | "panorama_sizes" => {
+                "--size".to_string()
+            }
+            _ => return cli::usage(m),
+        };
+        cli::usage(format!("{flag}{}", &m[field.len()..]))
+    })?;
+    let t = Instant::now();
+    let s = generate_v2(&out, &opts).with_context(|| format!("synth v2 into {}", out.display()))?;
+    let secs = t.elapsed().as_secs_f64();
+    let images = s.panoramas + s.crops;
+    println!(
+        "wrote {} ({} panoramas, {} crops; {} train, {} val, {} test): {} fruit, {} labelled, in {secs:.2} s ({:.2} images/s)",
+        s.yaml.display(),
+        s.panoramas,
+        s.crops,
+        s.train,
+        s.val,
+        s.test,
+        s.fruits,
+        s.labelled,
+        images as f64 / secs
+    );
+    if let Some(p) = &s.panorama_yaml {
+        println!("panoramas for tiled evaluation: {}", p.display());
+    }
+    if s.labelled == 0 {
+        bail!("no fruit labelled: check the scene settings");
+    }
+    Ok(())
 }
 
 fn check(

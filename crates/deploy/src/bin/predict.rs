@@ -115,7 +115,7 @@ fn run(args: Args) -> Result<()> {
         .imgsz
         .or_else(|| citrus_model::checkpoint::trained_imgsz(&args.weights))
         .unwrap_or(640);
-    let tile = args.tiles.config().map_err(cli::usage)?;
+    let tile = args.tiles.config(&args.weights).map_err(cli::usage)?;
     let device = citrus_model::device::device(args.device.as_deref())?;
     let cfg = PredictConfig {
         imgsz,

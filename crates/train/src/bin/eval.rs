@@ -25,15 +25,14 @@ use clap::Parser;
 use serde_json::json;
 
 use citrus_core::cli;
-use citrus_data::imageio::open_rgb;
 use citrus_data::{DataConfig, Loader};
 use citrus_infer::cli::TileArgs;
-use citrus_infer::{PredictConfig, Predictor, TileConfig, detect_tiled};
+use citrus_infer::{PredictConfig, Predictor};
 use citrus_model::checkpoint;
 use citrus_train::metrics::coco_json::load_dataset;
 use citrus_train::metrics::report::format_table;
-use citrus_train::metrics::{CocoParams, EvalConfig, Evaluator, Summary, write_report};
-use citrus_train::validator::{ground_truth, validate};
+use citrus_train::metrics::{CocoParams, EvalConfig, Evaluator, write_report};
+use citrus_train::validator::{validate, validate_tiled};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -179,7 +178,7 @@ fn run_weights(args: &Args, weights: &Path, yaml: &Path) -> Result<()> {
         .imgsz
         .or_else(|| citrus_model::checkpoint::trained_imgsz(weights))
         .unwrap_or(640);
-    let tile = args.tiles.config().map_err(cli::usage)?;
+    let tile = args.tiles.config(weights).map_err(cli::usage)?;
     let device = citrus_model::device::device(args.device.as_deref())?;
     let data = data_config(yaml, weights)?;
     let (ds, check) = data.split(&args.split)?;
@@ -236,7 +235,12 @@ fn run_weights(args: &Args, weights: &Path, yaml: &Path) -> Result<()> {
             });
             (summary, timings, serde_json::Value::Null)
         }
-        Some(t) => evaluate_tiled(&mut p, &ds, t, args.max_det)?,
+        Some(t) => {
+            let mut ev = Evaluator::with_config(ds.class_names.clone(), EvalConfig::default());
+            let all: Vec<usize> = (0..ds.len()).collect();
+            let r = validate_tiled(&mut p, &ds, &all, t, args.max_det, &mut ev)?;
+            (ev.summary(), r.timings, r.tiling)
+        }
     };
     let wall_s = t_run.elapsed().as_secs_f64();
     let dir = report_dir(args, &model_name);
@@ -283,72 +287,6 @@ fn run_weights(args: &Args, weights: &Path, yaml: &Path) -> Result<()> {
     );
     println!("report written to {}", dir.display());
     Ok(())
-}
-
-/// Evaluates whole images detected in tiles and merged. Returns the summary, the time per
-/// image (the sums over its tiles, the merge, and all of it) and the tiling settings.
-fn evaluate_tiled(
-    p: &mut Predictor,
-    ds: &citrus_data::Dataset,
-    t: &TileConfig,
-    max_det: usize,
-) -> Result<(Summary, serde_json::Value, serde_json::Value)> {
-    let mut ev = Evaluator::with_config(ds.class_names.clone(), EvalConfig::default());
-    let (mut decode_ms, mut whole_ms, mut tiles, mut raw, mut skipped) =
-        (0.0, 0.0, 0usize, 0usize, 0usize);
-    for i in 0..ds.len() {
-        let path = &ds.samples[i].image;
-        let t0 = Instant::now();
-        let img = match open_rgb(path) {
-            Ok(img) => img,
-            Err(e) => {
-                // The split was checked on load; an image that still fails is left out
-                // (and said), not counted as an image with no detections.
-                eprintln!("skipped: {e:#}");
-                skipped += 1;
-                continue;
-            }
-        };
-        let t1 = Instant::now();
-        let r = detect_tiled(p, &img, t)?;
-        whole_ms += t1.elapsed().as_secs_f64() * 1e3;
-        decode_ms += (t1 - t0).as_secs_f64() * 1e3;
-        tiles += r.tiles;
-        raw += r.raw.len();
-        let dets = &r.detections[..r.detections.len().min(max_det)];
-        ev.add_image(dets, &ground_truth(ds, i));
-        eprintln!(
-            "{}/{}: {} tiles, {} boxes merged into {}",
-            i + 1,
-            ds.len(),
-            r.tiles,
-            r.raw.len(),
-            r.detections.len()
-        );
-    }
-    let n = ev.num_images();
-    if n == 0 {
-        bail!("no image of split `{}` could be read", ds.split);
-    }
-    let per = |v: f64| v / n as f64;
-    let model = p.timings();
-    let model_ms = model.total_ms();
-    let timings = json!({
-        "image_decode_ms": per(decode_ms),
-        "preprocess_ms": per(model.preprocess_ms),
-        "inference_ms": per(model.inference_ms),
-        "nms_ms": per(model.nms_ms),
-        "merge_ms": per(whole_ms - model_ms).max(0.0),
-        "total_ms": per(whole_ms),
-        "tiles_per_image": tiles as f64 / n as f64,
-        "ms_per_tile": model_ms / model.images.max(1) as f64,
-    });
-    let tiling = json!({
-        "config": t,
-        "raw_boxes": raw,
-        "skipped_images": skipped,
-    });
-    Ok((ev.summary(), timings, tiling))
 }
 
 fn main() -> ExitCode {

@@ -96,6 +96,21 @@ impl Trainer {
             a.mixup = 0.0;
             self.loader.set_augment(a)?;
         }
+        // Frozen stages: set at the session's first epoch (a resume may start either side of
+        // freeze_epochs) and released at freeze_epochs.
+        if t.freeze > 0 && (epoch == self.first_epoch || epoch == t.freeze_epochs) {
+            let stages = if epoch < t.freeze_epochs { t.freeze } else { 0 };
+            let (m, n) = super::freeze::freeze(model, stages);
+            model = m;
+            if stages > 0 {
+                eprintln!(
+                    "epochs {}..{}: {n} tensors of the stem and the first {stages} backbone \
+                     stages frozen",
+                    epoch + 1,
+                    t.freeze_epochs
+                );
+            }
+        }
         let nb = self.loader.len();
         let accumulate = self.cfg.accumulate();
         let bar = progress_bar(nb, format!("{}/{}", epoch + 1, t.epochs));
@@ -209,7 +224,7 @@ impl Trainer {
         };
         self.run.append_results(&row)?;
         let fitness = summary.fitness();
-        let meta = [
+        let mut meta = vec![
             ("epoch", (epoch + 1).to_string()),
             ("fitness", format!("{fitness:.6}")),
             // The training size and class names: predict, eval and simulate default to them.
@@ -219,6 +234,9 @@ impl Trainer {
                 serde_json::to_string(&self.loader.dataset().class_names)?,
             ),
         ];
+        if let Some(h) = &t.tiling {
+            meta.push((checkpoint::TILING_KEY, serde_json::to_string(h)?));
+        }
         // New epoch folder first, then the state pointing at it, then cleanup.
         let (rel, ck) = self.run.checkpoint(epoch + 1);
         std::fs::create_dir_all(&ck)?;

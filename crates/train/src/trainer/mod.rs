@@ -16,6 +16,7 @@
 
 mod data;
 mod epoch;
+pub mod freeze;
 mod run_dir;
 
 use std::path::{Path, PathBuf};
@@ -208,6 +209,14 @@ impl Trainer {
         device.seed(t.seed);
         let ad = device.clone().autodiff();
         let mut model = Detector::new(&cfg.model, &ad);
+        if let (None, Some(p)) = (&resumed, &t.pretrained) {
+            let report = citrus_model::weights::load_pretrained(&mut model, p)
+                .with_context(|| format!("train.pretrained = {}", p.display()))?;
+            eprintln!("pretrained weights {}:", p.display());
+            for line in report.lines() {
+                eprintln!("  {line}");
+            }
+        }
         let mut optim = build_optimizer(&cfg)?;
         let (run, state, created) = match resumed {
             Some((run, s)) => {
@@ -257,7 +266,7 @@ impl Trainer {
                 return Err(e);
             }
         };
-        let loss_fn = YoloLoss::new(model.spec(), cfg.loss.clone(), t.imgsz);
+        let loss_fn = YoloLoss::for_family(model.spec(), &cfg.loss, cfg.model.family, t.imgsz);
         let val = PredictConfig {
             imgsz,
             conf: t.val_conf,

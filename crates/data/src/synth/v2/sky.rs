@@ -1,0 +1,135 @@
+//! Background of the v2 orchard: sky with a horizon-to-zenith gradient and clouds (or an
+//! overcast grey), a hazy distant tree line on the horizon, and the ground (soil with grass
+//! patches) lit by the sun and shaded by the crowns' cast shadows.
+
+use super::render::{Frame, gap, linear_hsv};
+use super::scene::{Layout, dot, norm};
+use crate::rng::rng_for;
+use crate::synth::draw::{fbm, value_noise};
+use rand::Rng;
+
+/// Depth given to the distant tree line, metres.
+const FAR_TREES_M: f32 = 80.0;
+
+/// Fills every pixel of the frame with sky or ground.
+pub(super) fn draw_background(fr: &mut Frame, cam: &super::scene::Camera, lay: &Layout) {
+    let mut rng = rng_for(lay.seed, &[0x5C1]);
+    let sun = &lay.sun;
+    let cloud_seed: u64 = rng.random();
+    let ground_seed: u64 = rng.random();
+    let cover = if sun.overcast {
+        1.0
+    } else {
+        rng.random_range(0.0f32..0.6)
+    };
+    let zenith = [0.03, 0.13 + rng.random_range(0.0..0.05), rng.random_range(0.5..0.75)];
+    let horizon = [0.45, 0.6, rng.random_range(0.85..1.0)];
+    let grey = rng.random_range(0.45f32..0.75);
+    let cloud = if sun.overcast {
+        [grey, grey * 1.02, grey * 1.08]
+    } else {
+        [1.1, 1.1, 1.15]
+    };
+    let band_h = rng.random_range(0.01f32..0.07);
+    let band_col = linear_hsv(rng.random_range(85.0..120.0), 0.35, 0.42);
+    let soil_hue = rng.random_range(22.0f32..38.0);
+    let soil = linear_hsv(soil_hue, rng.random_range(0.25..0.45), rng.random_range(0.5..0.7));
+    let soil_dark = linear_hsv(soil_hue, 0.45, 0.35);
+    let grass = linear_hsv(rng.random_range(70.0..100.0), 0.55, rng.random_range(0.35..0.5));
+    let grass_cover = rng.random_range(0.0f32..0.7);
+    let ground_light = sun.ambient + sun.intensity * sun.dir[1].max(0.0);
+    // Trees whose shadow can reach the ground near the camera: their shadow centres.
+    let shadows: Vec<([f32; 2], f32, usize)> = lay
+        .trees
+        .iter()
+        .enumerate()
+        .map(|(i, t)| {
+            let k = t.center[1] / sun.dir[1].max(0.15);
+            let c = [t.center[0] - sun.dir[0] * k, t.center[2] - sun.dir[2] * k];
+            let r = t.radii[0].max(t.radii[1]).max(t.radii[2]) / sun.dir[1].max(0.15);
+            (c, r, i)
+        })
+        .collect();
+    let shadow_seed = rng.random::<u64>();
+    for y in 0..fr.h {
+        for x in 0..fr.w {
+            let d = cam.ray(x as f32 + 0.5, y as f32 + 0.5);
+            let i = y * fr.w + x;
+            if d[1] < -1e-4 {
+                let t = cam.pos[1] / -d[1];
+                if t < 400.0 {
+                    let g = [cam.pos[0] + d[0] * t, 0.0, cam.pos[2] + d[2] * t];
+                    let big = fbm(ground_seed, g[0], g[2], 0.7);
+                    let fine = value_noise(ground_seed ^ 3, g[0] * 30.0, g[2] * 30.0);
+                    let mut alb = [0.0f32; 3];
+                    for c in 0..3 {
+                        alb[c] = soil[c] + (soil_dark[c] - soil[c]) * big * 0.8;
+                        alb[c] *= 0.85 + 0.3 * fine;
+                    }
+                    if fbm(ground_seed ^ 9, g[0], g[2], 1.6) < grass_cover {
+                        let blade = value_noise(ground_seed ^ 11, g[0] * 90.0, g[2] * 14.0);
+                        alb = grass.map(|v| v * (0.6 + 0.8 * blade));
+                    }
+                    let mut chord = 0.0;
+                    for &(c, r, ti) in &shadows {
+                        let (dx, dz) = (g[0] - c[0], g[2] - c[1]);
+                        if dx * dx + dz * dz < r * r {
+                            chord += lay.trees[ti].chord(g, sun.dir);
+                        }
+                    }
+                    let lit = if chord > 0.0 {
+                        gap(g, sun, shadow_seed, (-sun.extinction * chord).exp())
+                    } else {
+                        1.0
+                    };
+                    let e = sun.ambient + sun.intensity * lit * sun.dir[1].max(0.0);
+                    // Aerial haze towards the far ground.
+                    let haze = 1.0 - (-t / 120.0).exp();
+                    let mut col = [0.0; 3];
+                    for c in 0..3 {
+                        let lit_c = alb[c] * e * sun.tint[c];
+                        col[c] = lit_c + (horizon[c] * ground_light * 0.6 - lit_c) * haze;
+                    }
+                    fr.rgb[i] = col;
+                    fr.z[i] = t;
+                    continue;
+                }
+            }
+            let n = norm(d);
+            let elev = n[1].max(0.0);
+            // Distant tree line along the horizon.
+            let az = n[0].atan2(n[2]);
+            let line = band_h * (0.4 + 1.2 * fbm(cloud_seed ^ 7, az * 40.0, 0.0, 1.0));
+            if elev < line {
+                let k = 0.35 + 0.3 * value_noise(cloud_seed ^ 8, az * 900.0, elev * 900.0);
+                let e = ground_light * k;
+                fr.rgb[i] = [
+                    band_col[0] * e + horizon[0] * 0.15,
+                    band_col[1] * e + horizon[1] * 0.15,
+                    band_col[2] * e + horizon[2] * 0.15,
+                ];
+                fr.z[i] = FAR_TREES_M;
+                continue;
+            }
+            let g = elev.sqrt();
+            let mut col = [0.0; 3];
+            for c in 0..3 {
+                col[c] = horizon[c] + (zenith[c] - horizon[c]) * g;
+            }
+            if sun.overcast {
+                col = cloud;
+            }
+            // Clouds on a plane 1 km up.
+            let h = 1.0 / elev.max(0.03);
+            let cl = fbm(cloud_seed, n[0] * h * 2.0, n[2] * h * 2.0, 1.0);
+            let m = ((cl - (1.0 - cover)) * 4.0).clamp(0.0, 1.0);
+            let shade = 0.75 + 0.25 * fbm(cloud_seed ^ 1, n[0] * h * 6.0, n[2] * h * 6.0, 1.0);
+            for c in 0..3 {
+                col[c] += (cloud[c] * shade - col[c]) * m;
+            }
+            // Glow around the sun.
+            let s = dot(n, sun.dir).max(0.0).powi(32) * sun.intensity * 0.8;
+            fr.rgb[i] = [col[0] + s, col[1] + s, col[2] + s * 0.9];
+        }
+    }
+}

@@ -1,0 +1,553 @@
+//! The papers' ablation tables, trained and measured here: every row of a [`Table`] is one
+//! model config (`configs/...`, nano scale) trained with the same base settings at the same
+//! budget (data, image size, epochs) for each seed, evaluated on the test split, and the
+//! rows' means and spreads over seeds written as `<out>/<table>.md` and `<table>.json`.
+//!
+//! Row by row and seed by seed the work is resumable: a run folder
+//! `<runs>/<table>/<row>-s<seed>/` whose `ablation.json` exists is finished and read back, one
+//! with a `state.json` is resumed by the trainer (`--resume`), one without (an interruption
+//! before its first epoch was saved) is started over. A folder trained with other settings
+//! (another budget, data or base config) is refused rather than mixed into the table.
+//!
+//! The test figures are the trainer's final report on the best weights (`test/metrics.json`:
+//! [`crate::validate`] on the test split, the function `eval` runs, into [`crate::metrics`]),
+//! so no metric is computed here. Params and GFLOPs come from
+//! [`citrus_model::summary::summarize`] at the table's image size; train images/s is the
+//! mean of the run's `results.csv` column (training only, validation left out).
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, bail};
+use citrus_data::DataConfig;
+use citrus_model::ModelConfig;
+use serde::{Deserialize, Serialize};
+
+use crate::config::RunConfig;
+use crate::trainer::{self, TrainOptions, write_atomic};
+
+/// One row of a table: a model config, trained as the others are.
+#[derive(Debug, Clone, Copy)]
+pub struct Row {
+    /// Short name, also the run folder's stem.
+    pub key: &'static str,
+    /// The row's label in the table (the paper's).
+    pub label: &'static str,
+    /// The model config, relative to the configs folder.
+    pub config: &'static str,
+}
+
+/// The two papers' tables.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Table {
+    /// AC-YOLO's Table 3: YOLOv4 -> +AC -> +Mish -> AC-YOLO.
+    AcYolo,
+    /// CA-YOLOv7 against YOLOv7 and its MobileNet variant.
+    CaYolov7,
+}
+
+const AC_YOLO_ROWS: [Row; 4] = [
+    Row {
+        key: "yolov4",
+        label: "YOLOv4",
+        config: "ablation/yolov4-n.toml",
+    },
+    Row {
+        key: "yolov4-ac",
+        label: "+AC",
+        config: "ablation/yolov4-ac-n.toml",
+    },
+    Row {
+        key: "yolov4-ac-mish",
+        label: "+AC +Mish",
+        config: "ablation/yolov4-ac-mish-n.toml",
+    },
+    // The paper's final model: + CBAM, P2-P4 and its 3-conv PANet blocks.
+    Row {
+        key: "ac-yolo",
+        label: "AC-YOLO (+CBAM, P2-P4)",
+        config: "ac-yolo-n.toml",
+    },
+];
+
+const CA_YOLOV7_ROWS: [Row; 3] = [
+    Row {
+        key: "yolov7",
+        label: "YOLOv7",
+        config: "ablation/yolov7-n.toml",
+    },
+    Row {
+        key: "ca-yolov7",
+        label: "CA-YOLOv7",
+        config: "ca-yolov7-n.toml",
+    },
+    Row {
+        key: "ca-yolov7-mobilenet",
+        label: "CA-YOLOv7-MobileNet",
+        config: "ablation/ca-yolov7-mobilenet-n.toml",
+    },
+];
+
+impl Table {
+    /// `ac-yolo` or `ca-yolov7`.
+    pub fn parse(name: &str) -> Option<Self> {
+        match name {
+            "ac-yolo" => Some(Self::AcYolo),
+            "ca-yolov7" => Some(Self::CaYolov7),
+            _ => None,
+        }
+    }
+
+    /// The table's name (its file stem).
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::AcYolo => "ac-yolo",
+            Self::CaYolov7 => "ca-yolov7",
+        }
+    }
+
+    /// The rows, in the paper's order.
+    pub fn rows(self) -> &'static [Row] {
+        match self {
+            Self::AcYolo => &AC_YOLO_ROWS,
+            Self::CaYolov7 => &CA_YOLOV7_ROWS,
+        }
+    }
+}
+
+/// What to run and where.
+#[derive(Debug, Clone)]
+pub struct AblationOptions {
+    /// The table.
+    pub table: Table,
+    /// Folder of the row configs (`configs`).
+    pub configs: PathBuf,
+    /// The run config whose `[train]`, `[augment]` and `[loss]` every row trains with (its
+    /// `[model]` is replaced by the row's).
+    pub base: PathBuf,
+    /// `[train] data`: a data.yaml with a test split, or `"synthetic"`.
+    pub data: String,
+    /// Training and evaluation input side.
+    pub imgsz: usize,
+    /// Epochs of every run.
+    pub epochs: usize,
+    /// Seeds per row: the base config's seed, +1, ...
+    pub seeds: usize,
+    /// Parent of the tables' run folders (`runs/ablation`).
+    pub runs: PathBuf,
+    /// Where `<table>.md` and `<table>.json` go (`benches/ablation`).
+    pub out: PathBuf,
+    /// Backend (`flex` by default).
+    pub device: Option<String>,
+}
+
+/// One trained and evaluated run: a row at one seed.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct RunResult {
+    /// The row's key.
+    pub row: String,
+    /// The training seed.
+    pub seed: u64,
+    /// The run folder.
+    pub run_dir: PathBuf,
+    /// Epochs trained.
+    pub epochs: usize,
+    /// Test figures of the best weights; `params`, `gflops`, `train_images_per_s` too.
+    pub metrics: BTreeMap<String, f64>,
+}
+
+/// Mean and spread of one figure over a row's seeds.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Stat {
+    /// Mean over seeds.
+    pub mean: f64,
+    /// Sample standard deviation over seeds (0 for one seed).
+    pub std: f64,
+    /// Smallest value.
+    pub min: f64,
+    /// Largest value.
+    pub max: f64,
+}
+
+impl Stat {
+    fn of(values: &[f64]) -> Self {
+        let n = values.len().max(1) as f64;
+        let mean = values.iter().sum::<f64>() / n;
+        let var = match values.len() {
+            0 | 1 => 0.0,
+            k => values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (k - 1) as f64,
+        };
+        Self {
+            mean,
+            std: var.sqrt(),
+            min: values.iter().copied().fold(f64::INFINITY, f64::min),
+            max: values.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+        }
+    }
+}
+
+/// A row's runs and their statistics.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct RowReport {
+    /// The row's key.
+    pub key: String,
+    /// The row's label.
+    pub label: String,
+    /// Its model config.
+    pub config: String,
+    /// One entry per seed.
+    pub runs: Vec<RunResult>,
+    /// Per figure (see [`FIGURES`]), over the seeds.
+    pub stats: BTreeMap<String, Stat>,
+}
+
+/// A whole table: the settings it ran with and its rows.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct TableReport {
+    /// `ac-yolo` or `ca-yolov7`.
+    pub table: String,
+    /// The dataset.
+    pub data: String,
+    /// The base run config.
+    pub base: String,
+    /// Input side.
+    pub imgsz: usize,
+    /// Epochs per run.
+    pub epochs: usize,
+    /// Seeds per row.
+    pub seeds: Vec<u64>,
+    /// The rows, in the paper's order.
+    pub rows: Vec<RowReport>,
+}
+
+/// The figures of a table, in column order: key in [`RunResult::metrics`] and column title.
+pub const FIGURES: [(&str, &str); 10] = [
+    ("precision", "P"),
+    ("recall", "R"),
+    ("map50", "mAP50"),
+    ("map50_95", "mAP50-95"),
+    ("ap_small", "APs"),
+    ("ar_small", "ARs"),
+    ("params", "Params (M)"),
+    ("gflops", "GFLOPs"),
+    ("train_images_per_s", "train img/s"),
+    ("train_seconds", "train s"),
+];
+
+/// The run config of a row at one seed: the base config with the row's `[model]` and the
+/// table's data, size, epochs, seed and run name. Validated (the size must suit every row's
+/// stride).
+pub fn row_config(opts: &AblationOptions, row: &Row, seed: u64) -> anyhow::Result<RunConfig> {
+    let mut cfg = RunConfig::from_file(&opts.base)?;
+    cfg.model = ModelConfig::from_file(opts.configs.join(row.config))?;
+    cfg.train.name = run_name(row, seed);
+    cfg.train.data = opts.data.clone();
+    cfg.train.imgsz = opts.imgsz;
+    cfg.train.epochs = opts.epochs;
+    cfg.train.seed = seed;
+    cfg.validate()
+        .with_context(|| format!("row {} ({})", row.key, row.config))?;
+    Ok(cfg)
+}
+
+fn run_name(row: &Row, seed: u64) -> String {
+    format!("{}-s{seed}", row.key)
+}
+
+/// The seeds of a table: the base config's seed and the next ones.
+pub fn seeds(opts: &AblationOptions) -> anyhow::Result<Vec<u64>> {
+    let base = RunConfig::from_file(&opts.base)?.train.seed;
+    Ok((0..opts.seeds as u64).map(|k| base + k).collect())
+}
+
+/// The folder holding a table's run folders.
+pub fn table_runs(opts: &AblationOptions) -> PathBuf {
+    opts.runs.join(opts.table.name())
+}
+
+/// Trains (or resumes, or reads back) and evaluates one row at one seed.
+pub fn run_row(opts: &AblationOptions, row: &Row, seed: u64) -> anyhow::Result<RunResult> {
+    let cfg = row_config(opts, row, seed)?;
+    let root = table_runs(opts);
+    let dir = root.join(run_name(row, seed));
+    let marker = dir.join("ablation.json");
+    let resume = if dir.exists() {
+        check_same_settings(&dir, &cfg)?;
+        if let Ok(text) = std::fs::read_to_string(&marker) {
+            let done: RunResult =
+                serde_json::from_str(&text).with_context(|| format!("bad {}", marker.display()))?;
+            eprintln!("{}: finished earlier, not retrained", dir.display());
+            return Ok(done);
+        }
+        if dir.join("state.json").exists() {
+            true
+        } else {
+            // Interrupted before its first epoch was saved: nothing to resume.
+            eprintln!("{}: no finished epoch, starting it over", dir.display());
+            std::fs::remove_dir_all(&dir)
+                .with_context(|| format!("cannot remove {}", dir.display()))?;
+            false
+        }
+    } else {
+        false
+    };
+    let train_opts = TrainOptions {
+        runs_root: root.clone(),
+        stop_after: None,
+        device: opts.device.clone(),
+    };
+    eprintln!(
+        "== {} {} (seed {seed}): {}",
+        opts.table.name(),
+        row.label,
+        if resume { "resuming" } else { "training" }
+    );
+    let outcome = trainer::train(cfg.clone(), resume.then_some(dir.as_path()), &train_opts)?;
+    if outcome.run_dir != dir {
+        bail!(
+            "the trainer wrote {} instead of {}",
+            outcome.run_dir.display(),
+            dir.display()
+        );
+    }
+    let result = measure(opts, row, seed, &dir, outcome.epochs_run)?;
+    write_atomic(&marker, serde_json::to_string_pretty(&result)?.as_bytes())?;
+    Ok(result)
+}
+
+/// A run folder left by an earlier call must hold the same settings.
+fn check_same_settings(dir: &Path, cfg: &RunConfig) -> anyhow::Result<()> {
+    let path = dir.join("config.toml");
+    let Ok(text) = std::fs::read_to_string(&path) else {
+        if dir.join("state.json").exists() || dir.join("ablation.json").exists() {
+            bail!("{} is missing from a finished run", path.display());
+        }
+        return Ok(());
+    };
+    let stored: RunConfig =
+        toml::from_str(&text).with_context(|| format!("bad {}", path.display()))?;
+    if toml::to_string(&stored)? != toml::to_string(cfg)? {
+        bail!(
+            "{} was trained with other settings than this table's (data, size, epochs, base \
+             config or the row's model); remove it or give another runs folder",
+            dir.display()
+        );
+    }
+    Ok(())
+}
+
+/// The figures of a finished run: its test report, size and speed.
+fn measure(
+    opts: &AblationOptions,
+    row: &Row,
+    seed: u64,
+    dir: &Path,
+    epochs: usize,
+) -> anyhow::Result<RunResult> {
+    let report = dir.join("test").join("metrics.json");
+    let text = std::fs::read_to_string(&report).with_context(|| {
+        format!(
+            "{} is missing: the dataset needs a test split",
+            report.display()
+        )
+    })?;
+    let m: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("bad {}", report.display()))?;
+    let num = |v: &serde_json::Value, what: &str| {
+        v.as_f64()
+            .with_context(|| format!("{}: no number `{what}`", report.display()))
+    };
+    let mut metrics = BTreeMap::new();
+    for k in ["precision", "recall", "map50", "map50_95"] {
+        metrics.insert(k.to_string(), num(&m[k], k)?);
+    }
+    metrics.insert("ap_small".into(), num(&m["coco"]["APs"], "coco.APs")?);
+    metrics.insert("ar_small".into(), num(&m["coco"]["ARs"], "coco.ARs")?);
+    let device = citrus_model::device::device(opts.device.as_deref())?;
+    let best = dir.join("weights").join("best.safetensors");
+    let model = citrus_model::checkpoint::load(&best, &device)?;
+    let s = citrus_model::summary::summarize(&model, opts.imgsz, &device)?;
+    metrics.insert("params".into(), s.params as f64 / 1e6);
+    metrics.insert("gflops".into(), s.gflops);
+    let (ips, seconds) = training_speed(&dir.join("results.csv"))?;
+    metrics.insert("train_images_per_s".into(), ips);
+    metrics.insert("train_seconds".into(), seconds);
+    Ok(RunResult {
+        row: row.key.into(),
+        seed,
+        run_dir: dir.to_path_buf(),
+        epochs,
+        metrics,
+    })
+}
+
+/// Mean training images/s and total training seconds over the epochs of `results.csv`.
+fn training_speed(csv: &Path) -> anyhow::Result<(f64, f64)> {
+    let text =
+        std::fs::read_to_string(csv).with_context(|| format!("cannot read {}", csv.display()))?;
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
+    let col = |name: &str| {
+        header
+            .iter()
+            .position(|h| *h == name)
+            .with_context(|| format!("{}: no column {name}", csv.display()))
+    };
+    let (ips, secs) = (col("images_per_s")?, col("epoch_s")?);
+    let (mut sum_ips, mut sum_s, mut n) = (0.0, 0.0, 0usize);
+    for (i, line) in lines.enumerate() {
+        let f: Vec<&str> = line.split(',').collect();
+        let get = |c: usize| -> anyhow::Result<f64> {
+            f.get(c)
+                .and_then(|v| v.parse().ok())
+                .with_context(|| format!("{}:{}: bad row", csv.display(), i + 2))
+        };
+        sum_ips += get(ips)?;
+        sum_s += get(secs)?;
+        n += 1;
+    }
+    if n == 0 {
+        bail!("{} has no epoch rows", csv.display());
+    }
+    Ok((sum_ips / n as f64, sum_s))
+}
+
+/// Runs the whole table (every row, every seed; finished runs are read back) and writes
+/// `<out>/<table>.md` and `<table>.json`. Every row's config is checked before the first
+/// run starts.
+pub fn run_table(opts: &AblationOptions) -> anyhow::Result<TableReport> {
+    let seeds = seeds(opts)?;
+    for row in opts.table.rows() {
+        row_config(opts, row, seeds[0])?;
+    }
+    check_test_split(opts)?;
+    let mut rows = Vec::new();
+    for row in opts.table.rows() {
+        let mut runs = Vec::new();
+        for &seed in &seeds {
+            runs.push(run_row(opts, row, seed)?);
+        }
+        let stats = FIGURES
+            .iter()
+            .map(|(k, _)| {
+                let v: Vec<f64> = runs
+                    .iter()
+                    .filter_map(|r| r.metrics.get(*k))
+                    .copied()
+                    .collect();
+                (k.to_string(), Stat::of(&v))
+            })
+            .collect();
+        rows.push(RowReport {
+            key: row.key.into(),
+            label: row.label.into(),
+            config: row.config.into(),
+            runs,
+            stats,
+        });
+    }
+    let report = TableReport {
+        table: opts.table.name().into(),
+        data: opts.data.clone(),
+        base: opts.base.display().to_string(),
+        imgsz: opts.imgsz,
+        epochs: opts.epochs,
+        seeds,
+        rows,
+    };
+    std::fs::create_dir_all(&opts.out)
+        .with_context(|| format!("cannot create {}", opts.out.display()))?;
+    let stem = opts.out.join(opts.table.name());
+    write_atomic(
+        &stem.with_extension("json"),
+        (serde_json::to_string_pretty(&report)? + "\n").as_bytes(),
+    )?;
+    write_atomic(&stem.with_extension("md"), markdown(&report).as_bytes())?;
+    Ok(report)
+}
+
+/// A table needs a test split: checked before any training.
+fn check_test_split(opts: &AblationOptions) -> anyhow::Result<()> {
+    if opts.data == "synthetic" {
+        let s = RunConfig::from_file(&opts.base)?.train.synth;
+        if s.test_fraction <= 0.0 {
+            bail!(
+                "{}: [train.synth] test_fraction is 0: the synthetic orchard would have no \
+                 test split",
+                opts.base.display()
+            );
+        }
+        return Ok(());
+    }
+    let dc = DataConfig::from_yaml(&opts.data)?;
+    if !dc.split_names().contains(&"test") {
+        bail!("{} has no test split to evaluate on", opts.data);
+    }
+    Ok(())
+}
+
+/// The table as Markdown: one line per row, `mean ± std` over seeds.
+pub fn markdown(r: &TableReport) -> String {
+    let mut s = format!(
+        "# {} ablation\n\nData `{}`, {} px, {} epochs per run, seeds {:?}, base config `{}`. \
+         Test split, best weights (by val fitness); mean ± sample std over seeds. APs/ARs: \
+         COCO small-area (< 32² px) AP and AR (-1: no small box in the test split). Params and \
+         GFLOPs at {} px; train img/s: training only (validation left out).\n\n",
+        r.table, r.data, r.imgsz, r.epochs, r.seeds, r.base, r.imgsz
+    );
+    s.push_str("| row |");
+    for (_, title) in FIGURES {
+        s.push_str(&format!(" {title} |"));
+    }
+    s.push_str("\n|---|");
+    s.push_str(&"---:|".repeat(FIGURES.len()));
+    s.push('\n');
+    for row in &r.rows {
+        s.push_str(&format!("| {} |", row.label));
+        for (k, _) in FIGURES {
+            let cell = match row.stats.get(k) {
+                Some(st) => {
+                    let digits = match k {
+                        "params" | "gflops" => 2,
+                        "train_images_per_s" | "train_seconds" => 1,
+                        _ => 3,
+                    };
+                    if r.seeds.len() > 1 {
+                        format!("{:.d$} ± {:.d$}", st.mean, st.std, d = digits)
+                    } else {
+                        format!("{:.d$}", st.mean, d = digits)
+                    }
+                }
+                None => "–".into(),
+            };
+            s.push_str(&format!(" {cell} |"));
+        }
+        s.push('\n');
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stats_are_mean_and_sample_std() {
+        let s = Stat::of(&[1.0, 2.0, 3.0, 4.0]);
+        assert_eq!((s.mean, s.min, s.max), (2.5, 1.0, 4.0));
+        assert!((s.std - (5.0f64 / 3.0).sqrt()).abs() < 1e-12);
+        assert_eq!(Stat::of(&[0.7]).std, 0.0);
+    }
+
+    #[test]
+    fn every_row_config_exists_and_is_nano() {
+        let configs = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs");
+        for table in [Table::AcYolo, Table::CaYolov7] {
+            for row in table.rows() {
+                let m = ModelConfig::from_file(configs.join(row.config)).unwrap();
+                assert!(m.width <= 0.25 && m.depth <= 0.5, "{}: {m:?}", row.config);
+            }
+            assert_eq!(Table::parse(table.name()), Some(table));
+        }
+    }
+}

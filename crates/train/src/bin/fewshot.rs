@@ -1,0 +1,136 @@
+//! `fewshot --config RUN.toml --data PHOTOS [--out benches/citrus/NAME]`: leave-one-photo-out
+//! fine-tuning on a handful of real photos (`citrus_train::fewshot`). For each photo, the run
+//! is trained on tiles of the other photos and evaluated on the held-out photo whole (tiled,
+//! merged); the held-out detections are pooled into one evaluation. Writes
+//! `<out>.json` and `<out>.md`; the folds live under `--work` and resume when interrupted.
+//!
+//! Exit codes: 0 done, 1 a runtime error, 2 a usage error (a flag or config value refused).
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Context;
+use citrus_core::cli;
+use citrus_data::DataConfig;
+use citrus_data::tile_cut::TileCut;
+use citrus_model::alloc::CachingAlloc;
+use citrus_train::config::{RunConfig, RunConfigError};
+use citrus_train::fewshot::FewShot;
+use clap::Parser;
+
+// As `train`: reuse the step's large blocks instead of faulting them in again.
+#[global_allocator]
+static ALLOC: CachingAlloc = CachingAlloc::new(4 << 30);
+
+#[derive(Parser)]
+#[command(about = "Leave-one-photo-out few-shot fine-tuning and evaluation")]
+struct Args {
+    /// Run config of every fold ([train] pretrained: where fine-tuning starts; [train.tiling]:
+    /// how a held-out photo is cut).
+    #[arg(long)]
+    config: PathBuf,
+    /// The photos: a data.yaml, or a folder with one.
+    #[arg(long)]
+    data: PathBuf,
+    /// Split of the data.yaml holding the photos.
+    #[arg(long, default_value = "test")]
+    split: String,
+    /// Tile sides the training photos are cut at (photo pixels), comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "1344,2016,3024")]
+    sides: Vec<u32>,
+    /// Overlap of the training tiles.
+    #[arg(long, default_value_t = 0.5)]
+    overlap: f32,
+    /// Keep a box cut by a tile border when this fraction of it is inside.
+    #[arg(long, default_value_t = 0.4)]
+    min_visible: f32,
+    /// Also train on tiles without fruit.
+    #[arg(long)]
+    keep_empty: bool,
+    /// Hold out only these photos (indices, comma-separated; default all).
+    #[arg(long, value_delimiter = ',')]
+    only: Vec<usize>,
+    /// Folder of the folds' tiles and runs.
+    #[arg(long, default_value = "runs/fewshot")]
+    work: PathBuf,
+    /// Results are written to OUT.json and OUT.md.
+    #[arg(long, default_value = "runs/fewshot/loo")]
+    out: PathBuf,
+    /// Backend: flex (default, CPU), or wgpu / ndarray when built with that feature.
+    #[arg(long)]
+    device: Option<String>,
+}
+
+fn run(a: Args) -> anyhow::Result<()> {
+    let run =
+        RunConfig::from_file(&a.config).map_err(|e| cli::usage(cli::format_error(&e.into())))?;
+    let yaml = if a.data.is_dir() {
+        a.data.join("data.yaml")
+    } else {
+        a.data.clone()
+    };
+    let (photos, check) = DataConfig::from_yaml(&yaml)?.split(&a.split)?;
+    eprintln!("{check}");
+    let cut = TileCut {
+        sides: a.sides.clone(),
+        overlap: a.overlap,
+        out_size: run.train.imgsz as u32,
+        min_visible: a.min_visible,
+        keep_empty: a.keep_empty,
+    };
+    cut.validate()
+        .map_err(|e| cli::usage(format!("--sides/--overlap/--min-visible: {e}")))?;
+    let fs = FewShot {
+        run,
+        photos,
+        cut,
+        work: a.work.clone(),
+        only: a.only.clone(),
+        device: a.device.clone(),
+    };
+    let report = fs.run().map_err(|e| {
+        if e.chain().any(|c| c.is::<RunConfigError>()) {
+            cli::usage(cli::format_error(&e))
+        } else {
+            e
+        }
+    })?;
+    if let Some(dir) = a.out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    let json = a.out.with_extension("json");
+    let md = a.out.with_extension("md");
+    let doc = serde_json::json!({
+        "config": a.config.display().to_string(),
+        "data": yaml.display().to_string(),
+        "sides": a.sides, "overlap": a.overlap, "min_visible": a.min_visible,
+        "keep_empty": a.keep_empty,
+        "report": report,
+    });
+    std::fs::write(&json, serde_json::to_string_pretty(&doc)? + "\n")
+        .with_context(|| format!("writing {}", json.display()))?;
+    let text = format!(
+        "Leave-one-photo-out on `{}` ({} photos), run config `{}`; held-out photos detected in \
+         tiles of {} px (overlap {}, full pass {}), merged.\n\n{}",
+        yaml.display(),
+        fs.photos.len(),
+        a.config.display(),
+        report.tiling.tile,
+        report.tiling.overlap,
+        report.tiling.full_pass,
+        report.markdown()
+    );
+    std::fs::write(&md, &text).with_context(|| format!("writing {}", md.display()))?;
+    print!("{text}");
+    println!(
+        "\n{:.0} s; written {} and {}",
+        report.seconds,
+        json.display(),
+        md.display()
+    );
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    cli::run(|| run(Args::parse()))
+}
