@@ -35,8 +35,13 @@ def sh(cmd):
 
 
 def diffs(got, ref):
+    """(max abs diff, max |diff| / max(1, |ref|), max abs diff of the score columns 4..)."""
     d = np.abs(got.astype(np.float64) - ref.astype(np.float64))
-    return float(d.max()), float((d / np.maximum(1.0, np.abs(ref))).max())
+    return (
+        float(d.max()),
+        float((d / np.maximum(1.0, np.abs(ref))).max()),
+        float(d[..., 4:].max()),
+    )
 
 
 def main():
@@ -111,8 +116,8 @@ def main():
         print(
             f"{name} @ {a.imgsz}: export {export_s:.2f} s ({export_wall:.2f} s with loading), "
             f"{size_mb:.2f} MB, decoded {list(ref.shape)} (|ref| up to {r['max_abs_ref']:.1f}); "
-            f"max abs diff ORT {r['ort'][0]:.3e} (rel {r['ort'][1]:.3e}), "
-            f"OpenVINO {r['openvino'][0]:.3e} (rel {r['openvino'][1]:.3e}); "
+            f"max abs diff ORT {r['ort'][0]:.3e} (rel {r['ort'][1]:.3e}, scores {r['ort'][2]:.3e}), "
+            f"OpenVINO {r['openvino'][0]:.3e} (rel {r['openvino'][1]:.3e}, scores {r['openvino'][2]:.3e}); "
             f"checker ok"
         )
     # Dynamic batch: the first case exported with a symbolic batch, run at batch 2 in ORT.
@@ -130,11 +135,14 @@ def main():
     ref2 = np.load(os.path.join(d2, "decoded.npy"))
     got2 = ort.InferenceSession(dyn, providers=["CPUExecutionProvider"]).run(["decoded"], {"images": x2})[0]
     dyn_diff = diffs(got2, ref2)
-    print(f"{name} dynamic batch, batch 2: ORT max abs diff {dyn_diff[0]:.3e} (rel {dyn_diff[1]:.3e})")
+    print(
+        f"{name} dynamic batch, batch 2: ORT max abs diff {dyn_diff[0]:.3e} "
+        f"(rel {dyn_diff[1]:.3e}, scores {dyn_diff[2]:.3e})"
+    )
     results.append({"case": f"{name}-dynamic-batch2", "ort": dyn_diff})
     with open(os.path.join(a.out_dir, "results.json"), "w") as f:
         json.dump(results, f, indent=1)
-    worst = max(max(r["ort"][1], r.get("openvino", (0, 0))[1]) for r in results)
+    worst = max(max(r["ort"][1], r.get("openvino", (0, 0, 0))[1]) for r in results)
     print(f"worst relative difference {worst:.3e} ({'within' if worst < 1e-4 else 'OVER'} 1e-4)")
     sys.exit(0 if worst < 1e-4 else 1)
 

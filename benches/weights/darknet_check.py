@@ -51,34 +51,48 @@ def main():
     cmd = ["cargo", "run", "--quiet", "--release", "-p", "citrus-model", "--example",
            "darknet_fixture", "--", args.config, out, str(args.imgsz), str(args.seed)]
     subprocess.run(cmd, cwd=ROOT, check=True)
-    meta = json.load(open(os.path.join(out, "meta.json")))
+    with open(os.path.join(out, "meta.json")) as f:
+        meta = json.load(f)
+
+    print(f"OpenCV {cv2.__version__}, {meta['config']} at {args.imgsz}, seed {args.seed}")
+    worst = 0.0
+    # OpenCV normalizes BN with epsilon 1e-6 where darknet uses 1e-5: model.weights as
+    # darknet has it, and model-opencv-eps.weights with the variances raised by the gap, which
+    # OpenCV then normalizes exactly as darknet does (the figure of the arithmetic alone).
+    for weights, label in [("model.weights", "OpenCV's eps 1e-6"),
+                           ("model-opencv-eps.weights", "darknet's eps 1e-5")]:
+        d = compare(cv2, out, meta, weights, args.imgsz, label)
+        worst = max(worst, d) if weights != "model.weights" else worst
+    ok = worst <= args.tol
+    print(f"{'ok' if ok else 'FAILED'}: worst {worst:.3g} at darknet's eps (tolerance {args.tol:g})")
+    return 0 if ok else 1
+
+
+def compare(cv2, out, meta, weights, imgsz, label):
+    """Runs OpenCV on `weights` and returns the worst difference to our outputs."""
     nc = meta["num_classes"]
     no = 5 + nc
-
-    net = cv2.dnn.readNetFromDarknet(os.path.join(out, "model.cfg"),
-                                     os.path.join(out, "model.weights"))
+    net = cv2.dnn.readNetFromDarknet(os.path.join(out, "model.cfg"), os.path.join(out, weights))
     net.setPreferableBackend(cv2.dnn.DNN_BACKEND_OPENCV)
     net.setPreferableTarget(cv2.dnn.DNN_TARGET_CPU)
-    x = np.load(os.path.join(out, "input.npy"))
-    net.setInput(x)
+    net.setInput(np.load(os.path.join(out, "input.npy")))
     conv_names = [f"conv_{i}" for i in meta["out_layers"]]
     yolo_names = [f"yolo_{i}" for i in meta["yolo_layers"]]
     got = net.forward(conv_names + yolo_names)
     raws, yolos = got[: len(conv_names)], got[len(conv_names):]
-
+    print(f"{weights} ({label}):")
     worst = 0.0
-    print(f"OpenCV {cv2.__version__}, {meta['config']} at {args.imgsz}, seed {args.seed}")
     for i, raw in enumerate(raws):
         ours = np.load(os.path.join(out, f"out{i}.npy"))
         d = float(np.abs(raw - ours).max())
         scale = float(np.abs(ours).max())
         worst = max(worst, d)
-        print(f"raw level {i} {tuple(ours.shape)}: max abs diff {d:.3g} (values up to {scale:.3g})")
+        print(f"  raw level {i} {tuple(ours.shape)}: max abs diff {d:.3g} (values up to {scale:.3g})")
 
     # OpenCV's [yolo] rows are (row, column, anchor) per level; x, y, w, h over the input
     # size, objectness, then objectness * class probability (zeroed under its threshold).
     decoded = np.load(os.path.join(out, "decoded.npy"))
-    s = float(args.imgsz)
+    s = float(imgsz)
     start = 0
     box_d = obj_d = cls_d = 0.0
     for i, y in enumerate(yolos):
@@ -93,12 +107,9 @@ def main():
         kept = theirs[:, 5:] > 0
         if kept.any():
             cls_d = max(cls_d, float(np.abs(theirs[:, 5:][kept] - prob[kept]).max()))
-    print(f"decoded: boxes max abs diff {box_d:.3g} px, objectness {obj_d:.3g}, "
+    print(f"  decoded: boxes max abs diff {box_d:.3g} px, objectness {obj_d:.3g}, "
           f"scores {cls_d:.3g}")
-    worst = max(worst, obj_d, cls_d, box_d / s)
-    ok = worst <= args.tol
-    print(f"{'ok' if ok else 'FAILED'}: worst {worst:.3g} (tolerance {args.tol:g})")
-    return 0 if ok else 1
+    return max(worst, obj_d, cls_d, box_d / s)
 
 
 if __name__ == "__main__":

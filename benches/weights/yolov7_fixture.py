@@ -167,6 +167,10 @@ class Model(nn.Module):
 
     def __init__(self, cfg, implicit):
         super().__init__()
+        # Channel counts as citrus derives them (crates/model/src/config.rs `ch`): halved
+        # widths (MP-1 branches, ELAN-H chains) are half the scaled width, where yolov7's
+        # parse_model would round each up to a multiple of 8 on its own. The two agree from
+        # width 1/8 up; at the fixture's 1/16 only citrus' counts give a graph it can load.
         ch = lambda c: max(math.ceil(c * cfg["width"] / 8) * 8, 8)
         layers, outs = [], []
 
@@ -204,8 +208,8 @@ class Model(nn.Module):
         add(-1, Conv(ch(64), ch(64), 3, 1), ch(64))
         add(-1, Conv(ch(64), ch(128), 3, 2), ch(128))
         elan(ch(64), ch(64), ch(256), False)  # 11
-        for c_mp, h, o in [(128, 128, 512), (256, 256, 1024), (512, 256, 1024)]:
-            mp(ch(c_mp), None)
+        for h, o in [(128, 512), (256, 1024), (256, 1024)]:
+            mp(outs[-1] // 2, None)
             elan(ch(h), ch(h), ch(o), False)  # 24, 37, 50
         add(-1, SPPCSPC(outs[-1], ch(512)), ch(512))  # 51
         for c, lateral in [(256, 37), (128, 24)]:
@@ -213,7 +217,7 @@ class Model(nn.Module):
             add(-1, nn.Upsample(None, 2, "nearest"), ch(c))
             add(lateral, Conv(outs[lateral], ch(c)), ch(c))
             add([-1, -2], Concat(), 2 * ch(c))
-            elan(ch(c), ch(c // 2), ch(c), True)  # 63, 75
+            elan(ch(c), ch(c) // 2, ch(c), True)  # 63, 75
         for c, skip in [(128, 63), (256, 51)]:
             mp(ch(c), skip)
             elan(ch(2 * c), ch(c), ch(2 * c), True)  # 88, 101

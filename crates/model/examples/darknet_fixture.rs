@@ -4,7 +4,8 @@
 //! `readNetFromDarknet`) can be compared with our forward pass.
 //!
 //! `cargo run --release -p citrus-model --example darknet_fixture -- CONFIG OUT_DIR [IMGSZ] [SEED]`
-//! writes `OUT_DIR/{model.cfg, model.weights, input.npy, out0.npy.., decoded.npy, meta.json}`;
+//! writes `OUT_DIR/{model.cfg, model.weights, model-opencv-eps.weights, input.npy, out0.npy..,
+//! decoded.npy, meta.json}`;
 //! with `OUT_DIR` `-` it prints the `.cfg` only.
 
 use std::path::{Path, PathBuf};
@@ -15,6 +16,9 @@ use citrus_model::decode::LevelDecode;
 use citrus_model::weights::darknet::{self, layers};
 use citrus_model::weights::{self, NamedTensor, OnMismatch};
 use citrus_model::{Detector, ModelConfig};
+
+/// The BatchNorm epsilon of OpenCV's darknet importer (darknet's own is 1e-5).
+const OPENCV_BN_EPS: f64 = 1e-6;
 
 /// SplitMix64, seeded.
 struct Rng(u64);
@@ -98,6 +102,24 @@ fn main() -> anyhow::Result<()> {
         .collect();
     weights::apply(&mut model, tensors, OnMismatch::Fail)?;
     darknet::write(&model, &dir.join("model.weights"))?;
+    // OpenCV's darknet importer normalizes with epsilon 1e-6, darknet with 1e-5: a second
+    // file with every variance raised by the difference makes OpenCV compute darknet's
+    // normalization, so the check can tell that gap from arithmetic noise.
+    // (A fresh net: `apply` on a clone would also change `model`, whose parameters the
+    // clone shares.)
+    let mut shifted = Detector::new(&cfg, &Default::default());
+    let gap = (darknet::DARKNET_BN_EPS - OPENCV_BN_EPS) as f32;
+    let raised: Vec<NamedTensor> = weights::tensors_of(&model)?
+        .into_iter()
+        .map(|mut t| {
+            if t.name.ends_with("running_var") {
+                t.values.iter_mut().for_each(|v| *v += gap);
+            }
+            t
+        })
+        .collect();
+    weights::apply(&mut shifted, raised, OnMismatch::Fail)?;
+    darknet::write(&shifted, &dir.join("model-opencv-eps.weights"))?;
 
     let x: Vec<f32> = (0..3 * imgsz * imgsz)
         .map(|_| rng.uniform(0.0, 1.0))

@@ -141,10 +141,11 @@ fn yolov4_layer_table_covers_every_tensor_once() {
     assert_eq!(layers::partial_cut(&cfg), 137);
     let trainable: usize = convs.iter().map(|c| c.trainable()).sum();
     assert_eq!(trainable, 64_363_101);
-    // yolov4.weights and yolov4.conv.137 as AlexeyAB's darknet writes them.
+    // The sizes of the released yolov4.weights and yolov4.conv.137 files, byte for byte.
     let sizes = darknet::file_sizes(&cfg);
     assert_eq!(sizes.full, 20 + 4 * (trainable + bn_stats(&convs)));
-    eprintln!("yolov4 full {} partial {}", sizes.full, sizes.partial);
+    assert_eq!(sizes.full, 257_717_640);
+    assert_eq!(sizes.partial, 170_038_676);
 
     // Against the network itself (~64M parameters: a few seconds in release).
     let model = Detector::new(&cfg, &Default::default());
@@ -447,3 +448,4 @@ fn truncated_and_garbled_files_are_errors() {
         }
     }
 }
+

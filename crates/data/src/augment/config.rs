@@ -54,6 +54,9 @@ pub struct AugmentConfig {
     pub min_box_px: f32,
     /// Letterbox / border grey level.
     pub pad_value: u8,
+    /// Probability of recolouring the fruit in the boxes toward citrus (cross-fruit transfer
+    /// from an apple orchard, [`super::fruit_colour`]); 0 (the default) draws nothing.
+    pub fruit_recolour: f32,
 }
 
 impl Default for AugmentConfig {
@@ -81,6 +84,7 @@ impl Default for AugmentConfig {
             min_visible: 0.3,
             min_box_px: 2.0,
             pad_value: 114,
+            fruit_recolour: 0.0,
         }
     }
 }
@@ -116,6 +120,7 @@ impl AugmentConfig {
             ("rotation_p", self.rotation_p),
             ("crop_p", self.crop_p),
             ("min_visible", self.min_visible),
+            ("fruit_recolour", self.fruit_recolour),
         ];
         for (name, v) in probs {
             if !(0.0..=1.0).contains(&v) {

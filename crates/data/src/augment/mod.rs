@@ -2,6 +2,7 @@
 //! image and its boxes), [`Augmenter`] (the training pipeline, mosaic and mixup included).
 
 pub mod config;
+pub mod fruit_colour;
 pub mod pipeline;
 pub mod transforms;
 

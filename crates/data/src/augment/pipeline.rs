@@ -3,6 +3,7 @@
 //! crop, HSV, brightness, contrast, flips.
 
 use super::config::AugmentConfig;
+use super::fruit_colour::recolour_fruit;
 use super::transforms::*;
 use crate::imgops::{Affine, paste};
 use crate::letterbox::{Letterbox as LetterboxInfo, letterbox};
@@ -83,6 +84,11 @@ impl Augmenter {
         if let Some((src2, m2)) = second {
             let other = apply_affine(src2, &post.after(&m2), s, s, pad, &self.filter);
             out = mixup(out, other, rng);
+        }
+        // Before the photometric jitter, so recoloured fruit is jittered like everything else;
+        // off by default without drawing the RNG (runs without it keep their numbers).
+        if c.fruit_recolour > 0.0 && chance(rng, c.fruit_recolour) {
+            recolour_fruit(&mut out.image, &out.boxes, rng);
         }
         self.photometric(&mut out.image, rng);
         out

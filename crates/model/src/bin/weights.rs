@@ -84,7 +84,7 @@ fn import(
     }
     let tensors = match format {
         Format::Pytorch => weights::pytorch::read(input, &cfg)?,
-        Format::Darknet => anyhow::bail!("wip"),
+        Format::Darknet => weights::darknet::read(input, &cfg)?,
     };
     let dev = device::device(None)?;
     let mut model = Detector::new(&cfg, &dev);

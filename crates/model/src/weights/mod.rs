@@ -19,10 +19,11 @@ use thiserror::Error;
 use crate::checkpoint::{self, CheckpointError};
 use crate::detector::Detector;
 
-/// One tensor under our module path (`net.backbone.stem.conv.weight`, ...), f32, row-major.
+/// One tensor under our module path (`net.AcYolo.backbone.stem.conv.weight`, ...), f32, row-major.
 #[derive(Debug, Clone, PartialEq)]
 pub struct NamedTensor {
-    /// Our module path, as [`ModuleSnapshot::collect`] names the parameter.
+    /// Our module path, as [`ModuleSnapshot::collect`] names the parameter (enum variants
+    /// included: `net.AcYolo.backbone.stem.conv.weight`).
     pub name: String,
     /// Shape, outermost first (PyTorch's layout: conv weights `[out, in, kh, kw]`).
     pub shape: Vec<usize>,

@@ -166,8 +166,12 @@ fn read_pytorch(path: &Path) -> Result<BTreeMap<String, SourceTensor>, WeightsEr
         let bytes = t
             .read()
             .map_err(|e| format(format!("truncated or damaged tensor data ({e})")))?;
-        let values = widen(&bytes, dtype_code(t.dtype()), n)
-            .ok_or_else(|| format(format!("tensor {name}: {} bytes for {n} values", bytes.len())))?;
+        let values = widen(&bytes, dtype_code(t.dtype()), n).ok_or_else(|| {
+            format(format!(
+                "tensor {name}: {} bytes for {n} values",
+                bytes.len()
+            ))
+        })?;
         out.insert(name, SourceTensor { shape, values });
     }
     Ok(out)
@@ -249,7 +253,9 @@ fn widen(bytes: &[u8], elem: Elem, n: usize) -> Option<Vec<f32>> {
         a
     };
     Some(match elem {
-        Elem::F32 => c.map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect(),
+        Elem::F32 => c
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect(),
         Elem::F64 => c.map(|b| f64::from_le_bytes(arr(b)) as f32).collect(),
         Elem::F16 => c
             .map(|b| f16::from_bits(u16::from_le_bytes([b[0], b[1]])).to_f32())
@@ -259,11 +265,15 @@ fn widen(bytes: &[u8], elem: Elem, n: usize) -> Option<Vec<f32>> {
             .map(|b| f32::from_bits((u16::from_le_bytes([b[0], b[1]]) as u32) << 16))
             .collect(),
         Elem::I64 => c.map(|b| i64::from_le_bytes(arr(b)) as f32).collect(),
-        Elem::I32 => c.map(|b| i32::from_le_bytes([b[0], b[1], b[2], b[3]]) as f32).collect(),
+        Elem::I32 => c
+            .map(|b| i32::from_le_bytes([b[0], b[1], b[2], b[3]]) as f32)
+            .collect(),
         Elem::I16 => c.map(|b| i16::from_le_bytes([b[0], b[1]]) as f32).collect(),
         Elem::I8 => c.map(|b| b[0] as i8 as f32).collect(),
         Elem::U64 => c.map(|b| u64::from_le_bytes(arr(b)) as f32).collect(),
-        Elem::U32 => c.map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as f32).collect(),
+        Elem::U32 => c
+            .map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as f32)
+            .collect(),
         Elem::U16 => c.map(|b| u16::from_le_bytes([b[0], b[1]]) as f32).collect(),
         Elem::U8 => c.map(|b| b[0] as f32).collect(),
     })
@@ -280,7 +290,9 @@ fn read_safetensors(
         reason,
     };
     if file_len < 8 {
-        return Err(format(format!("{file_len} bytes, shorter than a SafeTensors header")));
+        return Err(format(format!(
+            "{file_len} bytes, shorter than a SafeTensors header"
+        )));
     }
     let bytes = super::read_file(path)?;
     let len = u64::from_le_bytes(bytes[..8].try_into().unwrap_or([0; 8]));
@@ -298,8 +310,8 @@ fn read_safetensors(
     for (name, t) in header.iter().filter(|(k, _)| *k != "__metadata__") {
         let bad = |what: String| format(format!("tensor {name}: {what}"));
         let dtype = t.get("dtype").and_then(|d| d.as_str()).unwrap_or("");
-        let elem =
-            Elem::from_safetensors(dtype).ok_or_else(|| bad(format!("dtype {dtype:?} unsupported")))?;
+        let elem = Elem::from_safetensors(dtype)
+            .ok_or_else(|| bad(format!("dtype {dtype:?} unsupported")))?;
         let shape: Vec<usize> = t
             .get("shape")
             .and_then(|s| s.as_array())
@@ -309,7 +321,11 @@ fn read_safetensors(
             .iter()
             .try_fold(1usize, |a, &d| a.checked_mul(d))
             .filter(|&n| n <= MAX_TENSOR_VALUES)
-            .ok_or_else(|| bad(format!("shape {shape:?} is over {MAX_TENSOR_VALUES} values")))?;
+            .ok_or_else(|| {
+                bad(format!(
+                    "shape {shape:?} is over {MAX_TENSOR_VALUES} values"
+                ))
+            })?;
         let (start, end) = t
             .get("data_offsets")
             .and_then(|o| o.as_array())
@@ -322,9 +338,8 @@ fn read_safetensors(
                 data.len()
             )));
         }
-        let values = widen(&data[start..end], elem, n).ok_or_else(|| {
-            bad(format!("{} bytes for {n} values of {dtype}", end - start))
-        })?;
+        let values = widen(&data[start..end], elem, n)
+            .ok_or_else(|| bad(format!("{} bytes for {n} values of {dtype}", end - start)))?;
         out.insert(name.clone(), SourceTensor { shape, values });
     }
     Ok(out)
@@ -353,7 +368,10 @@ mod tests {
 
     #[test]
     fn the_weights_prefix_is_found_under_a_checkpoint_key() {
-        let t = || SourceTensor { shape: vec![1], values: vec![0.0] };
+        let t = || SourceTensor {
+            shape: vec![1],
+            values: vec![0.0],
+        };
         let mut d = BTreeMap::new();
         d.insert("model.model.0.conv.weight".to_string(), t());
         d.insert("epoch".to_string(), t());

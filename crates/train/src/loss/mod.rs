@@ -342,7 +342,11 @@ mod tests {
             for k in 0..values[lvl].len() {
                 // OTA's matches reach boxes outside their cell, where CIoU's min/max kinks
                 // lie closer: a smaller step keeps the difference on one side of them.
-                let h = if assigner == Assigner::Ota { 2e-3f32 } else { 1e-2 };
+                let h = if assigner == Assigner::Ota {
+                    2e-3f32
+                } else {
+                    1e-2
+                };
                 let mut plus = values.clone();
                 plus[lvl][k] += h;
                 let mut minus = values.clone();
@@ -363,9 +367,12 @@ mod tests {
                 }
             }
         }
-        // Box, objectness and class channels of assigned cells all contribute.
+        // Box, objectness and class channels of assigned cells all contribute. OTA matches
+        // fewer slots here (random predictions: k = 1 per box), so fewer channels carry
+        // more than the objectness gradient of an unmatched cell.
+        let want = if assigner == Assigner::Ota { 50 } else { 100 };
         assert!(
-            checked + moved == 21 * 20 && moved <= 10 && nonzero > 100,
+            checked + moved == 21 * 20 && moved <= 10 && nonzero > want,
             "{assigner:?}: {checked} checked, {moved} moved the matching, {nonzero} nonzero"
         );
     }

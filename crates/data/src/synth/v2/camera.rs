@@ -7,7 +7,7 @@ use super::CameraV2Config;
 use super::render::Frame;
 use super::scene::range;
 use crate::rng::rng_for;
-use crate::synth::draw::hash01;
+use super::noise::hash;
 use image::{Rgb, RgbImage};
 use rand::Rng;
 
@@ -81,10 +81,38 @@ pub(super) fn blur(img: &mut [[f32; 3]], w: usize, h: usize, sigma: f32) {
     let mut line = Vec::new();
     for _ in 0..3 {
         for y in 0..h {
-            box_line(img, y * w, 1, w, r, &mut line);
+            box_row(&mut img[y * w..(y + 1) * w], r, &mut line);
         }
+        box_columns(img, w, h, r);
+    }
+}
+
+/// Box filter of radius `r` along each column, as running sums over whole rows (cache
+/// friendly), edge rows repeated.
+fn box_columns(img: &mut [[f32; 3]], w: usize, h: usize, r: usize) {
+    let src = img.to_vec();
+    let row = |y: isize| {
+        let y = y.clamp(0, h as isize - 1) as usize;
+        &src[y * w..(y + 1) * w]
+    };
+    let inv = 1.0 / (2 * r + 1) as f32;
+    let mut s = vec![[0.0f32; 3]; w];
+    for y in -(r as isize)..=(r as isize) {
+        for (a, v) in s.iter_mut().zip(row(y)) {
+            *a = [a[0] + v[0], a[1] + v[1], a[2] + v[2]];
+        }
+    }
+    for y in 0..h {
+        let out = &mut img[y * w..(y + 1) * w];
+        let (add, sub) = (row(y as isize + r as isize + 1), row(y as isize - r as isize));
         for x in 0..w {
-            box_line(img, x, w, h, r, &mut line);
+            let a = &mut s[x];
+            out[x] = [a[0] * inv, a[1] * inv, a[2] * inv];
+            *a = [
+                a[0] + add[x][0] - sub[x][0],
+                a[1] + add[x][1] - sub[x][1],
+                a[2] + add[x][2] - sub[x][2],
+            ];
         }
     }
 }
@@ -111,17 +139,11 @@ fn tap3(img: &mut [[f32; 3]], w: usize, h: usize, a: f32, step: usize, n: usize)
     }
 }
 
-/// Box filter of radius `r` over one line (edge samples repeated).
-fn box_line(
-    img: &mut [[f32; 3]],
-    start: usize,
-    step: usize,
-    n: usize,
-    r: usize,
-    buf: &mut Vec<[f32; 3]>,
-) {
+/// Box filter of radius `r` over one row (edge samples repeated).
+fn box_row(row: &mut [[f32; 3]], r: usize, buf: &mut Vec<[f32; 3]>) {
+    let n = row.len();
     buf.clear();
-    buf.extend((0..n).map(|i| img[start + i * step]));
+    buf.extend_from_slice(row);
     let at = |i: isize| buf[i.clamp(0, n as isize - 1) as usize];
     let inv = 1.0 / (2 * r + 1) as f32;
     let mut s = [0.0f32; 3];
@@ -129,8 +151,8 @@ fn box_line(
         let v = at(i);
         s = [s[0] + v[0], s[1] + v[1], s[2] + v[2]];
     }
-    for i in 0..n {
-        img[start + i * step] = [s[0] * inv, s[1] * inv, s[2] * inv];
+    for (i, out) in row.iter_mut().enumerate() {
+        *out = [s[0] * inv, s[1] * inv, s[2] * inv];
         let (add, sub) = (at(i as isize + r as isize + 1), at(i as isize - r as isize));
         s = [
             s[0] + add[0] - sub[0],
@@ -227,13 +249,12 @@ pub(super) fn develop(fr: &Frame, fx: &Effects) -> RgbImage {
         let c = img[i];
         let mut o = [0u8; 3];
         // Shot noise: stronger in the mid-tones than in the black.
-        let luma = hash01(fx.seed, i as i64, 7) + hash01(fx.seed ^ 1, i as i64, 7) - 1.0;
+        let luma = hash(fx.seed, i as i32, 7) + hash(fx.seed ^ 1, i as i32, 7) - 1.0;
         for ch in 0..3 {
             let v = tone.map(c[ch]);
-            let u = hash01(fx.seed, i as i64, ch as i64) + hash01(fx.seed ^ 1, i as i64, ch as i64)
-                - 1.0;
+            let u = hash(fx.seed, i as i32, ch as i32) + hash(fx.seed ^ 1, i as i32, ch as i32) - 1.0;
             let sd = fx.noise * (0.4 + 0.6 * (v / 128.0).min(1.5).sqrt());
-            o[ch] = (v + (u * 0.6 + luma * 0.8) * sd * 2.45).round().clamp(0.0, 255.0) as u8;
+            o[ch] = (v + (u * 0.6 + luma * 0.8) * sd * 2.45 + 0.5).clamp(0.0, 255.0) as u8;
         }
         *px = Rgb(o);
     }

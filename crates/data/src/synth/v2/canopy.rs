@@ -8,7 +8,7 @@ use super::render::{Frame, linear_hsv, sunlit};
 use super::scene::{Camera, Sun, Tree, add, count, dot, norm, range};
 use super::SceneV2Config;
 use crate::rng::rng_for;
-use crate::synth::draw::value_noise;
+use super::noise::noise as value_noise;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
@@ -144,15 +144,17 @@ struct LeafPx {
 }
 
 fn draw_leaf(fr: &mut Frame, l: &LeafPx) {
-    let r = l.half_len.max(l.half_width) + 1.0;
-    if l.u + r < 0.0 || l.v + r < 0.0 || l.u - r > fr.w as f32 || l.v - r > fr.h as f32 {
+    let (s, c) = l.angle.sin_cos();
+    // Extents of the rotated leaf's rectangle (its square bound is mostly empty).
+    let rx = c.abs() * l.half_len + s.abs() * l.half_width + 1.0;
+    let ry = s.abs() * l.half_len + c.abs() * l.half_width + 1.0;
+    if l.u + rx < 0.0 || l.v + ry < 0.0 || l.u - rx > fr.w as f32 || l.v - ry > fr.h as f32 {
         return;
     }
-    let x0 = (l.u - r).floor().max(0.0) as usize;
-    let x1 = ((l.u + r).ceil().min(fr.w as f32 - 1.0)).max(0.0) as usize;
-    let y0 = (l.v - r).floor().max(0.0) as usize;
-    let y1 = ((l.v + r).ceil().min(fr.h as f32 - 1.0)).max(0.0) as usize;
-    let (s, c) = l.angle.sin_cos();
+    let x0 = (l.u - rx).max(0.0) as usize;
+    let x1 = ((l.u + rx).min(fr.w as f32 - 1.0)).max(0.0) as usize;
+    let y0 = (l.v - ry).max(0.0) as usize;
+    let y1 = ((l.v + ry).min(fr.h as f32 - 1.0)).max(0.0) as usize;
     let (il, iw) = (1.0 / l.half_len, 1.0 / l.half_width);
     for y in y0..=y1 {
         let dy = y as f32 + 0.5 - l.v;
@@ -168,19 +170,27 @@ fn draw_leaf(fr: &mut Frame, l: &LeafPx) {
             if b.abs() >= edge {
                 continue;
             }
+            let i = y * fr.w + x;
+            if l.z >= fr.z[i] {
+                continue; // hidden: skip the shading
+            }
             let across = b / edge;
             let mut shade = 1.0 + l.side_shade * across;
             if across.abs() < 0.06 && l.half_width > 3.0 {
                 shade *= 1.18; // midrib
             }
             shade *= 0.8 + 0.2 * edge.min(1.0);
-            let g = l.gloss * (-(across - l.gloss_at).powi(2) * 6.0).exp() * (1.0 - a * a);
+            // Sheen band across the leaf (a cheap bell instead of exp per pixel).
+            let q = ((across - l.gloss_at) * 0.8).powi(2).min(1.0);
+            let g = l.gloss * (1.0 - q) * (1.0 - q) * (1.0 - a * a);
             let col = [
                 l.colour[0] * shade + g * 0.85,
                 l.colour[1] * shade + g,
                 l.colour[2] * shade + g * 0.8,
             ];
-            fr.put(x, y, l.z, col, -1);
+            fr.z[i] = l.z;
+            fr.rgb[i] = col;
+            fr.id[i] = -1;
         }
     }
 }
@@ -200,7 +210,7 @@ pub(super) fn draw_tree(
     };
     let mut rng = rng_for(t.seed, &[0xCA40]);
     let sun_c = cam.dir_to_cam(sun.dir);
-    let base_hue = range(&mut rng, (95.0, 118.0));
+    let base_hue = range(&mut rng, (88.0, 112.0));
     // Interior: the shrunk envelope, dark foliage seen through gaps in the shell.
     let inner = Tree {
         radii: [t.radii[0] * 0.8, t.radii[1] * 0.8, t.radii[2] * 0.8],
@@ -271,8 +281,10 @@ pub(super) fn draw_tree(
             t.center[1] - base[1],
             t.center[2] - base[2],
         ]);
-        let twig_end = add(base, inward, range(&mut rng, (0.08, 0.2)));
-        draw_capsule(fr, cam, base_c, cam.to_cam(twig_end), 0.004, 0.006, bark_lit);
+        let twig_end = add(base, inward, range(&mut rng, (0.06, 0.15)));
+        if rng.random::<f32>() < 0.3 {
+            draw_capsule(fr, cam, base_c, cam.to_cam(twig_end), 0.003, 0.005, bark_lit);
+        }
         let ao = (-depth / 0.25).exp() * 0.7 + 0.3;
         let spray = norm(add(w, unit(&mut rng), 0.7));
         for _ in 0..per {
@@ -307,7 +319,7 @@ pub(super) fn draw_tree(
             } else {
                 (
                     base_hue + range(&mut rng, (-10.0, 10.0)),
-                    range(&mut rng, (0.6, 0.88)),
+                    range(&mut rng, (0.5, 0.8)),
                     range(&mut rng, (0.3, 0.48)),
                 )
             };
@@ -390,6 +402,9 @@ fn draw_interior(fr: &mut Frame, cam: &Camera, t: &Tree, sun: &Sun, hue: f32) {
                 if tt < 0.05 {
                     continue;
                 }
+            }
+            if tt >= fr.z[y * fr.w + x] {
+                continue;
             }
             let n = value_noise(t.seed ^ 0x1D, x as f32 / scale, y as f32 / scale);
             let k = amb * (0.25 + 1.2 * n * n);

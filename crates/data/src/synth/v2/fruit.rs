@@ -8,7 +8,7 @@ use super::canopy::{facing_dir, shell_point, unit};
 use super::render::{Frame, linear_hsv, sunlit};
 use super::scene::{Camera, Sun, Tree, add, count, dot, norm, range};
 use crate::rng::rng_for;
-use crate::synth::draw::value_noise;
+use super::noise::noise as value_noise;
 use rand::Rng;
 
 /// A fruit placed in the world.
@@ -63,8 +63,9 @@ pub(super) fn place_fruit(
                 if w[1] > 0.2 && rng.random::<f32>() < 0.45 {
                     w[1] = -w[1];
                 }
-                let depth = cfg.shell_depth_m as f32 * 0.8 * rng.random::<f32>().powf(1.3);
-                shell_point(t, norm(w), depth - r * 0.5)
+                // Most fruit sit in the outer leaves, a few deeper in the shell.
+                let depth = cfg.shell_depth_m as f32 * 0.5 * rng.random::<f32>().powf(1.8);
+                shell_point(t, norm(w), depth - r * 0.3)
             };
             let clash = out[first..].iter().any(|o| {
                 let d = [
@@ -79,8 +80,8 @@ pub(super) fn place_fruit(
             }
             let ripeness = (ripe_mean + range(&mut rng, (-0.18, 0.18))).clamp(0.0, 1.0);
             let hue = 82.0 - 58.0 * ripeness + range(&mut rng, (-3.0, 3.0));
-            let sat = range(&mut rng, (0.78, 0.96));
-            let val = range(&mut rng, (0.72, 0.92)) * (0.85 + 0.15 * ripeness);
+            let sat = range(&mut rng, (0.7, 0.92));
+            let val = range(&mut rng, (0.8, 0.97)) * (0.85 + 0.15 * ripeness);
             out.push(FruitPlaced {
                 tree,
                 center,
@@ -125,6 +126,10 @@ pub(super) fn draw_fruit(
     let r_box = ra.max(rb) + 1.0;
     let (x0, x1) = ((uv[0] - r_box).floor() as i64, (uv[0] + r_box).ceil() as i64);
     let (y0, y1) = ((uv[1] - r_box).floor() as i64, (uv[1] + r_box).ceil() as i64);
+    // Wholly outside the window: not in this image's truth, nothing to count.
+    if x1 < 0 || y1 < 0 || x0 >= fr.w as i64 || y0 >= fr.h as i64 {
+        return (0, 0);
+    }
     let sun_c = cam.dir_to_cam(sun.dir);
     let half = norm([sun_c[0], sun_c[1], sun_c[2] - 1.0]);
     let [hue, sat, val] = p.hsv;

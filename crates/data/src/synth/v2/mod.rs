@@ -15,6 +15,7 @@
 mod camera;
 mod canopy;
 mod fruit;
+mod noise;
 mod render;
 mod scene;
 mod sky;
@@ -108,7 +109,7 @@ pub struct CameraV2Config {
 impl Default for CameraV2Config {
     fn default() -> Self {
         Self {
-            exposure_ev: (-0.6, 0.5),
+            exposure_ev: (-0.4, 0.7),
             white_balance: 0.08,
             defocus_px: (0.3, 1.6),
             background_defocus_px: (0.0, 6.0),

@@ -7,7 +7,8 @@ use super::fruit::{FruitPlaced, draw_fruit, place_fruit};
 use super::scene::{Camera, Layout, Sun, Tree, dot, norm};
 use super::{SceneV2Config, camera, canopy, sky};
 use crate::rng::derive_seed;
-use crate::synth::draw::{fbm, hsv};
+use super::noise::fbm;
+use crate::synth::draw::hsv;
 use image::RgbImage;
 use serde::{Deserialize, Serialize};
 

@@ -318,14 +318,14 @@ pub fn layout(cfg: &SceneV2Config, sensor: [u32; 2], rng: &mut ChaCha8Rng) -> La
         intensity: if overcast {
             range(rng, (0.15, 0.35))
         } else {
-            range(rng, (0.9, 1.35))
+            range(rng, (1.0, 1.5))
         },
         ambient: if overcast {
             range(rng, (0.45, 0.7))
         } else {
-            range(rng, (0.16, 0.3))
+            range(rng, (0.1, 0.22))
         },
-        extinction: range(rng, (4.0, 9.0)),
+        extinction: range(rng, (3.0, 7.0)),
         tint: [1.0 + warm, 1.0, 1.0 - warm],
         overcast,
     };

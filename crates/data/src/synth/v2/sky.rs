@@ -5,7 +5,7 @@
 use super::render::{Frame, gap, linear_hsv};
 use super::scene::{Layout, dot, norm};
 use crate::rng::rng_for;
-use crate::synth::draw::{fbm, value_noise};
+use super::noise::{fbm, noise as value_noise};
 use rand::Rng;
 
 /// Depth given to the distant tree line, metres.
@@ -36,7 +36,7 @@ pub(super) fn draw_background(fr: &mut Frame, cam: &super::scene::Camera, lay: &
     let soil = linear_hsv(soil_hue, rng.random_range(0.25..0.45), rng.random_range(0.5..0.7));
     let soil_dark = linear_hsv(soil_hue, 0.45, 0.35);
     let grass = linear_hsv(rng.random_range(70.0..100.0), 0.55, rng.random_range(0.35..0.5));
-    let grass_cover = rng.random_range(0.0f32..0.7);
+    let grass_cover = rng.random_range(0.0f32..0.75);
     let ground_light = sun.ambient + sun.intensity * sun.dir[1].max(0.0);
     // Trees whose shadow can reach the ground near the camera: their shadow centres.
     let shadows: Vec<([f32; 2], f32, usize)> = lay
@@ -50,6 +50,7 @@ pub(super) fn draw_background(fr: &mut Frame, cam: &super::scene::Camera, lay: &
             (c, r, i)
         })
         .collect();
+    let grid = ShadowGrid::new(&shadows);
     let shadow_seed = rng.random::<u64>();
     for y in 0..fr.h {
         for x in 0..fr.w {
@@ -66,17 +67,20 @@ pub(super) fn draw_background(fr: &mut Frame, cam: &super::scene::Camera, lay: &
                         alb[c] = soil[c] + (soil_dark[c] - soil[c]) * big * 0.8;
                         alb[c] *= 0.85 + 0.3 * fine;
                     }
-                    if fbm(ground_seed ^ 9, g[0], g[2], 1.6) < grass_cover {
+                    let tuft = fbm(ground_seed ^ 9, g[0], g[2], 0.45)
+                        + 0.25 * value_noise(ground_seed ^ 10, g[0] * 12.0, g[2] * 12.0);
+                    if tuft < grass_cover {
                         let blade = value_noise(ground_seed ^ 11, g[0] * 90.0, g[2] * 14.0);
                         alb = grass.map(|v| v * (0.6 + 0.8 * blade));
                     }
                     let mut chord = 0.0;
-                    for &(c, r, ti) in &shadows {
+                    grid.near(g[0], g[2], |k| {
+                        let (c, r, ti) = shadows[k];
                         let (dx, dz) = (g[0] - c[0], g[2] - c[1]);
                         if dx * dx + dz * dz < r * r {
                             chord += lay.trees[ti].chord(g, sun.dir);
                         }
-                    }
+                    });
                     let lit = if chord > 0.0 {
                         gap(g, sun, shadow_seed, (-sun.extinction * chord).exp())
                     } else {
@@ -130,6 +134,51 @@ pub(super) fn draw_background(fr: &mut Frame, cam: &super::scene::Camera, lay: &
             // Glow around the sun.
             let s = dot(n, sun.dir).max(0.0).powi(32) * sun.intensity * 0.8;
             fr.rgb[i] = [col[0] + s, col[1] + s, col[2] + s * 0.9];
+        }
+    }
+}
+
+/// Shadow centres on the ground bucketed in square cells at least as wide as the largest
+/// shadow, so a ground point looks at the trees of its 3x3 cells only.
+struct ShadowGrid {
+    origin: [f32; 2],
+    cell: f32,
+    n: [usize; 2],
+    cells: Vec<Vec<usize>>,
+}
+
+impl ShadowGrid {
+    fn new(shadows: &[([f32; 2], f32, usize)]) -> Self {
+        let cell = shadows.iter().map(|s| s.1).fold(0.5f32, f32::max);
+        let lo = shadows.iter().fold([f32::MAX; 2], |a, s| [a[0].min(s.0[0]), a[1].min(s.0[1])]);
+        let hi = shadows.iter().fold([f32::MIN; 2], |a, s| [a[0].max(s.0[0]), a[1].max(s.0[1])]);
+        if shadows.is_empty() {
+            return Self { origin: [0.0; 2], cell, n: [0, 0], cells: Vec::new() };
+        }
+        let n = [
+            ((hi[0] - lo[0]) / cell) as usize + 1,
+            ((hi[1] - lo[1]) / cell) as usize + 1,
+        ];
+        let mut cells = vec![Vec::new(); n[0] * n[1]];
+        for (k, s) in shadows.iter().enumerate() {
+            let i = ((s.0[0] - lo[0]) / cell) as usize;
+            let j = ((s.0[1] - lo[1]) / cell) as usize;
+            cells[j * n[0] + i].push(k);
+        }
+        Self { origin: lo, cell, n, cells }
+    }
+
+    /// Calls `f` with every shadow that may cover ground point (x, z).
+    #[inline]
+    fn near(&self, x: f32, z: f32, mut f: impl FnMut(usize)) {
+        let i = ((x - self.origin[0]) / self.cell).floor() as i64;
+        let j = ((z - self.origin[1]) / self.cell).floor() as i64;
+        for jj in (j - 1).max(0)..=(j + 1).min(self.n[1] as i64 - 1) {
+            for ii in (i - 1).max(0)..=(i + 1).min(self.n[0] as i64 - 1) {
+                for &k in &self.cells[jj as usize * self.n[0] + ii as usize] {
+                    f(k);
+                }
+            }
         }
     }
 }

@@ -69,7 +69,7 @@ pub(super) fn layout(cfg: &ModelConfig) -> Result<Vec<Row>, String> {
     let chain = 2 * cfg.n(2); // our ELAN chain length (yolov7.yaml: 4)
     let mut rows = Vec::new();
     let mut i = 0usize;
-    let mut push = |rows: &mut Vec<Row>, i: &mut usize, ours: String, kind| {
+    let push = |rows: &mut Vec<Row>, i: &mut usize, ours: String, kind| {
         rows.push(Row {
             index: *i,
             ours,
@@ -118,7 +118,12 @@ pub(super) fn layout(cfg: &ModelConfig) -> Result<Vec<Row>, String> {
         elan(&mut rows, &mut i, &format!("{n}.td_elan.{j}"));
     }
     for j in 0..2 {
-        mp(&mut rows, &mut i, &format!("{n}.bu_mp.{j}"), cfg.coord_attention);
+        mp(
+            &mut rows,
+            &mut i,
+            &format!("{n}.bu_mp.{j}"),
+            cfg.coord_attention,
+        );
         elan(&mut rows, &mut i, &format!("{n}.bu_elan.{j}"));
     }
     for j in 0..3 {
@@ -165,7 +170,11 @@ fn pairs(kind: Kind, levels: usize, implicit: bool) -> Vec<(String, String, bool
             .flat_map(|k| conv(&format!("cv{k}"), &format!("cv{k}")))
             .collect(),
         Kind::RepConv => {
-            let mut v = vec![("dense.conv.weight".into(), "rbr_dense.0.weight".into(), false)];
+            let mut v = vec![(
+                "dense.conv.weight".into(),
+                "rbr_dense.0.weight".into(),
+                false,
+            )];
             v.extend(bn("dense.bn", "rbr_dense.1", false));
             v.push(("point.conv.weight".into(), "rbr_1x1.0.weight".into(), false));
             v.extend(bn("point.bn", "rbr_1x1.1", false));
@@ -189,8 +198,16 @@ fn pairs(kind: Kind, levels: usize, implicit: bool) -> Vec<(String, String, bool
                     (format!("outs.{j}.bias"), format!("m.{j}.bias"), false),
                 ];
                 if implicit {
-                    v.push((format!("implicit.{j}.add"), format!("ia.{j}.implicit"), false));
-                    v.push((format!("implicit.{j}.mul"), format!("im.{j}.implicit"), false));
+                    v.push((
+                        format!("implicit.{j}.add"),
+                        format!("ia.{j}.implicit"),
+                        false,
+                    ));
+                    v.push((
+                        format!("implicit.{j}.mul"),
+                        format!("im.{j}.implicit"),
+                        false,
+                    ));
                 }
                 v
             })
@@ -203,7 +220,10 @@ pub(super) fn official_names(cfg: &ModelConfig) -> Result<BTreeMap<String, Strin
     let mut out = BTreeMap::new();
     for row in layout(cfg)? {
         for (o, t, _) in pairs(row.kind, cfg.levels.len(), cfg.implicit) {
-            out.insert(format!("{}.{o}", row.ours), format!("model.{}.{t}", row.index));
+            out.insert(
+                format!("{}.{o}", row.ours),
+                format!("model.{}.{t}", row.index),
+            );
         }
     }
     Ok(out)
@@ -383,7 +403,9 @@ fn detect(src: &mut Source, cfg: &ModelConfig, theirs: &str, fused: bool) -> Res
         let implicit = match (ia, im) {
             (Some(a), Some(m)) if !fused => Some((a, m)),
             (Some(_), None) | (None, Some(_)) if !fused => {
-                return Err(format!("{theirs}: ImplicitA and ImplicitM of level {j} come in pairs"));
+                return Err(format!(
+                    "{theirs}: ImplicitA and ImplicitM of level {j} come in pairs"
+                ));
             }
             _ => None,
         };
@@ -392,7 +414,10 @@ fn detect(src: &mut Source, cfg: &ModelConfig, theirs: &str, fused: bool) -> Res
         };
         let c_out = w.shape.first().copied().unwrap_or(0);
         let c_in = w.shape.get(1).copied().unwrap_or(0);
-        let (ours_w, ours_b) = (format!("head.outs.{j}.weight"), format!("head.outs.{j}.bias"));
+        let (ours_w, ours_b) = (
+            format!("head.outs.{j}.weight"),
+            format!("head.outs.{j}.bias"),
+        );
         match (implicit, cfg.implicit) {
             (Some((a, m)), true) => {
                 src.put(ours_w, w);
@@ -402,10 +427,12 @@ fn detect(src: &mut Source, cfg: &ModelConfig, theirs: &str, fused: bool) -> Res
             }
             (Some((a, m)), false) => {
                 if w.shape.len() != 4 || w.shape[2..] != [1, 1] {
-                    return Err(format!("{w_key} has shape {:?}, not [out, in, 1, 1]", w.shape));
+                    return Err(format!(
+                        "{w_key} has shape {:?}, not [out, in, 1, 1]",
+                        w.shape
+                    ));
                 }
-                if a.values.len() != c_in || m.values.len() != c_out || b.values.len() != c_out
-                {
+                if a.values.len() != c_in || m.values.len() != c_out || b.values.len() != c_out {
                     return Err(format!(
                         "{ia_key} {:?}, {im_key} {:?} and {b_key} {:?} do not fit {w_key} {:?}",
                         a.shape, m.shape, b.shape, w.shape
@@ -514,12 +541,18 @@ mod tests {
         assert_eq!(at(79), Some("net.Yolov7.neck.bu_mp.0.conv2"));
         assert_eq!(at(101), Some("net.Yolov7.neck.bu_elan.1.out"));
         assert_eq!(at(104), Some("net.Yolov7.neck.rep.2"));
-        assert_eq!(rows.last().map(|r| (r.index, r.kind)), Some((105, Kind::Detect)));
+        assert_eq!(
+            rows.last().map(|r| (r.index, r.kind)),
+            Some((105, Kind::Detect))
+        );
         let mut cfg = yolov7();
         cfg.coord_attention = true;
         let rows = layout(&cfg).unwrap();
-        let ca: Vec<usize> =
-            rows.iter().filter(|r| r.kind == Kind::CoordAtt).map(|r| r.index).collect();
+        let ca: Vec<usize> = rows
+            .iter()
+            .filter(|r| r.kind == Kind::CoordAtt)
+            .map(|r| r.index)
+            .collect();
         assert_eq!(ca, [80, 94]);
         assert_eq!(rows.last().unwrap().index, 107);
     }
@@ -533,17 +566,29 @@ mod tests {
         let t = |shape: Vec<usize>, values: Vec<f32>| SourceTensor { shape, values };
         let mut map = BTreeMap::new();
         // 2 outputs, 3 inputs.
-        map.insert("model.105.m.0.weight".into(), t(vec![2, 3, 1, 1], vec![1., 2., 3., 4., 5., 6.]));
+        map.insert(
+            "model.105.m.0.weight".into(),
+            t(vec![2, 3, 1, 1], vec![1., 2., 3., 4., 5., 6.]),
+        );
         map.insert("model.105.m.0.bias".into(), t(vec![2], vec![0.5, -1.0]));
-        map.insert("model.105.ia.0.implicit".into(), t(vec![1, 3, 1, 1], vec![0.1, 0.2, 0.3]));
-        map.insert("model.105.im.0.implicit".into(), t(vec![1, 2, 1, 1], vec![2.0, 0.5]));
+        map.insert(
+            "model.105.ia.0.implicit".into(),
+            t(vec![1, 3, 1, 1], vec![0.1, 0.2, 0.3]),
+        );
+        map.insert(
+            "model.105.im.0.implicit".into(),
+            t(vec![1, 2, 1, 1], vec![2.0, 0.5]),
+        );
         let mut src = Source { map, out: vec![] };
         detect(&mut src, &cfg, "model.105", false).unwrap();
         let get = |n: &str| src.out.iter().find(|t| t.name == n).unwrap().values.clone();
         assert_eq!(get("head.outs.0.weight"), [2., 4., 6., 2., 2.5, 3.]);
         // b0 = (0.5 + 0.1 + 0.4 + 0.9) * 2 = 3.8; b1 = (-1 + 0.4 + 1.0 + 1.8) * 0.5 = 1.1.
         let b = get("head.outs.0.bias");
-        assert!((b[0] - 3.8).abs() < 1e-5 && (b[1] - 1.1).abs() < 1e-5, "{b:?}");
+        assert!(
+            (b[0] - 3.8).abs() < 1e-5 && (b[1] - 1.1).abs() < 1e-5,
+            "{b:?}"
+        );
         assert!(src.map.is_empty());
     }
 
@@ -553,16 +598,31 @@ mod tests {
         let mut map = BTreeMap::new();
         let mut anchors: Vec<f32> = cfg.anchors.iter().flatten().flatten().copied().collect();
         anchors[0] = 10.0;
-        map.insert("model.105.anchor_grid".into(), SourceTensor { shape: vec![3, 1, 3, 1, 1, 2], values: anchors });
+        map.insert(
+            "model.105.anchor_grid".into(),
+            SourceTensor {
+                shape: vec![3, 1, 3, 1, 1, 2],
+                values: anchors,
+            },
+        );
         let mut src = Source { map, out: vec![] };
         let e = check_anchors(&mut src, &cfg, "model.105").unwrap_err();
-        assert!(e.contains("[10.0, 16.0]") && e.contains("anchor_grid"), "{e}");
+        assert!(
+            e.contains("[10.0, 16.0]") && e.contains("anchor_grid"),
+            "{e}"
+        );
         // In grid units: P3's first anchor 12x16 is 1.5x2 at stride 8.
         let mut units: Vec<f32> = vec![];
         for (l, s) in cfg.anchors.iter().zip([8.0f32, 16.0, 32.0]) {
             units.extend(l.iter().flatten().map(|a| a / s));
         }
-        src.map.insert("model.105.anchors".into(), SourceTensor { shape: vec![3, 3, 2], values: units });
+        src.map.insert(
+            "model.105.anchors".into(),
+            SourceTensor {
+                shape: vec![3, 3, 2],
+                values: units,
+            },
+        );
         check_anchors(&mut src, &cfg, "model.105").unwrap();
     }
 }
