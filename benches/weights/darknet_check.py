@@ -4,7 +4,7 @@ OpenCV 4.x; OpenCV 5 dropped it): it parses the `.cfg`, loads the `.weights` in 
 order and conventions (BN epsilon, SPP route order, `[yolo]` decoding with `scale_x_y`) and
 runs them.
 
-    PYTHON=python3 benches/weights/darknet_check.py [--config CONFIG] [--imgsz 64] [--seed 1]
+    ${PYTHON:-python3} benches/weights/darknet_check.py [--config CONFIG] [--imgsz 64] [--seed 1]
 
 Builds and runs `cargo run --release -p citrus-model --example darknet_fixture`, which writes a
 seeded random net of CONFIG (default: the tiny yolov4 of crates/model/tests/fixtures) as

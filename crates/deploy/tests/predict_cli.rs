@@ -240,3 +240,61 @@ fn predict_refuses_hostile_sizes_and_sources() {
     }
     std::fs::remove_dir_all(&d).unwrap();
 }
+
+/// `--tile auto` cuts a photo as the checkpoint's `citrus.tiling` says (the report's tile
+/// count follows it), and a checkpoint without one is a usage error naming it.
+#[test]
+fn tile_auto_reads_the_checkpoints_tiling() {
+    let d = tmpdir("tile-auto");
+    let plain = save_tiny_checkpoint(&d);
+    let tiled = d.join("tiled.safetensors");
+    let hint = r#"{"tile":64,"overlap":0.0,"full_pass":false}"#;
+    citrus_model::checkpoint::save(
+        &tiny_model(),
+        &tiled,
+        &[(citrus_model::checkpoint::TILING_KEY, hint.to_string())],
+    )
+    .unwrap();
+    let img = d.join("wide.png");
+    citrus_data::imageio::save_rgb(&RgbImage::new(256, 128), &img, 90).unwrap();
+    let src = img.to_str().unwrap();
+    let out = d.join("out");
+    let o = Command::new(env!("CARGO_BIN_EXE_predict"))
+        .arg("--weights")
+        .arg(&tiled)
+        .args([
+            "--source",
+            src,
+            "--imgsz",
+            "64",
+            "--tile",
+            "auto",
+            "--save-dir",
+        ])
+        .arg(&out)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    // 256 x 128 in tiles of 64 without overlap: 4 x 2 tiles.
+    let json = std::fs::read_to_string(out.join("wide.json")).unwrap();
+    let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+    assert_eq!(v["tiles"], 8, "{json}");
+    assert_eq!(v["tiling"]["tile"], 64, "{json}");
+    let (code, err) = predict(
+        &plain,
+        &["--source", src, "--imgsz", "64", "--tile", "auto"],
+    );
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("records no tiling") && err.contains("tiny.safetensors"),
+        "{err}"
+    );
+    let (code, err) = predict(&plain, &["--source", src, "--tile", "big"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("neither a tile side in pixels nor `auto`"),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&d);
+}

@@ -137,14 +137,23 @@ fn main() -> anyhow::Result<()> {
     let mut decoded = Vec::new();
     for (i, m) in maps.into_iter().enumerate() {
         let dims = m.dims();
-        let v: Vec<f32> = m.into_data().convert::<f32>().try_into_vec::<f32>().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+        let v: Vec<f32> = m
+            .into_data()
+            .convert::<f32>()
+            .try_into_vec::<f32>()
+            .map_err(|e| anyhow::anyhow!("{e:?}"))?;
         write_npy(&dir.join(format!("out{i}.npy")), &dims, &v)?;
         let (h, w) = (dims[2], dims[3]);
         let at = |a: usize, k: usize, y: usize, x: usize| v[((a * no + k) * h + y) * w + x];
         for (a, anchor) in spec.anchors[i].iter().enumerate() {
             for y in 0..h {
                 for xx in 0..w {
-                    let t = [at(a, 0, y, xx), at(a, 1, y, xx), at(a, 2, y, xx), at(a, 3, y, xx)];
+                    let t = [
+                        at(a, 0, y, xx),
+                        at(a, 1, y, xx),
+                        at(a, 2, y, xx),
+                        at(a, 3, y, xx),
+                    ];
                     let b = how[i].cxcywh(t, xx as f32, y as f32, spec.strides[i] as f32, *anchor);
                     decoded.extend_from_slice(&b);
                     decoded.extend((4..no).map(|k| sigmoid(at(a, k, y, xx))));

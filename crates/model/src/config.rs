@@ -403,7 +403,10 @@ mod tests {
         assert_eq!(c.decode, DecodeKind::Yolov5);
         assert!(c.scale_x_y.is_empty());
         let json = serde_json::to_string(&c).unwrap();
-        assert!(!json.contains("decode") && !json.contains("scale_x_y"), "{json}");
+        assert!(
+            !json.contains("decode") && !json.contains("scale_x_y"),
+            "{json}"
+        );
         let text = base.replace(
             "head_convs = 5",
             "head_convs = 5\ndecode = \"darknet\"\nscale_x_y = [1.2, 1.1, 1.05]",
@@ -454,10 +457,22 @@ mod tests {
         assert_eq!(e, "model.width = NaN is not a finite number");
         let e = err("[[6.0, 8.0]", "[[inf, 8.0]");
         assert!(e.contains("model.anchors = inf"), "{e}");
-        let e = err("head_convs = 3", "head_convs = 3\nscale_x_y = [1.2, 1.1, 1.05]");
-        assert!(e.contains("model.scale_x_y") && e.contains("darknet"), "{e}");
-        let e = err("head_convs = 3", "head_convs = 3\ndecode = \"darknet\"\nscale_x_y = [1.2]");
-        assert!(e.contains("model.scale_x_y") && e.contains("1 values for 3"), "{e}");
+        let e = err(
+            "head_convs = 3",
+            "head_convs = 3\nscale_x_y = [1.2, 1.1, 1.05]",
+        );
+        assert!(
+            e.contains("model.scale_x_y") && e.contains("darknet"),
+            "{e}"
+        );
+        let e = err(
+            "head_convs = 3",
+            "head_convs = 3\ndecode = \"darknet\"\nscale_x_y = [1.2]",
+        );
+        assert!(
+            e.contains("model.scale_x_y") && e.contains("1 values for 3"),
+            "{e}"
+        );
         let e = err(
             "head_convs = 3",
             "head_convs = 3\ndecode = \"darknet\"\nscale_x_y = [1.2, 9.0, 1.0]",

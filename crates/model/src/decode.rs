@@ -143,7 +143,12 @@ pub fn decode_level_with(
                     continue;
                 }
                 let (gy, gx) = ((cell / w) as f32, (cell % w) as f32);
-                let t = [field(0, cell), field(1, cell), field(2, cell), field(3, cell)];
+                let t = [
+                    field(0, cell),
+                    field(1, cell),
+                    field(2, cell),
+                    field(3, cell),
+                ];
                 let [cx, cy, bw, bh] = how.cxcywh(t, gx, gy, s, *anchor);
                 out[bi].push(Detection {
                     bbox: [cx - bw / 2.0, cy - bh / 2.0, cx + bw / 2.0, cy + bh / 2.0],

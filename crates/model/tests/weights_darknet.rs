@@ -80,7 +80,9 @@ fn random_net(cfg: &ModelConfig, seed: u64) -> Detector {
 
 fn input(seed: u64, side: usize) -> Tensor<4> {
     let mut rng = Rng(seed);
-    let v: Vec<f32> = (0..3 * side * side).map(|_| rng.uniform(0.0, 1.0)).collect();
+    let v: Vec<f32> = (0..3 * side * side)
+        .map(|_| rng.uniform(0.0, 1.0))
+        .collect();
     Tensor::from_data(TensorData::new(v, [1, 3, side, side]), &Default::default())
 }
 
@@ -169,7 +171,12 @@ fn yolov4_layer_table_covers_every_tensor_once() {
             ]
         };
         for (name, shape) in expect {
-            assert_eq!(ours.get(&name), Some(&shape), "{name} (darknet layer {})", c.index);
+            assert_eq!(
+                ours.get(&name),
+                Some(&shape),
+                "{name} (darknet layer {})",
+                c.index
+            );
             assert!(covered.insert(name.clone()), "{name} mapped twice");
         }
     }
@@ -211,7 +218,10 @@ fn round_trip_gives_identical_outputs() {
     let sizes = darknet::file_sizes(&cfg);
     assert_eq!(std::fs::metadata(&path).unwrap().len() as usize, sizes.full);
     let mut b = Detector::new(&cfg, &Default::default());
-    assert!(max_abs_diff(&a, &b, input(7, 64)) > 1e-2, "fresh net already agrees");
+    assert!(
+        max_abs_diff(&a, &b, input(7, 64)) > 1e-2,
+        "fresh net already agrees"
+    );
     let tensors = darknet::read(&path, &cfg).unwrap();
     let report = weights::apply(&mut b, tensors, OnMismatch::Fail).unwrap();
     assert!(report.missing.is_empty(), "{:?}", report.missing);
@@ -223,7 +233,10 @@ fn round_trip_gives_identical_outputs() {
         assert_eq!(t.shape, u.shape, "{name}");
         for (x, y) in t.values.iter().zip(&u.values) {
             if name.ends_with("running_var") {
-                assert!((x - y).abs() <= 2.0 * f32::EPSILON * x.abs(), "{name}: {x} vs {y}");
+                assert!(
+                    (x - y).abs() <= 2.0 * f32::EPSILON * x.abs(),
+                    "{name}: {x} vs {y}"
+                );
             } else {
                 assert_eq!(x.to_bits(), y.to_bits(), "{name}");
             }
@@ -247,8 +260,12 @@ fn conv137_cut_loads_what_it_has() {
     let path = tmp("tiny.conv.cut");
     std::fs::write(&path, &bytes[..sizes.partial]).unwrap();
     let mut b = Detector::new(&cfg, &Default::default());
-    let report = weights::apply(&mut b, darknet::read(&path, &cfg).unwrap(), OnMismatch::Fail)
-        .unwrap();
+    let report = weights::apply(
+        &mut b,
+        darknet::read(&path, &cfg).unwrap(),
+        OnMismatch::Fail,
+    )
+    .unwrap();
     assert!(report.unknown.is_empty());
     let after: HashSet<String> = layers::convs(&cfg)
         .iter()
@@ -259,7 +276,10 @@ fn conv137_cut_loads_what_it_has() {
     assert!(!report.missing.is_empty());
     for m in &report.missing {
         let module = m.rsplit_once('.').unwrap().0;
-        let module = module.strip_suffix(".bn").or(module.strip_suffix(".conv")).unwrap_or(module);
+        let module = module
+            .strip_suffix(".bn")
+            .or(module.strip_suffix(".conv"))
+            .unwrap_or(module);
         assert!(after.contains(module), "{m} missing but before the cut");
     }
     let (ta, tb) = (by_name(&a), by_name(&b));
@@ -271,7 +291,7 @@ fn conv137_cut_loads_what_it_has() {
 }
 
 /// AC-YOLO (levels 2-4, AC, CBAM, 3-conv blocks) takes the stem and CSP stages 1-4 from a
-/// yolov4 file of its width; darknet's other layers come back as unknown `darknet.*` tensors.
+/// yolov4 file of its width; darknet's other layers come back as unknown `darknet.<index>`.
 #[test]
 fn ac_yolo_takes_the_shared_backbone_stages() {
     let tiny = tiny_cfg();
@@ -288,20 +308,46 @@ fn ac_yolo_takes_the_shared_backbone_stages() {
     let tensors = darknet::read(&path, &cfg).unwrap();
     let report = weights::apply(&mut b, tensors, OnMismatch::Fail).unwrap();
     let bb = "net.AcYolo.backbone.";
-    assert!(report.loaded.iter().all(|n| n.starts_with(bb)), "{:?}", report.loaded);
+    assert!(
+        report.loaded.iter().all(|n| n.starts_with(bb)),
+        "{:?}",
+        report.loaded
+    );
     let backbone = weights::shapes(&b)
         .into_iter()
         .filter(|(n, _)| n.starts_with(bb))
         .count();
-    assert_eq!(report.loaded.len(), backbone, "every backbone tensor loaded");
+    assert_eq!(
+        report.loaded.len(),
+        backbone,
+        "every backbone tensor loaded"
+    );
     assert!(report.unknown.iter().all(|n| n.starts_with("darknet.")));
     let index = |path: &str| {
-        let c = layers::convs(&tiny).into_iter().find(|c| c.path.ends_with(path));
-        format!("darknet.{}.weights", c.unwrap().index)
+        let c = layers::convs(&tiny)
+            .into_iter()
+            .find(|c| c.path.ends_with(path));
+        format!("darknet.{}", c.unwrap().index)
     };
     assert!(report.unknown.contains(&index("spp.pre.0")));
     assert!(report.unknown.contains(&index("stages.4.down")), "stage 5");
     assert!(report.unknown.contains(&index("head.outs.2")));
+    let unshared = layers::convs(&tiny)
+        .iter()
+        .filter(|c| !layers::shared(&cfg, c))
+        .count();
+    assert_eq!(
+        report.unknown.len(),
+        unshared,
+        "one unknown per darknet layer"
+    );
+    // The conv.137 cut holds every stage too.
+    let cut = tmp("for-ac-yolo.conv.cut");
+    let sizes = darknet::file_sizes(&tiny);
+    std::fs::write(&cut, &std::fs::read(&path).unwrap()[..sizes.partial]).unwrap();
+    let mut c = Detector::new(&cfg, &Default::default());
+    let r = weights::apply(&mut c, darknet::read(&cut, &cfg).unwrap(), OnMismatch::Fail).unwrap();
+    assert_eq!(r.loaded, report.loaded);
     let (ta, tb) = (by_name(&a), by_name(&b));
     for name in report.loaded.iter().filter(|n| !n.ends_with("running_var")) {
         assert_eq!(ta[name].values, tb[name].values, "{name}");
@@ -318,14 +364,22 @@ fn class_count_comes_from_the_file_size() {
     let mut cfg = tiny.clone();
     cfg.num_classes = 5;
     let tensors = darknet::read(&path, &cfg).unwrap();
-    let out0 = tensors.iter().find(|t| t.name == "head.outs.0.weight").unwrap();
+    let out0 = tensors
+        .iter()
+        .find(|t| t.name == "head.outs.0.weight")
+        .unwrap();
     assert_eq!(out0.shape[0], 3 * (5 + 2));
     let mut b = Detector::new(&cfg, &Default::default());
     let e = weights::apply(&mut b, tensors.clone(), OnMismatch::Fail).unwrap_err();
     assert!(e.to_string().contains("head.outs.0"), "{e}");
     let report = weights::apply(&mut b, tensors, OnMismatch::Skip).unwrap();
     assert_eq!(report.skipped.len(), 6, "{:?}", report.skipped);
-    assert!(report.skipped.iter().all(|s| s.name.starts_with("head.outs.")));
+    assert!(
+        report
+            .skipped
+            .iter()
+            .all(|s| s.name.starts_with("head.outs."))
+    );
 }
 
 /// The older header with a 32-bit `seen` (version 0.1) reads the same tensors.
@@ -353,7 +407,10 @@ fn read_err(path: &Path, bytes: &[u8], cfg: &ModelConfig, what: &str) -> String 
     let r = r.unwrap_or_else(|_| panic!("the reader panicked on {what}"));
     let e = r.expect_err(what).to_string();
     let name = path.file_name().unwrap().to_string_lossy().into_owned();
-    assert!(e.contains(&name), "{what}: error does not name the file: {e}");
+    assert!(
+        e.contains(&name),
+        "{what}: error does not name the file: {e}"
+    );
     assert!(e.len() < 1000, "{what}: {e}");
     e
 }
@@ -373,7 +430,10 @@ fn truncated_and_garbled_files_are_errors() {
         (0, "too short for a darknet header"),
         (11, "too short for a darknet header"),
         (19, "too short for a darknet header"),
-        (20, "ends at byte 20, inside darknet layer 0 (net.AcYolo.backbone.stem), its biases"),
+        (
+            20,
+            "ends at byte 20, inside darknet layer 0 (net.AcYolo.backbone.stem), its biases",
+        ),
         (21, "ends at byte 21, inside darknet layer 0"),
         (20 + 4 * (4 * c0.filters + 3), "its weights at bytes"),
         (20 + 4 * c0.values(), "ends at byte"),
@@ -385,8 +445,16 @@ fn truncated_and_garbled_files_are_errors() {
         let e = read_err(&path, &good[..len], &cfg, &format!("a cut at {len}"));
         assert!(e.contains(want), "cut at {len}: {e}");
     }
-    let e = read_err(&path, &good[..20 + 4 * c0.values()], &cfg, "a cut after layer 0");
-    assert!(e.contains("after darknet layer 0 (net.AcYolo.backbone.stem)"), "{e}");
+    let e = read_err(
+        &path,
+        &good[..20 + 4 * c0.values()],
+        &cfg,
+        "a cut after layer 0",
+    );
+    assert!(
+        e.contains("after darknet layer 0 (net.AcYolo.backbone.stem)"),
+        "{e}"
+    );
     let mut long = good.clone();
     long.extend_from_slice(&[0; 8]);
     let e = read_err(&path, &long, &cfg, "8 trailing bytes");
@@ -407,7 +475,12 @@ fn truncated_and_garbled_files_are_errors() {
     let mut bad = good.clone();
     bad[v0..v0 + 4].copy_from_slice(&(-1.0f32).to_le_bytes());
     let e = read_err(&path, &bad, &cfg, "a negative variance");
-    assert!(e.contains(&format!("byte {v0}: negative variance -1 in darknet layer 0")), "{e}");
+    assert!(
+        e.contains(&format!(
+            "byte {v0}: negative variance -1 in darknet layer 0"
+        )),
+        "{e}"
+    );
     let mut bad = good.clone();
     bad[0..4].copy_from_slice(&(-3i32).to_le_bytes());
     let e = read_err(&path, &bad, &cfg, "a negative version");
@@ -448,4 +521,3 @@ fn truncated_and_garbled_files_are_errors() {
         }
     }
 }
-

@@ -285,3 +285,66 @@ fn bad_flags_are_usage_errors() {
     assert!(!tmp.join("runs").exists() && !tmp.join("out").exists());
     std::fs::remove_dir_all(&tmp).unwrap();
 }
+
+/// The AC-YOLO table at one seed and one epoch: its four rows, in the paper's order, and
+/// one seed's table has no spread column.
+#[test]
+fn ac_yolo_table_runs_every_row() {
+    let tmp = common::tmp_dir("ablate", "ac-yolo");
+    let synth = citrus_data::synth::write_dataset(
+        &tmp.join("data"),
+        &citrus_data::synth::SynthOptions {
+            images: 8,
+            seed: 3,
+            val_fraction: 0.25,
+            test_fraction: 0.25,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let opts = AblationOptions {
+        table: Table::AcYolo,
+        configs: root().join("configs"),
+        base: base(&tmp),
+        data: synth.yaml.display().to_string(),
+        imgsz: 64,
+        epochs: 1,
+        seeds: 1,
+        runs: tmp.join("runs"),
+        out: tmp.join("out"),
+        device: None,
+    };
+    let (stdout, _) = ablate(
+        &["--table", "ac-yolo", "--imgsz", "64", "--epochs", "1"],
+        &opts,
+    );
+    let json: Value =
+        serde_json::from_str(&std::fs::read_to_string(opts.out.join("ac-yolo.json")).unwrap())
+            .unwrap();
+    let labels: Vec<&str> = json["rows"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["label"].as_str().unwrap())
+        .collect();
+    assert_eq!(
+        labels,
+        ["YOLOv4", "+AC", "+AC +Mish", "AC-YOLO (+CBAM, P2-P4)"]
+    );
+    // The AC network adds parameters; P2-P4 with 3-conv blocks is a different network.
+    let params: Vec<f64> = json["rows"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["stats"]["params"]["mean"].as_f64().unwrap())
+        .collect();
+    assert!(
+        params[1] > params[0] && params[2] == params[1],
+        "{params:?}"
+    );
+    assert!(
+        stdout.contains("| +AC +Mish |") && !stdout.contains('±'),
+        "{stdout}"
+    );
+    std::fs::remove_dir_all(&tmp).unwrap();
+}

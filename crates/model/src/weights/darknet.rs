@@ -22,8 +22,9 @@
 //!   refuses them.
 //! - `yolov4.conv.137`: a file that ends exactly at layer 137 (backbone, SPP, top-down path)
 //!   gives only those layers. For a config that is not yolov4-shaped (AC-YOLO: levels 2-4,
-//!   3-conv blocks, AC, CBAM) only the stem and the CSP stages it has are shared; darknet's
-//!   other layers come back under `darknet.<index>.<tensor>`, which `apply` lists as unknown.
+//!   3-conv blocks, AC, CBAM) only the stem and the CSP stages it has are shared; each other
+//!   darknet layer comes back as one tensor `darknet.<index>` of its raw values, which `apply`
+//!   lists as unknown.
 
 #[path = "darknet/layers.rs"]
 pub mod layers;
@@ -173,33 +174,20 @@ fn classes_from_size(cfg: &ModelConfig, floats: usize) -> Option<usize> {
     (1..=MAX_CLASSES as usize).contains(&nc).then_some(nc)
 }
 
-/// The names a darknet conv's tensors take: ours where the layer is shared, else
-/// `darknet.<index>.<darknet's name>`.
-fn names(cfg: &ModelConfig, c: &ConvLayer) -> [String; 5] {
-    let ours = layers::shared(cfg, c);
-    let n = |our: &str, theirs: &str| {
-        if ours {
-            format!("{}.{our}", c.path)
-        } else {
-            format!("darknet.{}.{theirs}", c.index)
-        }
-    };
+/// Our names of a shared darknet conv's tensors, in file order (`None` for BN-only slots of a
+/// conv without BN).
+fn names(c: &ConvLayer) -> [Option<String>; 5] {
+    let n = |s: &str| Some(format!("{}.{s}", c.path));
     if c.batch_normalize {
         [
-            n("bn.beta", "biases"),
-            n("bn.gamma", "scales"),
-            n("bn.running_mean", "rolling_mean"),
-            n("bn.running_var", "rolling_variance"),
-            n("conv.weight", "weights"),
+            n("bn.beta"),
+            n("bn.gamma"),
+            n("bn.running_mean"),
+            n("bn.running_var"),
+            n("conv.weight"),
         ]
     } else {
-        [
-            n("bias", "biases"),
-            String::new(),
-            String::new(),
-            String::new(),
-            n("weight", "weights"),
-        ]
+        [n("bias"), None, None, None, n("weight")]
     }
 }
 
@@ -275,9 +263,7 @@ pub fn read(path: &Path, cfg: &ModelConfig) -> Result<Vec<NamedTensor>, WeightsE
     // before it is held in memory.
     let limit = file_sizes(&with_classes(cfg, MAX_CLASSES as usize)).full as u64;
     let mut bytes = Vec::with_capacity(meta.len().min(limit) as usize);
-    file.take(limit + 1)
-        .read_to_end(&mut bytes)
-        .map_err(io)?;
+    file.take(limit + 1).read_to_end(&mut bytes).map_err(io)?;
     if bytes.len() as u64 > limit {
         return Err(format_err(
             path,
@@ -288,7 +274,11 @@ pub fn read(path: &Path, cfg: &ModelConfig) -> Result<Vec<NamedTensor>, WeightsE
 }
 
 /// [`read`] on bytes already in memory (`path` names them in errors).
-pub fn parse(path: &Path, cfg: &ModelConfig, bytes: &[u8]) -> Result<Vec<NamedTensor>, WeightsError> {
+pub fn parse(
+    path: &Path,
+    cfg: &ModelConfig,
+    bytes: &[u8],
+) -> Result<Vec<NamedTensor>, WeightsError> {
     let header = parse_header(path, bytes)?;
     let payload = bytes.len() - header.len;
     let sizes = file_sizes(cfg);
@@ -317,7 +307,9 @@ pub fn parse(path: &Path, cfg: &ModelConfig, bytes: &[u8]) -> Result<Vec<NamedTe
         if c.index >= cut {
             break;
         }
-        let names = names(cfg, &c);
+        let shared = layers::shared(cfg, &c);
+        let names = names(&c);
+        let mut unshared = Vec::new();
         let n = c.filters;
         let mut fields: Vec<(usize, Vec<usize>, &str)> = vec![(0, vec![n], "biases")];
         if c.batch_normalize {
@@ -354,16 +346,31 @@ pub fn parse(path: &Path, cfg: &ModelConfig, bytes: &[u8]) -> Result<Vec<NamedTe
                         ),
                     ));
                 }
-                v.iter_mut().for_each(|x| *x = variance_to_ours(*x));
-            }
-            if what == "weights" && c.after_spp && layers::shared(cfg, &c) {
-                v = spp_weights_to_ours(&v, &shape);
             }
             at += 4 * count;
+            let Some(name) = names[slot].clone().filter(|_| shared) else {
+                unshared.extend(v);
+                continue;
+            };
+            if what == "rolling_variance" {
+                v.iter_mut().for_each(|x| *x = variance_to_ours(*x));
+            }
+            if what == "weights" && c.after_spp {
+                v = spp_weights_to_ours(&v, &shape);
+            }
             out.push(NamedTensor {
-                name: names[slot].clone(),
+                name,
                 shape,
                 values: v,
+            });
+        }
+        if !unshared.is_empty() {
+            // A layer our network lacks: one tensor of darknet's raw values, so that `apply`
+            // lists it once as unknown.
+            out.push(NamedTensor {
+                name: format!("darknet.{}", c.index),
+                shape: vec![unshared.len()],
+                values: unshared,
             });
         }
     }

@@ -4,10 +4,10 @@
 //! JPEG artefacts from re-encoding at a lower quality.
 
 use super::CameraV2Config;
+use super::noise::hash;
 use super::render::Frame;
 use super::scene::range;
 use crate::rng::rng_for;
-use super::noise::hash;
 use image::{Rgb, RgbImage};
 use rand::Rng;
 
@@ -58,8 +58,12 @@ impl Effects {
                 range(&mut rng, (0.0, std::f64::consts::PI)),
             ),
             noise: range(&mut rng, cfg.noise),
-            jpeg: (rng.random::<f64>() < cfg.jpeg_probability)
-                .then(|| range(&mut rng, (cfg.jpeg_quality.0 as f64, cfg.jpeg_quality.1 as f64)) as u8),
+            jpeg: (rng.random::<f64>() < cfg.jpeg_probability).then(|| {
+                range(
+                    &mut rng,
+                    (cfg.jpeg_quality.0 as f64, cfg.jpeg_quality.1 as f64),
+                ) as u8
+            }),
             seed: rng.random(),
         }
     }
@@ -77,7 +81,9 @@ pub(super) fn blur(img: &mut [[f32; 3]], w: usize, h: usize, sigma: f32) {
         tap3(img, w, h, a, w, h);
         return;
     }
-    let r = (((4.0 * sigma * sigma + 1.0).sqrt() - 1.0) / 2.0).round().max(1.0) as usize;
+    let r = (((4.0 * sigma * sigma + 1.0).sqrt() - 1.0) / 2.0)
+        .round()
+        .max(1.0) as usize;
     let mut line = Vec::new();
     for _ in 0..3 {
         for y in 0..h {
@@ -104,7 +110,10 @@ fn box_columns(img: &mut [[f32; 3]], w: usize, h: usize, r: usize) {
     }
     for y in 0..h {
         let out = &mut img[y * w..(y + 1) * w];
-        let (add, sub) = (row(y as isize + r as isize + 1), row(y as isize - r as isize));
+        let (add, sub) = (
+            row(y as isize + r as isize + 1),
+            row(y as isize - r as isize),
+        );
         for x in 0..w {
             let a = &mut s[x];
             out[x] = [a[0] * inv, a[1] * inv, a[2] * inv];
@@ -188,10 +197,13 @@ impl Tone {
 }
 
 /// Turns the frame's linear light into the final 8-bit image.
-pub(super) fn develop(fr: &Frame, fx: &Effects) -> RgbImage {
+/// Vignetting follows the whole sensor (`sensor` size, the frame being the window at
+/// `offset`), so a crop is as dark as that part of its panorama.
+pub(super) fn develop(fr: &Frame, fx: &Effects, sensor: [u32; 2], offset: [u32; 2]) -> RgbImage {
     let (w, h) = (fr.w, fr.h);
-    let (cxw, cyw) = (w as f32 / 2.0, h as f32 / 2.0);
-    let inv_r2 = 1.0 / (cxw * cxw + cyw * cyw);
+    let cxw = sensor[0] as f32 / 2.0 - offset[0] as f32;
+    let cyw = sensor[1] as f32 / 2.0 - offset[1] as f32;
+    let inv_r2 = 4.0 / (sensor[0] as f32 * sensor[0] as f32 + sensor[1] as f32 * sensor[1] as f32);
     let mut img: Vec<[f32; 3]> = fr
         .rgb
         .iter()
@@ -199,7 +211,11 @@ pub(super) fn develop(fr: &Frame, fx: &Effects) -> RgbImage {
         .map(|(i, c)| {
             let (x, y) = ((i % w) as f32 - cxw, (i / w) as f32 - cyw);
             let g = fx.exposure * (1.0 - fx.vignette * (x * x + y * y) * inv_r2);
-            [c[0] * g * fx.wb[0], c[1] * g * fx.wb[1], c[2] * g * fx.wb[2]]
+            [
+                c[0] * g * fx.wb[0],
+                c[1] * g * fx.wb[1],
+                c[2] * g * fx.wb[2],
+            ]
         })
         .collect();
     blur(&mut img, w, h, fx.sigma);
@@ -252,7 +268,8 @@ pub(super) fn develop(fr: &Frame, fx: &Effects) -> RgbImage {
         let luma = hash(fx.seed, i as i32, 7) + hash(fx.seed ^ 1, i as i32, 7) - 1.0;
         for ch in 0..3 {
             let v = tone.map(c[ch]);
-            let u = hash(fx.seed, i as i32, ch as i32) + hash(fx.seed ^ 1, i as i32, ch as i32) - 1.0;
+            let u =
+                hash(fx.seed, i as i32, ch as i32) + hash(fx.seed ^ 1, i as i32, ch as i32) - 1.0;
             let sd = fx.noise * (0.4 + 0.6 * (v / 128.0).min(1.5).sqrt());
             o[ch] = (v + (u * 0.6 + luma * 0.8) * sd * 2.45 + 0.5).clamp(0.0, 255.0) as u8;
         }
@@ -288,7 +305,11 @@ mod tests {
                 .map(|x| img[20 * w + x][0] * (x as f32 - 20.0).powi(2))
                 .sum::<f32>()
                 / (0..w).map(|x| img[20 * w + x][0]).sum::<f32>();
-            assert!((var.sqrt() - sigma).abs() < 0.35 * sigma, "sigma {sigma}: {}", var.sqrt());
+            assert!(
+                (var.sqrt() - sigma).abs() < 0.35 * sigma,
+                "sigma {sigma}: {}",
+                var.sqrt()
+            );
         }
     }
 }

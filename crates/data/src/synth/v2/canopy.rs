@@ -4,12 +4,12 @@
 //! ([`super::render::sunlit`]), so the sun side and the outer shell are bright and the inside
 //! is dark.
 
+use super::SceneV2Config;
+use super::noise::noise as value_noise;
 use super::render::{Frame, linear_hsv, sunlit};
 use super::scene::{Camera, Sun, Tree, add, count, dot, norm, range};
-use super::SceneV2Config;
 use crate::rng::rng_for;
-use super::noise::noise as value_noise;
-use rand::Rng;
+use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 /// Random unit vector.
@@ -210,7 +210,7 @@ pub(super) fn draw_tree(
     };
     let mut rng = rng_for(t.seed, &[0xCA40]);
     let sun_c = cam.dir_to_cam(sun.dir);
-    let base_hue = range(&mut rng, (88.0, 112.0));
+    let base_hue = range(&mut rng, (72.0, 100.0));
     // Interior: the shrunk envelope, dark foliage seen through gaps in the shell.
     let inner = Tree {
         radii: [t.radii[0] * 0.8, t.radii[1] * 0.8, t.radii[2] * 0.8],
@@ -218,7 +218,11 @@ pub(super) fn draw_tree(
     };
     draw_interior(fr, cam, &inner, sun, base_hue);
     // Trunk and scaffold branches.
-    let bark = linear_hsv(range(&mut rng, (20.0, 35.0)), 0.3, range(&mut rng, (0.25, 0.4)));
+    let bark = linear_hsv(
+        range(&mut rng, (20.0, 35.0)),
+        0.3,
+        range(&mut rng, (0.25, 0.4)),
+    );
     let amb = sun.ambient + sun.intensity * 0.25;
     let bark_lit = [bark[0] * amb, bark[1] * amb, bark[2] * amb];
     let foot = [t.center[0], 0.0, t.center[2]];
@@ -247,7 +251,7 @@ pub(super) fn draw_tree(
         );
     }
     // Leaf clusters over the shell facing the camera.
-    let leaf_len = range(&mut rng, (0.065, 0.1));
+    let leaf_len = range(&mut rng, (0.07, 0.11));
     let leaf_px = cam.f * leaf_len / zc.max(0.3);
     // Far trees: fewer, bigger leaves (the same cover at a fraction of the work).
     let lod = (4.0 / leaf_px).max(1.0);
@@ -259,6 +263,9 @@ pub(super) fn draw_tree(
     let mut drawn = 0;
     let view_up = cam.dir_to_cam([0.0, 1.0, 0.0]);
     while drawn < n_leaves {
+        // Each cluster draws from its own stream, so culling a cluster outside the window
+        // leaves the others unchanged: a crop is exactly a window of its panorama.
+        let mut rng = ChaCha8Rng::seed_from_u64(rng.random());
         let w = facing_dir(&mut rng, t, cam);
         let depth = cfg.shell_depth_m as f32 * rng.random::<f32>().powf(1.6);
         let base = shell_point(t, w, depth);
@@ -271,7 +278,9 @@ pub(super) fn draw_tree(
         let Some(bp) = cam.project_cam(base_c) else {
             continue;
         };
-        let reach = cam.f * leaf_len * lod * 2.5 / base_c[2];
+        // Leaves reach 1.7 leaf lengths from the base, and may be nearer than it.
+        let span = leaf_len * lod * 1.7;
+        let reach = cam.f * span / (base_c[2] - span).max(0.1) + 2.0;
         if !cam.circle_in_window(bp, reach) {
             continue;
         }
@@ -283,7 +292,15 @@ pub(super) fn draw_tree(
         ]);
         let twig_end = add(base, inward, range(&mut rng, (0.06, 0.15)));
         if rng.random::<f32>() < 0.3 {
-            draw_capsule(fr, cam, base_c, cam.to_cam(twig_end), 0.003, 0.005, bark_lit);
+            draw_capsule(
+                fr,
+                cam,
+                base_c,
+                cam.to_cam(twig_end),
+                0.003,
+                0.005,
+                bark_lit,
+            );
         }
         let ao = (-depth / 0.25).exp() * 0.7 + 0.3;
         let spray = norm(add(w, unit(&mut rng), 0.7));
@@ -312,15 +329,23 @@ pub(super) fn draw_tree(
             let lit = sunlit(t, centre, sun, light_seed ^ tree_index as u64);
             let nl = dot(nc, sun_c);
             // Backlit leaves glow through (translucent, yellower).
-            let (direct, glow) = if nl >= 0.0 { (nl, 0.0) } else { (0.0, -nl * 0.35) };
+            let (direct, glow) = if nl >= 0.0 {
+                (nl, 0.0)
+            } else {
+                (0.0, -nl * 0.35)
+            };
             let underside = rng.random::<f32>() < 0.22;
             let (hue, sat, val) = if underside {
-                (range(&mut rng, (72.0, 92.0)), range(&mut rng, (0.45, 0.65)), range(&mut rng, (0.5, 0.65)))
+                (
+                    range(&mut rng, (62.0, 82.0)),
+                    range(&mut rng, (0.4, 0.6)),
+                    range(&mut rng, (0.5, 0.68)),
+                )
             } else {
                 (
                     base_hue + range(&mut rng, (-10.0, 10.0)),
-                    range(&mut rng, (0.5, 0.8)),
-                    range(&mut rng, (0.3, 0.48)),
+                    range(&mut rng, (0.45, 0.75)),
+                    range(&mut rng, (0.34, 0.54)),
                 )
             };
             let alb = linear_hsv(hue, sat, val);
@@ -336,7 +361,11 @@ pub(super) fn draw_tree(
             let view = norm([-cc[0], -cc[1], -cc[2]]);
             let h = norm(add(sun_c, view, 1.0));
             let spec = dot(nc, h).max(0.0).powi(12);
-            let gloss = if underside { 0.0 } else { e * spec * range(&mut rng, (0.1, 0.45)) };
+            let gloss = if underside {
+                0.0
+            } else {
+                e * spec * range(&mut rng, (0.1, 0.45))
+            };
             draw_leaf(
                 fr,
                 &LeafPx {
@@ -406,7 +435,12 @@ fn draw_interior(fr: &mut Frame, cam: &Camera, t: &Tree, sun: &Sun, hue: f32) {
             if tt >= fr.z[y * fr.w + x] {
                 continue;
             }
-            let n = value_noise(t.seed ^ 0x1D, x as f32 / scale, y as f32 / scale);
+            // Sensor coordinates: the same texture in a crop as in its panorama.
+            let (sx, sy) = (
+                (x as u32 + cam.window[0]) as f32,
+                (y as u32 + cam.window[1]) as f32,
+            );
+            let n = value_noise(t.seed ^ 0x1D, sx / scale, sy / scale);
             let k = amb * (0.25 + 1.2 * n * n);
             fr.put(x, y, tt, [dark[0] * k, dark[1] * k, dark[2] * k], -1);
         }

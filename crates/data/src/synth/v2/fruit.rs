@@ -5,10 +5,10 @@
 
 use super::SceneV2Config;
 use super::canopy::{facing_dir, shell_point, unit};
+use super::noise::noise as value_noise;
 use super::render::{Frame, linear_hsv, sunlit};
 use super::scene::{Camera, Sun, Tree, add, count, dot, norm, range};
 use crate::rng::rng_for;
-use super::noise::noise as value_noise;
 use rand::Rng;
 
 /// A fruit placed in the world.
@@ -46,7 +46,7 @@ pub(super) fn place_fruit(
     let ripe_mean = if green_tree {
         range(&mut rng, (0.1, 0.55))
     } else {
-        range(&mut rng, (0.75, 1.0))
+        range(&mut rng, (0.8, 1.0))
     };
     let d_mean = range(&mut rng, cfg.fruit_diameter_mm) / 1000.0;
     let first = out.len();
@@ -79,9 +79,9 @@ pub(super) fn place_fruit(
                 continue;
             }
             let ripeness = (ripe_mean + range(&mut rng, (-0.18, 0.18))).clamp(0.0, 1.0);
-            let hue = 82.0 - 58.0 * ripeness + range(&mut rng, (-3.0, 3.0));
+            let hue = 70.0 - 50.0 * ripeness + range(&mut rng, (-3.0, 3.0));
             let sat = range(&mut rng, (0.7, 0.92));
-            let val = range(&mut rng, (0.8, 0.97)) * (0.85 + 0.15 * ripeness);
+            let val = range(&mut rng, (0.85, 1.0)) * (0.85 + 0.15 * ripeness);
             out.push(FruitPlaced {
                 tree,
                 center,
@@ -124,8 +124,14 @@ pub(super) fn draw_fruit(
     let rb = rp * (p.aspect * p.aspect * s * s + up[2] * up[2]).sqrt();
     let ra = rp;
     let r_box = ra.max(rb) + 1.0;
-    let (x0, x1) = ((uv[0] - r_box).floor() as i64, (uv[0] + r_box).ceil() as i64);
-    let (y0, y1) = ((uv[1] - r_box).floor() as i64, (uv[1] + r_box).ceil() as i64);
+    let (x0, x1) = (
+        (uv[0] - r_box).floor() as i64,
+        (uv[0] + r_box).ceil() as i64,
+    );
+    let (y0, y1) = (
+        (uv[1] - r_box).floor() as i64,
+        (uv[1] + r_box).ceil() as i64,
+    );
     // Wholly outside the window: not in this image's truth, nothing to count.
     if x1 < 0 || y1 < 0 || x0 >= fr.w as i64 || y0 >= fr.h as i64 {
         return (0, 0);

@@ -21,10 +21,13 @@ mod scene;
 mod sky;
 mod write;
 
+#[cfg(test)]
+mod tests;
+
 pub use camera::Effects;
 pub use render::{FruitTruthV2, View};
 pub use scene::{Camera, Layout, Sun, Tree, ViewKind};
-pub use write::{SynthV2Summary, TruthV2, generate};
+pub use write::{SynthV2Summary, TruthV2, generate, view_labels};
 
 use crate::rng::rng_for;
 use citrus_core::BoundsError;
@@ -109,10 +112,10 @@ pub struct CameraV2Config {
 impl Default for CameraV2Config {
     fn default() -> Self {
         Self {
-            exposure_ev: (-0.4, 0.7),
+            exposure_ev: (-0.1, 0.9),
             white_balance: 0.08,
             defocus_px: (0.3, 1.6),
-            background_defocus_px: (0.0, 6.0),
+            background_defocus_px: (0.0, 3.5),
             motion_probability: 0.25,
             motion_px: (1.0, 6.0),
             noise: (1.0, 4.0),
@@ -206,7 +209,11 @@ pub const MAX_V2_SIDE: u64 = 12_288;
 fn check_range(name: &str, r: (f64, f64), lo: f64, hi: f64) -> Result<(), BoundsError> {
     float_in(name, r.0, lo, hi)?;
     float_in(name, r.1, lo, hi)?;
-    rule(name, r.0 <= r.1, format!("min {} must not exceed max {}", r.0, r.1))
+    rule(
+        name,
+        r.0 <= r.1,
+        format!("min {} must not exceed max {}", r.0, r.1),
+    )
 }
 
 impl SynthV2Options {
@@ -227,7 +234,10 @@ impl SynthV2Options {
             rule(
                 "crop_size",
                 self.crops == 0 || (self.crop_size <= w && self.crop_size <= h),
-                format!("a {0}x{0} crop must fit in every sensor ({w}x{h})", self.crop_size),
+                format!(
+                    "a {0}x{0} crop must fit in every sensor ({w}x{h})",
+                    self.crop_size
+                ),
             )?;
         }
         in_range("crop_size", self.crop_size as u64, 16, MAX_V2_SIDE)?;
@@ -269,12 +279,22 @@ impl SynthV2Options {
                 s.fruit_per_tree.0, s.fruit_per_tree.1
             ),
         )?;
-        in_range("scene.max_leaves_per_tree", s.max_leaves_per_tree as u64, 0, 1_000_000)?;
+        in_range(
+            "scene.max_leaves_per_tree",
+            s.max_leaves_per_tree as u64,
+            0,
+            1_000_000,
+        )?;
         let c = &self.camera;
         check_range("camera.exposure_ev", c.exposure_ev, -4.0, 4.0)?;
         float_in("camera.white_balance", c.white_balance, 0.0, 0.5)?;
         check_range("camera.defocus_px", c.defocus_px, 0.0, 20.0)?;
-        check_range("camera.background_defocus_px", c.background_defocus_px, 0.0, 40.0)?;
+        check_range(
+            "camera.background_defocus_px",
+            c.background_defocus_px,
+            0.0,
+            40.0,
+        )?;
         check_range("camera.motion_px", c.motion_px, 0.0, 50.0)?;
         check_range("camera.noise", c.noise, 0.0, 64.0)?;
         float_in("camera.motion_probability", c.motion_probability, 0.0, 1.0)?;
@@ -282,7 +302,11 @@ impl SynthV2Options {
         let (q0, q1) = c.jpeg_quality;
         in_range("camera.jpeg_quality", q0, 1, 100)?;
         in_range("camera.jpeg_quality", q1, 1, 100)?;
-        rule("camera.jpeg_quality", q0 <= q1, format!("min {q0} must not exceed max {q1}"))?;
+        rule(
+            "camera.jpeg_quality",
+            q0 <= q1,
+            format!("min {q0} must not exceed max {q1}"),
+        )?;
         let l = &self.labels;
         float_in("labels.min_in_image", l.min_in_image, 0.0, 1.0)?;
         float_in("labels.min_visible", l.min_visible, 0.0, 1.0)?;

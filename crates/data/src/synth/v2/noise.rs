@@ -54,7 +54,10 @@ mod tests {
             let (x, y) = (i as f32 * 0.37, i as f32 * 0.11 - 50.0);
             let n = noise(3, x, y);
             assert!((0.0..1.0).contains(&n));
-            assert!((noise(3, x + 0.01, y) - n).abs() < 0.05, "not smooth at {x}");
+            assert!(
+                (noise(3, x + 0.01, y) - n).abs() < 0.05,
+                "not smooth at {x}"
+            );
             sum += n;
         }
         assert!((sum / 1000.0 - 0.5).abs() < 0.08, "mean {}", sum / 1000.0);

@@ -4,10 +4,10 @@
 //! pixels) is read from that buffer, then the camera effects turn light into 8-bit colour.
 
 use super::fruit::{FruitPlaced, draw_fruit, place_fruit};
+use super::noise::fbm;
 use super::scene::{Camera, Layout, Sun, Tree, dot, norm};
 use super::{SceneV2Config, camera, canopy, sky};
 use crate::rng::derive_seed;
-use super::noise::fbm;
 use crate::synth::draw::hsv;
 use image::RgbImage;
 use serde::{Deserialize, Serialize};
@@ -103,6 +103,8 @@ pub struct View {
     pub depth: Vec<f32>,
     /// Fruit truth.
     pub fruits: Vec<FruitTruthV2>,
+    /// Per pixel, the index in `fruits` of the fruit it shows, or -1.
+    pub ids: Vec<i32>,
 }
 
 /// Renders `cam`'s window of `lay` with the effects of `fx`.
@@ -128,7 +130,9 @@ pub(super) fn render_view(
     let mut totals = Vec::with_capacity(placed.len());
     for (k, p) in placed.iter().enumerate() {
         let t = &lay.trees[p.tree];
-        totals.push(draw_fruit(&mut fr, cam, p, t, &lay.sun, light_seed, k as i32));
+        totals.push(draw_fruit(
+            &mut fr, cam, p, t, &lay.sun, light_seed, k as i32,
+        ));
     }
     let mut vis = vec![0usize; placed.len()];
     let mut boxes = vec![[f32::MAX, f32::MAX, f32::MIN, f32::MIN]; placed.len()];
@@ -149,11 +153,14 @@ pub(super) fn render_view(
         }
     }
     let mut fruits = Vec::new();
+    // Placed index -> truth index (fruit outside the window have no truth).
+    let mut index = vec![-1i32; placed.len()];
     for (i, p) in placed.iter().enumerate() {
         let (total, inside) = totals[i];
         if inside == 0 || total == 0 {
             continue;
         }
+        index[i] = fruits.len() as i32;
         let frac = vis[i] as f64 / total as f64;
         let in_image = inside as f64 / total as f64;
         let bbox = (vis[i] > 0).then_some(boxes[i]);
@@ -174,11 +181,17 @@ pub(super) fn render_view(
             labelled,
         });
     }
-    let rgb = camera::develop(&fr, fx);
+    let rgb = camera::develop(&fr, fx, cam.sensor, [cam.window[0], cam.window[1]]);
+    let ids = fr
+        .id
+        .iter()
+        .map(|&i| if i >= 0 { index[i as usize] } else { -1 })
+        .collect();
     View {
         rgb,
         depth: fr.z,
         fruits,
+        ids,
     }
 }
 

@@ -256,12 +256,16 @@ pub fn layout(cfg: &SceneV2Config, sensor: [u32; 2], rng: &mut ChaCha8Rng) -> La
         ViewKind::Ground
     };
     let rx = range(rng, (1.1, 1.9));
-    let ry = range(rng, (1.0, 1.6));
+    let ry = range(rng, (1.1, 1.8));
     let rz = range(rng, (0.9, 1.5));
-    let spacing = 2.0 * rx * range(rng, (0.75, 1.05));
+    // Citrus rows are nearly hedges: crowns touch or overlap.
+    let spacing = 2.0 * rx * range(rng, (0.6, 0.95));
     let row_gap = 2.0 * rz + range(rng, (2.5, 4.5));
-    let trunk_h = range(rng, (0.3, 0.8));
-    let dist = range(rng, cfg.distance_m);
+    // Skirts hang low: little trunk shows.
+    let trunk_h = range(rng, (0.05, 0.45));
+    // Close views are the common case (a person photographing a tree).
+    let u = rng.random::<f32>();
+    let dist = cfg.distance_m.0 as f32 + (cfg.distance_m.1 - cfg.distance_m.0) as f32 * u * u;
     let (pos, yaw, pitch, rows): ([f32; 3], f32, f32, Vec<f32>) = match view {
         ViewKind::Ground => {
             let h = range(rng, (1.1, 1.8));
@@ -270,7 +274,12 @@ pub fn layout(cfg: &SceneV2Config, sensor: [u32; 2], rng: &mut ChaCha8Rng) -> La
             // The first row's canopy front is `dist` ahead of the camera.
             let z0 = dist / yaw.cos().max(0.5) + rz;
             let n = count(rng, (1, 3));
-            ([0.0, h, 0.0], yaw, pitch, (0..n).map(|i| z0 + i as f32 * row_gap).collect())
+            (
+                [0.0, h, 0.0],
+                yaw,
+                pitch,
+                (0..n).map(|i| z0 + i as f32 * row_gap).collect(),
+            )
         }
         ViewKind::Alley => {
             let h = range(rng, (1.1, 1.8));
@@ -352,7 +361,10 @@ mod tests {
             let c = cam.to_cam(p);
             assert!((c[2] - 3.0).abs() < 1e-4, "{c:?}");
             let uv = cam.project_cam(c).unwrap();
-            assert!((uv[0] - x).abs() < 1e-3 && (uv[1] - y).abs() < 1e-3, "{uv:?}");
+            assert!(
+                (uv[0] - x).abs() < 1e-3 && (uv[1] - y).abs() < 1e-3,
+                "{uv:?}"
+            );
         }
         // World up is image up.
         let c = cam.dir_to_cam([0.0, 1.0, 0.0]);

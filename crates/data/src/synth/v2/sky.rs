@@ -2,10 +2,10 @@
 //! overcast grey), a hazy distant tree line on the horizon, and the ground (soil with grass
 //! patches) lit by the sun and shaded by the crowns' cast shadows.
 
+use super::noise::{fbm, noise as value_noise};
 use super::render::{Frame, gap, linear_hsv};
 use super::scene::{Layout, dot, norm};
 use crate::rng::rng_for;
-use super::noise::{fbm, noise as value_noise};
 use rand::Rng;
 
 /// Depth given to the distant tree line, metres.
@@ -22,7 +22,11 @@ pub(super) fn draw_background(fr: &mut Frame, cam: &super::scene::Camera, lay: &
     } else {
         rng.random_range(0.0f32..0.6)
     };
-    let zenith = [0.03, 0.13 + rng.random_range(0.0..0.05), rng.random_range(0.5..0.75)];
+    let zenith = [
+        0.03,
+        0.13 + rng.random_range(0.0..0.05),
+        rng.random_range(0.5..0.75),
+    ];
     let horizon = [0.45, 0.6, rng.random_range(0.85..1.0)];
     let grey = rng.random_range(0.45f32..0.75);
     let cloud = if sun.overcast {
@@ -33,9 +37,17 @@ pub(super) fn draw_background(fr: &mut Frame, cam: &super::scene::Camera, lay: &
     let band_h = rng.random_range(0.01f32..0.07);
     let band_col = linear_hsv(rng.random_range(85.0..120.0), 0.35, 0.42);
     let soil_hue = rng.random_range(22.0f32..38.0);
-    let soil = linear_hsv(soil_hue, rng.random_range(0.25..0.45), rng.random_range(0.5..0.7));
+    let soil = linear_hsv(
+        soil_hue,
+        rng.random_range(0.25..0.45),
+        rng.random_range(0.5..0.7),
+    );
     let soil_dark = linear_hsv(soil_hue, 0.45, 0.35);
-    let grass = linear_hsv(rng.random_range(70.0..100.0), 0.55, rng.random_range(0.35..0.5));
+    let grass = linear_hsv(
+        rng.random_range(70.0..100.0),
+        0.55,
+        rng.random_range(0.35..0.5),
+    );
     let grass_cover = rng.random_range(0.0f32..0.75);
     let ground_light = sun.ambient + sun.intensity * sun.dir[1].max(0.0);
     // Trees whose shadow can reach the ground near the camera: their shadow centres.
@@ -67,12 +79,20 @@ pub(super) fn draw_background(fr: &mut Frame, cam: &super::scene::Camera, lay: &
                         alb[c] = soil[c] + (soil_dark[c] - soil[c]) * big * 0.8;
                         alb[c] *= 0.85 + 0.3 * fine;
                     }
+                    // Grass tufts: soft-edged patches with blade-scale texture.
                     let tuft = fbm(ground_seed ^ 9, g[0], g[2], 0.45)
                         + 0.25 * value_noise(ground_seed ^ 10, g[0] * 12.0, g[2] * 12.0);
-                    if tuft < grass_cover {
-                        let blade = value_noise(ground_seed ^ 11, g[0] * 90.0, g[2] * 14.0);
-                        alb = grass.map(|v| v * (0.6 + 0.8 * blade));
+                    let m = ((grass_cover - tuft) * 8.0).clamp(0.0, 1.0);
+                    if m > 0.0 {
+                        let blade = value_noise(ground_seed ^ 11, g[0] * 160.0, g[2] * 25.0);
+                        for c in 0..3 {
+                            alb[c] += (grass[c] * (0.5 + 0.9 * blade) - alb[c]) * m;
+                        }
                     }
+                    // Pebbles and crumbs of soil.
+                    let speck = value_noise(ground_seed ^ 12, g[0] * 110.0, g[2] * 110.0);
+                    let k = 0.8 + 0.4 * speck;
+                    alb = alb.map(|v| v * k);
                     let mut chord = 0.0;
                     grid.near(g[0], g[2], |k| {
                         let (c, r, ti) = shadows[k];
@@ -150,10 +170,19 @@ struct ShadowGrid {
 impl ShadowGrid {
     fn new(shadows: &[([f32; 2], f32, usize)]) -> Self {
         let cell = shadows.iter().map(|s| s.1).fold(0.5f32, f32::max);
-        let lo = shadows.iter().fold([f32::MAX; 2], |a, s| [a[0].min(s.0[0]), a[1].min(s.0[1])]);
-        let hi = shadows.iter().fold([f32::MIN; 2], |a, s| [a[0].max(s.0[0]), a[1].max(s.0[1])]);
+        let lo = shadows
+            .iter()
+            .fold([f32::MAX; 2], |a, s| [a[0].min(s.0[0]), a[1].min(s.0[1])]);
+        let hi = shadows
+            .iter()
+            .fold([f32::MIN; 2], |a, s| [a[0].max(s.0[0]), a[1].max(s.0[1])]);
         if shadows.is_empty() {
-            return Self { origin: [0.0; 2], cell, n: [0, 0], cells: Vec::new() };
+            return Self {
+                origin: [0.0; 2],
+                cell,
+                n: [0, 0],
+                cells: Vec::new(),
+            };
         }
         let n = [
             ((hi[0] - lo[0]) / cell) as usize + 1,
@@ -165,7 +194,12 @@ impl ShadowGrid {
             let j = ((s.0[1] - lo[1]) / cell) as usize;
             cells[j * n[0] + i].push(k);
         }
-        Self { origin: lo, cell, n, cells }
+        Self {
+            origin: lo,
+            cell,
+            n,
+            cells,
+        }
     }
 
     /// Calls `f` with every shadow that may cover ground point (x, z).

@@ -155,7 +155,13 @@ fn write_image(
         let mm: Vec<u16> = view
             .depth
             .iter()
-            .map(|&z| if z.is_finite() { (z * 1000.0).round().clamp(1.0, 65535.0) as u16 } else { 0 })
+            .map(|&z| {
+                if z.is_finite() {
+                    (z * 1000.0).round().clamp(1.0, 65535.0) as u16
+                } else {
+                    0
+                }
+            })
             .collect();
         let (w, h) = cam.size();
         let d: ImageBuffer<Luma<u16>, Vec<u16>> =
@@ -257,7 +263,10 @@ pub fn generate(out: &Path, opts: &SynthV2Options) -> Result<SynthV2Summary> {
     let n_train = n - n_val - n_test;
     let list = |r: std::ops::Range<usize>| -> (String, usize) {
         let names: Vec<&String> = units[r].iter().flat_map(|u| u.0.iter()).collect();
-        (names.iter().map(|s| format!("{s}\n")).collect(), names.len())
+        (
+            names.iter().map(|s| format!("{s}\n")).collect(),
+            names.len(),
+        )
     };
     let mut counts = [0usize; 3];
     for (c, (file, r)) in [
@@ -281,17 +290,29 @@ pub fn generate(out: &Path, opts: &SynthV2Options) -> Result<SynthV2Summary> {
     let yaml = out.join("data.yaml");
     write_data_yaml(
         &yaml,
-        &[("train", "train.txt"), ("val", "val.txt"), ("test", "test.txt")],
+        &[
+            ("train", "train.txt"),
+            ("val", "val.txt"),
+            ("test", "test.txt"),
+        ],
         &names,
         &format!(
             "Synthetic citrus orchard v2 (citrus-data synth --generator v2): {what}.\nSplits hold {}; 3D fruit truth (camera frame, mm) in truth/.",
-            if crops.is_empty() { "the panoramas" } else { "the crops, by scene" }
+            if crops.is_empty() {
+                "the panoramas"
+            } else {
+                "the crops, by scene"
+            }
         ),
     )?;
     let panorama_yaml = if panos.is_empty() {
         None
     } else {
-        let text: String = panos.iter().flat_map(|u| u.0.iter()).map(|s| format!("{s}\n")).collect();
+        let text: String = panos
+            .iter()
+            .flat_map(|u| u.0.iter())
+            .map(|s| format!("{s}\n"))
+            .collect();
         std::fs::write(out.join("panoramas.txt"), text)
             .with_context(|| format!("cannot write {}", out.join("panoramas.txt").display()))?;
         let p = out.join("panoramas.yaml");
@@ -299,7 +320,9 @@ pub fn generate(out: &Path, opts: &SynthV2Options) -> Result<SynthV2Summary> {
             &p,
             &[("test", "panoramas.txt")],
             &names,
-            &format!("The whole-sensor panoramas of the v2 synthetic orchard ({what}), for tiled evaluation."),
+            &format!(
+                "The whole-sensor panoramas of the v2 synthetic orchard ({what}), for tiled evaluation."
+            ),
         )?;
         Some(p)
     };

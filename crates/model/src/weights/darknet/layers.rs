@@ -353,7 +353,12 @@ pub fn cfg_text(cfg: &ModelConfig, imgsz: usize) -> Option<String> {
         .collect();
     let scales = cfg.scale_x_y_per_level();
     for (i, l) in layers(cfg).iter().enumerate() {
-        out.push_str(&format!("\n# {i}\n"));
+        // The comment names our module path of each conv (the layer table, readable).
+        let ours = match l {
+            Layer::Conv(c) => format!(" {}", c.path),
+            _ => String::new(),
+        };
+        out.push_str(&format!("\n# {i}{ours}\n"));
         match l {
             Layer::Conv(c) => {
                 out.push_str("[convolutional]\n");

@@ -46,12 +46,20 @@ pub fn to_bytes(model: &Detector) -> Result<Vec<u8>, WeightsError> {
     for c in layers::convs(cfg) {
         let mut take = |suffix: &str| {
             let name = format!("{}.{suffix}", c.path);
-            by_name.remove(&name).ok_or_else(|| WeightsError::BadTensor {
-                name,
-                reason: format!("darknet layer {} has no such tensor in the network", c.index),
-            })
+            by_name
+                .remove(&name)
+                .ok_or_else(|| WeightsError::BadTensor {
+                    name,
+                    reason: format!(
+                        "darknet layer {} has no such tensor in the network",
+                        c.index
+                    ),
+                })
         };
-        let mut put = |v: &[f32]| v.iter().for_each(|x| out.extend_from_slice(&x.to_le_bytes()));
+        let mut put = |v: &[f32]| {
+            v.iter()
+                .for_each(|x| out.extend_from_slice(&x.to_le_bytes()))
+        };
         if c.batch_normalize {
             let (beta, gamma) = (take("bn.beta")?, take("bn.gamma")?);
             let (mean, var) = (take("bn.running_mean")?, take("bn.running_var")?);

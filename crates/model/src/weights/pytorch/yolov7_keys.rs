@@ -341,10 +341,10 @@ pub(super) fn translate(
 /// Conv + BN (training and notebook-deploy graphs) or conv + bias (after `Model.fuse()`).
 fn conv(src: &mut Source, ours: &str, theirs: &str) {
     let bn_key = format!("{theirs}.bn.weight");
-    if !src.has(&bn_key) {
-        if let Some(bias) = src.take(&format!("{theirs}.conv.bias")) {
-            src.put_bias_bn(&format!("{ours}.bn"), bias, CONV_BN_EPS);
-        }
+    if !src.has(&bn_key)
+        && let Some(bias) = src.take(&format!("{theirs}.conv.bias"))
+    {
+        src.put_bias_bn(&format!("{ours}.bn"), bias, CONV_BN_EPS);
     }
     src.take(&format!("{theirs}.bn.num_batches_tracked"));
     src.copy(ours, theirs, &pairs(Kind::Conv, 0, false));

@@ -1,0 +1,267 @@
+//! Tests of the v2 orchard as a whole (small sensors and sparse crowns, so they stay fast in
+//! debug builds).
+
+use super::*;
+use crate::config::DataConfig;
+use crate::dataset::{CacheMode, LoadOptions};
+
+/// Small and quick: 320x240 sensor, 96 px crops, sparse crowns.
+fn small() -> SynthV2Options {
+    SynthV2Options {
+        panoramas: 1,
+        crops: 3,
+        seed: 11,
+        panorama_sizes: vec![(320, 240)],
+        crop_size: 96,
+        crops_per_scene: 2,
+        val_fraction: 0.5,
+        scene: SceneV2Config {
+            max_leaves_per_tree: 2500,
+            distance_m: (1.0, 2.0),
+            ..Default::default()
+        },
+        ..Default::default()
+    }
+}
+
+fn bad(f: impl Fn(&mut SynthV2Options)) -> BoundsError {
+    let mut o = SynthV2Options::default();
+    f(&mut o);
+    o.validate().unwrap_err()
+}
+
+#[test]
+fn options_refuse_out_of_range_values_naming_the_field() {
+    SynthV2Options::default().validate().unwrap();
+    small().validate().unwrap();
+    let e = bad(|o| o.crops_per_scene = 0);
+    assert!(matches!(e, BoundsError::OutOfRange { .. }), "{e:?}");
+    assert_eq!(e.to_string(), "crops_per_scene = 0 is outside 1..=256");
+    let e = bad(|o| o.scene.fov_deg = (80.0, 30.0));
+    assert_eq!(
+        e.to_string(),
+        "scene.fov_deg: min 80 must not exceed max 30"
+    );
+    let e = bad(|o| o.camera.noise = (1.0, f64::NAN));
+    assert!(matches!(e, BoundsError::NotFinite { .. }), "{e:?}");
+    assert!(e.to_string().starts_with("camera.noise = NaN"), "{e}");
+    let e = bad(|o| o.panorama_sizes = vec![(100_000, 3024)]);
+    assert!(
+        e.to_string().contains("panorama_sizes.width = 100000"),
+        "{e}"
+    );
+    let e = bad(|o| o.panorama_sizes = vec![(600, 400)]);
+    assert!(
+        e.to_string().contains("must fit in every sensor (600x400)"),
+        "{e}"
+    );
+    let e = bad(|o| {
+        o.panoramas = 0;
+        o.crops = 0;
+    });
+    assert!(e.to_string().starts_with("panoramas:"), "{e}");
+    let e = bad(|o| o.scene.drone_probability = 0.9);
+    assert!(
+        e.to_string()
+            .contains("drone_probability + alley_probability"),
+        "{e}"
+    );
+    let e = bad(|o| o.camera.jpeg_quality = (0, 50));
+    assert!(e.to_string().contains("camera.jpeg_quality = 0"), "{e}");
+    let e = bad(|o| o.labels.min_visible = 1.5);
+    assert!(e.to_string().contains("labels.min_visible = 1.5"), "{e}");
+    // generate refuses them too, before writing anything.
+    let d = crate::testutil::tmpdir("v2-refuse");
+    let mut o = small();
+    o.crop_size = 1000;
+    let err = generate(&d.join("x"), &o).unwrap_err();
+    assert!(format!("{err:#}").contains("crop_size"), "{err:#}");
+    assert!(!d.join("x").exists());
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
+fn boxes_bound_exactly_the_visible_fruit_pixels() {
+    let o = small();
+    let mut labelled = 0;
+    for seed in [1u64, 2, 3] {
+        let lay = scene_layout(&o, seed);
+        let v = render(&o, &lay, &lay.camera, seed);
+        let (w, h) = (v.rgb.width() as usize, v.rgb.height() as usize);
+        assert_eq!((w, h), (320, 240));
+        let mut boxes = vec![[f32::MAX, f32::MAX, f32::MIN, f32::MIN]; v.fruits.len()];
+        let mut count = vec![0usize; v.fruits.len()];
+        let mut rgb = [0.0f64; 3];
+        for (i, &id) in v.ids.iter().enumerate() {
+            if id < 0 {
+                continue;
+            }
+            let (x, y) = ((i % w) as f32, (i / w) as f32);
+            let b = &mut boxes[id as usize];
+            *b = [
+                b[0].min(x),
+                b[1].min(y),
+                b[2].max(x + 1.0),
+                b[3].max(y + 1.0),
+            ];
+            count[id as usize] += 1;
+            let p = v.rgb.get_pixel((i % w) as u32, (i / w) as u32).0;
+            for c in 0..3 {
+                rgb[c] += p[c] as f64;
+            }
+        }
+        for (k, f) in v.fruits.iter().enumerate() {
+            assert!((0.0..=1.0).contains(&f.visible_fraction), "{f:?}");
+            assert!((0.0..=1.0).contains(&f.in_image_fraction), "{f:?}");
+            assert!(f.visible_fraction <= f.in_image_fraction + 1e-9, "{f:?}");
+            match f.bbox {
+                Some(b) => {
+                    assert_eq!(b, boxes[k], "fruit {k}");
+                    assert!(b[0] >= 0.0 && b[1] >= 0.0 && b[2] <= w as f32 && b[3] <= h as f32);
+                    assert!(count[k] > 0);
+                }
+                None => assert_eq!(count[k], 0),
+            }
+            if f.labelled {
+                labelled += 1;
+                let b = f.bbox.unwrap();
+                assert!(b[2] - b[0] >= 6.0 && b[3] - b[1] >= 6.0, "{f:?}");
+                assert!(f.in_image_fraction >= 0.4, "{f:?}");
+            }
+            // The truth's 3D centre is in front of the camera, citrus sized.
+            assert!(
+                f.center_mm[2] > 0.0 && (20.0..60.0).contains(&f.radius_mm),
+                "{f:?}"
+            );
+        }
+        // Fruit pixels are orange to green: more red than blue on average.
+        assert!(rgb[0] > rgb[2] * 1.3, "{rgb:?}");
+        assert_eq!(
+            super::write::view_labels(&v).len(),
+            v.fruits.iter().filter(|f| f.labelled).count()
+        );
+    }
+    assert!(
+        labelled >= 3,
+        "only {labelled} labelled fruit in three scenes"
+    );
+}
+
+#[test]
+fn a_crop_is_a_window_of_its_panorama() {
+    let o = small();
+    let lay = scene_layout(&o, 5);
+    let full = render(&o, &lay, &lay.camera, 5);
+    // A window around the first fruit seen, so the comparison covers fruit pixels.
+    let b = full
+        .fruits
+        .iter()
+        .find_map(|f| f.bbox)
+        .expect("a visible fruit");
+    let cx = (((b[0] + b[2]) / 2.0) as u32).clamp(48, 320 - 48);
+    let cy = (((b[1] + b[3]) / 2.0) as u32).clamp(48, 240 - 48);
+    let win = [cx - 48, cy - 48, 96, 96];
+    let crop = render(&o, &lay, &lay.camera.with_window(win), 5);
+    let centre = |v: &View, id: i32| (id >= 0).then(|| v.fruits[id as usize].center_mm);
+    let mut fruit_px = 0;
+    for y in 0..96usize {
+        for x in 0..96usize {
+            let i_full = (y + win[1] as usize) * 320 + x + win[0] as usize;
+            let a = centre(&full, full.ids[i_full]);
+            let b = centre(&crop, crop.ids[y * 96 + x]);
+            assert_eq!(a, b, "pixel ({x}, {y})");
+            fruit_px += a.is_some() as usize;
+            assert_eq!(full.depth[i_full], crop.depth[y * 96 + x]);
+        }
+    }
+    // Boxes of the crop lie inside it, and fruit it cuts mostly away are not labelled.
+    for f in &crop.fruits {
+        let b = f.bbox.unwrap_or([0.0; 4]);
+        assert!(b[2] <= 96.0 && b[3] <= 96.0);
+        assert!(
+            !f.labelled || f.in_image_fraction >= o.labels.min_in_image,
+            "{f:?}"
+        );
+    }
+    assert!(fruit_px > 0);
+}
+
+#[test]
+fn same_seed_same_bytes_and_the_dataset_loads() {
+    let d = crate::testutil::tmpdir("v2-synth");
+    let o = small();
+    let s = generate(&d.join("a"), &o).unwrap();
+    assert_eq!((s.panoramas, s.crops), (1, 3));
+    // Crops split by scene: two scenes of two and one crops, half of the scenes in val.
+    assert_eq!((s.train, s.val, s.test), (2, 1, 0));
+    assert!(s.labelled > 0 && s.labelled <= s.fruits, "{s:?}");
+    generate(&d.join("b"), &o).unwrap();
+    let names = [
+        "images/pano_000000.jpg",
+        "images/crop_000000.jpg",
+        "images/crop_000002.jpg",
+        "labels/crop_000001.txt",
+        "labels/pano_000000.txt",
+        "truth/crop_000002.json",
+        "truth/pano_000000.json",
+        "train.txt",
+        "val.txt",
+        "data.yaml",
+        "panoramas.yaml",
+    ];
+    for f in names {
+        let (a, b) = (d.join("a").join(f), d.join("b").join(f));
+        assert_eq!(
+            std::fs::read(&a).unwrap(),
+            std::fs::read(&b).unwrap(),
+            "{f}"
+        );
+    }
+    let other = generate(
+        &d.join("c"),
+        &SynthV2Options {
+            seed: 12,
+            ..o.clone()
+        },
+    )
+    .unwrap();
+    assert!(other.fruits > 0);
+    assert_ne!(
+        std::fs::read(d.join("a/images/pano_000000.jpg")).unwrap(),
+        std::fs::read(d.join("c/images/pano_000000.jpg")).unwrap()
+    );
+    let cfg = DataConfig::from_yaml(&s.yaml).unwrap();
+    assert_eq!(cfg.class_names, vec!["orange"]);
+    let lo = LoadOptions {
+        cache: CacheMode::Off,
+        full_decode: true,
+        ..Default::default()
+    };
+    let mut boxes = 0;
+    for split in ["train", "val"] {
+        let (ds, r) = cfg.split_with(split, &lo).unwrap();
+        assert!(r.is_clean() && r.issues.is_empty(), "{r}");
+        for smp in &ds.samples {
+            assert_eq!((smp.width, smp.height), (96, 96));
+        }
+        boxes += ds.num_boxes();
+    }
+    let pano = DataConfig::from_yaml(s.panorama_yaml.as_ref().unwrap()).unwrap();
+    let (ds, r) = pano.split_with("test", &lo).unwrap();
+    assert!(r.is_clean(), "{r}");
+    assert_eq!((ds.samples[0].width, ds.samples[0].height), (320, 240));
+    let t: TruthV2 =
+        serde_json::from_str(&std::fs::read_to_string(d.join("a/truth/crop_000000.json")).unwrap())
+            .unwrap();
+    assert_eq!(t.sensor, [320, 240]);
+    assert_eq!(t.intrinsics.width, 96);
+    assert_eq!(
+        t.fruits.iter().filter(|f| f.labelled).count(),
+        std::fs::read_to_string(d.join("a/labels/crop_000000.txt"))
+            .unwrap()
+            .lines()
+            .count()
+    );
+    assert_eq!(boxes + ds.num_boxes(), s.labelled);
+    let _ = std::fs::remove_dir_all(&d);
+}
