@@ -130,7 +130,9 @@ pub fn predict_tensor(
 ) -> Vec<Vec<Detection>> {
     let t0 = Instant::now();
     let maps = model.forward(x);
-    let cands = decode::decode(maps, &model.spec(), cfg.conf);
+    // The config's decoding (darknet's for imported yolov4 weights, YOLOv5's otherwise).
+    let how = decode::LevelDecode::per_level(&model.config);
+    let cands = decode::decode_with(maps, &model.spec(), &how, cfg.conf);
     let t1 = Instant::now();
     let out = cands
         .iter()

@@ -488,11 +488,15 @@ fn check_test_split(opts: &AblationOptions) -> anyhow::Result<()> {
 
 /// The table as Markdown: one line per row, `mean ± std` over seeds.
 pub fn markdown(r: &TableReport) -> String {
+    let over = match r.seeds.len() {
+        1 => "one seed".to_string(),
+        n => format!("mean ± sample std over {n} seeds"),
+    };
     let mut s = format!(
         "# {} ablation\n\nData `{}`, {} px, {} epochs per run, seeds {:?}, base config `{}`. \
-         Test split, best weights (by val fitness); mean ± sample std over seeds. APs/ARs: \
-         COCO small-area (< 32² px) AP and AR (-1: no small box in the test split). Params and \
-         GFLOPs at {} px; train img/s: training only (validation left out).\n\n",
+         Test split, best weights (by val fitness); {over}. APs/ARs: COCO small-area \
+         (< 32² px) AP and AR (-1: no small box in the test split). Params and GFLOPs at {} \
+         px; train img/s: training only (validation left out).\n\n",
         r.table, r.data, r.imgsz, r.epochs, r.seeds, r.base, r.imgsz
     );
     s.push_str("| row |");

@@ -372,6 +372,14 @@ impl RunConfig {
         self.augment
             .validate()
             .map_err(|e| RunConfigError::Augment(format!("{e:#}")))?;
+        // The loss trains YOLOv5's box parameterization; darknet's (exp sizes, scale_x_y)
+        // is for running imported darknet weights, not for training them further.
+        bounds::rule(
+            "model.decode",
+            self.model.decode == citrus_model::config::DecodeKind::Yolov5,
+            "training needs decode = \"yolov5\" (the loss trains that box parameterization; \
+             \"darknet\" is for running imported darknet weights)",
+        )?;
         let stride = self.model.max_stride();
         bounds::rule(
             "train.imgsz",

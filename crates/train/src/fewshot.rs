@@ -131,37 +131,12 @@ impl FewShot {
     /// into a fold evaluator and into `pooled`.
     fn fold(&self, k: usize, tiling: &TileConfig, pooled: &mut Evaluator) -> anyhow::Result<Fold> {
         let dir = self.work.join(format!("fold-{k}"));
-        let yaml = self.tiles(k, &dir)?;
+        let yaml = self.tiles(Some(k), &dir)?;
         let train_tiles = std::fs::read_to_string(dir.join("tiles/train.txt"))
             .map(|s| s.lines().count())
             .unwrap_or(0);
-        let mut cfg = self.run.clone();
-        cfg.train.data = yaml.display().to_string();
-        cfg.train.name = "run".into();
-        let opts = TrainOptions {
-            runs_root: dir.clone(),
-            stop_after: None,
-            device: self.device.clone(),
-        };
-        let run_dir = dir.join("run");
-        let t_train = Instant::now();
-        let mut trained = true;
-        let last = if run_dir.join("state.json").exists() {
-            let (run, state) = RunDir::open(&run_dir)?;
-            if state.epochs_done >= cfg.train.epochs {
-                trained = false;
-                run.last()
-            } else {
-                train(cfg.clone(), Some(&run_dir), &opts)?.last
-            }
-        } else {
-            train(cfg.clone(), None, &opts)?.last
-        };
-        let train_seconds = if trained {
-            t_train.elapsed().as_secs_f64()
-        } else {
-            0.0
-        };
+        let (last, train_seconds) = self.train_on(&yaml, &dir)?;
+        let cfg = &self.run;
         let device = citrus_model::device::device(self.device.as_deref())?;
         let mut p = Predictor::load(&last, PredictConfig::val(cfg.train.imgsz as u32), device)?;
         let mut ev = Evaluator::with_config(self.photos.class_names.clone(), EvalConfig::default());
@@ -177,21 +152,57 @@ impl FewShot {
         })
     }
 
-    /// The fold's training set: tiles of every photo but `k`, with a data.yaml (train: all
-    /// tiles; val: the first [`VAL_TILES`]). Cut once; a fold folder that has them reuses them.
-    fn tiles(&self, k: usize, dir: &Path) -> anyhow::Result<PathBuf> {
+    /// The release run: the same training on tiles of every photo (nothing held out, so it
+    /// has no figure of its own: the protocol's pooled figure is its estimate). Returns its
+    /// last weights.
+    pub fn train_all(&self) -> anyhow::Result<PathBuf> {
+        let dir = self.work.join("all");
+        let yaml = self.tiles(None, &dir)?;
+        Ok(self.train_on(&yaml, &dir)?.0)
+    }
+
+    /// Trains (or resumes, or reuses when finished) the run `<dir>/run` on `yaml`; its last
+    /// weights and the seconds this session trained.
+    fn train_on(&self, yaml: &Path, dir: &Path) -> anyhow::Result<(PathBuf, f64)> {
+        let mut cfg = self.run.clone();
+        cfg.train.data = yaml.display().to_string();
+        cfg.train.name = "run".into();
+        let opts = TrainOptions {
+            runs_root: dir.to_path_buf(),
+            stop_after: None,
+            device: self.device.clone(),
+        };
+        let run_dir = dir.join("run");
+        let t_train = Instant::now();
+        if run_dir.join("state.json").exists() {
+            let (run, state) = RunDir::open(&run_dir)?;
+            if state.epochs_done >= cfg.train.epochs {
+                return Ok((run.last(), 0.0));
+            }
+            let last = train(cfg, Some(&run_dir), &opts)?.last;
+            return Ok((last, t_train.elapsed().as_secs_f64()));
+        }
+        let last = train(cfg, None, &opts)?.last;
+        Ok((last, t_train.elapsed().as_secs_f64()))
+    }
+
+    /// A training set of tiles of every photo but `exclude`, with a data.yaml (train: all
+    /// tiles; val: the first [`VAL_TILES`]). Cut once; a folder that has them reuses them.
+    fn tiles(&self, exclude: Option<usize>, dir: &Path) -> anyhow::Result<PathBuf> {
         let out = dir.join("tiles");
         let yaml = out.join("data.yaml");
         if yaml.exists() {
             return Ok(yaml);
         }
-        let others: Vec<usize> = (0..self.photos.len()).filter(|&i| i != k).collect();
+        let others: Vec<usize> = (0..self.photos.len())
+            .filter(|&i| Some(i) != exclude)
+            .collect();
         let mut cut = self.cut.clone();
         cut.out_size = self.run.train.imgsz as u32;
         let written = cut_tiles(&self.photos, &others, &cut, &out)
-            .with_context(|| format!("cutting the tiles of fold {k}"))?;
+            .with_context(|| format!("cutting the tiles into {}", out.display()))?;
         if written.is_empty() {
-            bail!("fold {k}: the other photos gave no tile with a box");
+            bail!("{}: the photos gave no tile with a box", out.display());
         }
         let rel = |p: &PathBuf| p.strip_prefix(&out).unwrap_or(p).display().to_string();
         let list: String = written.iter().map(|p| rel(p) + "\n").collect();
@@ -204,11 +215,14 @@ impl FewShot {
             let p = out.join(name);
             std::fs::write(&p, text).with_context(|| format!("writing {}", p.display()))?;
         }
-        let comment = format!(
-            "Fold {k} of a leave-one-photo-out protocol: tiles of every photo of {} but {}.",
-            self.photos.root.display(),
-            photo_name(&self.photos, k)
-        );
+        let comment = match exclude {
+            Some(k) => format!(
+                "Fold {k} of a leave-one-photo-out protocol: tiles of every photo of {} but {}.",
+                self.photos.root.display(),
+                photo_name(&self.photos, k)
+            ),
+            None => format!("Tiles of every photo of {}.", self.photos.root.display()),
+        };
         // Written last: its presence marks the tiles complete.
         write_data_yaml(
             &yaml,

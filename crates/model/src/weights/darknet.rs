@@ -26,6 +26,7 @@
 //!   darknet layer comes back as one tensor `darknet.<index>` of its raw values, which `apply`
 //!   lists as unknown.
 
+/// The darknet layer table: darknet's layers of a yolov4-shaped config with our module paths.
 #[path = "darknet/layers.rs"]
 pub mod layers;
 #[path = "darknet/write.rs"]

@@ -59,6 +59,10 @@ struct Args {
     /// Backend: flex (default, CPU), or wgpu / ndarray when built with that feature.
     #[arg(long)]
     device: Option<String>,
+    /// Instead of the protocol: train the same run on tiles of every photo (the release
+    /// weights; the protocol's pooled figure is their estimate) and copy its last weights here.
+    #[arg(long, value_name = "W.safetensors")]
+    release: Option<PathBuf>,
 }
 
 fn run(a: Args) -> anyhow::Result<()> {
@@ -88,6 +92,17 @@ fn run(a: Args) -> anyhow::Result<()> {
         only: a.only.clone(),
         device: a.device.clone(),
     };
+    if let Some(dest) = &a.release {
+        let last = fs.train_all()?;
+        std::fs::copy(&last, dest)
+            .with_context(|| format!("copying {} to {}", last.display(), dest.display()))?;
+        println!(
+            "release weights: {} (from {})",
+            dest.display(),
+            last.display()
+        );
+        return Ok(());
+    }
     let report = fs.run().map_err(|e| {
         if e.chain().any(|c| c.is::<RunConfigError>()) {
             cli::usage(cli::format_error(&e))

@@ -5,7 +5,7 @@
 //! is dark.
 
 use super::SceneV2Config;
-use super::noise::noise as value_noise;
+use super::noise::{fbm, noise as value_noise};
 use super::render::{Frame, linear_hsv, sunlit};
 use super::scene::{Camera, Sun, Tree, add, count, dot, norm, range};
 use crate::rng::rng_for;
@@ -406,7 +406,7 @@ fn draw_interior(fr: &mut Frame, cam: &Camera, t: &Tree, sun: &Sun, hue: f32) {
         (x0, x1 as usize, y0, y1 as usize)
     };
     let dark = linear_hsv(hue, 0.7, 0.3);
-    let amb = sun.ambient * 0.3 + sun.intensity * 0.04;
+    let amb = sun.ambient * 0.4 + sun.intensity * 0.05;
     let o = [
         (cam.pos[0] - t.center[0]) / t.radii[0],
         (cam.pos[1] - t.center[1]) / t.radii[1],
@@ -440,8 +440,8 @@ fn draw_interior(fr: &mut Frame, cam: &Camera, t: &Tree, sun: &Sun, hue: f32) {
                 (x as u32 + cam.window[0]) as f32,
                 (y as u32 + cam.window[1]) as f32,
             );
-            let n = value_noise(t.seed ^ 0x1D, sx / scale, sy / scale);
-            let k = amb * (0.25 + 1.2 * n * n);
+            let n = fbm(t.seed ^ 0x1D, sx, sy, scale);
+            let k = amb * (0.3 + 1.0 * n * n);
             fr.put(x, y, tt, [dark[0] * k, dark[1] * k, dark[2] * k], -1);
         }
     }

@@ -65,7 +65,7 @@ pub(super) fn place_fruit(
                 }
                 // Most fruit sit in the outer leaves, a few deeper in the shell.
                 let depth = cfg.shell_depth_m as f32 * 0.5 * rng.random::<f32>().powf(1.8);
-                shell_point(t, norm(w), depth - r * 0.3)
+                shell_point(t, norm(w), depth - r * 0.6)
             };
             let clash = out[first..].iter().any(|o| {
                 let d = [

@@ -38,7 +38,7 @@ use serde::{Deserialize, Serialize};
 /// What the scenes look like. Ranges are `(min, max)`, drawn uniformly per scene, tree or
 /// object.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct SceneV2Config {
     /// Distance from the camera to the front of the nearest row, metres (ground views).
     pub distance_m: (f64, f64),
@@ -87,7 +87,7 @@ impl Default for SceneV2Config {
 
 /// The camera's effects, drawn per image.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct CameraV2Config {
     /// Exposure shift, EV (stops).
     pub exposure_ev: (f64, f64),
@@ -127,7 +127,7 @@ impl Default for CameraV2Config {
 
 /// Which fruit get a label.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct LabelRules {
     /// Least fraction of the fruit (unoccluded) lying inside the image: a crop drops the
     /// fruit its border cuts mostly away.
@@ -143,14 +143,15 @@ impl Default for LabelRules {
         Self {
             min_in_image: 0.4,
             min_visible: 0.2,
-            min_box_px: 6.0,
+            // Slivers under 10 px are not what a person boxes (real photos: 15 px and up).
+            min_box_px: 10.0,
         }
     }
 }
 
 /// What to generate.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct SynthV2Options {
     /// Panoramas (whole sensor images) to render.
     pub panoramas: usize,
@@ -170,7 +171,7 @@ pub struct SynthV2Options {
     pub test_fraction: f64,
     /// JPEG quality of the written images, 1..=100.
     pub jpeg_quality: u8,
-    /// Also write `depth/*.png` (16-bit mm, 0 = sky).
+    /// Also write `depth/*.png` (16-bit mm; 0 = sky, 65535 = 65.5 m or farther).
     pub write_depth: bool,
     /// The scenes.
     pub scene: SceneV2Config,

@@ -273,7 +273,7 @@ pub fn layout(cfg: &SceneV2Config, sensor: [u32; 2], rng: &mut ChaCha8Rng) -> La
             let pitch = range(rng, (-0.25, 0.3));
             // The first row's canopy front is `dist` ahead of the camera.
             let z0 = dist / yaw.cos().max(0.5) + rz;
-            let n = count(rng, (1, 3));
+            let n = count(rng, (1, 2));
             (
                 [0.0, h, 0.0],
                 yaw,

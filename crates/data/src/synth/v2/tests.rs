@@ -70,6 +70,9 @@ fn options_refuse_out_of_range_values_naming_the_field() {
     assert!(e.to_string().contains("camera.jpeg_quality = 0"), "{e}");
     let e = bad(|o| o.labels.min_visible = 1.5);
     assert!(e.to_string().contains("labels.min_visible = 1.5"), "{e}");
+    // A misspelt setting in an options file is refused, not ignored.
+    let e = serde_json::from_str::<SynthV2Options>(r#"{"scene": {"fov": 3}}"#).unwrap_err();
+    assert!(e.to_string().contains("unknown field `fov`"), "{e}");
     // generate refuses them too, before writing anything.
     let d = crate::testutil::tmpdir("v2-refuse");
     let mut o = small();
@@ -125,7 +128,7 @@ fn boxes_bound_exactly_the_visible_fruit_pixels() {
             if f.labelled {
                 labelled += 1;
                 let b = f.bbox.unwrap();
-                assert!(b[2] - b[0] >= 6.0 && b[3] - b[1] >= 6.0, "{f:?}");
+                assert!(b[2] - b[0] >= 10.0 && b[3] - b[1] >= 10.0, "{f:?}");
                 assert!(f.in_image_fraction >= 0.4, "{f:?}");
             }
             // The truth's 3D centre is in front of the camera, citrus sized.

@@ -91,17 +91,27 @@ fn crop_windows(lay: &Layout, opts: &SynthV2Options, seed: u64, k: usize) -> Vec
         }
     }
     let [sw, sh] = cam.sensor;
-    let targets: Vec<[f32; 2]> = placed
+    // Screen position and radius (px) of every fruit on the sensor.
+    let targets: Vec<[f32; 3]> = placed
         .iter()
-        .filter_map(|p| cam.project_cam(cam.to_cam(p.center)))
-        .filter(|uv| uv[0] >= 0.0 && uv[1] >= 0.0 && uv[0] < sw as f32 && uv[1] < sh as f32)
+        .filter_map(|p| {
+            let c = cam.to_cam(p.center);
+            let uv = cam.project_cam(c)?;
+            Some([uv[0], uv[1], cam.f * p.radius / c[2]])
+        })
+        .filter(|t| t[0] >= 0.0 && t[1] >= 0.0 && t[0] < sw as f32 && t[1] < sh as f32)
         .collect();
     let c = opts.crop_size;
     let mut rng = rng_for(seed, &[0xC0]);
     (0..k)
         .map(|_| {
             let (x, y) = if !targets.is_empty() && rng.random::<f64>() < 0.85 {
-                let t = targets[rng.random_range(0..targets.len())];
+                // Best of three by size on screen: near fruit are favoured (the real photos
+                // are close views), far rows still appear.
+                let t = (0..3)
+                    .map(|_| targets[rng.random_range(0..targets.len())])
+                    .max_by(|a, b| a[2].total_cmp(&b[2]))
+                    .expect("three candidates");
                 let j = c as f32 * 0.35;
                 (
                     t[0] + rng.random_range(-j..=j) - c as f32 / 2.0,
