@@ -58,7 +58,7 @@ mosaic = 0.0
         photos: photos.clone(),
         cut: TileCut {
             sides: vec![128],
-            overlap: 0.5,
+            overlap: 0.0,
             out_size: 64,
             min_visible: 0.4,
             keep_empty: false,

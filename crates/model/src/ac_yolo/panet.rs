@@ -78,7 +78,9 @@ pub struct Panet {
     pub bu_down: Vec<ConvBnAct>,
     /// Bottom-up conv blocks after `[down; top-down map]` (see `bu_down`).
     pub bu_block: Vec<ConvStack>,
-    /// The AC network, one per level lowest first; empty when off.
+    /// The AC network, one per level lowest first; empty when off. After the PANet, around
+    /// the detection levels (the paper body's reading; its abstract says inside the
+    /// Resblocks: docs/model-choices.md).
     pub ac: Vec<AcFusion>,
     /// 3x3 conv at 2x the level width before each 1x1 output (YOLOv4's head conv).
     pub head_conv: Vec<ConvBnAct>,

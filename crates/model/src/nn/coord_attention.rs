@@ -50,6 +50,8 @@ impl CoordAttentionConfig {
         let mip = (self.channels / self.reduction).max(8);
         CoordAttention {
             conv1: Conv2dConfig::new([self.channels, mip], [1, 1]).init(device),
+            // Burn's (= PyTorch's) BN defaults, eps 1e-5 and momentum 0.1, as the CA reference
+            // code; YOLOv7's initialize_weights would set 1e-3 / 0.03 (docs/model-choices.md).
             bn: BatchNormConfig::new(mip).init(device),
             conv_h: Conv2dConfig::new([mip, self.channels], [1, 1]).init(device),
             conv_w: Conv2dConfig::new([mip, self.channels], [1, 1]).init(device),

@@ -82,7 +82,8 @@ impl ElanBackbone {
     }
 }
 
-/// MobileNetV2's (t, c, n, s) table.
+/// MobileNetV2's (t, c, n, s) table (CA-YOLOv7 names no MobileNet version: V2 is our choice,
+/// docs/model-choices.md).
 pub const MOBILENET_V2: [(usize, usize, usize, usize); 7] = [
     (1, 16, 1, 1),
     (6, 24, 2, 2),

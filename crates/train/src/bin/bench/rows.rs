@@ -145,7 +145,7 @@ fn train(s: &Setup, name: &str) -> anyhow::Result<Prepared> {
     let ad = s.device.clone().autodiff();
     let model = Detector::new(&cfg.model, &ad);
     let params = model.num_params();
-    let loss = YoloLoss::new(model.spec(), cfg.loss.clone(), s.train_imgsz);
+    let loss = YoloLoss::for_family(model.spec(), &cfg.loss, cfg.model.family, s.train_imgsz);
     let mut optim = build_optimizer(&cfg)?;
     // Far from the end of an epoch, so the schedule never wraps during the benchmark.
     let mut sched = build_scheduler(&cfg, usize::MAX / 2, 0)?;
