@@ -273,3 +273,26 @@ pub(super) fn draw_fruit(
     }
     total
 }
+
+/// From an id buffer (`w` pixels a row, `-1` where no fruit is seen, else its index below `n`):
+/// each fruit's visible pixel count and the box `[x1, y1, x2, y2]` around those pixels (left
+/// at `[MAX, MAX, MIN, MIN]` for a fruit with none). The truth of both synthetic orchards.
+pub(crate) fn visible_pixels(id: &[i32], w: usize, n: usize) -> (Vec<usize>, Vec<[f32; 4]>) {
+    let mut vis = vec![0usize; n];
+    let mut boxes = vec![[f32::MAX, f32::MAX, f32::MIN, f32::MIN]; n];
+    for (k, &i) in id.iter().enumerate() {
+        if i >= 0 {
+            let (x, y) = ((k % w) as f32, (k / w) as f32);
+            let i = i as usize;
+            vis[i] += 1;
+            let b = &mut boxes[i];
+            *b = [
+                b[0].min(x),
+                b[1].min(y),
+                b[2].max(x + 1.0),
+                b[3].max(y + 1.0),
+            ];
+        }
+    }
+    (vis, boxes)
+}

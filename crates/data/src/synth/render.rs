@@ -474,24 +474,7 @@ pub fn render_scene(cfg: &SceneConfig, seed: u64) -> Scene {
     }
 
     // Truth from the id buffer: visible pixels and their box.
-    let mut vis = vec![0usize; fruits.len()];
-    let mut boxes = vec![[f32::MAX, f32::MAX, f32::MIN, f32::MIN]; fruits.len()];
-    for y in 0..h {
-        for x in 0..w {
-            let id = f.id[y * w + x];
-            if id >= 0 {
-                let i = id as usize;
-                vis[i] += 1;
-                let b = &mut boxes[i];
-                *b = [
-                    b[0].min(x as f32),
-                    b[1].min(y as f32),
-                    b[2].max(x as f32 + 1.0),
-                    b[3].max(y as f32 + 1.0),
-                ];
-            }
-        }
-    }
+    let (vis, boxes) = visible_pixels(&f.id, w, fruits.len());
     let truth = fruits
         .iter()
         .enumerate()

@@ -134,24 +134,7 @@ pub(super) fn render_view(
             &mut fr, cam, p, t, &lay.sun, light_seed, k as i32,
         ));
     }
-    let mut vis = vec![0usize; placed.len()];
-    let mut boxes = vec![[f32::MAX, f32::MAX, f32::MIN, f32::MIN]; placed.len()];
-    for y in 0..h {
-        for x in 0..w {
-            let id = fr.id[y * w + x];
-            if id >= 0 {
-                let i = id as usize;
-                vis[i] += 1;
-                let b = &mut boxes[i];
-                *b = [
-                    b[0].min(x as f32),
-                    b[1].min(y as f32),
-                    b[2].max(x as f32 + 1.0),
-                    b[3].max(y as f32 + 1.0),
-                ];
-            }
-        }
-    }
+    let (vis, boxes) = crate::synth::draw::visible_pixels(&fr.id, w, placed.len());
     let mut fruits = Vec::new();
     // Placed index -> truth index (fruit outside the window have no truth).
     let mut index = vec![-1i32; placed.len()];
