@@ -7,8 +7,7 @@ use burn::nn::{BatchNorm, BatchNormConfig};
 use burn::prelude::*;
 
 use super::act::ActKind;
-use super::conv::{ConvBnAct, ConvBnActConfig};
-use super::fused;
+use super::conv::{bn_act, ConvBnAct, ConvBnActConfig};
 use crate::flops;
 
 /// Transposed conv (k2, s2) + BN + activation: an exact 2x learned upsampling.
@@ -43,11 +42,7 @@ impl DeconvBnAct {
     /// `[B, in, H, W]` -> `[B, out, 2H, 2W]`.
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         flops::record_conv_transpose(&self.deconv.weight.dims(), &x.dims());
-        let y = self.deconv.forward(x);
-        if fused::applies(&y) {
-            return fused::bn_act(y, &self.bn, self.act);
-        }
-        self.act.forward(self.bn.forward(y))
+        bn_act(self.deconv.forward(x), &self.bn, self.act)
     }
 }
 

@@ -2,19 +2,21 @@
 //! darknet), SiLU (YOLOv7) and ReLU6 / hard-swish (MobileNet), so it is a config value.
 
 pub use super::act_kind::ActKind;
-use super::fused;
+use super::{fused, fused_train};
 use burn::prelude::*;
 use burn::tensor::activation;
 
 impl ActKind {
     /// Applies the activation element-wise. Shapes: `[...]` -> `[...]`.
     ///
-    /// Without autodiff (inference) this is one in-place pass ([`fused::act`]); with it, burn's
-    /// ops ([`Self::forward_generic`]), whose backward training needs.
+    /// Without autodiff (inference) this is one in-place pass ([`fused::act`]); in training on
+    /// Flex one autodiff op with its own backward ([`fused_train::act`]); else burn's ops
+    /// ([`Self::forward_generic`]).
     pub fn forward<const D: usize>(&self, x: Tensor<D>) -> Tensor<D> {
         match self {
             ActKind::Identity => x,
             _ if fused::applies(&x) => fused::act(x, *self),
+            _ if fused_train::applies(&x) => fused_train::act(x, *self),
             _ => self.forward_generic(x),
         }
     }

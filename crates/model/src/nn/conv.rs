@@ -6,7 +6,7 @@ use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig2d};
 use burn::prelude::*;
 
 use super::act::ActKind;
-use super::fused;
+use super::{fused, fused_train};
 use crate::flops;
 
 /// Configuration of a [`ConvBnAct`].
@@ -74,18 +74,29 @@ impl ConvBnActConfig {
 impl ConvBnAct {
     /// `[B, in, H, W]` -> `[B, out, ceil(H/stride), ceil(W/stride)]`.
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        let y = conv2d(&self.conv, x);
-        // Without autodiff BN uses its running statistics: one fused pass does BN and act.
-        if fused::applies(&y) {
-            return fused::bn_act(y, &self.bn, self.act);
-        }
-        self.act.forward(self.bn.forward(y))
+        bn_act(conv2d(&self.conv, x), &self.bn, self.act)
     }
 
     /// Channels of the output, read from the conv's weight.
     pub fn out_channels(&self) -> usize {
         self.conv.weight.dims()[0]
     }
+}
+
+/// `act(bn(x))` by the fastest path that applies: without autodiff (inference) one in-place
+/// pass with BN's running statistics ([`fused::bn_act`]); in training on Flex one autodiff op
+/// with its own backward ([`fused_train::bn_act`]); else burn's ops (other backends, or a
+/// frozen BN on the training device, which burn runs with its running statistics).
+///
+/// Shapes: `[B, C, ...]` -> `[B, C, ...]`.
+pub fn bn_act<const D: usize>(x: Tensor<D>, bn: &BatchNorm, act: ActKind) -> Tensor<D> {
+    if fused::applies(&x) {
+        return fused::bn_act(x, bn, act);
+    }
+    if fused_train::applies(&x) && bn.training.is_enabled() {
+        return fused_train::bn_act(x, bn, act);
+    }
+    act.forward(bn.forward(x))
 }
 
 /// A plain convolution that also reports its FLOPs to [`flops`] when counting.

@@ -8,7 +8,7 @@ use burn::prelude::*;
 use burn::tensor::activation::sigmoid;
 
 use super::act::ActKind;
-use super::conv::conv2d;
+use super::conv::{bn_act, conv2d};
 
 /// Configuration of a [`CoordAttention`].
 #[derive(Config, Debug)]
@@ -67,7 +67,7 @@ impl CoordAttention {
         let pool_h = x.clone().mean_dim(3); // [B, C, H, 1]
         let pool_w = x.clone().mean_dim(2).swap_dims(2, 3); // [B, C, W, 1]
         let z = conv2d(&self.conv1, Tensor::cat(vec![pool_h, pool_w], 2));
-        let z = self.act.forward(self.bn.forward(z));
+        let z = bn_act(z, &self.bn, self.act);
         let mip = z.dims()[1];
         let z_h = z.clone().narrow(2, 0, h);
         let z_w = z.narrow(2, h, w).swap_dims(2, 3); // [B, mip, 1, W]

@@ -9,6 +9,7 @@ pub mod coord_attention;
 pub mod csp;
 pub mod elan;
 pub mod fused;
+pub mod fused_train;
 pub mod head;
 pub mod inverted_residual;
 pub mod mp;

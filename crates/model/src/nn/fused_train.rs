@@ -1,0 +1,673 @@
+//! The training fast path: BatchNorm with batch statistics followed by the activation, and
+//! the activation alone, each as one autodiff operation with a hand-written backward, on Flex.
+//!
+//! Why: burn records BN training as reductions and broadcasts and Mish as seven element-wise
+//! ops, each a single-threaded pass over memory on Flex that also keeps its output for the
+//! backward. Here the forward is two passes (channel statistics, then `act(x * scale + shift)`)
+//! and the backward two (channel sums of the gradient, then the input gradient), split over the
+//! cores, vectorised, and only the op's input is kept for the backward.
+//!
+//! The math, for `x: [B, C, ...]`, per channel over its `m = B * H * W` values, `xhat = (x - mean) *
+//! istd`, `z = gamma * xhat + beta`, `y = act(z)`, `g = dy * act'(z)`:
+//! `dbeta = sum g`, `dgamma = sum g xhat`, `dx = gamma istd (g - dbeta / m - xhat dgamma / m)`.
+//! Statistics are burn's: the biased variance both normalises and feeds the running variance.
+
+use burn::backend::autodiff::checkpoint::{base::Checkpointer, strategy::CheckpointStrategy};
+use burn::backend::autodiff::grads::Gradients;
+use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+use burn::backend::autodiff::Autodiff;
+use burn::backend::flex::FlexTensor;
+use burn::backend::tensor::FloatTensor;
+use burn::backend::{backend_extension, AutodiffBackend, Backend, Dispatch, Flex};
+use burn::nn::BatchNorm;
+use burn::prelude::*;
+use burn::tensor::{DType, TensorData};
+use rayon::prelude::*;
+
+use super::act_kind::ActKind;
+
+/// True where the training fast path applies: f32 tensors on Flex with autodiff, unless the
+/// environment sets `CITRUS_FUSED_TRAIN=0` (burn's ops instead: for A/B benchmarks).
+pub fn applies<const D: usize>(x: &Tensor<D>) -> bool {
+    static ENABLED: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    let enabled = *ENABLED.get_or_init(|| std::env::var("CITRUS_FUSED_TRAIN").as_deref() != Ok("0"));
+    let device = x.device();
+    enabled && x.dtype() == DType::F32 && device.is_autodiff() && device.inner() == Device::flex()
+}
+
+/// `act(bn(x))` with the batch's statistics, updating `bn`'s running statistics as burn's
+/// `BatchNorm::forward` does in training. Callers check [`applies`] and that `bn` trains.
+///
+/// Shapes: `[B, C, ...]` -> `[B, C, ...]`.
+pub fn bn_act<const D: usize>(x: Tensor<D>, bn: &BatchNorm, act: ActKind) -> Tensor<D> {
+    let device = x.device();
+    let (y, mean, var) = <Dispatch as TrainOps>::bn_act_train(
+        x.into_dispatch(),
+        bn.gamma.val().into_dispatch(),
+        bn.beta.val().into_dispatch(),
+        bn.epsilon,
+        act,
+    );
+    let (mean, var) = (Tensor::<1>::from_dispatch(mean), Tensor::<1>::from_dispatch(var));
+    let m = bn.momentum;
+    let running = |state: Tensor<1>, batch: Tensor<1>| {
+        (state.to_device(&device).mul_scalar(1.0 - m) + batch.detach().mul_scalar(m)).detach()
+    };
+    bn.running_mean.update(running(bn.running_mean.value_sync(), mean));
+    bn.running_var.update(running(bn.running_var.value_sync(), var));
+    Tensor::from_dispatch(y)
+}
+
+/// `act(x)` as one op with its own backward. Callers check [`applies`].
+pub fn act<const D: usize>(x: Tensor<D>, act: ActKind) -> Tensor<D> {
+    Tensor::from_dispatch(<Dispatch as TrainOps>::act_train(x.into_dispatch(), act))
+}
+
+/// The two fused training ops as a backend extension (Flex, and Flex under autodiff).
+#[backend_extension(Flex, Autodiff)]
+pub trait TrainOps: Backend {
+    /// BN with batch statistics, then `act`: returns `(y, batch mean, batch biased variance)`.
+    fn bn_act_train(
+        x: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        beta: FloatTensor<Self>,
+        epsilon: f64,
+        act: ActKind,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
+
+    /// `act(x)` element-wise.
+    fn act_train(x: FloatTensor<Self>, act: ActKind) -> FloatTensor<Self>;
+}
+
+impl TrainOps for Flex {
+    fn bn_act_train(
+        x: FlexTensor,
+        gamma: FlexTensor,
+        beta: FlexTensor,
+        epsilon: f64,
+        act: ActKind,
+    ) -> (FlexTensor, FlexTensor, FlexTensor) {
+        let f = BnForward::run(&x, &gamma, &beta, epsilon, act);
+        let c = f.mean.len();
+        (f.y, vector(f.mean, c), vector(f.var, c))
+    }
+
+    fn act_train(x: FlexTensor, act: ActKind) -> FlexTensor {
+        act_forward(&x, act)
+    }
+}
+
+impl<C: CheckpointStrategy> TrainOps for Autodiff<Flex, C> {
+    fn bn_act_train(
+        x: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        beta: FloatTensor<Self>,
+        epsilon: f64,
+        act: ActKind,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
+        #[derive(Debug)]
+        struct BnActBackward;
+
+        impl Backward<Flex, 3> for BnActBackward {
+            /// The op's input, gamma, beta, the batch mean and `1 / sqrt(var + eps)`, the act.
+            type State = (FlexTensor, FlexTensor, FlexTensor, Vec<f32>, Vec<f32>, ActKind);
+
+            fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, _: &mut Checkpointer) {
+                let [node_x, node_gamma, node_beta] = ops.parents;
+                let dy = grads.consume::<Flex>(&ops.node);
+                let (x, gamma, beta, mean, istd, act) = ops.state;
+                let (dx, dgamma, dbeta) = bn_act_backward(&x, &dy, &gamma, &beta, &mean, &istd, act);
+                if let Some(node) = node_x {
+                    grads.register::<Flex>(node.id, dx);
+                }
+                if let Some(node) = node_gamma {
+                    grads.register::<Flex>(node.id, dgamma);
+                }
+                if let Some(node) = node_beta {
+                    grads.register::<Flex>(node.id, dbeta);
+                }
+            }
+        }
+
+        let prep = BnActBackward
+            .prepare::<C>([x.node(), gamma.node(), beta.node()])
+            .compute_bound()
+            .stateful();
+        let (x, gamma, beta) = (x.into_primitive(), gamma.into_primitive(), beta.into_primitive());
+        let f = BnForward::run(&x, &gamma, &beta, epsilon, act);
+        let c = f.mean.len();
+        let (mean, var) = (vector(f.mean.clone(), c), vector(f.var, c));
+        let y = match prep {
+            OpsKind::Tracked(prep) => prep.finish((x, gamma, beta, f.mean, f.istd, act), f.y),
+            OpsKind::UnTracked(prep) => prep.finish(f.y),
+        };
+        (y, Self::from_inner(mean), Self::from_inner(var))
+    }
+
+    fn act_train(x: FloatTensor<Self>, act: ActKind) -> FloatTensor<Self> {
+        #[derive(Debug)]
+        struct ActBackward;
+
+        impl Backward<Flex, 1> for ActBackward {
+            type State = (FlexTensor, ActKind);
+
+            fn backward(self, ops: Ops<Self::State, 1>, grads: &mut Gradients, _: &mut Checkpointer) {
+                let [node_x] = ops.parents;
+                let dy = grads.consume::<Flex>(&ops.node);
+                let (x, act) = ops.state;
+                if let Some(node) = node_x {
+                    grads.register::<Flex>(node.id, act_backward(&x, &dy, act));
+                }
+            }
+        }
+
+        let prep = ActBackward.prepare::<C>([x.node()]).compute_bound().stateful();
+        let x = x.into_primitive();
+        let y = act_forward(&x, act);
+        match prep {
+            OpsKind::Tracked(prep) => prep.finish((x, act), y),
+            OpsKind::UnTracked(prep) => prep.finish(y),
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Kernels on contiguous f32 data, `[B, C, P]` with P the product of the trailing dims.
+
+/// Planes (runs of `P` values of one channel) are processed in parallel tasks of at least this
+/// many values, so small tensors stay on one thread.
+const MIN_TASK: usize = 1 << 14;
+
+/// `(B, C, P)` of a `[B, C, ...]` tensor.
+fn bcp(x: &FlexTensor) -> (usize, usize, usize) {
+    let dims = x.layout().shape().to_vec();
+    let b = dims.first().copied().unwrap_or(1);
+    let c = dims.get(1).copied().unwrap_or(1);
+    (b, c, dims.iter().skip(2).product())
+}
+
+/// The f32 values of `x` in row-major order (copied only when not already laid out so).
+fn values(x: &FlexTensor) -> std::borrow::Cow<'_, [f32]> {
+    match x.as_slice::<f32>() {
+        Some(v) => std::borrow::Cow::Borrowed(v),
+        None => std::borrow::Cow::Owned(x.to_contiguous().as_slice::<f32>().unwrap().to_vec()),
+    }
+}
+
+fn tensor(values: Vec<f32>, shape: Vec<usize>) -> FlexTensor {
+    FlexTensor::from_data(TensorData::new(values, shape))
+}
+
+fn vector(values: Vec<f32>, c: usize) -> FlexTensor {
+    tensor(values, vec![c])
+}
+
+/// Runs `f(channel, index of the plane, plane)` over every plane of `out` in parallel.
+fn for_planes(out: &mut [f32], c: usize, p: usize, f: impl Fn(usize, usize, &mut [f32]) + Sync) {
+    let p = p.max(1);
+    out.par_chunks_mut(p)
+        .with_min_len(MIN_TASK.div_ceil(p))
+        .enumerate()
+        .for_each(|(i, plane)| f(i % c, i, plane));
+}
+
+/// Per channel, the sum over its planes of `f(plane index)`, channels in parallel.
+fn per_channel<T: Send>(b: usize, c: usize, f: impl Fn(usize, usize) -> T + Sync) -> Vec<T> {
+    (0..c)
+        .into_par_iter()
+        .map(|ch| f(ch, b))
+        .collect()
+}
+
+/// The forward of `bn_act_train`: output and the statistics the backward and the running
+/// averages need.
+struct BnForward {
+    y: FlexTensor,
+    mean: Vec<f32>,
+    var: Vec<f32>,
+    istd: Vec<f32>,
+}
+
+impl BnForward {
+    fn run(x: &FlexTensor, gamma: &FlexTensor, beta: &FlexTensor, eps: f64, act: ActKind) -> Self {
+        let (b, c, p) = bcp(x);
+        let xs = values(x);
+        let (gamma, beta) = (values(gamma), values(beta));
+        let m = (b * p) as f64;
+        let plane = |bi: usize, ch: usize| &xs[(bi * c + ch) * p..][..p];
+        let stats = per_channel(b, c, |ch, b| {
+            let mean = (0..b).map(|bi| kernels::sum(plane(bi, ch))).sum::<f64>() / m;
+            let var = (0..b)
+                .map(|bi| kernels::sum_sq_dev(plane(bi, ch), mean as f32))
+                .sum::<f64>()
+                / m;
+            (mean, var)
+        });
+        let mean: Vec<f32> = stats.iter().map(|s| s.0 as f32).collect();
+        let var: Vec<f32> = stats.iter().map(|s| s.1 as f32).collect();
+        let istd: Vec<f32> = stats.iter().map(|s| (1.0 / (s.1 + eps).sqrt()) as f32).collect();
+        let scale: Vec<f32> = (0..c).map(|ch| gamma[ch] * istd[ch]).collect();
+        let shift: Vec<f32> = (0..c).map(|ch| beta[ch] - mean[ch] * scale[ch]).collect();
+        let mut y = vec![0.0f32; xs.len()];
+        for_planes(&mut y, c, p, |ch, i, out| {
+            kernels::act_affine(act, &xs[i * p..][..out.len()], out, scale[ch], shift[ch])
+        });
+        let shape = x.layout().shape().to_vec();
+        BnForward { y: tensor(y, shape), mean, var, istd }
+    }
+}
+
+fn bn_act_backward(
+    x: &FlexTensor,
+    dy: &FlexTensor,
+    gamma: &FlexTensor,
+    beta: &FlexTensor,
+    mean: &[f32],
+    istd: &[f32],
+    act: ActKind,
+) -> (FlexTensor, FlexTensor, FlexTensor) {
+    let (b, c, p) = bcp(x);
+    let (xs, dys) = (values(x), values(dy));
+    let (gamma, beta) = (values(gamma), values(beta));
+    let scale: Vec<f32> = (0..c).map(|ch| gamma[ch] * istd[ch]).collect();
+    let shift: Vec<f32> = (0..c).map(|ch| beta[ch] - mean[ch] * scale[ch]).collect();
+    let at = |bi: usize, ch: usize| (bi * c + ch) * p;
+    // dbeta = sum g, dgamma = sum g xhat.
+    let sums = per_channel(b, c, |ch, b| {
+        (0..b).fold((0.0f64, 0.0f64), |(sg, sgx), bi| {
+            let o = at(bi, ch);
+            let (g, gx) = kernels::grad_sums(
+                act,
+                &xs[o..o + p],
+                &dys[o..o + p],
+                scale[ch],
+                shift[ch],
+                mean[ch],
+            );
+            (sg + g, sgx + gx * istd[ch] as f64)
+        })
+    });
+    let m = (b * p) as f64;
+    let mut dx = vec![0.0f32; xs.len()];
+    for_planes(&mut dx, c, p, |ch, i, out| {
+        let o = i * p;
+        let (sg, sgx) = sums[ch];
+        kernels::bn_input_grad(
+            act,
+            kernels::BnGrad {
+                x: &xs[o..o + out.len()],
+                dy: &dys[o..o + out.len()],
+                scale: scale[ch],
+                shift: shift[ch],
+                mean: mean[ch],
+                istd: istd[ch],
+                mean_g: (sg / m) as f32,
+                mean_gx: (sgx / m) as f32,
+            },
+            out,
+        )
+    });
+    let dgamma = sums.iter().map(|s| s.1 as f32).collect();
+    let dbeta = sums.iter().map(|s| s.0 as f32).collect();
+    (
+        tensor(dx, x.layout().shape().to_vec()),
+        vector(dgamma, c),
+        vector(dbeta, c),
+    )
+}
+
+fn act_forward(x: &FlexTensor, act: ActKind) -> FlexTensor {
+    let xs = values(x);
+    let mut y = vec![0.0f32; xs.len()];
+    for_planes(&mut y, 1, ACT_BLOCK, |_, i, out| {
+        kernels::act_affine(act, &xs[i * ACT_BLOCK..][..out.len()], out, 1.0, 0.0)
+    });
+    tensor(y, x.layout().shape().to_vec())
+}
+
+fn act_backward(x: &FlexTensor, dy: &FlexTensor, act: ActKind) -> FlexTensor {
+    let (xs, dys) = (values(x), values(dy));
+    let mut dx = vec![0.0f32; xs.len()];
+    for_planes(&mut dx, 1, ACT_BLOCK, |_, i, out| {
+        let o = i * ACT_BLOCK;
+        kernels::act_grad(act, &xs[o..o + out.len()], &dys[o..o + out.len()], out)
+    });
+    tensor(dx, x.layout().shape().to_vec())
+}
+
+/// Work unit of the activation-only op (no per-channel parameters).
+const ACT_BLOCK: usize = 4096;
+
+/// The inner loops, each compiled for AVX-512, AVX2 and baseline x86-64 and picked at run
+/// time (the crate is built for baseline x86-64), with the activation matched once per slice.
+mod kernels {
+    use crate::nn::{act_kind::ActKind, fused};
+
+    /// Defines `pub fn $name` that runs `$body` compiled with the widest vector unit present.
+    macro_rules! wide {
+        ($(#[$doc:meta])* fn $name:ident($($arg:ident: $ty:ty),*) $(-> $ret:ty)? $body:block) => {
+            $(#[$doc])*
+            pub fn $name($($arg: $ty),*) $(-> $ret)? {
+                #[inline(always)]
+                fn inner($($arg: $ty),*) $(-> $ret)? $body
+                #[cfg(target_arch = "x86_64")]
+                {
+                    #[target_feature(enable = "avx512f")]
+                    unsafe fn avx512($($arg: $ty),*) $(-> $ret)? { inner($($arg),*) }
+                    #[target_feature(enable = "avx2,fma")]
+                    unsafe fn avx2($($arg: $ty),*) $(-> $ret)? { inner($($arg),*) }
+                    if std::arch::is_x86_feature_detected!("avx512f") {
+                        // SAFETY: the CPU has AVX-512F, checked just above.
+                        return unsafe { avx512($($arg),*) };
+                    }
+                    if std::arch::is_x86_feature_detected!("avx2")
+                        && std::arch::is_x86_feature_detected!("fma")
+                    {
+                        // SAFETY: the CPU has AVX2 and FMA, checked just above.
+                        return unsafe { avx2($($arg),*) };
+                    }
+                }
+                inner($($arg),*)
+            }
+        };
+    }
+
+    /// Lanes of the reductions: partial sums in 16 f32 accumulators vectorise (a single
+    /// running sum would be a serial chain), then meet in f64.
+    const LANES: usize = 16;
+
+    #[inline(always)]
+    fn reduce(v: &[f32], f: impl Fn(f32) -> f32) -> f64 {
+        let mut acc = [0.0f32; LANES];
+        let mut chunks = v.chunks_exact(LANES);
+        for chunk in &mut chunks {
+            for (a, &x) in acc.iter_mut().zip(chunk) {
+                *a += f(x);
+            }
+        }
+        let tail: f64 = chunks.remainder().iter().map(|&x| f(x) as f64).sum();
+        acc.iter().map(|&a| a as f64).sum::<f64>() + tail
+    }
+
+    /// `(sum f(a, b).0, sum f(a, b).1)` over two equal-length slices, vectorised as [`reduce`].
+    #[inline(always)]
+    fn reduce2(a: &[f32], b: &[f32], f: impl Fn(f32, f32) -> (f32, f32)) -> (f64, f64) {
+        let (mut s, mut t) = ([0.0f32; LANES], [0.0f32; LANES]);
+        let (mut ca, mut cb) = (a.chunks_exact(LANES), b.chunks_exact(LANES));
+        for (xa, xb) in (&mut ca).zip(&mut cb) {
+            for l in 0..LANES {
+                let (u, v) = f(xa[l], xb[l]);
+                s[l] += u;
+                t[l] += v;
+            }
+        }
+        let (mut s64, mut t64) = (0.0f64, 0.0f64);
+        for (&x, &y) in ca.remainder().iter().zip(cb.remainder()) {
+            let (u, v) = f(x, y);
+            s64 += u as f64;
+            t64 += v as f64;
+        }
+        let total = |acc: [f32; LANES]| acc.iter().map(|&a| a as f64).sum::<f64>();
+        (total(s) + s64, total(t) + t64)
+    }
+
+    wide! {
+        /// `sum v`.
+        fn sum(v: &[f32]) -> f64 {
+            reduce(v, |x| x)
+        }
+    }
+
+    wide! {
+        /// `sum (v - mean)^2`.
+        fn sum_sq_dev(v: &[f32], mean: f32) -> f64 {
+            reduce(v, |x| (x - mean) * (x - mean))
+        }
+    }
+
+    /// Matches the activation once, then runs `$body` with `$f` (value) and `$df`
+    /// (derivative) bound to its scalar functions, so each arm's loop vectorises.
+    macro_rules! each_act {
+        ($act:expr, |$f:ident, $df:ident| $body:expr) => {
+            match $act {
+                ActKind::Mish => { let ($f, $df) = (fused::mish, mish_grad); $body }
+                ActKind::Silu => { let ($f, $df) = (fused::silu, silu_grad); $body }
+                ActKind::Leaky => { let ($f, $df) = (leaky, leaky_grad); $body }
+                ActKind::Relu => { let ($f, $df) = (relu, relu_grad); $body }
+                ActKind::Relu6 => { let ($f, $df) = (relu6, relu6_grad); $body }
+                ActKind::HardSwish => { let ($f, $df) = (hard_swish, hard_swish_grad); $body }
+                ActKind::Identity => { let ($f, $df) = (identity, identity_grad); $body }
+            }
+        };
+    }
+
+    wide! {
+        /// `out = act(x * scale + shift)`.
+        fn act_affine(act: ActKind, x: &[f32], out: &mut [f32], scale: f32, shift: f32) {
+            each_act!(act, |f, _df| {
+                for (o, &v) in out.iter_mut().zip(x) {
+                    *o = f(v * scale + shift);
+                }
+            })
+        }
+    }
+
+    wide! {
+        /// `out = dy * act'(x)`.
+        fn act_grad(act: ActKind, x: &[f32], dy: &[f32], out: &mut [f32]) {
+            each_act!(act, |_f, df| {
+                for ((o, &v), &d) in out.iter_mut().zip(x).zip(dy) {
+                    *o = d * df(v);
+                }
+            })
+        }
+    }
+
+    wide! {
+        /// `(sum g, sum g (x - mean))` with `g = dy * act'(x * scale + shift)`.
+        fn grad_sums(act: ActKind, x: &[f32], dy: &[f32], scale: f32, shift: f32, mean: f32) -> (f64, f64) {
+            each_act!(act, |_f, df| {
+                reduce2(x, dy, |v, d| {
+                    let g = d * df(v * scale + shift);
+                    (g, g * (v - mean))
+                })
+            })
+        }
+    }
+
+    /// The per-channel constants of the input gradient of BN + act.
+    pub struct BnGrad<'a> {
+        pub x: &'a [f32],
+        pub dy: &'a [f32],
+        pub scale: f32,
+        pub shift: f32,
+        pub mean: f32,
+        pub istd: f32,
+        /// `sum g / m`.
+        pub mean_g: f32,
+        /// `sum g xhat / m`.
+        pub mean_gx: f32,
+    }
+
+    wide! {
+        /// `out = gamma istd (g - mean_g - xhat mean_gx)`, `gamma istd` being `scale`.
+        fn bn_input_grad(act: ActKind, k: BnGrad<'_>, out: &mut [f32]) {
+            let BnGrad { x, dy, scale, shift, mean, istd, mean_g, mean_gx } = k;
+            each_act!(act, |_f, df| {
+                for ((o, &v), &d) in out.iter_mut().zip(x).zip(dy) {
+                    let g = d * df(v * scale + shift);
+                    let xhat = (v - mean) * istd;
+                    *o = scale * (g - mean_g - xhat * mean_gx);
+                }
+            })
+        }
+    }
+
+    /// Mish' in the closed form of [`fused::mish`]: with `e = e^z`, `n = e (e + 2)`,
+    /// `t = tanh(softplus z) = n / (n + 2)` and `sigmoid z = e / (1 + e)`,
+    /// `d/dz z t = t + z sigmoid(z) (1 - t^2)`. `z` is clamped at 20 inside `e` as in the forward.
+    #[inline(always)]
+    fn mish_grad(z: f32) -> f32 {
+        let e = fused::exp(z.min(20.0));
+        let n = e * (e + 2.0);
+        let t = n / (n + 2.0);
+        t + z * (e / (1.0 + e)) * (1.0 - t * t)
+    }
+
+    /// SiLU' `s (1 + z (1 - s))`, `s = sigmoid z`.
+    #[inline(always)]
+    fn silu_grad(z: f32) -> f32 {
+        let s = 1.0 / (1.0 + fused::exp(-z));
+        s * (1.0 + z * (1.0 - s))
+    }
+
+    #[inline(always)]
+    fn leaky(z: f32) -> f32 {
+        if z > 0.0 { z } else { 0.1 * z }
+    }
+
+    #[inline(always)]
+    fn leaky_grad(z: f32) -> f32 {
+        if z > 0.0 { 1.0 } else { 0.1 }
+    }
+
+    #[inline(always)]
+    fn relu(z: f32) -> f32 {
+        z.max(0.0)
+    }
+
+    #[inline(always)]
+    fn relu_grad(z: f32) -> f32 {
+        if z > 0.0 { 1.0 } else { 0.0 }
+    }
+
+    #[inline(always)]
+    fn relu6(z: f32) -> f32 {
+        z.clamp(0.0, 6.0)
+    }
+
+    #[inline(always)]
+    fn relu6_grad(z: f32) -> f32 {
+        if z > 0.0 && z < 6.0 { 1.0 } else { 0.0 }
+    }
+
+    #[inline(always)]
+    fn hard_swish(z: f32) -> f32 {
+        z * (z / 6.0 + 0.5).clamp(0.0, 1.0)
+    }
+
+    /// `d/dz z clamp(z / 6 + 1/2, 0, 1)`: 0 below -3, 1 above 3, `z / 3 + 1/2` between.
+    #[inline(always)]
+    fn hard_swish_grad(z: f32) -> f32 {
+        if z < -3.0 {
+            0.0
+        } else if z > 3.0 {
+            1.0
+        } else {
+            z / 3.0 + 0.5
+        }
+    }
+
+    #[inline(always)]
+    fn identity(z: f32) -> f32 {
+        z
+    }
+
+    #[inline(always)]
+    fn identity_grad(_: f32) -> f32 {
+        1.0
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nn::conv::ConvBnActConfig;
+    use burn::module::Param;
+    use burn::tensor::Distribution;
+
+    fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+        t.into_data().try_into_vec_as::<f32>().unwrap()
+    }
+
+    fn close(what: &str, a: &[f32], b: &[f32], tol: f32) {
+        assert_eq!(a.len(), b.len(), "{what}");
+        let scale = b.iter().fold(0.0f32, |m, v| m.max(v.abs())).max(1e-6);
+        for (i, (x, y)) in a.iter().zip(b).enumerate() {
+            assert!((x - y).abs() <= tol * scale, "{what} element {i}: {x} vs {y} (scale {scale})");
+        }
+    }
+
+    const ALL: [ActKind; 7] = [
+        ActKind::Mish,
+        ActKind::Leaky,
+        ActKind::Silu,
+        ActKind::Relu,
+        ActKind::Relu6,
+        ActKind::HardSwish,
+        ActKind::Identity,
+    ];
+
+    /// Output, running statistics and the gradients of x, gamma and beta equal burn's
+    /// `BatchNorm::forward` (training) followed by burn's activation ops, for every activation,
+    /// on a tensor split across threads, with a loss that weights every output differently.
+    #[test]
+    fn bn_act_matches_burns_ops_and_gradients() {
+        let device = Device::flex().autodiff();
+        let (b, c, h, w) = (4, 5, 40, 41); // more than one parallel task
+        for act in ALL {
+            // Two BNs with equal parameters and their own running statistics.
+            let make = || {
+                let mut m = ConvBnActConfig::new(3, c).with_kernel(3).init(&device);
+                let per = |v: [f32; 5]| Tensor::<1>::from_floats(v, &device);
+                m.bn.gamma = Param::from_tensor(per([1.5, -0.5, 0.8, 2.0, 1.0]));
+                m.bn.beta = Param::from_tensor(per([0.1, -1.0, 0.0, 3.0, -0.2]));
+                m.bn
+            };
+            let (ours, theirs) = (make(), make());
+            let x0 = Tensor::<4>::random([b, c, h, w], Distribution::Normal(0.5, 2.0), &device);
+            let weights = Tensor::<4>::random([b, c, h, w], Distribution::Normal(0.0, 1.0), &device);
+            let x_ours = x0.clone().detach().require_grad();
+            let x_theirs = x0.detach().require_grad();
+            assert!(applies(&x_ours));
+
+            let y_ours = bn_act(x_ours.clone(), &ours, act);
+            let y_theirs = act.forward_generic(theirs.forward(x_theirs.clone()));
+            close("y", &to_vec(y_ours.clone()), &to_vec(y_theirs.clone()), 1e-5);
+            let g_ours = (y_ours * weights.clone()).sum().backward();
+            let g_theirs = (y_theirs * weights).sum().backward();
+            let grad = |t: &Tensor<4>, g| to_vec(t.grad(g).unwrap());
+            close("dx", &grad(&x_ours, &g_ours), &grad(&x_theirs, &g_theirs), 2e-4);
+            for (name, p, q) in [
+                ("dgamma", &ours.gamma, &theirs.gamma),
+                ("dbeta", &ours.beta, &theirs.beta),
+            ] {
+                close(name, &to_vec(p.grad(&g_ours).unwrap()), &to_vec(q.grad(&g_theirs).unwrap()), 2e-4);
+            }
+            for (name, p, q) in [
+                ("running mean", ours.running_mean.value(), theirs.running_mean.value()),
+                ("running var", ours.running_var.value(), theirs.running_var.value()),
+            ] {
+                close(name, &to_vec(p), &to_vec(q), 1e-5);
+            }
+        }
+    }
+
+    /// The activation op's value and gradient equal burn's composed forms, extremes included.
+    #[test]
+    fn act_matches_burns_ops_and_gradients() {
+        let device = Device::flex().autodiff();
+        // Off the kinks (0, +-3, 6), where the subgradient is a convention (burn's and
+        // PyTorch's differ at 0 for LeakyReLU; ours follows PyTorch's `x > 0`).
+        let mut v: Vec<f32> = (0..20_000).map(|i| (i as f32 - 10_000.0) * 2e-3 + 1e-4).collect();
+        v.extend([-1e4, -100.0, -30.0, 30.0, 100.0, 1e4]);
+        for a in ALL {
+            let x = Tensor::<1>::from_floats(v.as_slice(), &device);
+            let (p, q) = (x.clone().require_grad(), x.require_grad());
+            let (yp, yq) = (act(p.clone(), a), a.forward_generic(q.clone()));
+            close("y", &to_vec(yp.clone()), &to_vec(yq.clone()), 1e-6);
+            let (gp, gq) = (yp.sum().backward(), yq.sum().backward());
+            close("dx", &to_vec(p.grad(&gp).unwrap()), &to_vec(q.grad(&gq).unwrap()), 1e-5);
+        }
+    }
+}
