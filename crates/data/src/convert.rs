@@ -171,7 +171,7 @@ fn input_dirs(from: Format, input: &Path, opts: &ConvertOptions) -> Vec<PathBuf>
 
 /// `p` made absolute with symlinks resolved as far as it exists, and `.`/`..` folded in the
 /// part that does not exist yet, so two spellings of one folder compare equal.
-fn resolved(p: &Path) -> PathBuf {
+pub(crate) fn resolved(p: &Path) -> PathBuf {
     let abs = std::path::absolute(p).unwrap_or_else(|_| p.to_path_buf());
     let comps: Vec<Component> = abs.components().collect();
     for k in (1..=comps.len()).rev() {

@@ -45,6 +45,7 @@ pub mod synth;
 mod testutil;
 pub mod textfile;
 pub mod tile_cut;
+pub mod turn;
 pub mod voc;
 
 pub use anchors::{AnchorResult, KMeansOptions, kmeans_anchors};

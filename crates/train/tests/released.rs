@@ -4,8 +4,9 @@
 //!
 //! Data: `synth` regenerates the test split of the built-in synthetic orchard from the synth
 //! settings of `configs/default.toml` (only the test images: each scene depends only on the
-//! seed and its index); `shared:NAME` reads `../shared/datasets/NAME` and skips, saying so,
-//! where that is absent.
+//! seed and its index); `shared:NAME` reads `../shared/datasets/NAME` (a copy with the photos
+//! of [`TURN`] turned) and skips, saying so, where that is absent. Checkpoints that record a
+//! tiling are evaluated with it (`--tile auto`), as whole photos.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -209,15 +210,37 @@ fn every_released_file_has_a_row_and_its_metadata() {
                 .unwrap_or_else(|| panic!("{}: no class names in its metadata", r.file)),
         )
         .unwrap();
-        let want = if r.data == "synth" { "citrus" } else { "apple" };
-        assert_eq!(names, [want], "{}", r.file);
+        match r.data.strip_prefix("shared:").map(shared_yaml) {
+            None => assert_eq!(names, ["citrus"], "{}", r.file),
+            Some(yaml) if yaml.is_file() => {
+                let data = citrus_data::DataConfig::from_yaml(&yaml).unwrap();
+                assert_eq!(names, data.class_names, "{}: vs {}", r.file, yaml.display());
+            }
+            // Without the dataset only their presence can be checked.
+            Some(_) => assert!(!names.is_empty(), "{}: no class names", r.file),
+        }
     }
 }
 
+/// `../shared/datasets/NAME/data.yaml`.
+fn shared_yaml(name: &str) -> PathBuf {
+    repo().join("../shared/datasets").join(name).join("data.yaml")
+}
+
+/// Shared datasets whose photos must be turned before their labels fit, and which: the
+/// OrangeFruitNet samples (`benches/citrus/README.md`, `dataset turn`).
+const TURN: &[(&str, &[&str])] = &[(
+    "orangefruitnet-samples",
+    &["IMG_20230123_112244", "IMG_20230123_113132"],
+)];
+
 /// Evaluates `weights` on split `split` of `yaml` at `imgsz` with the `eval` binary's
-/// defaults (as a user would) and returns its metrics.json.
+/// defaults (as a user would; `--tile auto` where the checkpoint records a tiling) and returns
+/// its metrics.json.
 fn eval(weights: &Path, yaml: &Path, split: &str, imgsz: u32, out: &Path) -> serde_json::Value {
+    let tiled = citrus_model::checkpoint::tiling_hint(weights).unwrap().is_some();
     let o = Command::new(env!("CARGO_BIN_EXE_eval"))
+        .args(if tiled { &["--tile", "auto"][..] } else { &[] })
         .arg("--weights")
         .arg(weights)
         .arg("--data")
@@ -243,10 +266,7 @@ fn check_row(r: &Row) {
     let yaml = if r.data == "synth" {
         synth_split(&d.join("data"), &r.split)
     } else if let Some(name) = r.data.strip_prefix("shared:") {
-        let yaml = repo()
-            .join("../shared/datasets")
-            .join(name)
-            .join("data.yaml");
+        let yaml = shared_yaml(name);
         if !yaml.is_file() {
             citrus_core::skip_test(
                 &format!("released::{}", r.file),
@@ -254,7 +274,15 @@ fn check_row(r: &Row) {
             );
             return;
         }
-        yaml
+        match TURN.iter().find(|(n, _)| *n == name) {
+            Some((_, photos)) => {
+                let photos: Vec<String> = photos.iter().map(|p| p.to_string()).collect();
+                let copy = d.join("turned");
+                citrus_data::turn::turned_copy(yaml.parent().unwrap(), &copy, &photos).unwrap();
+                copy.join("data.yaml")
+            }
+            None => yaml,
+        }
     } else {
         panic!("{}: unknown data `{}`", r.file, r.data);
     };

@@ -5,6 +5,8 @@
 //! - `dataset convert --from yolo|coco|voc --to yolo|coco|voc --input PATH --output DIR ...`:
 //!   exit 1 when samples were skipped (the output holds the others), 2 when the output folder
 //!   is inside the input.
+//! - `dataset turn --data DIR --out OUT --photos PREFIX,...`: a copy with those photos turned
+//!   90 degrees clockwise, labels untouched.
 //! - `dataset synth --out DIR --images N --seed S [--val-fraction 0.2]`
 //! - `dataset synth --generator v2 --out DIR [--panoramas N] [--crops N] [--size WxH]...
 //!   [--crop-size 640] [--depth] [--options FILE.json]`: the synthetic orchard v2 (whole-tree
@@ -89,6 +91,19 @@ enum Cmd {
         /// names found, sorted). Objects with any other name skip their image.
         #[arg(long, value_delimiter = ',')]
         names: Option<Vec<String>>,
+    },
+    /// Copy a YOLO dataset folder with the named photos turned 90 degrees clockwise (labels
+    /// untouched): for labels drawn on the turned photo of a file stored unturned.
+    Turn {
+        /// The dataset folder (with images/ and labels/).
+        #[arg(long)]
+        data: PathBuf,
+        /// Output folder (not the input's folder nor inside it).
+        #[arg(long)]
+        out: PathBuf,
+        /// Photos to turn: comma-separated prefixes of their file names under images/.
+        #[arg(long, value_delimiter = ',', required = true)]
+        photos: Vec<String>,
     },
     /// Generate the synthetic orchard dataset.
     Synth {
@@ -228,6 +243,21 @@ fn run() -> Result<()> {
                     output.display()
                 ))));
             }
+            Ok(())
+        }
+        Cmd::Turn { data, out, photos } => {
+            let done = match citrus_data::turn::turned_copy(&data, &out, &photos) {
+                Ok(d) => d,
+                Err(e @ DatasetError::OutputInsideInput { .. }) => return Err(cli::usage(e)),
+                Err(e) => return Err(e.into()),
+            };
+            println!(
+                "turned {} ({}), copied {} files into {}",
+                done.turned.len(),
+                done.turned.join(", "),
+                done.copied,
+                out.display()
+            );
             Ok(())
         }
         Cmd::Synth {

@@ -23,6 +23,7 @@ use burn::nn::BatchNorm;
 use burn::prelude::*;
 use burn::tensor::{DType, TensorData};
 use rayon::prelude::*;
+use std::mem::MaybeUninit;
 
 use super::act_kind::ActKind;
 
@@ -30,9 +31,24 @@ use super::act_kind::ActKind;
 /// environment sets `CITRUS_FUSED_TRAIN=0` (burn's ops instead: for A/B benchmarks).
 pub fn applies<const D: usize>(x: &Tensor<D>) -> bool {
     static ENABLED: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-    let enabled = *ENABLED.get_or_init(|| std::env::var("CITRUS_FUSED_TRAIN").as_deref() != Ok("0"));
+    let enabled = FORCE.get().unwrap_or_else(|| {
+        *ENABLED.get_or_init(|| std::env::var("CITRUS_FUSED_TRAIN").as_deref() != Ok("0"))
+    });
     let device = x.device();
     enabled && x.dtype() == DType::F32 && device.is_autodiff() && device.inner() == Device::flex()
+}
+
+thread_local! {
+    static FORCE: std::cell::Cell<Option<bool>> = const { std::cell::Cell::new(None) };
+}
+
+/// Runs `f` with the training fast path switched on or off for this thread's calls (tests
+/// comparing it with burn's ops inside one process).
+pub fn with_fast_path<R>(on: bool, f: impl FnOnce() -> R) -> R {
+    let before = FORCE.replace(Some(on));
+    let out = f();
+    FORCE.set(before);
+    out
 }
 
 /// `act(bn(x))` with the batch's statistics, updating `bn`'s running statistics as burn's
@@ -116,7 +132,7 @@ impl<C: CheckpointStrategy> TrainOps for Autodiff<Flex, C> {
                 let [node_x, node_gamma, node_beta] = ops.parents;
                 let dy = grads.consume::<Flex>(&ops.node);
                 let (x, gamma, beta, mean, istd, act) = ops.state;
-                let (dx, dgamma, dbeta) = bn_act_backward(&x, &dy, &gamma, &beta, &mean, &istd, act);
+                let (dx, dgamma, dbeta) = bn_act_backward(&x, dy, &gamma, &beta, &mean, &istd, act);
                 if let Some(node) = node_x {
                     grads.register::<Flex>(node.id, dx);
                 }
@@ -156,7 +172,7 @@ impl<C: CheckpointStrategy> TrainOps for Autodiff<Flex, C> {
                 let dy = grads.consume::<Flex>(&ops.node);
                 let (x, act) = ops.state;
                 if let Some(node) = node_x {
-                    grads.register::<Flex>(node.id, act_backward(&x, &dy, act));
+                    grads.register::<Flex>(node.id, act_backward(&x, dy, act));
                 }
             }
         }
@@ -202,8 +218,38 @@ fn vector(values: Vec<f32>, c: usize) -> FlexTensor {
     tensor(values, vec![c])
 }
 
+/// A buffer of `n` values for a kernel to write before anything reads it: fresh outputs skip
+/// the zero-filling pass (`vec![0.0; n]` was 8 % of the training step, as memset).
+fn uninit(n: usize) -> Vec<MaybeUninit<f32>> {
+    let mut v = Vec::with_capacity(n);
+    // SAFETY: MaybeUninit needs no initialisation.
+    unsafe { v.set_len(n) };
+    v
+}
+
+/// [`uninit`]'s buffer once every value is written.
+///
+/// SAFETY: the caller has written all `v.len()` values.
+unsafe fn assume_init(v: Vec<MaybeUninit<f32>>) -> Vec<f32> {
+    let mut v = std::mem::ManuallyDrop::new(v);
+    // SAFETY: same allocation, length and capacity; MaybeUninit<f32> has f32's layout and
+    // every value is initialised (the caller's promise).
+    unsafe { Vec::from_raw_parts(v.as_mut_ptr().cast::<f32>(), v.len(), v.capacity()) }
+}
+
+/// `dy` as a contiguous tensor owned alone, whose buffer the input gradient can overwrite (no
+/// new buffer in the usual case: the gradient arrives owned).
+fn owned(dy: FlexTensor) -> FlexTensor {
+    let n = dy.layout().num_elements();
+    let whole = dy.layout().start_offset() == 0 && dy.bytes().len() == n * 4;
+    if dy.is_unique() && whole && dy.as_slice::<f32>().is_some() {
+        return dy;
+    }
+    tensor(values(&dy).into_owned(), dy.layout().shape().to_vec())
+}
+
 /// Runs `f(channel, index of the plane, plane)` over every plane of `out` in parallel.
-fn for_planes(out: &mut [f32], c: usize, p: usize, f: impl Fn(usize, usize, &mut [f32]) + Sync) {
+fn for_planes<T: Send>(out: &mut [T], c: usize, p: usize, f: impl Fn(usize, usize, &mut [T]) + Sync) {
     let p = p.max(1);
     out.par_chunks_mut(p)
         .with_min_len(MIN_TASK.div_ceil(p))
@@ -248,10 +294,12 @@ impl BnForward {
         let istd: Vec<f32> = stats.iter().map(|s| (1.0 / (s.1 + eps).sqrt()) as f32).collect();
         let scale: Vec<f32> = (0..c).map(|ch| gamma[ch] * istd[ch]).collect();
         let shift: Vec<f32> = (0..c).map(|ch| beta[ch] - mean[ch] * scale[ch]).collect();
-        let mut y = vec![0.0f32; xs.len()];
+        let mut y = uninit(xs.len());
         for_planes(&mut y, c, p, |ch, i, out| {
             kernels::act_affine(act, &xs[i * p..][..out.len()], out, scale[ch], shift[ch])
         });
+        // SAFETY: the planes cover `y`, and `act_affine` writes every value of its plane.
+        let y = unsafe { assume_init(y) };
         let shape = x.layout().shape().to_vec();
         BnForward { y: tensor(y, shape), mean, var, istd }
     }
@@ -259,7 +307,7 @@ impl BnForward {
 
 fn bn_act_backward(
     x: &FlexTensor,
-    dy: &FlexTensor,
+    dy: FlexTensor,
     gamma: &FlexTensor,
     beta: &FlexTensor,
     mean: &[f32],
@@ -267,7 +315,10 @@ fn bn_act_backward(
     act: ActKind,
 ) -> (FlexTensor, FlexTensor, FlexTensor) {
     let (b, c, p) = bcp(x);
-    let (xs, dys) = (values(x), values(dy));
+    let xs = values(x);
+    // dy's buffer becomes dx.
+    let mut io = owned(dy);
+    let dys = io.as_slice::<f32>().unwrap();
     let (gamma, beta) = (values(gamma), values(beta));
     let scale: Vec<f32> = (0..c).map(|ch| gamma[ch] * istd[ch]).collect();
     let shift: Vec<f32> = (0..c).map(|ch| beta[ch] - mean[ch] * scale[ch]).collect();
@@ -288,15 +339,13 @@ fn bn_act_backward(
         })
     });
     let m = (b * p) as f64;
-    let mut dx = vec![0.0f32; xs.len()];
-    for_planes(&mut dx, c, p, |ch, i, out| {
+    for_planes(io.storage_mut::<f32>(), c, p, |ch, i, out| {
         let o = i * p;
         let (sg, sgx) = sums[ch];
         kernels::bn_input_grad(
             act,
             kernels::BnGrad {
                 x: &xs[o..o + out.len()],
-                dy: &dys[o..o + out.len()],
                 scale: scale[ch],
                 shift: shift[ch],
                 mean: mean[ch],
@@ -309,30 +358,27 @@ fn bn_act_backward(
     });
     let dgamma = sums.iter().map(|s| s.1 as f32).collect();
     let dbeta = sums.iter().map(|s| s.0 as f32).collect();
-    (
-        tensor(dx, x.layout().shape().to_vec()),
-        vector(dgamma, c),
-        vector(dbeta, c),
-    )
+    (io, vector(dgamma, c), vector(dbeta, c))
 }
 
 fn act_forward(x: &FlexTensor, act: ActKind) -> FlexTensor {
     let xs = values(x);
-    let mut y = vec![0.0f32; xs.len()];
+    let mut y = uninit(xs.len());
     for_planes(&mut y, 1, ACT_BLOCK, |_, i, out| {
         kernels::act_affine(act, &xs[i * ACT_BLOCK..][..out.len()], out, 1.0, 0.0)
     });
-    tensor(y, x.layout().shape().to_vec())
+    // SAFETY: the blocks cover `y`, and `act_affine` writes every value of its block.
+    tensor(unsafe { assume_init(y) }, x.layout().shape().to_vec())
 }
 
-fn act_backward(x: &FlexTensor, dy: &FlexTensor, act: ActKind) -> FlexTensor {
-    let (xs, dys) = (values(x), values(dy));
-    let mut dx = vec![0.0f32; xs.len()];
-    for_planes(&mut dx, 1, ACT_BLOCK, |_, i, out| {
-        let o = i * ACT_BLOCK;
-        kernels::act_grad(act, &xs[o..o + out.len()], &dys[o..o + out.len()], out)
+/// `dx = dy * act'(x)`, written over dy's buffer.
+fn act_backward(x: &FlexTensor, dy: FlexTensor, act: ActKind) -> FlexTensor {
+    let xs = values(x);
+    let mut io = owned(dy);
+    for_planes(io.storage_mut::<f32>(), 1, ACT_BLOCK, |_, i, dx| {
+        kernels::act_grad(act, &xs[i * ACT_BLOCK..][..dx.len()], dx)
     });
-    tensor(dx, x.layout().shape().to_vec())
+    io
 }
 
 /// Work unit of the activation-only op (no per-channel parameters).
@@ -342,6 +388,7 @@ const ACT_BLOCK: usize = 4096;
 /// time (the crate is built for baseline x86-64), with the activation matched once per slice.
 mod kernels {
     use crate::nn::{act_kind::ActKind, fused};
+    use std::mem::MaybeUninit;
 
     /// Defines `pub fn $name` that runs `$body` compiled with the widest vector unit present.
     macro_rules! wide {
@@ -442,22 +489,23 @@ mod kernels {
     }
 
     wide! {
-        /// `out = act(x * scale + shift)`.
-        fn act_affine(act: ActKind, x: &[f32], out: &mut [f32], scale: f32, shift: f32) {
+        /// `out = act(x * scale + shift)`, every value of `out` written.
+        fn act_affine(act: ActKind, x: &[f32], out: &mut [MaybeUninit<f32>], scale: f32, shift: f32) {
+            assert_eq!(x.len(), out.len());
             each_act!(act, |f, _df| {
                 for (o, &v) in out.iter_mut().zip(x) {
-                    *o = f(v * scale + shift);
+                    o.write(f(v * scale + shift));
                 }
             })
         }
     }
 
     wide! {
-        /// `out = dy * act'(x)`.
-        fn act_grad(act: ActKind, x: &[f32], dy: &[f32], out: &mut [f32]) {
+        /// `io = io * act'(x)`: dy in, dx out.
+        fn act_grad(act: ActKind, x: &[f32], io: &mut [f32]) {
             each_act!(act, |_f, df| {
-                for ((o, &v), &d) in out.iter_mut().zip(x).zip(dy) {
-                    *o = d * df(v);
+                for (d, &v) in io.iter_mut().zip(x) {
+                    *d *= df(v);
                 }
             })
         }
@@ -478,7 +526,6 @@ mod kernels {
     /// The per-channel constants of the input gradient of BN + act.
     pub struct BnGrad<'a> {
         pub x: &'a [f32],
-        pub dy: &'a [f32],
         pub scale: f32,
         pub shift: f32,
         pub mean: f32,
@@ -490,14 +537,15 @@ mod kernels {
     }
 
     wide! {
-        /// `out = gamma istd (g - mean_g - xhat mean_gx)`, `gamma istd` being `scale`.
-        fn bn_input_grad(act: ActKind, k: BnGrad<'_>, out: &mut [f32]) {
-            let BnGrad { x, dy, scale, shift, mean, istd, mean_g, mean_gx } = k;
+        /// `io = gamma istd (g - mean_g - xhat mean_gx)` (`gamma istd` being `scale`), with
+        /// `g = dy act'(z)`: dy in, dx out.
+        fn bn_input_grad(act: ActKind, k: BnGrad<'_>, io: &mut [f32]) {
+            let BnGrad { x, scale, shift, mean, istd, mean_g, mean_gx } = k;
             each_act!(act, |_f, df| {
-                for ((o, &v), &d) in out.iter_mut().zip(x).zip(dy) {
-                    let g = d * df(v * scale + shift);
+                for (d, &v) in io.iter_mut().zip(x) {
+                    let g = *d * df(v * scale + shift);
                     let xhat = (v - mean) * istd;
-                    *o = scale * (g - mean_g - xhat * mean_gx);
+                    *d = scale * (g - mean_g - xhat * mean_gx);
                 }
             })
         }
@@ -649,6 +697,65 @@ mod tests {
                 ("running var", ours.running_var.value(), theirs.running_var.value()),
             ] {
                 close(name, &to_vec(p), &to_vec(q), 1e-5);
+            }
+        }
+    }
+
+    /// Whole networks: the outputs and the gradient of the input image (which passes back
+    /// through every layer) with the fast path equal to burn's ops, to within how far burn's
+    /// own result moves under a 1e-6 change of the input, for a net of each family and the
+    /// MobileNet backbone. (Running statistics: checked per block above.)
+    #[test]
+    fn whole_networks_match_burns_ops() {
+        use crate::config::ModelConfig;
+        use crate::detector::Detector;
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+        let device = Device::flex().autodiff();
+        for name in ["ac-yolo-n", "ca-yolov7-n", "ca-yolov7-mobilenet"] {
+            let cfg = ModelConfig::from_file(root.join(format!("configs/{name}.toml"))).unwrap();
+            // Same weights and input for both runs without the device's RNG, which the tests
+            // running beside this one draw from too.
+            let weights = crate::weights::tensors_of(&Detector::new(&cfg, &device)).unwrap();
+            let n = 2 * 3 * 64 * 64;
+            let image: Vec<f32> = (0..n).map(|i| (i as f32 * 0.37).sin() * 0.5 + 0.5).collect();
+            let step = |fast: bool, nudge: f32| {
+                with_fast_path(fast, || {
+                    let mut model = Detector::new(&cfg, &device);
+                    crate::weights::apply(&mut model, weights.clone(), crate::weights::OnMismatch::Fail)
+                        .unwrap();
+                    let img: Vec<f32> = image.iter().map(|v| v * (1.0 + nudge)).collect();
+                    let x = Tensor::<4>::from_data(TensorData::new(img, [2, 3, 64, 64]), &device);
+                    let x = x.require_grad();
+                    let outs = model.forward(x.clone());
+                    // Read before the backward, which may reuse the maps' buffers.
+                    let values: Vec<f32> = outs.iter().cloned().flat_map(to_vec).collect();
+                    let loss = outs
+                        .iter()
+                        .enumerate()
+                        .map(|(i, o)| (o.clone() * (i as f32 + 1.0)).sin().sum())
+                        .reduce(|a, b| a + b)
+                        .unwrap();
+                    let grads = loss.backward();
+                    let dx = to_vec(x.grad(&grads).unwrap());
+                    (values, dx)
+                })
+            };
+            let (fast, slow) = (step(true, 0.0), step(false, 0.0));
+            // The floor: how far burn's own result moves when the image is scaled by 1 + 1e-6
+            // (ReLU6's kinks and batch statistics over 2x2 maps make the MobileNet's gradient
+            // move by several percent).
+            let nudged = step(false, 1e-6);
+            let rel = |a: &[f32], b: &[f32]| {
+                let l2 = |v: &mut dyn Iterator<Item = f32>| v.map(|x| (x as f64).powi(2)).sum::<f64>().sqrt();
+                l2(&mut a.iter().zip(b).map(|(x, y)| x - y)) / l2(&mut b.iter().copied()).max(1e-12)
+            };
+            for (what, f, s, n) in [
+                ("outputs", &fast.0, &slow.0, &nudged.0),
+                ("input gradient", &fast.1, &slow.1, &nudged.1),
+            ] {
+                let (got, floor) = (rel(f, s), rel(n, s));
+                eprintln!("{name} {what}: relative L2 {got:.2e} (burn's floor {floor:.2e})");
+                assert!(got <= (2.0 * floor).max(1e-3), "{name} {what}: {got:.2e}, floor {floor:.2e}");
             }
         }
     }
