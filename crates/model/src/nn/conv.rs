@@ -6,7 +6,7 @@ use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig2d};
 use burn::prelude::*;
 
 use super::act::ActKind;
-use super::{fused, fused_train};
+use super::{conv_train, fused, fused_train};
 use crate::flops;
 
 /// Configuration of a [`ConvBnAct`].
@@ -100,8 +100,14 @@ pub fn bn_act<const D: usize>(x: Tensor<D>, bn: &BatchNorm, act: ActKind) -> Ten
 }
 
 /// A plain convolution that also reports its FLOPs to [`flops`] when counting.
+///
+/// In training on Flex a plain conv (no bias, one group) runs as one autodiff op of its own
+/// ([`conv_train`]); otherwise burn's.
 pub fn conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
-    let y = conv.forward(x);
+    let y = match conv_train::applies(conv, &x) {
+        Some(geom) => conv_train::conv2d(conv, x, geom),
+        None => conv.forward(x),
+    };
     flops::record_conv(&conv.weight.dims(), &y.dims());
     y
 }

@@ -5,6 +5,7 @@ pub mod act;
 pub mod act_kind;
 pub mod cbam;
 pub mod conv;
+pub mod conv_train;
 pub mod coord_attention;
 pub mod csp;
 pub mod elan;

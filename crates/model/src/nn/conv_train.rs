@@ -1,0 +1,425 @@
+//! The training fast path of the plain convolution (no bias, one group, no dilation, square
+//! stride and symmetric padding: every conv of a [`super::conv::ConvBnAct`]): one autodiff op
+//! on Flex whose forward and backward are NCHW im2col + GEMM, images in parallel.
+//!
+//! Why: Flex convolves through an NHWC transpose, per-tile im2col and a scatter back, and
+//! burn differentiates a conv with two more convolutions (the weight gradient as a conv whose
+//! kernel is the output gradient, the input gradient as a transposed conv): together about 40 %
+//! of the training step in strided scalar copies, transposes and zero fills. Here, per image,
+//! `col = im2col(x)` (`[Cin k k, Ho Wo]`; a 1x1 stride-1 conv uses `x` itself), `y = W col`,
+//! `dW += dy colᵀ` and `dx = col2im(Wᵀ dy)`, the products in the `gemm` crate Flex uses.
+
+use burn::backend::autodiff::checkpoint::{base::Checkpointer, strategy::CheckpointStrategy};
+use burn::backend::autodiff::grads::Gradients;
+use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+use burn::backend::autodiff::Autodiff;
+use burn::backend::flex::FlexTensor;
+use burn::backend::tensor::FloatTensor;
+use burn::backend::{backend_extension, Backend, Dispatch, Flex};
+use burn::nn::conv::Conv2d;
+use burn::nn::PaddingConfig2d;
+use burn::prelude::*;
+use burn::tensor::TensorData;
+use rayon::prelude::*;
+
+use super::fused_train;
+
+/// `(kernel, stride, padding)` where the fast path applies to `conv` on `x`: training on Flex
+/// ([`fused_train::applies`]), no bias, one group, no dilation, square kernel and stride,
+/// the same padding on all sides.
+pub fn applies(conv: &Conv2d, x: &Tensor<4>) -> Option<(usize, usize, usize)> {
+    let [k, kw] = conv.kernel_size;
+    let [s, sw] = conv.stride;
+    let pad = match conv.padding {
+        PaddingConfig2d::Valid => 0,
+        PaddingConfig2d::Explicit(a, b, c, d) if a == b && b == c && c == d => a,
+        _ => return None,
+    };
+    let plain = conv.bias.is_none() && conv.groups == 1 && conv.dilation == [1, 1];
+    (plain && k == kw && s == sw && fused_train::applies(x)).then_some((k, s, pad))
+}
+
+/// `conv(x)` through the fast path. Callers check [`applies`], which gives `k, s, p`.
+///
+/// Shapes: `[B, Cin, H, W]` -> `[B, Cout, (H + 2p - k) / s + 1, (W + 2p - k) / s + 1]`.
+pub fn conv2d(conv: &Conv2d, x: Tensor<4>, (k, s, p): (usize, usize, usize)) -> Tensor<4> {
+    debug_assert_eq!(conv.kernel_size, [k, k]);
+    let out = <Dispatch as ConvTrainOps>::conv2d_train(
+        x.into_dispatch(),
+        conv.weight.val().into_dispatch(),
+        s,
+        p,
+    );
+    Tensor::from_dispatch(out)
+}
+
+/// The convolution as a backend extension (Flex, and Flex under autodiff).
+#[backend_extension(Flex, Autodiff)]
+pub trait ConvTrainOps: Backend {
+    /// `x: [B, Cin, H, W]` convolved with `weight: [Cout, Cin, k, k]`, stride and padding `p`.
+    fn conv2d_train(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        stride: usize,
+        padding: usize,
+    ) -> FloatTensor<Self>;
+}
+
+impl ConvTrainOps for Flex {
+    fn conv2d_train(x: FlexTensor, weight: FlexTensor, stride: usize, padding: usize) -> FlexTensor {
+        let g = Geom::of(&x, &weight, stride, padding);
+        forward(&g, &values(&x), &values(&weight))
+    }
+}
+
+impl<C: CheckpointStrategy> ConvTrainOps for Autodiff<Flex, C> {
+    fn conv2d_train(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        stride: usize,
+        padding: usize,
+    ) -> FloatTensor<Self> {
+        #[derive(Debug)]
+        struct ConvBackward;
+
+        impl Backward<Flex, 2> for ConvBackward {
+            /// The input, the weight, stride and padding.
+            type State = (FlexTensor, FlexTensor, usize, usize);
+
+            fn backward(self, ops: Ops<Self::State, 2>, grads: &mut Gradients, _: &mut Checkpointer) {
+                let [node_x, node_w] = ops.parents;
+                let dy = grads.consume::<Flex>(&ops.node);
+                let (x, w, stride, padding) = ops.state;
+                let g = Geom::of(&x, &w, stride, padding);
+                let (xs, ws, dys) = (values(&x), values(&w), values(&dy));
+                if let Some(node) = node_w {
+                    grads.register::<Flex>(node.id, weight_grad(&g, &xs, &dys));
+                }
+                if let Some(node) = node_x {
+                    grads.register::<Flex>(node.id, input_grad(&g, &ws, &dys));
+                }
+            }
+        }
+
+        let prep = ConvBackward
+            .prepare::<C>([x.node(), weight.node()])
+            .compute_bound()
+            .stateful();
+        let (x, w) = (x.into_primitive(), weight.into_primitive());
+        let g = Geom::of(&x, &w, stride, padding);
+        let y = forward(&g, &values(&x), &values(&w));
+        match prep {
+            OpsKind::Tracked(prep) => prep.finish((x, w, stride, padding), y),
+            OpsKind::UnTracked(prep) => prep.finish(y),
+        }
+    }
+}
+
+/// Sizes of one convolution.
+#[derive(Debug, Clone, Copy)]
+struct Geom {
+    b: usize,
+    cin: usize,
+    h: usize,
+    w: usize,
+    cout: usize,
+    k: usize,
+    s: usize,
+    p: usize,
+    ho: usize,
+    wo: usize,
+}
+
+impl Geom {
+    fn of(x: &FlexTensor, weight: &FlexTensor, s: usize, p: usize) -> Self {
+        let d = x.layout().shape().to_vec();
+        let wd = weight.layout().shape().to_vec();
+        let (h, w, k) = (d[2], d[3], wd[2]);
+        Geom {
+            b: d[0],
+            cin: d[1],
+            h,
+            w,
+            cout: wd[0],
+            k,
+            s,
+            p,
+            ho: (h + 2 * p - k) / s + 1,
+            wo: (w + 2 * p - k) / s + 1,
+        }
+    }
+
+    /// Rows of the im2col matrix, `Cin k k`.
+    fn rows(&self) -> usize {
+        self.cin * self.k * self.k
+    }
+
+    /// Output positions per image, `Ho Wo`.
+    fn positions(&self) -> usize {
+        self.ho * self.wo
+    }
+
+    /// A 1x1 stride-1 conv without padding: the image is its own im2col matrix.
+    fn pointwise(&self) -> bool {
+        self.k == 1 && self.s == 1 && self.p == 0
+    }
+
+    /// Inside-image range of output columns `ow` for kernel column `kw`:
+    /// `0 <= ow s + kw - p < w`.
+    fn valid_cols(&self, kw: usize) -> (usize, usize) {
+        let lo = self.p.saturating_sub(kw).div_ceil(self.s);
+        let hi = (self.w + self.p).saturating_sub(kw).div_ceil(self.s).min(self.wo);
+        (lo.min(hi), hi)
+    }
+}
+
+/// The f32 values of `x` in row-major order (copied only when not laid out so).
+fn values(x: &FlexTensor) -> std::borrow::Cow<'_, [f32]> {
+    match x.as_slice::<f32>() {
+        Some(v) => std::borrow::Cow::Borrowed(v),
+        None => std::borrow::Cow::Owned(x.to_contiguous().as_slice::<f32>().unwrap().to_vec()),
+    }
+}
+
+fn tensor(values: Vec<f32>, shape: Vec<usize>) -> FlexTensor {
+    FlexTensor::from_data(TensorData::new(values, shape))
+}
+
+/// `col = im2col(x)` of one image: row `(ci, kh, kw)` holds `x[ci, oh s + kh - p, ow s + kw - p]`
+/// over the output positions, zero outside the image. Every value of `col` is written.
+fn im2col(g: &Geom, x: &[f32], col: &mut [f32]) {
+    let (k, wo) = (g.k, g.wo);
+    for (r, row) in col.chunks_exact_mut(g.positions()).enumerate() {
+        let (ci, kh, kw) = (r / (k * k), (r / k) % k, r % k);
+        let (lo, hi) = g.valid_cols(kw);
+        for (oh, out) in row.chunks_exact_mut(wo).enumerate() {
+            let ih = (oh * g.s + kh) as isize - g.p as isize;
+            if ih < 0 || ih >= g.h as isize {
+                out.fill(0.0);
+                continue;
+            }
+            let src = &x[(ci * g.h + ih as usize) * g.w..][..g.w];
+            out[..lo].fill(0.0);
+            out[hi..].fill(0.0);
+            if lo == hi {
+                continue;
+            }
+            let first = lo * g.s + kw - g.p;
+            if g.s == 1 {
+                out[lo..hi].copy_from_slice(&src[first..first + hi - lo]);
+            } else {
+                for (o, &v) in out[lo..hi].iter_mut().zip(src[first..].iter().step_by(g.s)) {
+                    *o = v;
+                }
+            }
+        }
+    }
+}
+
+/// `dx += col2im(dcol)` of one image: the adjoint of [`im2col`].
+fn col2im(g: &Geom, dcol: &[f32], dx: &mut [f32]) {
+    let (k, wo) = (g.k, g.wo);
+    for (r, row) in dcol.chunks_exact(g.positions()).enumerate() {
+        let (ci, kh, kw) = (r / (k * k), (r / k) % k, r % k);
+        let (lo, hi) = g.valid_cols(kw);
+        for (oh, d) in row.chunks_exact(wo).enumerate() {
+            let ih = (oh * g.s + kh) as isize - g.p as isize;
+            if ih < 0 || ih >= g.h as isize {
+                continue;
+            }
+            if lo == hi {
+                continue;
+            }
+            let dst = &mut dx[(ci * g.h + ih as usize) * g.w..][..g.w];
+            let first = lo * g.s + kw - g.p;
+            if g.s == 1 {
+                for (o, &v) in dst[first..first + hi - lo].iter_mut().zip(&d[lo..hi]) {
+                    *o += v;
+                }
+            } else {
+                for (o, &v) in dst[first..].iter_mut().step_by(g.s).zip(&d[lo..hi]) {
+                    *o += v;
+                }
+            }
+        }
+    }
+}
+
+/// `dst (m x n) = [dst +] lhs (m x k) rhs (k x n)`, row-major `dst`, operands given by their
+/// row and column strides (so a transposed operand costs nothing).
+#[allow(clippy::too_many_arguments)]
+fn matmul(
+    (m, n, k): (usize, usize, usize),
+    dst: &mut [f32],
+    accumulate: bool,
+    lhs: &[f32],
+    (lhs_rs, lhs_cs): (usize, usize),
+    rhs: &[f32],
+    (rhs_rs, rhs_cs): (usize, usize),
+    threads: usize,
+) {
+    assert!(dst.len() >= m * n);
+    assert!(m == 0 || k == 0 || lhs.len() > (m - 1) * lhs_rs + (k - 1) * lhs_cs);
+    assert!(k == 0 || n == 0 || rhs.len() > (k - 1) * rhs_rs + (n - 1) * rhs_cs);
+    let par = if threads > 1 {
+        gemm::Parallelism::Rayon(threads)
+    } else {
+        gemm::Parallelism::None
+    };
+    // SAFETY: the asserts above keep every element the strides reach inside the slices.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            1,
+            n as isize,
+            accumulate,
+            lhs.as_ptr(),
+            lhs_cs as isize,
+            lhs_rs as isize,
+            rhs.as_ptr(),
+            rhs_cs as isize,
+            rhs_rs as isize,
+            if accumulate { 1.0 } else { 0.0 },
+            1.0,
+            false,
+            false,
+            false,
+            par,
+        );
+    }
+}
+
+/// Threads inside one product: the pool's when images are too few to share out.
+fn inner_threads(images: usize) -> usize {
+    let pool = rayon::current_num_threads();
+    if images >= pool { 1 } else { pool }
+}
+
+/// `y[b] = W im2col(x[b])`, images in parallel.
+fn forward(g: &Geom, x: &[f32], w: &[f32]) -> FlexTensor {
+    let (rows, pos) = (g.rows(), g.positions());
+    let threads = inner_threads(g.b);
+    let mut y = vec![0.0f32; g.b * g.cout * pos];
+    y.par_chunks_mut(g.cout * pos)
+        .zip(x.par_chunks(g.cin * g.h * g.w))
+        .for_each_init(Vec::new, |col, (yb, xb)| {
+            let col: &[f32] = if g.pointwise() {
+                xb
+            } else {
+                col.resize(rows * pos, 0.0);
+                im2col(g, xb, col);
+                col
+            };
+            matmul((g.cout, pos, rows), yb, false, w, (rows, 1), col, (pos, 1), threads);
+        });
+    tensor(y, vec![g.b, g.cout, g.ho, g.wo])
+}
+
+/// `dW = sum_b dy[b] im2col(x[b])ᵀ`: per-thread partial sums, then their total.
+fn weight_grad(g: &Geom, x: &[f32], dy: &[f32]) -> FlexTensor {
+    let (rows, pos) = (g.rows(), g.positions());
+    let threads = inner_threads(g.b);
+    let dw = x
+        .par_chunks(g.cin * g.h * g.w)
+        .zip(dy.par_chunks(g.cout * pos))
+        .fold(
+            || (vec![0.0f32; g.cout * rows], Vec::new()),
+            |(mut dw, mut col), (xb, dyb)| {
+                let c: &[f32] = if g.pointwise() {
+                    xb
+                } else {
+                    col.resize(rows * pos, 0.0);
+                    im2col(g, xb, &mut col);
+                    &col
+                };
+                matmul((g.cout, rows, pos), &mut dw, true, dyb, (pos, 1), c, (1, pos), threads);
+                (dw, col)
+            },
+        )
+        .map(|(dw, _)| dw)
+        .reduce_with(|mut a, b| {
+            a.iter_mut().zip(&b).for_each(|(p, q)| *p += q);
+            a
+        })
+        .unwrap_or_else(|| vec![0.0; g.cout * rows]);
+    tensor(dw, vec![g.cout, g.cin, g.k, g.k])
+}
+
+/// `dx[b] = col2im(Wᵀ dy[b])`, images in parallel.
+fn input_grad(g: &Geom, w: &[f32], dy: &[f32]) -> FlexTensor {
+    let (rows, pos) = (g.rows(), g.positions());
+    let threads = inner_threads(g.b);
+    let mut dx = vec![0.0f32; g.b * g.cin * g.h * g.w];
+    dx.par_chunks_mut(g.cin * g.h * g.w)
+        .zip(dy.par_chunks(g.cout * pos))
+        .for_each_init(Vec::new, |dcol, (dxb, dyb)| {
+            if g.pointwise() {
+                matmul((rows, pos, g.cout), dxb, false, w, (1, rows), dyb, (pos, 1), threads);
+                return;
+            }
+            dcol.resize(rows * pos, 0.0);
+            matmul((rows, pos, g.cout), dcol, false, w, (1, rows), dyb, (pos, 1), threads);
+            col2im(g, dcol, dxb);
+        });
+    tensor(dx, vec![g.b, g.cin, g.h, g.w])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::nn::conv::Conv2dConfig;
+    use burn::tensor::Distribution;
+
+    fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+        t.into_data().try_into_vec_as::<f32>().unwrap()
+    }
+
+    fn close(what: &str, a: &[f32], b: &[f32]) {
+        assert_eq!(a.len(), b.len(), "{what}");
+        let scale = b.iter().fold(0.0f32, |m, v| m.max(v.abs())).max(1e-6);
+        for (i, (x, y)) in a.iter().zip(b).enumerate() {
+            assert!((x - y).abs() <= 1e-5 * scale, "{what} element {i}: {x} vs {y} (scale {scale})");
+        }
+    }
+
+    /// Output and the gradients of input and weight equal burn's conv for the kernels,
+    /// strides and paddings the networks use, odd sizes and one image as well as several.
+    #[test]
+    fn matches_burns_conv_and_gradients() {
+        let device = Device::flex().autodiff();
+        for (b, cin, cout, h, w, k, s, p) in [
+            (3, 5, 7, 13, 11, 3, 1, 1),
+            (2, 4, 6, 13, 12, 3, 2, 1),
+            (2, 6, 5, 9, 10, 1, 1, 0),
+            (1, 3, 4, 17, 15, 6, 2, 2),
+            (2, 4, 3, 8, 9, 5, 1, 2),
+            (2, 3, 4, 7, 7, 1, 2, 0),
+        ] {
+            let conv = Conv2dConfig::new([cin, cout], [k, k])
+                .with_stride([s, s])
+                .with_padding(PaddingConfig2d::Explicit(p, p, p, p))
+                .with_bias(false)
+                .init(&device);
+            let x0 = Tensor::<4>::random([b, cin, h, w], Distribution::Normal(0.0, 1.0), &device);
+            let (xa, xb) = (x0.clone().detach().require_grad(), x0.detach().require_grad());
+            let geom = applies(&conv, &xa).expect("the fast path applies");
+            let ya = conv2d(&conv, xa.clone(), geom);
+            let yb = conv.forward(xb.clone());
+            let what = format!("b{b} {cin}->{cout} {h}x{w} k{k} s{s} p{p}");
+            close(&format!("{what} y"), &to_vec(ya.clone()), &to_vec(yb.clone()));
+            let weights = Tensor::<4>::random(yb.dims(), Distribution::Normal(0.0, 1.0), &device);
+            let ga = (ya * weights.clone()).sum().backward();
+            let gb = (yb * weights).sum().backward();
+            close(&format!("{what} dx"), &to_vec(xa.grad(&ga).unwrap()), &to_vec(xb.grad(&gb).unwrap()));
+            // Both graphs share the weight: each backward has its own gradients.
+            close(
+                &format!("{what} dW"),
+                &to_vec(conv.weight.grad(&ga).unwrap()),
+                &to_vec(conv.weight.grad(&gb).unwrap()),
+            );
+        }
+    }
+}
