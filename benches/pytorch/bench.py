@@ -28,11 +28,14 @@ from loss import YoloLoss  # noqa: E402
 
 ROWS = [
     "gemm", "infer/ac-yolo-n", "infer/ac-yolo", "infer/ca-yolov7-n", "train/ac-yolo-n",
+    "train/ca-yolov7-n", "train/ac-yolo",
     "block/conv-bn-act", "block/csp", "block/cbam", "block/ac-fusion", "block/upsample-concat",
     "op/batchnorm", "op/mish", "op/silu",
 ]
 BLOCK_MODEL = "ac-yolo-n"
 TARGETS_PER_IMAGE = 4
+# Batch of train/ac-yolo (FULL_WIDTH_BATCH in rows.rs).
+FULL_WIDTH_BATCH = 2
 # The CPU-time sum spans at least this much wall time (extra runs of a fast row), at most
 # MAX_CPU_RUNS runs: the same rule as ours (crates/train/src/bin/bench/measure.rs).
 CPU_SPAN_S = 1.0
@@ -82,12 +85,13 @@ def prepare(row, a):
                  and p.shape[1] > 1]
         ids = {id(p) for p in decay}
         plain = [p for p in m.parameters() if id(p) not in ids]
-        accumulate = max(round(64 / a.train_batch), 1)
-        wd = 5e-4 * a.train_batch * accumulate / 64
+        batch = FULL_WIDTH_BATCH if name == "ac-yolo" else a.train_batch
+        accumulate = max(round(64 / batch), 1)
+        wd = 5e-4 * batch * accumulate / 64
         opt = torch.optim.SGD([{"params": plain}, {"params": decay, "weight_decay": wd}],
                               lr=0.01, momentum=0.937, nesterov=True)
-        x = torch.rand(a.train_batch, 3, a.train_imgsz, a.train_imgsz)
-        targets = synthetic_targets(a.train_batch)
+        x = torch.rand(batch, 3, a.train_imgsz, a.train_imgsz)
+        targets = synthetic_targets(batch)
 
         def run():
             opt.zero_grad(set_to_none=True)

@@ -45,14 +45,14 @@ mosaic = 1.0
     cfg
 }
 
-/// The CSV without its timing columns (epoch_s, images_per_s).
+/// The CSV without its timing columns (epoch_s, images_per_s, val_s, val_images_per_s).
 fn csv_without_timing(dir: &Path) -> Vec<String> {
     std::fs::read_to_string(dir.join("results.csv"))
         .unwrap()
         .lines()
         .map(|l| {
             let f: Vec<&str> = l.split(',').collect();
-            f[..f.len() - 2].join(",")
+            f[..f.len() - 4].join(",")
         })
         .collect()
 }

@@ -52,17 +52,23 @@ impl Trainer {
         for epoch in self.first_epoch..epochs {
             let (m, stats) = self.train_epoch(model, epoch)?;
             model = m;
-            let (summary, _) = self.validate();
+            let t_val = Instant::now();
+            let (summary, timings) = self.validate();
+            let val = ValTime {
+                seconds: t_val.elapsed().as_secs_f64(),
+                images: timings.images,
+            };
             eprintln!(
-                "{:>9}  P {:.3}  R {:.3}  mAP50 {:.3}  mAP50-95 {:.3}  ({:.0} s)",
+                "{:>9}  P {:.3}  R {:.3}  mAP50 {:.3}  mAP50-95 {:.3}  ({:.0} s train, {:.0} s val)",
                 "val",
                 summary.precision,
                 summary.recall,
                 summary.map50,
                 summary.map50_95,
-                stats.seconds
+                stats.seconds,
+                val.seconds
             );
-            self.save(&model, epoch, &stats, &summary)?;
+            self.save(&model, epoch, &stats, &summary, val)?;
             if let Next::Stop = self.next(epoch) {
                 break;
             }
@@ -199,6 +205,7 @@ impl Trainer {
         epoch: usize,
         stats: &EpochStats,
         summary: &Summary,
+        val: ValTime,
     ) -> anyhow::Result<()> {
         for (what, m) in [("training", model), ("EMA", &self.ema.model)] {
             if let Some(tensor) = checkpoint::first_non_finite(m) {
@@ -221,6 +228,8 @@ impl Trainer {
             lr: stats.lr,
             epoch_s: stats.seconds,
             images_per_s: (stats.batches * t.batch) as f64 / stats.seconds,
+            val_s: val.seconds,
+            val_images_per_s: val.images as f64 / val.seconds.max(1e-9),
         };
         self.run.append_results(&row)?;
         let fitness = summary.fitness();
@@ -330,4 +339,13 @@ impl Trainer {
         }
         Ok(summary)
     }
+}
+
+/// Wall time of one epoch's validation and the images it covered.
+#[derive(Debug, Clone, Copy)]
+pub struct ValTime {
+    /// Seconds, loading, inference, NMS and metrics included.
+    pub seconds: f64,
+    /// Val images.
+    pub images: usize,
 }

@@ -16,7 +16,7 @@ use crate::config::{RunConfig, check_run_name};
 use crate::metrics;
 
 /// Header of `results.csv` (one row per epoch; ultralytics' column names).
-pub const CSV_HEADER: &str = "epoch,train/box_loss,train/obj_loss,train/cls_loss,metrics/precision,metrics/recall,metrics/mAP50,metrics/mAP50-95,lr,epoch_s,images_per_s";
+pub const CSV_HEADER: &str = "epoch,train/box_loss,train/obj_loss,train/cls_loss,metrics/precision,metrics/recall,metrics/mAP50,metrics/mAP50-95,lr,epoch_s,images_per_s,val_s,val_images_per_s";
 
 /// Numbered folders tried for one name (`exp`, `exp2`, ...) before giving up.
 const MAX_RUNS_PER_NAME: u64 = 100_000;
@@ -63,13 +63,17 @@ pub struct EpochRow {
     pub epoch_s: f64,
     /// Training throughput.
     pub images_per_s: f64,
+    /// Seconds of validation (loading, inference, NMS, metrics).
+    pub val_s: f64,
+    /// Validation throughput.
+    pub val_images_per_s: f64,
 }
 
 impl EpochRow {
     /// The CSV line, in the format every earlier run wrote.
     pub fn to_csv(&self) -> String {
         format!(
-            "{},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.6},{:.1},{:.2}",
+            "{},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.6},{:.1},{:.2},{:.1},{:.2}",
             self.epoch,
             self.losses[0],
             self.losses[1],
@@ -80,7 +84,9 @@ impl EpochRow {
             self.map50_95,
             self.lr,
             self.epoch_s,
-            self.images_per_s
+            self.images_per_s,
+            self.val_s,
+            self.val_images_per_s
         )
     }
 }
@@ -336,6 +342,8 @@ mod tests {
             lr: 0.01,
             epoch_s: 1.0,
             images_per_s: 2.0,
+            val_s: 0.5,
+            val_images_per_s: 4.0,
         };
         for e in 1..=3 {
             // Skip plotting noise: write rows directly.
@@ -378,10 +386,12 @@ mod tests {
             lr: 0.0012346,
             epoch_s: 12.34,
             images_per_s: 5.678,
+            val_s: 3.21,
+            val_images_per_s: 59.81,
         };
         assert_eq!(
             r.to_csv(),
-            "3,0.12346,0.50000,1.00000,0.90000,0.80000,0.70000,0.60000,0.001235,12.3,5.68"
+            "3,0.12346,0.50000,1.00000,0.90000,0.80000,0.70000,0.60000,0.001235,12.3,5.68,3.2,59.81"
         );
     }
 }

@@ -26,6 +26,8 @@ pub const ROWS: &[&str] = &[
     "infer/ac-yolo",
     "infer/ca-yolov7-n",
     "train/ac-yolo-n",
+    "train/ca-yolov7-n",
+    "train/ac-yolo",
     "block/conv-bn-act",
     "block/csp",
     "block/cbam",
@@ -42,6 +44,9 @@ pub const BLOCK_MODEL: &str = "ac-yolo-n";
 /// Boxes per image in the training step's synthetic batch (the loss's assignment cost grows
 /// with it; a citrus orchard image holds a handful of visible fruit).
 pub const TARGETS_PER_IMAGE: usize = 4;
+
+/// Batch of the `train/ac-yolo` row (17.6M parameters: what a 2-core CPU trains it at).
+pub const FULL_WIDTH_BATCH: usize = 2;
 
 /// Sizes and places every row reads.
 #[derive(Debug, Clone)]
@@ -136,10 +141,16 @@ pub fn synthetic_targets(batch: usize) -> Vec<Target> {
 
 /// One optimizer step as the trainer takes it: forward, YOLO loss, backward, SGD update
 /// (the config's optimizer and parameter groups; no EMA, no gradient accumulation).
+///
+/// The full-width `ac-yolo` steps batch [`FULL_WIDTH_BATCH`]; every row uses YOLOv5's
+/// assignment (`ComputeLoss`), which `bench.py`'s loss implements, so both sides time the same
+/// step (the yolov7 family trains with OTA by default).
 fn train(s: &Setup, name: &str) -> anyhow::Result<Prepared> {
     let path = s.configs.join(format!("{name}.toml"));
     let mut cfg = RunConfig::from_file(&path)?;
-    cfg.train.batch = s.train_batch;
+    let batch = if name == "ac-yolo" { FULL_WIDTH_BATCH } else { s.train_batch };
+    cfg.train.batch = batch;
+    cfg.loss.assigner = Some(citrus_train::loss::Assigner::Yolov5);
     cfg.train.imgsz = s.train_imgsz;
     cfg.validate().context("training size")?;
     let ad = s.device.clone().autodiff();
@@ -149,10 +160,10 @@ fn train(s: &Setup, name: &str) -> anyhow::Result<Prepared> {
     let mut optim = build_optimizer(&cfg)?;
     // Far from the end of an epoch, so the schedule never wraps during the benchmark.
     let mut sched = build_scheduler(&cfg, usize::MAX / 2, 0)?;
-    let shape = [s.train_batch, 3, s.train_imgsz, s.train_imgsz];
+    let shape = [batch, 3, s.train_imgsz, s.train_imgsz];
     let x: Tensor<4> = Tensor::random(shape, Distribution::Uniform(0.0, 1.0), &ad);
     let (_, f) = flops::count(|| model.forward(x.clone()));
-    let targets = synthetic_targets(s.train_batch);
+    let targets = synthetic_targets(batch);
     let mut model = Some(model);
     let run = move || {
         let m = model
