@@ -15,7 +15,7 @@ use std::process::Command;
 use burn::module::{Module, ModuleVisitor, Param};
 use burn::optim::GradientsParams;
 use burn::prelude::*;
-use citrus_model::{Detector, ModelConfig};
+use citrus_model::Detector;
 use citrus_train::config::RunConfig;
 use citrus_train::optim::build_optimizer;
 use citrus_train::trainer::{TrainOptions, train};
@@ -107,57 +107,63 @@ fn a_tiny_net_learns_the_synthetic_orchard() {
         },
     )
     .unwrap();
-    let cfg = run_config(&synth.yaml);
-    let t0 = std::time::Instant::now();
-    let out = train(
-        cfg,
-        None,
-        &TrainOptions {
-            runs_root: root.join("runs"),
-            ..Default::default()
-        },
-    )
-    .unwrap();
-    let train_s = t0.elapsed().as_secs_f64();
-
-    // The loss falls: the last epoch's box + objectness loss well under the first's.
-    let csv = std::fs::read_to_string(out.run_dir.join("results.csv")).unwrap();
-    let rows: Vec<Vec<f64>> = csv
-        .lines()
-        .skip(1)
-        .map(|l| l.split(',').map(|v| v.parse().unwrap()).collect())
-        .collect();
-    assert_eq!(rows.len(), EPOCHS, "{csv}");
-    let loss = |r: &[f64]| r[1] + r[2] + r[3];
-    let (first, last) = (loss(&rows[0]), loss(&rows[EPOCHS - 1]));
-
-    // Untrained: the same network (the anchors the run chose) with fresh weights.
-    let model_cfg: ModelConfig = citrus_model::checkpoint::read_config(&out.best).unwrap();
+    // Untrained: the network with fresh weights (the anchors are the config's; autoanchor
+    // keeps them, BPR 1.0).
     let device = Device::flex();
     device.seed(1);
     let untrained = root.join("untrained.safetensors");
+    let model_cfg = run_config(&synth.yaml).model;
     citrus_model::checkpoint::save(&Detector::new(&model_cfg, &device), &untrained, &[]).unwrap();
     let evals = root.join("eval");
     let before = eval_map50(&untrained, &synth.yaml, &evals, "untrained");
-    let after = eval_map50(&out.best, &synth.yaml, &evals, "trained");
-    eprintln!(
-        "learns: loss {first:.4} -> {last:.4}, val mAP50 untrained {before:.4} -> trained \
-         {after:.4} ({train_s:.1} s of training)"
-    );
-    assert!(
-        last < 0.8 * first,
-        "the loss did not fall: {first} -> {last}\n{csv}"
-    );
-    // Measured when written: untrained 0.011, trained 0.670 (epochs 8-12: 0.48-0.67).
     assert!(
         before < 0.05,
         "an untrained net scores mAP50 {before}: the test is too easy"
     );
-    assert!(
-        after > 0.4,
-        "trained val mAP50 {after} (untrained {before})\n{csv}"
-    );
-    assert!(after - before > 0.35, "mAP50 gap {before} -> {after}");
+    // Three seeds: on 32 images one run's final mAP50 moves by +-0.2 with the last bits of
+    // the arithmetic (burn's ops and the fused training ops gave seed 1: 0.42 / 0.43, seed 2:
+    // 0.65 / 0.60, seed 3: 0.51 / 0.54), so the mean is what is asserted.
+    let mut afters = Vec::new();
+    for seed in [1u64, 2, 3] {
+        let mut cfg = run_config(&synth.yaml);
+        cfg.train.seed = seed;
+        cfg.train.name = format!("learns-{seed}");
+        let t0 = std::time::Instant::now();
+        let out = train(
+            cfg,
+            None,
+            &TrainOptions {
+                runs_root: root.join("runs"),
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        let train_s = t0.elapsed().as_secs_f64();
+
+        // The loss falls: the last epoch's box + objectness loss well under the first's.
+        let csv = std::fs::read_to_string(out.run_dir.join("results.csv")).unwrap();
+        let rows: Vec<Vec<f64>> = csv
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').map(|v| v.parse().unwrap()).collect())
+            .collect();
+        assert_eq!(rows.len(), EPOCHS, "{csv}");
+        let loss = |r: &[f64]| r[1] + r[2] + r[3];
+        let (first, last) = (loss(&rows[0]), loss(&rows[EPOCHS - 1]));
+        assert!(
+            last < 0.8 * first,
+            "seed {seed}: the loss did not fall: {first} -> {last}\n{csv}"
+        );
+        let after = eval_map50(&out.best, &synth.yaml, &evals, &format!("trained-{seed}"));
+        eprintln!(
+            "learns (seed {seed}): loss {first:.4} -> {last:.4}, val mAP50 untrained {before:.4} \
+             -> trained {after:.4} ({train_s:.1} s of training)"
+        );
+        assert!(after - before > 0.15, "seed {seed}: mAP50 {before} -> {after}\n{csv}");
+        afters.push(after);
+    }
+    let mean = afters.iter().sum::<f64>() / afters.len() as f64;
+    assert!(mean > 0.4, "trained val mAP50 {afters:?}, mean {mean} (untrained {before})");
     std::fs::remove_dir_all(&root).unwrap();
 }
 

@@ -1,13 +1,15 @@
-//! The training fast path of the plain convolution (no bias, one group, no dilation, square
-//! stride and symmetric padding: every conv of a [`super::conv::ConvBnAct`]): one autodiff op
-//! on Flex whose forward and backward are NCHW im2col + GEMM, images in parallel.
+//! The training fast path of the plain convolution (one group, no dilation, square stride and
+//! symmetric padding: every conv of a [`super::conv::ConvBnAct`], the heads, CBAM and
+//! CoordAttention): one autodiff op on Flex whose forward and backward are NCHW im2col + GEMM,
+//! images in parallel.
 //!
 //! Why: Flex convolves through an NHWC transpose, per-tile im2col and a scatter back, and
 //! burn differentiates a conv with two more convolutions (the weight gradient as a conv whose
 //! kernel is the output gradient, the input gradient as a transposed conv): together about 40 %
 //! of the training step in strided scalar copies, transposes and zero fills. Here, per image,
 //! `col = im2col(x)` (`[Cin k k, Ho Wo]`; a 1x1 stride-1 conv uses `x` itself), `y = W col`,
-//! `dW += dy colᵀ` and `dx = col2im(Wᵀ dy)`, the products in the `gemm` crate Flex uses.
+//! `dW += dy colᵀ`, `dbias = sum dy` and `dx = col2im(Wᵀ dy)`, the products in the `gemm`
+//! crate Flex uses.
 
 use burn::backend::autodiff::checkpoint::{base::Checkpointer, strategy::CheckpointStrategy};
 use burn::backend::autodiff::grads::Gradients;
@@ -25,8 +27,8 @@ use rayon::prelude::*;
 use super::fused_train;
 
 /// `(kernel, stride, padding)` where the fast path applies to `conv` on `x`: training on Flex
-/// ([`fused_train::applies`]), no bias, one group, no dilation, square kernel and stride,
-/// the same padding on all sides.
+/// ([`fused_train::applies`]), one group, no dilation, square kernel and stride, the same
+/// padding on all sides.
 pub fn applies(conv: &Conv2d, x: &Tensor<4>) -> Option<(usize, usize, usize)> {
     let [k, kw] = conv.kernel_size;
     let [s, sw] = conv.stride;
@@ -35,7 +37,7 @@ pub fn applies(conv: &Conv2d, x: &Tensor<4>) -> Option<(usize, usize, usize)> {
         PaddingConfig2d::Explicit(a, b, c, d) if a == b && b == c && c == d => a,
         _ => return None,
     };
-    let plain = conv.bias.is_none() && conv.groups == 1 && conv.dilation == [1, 1];
+    let plain = conv.groups == 1 && conv.dilation == [1, 1];
     (plain && k == kw && s == sw && fused_train::applies(x)).then_some((k, s, pad))
 }
 
@@ -44,9 +46,15 @@ pub fn applies(conv: &Conv2d, x: &Tensor<4>) -> Option<(usize, usize, usize)> {
 /// Shapes: `[B, Cin, H, W]` -> `[B, Cout, (H + 2p - k) / s + 1, (W + 2p - k) / s + 1]`.
 pub fn conv2d(conv: &Conv2d, x: Tensor<4>, (k, s, p): (usize, usize, usize)) -> Tensor<4> {
     debug_assert_eq!(conv.kernel_size, [k, k]);
+    let bias = match &conv.bias {
+        Some(b) => b.val(),
+        // A constant: no gradient is computed for it.
+        None => Tensor::zeros([conv.weight.dims()[0]], &x.device()),
+    };
     let out = <Dispatch as ConvTrainOps>::conv2d_train(
         x.into_dispatch(),
         conv.weight.val().into_dispatch(),
+        bias.into_dispatch(),
         s,
         p,
     );
@@ -56,19 +64,27 @@ pub fn conv2d(conv: &Conv2d, x: Tensor<4>, (k, s, p): (usize, usize, usize)) -> 
 /// The convolution as a backend extension (Flex, and Flex under autodiff).
 #[backend_extension(Flex, Autodiff)]
 pub trait ConvTrainOps: Backend {
-    /// `x: [B, Cin, H, W]` convolved with `weight: [Cout, Cin, k, k]`, stride and padding `p`.
+    /// `x: [B, Cin, H, W]` convolved with `weight: [Cout, Cin, k, k]`, stride and padding `p`,
+    /// plus `bias: [Cout]`.
     fn conv2d_train(
         x: FloatTensor<Self>,
         weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
         stride: usize,
         padding: usize,
     ) -> FloatTensor<Self>;
 }
 
 impl ConvTrainOps for Flex {
-    fn conv2d_train(x: FlexTensor, weight: FlexTensor, stride: usize, padding: usize) -> FlexTensor {
+    fn conv2d_train(
+        x: FlexTensor,
+        weight: FlexTensor,
+        bias: FlexTensor,
+        stride: usize,
+        padding: usize,
+    ) -> FlexTensor {
         let g = Geom::of(&x, &weight, stride, padding);
-        forward(&g, &values(&x), &values(&weight))
+        forward(&g, &values(&x), &values(&weight), &values(&bias))
     }
 }
 
@@ -76,24 +92,28 @@ impl<C: CheckpointStrategy> ConvTrainOps for Autodiff<Flex, C> {
     fn conv2d_train(
         x: FloatTensor<Self>,
         weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
         stride: usize,
         padding: usize,
     ) -> FloatTensor<Self> {
         #[derive(Debug)]
         struct ConvBackward;
 
-        impl Backward<Flex, 2> for ConvBackward {
+        impl Backward<Flex, 3> for ConvBackward {
             /// The input, the weight, stride and padding.
             type State = (FlexTensor, FlexTensor, usize, usize);
 
-            fn backward(self, ops: Ops<Self::State, 2>, grads: &mut Gradients, _: &mut Checkpointer) {
-                let [node_x, node_w] = ops.parents;
+            fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, _: &mut Checkpointer) {
+                let [node_x, node_w, node_b] = ops.parents;
                 let dy = grads.consume::<Flex>(&ops.node);
                 let (x, w, stride, padding) = ops.state;
                 let g = Geom::of(&x, &w, stride, padding);
                 let (xs, ws, dys) = (values(&x), values(&w), values(&dy));
                 if let Some(node) = node_w {
                     grads.register::<Flex>(node.id, weight_grad(&g, &xs, &dys));
+                }
+                if let Some(node) = node_b {
+                    grads.register::<Flex>(node.id, bias_grad(&g, &dys));
                 }
                 if let Some(node) = node_x {
                     grads.register::<Flex>(node.id, input_grad(&g, &ws, &dys));
@@ -102,12 +122,12 @@ impl<C: CheckpointStrategy> ConvTrainOps for Autodiff<Flex, C> {
         }
 
         let prep = ConvBackward
-            .prepare::<C>([x.node(), weight.node()])
+            .prepare::<C>([x.node(), weight.node(), bias.node()])
             .compute_bound()
             .stateful();
-        let (x, w) = (x.into_primitive(), weight.into_primitive());
+        let (x, w, b) = (x.into_primitive(), weight.into_primitive(), bias.into_primitive());
         let g = Geom::of(&x, &w, stride, padding);
-        let y = forward(&g, &values(&x), &values(&w));
+        let y = forward(&g, &values(&x), &values(&w), &values(&b));
         match prep {
             OpsKind::Tracked(prep) => prep.finish((x, w, stride, padding), y),
             OpsKind::UnTracked(prep) => prep.finish(y),
@@ -298,14 +318,18 @@ fn inner_threads(images: usize) -> usize {
     if images >= pool { 1 } else { pool }
 }
 
-/// `y[b] = W im2col(x[b])`, images in parallel.
-fn forward(g: &Geom, x: &[f32], w: &[f32]) -> FlexTensor {
+/// `y[b] = W im2col(x[b]) + bias`, images in parallel.
+fn forward(g: &Geom, x: &[f32], w: &[f32], bias: &[f32]) -> FlexTensor {
     let (rows, pos) = (g.rows(), g.positions());
     let threads = inner_threads(g.b);
     let mut y = vec![0.0f32; g.b * g.cout * pos];
     y.par_chunks_mut(g.cout * pos)
         .zip(x.par_chunks(g.cin * g.h * g.w))
         .for_each_init(Vec::new, |col, (yb, xb)| {
+            // The product accumulates onto the bias.
+            for (row, &b) in yb.chunks_exact_mut(pos).zip(bias) {
+                row.fill(b);
+            }
             let col: &[f32] = if g.pointwise() {
                 xb
             } else {
@@ -313,9 +337,23 @@ fn forward(g: &Geom, x: &[f32], w: &[f32]) -> FlexTensor {
                 im2col(g, xb, col);
                 col
             };
-            matmul((g.cout, pos, rows), yb, false, w, (rows, 1), col, (pos, 1), threads);
+            matmul((g.cout, pos, rows), yb, true, w, (rows, 1), col, (pos, 1), threads);
         });
     tensor(y, vec![g.b, g.cout, g.ho, g.wo])
+}
+
+/// `dbias[co] = sum over images and positions of dy[b, co]`.
+fn bias_grad(g: &Geom, dy: &[f32]) -> FlexTensor {
+    let pos = g.positions();
+    let db: Vec<f32> = (0..g.cout)
+        .into_par_iter()
+        .map(|co| {
+            (0..g.b)
+                .map(|b| dy[(b * g.cout + co) * pos..][..pos].iter().map(|&v| v as f64).sum::<f64>())
+                .sum::<f64>() as f32
+        })
+        .collect();
+    tensor(db, vec![g.cout])
 }
 
 /// `dW = sum_b dy[b] im2col(x[b])ᵀ`: per-thread partial sums, then their total.
@@ -398,10 +436,11 @@ mod tests {
             (2, 4, 3, 8, 9, 5, 1, 2),
             (2, 3, 4, 7, 7, 1, 2, 0),
         ] {
+            // With a bias on every other case.
             let conv = Conv2dConfig::new([cin, cout], [k, k])
                 .with_stride([s, s])
                 .with_padding(PaddingConfig2d::Explicit(p, p, p, p))
-                .with_bias(false)
+                .with_bias((h + w) % 2 == 1)
                 .init(&device);
             let x0 = Tensor::<4>::random([b, cin, h, w], Distribution::Normal(0.0, 1.0), &device);
             let (xa, xb) = (x0.clone().detach().require_grad(), x0.detach().require_grad());
@@ -420,6 +459,13 @@ mod tests {
                 &to_vec(conv.weight.grad(&ga).unwrap()),
                 &to_vec(conv.weight.grad(&gb).unwrap()),
             );
+            if let Some(bias) = &conv.bias {
+                close(
+                    &format!("{what} dbias"),
+                    &to_vec(bias.grad(&ga).unwrap()),
+                    &to_vec(bias.grad(&gb).unwrap()),
+                );
+            }
         }
     }
 }

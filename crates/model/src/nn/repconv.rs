@@ -5,7 +5,7 @@ use burn::nn::{BatchNorm, BatchNormConfig};
 use burn::prelude::*;
 
 use super::act::ActKind;
-use super::conv::{ConvBnAct, ConvBnActConfig};
+use super::conv::{ConvBnAct, ConvBnActConfig, bn_act};
 
 /// YOLOv7's RepConv. The branches stay apart at inference too: no re-parameterisation into
 /// one 3x3 conv, so checkpoints keep the training layout.
@@ -47,7 +47,7 @@ impl RepConv {
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         let mut y = self.dense.forward(x.clone()) + self.point.forward(x.clone());
         if let Some(bn) = &self.identity {
-            y = y + bn.forward(x);
+            y = y + bn_act(x, bn, ActKind::Identity);
         }
         self.act.forward(y)
     }
