@@ -23,3 +23,16 @@ pub enum ActKind {
     /// No activation.
     Identity,
 }
+
+impl ActKind {
+    /// Every activation, for tests that cover them all.
+    pub const ALL: [ActKind; 7] = [
+        ActKind::Mish,
+        ActKind::Leaky,
+        ActKind::Silu,
+        ActKind::Relu,
+        ActKind::Relu6,
+        ActKind::HardSwish,
+        ActKind::Identity,
+    ];
+}

@@ -21,10 +21,9 @@ use burn::backend::{backend_extension, Backend, Dispatch, Flex};
 use burn::nn::conv::Conv2d;
 use burn::nn::PaddingConfig2d;
 use burn::prelude::*;
-use burn::tensor::TensorData;
 use rayon::prelude::*;
 
-use super::fused_train;
+use super::fused_train::{self, tensor, values};
 
 /// `(kernel, stride, padding)` where the fast path applies to `conv` on `x`: training on Flex
 /// ([`fused_train::applies`]), one group, no dilation, square kernel and stride, the same
@@ -193,76 +192,81 @@ impl Geom {
     }
 }
 
-/// The f32 values of `x` in row-major order (copied only when not laid out so).
-fn values(x: &FlexTensor) -> std::borrow::Cow<'_, [f32]> {
-    match x.as_slice::<f32>() {
-        Some(v) => std::borrow::Cow::Borrowed(v),
-        None => std::borrow::Cow::Owned(x.to_contiguous().as_slice::<f32>().unwrap().to_vec()),
-    }
+/// Where row `(ci, kh, kw)` of the im2col matrix reads input row `ih` for output row `oh`:
+/// output columns `lo..hi` take the input's columns `first, first + s, ...` of its row at
+/// `offset`; the others (and every column of a row outside the image) are zero padding.
+#[derive(Debug, Clone, Copy)]
+struct Span {
+    offset: usize,
+    lo: usize,
+    hi: usize,
+    first: usize,
 }
 
-fn tensor(values: Vec<f32>, shape: Vec<usize>) -> FlexTensor {
-    FlexTensor::from_data(TensorData::new(values, shape))
+/// Calls `f(r, oh, span)` for every row `r` of the im2col matrix and output row `oh`, `span`
+/// being `None` where the input row lies in the padding. The one place of the index
+/// arithmetic [`im2col`] and [`col2im`] share.
+fn for_each_span(g: &Geom, mut f: impl FnMut(usize, usize, Option<Span>)) {
+    let k = g.k;
+    for r in 0..g.rows() {
+        let (ci, kh, kw) = (r / (k * k), (r / k) % k, r % k);
+        let (lo, hi) = g.valid_cols(kw);
+        for oh in 0..g.ho {
+            let ih = (oh * g.s + kh) as isize - g.p as isize;
+            let inside = ih >= 0 && ih < g.h as isize && lo < hi;
+            let span = inside.then(|| Span {
+                offset: (ci * g.h + ih as usize) * g.w,
+                lo,
+                hi,
+                first: lo * g.s + kw - g.p,
+            });
+            f(r, oh, span);
+        }
+    }
 }
 
 /// `col = im2col(x)` of one image: row `(ci, kh, kw)` holds `x[ci, oh s + kh - p, ow s + kw - p]`
 /// over the output positions, zero outside the image. Every value of `col` is written.
 fn im2col(g: &Geom, x: &[f32], col: &mut [f32]) {
-    let (k, wo) = (g.k, g.wo);
-    for (r, row) in col.chunks_exact_mut(g.positions()).enumerate() {
-        let (ci, kh, kw) = (r / (k * k), (r / k) % k, r % k);
-        let (lo, hi) = g.valid_cols(kw);
-        for (oh, out) in row.chunks_exact_mut(wo).enumerate() {
-            let ih = (oh * g.s + kh) as isize - g.p as isize;
-            if ih < 0 || ih >= g.h as isize {
-                out.fill(0.0);
-                continue;
-            }
-            let src = &x[(ci * g.h + ih as usize) * g.w..][..g.w];
-            out[..lo].fill(0.0);
-            out[hi..].fill(0.0);
-            if lo == hi {
-                continue;
-            }
-            let first = lo * g.s + kw - g.p;
-            if g.s == 1 {
-                out[lo..hi].copy_from_slice(&src[first..first + hi - lo]);
-            } else {
-                for (o, &v) in out[lo..hi].iter_mut().zip(src[first..].iter().step_by(g.s)) {
-                    *o = v;
-                }
+    let (pos, wo) = (g.positions(), g.wo);
+    for_each_span(g, |r, oh, span| {
+        let out = &mut col[r * pos + oh * wo..][..wo];
+        let Some(Span { offset, lo, hi, first }) = span else {
+            out.fill(0.0);
+            return;
+        };
+        let src = &x[offset..][..g.w];
+        out[..lo].fill(0.0);
+        out[hi..].fill(0.0);
+        if g.s == 1 {
+            out[lo..hi].copy_from_slice(&src[first..first + hi - lo]);
+        } else {
+            for (o, &v) in out[lo..hi].iter_mut().zip(src[first..].iter().step_by(g.s)) {
+                *o = v;
             }
         }
-    }
+    });
 }
 
 /// `dx += col2im(dcol)` of one image: the adjoint of [`im2col`].
 fn col2im(g: &Geom, dcol: &[f32], dx: &mut [f32]) {
-    let (k, wo) = (g.k, g.wo);
-    for (r, row) in dcol.chunks_exact(g.positions()).enumerate() {
-        let (ci, kh, kw) = (r / (k * k), (r / k) % k, r % k);
-        let (lo, hi) = g.valid_cols(kw);
-        for (oh, d) in row.chunks_exact(wo).enumerate() {
-            let ih = (oh * g.s + kh) as isize - g.p as isize;
-            if ih < 0 || ih >= g.h as isize {
-                continue;
+    let (pos, wo) = (g.positions(), g.wo);
+    for_each_span(g, |r, oh, span| {
+        let Some(Span { offset, lo, hi, first }) = span else {
+            return;
+        };
+        let d = &dcol[r * pos + oh * wo..][lo..hi];
+        let dst = &mut dx[offset..][..g.w];
+        if g.s == 1 {
+            for (o, &v) in dst[first..first + hi - lo].iter_mut().zip(d) {
+                *o += v;
             }
-            if lo == hi {
-                continue;
-            }
-            let dst = &mut dx[(ci * g.h + ih as usize) * g.w..][..g.w];
-            let first = lo * g.s + kw - g.p;
-            if g.s == 1 {
-                for (o, &v) in dst[first..first + hi - lo].iter_mut().zip(&d[lo..hi]) {
-                    *o += v;
-                }
-            } else {
-                for (o, &v) in dst[first..].iter_mut().step_by(g.s).zip(&d[lo..hi]) {
-                    *o += v;
-                }
+        } else {
+            for (o, &v) in dst[first..].iter_mut().step_by(g.s).zip(d) {
+                *o += v;
             }
         }
-    }
+    });
 }
 
 /// `dst (m x n) = [dst +] lhs (m x k) rhs (k x n)`, row-major `dst`, operands given by their

@@ -232,16 +232,6 @@ mod tests {
         }
     }
 
-    const ALL: [ActKind; 7] = [
-        ActKind::Mish,
-        ActKind::Leaky,
-        ActKind::Silu,
-        ActKind::Relu,
-        ActKind::Relu6,
-        ActKind::HardSwish,
-        ActKind::Identity,
-    ];
-
     /// The fused pass equals burn's BN (running statistics) followed by the activation, for
     /// every activation, with non-trivial statistics, on a tensor large enough to be split
     /// across threads and with a shared buffer (copied, not overwritten).
@@ -258,7 +248,7 @@ mod tests {
         let x = Tensor::<4>::random([2, c, 80, 90], Distribution::Normal(0.0, 4.0), &device);
         assert!(applies(&x));
         let keep = x.clone();
-        for act in ALL {
+        for act in ActKind::ALL {
             let want = to_vec(act.forward_generic(m.bn.forward(x.clone())));
             let got = to_vec(bn_act(x.clone(), &m.bn, act));
             close(&got, &want, 2e-5);
@@ -272,7 +262,7 @@ mod tests {
         let mut v: Vec<f32> = (0..100_000).map(|i| (i as f32 - 50_000.0) * 2e-3).collect();
         v.extend([-1e4, -100.0, -30.0, 30.0, 100.0, 1e4]);
         let x = Tensor::<1>::from_floats(v.as_slice(), &device);
-        for a in ALL {
+        for a in ActKind::ALL {
             close(
                 &to_vec(act(x.clone(), a)),
                 &to_vec(a.forward_generic(x.clone())),

@@ -203,14 +203,15 @@ fn bcp(x: &FlexTensor) -> (usize, usize, usize) {
 }
 
 /// The f32 values of `x` in row-major order (copied only when not already laid out so).
-fn values(x: &FlexTensor) -> std::borrow::Cow<'_, [f32]> {
+pub(super) fn values(x: &FlexTensor) -> std::borrow::Cow<'_, [f32]> {
     match x.as_slice::<f32>() {
         Some(v) => std::borrow::Cow::Borrowed(v),
         None => std::borrow::Cow::Owned(x.to_contiguous().as_slice::<f32>().unwrap().to_vec()),
     }
 }
 
-fn tensor(values: Vec<f32>, shape: Vec<usize>) -> FlexTensor {
+/// A contiguous Flex tensor owning `values`.
+pub(super) fn tensor(values: Vec<f32>, shape: Vec<usize>) -> FlexTensor {
     FlexTensor::from_data(TensorData::new(values, shape))
 }
 
@@ -646,16 +647,6 @@ mod tests {
         }
     }
 
-    const ALL: [ActKind; 7] = [
-        ActKind::Mish,
-        ActKind::Leaky,
-        ActKind::Silu,
-        ActKind::Relu,
-        ActKind::Relu6,
-        ActKind::HardSwish,
-        ActKind::Identity,
-    ];
-
     /// Output, running statistics and the gradients of x, gamma and beta equal burn's
     /// `BatchNorm::forward` (training) followed by burn's activation ops, for every activation,
     /// on a tensor split across threads, with a loss that weights every output differently.
@@ -663,7 +654,7 @@ mod tests {
     fn bn_act_matches_burns_ops_and_gradients() {
         let device = Device::flex().autodiff();
         let (b, c, h, w) = (4, 5, 40, 41); // more than one parallel task
-        for act in ALL {
+        for act in ActKind::ALL {
             // Two BNs with equal parameters and their own running statistics.
             let make = || {
                 let mut m = ConvBnActConfig::new(3, c).with_kernel(3).init(&device);
@@ -768,7 +759,7 @@ mod tests {
         // PyTorch's differ at 0 for LeakyReLU; ours follows PyTorch's `x > 0`).
         let mut v: Vec<f32> = (0..20_000).map(|i| (i as f32 - 10_000.0) * 2e-3 + 1e-4).collect();
         v.extend([-1e4, -100.0, -30.0, 30.0, 100.0, 1e4]);
-        for a in ALL {
+        for a in ActKind::ALL {
             let x = Tensor::<1>::from_floats(v.as_slice(), &device);
             let (p, q) = (x.clone().require_grad(), x.require_grad());
             let (yp, yq) = (act(p.clone(), a), a.forward_generic(q.clone()));
