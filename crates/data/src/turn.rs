@@ -91,7 +91,13 @@ fn list(dir: &Path) -> Result<Vec<String>, DatasetError> {
     };
     let mut names = Vec::new();
     for entry in std::fs::read_dir(dir).map_err(read)? {
-        names.push(entry.map_err(read)?.file_name().to_string_lossy().into_owned());
+        names.push(
+            entry
+                .map_err(read)?
+                .file_name()
+                .to_string_lossy()
+                .into_owned(),
+        );
     }
     names.sort();
     Ok(names)
@@ -133,9 +139,17 @@ mod tests {
         img.put_pixel(0, 0, Rgb([255, 0, 0]));
         for stem in ["a_1", "b_2"] {
             img.save(src.join(format!("images/{stem}.png"))).unwrap();
-            std::fs::write(src.join(format!("labels/{stem}.txt")), "0 0.5 0.5 0.1 0.1\n").unwrap();
+            std::fs::write(
+                src.join(format!("labels/{stem}.txt")),
+                "0 0.5 0.5 0.1 0.1\n",
+            )
+            .unwrap();
         }
-        std::fs::write(src.join("data.yaml"), "path: .\ntest: images\nnames:\n  0: orange\n").unwrap();
+        std::fs::write(
+            src.join("data.yaml"),
+            "path: .\ntest: images\nnames:\n  0: orange\n",
+        )
+        .unwrap();
 
         let out = d.join("out");
         let done = turned_copy(&src, &out, &["b_".to_string()]).unwrap();

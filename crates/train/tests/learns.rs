@@ -159,11 +159,17 @@ fn a_tiny_net_learns_the_synthetic_orchard() {
             "learns (seed {seed}): loss {first:.4} -> {last:.4}, val mAP50 untrained {before:.4} \
              -> trained {after:.4} ({train_s:.1} s of training)"
         );
-        assert!(after - before > 0.15, "seed {seed}: mAP50 {before} -> {after}\n{csv}");
+        assert!(
+            after - before > 0.15,
+            "seed {seed}: mAP50 {before} -> {after}\n{csv}"
+        );
         afters.push(after);
     }
     let mean = afters.iter().sum::<f64>() / afters.len() as f64;
-    assert!(mean > 0.4, "trained val mAP50 {afters:?}, mean {mean} (untrained {before})");
+    assert!(
+        mean > 0.4,
+        "trained val mAP50 {afters:?}, mean {mean} (untrained {before})"
+    );
     std::fs::remove_dir_all(&root).unwrap();
 }
 

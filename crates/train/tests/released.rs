@@ -224,7 +224,10 @@ fn every_released_file_has_a_row_and_its_metadata() {
 
 /// `../shared/datasets/NAME/data.yaml`.
 fn shared_yaml(name: &str) -> PathBuf {
-    repo().join("../shared/datasets").join(name).join("data.yaml")
+    repo()
+        .join("../shared/datasets")
+        .join(name)
+        .join("data.yaml")
 }
 
 /// Shared datasets whose photos must be turned before their labels fit, and which: the
@@ -238,7 +241,9 @@ const TURN: &[(&str, &[&str])] = &[(
 /// defaults (as a user would; `--tile auto` where the checkpoint records a tiling) and returns
 /// its metrics.json.
 fn eval(weights: &Path, yaml: &Path, split: &str, imgsz: u32, out: &Path) -> serde_json::Value {
-    let tiled = citrus_model::checkpoint::tiling_hint(weights).unwrap().is_some();
+    let tiled = citrus_model::checkpoint::tiling_hint(weights)
+        .unwrap()
+        .is_some();
     let o = Command::new(env!("CARGO_BIN_EXE_eval"))
         .args(if tiled { &["--tile", "auto"][..] } else { &[] })
         .arg("--weights")

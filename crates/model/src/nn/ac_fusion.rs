@@ -7,7 +7,7 @@ use burn::nn::{BatchNorm, BatchNormConfig};
 use burn::prelude::*;
 
 use super::act::ActKind;
-use super::conv::{bn_act, ConvBnAct, ConvBnActConfig};
+use super::conv::{ConvBnAct, ConvBnActConfig, bn_act};
 use crate::flops;
 
 /// Transposed conv (k2, s2) + BN + activation: an exact 2x learned upsampling.

@@ -11,15 +11,15 @@
 //! `dW += dy colᵀ`, `dbias = sum dy` and `dx = col2im(Wᵀ dy)`, the products in the `gemm`
 //! crate Flex uses.
 
+use burn::backend::autodiff::Autodiff;
 use burn::backend::autodiff::checkpoint::{base::Checkpointer, strategy::CheckpointStrategy};
 use burn::backend::autodiff::grads::Gradients;
 use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
-use burn::backend::autodiff::Autodiff;
 use burn::backend::flex::FlexTensor;
 use burn::backend::tensor::FloatTensor;
-use burn::backend::{backend_extension, Backend, Dispatch, Flex};
-use burn::nn::conv::Conv2d;
+use burn::backend::{Backend, Dispatch, Flex, backend_extension};
 use burn::nn::PaddingConfig2d;
+use burn::nn::conv::Conv2d;
 use burn::prelude::*;
 use rayon::prelude::*;
 
@@ -102,7 +102,12 @@ impl<C: CheckpointStrategy> ConvTrainOps for Autodiff<Flex, C> {
             /// The input, the weight, stride and padding.
             type State = (FlexTensor, FlexTensor, usize, usize);
 
-            fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, _: &mut Checkpointer) {
+            fn backward(
+                self,
+                ops: Ops<Self::State, 3>,
+                grads: &mut Gradients,
+                _: &mut Checkpointer,
+            ) {
                 let [node_x, node_w, node_b] = ops.parents;
                 let dy = grads.consume::<Flex>(&ops.node);
                 let (x, w, stride, padding) = ops.state;
@@ -124,7 +129,11 @@ impl<C: CheckpointStrategy> ConvTrainOps for Autodiff<Flex, C> {
             .prepare::<C>([x.node(), weight.node(), bias.node()])
             .compute_bound()
             .stateful();
-        let (x, w, b) = (x.into_primitive(), weight.into_primitive(), bias.into_primitive());
+        let (x, w, b) = (
+            x.into_primitive(),
+            weight.into_primitive(),
+            bias.into_primitive(),
+        );
         let g = Geom::of(&x, &w, stride, padding);
         let y = forward(&g, &values(&x), &values(&w), &values(&b));
         match prep {
@@ -187,7 +196,10 @@ impl Geom {
     /// `0 <= ow s + kw - p < w`.
     fn valid_cols(&self, kw: usize) -> (usize, usize) {
         let lo = self.p.saturating_sub(kw).div_ceil(self.s);
-        let hi = (self.w + self.p).saturating_sub(kw).div_ceil(self.s).min(self.wo);
+        let hi = (self.w + self.p)
+            .saturating_sub(kw)
+            .div_ceil(self.s)
+            .min(self.wo);
         (lo.min(hi), hi)
     }
 }
@@ -231,7 +243,13 @@ fn im2col(g: &Geom, x: &[f32], col: &mut [f32]) {
     let (pos, wo) = (g.positions(), g.wo);
     for_each_span(g, |r, oh, span| {
         let out = &mut col[r * pos + oh * wo..][..wo];
-        let Some(Span { offset, lo, hi, first }) = span else {
+        let Some(Span {
+            offset,
+            lo,
+            hi,
+            first,
+        }) = span
+        else {
             out.fill(0.0);
             return;
         };
@@ -252,7 +270,13 @@ fn im2col(g: &Geom, x: &[f32], col: &mut [f32]) {
 fn col2im(g: &Geom, dcol: &[f32], dx: &mut [f32]) {
     let (pos, wo) = (g.positions(), g.wo);
     for_each_span(g, |r, oh, span| {
-        let Some(Span { offset, lo, hi, first }) = span else {
+        let Some(Span {
+            offset,
+            lo,
+            hi,
+            first,
+        }) = span
+        else {
             return;
         };
         let d = &dcol[r * pos + oh * wo..][lo..hi];
@@ -341,7 +365,16 @@ fn forward(g: &Geom, x: &[f32], w: &[f32], bias: &[f32]) -> FlexTensor {
                 im2col(g, xb, col);
                 col
             };
-            matmul((g.cout, pos, rows), yb, true, w, (rows, 1), col, (pos, 1), threads);
+            matmul(
+                (g.cout, pos, rows),
+                yb,
+                true,
+                w,
+                (rows, 1),
+                col,
+                (pos, 1),
+                threads,
+            );
         });
     tensor(y, vec![g.b, g.cout, g.ho, g.wo])
 }
@@ -353,7 +386,12 @@ fn bias_grad(g: &Geom, dy: &[f32]) -> FlexTensor {
         .into_par_iter()
         .map(|co| {
             (0..g.b)
-                .map(|b| dy[(b * g.cout + co) * pos..][..pos].iter().map(|&v| v as f64).sum::<f64>())
+                .map(|b| {
+                    dy[(b * g.cout + co) * pos..][..pos]
+                        .iter()
+                        .map(|&v| v as f64)
+                        .sum::<f64>()
+                })
                 .sum::<f64>() as f32
         })
         .collect();
@@ -377,7 +415,16 @@ fn weight_grad(g: &Geom, x: &[f32], dy: &[f32]) -> FlexTensor {
                     im2col(g, xb, &mut col);
                     &col
                 };
-                matmul((g.cout, rows, pos), &mut dw, true, dyb, (pos, 1), c, (1, pos), threads);
+                matmul(
+                    (g.cout, rows, pos),
+                    &mut dw,
+                    true,
+                    dyb,
+                    (pos, 1),
+                    c,
+                    (1, pos),
+                    threads,
+                );
                 (dw, col)
             },
         )
@@ -399,11 +446,29 @@ fn input_grad(g: &Geom, w: &[f32], dy: &[f32]) -> FlexTensor {
         .zip(dy.par_chunks(g.cout * pos))
         .for_each_init(Vec::new, |dcol, (dxb, dyb)| {
             if g.pointwise() {
-                matmul((rows, pos, g.cout), dxb, false, w, (1, rows), dyb, (pos, 1), threads);
+                matmul(
+                    (rows, pos, g.cout),
+                    dxb,
+                    false,
+                    w,
+                    (1, rows),
+                    dyb,
+                    (pos, 1),
+                    threads,
+                );
                 return;
             }
             dcol.resize(rows * pos, 0.0);
-            matmul((rows, pos, g.cout), dcol, false, w, (1, rows), dyb, (pos, 1), threads);
+            matmul(
+                (rows, pos, g.cout),
+                dcol,
+                false,
+                w,
+                (1, rows),
+                dyb,
+                (pos, 1),
+                threads,
+            );
             col2im(g, dcol, dxb);
         });
     tensor(dx, vec![g.b, g.cin, g.h, g.w])
@@ -423,7 +488,10 @@ mod tests {
         assert_eq!(a.len(), b.len(), "{what}");
         let scale = b.iter().fold(0.0f32, |m, v| m.max(v.abs())).max(1e-6);
         for (i, (x, y)) in a.iter().zip(b).enumerate() {
-            assert!((x - y).abs() <= 1e-5 * scale, "{what} element {i}: {x} vs {y} (scale {scale})");
+            assert!(
+                (x - y).abs() <= 1e-5 * scale,
+                "{what} element {i}: {x} vs {y} (scale {scale})"
+            );
         }
     }
 
@@ -447,16 +515,27 @@ mod tests {
                 .with_bias((h + w) % 2 == 1)
                 .init(&device);
             let x0 = Tensor::<4>::random([b, cin, h, w], Distribution::Normal(0.0, 1.0), &device);
-            let (xa, xb) = (x0.clone().detach().require_grad(), x0.detach().require_grad());
+            let (xa, xb) = (
+                x0.clone().detach().require_grad(),
+                x0.detach().require_grad(),
+            );
             let geom = applies(&conv, &xa).expect("the fast path applies");
             let ya = conv2d(&conv, xa.clone(), geom);
             let yb = conv.forward(xb.clone());
             let what = format!("b{b} {cin}->{cout} {h}x{w} k{k} s{s} p{p}");
-            close(&format!("{what} y"), &to_vec(ya.clone()), &to_vec(yb.clone()));
+            close(
+                &format!("{what} y"),
+                &to_vec(ya.clone()),
+                &to_vec(yb.clone()),
+            );
             let weights = Tensor::<4>::random(yb.dims(), Distribution::Normal(0.0, 1.0), &device);
             let ga = (ya * weights.clone()).sum().backward();
             let gb = (yb * weights).sum().backward();
-            close(&format!("{what} dx"), &to_vec(xa.grad(&ga).unwrap()), &to_vec(xb.grad(&gb).unwrap()));
+            close(
+                &format!("{what} dx"),
+                &to_vec(xa.grad(&ga).unwrap()),
+                &to_vec(xb.grad(&gb).unwrap()),
+            );
             // Both graphs share the weight: each backward has its own gradients.
             close(
                 &format!("{what} dW"),

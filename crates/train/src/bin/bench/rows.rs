@@ -148,7 +148,11 @@ pub fn synthetic_targets(batch: usize) -> Vec<Target> {
 fn train(s: &Setup, name: &str) -> anyhow::Result<Prepared> {
     let path = s.configs.join(format!("{name}.toml"));
     let mut cfg = RunConfig::from_file(&path)?;
-    let batch = if name == "ac-yolo" { FULL_WIDTH_BATCH } else { s.train_batch };
+    let batch = if name == "ac-yolo" {
+        FULL_WIDTH_BATCH
+    } else {
+        s.train_batch
+    };
     cfg.train.batch = batch;
     cfg.loss.assigner = Some(citrus_train::loss::Assigner::Yolov5);
     cfg.train.imgsz = s.train_imgsz;
