@@ -12,13 +12,13 @@
 //! `dbeta = sum g`, `dgamma = sum g xhat`, `dx = gamma istd (g - dbeta / m - xhat dgamma / m)`.
 //! Statistics are burn's: the biased variance both normalises and feeds the running variance.
 
+use burn::backend::autodiff::Autodiff;
 use burn::backend::autodiff::checkpoint::{base::Checkpointer, strategy::CheckpointStrategy};
 use burn::backend::autodiff::grads::Gradients;
 use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
-use burn::backend::autodiff::Autodiff;
 use burn::backend::flex::FlexTensor;
 use burn::backend::tensor::FloatTensor;
-use burn::backend::{backend_extension, AutodiffBackend, Backend, Dispatch, Flex};
+use burn::backend::{AutodiffBackend, Backend, Dispatch, Flex, backend_extension};
 use burn::nn::BatchNorm;
 use burn::prelude::*;
 use burn::tensor::{DType, TensorData};
@@ -64,13 +64,18 @@ pub fn bn_act<const D: usize>(x: Tensor<D>, bn: &BatchNorm, act: ActKind) -> Ten
         bn.epsilon,
         act,
     );
-    let (mean, var) = (Tensor::<1>::from_dispatch(mean), Tensor::<1>::from_dispatch(var));
+    let (mean, var) = (
+        Tensor::<1>::from_dispatch(mean),
+        Tensor::<1>::from_dispatch(var),
+    );
     let m = bn.momentum;
     let running = |state: Tensor<1>, batch: Tensor<1>| {
         (state.to_device(&device).mul_scalar(1.0 - m) + batch.detach().mul_scalar(m)).detach()
     };
-    bn.running_mean.update(running(bn.running_mean.value_sync(), mean));
-    bn.running_var.update(running(bn.running_var.value_sync(), var));
+    bn.running_mean
+        .update(running(bn.running_mean.value_sync(), mean));
+    bn.running_var
+        .update(running(bn.running_var.value_sync(), var));
     Tensor::from_dispatch(y)
 }
 
@@ -126,9 +131,21 @@ impl<C: CheckpointStrategy> TrainOps for Autodiff<Flex, C> {
 
         impl Backward<Flex, 3> for BnActBackward {
             /// The op's input, gamma, beta, the batch mean and `1 / sqrt(var + eps)`, the act.
-            type State = (FlexTensor, FlexTensor, FlexTensor, Vec<f32>, Vec<f32>, ActKind);
+            type State = (
+                FlexTensor,
+                FlexTensor,
+                FlexTensor,
+                Vec<f32>,
+                Vec<f32>,
+                ActKind,
+            );
 
-            fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, _: &mut Checkpointer) {
+            fn backward(
+                self,
+                ops: Ops<Self::State, 3>,
+                grads: &mut Gradients,
+                _: &mut Checkpointer,
+            ) {
                 let [node_x, node_gamma, node_beta] = ops.parents;
                 let dy = grads.consume::<Flex>(&ops.node);
                 let (x, gamma, beta, mean, istd, act) = ops.state;
@@ -149,7 +166,11 @@ impl<C: CheckpointStrategy> TrainOps for Autodiff<Flex, C> {
             .prepare::<C>([x.node(), gamma.node(), beta.node()])
             .compute_bound()
             .stateful();
-        let (x, gamma, beta) = (x.into_primitive(), gamma.into_primitive(), beta.into_primitive());
+        let (x, gamma, beta) = (
+            x.into_primitive(),
+            gamma.into_primitive(),
+            beta.into_primitive(),
+        );
         let f = BnForward::run(&x, &gamma, &beta, epsilon, act);
         let c = f.mean.len();
         let (mean, var) = (vector(f.mean.clone(), c), vector(f.var, c));
@@ -167,7 +188,12 @@ impl<C: CheckpointStrategy> TrainOps for Autodiff<Flex, C> {
         impl Backward<Flex, 1> for ActBackward {
             type State = (FlexTensor, ActKind);
 
-            fn backward(self, ops: Ops<Self::State, 1>, grads: &mut Gradients, _: &mut Checkpointer) {
+            fn backward(
+                self,
+                ops: Ops<Self::State, 1>,
+                grads: &mut Gradients,
+                _: &mut Checkpointer,
+            ) {
                 let [node_x] = ops.parents;
                 let dy = grads.consume::<Flex>(&ops.node);
                 let (x, act) = ops.state;
@@ -177,7 +203,10 @@ impl<C: CheckpointStrategy> TrainOps for Autodiff<Flex, C> {
             }
         }
 
-        let prep = ActBackward.prepare::<C>([x.node()]).compute_bound().stateful();
+        let prep = ActBackward
+            .prepare::<C>([x.node()])
+            .compute_bound()
+            .stateful();
         let x = x.into_primitive();
         let y = act_forward(&x, act);
         match prep {
@@ -250,7 +279,12 @@ fn owned(dy: FlexTensor) -> FlexTensor {
 }
 
 /// Runs `f(channel, index of the plane, plane)` over every plane of `out` in parallel.
-fn for_planes<T: Send>(out: &mut [T], c: usize, p: usize, f: impl Fn(usize, usize, &mut [T]) + Sync) {
+fn for_planes<T: Send>(
+    out: &mut [T],
+    c: usize,
+    p: usize,
+    f: impl Fn(usize, usize, &mut [T]) + Sync,
+) {
     let p = p.max(1);
     out.par_chunks_mut(p)
         .with_min_len(MIN_TASK.div_ceil(p))
@@ -258,12 +292,21 @@ fn for_planes<T: Send>(out: &mut [T], c: usize, p: usize, f: impl Fn(usize, usiz
         .for_each(|(i, plane)| f(i % c, i, plane));
 }
 
-/// Per channel, the sum over its planes of `f(plane index)`, channels in parallel.
-fn per_channel<T: Send>(b: usize, c: usize, f: impl Fn(usize, usize) -> T + Sync) -> Vec<T> {
-    (0..c)
-        .into_par_iter()
-        .map(|ch| f(ch, b))
-        .collect()
+/// `f(channel)` for every channel, channels in parallel.
+fn per_channel<T: Send>(c: usize, f: impl Fn(usize) -> T + Sync) -> Vec<T> {
+    (0..c).into_par_iter().map(&f).collect()
+}
+
+/// BN with statistics `mean` and `istd` as `x * scale + shift` per channel.
+fn affine(gamma: &[f32], beta: &[f32], mean: &[f32], istd: &[f32]) -> (Vec<f32>, Vec<f32>) {
+    let scale: Vec<f32> = gamma.iter().zip(istd).map(|(g, i)| g * i).collect();
+    let shift = beta
+        .iter()
+        .zip(mean)
+        .zip(&scale)
+        .map(|((b, m), s)| b - m * s)
+        .collect();
+    (scale, shift)
 }
 
 /// The forward of `bn_act_train`: output and the statistics the backward and the running
@@ -282,7 +325,7 @@ impl BnForward {
         let (gamma, beta) = (values(gamma), values(beta));
         let m = (b * p) as f64;
         let plane = |bi: usize, ch: usize| &xs[(bi * c + ch) * p..][..p];
-        let stats = per_channel(b, c, |ch, b| {
+        let stats = per_channel(c, |ch| {
             let mean = (0..b).map(|bi| kernels::sum(plane(bi, ch))).sum::<f64>() / m;
             let var = (0..b)
                 .map(|bi| kernels::sum_sq_dev(plane(bi, ch), mean as f32))
@@ -292,9 +335,11 @@ impl BnForward {
         });
         let mean: Vec<f32> = stats.iter().map(|s| s.0 as f32).collect();
         let var: Vec<f32> = stats.iter().map(|s| s.1 as f32).collect();
-        let istd: Vec<f32> = stats.iter().map(|s| (1.0 / (s.1 + eps).sqrt()) as f32).collect();
-        let scale: Vec<f32> = (0..c).map(|ch| gamma[ch] * istd[ch]).collect();
-        let shift: Vec<f32> = (0..c).map(|ch| beta[ch] - mean[ch] * scale[ch]).collect();
+        let istd: Vec<f32> = stats
+            .iter()
+            .map(|s| (1.0 / (s.1 + eps).sqrt()) as f32)
+            .collect();
+        let (scale, shift) = affine(&gamma, &beta, &mean, &istd);
         let mut y = uninit(xs.len());
         for_planes(&mut y, c, p, |ch, i, out| {
             kernels::act_affine(act, &xs[i * p..][..out.len()], out, scale[ch], shift[ch])
@@ -302,7 +347,12 @@ impl BnForward {
         // SAFETY: the planes cover `y`, and `act_affine` writes every value of its plane.
         let y = unsafe { assume_init(y) };
         let shape = x.layout().shape().to_vec();
-        BnForward { y: tensor(y, shape), mean, var, istd }
+        BnForward {
+            y: tensor(y, shape),
+            mean,
+            var,
+            istd,
+        }
     }
 }
 
@@ -321,11 +371,10 @@ fn bn_act_backward(
     let mut io = owned(dy);
     let dys = io.as_slice::<f32>().unwrap();
     let (gamma, beta) = (values(gamma), values(beta));
-    let scale: Vec<f32> = (0..c).map(|ch| gamma[ch] * istd[ch]).collect();
-    let shift: Vec<f32> = (0..c).map(|ch| beta[ch] - mean[ch] * scale[ch]).collect();
+    let (scale, shift) = affine(&gamma, &beta, mean, istd);
     let at = |bi: usize, ch: usize| (bi * c + ch) * p;
     // dbeta = sum g, dgamma = sum g xhat.
-    let sums = per_channel(b, c, |ch, b| {
+    let sums = per_channel(c, |ch| {
         (0..b).fold((0.0f64, 0.0f64), |(sg, sgx), bi| {
             let o = at(bi, ch);
             let (g, gx) = kernels::grad_sums(
@@ -478,13 +527,34 @@ mod kernels {
     macro_rules! each_act {
         ($act:expr, |$f:ident, $df:ident| $body:expr) => {
             match $act {
-                ActKind::Mish => { let ($f, $df) = (fused::mish, mish_grad); $body }
-                ActKind::Silu => { let ($f, $df) = (fused::silu, silu_grad); $body }
-                ActKind::Leaky => { let ($f, $df) = (leaky, leaky_grad); $body }
-                ActKind::Relu => { let ($f, $df) = (relu, relu_grad); $body }
-                ActKind::Relu6 => { let ($f, $df) = (relu6, relu6_grad); $body }
-                ActKind::HardSwish => { let ($f, $df) = (hard_swish, hard_swish_grad); $body }
-                ActKind::Identity => { let ($f, $df) = (identity, identity_grad); $body }
+                ActKind::Mish => {
+                    let ($f, $df) = (fused::mish, mish_grad);
+                    $body
+                }
+                ActKind::Silu => {
+                    let ($f, $df) = (fused::silu, silu_grad);
+                    $body
+                }
+                ActKind::Leaky => {
+                    let ($f, $df) = (leaky, leaky_grad);
+                    $body
+                }
+                ActKind::Relu => {
+                    let ($f, $df) = (relu, relu_grad);
+                    $body
+                }
+                ActKind::Relu6 => {
+                    let ($f, $df) = (relu6, relu6_grad);
+                    $body
+                }
+                ActKind::HardSwish => {
+                    let ($f, $df) = (hard_swish, hard_swish_grad);
+                    $body
+                }
+                ActKind::Identity => {
+                    let ($f, $df) = (identity, identity_grad);
+                    $body
+                }
             }
         };
     }
@@ -643,7 +713,10 @@ mod tests {
         assert_eq!(a.len(), b.len(), "{what}");
         let scale = b.iter().fold(0.0f32, |m, v| m.max(v.abs())).max(1e-6);
         for (i, (x, y)) in a.iter().zip(b).enumerate() {
-            assert!((x - y).abs() <= tol * scale, "{what} element {i}: {x} vs {y} (scale {scale})");
+            assert!(
+                (x - y).abs() <= tol * scale,
+                "{what} element {i}: {x} vs {y} (scale {scale})"
+            );
         }
     }
 
@@ -665,27 +738,51 @@ mod tests {
             };
             let (ours, theirs) = (make(), make());
             let x0 = Tensor::<4>::random([b, c, h, w], Distribution::Normal(0.5, 2.0), &device);
-            let weights = Tensor::<4>::random([b, c, h, w], Distribution::Normal(0.0, 1.0), &device);
+            let weights =
+                Tensor::<4>::random([b, c, h, w], Distribution::Normal(0.0, 1.0), &device);
             let x_ours = x0.clone().detach().require_grad();
             let x_theirs = x0.detach().require_grad();
             assert!(applies(&x_ours));
 
             let y_ours = bn_act(x_ours.clone(), &ours, act);
             let y_theirs = act.forward_generic(theirs.forward(x_theirs.clone()));
-            close("y", &to_vec(y_ours.clone()), &to_vec(y_theirs.clone()), 1e-5);
+            close(
+                "y",
+                &to_vec(y_ours.clone()),
+                &to_vec(y_theirs.clone()),
+                1e-5,
+            );
             let g_ours = (y_ours * weights.clone()).sum().backward();
             let g_theirs = (y_theirs * weights).sum().backward();
             let grad = |t: &Tensor<4>, g| to_vec(t.grad(g).unwrap());
-            close("dx", &grad(&x_ours, &g_ours), &grad(&x_theirs, &g_theirs), 2e-4);
+            close(
+                "dx",
+                &grad(&x_ours, &g_ours),
+                &grad(&x_theirs, &g_theirs),
+                2e-4,
+            );
             for (name, p, q) in [
                 ("dgamma", &ours.gamma, &theirs.gamma),
                 ("dbeta", &ours.beta, &theirs.beta),
             ] {
-                close(name, &to_vec(p.grad(&g_ours).unwrap()), &to_vec(q.grad(&g_theirs).unwrap()), 2e-4);
+                close(
+                    name,
+                    &to_vec(p.grad(&g_ours).unwrap()),
+                    &to_vec(q.grad(&g_theirs).unwrap()),
+                    2e-4,
+                );
             }
             for (name, p, q) in [
-                ("running mean", ours.running_mean.value(), theirs.running_mean.value()),
-                ("running var", ours.running_var.value(), theirs.running_var.value()),
+                (
+                    "running mean",
+                    ours.running_mean.value(),
+                    theirs.running_mean.value(),
+                ),
+                (
+                    "running var",
+                    ours.running_var.value(),
+                    theirs.running_var.value(),
+                ),
             ] {
                 close(name, &to_vec(p), &to_vec(q), 1e-5);
             }
@@ -708,12 +805,18 @@ mod tests {
             // running beside this one draw from too.
             let weights = crate::weights::tensors_of(&Detector::new(&cfg, &device)).unwrap();
             let n = 2 * 3 * 64 * 64;
-            let image: Vec<f32> = (0..n).map(|i| (i as f32 * 0.37).sin() * 0.5 + 0.5).collect();
+            let image: Vec<f32> = (0..n)
+                .map(|i| (i as f32 * 0.37).sin() * 0.5 + 0.5)
+                .collect();
             let step = |fast: bool, nudge: f32| {
                 with_fast_path(fast, || {
                     let mut model = Detector::new(&cfg, &device);
-                    crate::weights::apply(&mut model, weights.clone(), crate::weights::OnMismatch::Fail)
-                        .unwrap();
+                    crate::weights::apply(
+                        &mut model,
+                        weights.clone(),
+                        crate::weights::OnMismatch::Fail,
+                    )
+                    .unwrap();
                     let img: Vec<f32> = image.iter().map(|v| v * (1.0 + nudge)).collect();
                     let x = Tensor::<4>::from_data(TensorData::new(img, [2, 3, 64, 64]), &device);
                     let x = x.require_grad();
@@ -737,7 +840,9 @@ mod tests {
             // move by several percent).
             let nudged = step(false, 1e-6);
             let rel = |a: &[f32], b: &[f32]| {
-                let l2 = |v: &mut dyn Iterator<Item = f32>| v.map(|x| (x as f64).powi(2)).sum::<f64>().sqrt();
+                let l2 = |v: &mut dyn Iterator<Item = f32>| {
+                    v.map(|x| (x as f64).powi(2)).sum::<f64>().sqrt()
+                };
                 l2(&mut a.iter().zip(b).map(|(x, y)| x - y)) / l2(&mut b.iter().copied()).max(1e-12)
             };
             for (what, f, s, n) in [
@@ -746,7 +851,10 @@ mod tests {
             ] {
                 let (got, floor) = (rel(f, s), rel(n, s));
                 eprintln!("{name} {what}: relative L2 {got:.2e} (burn's floor {floor:.2e})");
-                assert!(got <= (2.0 * floor).max(1e-3), "{name} {what}: {got:.2e}, floor {floor:.2e}");
+                assert!(
+                    got <= (2.0 * floor).max(1e-3),
+                    "{name} {what}: {got:.2e}, floor {floor:.2e}"
+                );
             }
         }
     }
@@ -757,7 +865,9 @@ mod tests {
         let device = Device::flex().autodiff();
         // Off the kinks (0, +-3, 6), where the subgradient is a convention (burn's and
         // PyTorch's differ at 0 for LeakyReLU; ours follows PyTorch's `x > 0`).
-        let mut v: Vec<f32> = (0..20_000).map(|i| (i as f32 - 10_000.0) * 2e-3 + 1e-4).collect();
+        let mut v: Vec<f32> = (0..20_000)
+            .map(|i| (i as f32 - 10_000.0) * 2e-3 + 1e-4)
+            .collect();
         v.extend([-1e4, -100.0, -30.0, 30.0, 100.0, 1e4]);
         for a in ActKind::ALL {
             let x = Tensor::<1>::from_floats(v.as_slice(), &device);
@@ -765,7 +875,12 @@ mod tests {
             let (yp, yq) = (act(p.clone(), a), a.forward_generic(q.clone()));
             close("y", &to_vec(yp.clone()), &to_vec(yq.clone()), 1e-6);
             let (gp, gq) = (yp.sum().backward(), yq.sum().backward());
-            close("dx", &to_vec(p.grad(&gp).unwrap()), &to_vec(q.grad(&gq).unwrap()), 1e-5);
+            close(
+                "dx",
+                &to_vec(p.grad(&gp).unwrap()),
+                &to_vec(q.grad(&gq).unwrap()),
+                1e-5,
+            );
         }
     }
 }
