@@ -789,6 +789,15 @@ mod tests {
         }
     }
 
+    /// A uniform value in [-1, 1) from `key` (splitmix64's finaliser).
+    fn hash_unit(key: u64) -> f64 {
+        let mut z = key.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        z ^= z >> 31;
+        (z >> 11) as f64 / (1u64 << 52) as f64 - 1.0
+    }
+
     /// Whole networks: the outputs and the gradient of the input image (which passes back
     /// through every layer) with the fast path equal to burn's ops, to within how far burn's
     /// own result moves under a 1e-6 change of the input, for a net of each family and the
@@ -801,10 +810,26 @@ mod tests {
         let device = Device::flex().autodiff();
         for name in ["ac-yolo-n", "ca-yolov7-n", "ca-yolov7-mobilenet"] {
             let cfg = ModelConfig::from_file(root.join(format!("configs/{name}.toml"))).unwrap();
-            // Same weights and input for both runs without the device's RNG, which the tests
-            // running beside this one draw from too.
-            let weights = crate::weights::tensors_of(&Detector::new(&cfg, &device)).unwrap();
-            let n = 2 * 3 * 64 * 64;
+            // Same weights and input in every run without the device's RNG, which the tests
+            // running beside this one draw from too (the outcome is chaotic in the weights, see
+            // below, so it must not change from run to run): kernels uniform in
+            // +-1/sqrt(fan-in), biases in +-0.1, BN's constants kept, all from a hash.
+            let mut weights = crate::weights::tensors_of(&Detector::new(&cfg, &device)).unwrap();
+            for (k, t) in weights.iter_mut().enumerate() {
+                let constant = t.values.iter().all(|&v| v == t.values[0]);
+                let bound = match t.shape.len() {
+                    1 if constant => continue,
+                    1 => 0.1,
+                    _ => 1.0 / (t.shape[1..].iter().product::<usize>() as f64).sqrt(),
+                };
+                for (i, v) in t.values.iter_mut().enumerate() {
+                    *v = (bound * hash_unit((k as u64) << 32 | i as u64)) as f32;
+                }
+            }
+            // 128 px: at 64 the stride-32 maps are 2x2 and batch statistics over 8 values
+            // made the MobileNet's gradient move by 28 % under a 1e-6 nudge (a weak check).
+            let side = 128;
+            let n = 2 * 3 * side * side;
             let image: Vec<f32> = (0..n)
                 .map(|i| (i as f32 * 0.37).sin() * 0.5 + 0.5)
                 .collect();
@@ -818,7 +843,8 @@ mod tests {
                     )
                     .unwrap();
                     let img: Vec<f32> = image.iter().map(|v| v * (1.0 + nudge)).collect();
-                    let x = Tensor::<4>::from_data(TensorData::new(img, [2, 3, 64, 64]), &device);
+                    let x =
+                        Tensor::<4>::from_data(TensorData::new(img, [2, 3, side, side]), &device);
                     let x = x.require_grad();
                     let outs = model.forward(x.clone());
                     // Read before the backward, which may reuse the maps' buffers.
@@ -835,24 +861,31 @@ mod tests {
                 })
             };
             let (fast, slow) = (step(true, 0.0), step(false, 0.0));
-            // The floor: how far burn's own result moves when the image is scaled by 1 + 1e-6
-            // (ReLU6's kinks and batch statistics over 2x2 maps make the MobileNet's gradient
-            // move by several percent).
-            let nudged = step(false, 1e-6);
+            // The floor: the farthest burn's own result moves when the image is scaled by
+            // 1 +- 1e-6 or 1 + 2e-6. One nudge is one draw from a heavy-tailed spread (ReLU6's
+            // kinks and max-pool ties flip a few units each time, batch statistics amplify
+            // it): a single draw against randomly initialised weights failed on CI. Measured
+            // over six weight draws: fast/floor at most 1.27.
+            let nudged: Vec<_> = [1e-6, -1e-6, 2e-6].map(|e| step(false, e)).into();
             let rel = |a: &[f32], b: &[f32]| {
                 let l2 = |v: &mut dyn Iterator<Item = f32>| {
                     v.map(|x| (x as f64).powi(2)).sum::<f64>().sqrt()
                 };
                 l2(&mut a.iter().zip(b).map(|(x, y)| x - y)) / l2(&mut b.iter().copied()).max(1e-12)
             };
+            let outputs: Vec<&[f32]> = nudged.iter().map(|n| &n.0[..]).collect();
+            let gradients: Vec<&[f32]> = nudged.iter().map(|n| &n.1[..]).collect();
             for (what, f, s, n) in [
-                ("outputs", &fast.0, &slow.0, &nudged.0),
-                ("input gradient", &fast.1, &slow.1, &nudged.1),
+                ("outputs", &fast.0, &slow.0, outputs),
+                ("input gradient", &fast.1, &slow.1, gradients),
             ] {
-                let (got, floor) = (rel(f, s), rel(n, s));
+                let got = rel(f, s);
+                let floor = n.iter().map(|n| rel(n, s)).fold(0.0, f64::max);
                 eprintln!("{name} {what}: relative L2 {got:.2e} (burn's floor {floor:.2e})");
+                // A wrong or missing backward term gives O(1); 3x the floor leaves room for
+                // the spread of the draws.
                 assert!(
-                    got <= (2.0 * floor).max(1e-3),
+                    got <= (3.0 * floor).max(1e-3),
                     "{name} {what}: {got:.2e}, floor {floor:.2e}"
                 );
             }
