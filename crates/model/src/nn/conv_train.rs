@@ -23,7 +23,10 @@ use burn::nn::conv::Conv2d;
 use burn::prelude::*;
 use rayon::prelude::*;
 
-use super::fused_train::{self, tensor, values};
+use std::cell::Cell;
+use std::mem::MaybeUninit;
+
+use super::fused_train::{self, assume_init, tensor, uninit, values};
 
 /// `(kernel, stride, padding)` where the fast path applies to `conv` on `x`: training on Flex
 /// ([`fused_train::applies`]), one group, no dilation, square kernel and stride, the same
@@ -294,11 +297,12 @@ fn col2im(g: &Geom, dcol: &[f32], dx: &mut [f32]) {
 }
 
 /// `dst (m x n) = [dst +] lhs (m x k) rhs (k x n)`, row-major `dst`, operands given by their
-/// row and column strides (so a transposed operand costs nothing).
+/// row and column strides (so a transposed operand costs nothing). `dst` may be unwritten
+/// unless `accumulate` ([`init`] views a written buffer so).
 #[allow(clippy::too_many_arguments)]
 fn matmul(
     (m, n, k): (usize, usize, usize),
-    dst: &mut [f32],
+    dst: &mut [MaybeUninit<f32>],
     accumulate: bool,
     lhs: &[f32],
     (lhs_rs, lhs_cs): (usize, usize),
@@ -320,7 +324,7 @@ fn matmul(
             m,
             n,
             k,
-            dst.as_mut_ptr(),
+            dst.as_mut_ptr().cast::<f32>(),
             1,
             n as isize,
             accumulate,
@@ -340,6 +344,31 @@ fn matmul(
     }
 }
 
+/// A written buffer as [`matmul`]'s destination.
+fn init(v: &mut [f32]) -> &mut [MaybeUninit<f32>] {
+    // SAFETY: same layout; what is stored through the view is always a written f32.
+    unsafe { &mut *(v as *mut [f32] as *mut [MaybeUninit<f32>]) }
+}
+
+thread_local! {
+    /// Each thread's im2col buffer, kept from conv to conv and step to step.
+    static SCRATCH: Cell<Vec<f32>> = const { Cell::new(Vec::new()) };
+}
+
+/// Runs `f` on `n` values of the thread's kept buffer (contents left by earlier use): a
+/// fresh buffer per image was zero-filled every time, 8 % of ca-yolov7-n's step in memset.
+/// Re-entry (a job stolen while gemm waits) finds the slot empty and uses a buffer of its own.
+fn with_scratch<R>(n: usize, f: impl FnOnce(&mut [f32]) -> R) -> R {
+    let mut buf = SCRATCH.take();
+    if buf.len() < n {
+        buf.resize(n, 0.0);
+    }
+    let r = f(&mut buf[..n]);
+    let other = SCRATCH.take();
+    SCRATCH.set(if other.len() > buf.len() { other } else { buf });
+    r
+}
+
 /// Threads inside one product: the pool's when images are too few to share out.
 fn inner_threads(images: usize) -> usize {
     let pool = rayon::current_num_threads();
@@ -350,33 +379,30 @@ fn inner_threads(images: usize) -> usize {
 fn forward(g: &Geom, x: &[f32], w: &[f32], bias: &[f32]) -> FlexTensor {
     let (rows, pos) = (g.rows(), g.positions());
     let threads = inner_threads(g.b);
-    let mut y = vec![0.0f32; g.b * g.cout * pos];
+    let mut y = uninit(g.b * g.cout * pos);
     y.par_chunks_mut(g.cout * pos)
         .zip(x.par_chunks(g.cin * g.h * g.w))
-        .for_each_init(Vec::new, |col, (yb, xb)| {
-            // The product accumulates onto the bias.
+        .for_each(|(yb, xb)| {
+            // The product accumulates onto the bias, which writes every value first.
             for (row, &b) in yb.chunks_exact_mut(pos).zip(bias) {
-                row.fill(b);
+                row.iter_mut().for_each(|v| {
+                    v.write(b);
+                });
             }
-            let col: &[f32] = if g.pointwise() {
-                xb
-            } else {
-                col.resize(rows * pos, 0.0);
-                im2col(g, xb, col);
-                col
+            let mut product = |col: &[f32]| {
+                matmul((g.cout, pos, rows), yb, true, w, (rows, 1), col, (pos, 1), threads)
             };
-            matmul(
-                (g.cout, pos, rows),
-                yb,
-                true,
-                w,
-                (rows, 1),
-                col,
-                (pos, 1),
-                threads,
-            );
+            if g.pointwise() {
+                product(xb)
+            } else {
+                with_scratch(rows * pos, |col| {
+                    im2col(g, xb, col);
+                    product(col)
+                })
+            }
         });
-    tensor(y, vec![g.b, g.cout, g.ho, g.wo])
+    // SAFETY: the bias rows cover every value of y (bias has Cout values).
+    tensor(unsafe { assume_init(y) }, vec![g.b, g.cout, g.ho, g.wo])
 }
 
 /// `dbias[co] = sum over images and positions of dy[b, co]`.
@@ -406,29 +432,23 @@ fn weight_grad(g: &Geom, x: &[f32], dy: &[f32]) -> FlexTensor {
         .par_chunks(g.cin * g.h * g.w)
         .zip(dy.par_chunks(g.cout * pos))
         .fold(
-            || (vec![0.0f32; g.cout * rows], Vec::new()),
-            |(mut dw, mut col), (xb, dyb)| {
-                let c: &[f32] = if g.pointwise() {
-                    xb
-                } else {
-                    col.resize(rows * pos, 0.0);
-                    im2col(g, xb, &mut col);
-                    &col
+            || vec![0.0f32; g.cout * rows],
+            |mut dw, (xb, dyb)| {
+                let mut product = |col: &[f32]| {
+                    let dst = init(&mut dw);
+                    matmul((g.cout, rows, pos), dst, true, dyb, (pos, 1), col, (1, pos), threads)
                 };
-                matmul(
-                    (g.cout, rows, pos),
-                    &mut dw,
-                    true,
-                    dyb,
-                    (pos, 1),
-                    c,
-                    (1, pos),
-                    threads,
-                );
-                (dw, col)
+                if g.pointwise() {
+                    product(xb)
+                } else {
+                    with_scratch(rows * pos, |col| {
+                        im2col(g, xb, col);
+                        product(col)
+                    })
+                }
+                dw
             },
         )
-        .map(|(dw, _)| dw)
         .reduce_with(|mut a, b| {
             a.iter_mut().zip(&b).for_each(|(p, q)| *p += q);
             a
@@ -441,35 +461,28 @@ fn weight_grad(g: &Geom, x: &[f32], dy: &[f32]) -> FlexTensor {
 fn input_grad(g: &Geom, w: &[f32], dy: &[f32]) -> FlexTensor {
     let (rows, pos) = (g.rows(), g.positions());
     let threads = inner_threads(g.b);
-    let mut dx = vec![0.0f32; g.b * g.cin * g.h * g.w];
+    let n = g.b * g.cin * g.h * g.w;
+    let product = |dst: &mut [MaybeUninit<f32>], dyb: &[f32]| {
+        matmul((rows, pos, g.cout), dst, false, w, (1, rows), dyb, (pos, 1), threads)
+    };
+    if g.pointwise() {
+        // dx is the product itself, every value written.
+        let mut dx = uninit(n);
+        dx.par_chunks_mut(g.cin * g.h * g.w)
+            .zip(dy.par_chunks(g.cout * pos))
+            .for_each(|(dxb, dyb)| product(dxb, dyb));
+        // SAFETY: each image's product wrote its rows x positions = Cin H W values.
+        return tensor(unsafe { assume_init(dx) }, vec![g.b, g.cin, g.h, g.w]);
+    }
+    // col2im adds overlapping windows (and skips the padding): dx starts at zero.
+    let mut dx = vec![0.0f32; n];
     dx.par_chunks_mut(g.cin * g.h * g.w)
         .zip(dy.par_chunks(g.cout * pos))
-        .for_each_init(Vec::new, |dcol, (dxb, dyb)| {
-            if g.pointwise() {
-                matmul(
-                    (rows, pos, g.cout),
-                    dxb,
-                    false,
-                    w,
-                    (1, rows),
-                    dyb,
-                    (pos, 1),
-                    threads,
-                );
-                return;
-            }
-            dcol.resize(rows * pos, 0.0);
-            matmul(
-                (rows, pos, g.cout),
-                dcol,
-                false,
-                w,
-                (1, rows),
-                dyb,
-                (pos, 1),
-                threads,
-            );
-            col2im(g, dcol, dxb);
+        .for_each(|(dxb, dyb)| {
+            with_scratch(rows * pos, |dcol| {
+                product(init(dcol), dyb);
+                col2im(g, dcol, dxb);
+            })
         });
     tensor(dx, vec![g.b, g.cin, g.h, g.w])
 }

@@ -250,7 +250,7 @@ fn vector(values: Vec<f32>, c: usize) -> FlexTensor {
 
 /// A buffer of `n` values for a kernel to write before anything reads it: fresh outputs skip
 /// the zero-filling pass (`vec![0.0; n]` was 8 % of the training step, as memset).
-fn uninit(n: usize) -> Vec<MaybeUninit<f32>> {
+pub(super) fn uninit(n: usize) -> Vec<MaybeUninit<f32>> {
     let mut v = Vec::with_capacity(n);
     // SAFETY: MaybeUninit needs no initialisation.
     unsafe { v.set_len(n) };
@@ -260,7 +260,7 @@ fn uninit(n: usize) -> Vec<MaybeUninit<f32>> {
 /// [`uninit`]'s buffer once every value is written.
 ///
 /// SAFETY: the caller has written all `v.len()` values.
-unsafe fn assume_init(v: Vec<MaybeUninit<f32>>) -> Vec<f32> {
+pub(super) unsafe fn assume_init(v: Vec<MaybeUninit<f32>>) -> Vec<f32> {
     let mut v = std::mem::ManuallyDrop::new(v);
     // SAFETY: same allocation, length and capacity; MaybeUninit<f32> has f32's layout and
     // every value is initialised (the caller's promise).
