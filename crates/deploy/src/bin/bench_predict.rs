@@ -3,8 +3,11 @@
 //! seconds per 4032x3024 photo in panorama mode (tiles of 640 with overlap 0.2) for the
 //! first config. Random-init weights: speed does not depend on the weights' values, except
 //! through the number of boxes reaching NMS, which the YOLO bias prior keeps small.
+//! `--weights` times trained checkpoints instead (their own config and weights), `--batch`
+//! images per call (the figure stays per image).
 //!
 //!     bench_predict --configs configs/ac-yolo-n.toml configs/ac-yolo.toml --out runs/bench/predict.json
+//!     bench_predict --weights checkpoints/ac-yolo-n-applebbch81.safetensors --imgsz 320 --batch 8 --tile-runs 0
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -29,8 +32,14 @@ use citrus_model::{Detector, ModelConfig};
 struct Args {
     #[arg(long, num_args = 1.., default_values = ["configs/ac-yolo-n.toml", "configs/ac-yolo.toml"])]
     configs: Vec<PathBuf>,
+    /// Trained checkpoints to time instead of the configs.
+    #[arg(long, num_args = 1..)]
+    weights: Vec<PathBuf>,
     #[arg(long, default_value_t = 640)]
     imgsz: u32,
+    /// Images per call (`predict_batch`); times are reported per image.
+    #[arg(long, default_value_t = 1)]
+    batch: usize,
     /// Timed runs per model (after the warm-up).
     #[arg(long, default_value_t = 10)]
     runs: usize,
@@ -63,8 +72,9 @@ struct ModelResult {
     name: String,
     params: usize,
     imgsz: u32,
+    batch: usize,
     runs: usize,
-    /// Median over the runs of the whole call (preprocess + forward/decode + NMS).
+    /// Median over the runs of the whole call (preprocess + forward/decode + NMS), per image.
     median_ms: f64,
     min_ms: f64,
     max_ms: f64,
@@ -132,19 +142,22 @@ fn load_model(path: &PathBuf, imgsz: u32) -> Result<Predictor> {
     let cfg = ModelConfig::from_file(path)?;
     let device = citrus_model::device::device(None)?;
     let model = Detector::new(&cfg, &device);
-    Predictor::new(
-        model,
-        PredictConfig {
-            imgsz,
-            ..PredictConfig::default()
-        },
-        device,
-    )
+    Predictor::new(model, predict_config(imgsz), device)
+}
+
+fn predict_config(imgsz: u32) -> PredictConfig {
+    PredictConfig {
+        imgsz,
+        ..PredictConfig::default()
+    }
 }
 
 fn run(args: Args) -> Result<()> {
     if args.runs == 0 {
         return Err(cli::usage("--runs must be at least 1"));
+    }
+    if args.batch == 0 {
+        return Err(cli::usage("--batch must be at least 1"));
     }
     let loadavg_before = loadavg();
     if let Some(w) = &args.save_init {
@@ -157,19 +170,29 @@ fn run(args: Args) -> Result<()> {
         );
         return Ok(());
     }
-    let img = pattern(args.imgsz, args.imgsz);
+    let imgs = vec![pattern(args.imgsz, args.imgsz); args.batch];
     let mut models = Vec::new();
-    for path in &args.configs {
-        let mut p = load_model(path, args.imgsz)?;
+    let timed: Vec<(&PathBuf, bool)> = if args.weights.is_empty() {
+        args.configs.iter().map(|c| (c, false)).collect()
+    } else {
+        args.weights.iter().map(|w| (w, true)).collect()
+    };
+    for (path, trained) in timed {
+        let mut p = if trained {
+            let device = citrus_model::device::device(None)?;
+            Predictor::load(path, predict_config(args.imgsz), device)?
+        } else {
+            load_model(path, args.imgsz)?
+        };
         for _ in 0..args.warmup {
-            p.predict(&img)?;
+            p.predict_batch(&imgs)?;
         }
         p.reset_timings();
         let mut times = Vec::with_capacity(args.runs);
         for _ in 0..args.runs {
             let t0 = Instant::now();
-            p.predict(&img)?;
-            times.push(t0.elapsed().as_secs_f64() * 1e3);
+            p.predict_batch(&imgs)?;
+            times.push(t0.elapsed().as_secs_f64() * 1e3 / args.batch as f64);
         }
         let (min, max) = times
             .iter()
@@ -179,6 +202,7 @@ fn run(args: Args) -> Result<()> {
             name: p.model().config.name.clone(),
             params: p.model().num_params(),
             imgsz: args.imgsz,
+            batch: args.batch,
             runs: args.runs,
             median_ms: median(&mut times),
             min_ms: min,
@@ -230,7 +254,11 @@ fn run(args: Args) -> Result<()> {
         threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
         loadavg_before,
         loadavg_after: loadavg(),
-        note: "random-init weights, Flex CPU backend, batch 1",
+        note: if args.weights.is_empty() {
+            "random-init weights, Flex CPU backend, times per image"
+        } else {
+            "trained weights, Flex CPU backend, times per image"
+        },
         models,
         panorama,
     };
