@@ -46,6 +46,10 @@ pub struct TileArgs {
     /// default with `--tile auto` when the checkpoint asks for it).
     #[arg(long)]
     pub full_pass: bool,
+    /// Tile sides used: the tile, half of it, ... (this many scales, merged together; default
+    /// 1, or the checkpoint's with `--tile auto`).
+    #[arg(long)]
+    pub tile_scales: Option<u32>,
     /// Tiles per forward pass.
     #[arg(long, default_value_t = 1)]
     pub tile_batch: usize,
@@ -84,9 +88,14 @@ impl TileArgs {
     /// The tile settings, or `None` without `--tile`; checked. `--tile auto` reads the
     /// tiling recorded in `weights` (an error naming the file when it records none).
     pub fn config(&self, weights: &Path) -> Result<Option<TileConfig>> {
-        let (tile, overlap, full_pass) = match self.tile {
+        let (tile, overlap, full_pass, scales) = match self.tile {
             None => return Ok(None),
-            Some(TileSide::Px(px)) => (px, self.overlap.unwrap_or(0.2), self.full_pass),
+            Some(TileSide::Px(px)) => (
+                px,
+                self.overlap.unwrap_or(0.2),
+                self.full_pass,
+                self.tile_scales.unwrap_or(1),
+            ),
             Some(TileSide::Auto) => {
                 let Some(h) = checkpoint::tiling_hint(weights)? else {
                     bail!(
@@ -99,6 +108,7 @@ impl TileArgs {
                     h.tile,
                     self.overlap.unwrap_or(h.overlap),
                     self.full_pass || h.full_pass,
+                    self.tile_scales.unwrap_or(h.scales),
                 )
             }
         };
@@ -106,6 +116,7 @@ impl TileArgs {
             tile,
             overlap,
             full_pass,
+            scales,
             batch: self.tile_batch,
             merge: MergeConfig {
                 postprocess: self.merge,

@@ -4,6 +4,11 @@
 //! at the model size adds the fruit larger than a tile, and [`merge`] joins the boxes of one
 //! fruit cut by tile borders.
 //!
+//! With `scales` > 1 the image is also cut at half the tile side (and half again ...), every
+//! scale's boxes merged together: a fruit too small in the coarse tiles is seen twice as
+//! large in the finer ones (SAHI's multi-scale slicing; the AC-YOLO paper's sub-images are one
+//! scale).
+//!
 //! Tiles are cut from the original pixels, so a tile box maps back by an integer shift; the
 //! detector letterboxes each tile to its input size (a tile larger than the input size is
 //! seen downscaled: how a model trained on downscaled photos sees a whole tree).
@@ -48,6 +53,9 @@ pub struct TileConfig {
     pub overlap: f32,
     /// Also detect the whole image letterboxed to the model size (fruit larger than a tile).
     pub full_pass: bool,
+    /// Tile sides used: `tile`, `tile / 2`, ... (this many, 1 to [`MAX_SCALES`]).
+    #[serde(default = "one_scale")]
+    pub scales: u32,
     /// Tiles per forward pass.
     pub batch: usize,
     /// How the boxes of one fruit seen from several tiles are matched and merged.
@@ -61,15 +69,30 @@ impl TileConfig {
             tile,
             overlap,
             full_pass: false,
+            scales: 1,
             batch: 1,
             merge: MergeConfig::default(),
         }
     }
 
-    /// Checks the tile side (32 px up to `MAX_IMGSZ`), the overlap (a fraction in `0..1`) and
-    /// the batch (1 to 256 tiles per pass).
+    /// The tile side of each scale, coarsest first.
+    pub fn sides(&self) -> impl Iterator<Item = u32> + '_ {
+        (0..self.scales).map(|i| self.tile >> i)
+    }
+
+    /// Checks the tile side (32 px up to `MAX_IMGSZ`, the finest scale's too), the scales (1
+    /// to [`MAX_SCALES`]), the overlap (a fraction in `0..1`) and the batch (1 to 256 tiles
+    /// per pass).
     pub fn validate(&self) -> Result<()> {
         bounds::in_range("tile", u64::from(self.tile), 32, MAX_IMGSZ)?;
+        bounds::in_range("tile scales", u64::from(self.scales), 1, u64::from(MAX_SCALES))?;
+        let finest = self.tile >> (self.scales - 1);
+        ensure!(
+            finest >= 32,
+            "tile {} at {} scales halves to {finest} px, under 32",
+            self.tile,
+            self.scales
+        );
         ensure!(
             (0.0..1.0).contains(&self.overlap),
             "overlap {} must be in 0..1 (a fraction of the tile)",
@@ -78,6 +101,13 @@ impl TileConfig {
         bounds::in_range("tile batch", self.batch, 1, 256)?;
         self.merge.validate()
     }
+}
+
+/// Most tile scales (each halves the side: 4 scales span 8x).
+pub const MAX_SCALES: u32 = 4;
+
+fn one_scale() -> u32 {
+    1
 }
 
 /// A box within this fraction of the tile side (at least 2 px) of an inner tile border is
@@ -114,7 +144,7 @@ pub struct TiledResult {
     pub sources: Vec<usize>,
     /// For each raw box, whether an inner tile border cuts it ([`is_cut`]).
     pub cut: Vec<bool>,
-    /// Number of tiles cut from the image.
+    /// Number of tiles cut from the image (all scales).
     pub tiles: usize,
 }
 
@@ -137,7 +167,10 @@ pub fn detect_tiled(
     cfg: &TileConfig,
 ) -> Result<TiledResult> {
     cfg.validate()?;
-    let grid = tiles(img.width(), img.height(), cfg.tile, cfg.overlap);
+    let grid: Vec<Tile> = cfg
+        .sides()
+        .flat_map(|side| tiles(img.width(), img.height(), side, cfg.overlap))
+        .collect();
     let (mut raw, mut sources, mut cut) = (Vec::new(), Vec::new(), Vec::new());
     let (w, h) = (img.width(), img.height());
     for (c, chunk) in grid.chunks(cfg.batch).enumerate() {

@@ -111,6 +111,11 @@ fn fruit_cut_by_tile_borders_come_back_as_one_exact_box() {
             };
             let r = detect_tiled(&mut det, &img, &full).unwrap();
             assert_one_exact_box_each(&r.detections, &truth, &format!("{what}, full pass"));
+            // A second scale (tiles of 320) sees each fruit again; still one box each.
+            let two = TileConfig { scales: 2, ..full };
+            let r = detect_tiled(&mut det, &img, &two).unwrap();
+            assert_eq!(r.tiles, 12 + tiles(2000, 1500, 320, 0.2).len());
+            assert_one_exact_box_each(&r.detections, &truth, &format!("{what}, two scales"));
         }
     }
     // Without merging the overlaps give duplicates; NMS keeps one box per fruit, but a

@@ -323,6 +323,13 @@ pub struct TilingHint {
     /// Also detect on the whole image at the model size.
     #[serde(default)]
     pub full_pass: bool,
+    /// Tile sides `tile`, `tile / 2`, ... (this many; 1 when absent).
+    #[serde(default = "one_scale")]
+    pub scales: u32,
+}
+
+fn one_scale() -> u32 {
+    1
 }
 
 impl TilingHint {
@@ -331,6 +338,7 @@ impl TilingHint {
         use citrus_core::bounds;
         bounds::in_range("tiling.tile", self.tile as u64, 32, bounds::MAX_IMGSZ)?;
         bounds::float_in("tiling.overlap", self.overlap as f64, 0.0, 0.9)?;
+        bounds::in_range("tiling.scales", self.scales as u64, 1, 4)?;
         Ok(())
     }
 }

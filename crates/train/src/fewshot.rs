@@ -93,6 +93,7 @@ impl FewShot {
             tile: hint.tile,
             overlap: hint.overlap,
             full_pass: hint.full_pass,
+            scales: hint.scales,
             batch: 1,
             merge: MergeConfig::default(),
         };
