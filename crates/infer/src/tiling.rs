@@ -85,7 +85,12 @@ impl TileConfig {
     /// per pass).
     pub fn validate(&self) -> Result<()> {
         bounds::in_range("tile", u64::from(self.tile), 32, MAX_IMGSZ)?;
-        bounds::in_range("tile scales", u64::from(self.scales), 1, u64::from(MAX_SCALES))?;
+        bounds::in_range(
+            "tile scales",
+            u64::from(self.scales),
+            1,
+            u64::from(MAX_SCALES),
+        )?;
         let finest = self.tile >> (self.scales - 1);
         ensure!(
             finest >= 32,

@@ -390,7 +390,16 @@ fn forward(g: &Geom, x: &[f32], w: &[f32], bias: &[f32]) -> FlexTensor {
                 });
             }
             let mut product = |col: &[f32]| {
-                matmul((g.cout, pos, rows), yb, true, w, (rows, 1), col, (pos, 1), threads)
+                matmul(
+                    (g.cout, pos, rows),
+                    yb,
+                    true,
+                    w,
+                    (rows, 1),
+                    col,
+                    (pos, 1),
+                    threads,
+                )
             };
             if g.pointwise() {
                 product(xb)
@@ -436,7 +445,16 @@ fn weight_grad(g: &Geom, x: &[f32], dy: &[f32]) -> FlexTensor {
             |mut dw, (xb, dyb)| {
                 let mut product = |col: &[f32]| {
                     let dst = init(&mut dw);
-                    matmul((g.cout, rows, pos), dst, true, dyb, (pos, 1), col, (1, pos), threads)
+                    matmul(
+                        (g.cout, rows, pos),
+                        dst,
+                        true,
+                        dyb,
+                        (pos, 1),
+                        col,
+                        (1, pos),
+                        threads,
+                    )
                 };
                 if g.pointwise() {
                     product(xb)
@@ -463,7 +481,16 @@ fn input_grad(g: &Geom, w: &[f32], dy: &[f32]) -> FlexTensor {
     let threads = inner_threads(g.b);
     let n = g.b * g.cin * g.h * g.w;
     let product = |dst: &mut [MaybeUninit<f32>], dyb: &[f32]| {
-        matmul((rows, pos, g.cout), dst, false, w, (1, rows), dyb, (pos, 1), threads)
+        matmul(
+            (rows, pos, g.cout),
+            dst,
+            false,
+            w,
+            (1, rows),
+            dyb,
+            (pos, 1),
+            threads,
+        )
     };
     if g.pointwise() {
         // dx is the product itself, every value written.

@@ -63,11 +63,20 @@ struct Args {
     /// weights; the protocol's pooled figure is their estimate) and copy its last weights here.
     #[arg(long, value_name = "W.safetensors")]
     release: Option<PathBuf>,
+    /// Held-out photos detected at this many tile scales (the config's tile, half of it, ...)
+    /// instead of the config's `[train.tiling] scales`: finished folds are only re-evaluated.
+    #[arg(long)]
+    tile_scales: Option<u32>,
 }
 
 fn run(a: Args) -> anyhow::Result<()> {
-    let run =
+    let mut run =
         RunConfig::from_file(&a.config).map_err(|e| cli::usage(cli::format_error(&e.into())))?;
+    if let (Some(n), Some(t)) = (a.tile_scales, run.train.tiling.as_mut()) {
+        t.scales = n;
+        t.validate()
+            .map_err(|e| cli::usage(format!("--tile-scales: {e}")))?;
+    }
     let yaml = if a.data.is_dir() {
         a.data.join("data.yaml")
     } else {
@@ -126,11 +135,12 @@ fn run(a: Args) -> anyhow::Result<()> {
         .with_context(|| format!("writing {}", json.display()))?;
     let text = format!(
         "Leave-one-photo-out on `{}` ({} photos), run config `{}`; held-out photos detected in \
-         tiles of {} px (overlap {}, full pass {}), merged.\n\n{}",
+         tiles of {} px at {} scale(s) (overlap {}, full pass {}), merged.\n\n{}",
         yaml.display(),
         fs.photos.len(),
         a.config.display(),
         report.tiling.tile,
+        report.tiling.scales,
         report.tiling.overlap,
         report.tiling.full_pass,
         report.markdown()
