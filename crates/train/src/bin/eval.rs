@@ -217,8 +217,10 @@ fn run_weights(args: &Args, weights: &Path, yaml: &Path) -> Result<()> {
         "{model_name}: {n} images of `{}`{}",
         args.split,
         tile.map_or(String::new(), |t| format!(
-            ", tiles of {} px with overlap {}",
-            t.tile, t.overlap
+            ", tiles of {} px with overlap {}{}",
+            t.sides().map(|s| s.to_string()).collect::<Vec<_>>().join(" and "),
+            t.overlap,
+            if t.full_pass { ", full pass" } else { "" }
         ))
     );
     let t_run = Instant::now();
