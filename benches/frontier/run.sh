@@ -57,6 +57,16 @@ for s in train val test; do sed "s|^|$abs/|" "$data/$s.txt" > "$runs/data/$s.txt
 printf 'path: %s\ntrain: train.txt\nval: val.txt\ntest: test.txt\nnames:\n  0: apple\n' \
     "$(cd "$runs/data" && pwd)" > "$runs/data/data.yaml"
 
+# ONNX Runtime on DIR/model-SIZE.onnx at every batch (each side's exported graph).
+ort_latency() {
+    local d=$1 s=$2 b out
+    for b in ${batches//,/ }; do
+        out="$d/latency-onnxruntime-$s-b$b.json"
+        [ -f "$out" ] || "$py" "$fr" onnx --onnx "$d/model-$s.onnx" --imgsz "$s" --batch "$b" \
+            --threads "$threads" --out "$out"
+    done
+}
+
 # Our latency: bench_predict on the checkpoint (its own config and weights), and its ONNX
 # export through ONNX Runtime.
 for ck in ${ours//,/ }; do
@@ -84,11 +94,7 @@ PY
         done
         [ -f "$d/model-$s.onnx" ] || "$bin/export" --weights "$ck" --imgsz "$s" --dynamic-batch \
             --out "$d/model-$s.onnx"
-        for b in ${batches//,/ }; do
-            out="$d/latency-onnxruntime-$s-b$b.json"
-            [ -f "$out" ] || "$py" "$fr" onnx --onnx "$d/model-$s.onnx" --imgsz "$s" --batch "$b" \
-                --threads "$threads" --out "$out"
-        done
+        ort_latency "$d" "$s"
     done
 done
 
@@ -124,11 +130,7 @@ for m in ${theirs//,/ }; do
         done
         [ -f "$d/model-$s.onnx" ] || "$py" "$fr" export --weights "$w" --imgsz "$s" \
             --out "$d/model-$s.onnx"
-        for b in ${batches//,/ }; do
-            out="$d/latency-onnxruntime-$s-b$b.json"
-            [ -f "$out" ] || "$py" "$fr" onnx --onnx "$d/model-$s.onnx" --imgsz "$s" --batch "$b" \
-                --threads "$threads" --out "$out"
-        done
+        ort_latency "$d" "$s"
     done
 done
 

@@ -369,6 +369,18 @@ fn with_scratch<R>(n: usize, f: impl FnOnce(&mut [f32]) -> R) -> R {
     r
 }
 
+/// Runs `f` on `im2col(xb)` of one image: `xb` itself for a 1x1 stride-1 conv, else the
+/// thread's scratch buffer filled by [`im2col`].
+fn with_col<R>(g: &Geom, xb: &[f32], f: impl FnOnce(&[f32]) -> R) -> R {
+    if g.pointwise() {
+        return f(xb);
+    }
+    with_scratch(g.rows() * g.positions(), |col| {
+        im2col(g, xb, col);
+        f(col)
+    })
+}
+
 /// Threads inside one product: the pool's when images are too few to share out.
 fn inner_threads(images: usize) -> usize {
     let pool = rayon::current_num_threads();
@@ -389,7 +401,7 @@ fn forward(g: &Geom, x: &[f32], w: &[f32], bias: &[f32]) -> FlexTensor {
                     v.write(b);
                 });
             }
-            let mut product = |col: &[f32]| {
+            with_col(g, xb, |col| {
                 matmul(
                     (g.cout, pos, rows),
                     yb,
@@ -400,15 +412,7 @@ fn forward(g: &Geom, x: &[f32], w: &[f32], bias: &[f32]) -> FlexTensor {
                     (pos, 1),
                     threads,
                 )
-            };
-            if g.pointwise() {
-                product(xb)
-            } else {
-                with_scratch(rows * pos, |col| {
-                    im2col(g, xb, col);
-                    product(col)
-                })
-            }
+            })
         });
     // SAFETY: the bias rows cover every value of y (bias has Cout values).
     tensor(unsafe { assume_init(y) }, vec![g.b, g.cout, g.ho, g.wo])
@@ -443,11 +447,10 @@ fn weight_grad(g: &Geom, x: &[f32], dy: &[f32]) -> FlexTensor {
         .fold(
             || vec![0.0f32; g.cout * rows],
             |mut dw, (xb, dyb)| {
-                let mut product = |col: &[f32]| {
-                    let dst = init(&mut dw);
+                with_col(g, xb, |col| {
                     matmul(
                         (g.cout, rows, pos),
-                        dst,
+                        init(&mut dw),
                         true,
                         dyb,
                         (pos, 1),
@@ -455,15 +458,7 @@ fn weight_grad(g: &Geom, x: &[f32], dy: &[f32]) -> FlexTensor {
                         (1, pos),
                         threads,
                     )
-                };
-                if g.pointwise() {
-                    product(xb)
-                } else {
-                    with_scratch(rows * pos, |col| {
-                        im2col(g, xb, col);
-                        product(col)
-                    })
-                }
+                });
                 dw
             },
         )

@@ -218,7 +218,10 @@ fn run_weights(args: &Args, weights: &Path, yaml: &Path) -> Result<()> {
         args.split,
         tile.map_or(String::new(), |t| format!(
             ", tiles of {} px with overlap {}{}",
-            t.sides().map(|s| s.to_string()).collect::<Vec<_>>().join(" and "),
+            t.sides()
+                .map(|s| s.to_string())
+                .collect::<Vec<_>>()
+                .join(" and "),
             t.overlap,
             if t.full_pass { ", full pass" } else { "" }
         ))
