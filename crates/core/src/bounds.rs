@@ -96,6 +96,9 @@ pub const MAX_IMGSZ: u64 = 8192;
 /// Largest class count of a model (COCO has 80, Open Images 601, LVIS 1203).
 pub const MAX_CLASSES: u64 = 10_000;
 
+/// Most tile scales of the panorama mode (each halves the tile side: 4 span 8x).
+pub const MAX_TILE_SCALES: u64 = 4;
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -5,6 +5,7 @@
 //! - [`bounds`]: the bounds policy: every size-like or float input is checked against a
 //!   named range, and the error names the field, the value and the range.
 //! - [`tiles`]: panorama tile geometry (tile starts, the grid of tiles of an image).
+//! - [`hash`]: SplitMix64's integer mix (seeds, hashed test values).
 //! - [`cli`]: the CLI edge: one error printer and one exit-code policy for every binary
 //!   (0 ok, 1 runtime error, 2 usage error).
 
@@ -13,6 +14,7 @@
 pub mod bounds;
 pub mod cli;
 pub mod geometry;
+pub mod hash;
 pub mod tiles;
 
 pub use bounds::BoundsError;

@@ -4,13 +4,7 @@
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-/// SplitMix64 finaliser: a bijective mix that spreads nearby inputs far apart.
-pub fn splitmix64(mut z: u64) -> u64 {
-    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
+pub use citrus_core::hash::splitmix64;
 
 /// Seed for stream `parts` under `seed` (order matters).
 pub fn derive_seed(seed: u64, parts: &[u64]) -> u64 {

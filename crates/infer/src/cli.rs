@@ -88,14 +88,9 @@ impl TileArgs {
     /// The tile settings, or `None` without `--tile`; checked. `--tile auto` reads the
     /// tiling recorded in `weights` (an error naming the file when it records none).
     pub fn config(&self, weights: &Path) -> Result<Option<TileConfig>> {
-        let (tile, overlap, full_pass, scales) = match self.tile {
+        let base = match self.tile {
             None => return Ok(None),
-            Some(TileSide::Px(px)) => (
-                px,
-                self.overlap.unwrap_or(0.2),
-                self.full_pass,
-                self.tile_scales.unwrap_or(1),
-            ),
+            Some(TileSide::Px(px)) => TileConfig::new(px, 0.2),
             Some(TileSide::Auto) => {
                 let Some(h) = checkpoint::tiling_hint(weights)? else {
                     bail!(
@@ -104,19 +99,14 @@ impl TileArgs {
                         checkpoint::TILING_KEY
                     );
                 };
-                (
-                    h.tile,
-                    self.overlap.unwrap_or(h.overlap),
-                    self.full_pass || h.full_pass,
-                    self.tile_scales.unwrap_or(h.scales),
-                )
+                TileConfig::from_hint(&h)
             }
         };
+        // The flags given override the checkpoint's (or the defaults).
         let cfg = TileConfig {
-            tile,
-            overlap,
-            full_pass,
-            scales,
+            overlap: self.overlap.unwrap_or(base.overlap),
+            full_pass: self.full_pass || base.full_pass,
+            scales: self.tile_scales.unwrap_or(base.scales),
             batch: self.tile_batch,
             merge: MergeConfig {
                 postprocess: self.merge,
@@ -126,6 +116,7 @@ impl TileArgs {
                 cross_tile_only: !self.merge_within_tiles,
                 cut_aware: !self.union_all,
             },
+            ..base
         };
         cfg.validate()?;
         Ok(Some(cfg))

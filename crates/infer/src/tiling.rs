@@ -15,7 +15,8 @@
 
 use anyhow::{Result, ensure};
 use citrus_core::Detection;
-use citrus_core::bounds::{self, MAX_IMGSZ};
+use citrus_core::bounds::{self, MAX_IMGSZ, MAX_TILE_SCALES};
+use citrus_model::checkpoint::TilingHint;
 use image::RgbImage;
 use serde::{Deserialize, Serialize};
 
@@ -53,7 +54,7 @@ pub struct TileConfig {
     pub overlap: f32,
     /// Also detect the whole image letterboxed to the model size (fruit larger than a tile).
     pub full_pass: bool,
-    /// Tile sides used: `tile`, `tile / 2`, ... (this many, 1 to [`MAX_SCALES`]).
+    /// Tile sides used: `tile`, `tile / 2`, ... (this many, 1 to [`MAX_TILE_SCALES`]).
     #[serde(default = "one_scale")]
     pub scales: u32,
     /// Tiles per forward pass.
@@ -75,22 +76,26 @@ impl TileConfig {
         }
     }
 
+    /// The tiling a checkpoint records (one pass per tile, default merging).
+    pub fn from_hint(h: &TilingHint) -> Self {
+        Self {
+            full_pass: h.full_pass,
+            scales: h.scales,
+            ..Self::new(h.tile, h.overlap)
+        }
+    }
+
     /// The tile side of each scale, coarsest first.
     pub fn sides(&self) -> impl Iterator<Item = u32> + '_ {
         (0..self.scales).map(|i| self.tile >> i)
     }
 
     /// Checks the tile side (32 px up to `MAX_IMGSZ`, the finest scale's too), the scales (1
-    /// to [`MAX_SCALES`]), the overlap (a fraction in `0..1`) and the batch (1 to 256 tiles
+    /// to [`MAX_TILE_SCALES`]), the overlap (a fraction in `0..1`) and the batch (1 to 256 tiles
     /// per pass).
     pub fn validate(&self) -> Result<()> {
         bounds::in_range("tile", u64::from(self.tile), 32, MAX_IMGSZ)?;
-        bounds::in_range(
-            "tile scales",
-            u64::from(self.scales),
-            1,
-            u64::from(MAX_SCALES),
-        )?;
+        bounds::in_range("tile scales", u64::from(self.scales), 1, MAX_TILE_SCALES)?;
         let finest = self.tile >> (self.scales - 1);
         ensure!(
             finest >= 32,
@@ -107,9 +112,6 @@ impl TileConfig {
         self.merge.validate()
     }
 }
-
-/// Most tile scales (each halves the side: 4 scales span 8x).
-pub const MAX_SCALES: u32 = 4;
 
 fn one_scale() -> u32 {
     1

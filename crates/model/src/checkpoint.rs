@@ -338,7 +338,12 @@ impl TilingHint {
         use citrus_core::bounds;
         bounds::in_range("tiling.tile", self.tile as u64, 32, bounds::MAX_IMGSZ)?;
         bounds::float_in("tiling.overlap", self.overlap as f64, 0.0, 0.9)?;
-        bounds::in_range("tiling.scales", self.scales as u64, 1, 4)?;
+        bounds::in_range(
+            "tiling.scales",
+            self.scales as u64,
+            1,
+            bounds::MAX_TILE_SCALES,
+        )?;
         Ok(())
     }
 }

@@ -14,7 +14,7 @@ use anyhow::{Context, bail};
 use citrus_data::Dataset;
 use citrus_data::config::write_data_yaml;
 use citrus_data::tile_cut::{TileCut, cut_tiles};
-use citrus_infer::{MergeConfig, PredictConfig, Predictor, TileConfig};
+use citrus_infer::{PredictConfig, Predictor, TileConfig};
 use serde::Serialize;
 
 use crate::config::RunConfig;
@@ -89,14 +89,7 @@ impl FewShot {
         let Some(hint) = self.run.train.tiling else {
             bail!("the run config has no [train.tiling]: how to cut a held-out photo");
         };
-        let tiling = TileConfig {
-            tile: hint.tile,
-            overlap: hint.overlap,
-            full_pass: hint.full_pass,
-            scales: hint.scales,
-            batch: 1,
-            merge: MergeConfig::default(),
-        };
+        let tiling = TileConfig::from_hint(&hint);
         tiling.validate()?;
         let held: Vec<usize> = if self.only.is_empty() {
             (0..n).collect()
