@@ -106,6 +106,24 @@ fn every_model_backward_reaches_every_parameter() {
     }
 }
 
+/// Widths between the shipped ones (whose channel counts round differently per level) still
+/// give a network whose layers fit together, in every family and backbone: at width 0.35 the
+/// yolov7 neck once panicked on a channel mismatch.
+#[test]
+fn odd_widths_build_and_run() {
+    let device = Device::flex();
+    for name in ["ca-yolov7-n", "ca-yolov7-mobilenet", "ac-yolo-n"] {
+        for width in [0.1, 0.35, 0.45, 0.6] {
+            let mut cfg = config(name);
+            cfg.width = width;
+            cfg.depth = 0.33;
+            let model = Detector::new(&cfg, &device);
+            let maps = model.forward(Tensor::<4>::zeros([1, 3, 64, 64], &device));
+            assert_eq!(maps.len(), cfg.levels.len(), "{name} at width {width}");
+        }
+    }
+}
+
 fn tmp(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("citrus-model-test-{}", std::process::id()));
     std::fs::create_dir_all(&d).unwrap();

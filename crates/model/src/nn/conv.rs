@@ -101,8 +101,8 @@ pub fn bn_act<const D: usize>(x: Tensor<D>, bn: &BatchNorm, act: ActKind) -> Ten
 
 /// A plain convolution that also reports its FLOPs to [`flops`] when counting.
 ///
-/// In training on Flex a conv of one group runs as one autodiff op of its own
-/// ([`conv_train`]); otherwise burn's.
+/// On Flex a conv of one group without dilation runs as an op of its own ([`conv_train`]:
+/// NCHW im2col + GEMM, with its own backward in training); otherwise burn's.
 pub fn conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
     let y = match conv_train::applies(conv, &x) {
         Some(geom) => conv_train::conv2d(conv, x, geom),

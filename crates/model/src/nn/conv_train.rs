@@ -1,7 +1,8 @@
-//! The training fast path of the plain convolution (one group, no dilation, square stride and
+//! The fast path of the plain convolution (one group, no dilation, square stride and
 //! symmetric padding: every conv of a [`super::conv::ConvBnAct`], the heads, CBAM and
 //! CoordAttention): one autodiff op on Flex whose forward and backward are NCHW im2col + GEMM,
-//! images in parallel.
+//! images in parallel. Its forward also serves inference on Flex: 20-25 % off the forward of
+//! ac-yolo-n and ca-yolov7-n at 320 px against Flex's convolution.
 //!
 //! Why: Flex convolves through an NHWC transpose, per-tile im2col and a scatter back, and
 //! burn differentiates a conv with two more convolutions (the weight gradient as a conv whose
@@ -39,8 +40,22 @@ pub fn applies(conv: &Conv2d, x: &Tensor<4>) -> Option<(usize, usize, usize)> {
         PaddingConfig2d::Explicit(a, b, c, d) if a == b && b == c && c == d => a,
         _ => return None,
     };
-    let plain = conv.groups == 1 && conv.dilation == [1, 1];
-    (plain && k == kw && s == sw && fused_train::applies(x)).then_some((k, s, pad))
+    // Mismatched channels (a bug in a network's wiring) go to burn's conv, which says so.
+    let plain = conv.groups == 1 && conv.dilation == [1, 1] && x.dims()[1] == conv.weight.dims()[1];
+    let flex = fused_train::applies(x) || inference_applies(x);
+    (plain && k == kw && s == sw && flex).then_some((k, s, pad))
+}
+
+/// True where the NCHW forward also serves inference: f32 on Flex without autodiff, unless
+/// the environment sets `CITRUS_NCHW_CONV=0` (Flex's own convolution: for A/B benchmarks).
+fn inference_applies(x: &Tensor<4>) -> bool {
+    static ENABLED: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    let enabled = *ENABLED.get_or_init(|| std::env::var("CITRUS_NCHW_CONV").as_deref() != Ok("0"));
+    let device = x.device();
+    enabled
+        && x.dtype() == burn::tensor::DType::F32
+        && !device.is_autodiff()
+        && device == Device::flex()
 }
 
 /// `conv(x)` through the fast path. Callers check [`applies`], which gives `k, s, p`.
@@ -530,19 +545,41 @@ mod tests {
         }
     }
 
+    const CASES: [(usize, usize, usize, usize, usize, usize, usize, usize); 6] = [
+        (3, 5, 7, 13, 11, 3, 1, 1),
+        (2, 4, 6, 13, 12, 3, 2, 1),
+        (2, 6, 5, 9, 10, 1, 1, 0),
+        (1, 3, 4, 17, 15, 6, 2, 2),
+        (2, 4, 3, 8, 9, 5, 1, 2),
+        (2, 3, 4, 7, 7, 1, 2, 0),
+    ];
+
+    /// Without autodiff (inference) the same forward serves, and equals Flex's convolution.
+    #[test]
+    fn inference_matches_flexs_conv() {
+        let device = Device::flex();
+        for (b, cin, cout, h, w, k, s, p) in CASES {
+            let conv = Conv2dConfig::new([cin, cout], [k, k])
+                .with_stride([s, s])
+                .with_padding(PaddingConfig2d::Explicit(p, p, p, p))
+                .with_bias((h + w) % 2 == 1)
+                .init(&device);
+            let x = Tensor::<4>::random([b, cin, h, w], Distribution::Normal(0.0, 1.0), &device);
+            let geom = applies(&conv, &x).expect("the fast path applies at inference");
+            close(
+                &format!("b{b} {cin}->{cout} {h}x{w} k{k} s{s} p{p}"),
+                &to_vec(conv2d(&conv, x.clone(), geom)),
+                &to_vec(conv.forward(x)),
+            );
+        }
+    }
+
     /// Output and the gradients of input and weight equal burn's conv for the kernels,
     /// strides and paddings the networks use, odd sizes and one image as well as several.
     #[test]
     fn matches_burns_conv_and_gradients() {
         let device = Device::flex().autodiff();
-        for (b, cin, cout, h, w, k, s, p) in [
-            (3, 5, 7, 13, 11, 3, 1, 1),
-            (2, 4, 6, 13, 12, 3, 2, 1),
-            (2, 6, 5, 9, 10, 1, 1, 0),
-            (1, 3, 4, 17, 15, 6, 2, 2),
-            (2, 4, 3, 8, 9, 5, 1, 2),
-            (2, 3, 4, 7, 7, 1, 2, 0),
-        ] {
+        for (b, cin, cout, h, w, k, s, p) in CASES {
             // With a bias on every other case.
             let conv = Conv2dConfig::new([cin, cout], [k, k])
                 .with_stride([s, s])

@@ -23,10 +23,18 @@ fn pools() -> Vec<MaxPool2d> {
 }
 
 /// `[x; pool5(x); pool9(x); pool13(x)]`. Shapes: `[B, C, H, W]` -> `[B, 4C, H, W]`.
+///
+/// The 9 and 13 pools are computed as the 5 pool applied twice and three times (YOLOv5's
+/// SPPF): a stride-1 max over a window of 5 of a max over 5 is the max over 9, padding
+/// included, so the values are the same at 75 instead of 275 comparisons per output (the 13
+/// pool was 16 % of ac-yolo-n's forward).
 fn pyramid(pools: &[MaxPool2d], x: Tensor<4>) -> Tensor<4> {
-    let mut parts = vec![x.clone()];
-    parts.extend(pools.iter().map(|p| p.forward(x.clone())));
-    Tensor::cat(parts, 1)
+    debug_assert_eq!(SPP_KERNELS, [5, 9, 13]);
+    let p5 = &pools[0];
+    let a = p5.forward(x.clone());
+    let b = p5.forward(a.clone());
+    let c = p5.forward(b.clone());
+    Tensor::cat(vec![x, a, b, c], 1)
 }
 
 /// YOLOv4's SPP block on the deepest level: three convs (1x1, 3x3, 1x1), the pyramid, three
@@ -146,6 +154,28 @@ mod tests {
                 .dims(),
             [1, 16, 10, 10]
         );
+    }
+
+    #[test]
+    fn cascaded_pools_equal_the_direct_ones() {
+        let device = Device::default();
+        // Distinct values (no ties), an odd map smaller than the 13 window on one side.
+        let (h, w) = (11, 17);
+        let v: Vec<f32> = (0..2 * h * w)
+            .map(|i| ((i * 7919) % 1009) as f32 - 500.0)
+            .collect();
+        let x = Tensor::<4>::from_data(TensorData::new(v, [1, 2, h, w]), &device);
+        let got: Vec<f32> = pyramid(&pools(), x.clone())
+            .into_data()
+            .try_into_vec_as::<f32>()
+            .unwrap();
+        let mut parts = vec![x.clone()];
+        parts.extend(pools().iter().map(|p| p.forward(x.clone())));
+        let want: Vec<f32> = Tensor::cat(parts, 1)
+            .into_data()
+            .try_into_vec_as::<f32>()
+            .unwrap();
+        assert_eq!(got, want);
     }
 
     #[test]

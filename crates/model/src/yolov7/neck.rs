@@ -40,7 +40,7 @@ impl Yolov7Neck {
     /// The neck for `cfg` over backbone maps of `in_channels` (strides 8, 16, 32).
     pub fn new(cfg: &ModelConfig, in_channels: [usize; 3], device: &Device) -> Self {
         let act = cfg.act;
-        let w = WIDTHS.map(|c| cfg.ch(c));
+        let w = widths(cfg);
         let depth = 2 * cfg.n(2);
         let cba = |i, o| ConvBnActConfig::new(i, o).with_act(act).init(device);
         let elan_h = |i, h, o| {
@@ -104,6 +104,16 @@ impl Yolov7Neck {
 
     /// Channels of each output (the head's input), stride 8 first.
     pub fn out_channels(cfg: &ModelConfig) -> Vec<usize> {
-        WIDTHS.iter().map(|&c| 2 * cfg.ch(c)).collect()
+        widths(cfg).iter().map(|&c| 2 * c).collect()
     }
+}
+
+/// [`WIDTHS`] scaled by `cfg.width`: the first rounded up to a multiple of 8, each next level
+/// twice the one before, as the bottom-up path needs (an MP block doubles its input's width
+/// and is concatenated with the level above: at width 0.35 rounding each level on its own
+/// gave 48, 96, 184 and 2 x 96 + 184 channels where the ELAN expected 2 x 184).
+fn widths(cfg: &ModelConfig) -> [usize; 3] {
+    debug_assert_eq!(WIDTHS, [128, 256, 512]);
+    let w = cfg.ch(WIDTHS[0]);
+    [w, 2 * w, 4 * w]
 }
