@@ -22,6 +22,6 @@ target/release/ablate --table ac-yolo "${common[@]}"
 # table's own, read back below), then the rest of the CA-YOLOv7 table.
 target/release/ablate --table ca-yolov7 --rows ca-yolov7 "${common[@]}" --out runs/ablation/ota-row
 target/release/ablate --table ca-yolov7 --rows ca-yolov7 "${common[@]:0:6}" --seeds "${CL_SEEDS:-$SEEDS}" \
-  --base configs/ablation/applebbch81-computeloss.toml \
+  --set loss.assigner=yolov5 \
   --runs runs/ablation-computeloss --out benches/ablation/computeloss
 target/release/ablate --table ca-yolov7 "${common[@]}"

@@ -141,6 +141,8 @@ pub struct AblationOptions {
     pub device: Option<String>,
     /// Only these rows (by key), in the table's order; all when empty.
     pub only: Vec<String>,
+    /// `KEY=VALUE` overrides of the base config ([`RunConfig::from_file_with`]).
+    pub sets: Vec<String>,
 }
 
 impl AblationOptions {
@@ -264,7 +266,7 @@ pub const FIGURES: [(&str, &str); 10] = [
 /// table's data, size, epochs, seed and run name. Validated (the size must suit every row's
 /// stride).
 pub fn row_config(opts: &AblationOptions, row: &Row, seed: u64) -> anyhow::Result<RunConfig> {
-    let mut cfg = RunConfig::from_file(&opts.base)?;
+    let mut cfg = RunConfig::from_file_with(&opts.base, &opts.sets)?;
     cfg.model = ModelConfig::from_file(opts.configs.join(row.config))?;
     cfg.train.name = run_name(row, seed);
     cfg.train.data = opts.data.clone();
@@ -276,13 +278,24 @@ pub fn row_config(opts: &AblationOptions, row: &Row, seed: u64) -> anyhow::Resul
     Ok(cfg)
 }
 
+/// The base config as the report names it: its path, and the overrides applied to it.
+fn base_name(opts: &AblationOptions) -> String {
+    let mut name = opts.base.display().to_string();
+    for set in &opts.sets {
+        name += &format!(" --set {set}");
+    }
+    name
+}
+
 fn run_name(row: &Row, seed: u64) -> String {
     format!("{}-s{seed}", row.key)
 }
 
 /// The seeds of a table: the base config's seed and the next ones.
 pub fn seeds(opts: &AblationOptions) -> anyhow::Result<Vec<u64>> {
-    let base = RunConfig::from_file(&opts.base)?.train.seed;
+    let base = RunConfig::from_file_with(&opts.base, &opts.sets)?
+        .train
+        .seed;
     Ok((0..opts.seeds as u64).map(|k| base + k).collect())
 }
 
@@ -476,7 +489,7 @@ pub fn run_table(opts: &AblationOptions) -> anyhow::Result<TableReport> {
     let report = TableReport {
         table: opts.table.name().into(),
         data: opts.data.clone(),
-        base: opts.base.display().to_string(),
+        base: base_name(opts),
         imgsz: opts.imgsz,
         epochs: opts.epochs,
         seeds,
@@ -496,7 +509,9 @@ pub fn run_table(opts: &AblationOptions) -> anyhow::Result<TableReport> {
 /// A table needs a test split: checked before any training.
 fn check_test_split(opts: &AblationOptions) -> anyhow::Result<()> {
     if opts.data == "synthetic" {
-        let s = RunConfig::from_file(&opts.base)?.train.synth;
+        let s = RunConfig::from_file_with(&opts.base, &opts.sets)?
+            .train
+            .synth;
         if s.test_fraction <= 0.0 {
             bail!(
                 "{}: [train.synth] test_fraction is 0: the synthetic orchard would have no \
@@ -596,6 +611,7 @@ mod tests {
             out: "out".into(),
             device: None,
             only: only.iter().map(|k| k.to_string()).collect(),
+            sets: vec![],
         };
         let keys = |o: &AblationOptions| -> Vec<&'static str> {
             o.rows().unwrap().iter().map(|r| r.key).collect()

@@ -238,6 +238,9 @@ pub enum RunConfigError {
         /// The dataset.
         yaml: PathBuf,
     },
+    /// A `--set KEY=VALUE` override that cannot be applied.
+    #[error("--set {0}")]
+    Set(String),
     /// One of the above, in this file.
     #[error("invalid config {}", path.display())]
     InFile {
@@ -348,6 +351,14 @@ fn below_one(name: &str, value: f64) -> Result<(), BoundsError> {
 impl RunConfig {
     /// Reads and validates a config file.
     pub fn from_file(path: impl AsRef<Path>) -> Result<Self, RunConfigError> {
+        Self::from_file_with(path, &[])
+    }
+
+    /// Reads a config file with `KEY=VALUE` overrides applied (the `--set` of `train` and
+    /// `ablate`), then validates it. `KEY` is a field's dotted path (`loss.assigner`,
+    /// `train.lr0`); `VALUE` is TOML (`0.01`, `true`, `[3, 4, 5]`, `"x"`), a bare word read as
+    /// a string (`yolov5`). An unknown key is refused by the schema, as in the file.
+    pub fn from_file_with(path: impl AsRef<Path>, sets: &[String]) -> Result<Self, RunConfigError> {
         let path = path.as_ref();
         let in_file = |e: RunConfigError| RunConfigError::InFile {
             path: path.to_path_buf(),
@@ -357,8 +368,25 @@ impl RunConfig {
             path: path.to_path_buf(),
             source,
         })?;
-        let cfg: RunConfig = toml::from_str(&text)
-            .map_err(|e| in_file(RunConfigError::Parse(toml_error_line(&text, &e))))?;
+        let cfg: RunConfig = if sets.is_empty() {
+            toml::from_str(&text)
+                .map_err(|e| in_file(RunConfigError::Parse(toml_error_line(&text, &e))))?
+        } else {
+            let mut doc: toml::Table = toml::from_str(&text)
+                .map_err(|e| in_file(RunConfigError::Parse(toml_error_line(&text, &e))))?;
+            for s in sets {
+                apply_set(&mut doc, s)?;
+            }
+            toml::Value::Table(doc)
+                .try_into()
+                .map_err(|e: toml::de::Error| {
+                    let with = sets.join(" ");
+                    in_file(RunConfigError::Parse(format!(
+                        "{} (with --set {with})",
+                        e.message()
+                    )))
+                })?
+        };
         cfg.validate().map_err(in_file)?;
         Ok(cfg)
     }
@@ -398,9 +426,66 @@ impl RunConfig {
     }
 }
 
+/// Sets `doc[a][b]... = value` for one `a.b...=value` override, making missing tables.
+fn apply_set(doc: &mut toml::Table, set: &str) -> Result<(), RunConfigError> {
+    let bad = |why: String| RunConfigError::Set(format!("{set:?}: {why}"));
+    let (key, value) = set
+        .split_once('=')
+        .ok_or_else(|| bad("expected KEY=VALUE (e.g. loss.assigner=yolov5)".into()))?;
+    let parts: Vec<&str> = key.trim().split('.').collect();
+    if parts.iter().any(|p| p.is_empty()) {
+        return Err(bad(format!("{key:?} is not a dotted field name")));
+    }
+    let value = value.trim();
+    // TOML first (numbers, booleans, arrays, quoted strings), else the word as a string.
+    let value = toml::from_str::<toml::Table>(&format!("v = {value}"))
+        .ok()
+        .and_then(|mut t| t.remove("v"))
+        .unwrap_or_else(|| toml::Value::String(value.to_string()));
+    let (last, tables) = parts.split_last().expect("split gives one part at least");
+    let mut t = doc;
+    for (i, p) in tables.iter().enumerate() {
+        t = t
+            .entry(p.to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()))
+            .as_table_mut()
+            .ok_or_else(|| bad(format!("{} is a value, not a table", parts[..=i].join("."))))?;
+    }
+    t.insert(last.to_string(), value);
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn set_overrides_fields_and_refuses_unknown_ones() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs");
+        let p = dir.join("applebbch81.toml");
+        let set = |s: &[&str]| {
+            RunConfig::from_file_with(&p, &s.iter().map(|x| x.to_string()).collect::<Vec<_>>())
+        };
+        let base = RunConfig::from_file(&p).unwrap();
+        let c = set(&["loss.assigner=yolov5", "train.lr0=0.01", "model.cbam=false"]).unwrap();
+        assert_eq!(c.train.lr0, 0.01);
+        assert!(!c.model.cbam);
+        assert_eq!(c.loss.assigner, Some(crate::loss::config::Assigner::Yolov5));
+        assert_ne!(c, base);
+        // Overrides are validated like the file's own values, under their field's name.
+        // The whole chain, as the binaries print it.
+        let err = |s: &[&str]| format!("{:#}", anyhow::Error::from(set(s).unwrap_err()));
+        let e = err(&["train.lr0=-1"]);
+        assert!(e.contains("train.lr0"), "{e}");
+        let e = err(&["loss.assigne=yolov5"]);
+        assert!(e.contains("assigne") && e.contains("--set"), "{e}");
+        let e = err(&["train.lr0"]);
+        assert!(e.contains("KEY=VALUE"), "{e}");
+        let e = err(&["train..lr0=1"]);
+        assert!(e.contains("dotted"), "{e}");
+        let e = err(&["train.lr0.x=1"]);
+        assert!(e.contains("train.lr0 is a value"), "{e}");
+    }
 
     fn default_text() -> String {
         std::fs::read_to_string(

@@ -100,6 +100,7 @@ fn ca_yolov7_table_trains_resumes_and_reports() {
         out: tmp.join("out"),
         device: None,
         only: vec![],
+        sets: vec![],
     };
     // An interrupted run: row 2 (CA-YOLOv7), seed 1, stopped after epoch 1 of 2.
     let row = Table::CaYolov7.rows()[1];
@@ -301,6 +302,21 @@ fn bad_flags_are_usage_errors() {
         err.contains("--rows") && err.contains("\"yolov4\"") && err.contains("ca-yolov7-mobilenet"),
         "{err}"
     );
+    // A misspelt --set key is refused by the config schema, before any training.
+    let (code, err) = run(&[
+        &[
+            "--table",
+            "ca-yolov7",
+            "--imgsz",
+            "64",
+            "--set",
+            "loss.assigne=yolov5",
+        ],
+        &common[..],
+    ]
+    .concat());
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("assigne") && err.contains("--set"), "{err}");
     assert!(!tmp.join("runs").exists() && !tmp.join("out").exists());
     std::fs::remove_dir_all(&tmp).unwrap();
 }
@@ -333,6 +349,7 @@ fn ac_yolo_table_runs_every_row() {
         out: tmp.join("out"),
         device: None,
         only: vec![],
+        sets: vec![],
     };
     let (stdout, _) = ablate(
         &["--table", "ac-yolo", "--imgsz", "64", "--epochs", "1"],

@@ -60,10 +60,14 @@ struct Args {
     /// Backend: flex (default, CPU), or wgpu / ndarray when built with that feature.
     #[arg(long)]
     device: Option<String>,
-    /// Only these rows, by key (comma-separated; e.g. `ca-yolov7` with a `--base` that sets
-    /// `[loss] assigner`, for one row under another setting). All rows by default.
+    /// Only these rows, by key (comma-separated; e.g. `ca-yolov7` with `--set
+    /// loss.assigner=yolov5`, for one row under another setting). All rows by default.
     #[arg(long, value_delimiter = ',')]
     rows: Vec<String>,
+    /// Override a field of the base config, `KEY=VALUE` (e.g. `--set loss.assigner=yolov5`);
+    /// repeatable.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    sets: Vec<String>,
 }
 
 fn main() -> ExitCode {
@@ -97,6 +101,7 @@ fn run(a: Args) -> anyhow::Result<()> {
         out: a.out,
         device: a.device,
         only: a.rows,
+        sets: a.sets,
     };
     opts.rows()
         .map_err(|e| cli::usage(format!("--rows: {e}")))?;

@@ -51,6 +51,10 @@ struct Args {
     /// Backend: flex (default, CPU), or wgpu / ndarray when built with that feature.
     #[arg(long)]
     device: Option<String>,
+    /// Override a field of the config, `KEY=VALUE` (e.g. `--set train.lr0=0.002`,
+    /// `--set loss.assigner=yolov5`); repeatable. Not with --resume (a run keeps its config).
+    #[arg(long = "set", value_name = "KEY=VALUE", conflicts_with = "resume")]
+    sets: Vec<String>,
 }
 
 fn main() -> ExitCode {
@@ -68,7 +72,7 @@ fn config_errors_are_usage(e: anyhow::Error) -> anyhow::Error {
 
 /// The config with the command line's overrides, each checked under its flag's name.
 fn config(a: &Args) -> anyhow::Result<RunConfig> {
-    let mut cfg = RunConfig::from_file(&a.config)?;
+    let mut cfg = RunConfig::from_file_with(&a.config, &a.sets)?;
     if let Some(e) = a.epochs {
         bounds::in_range("--epochs", e as u64, 1, MAX_EPOCHS).map_err(cli::usage)?;
         cfg.train.epochs = e;
