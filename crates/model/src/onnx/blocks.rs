@@ -116,11 +116,20 @@ impl FoldedConv {
 /// The activation as ONNX ops, equal to [`ActKind::forward_generic`].
 pub fn act(g: &mut Graph, kind: ActKind, x: &str) -> String {
     match kind {
-        // Mish is an operator only from opset 18: x * tanh(softplus(x)).
+        // Mish is an operator only from opset 18. x tanh(softplus(x)) = x n / (n + 2) with
+        // n = e (e + 2), e = exp(x): the same function through ops ONNX Runtime vectorises
+        // (its Softplus was 60 % of ac-yolo-n's time there). exp's argument is capped at 20,
+        // where n / (n + 2) is already 1 in f32, so nothing overflows.
         ActKind::Mish => {
-            let sp = g.op("Softplus", &[x], vec![]);
-            let t = g.op("Tanh", &[&sp], vec![]);
-            g.op("Mul", &[x, &t], vec![])
+            let cap = g.scalar(20.0);
+            let xc = g.op("Min", &[x, &cap], vec![]);
+            let e = g.op("Exp", &[&xc], vec![]);
+            let two = g.scalar(2.0);
+            let e2 = g.op("Add", &[&e, &two], vec![]);
+            let n = g.op("Mul", &[&e, &e2], vec![]);
+            let d = g.op("Add", &[&n, &two], vec![]);
+            let r = g.op("Div", &[&n, &d], vec![]);
+            g.op("Mul", &[x, &r], vec![])
         }
         ActKind::Silu => {
             let s = g.op("Sigmoid", &[x], vec![]);

@@ -23,7 +23,7 @@ use thiserror::Error;
 use crate::detector::Detector;
 use proto::{Dim, ModelProto, ValueInfo};
 
-/// The opset written (Softplus, HardSigmoid, Resize-13, Split-13 with its sizes as an input,
+/// The opset written (HardSigmoid, Resize-13, Split-13 with its sizes as an input,
 /// ReduceMean/ReduceMax with `axes` as an attribute).
 pub const OPSET: i64 = 17;
 /// Name of the graph's input.
