@@ -199,7 +199,8 @@ def load_runs(runs):
             # Both OpenMP wait policies were run: keep the faster (the peer at its best).
             if best is None or t["median_ms_per_image"] < best["median_ms_per_image"]:
                 m["latency"][key] = t
-            m.setdefault("params", t.get("params"))
+            if m.get("params") is None:  # ONNX Runtime's files do not know it
+                m["params"] = t.get("params")
         models.append(m)
     return models
 
@@ -252,7 +253,8 @@ def cmd_report(a):
         x = ms(m, "native-320-b1") or ms(m, "onnxruntime-320-b1")
         if x is not None:
             ax.annotate(m["name"], (x, m["map50_95"]), textcoords="offset points", xytext=(5, 4))
-    ax.set_xlim(left=0)
+    # Room on the right for the last point's label.
+    ax.set_xlim(0, ax.get_xlim()[1] * 1.3)
     ax.set_xlabel("ms per image, batch 1, 320 px, 2 threads\n"
                   "filled: ours on Flex, ultralytics on PyTorch fused; hollow: ONNX Runtime")
     ax.set_ylabel("applebbch81 test mAP50-95")
