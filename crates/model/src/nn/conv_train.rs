@@ -554,20 +554,34 @@ mod tests {
         (2, 3, 4, 7, 7, 1, 2, 0),
     ];
 
+    /// The conv of one case (a bias on every other case), a random input for it and the
+    /// case's name.
+    fn case(
+        (b, cin, cout, h, w, k, s, p): (usize, usize, usize, usize, usize, usize, usize, usize),
+        device: &Device,
+    ) -> (Conv2d, Tensor<4>, String) {
+        let conv = Conv2dConfig::new([cin, cout], [k, k])
+            .with_stride([s, s])
+            .with_padding(PaddingConfig2d::Explicit(p, p, p, p))
+            .with_bias((h + w) % 2 == 1)
+            .init(device);
+        let x = Tensor::<4>::random([b, cin, h, w], Distribution::Normal(0.0, 1.0), device);
+        (
+            conv,
+            x,
+            format!("b{b} {cin}->{cout} {h}x{w} k{k} s{s} p{p}"),
+        )
+    }
+
     /// Without autodiff (inference) the same forward serves, and equals Flex's convolution.
     #[test]
     fn inference_matches_flexs_conv() {
         let device = Device::flex();
-        for (b, cin, cout, h, w, k, s, p) in CASES {
-            let conv = Conv2dConfig::new([cin, cout], [k, k])
-                .with_stride([s, s])
-                .with_padding(PaddingConfig2d::Explicit(p, p, p, p))
-                .with_bias((h + w) % 2 == 1)
-                .init(&device);
-            let x = Tensor::<4>::random([b, cin, h, w], Distribution::Normal(0.0, 1.0), &device);
+        for c in CASES {
+            let (conv, x, what) = case(c, &device);
             let geom = applies(&conv, &x).expect("the fast path applies at inference");
             close(
-                &format!("b{b} {cin}->{cout} {h}x{w} k{k} s{s} p{p}"),
+                &what,
                 &to_vec(conv2d(&conv, x.clone(), geom)),
                 &to_vec(conv.forward(x)),
             );
@@ -579,14 +593,8 @@ mod tests {
     #[test]
     fn matches_burns_conv_and_gradients() {
         let device = Device::flex().autodiff();
-        for (b, cin, cout, h, w, k, s, p) in CASES {
-            // With a bias on every other case.
-            let conv = Conv2dConfig::new([cin, cout], [k, k])
-                .with_stride([s, s])
-                .with_padding(PaddingConfig2d::Explicit(p, p, p, p))
-                .with_bias((h + w) % 2 == 1)
-                .init(&device);
-            let x0 = Tensor::<4>::random([b, cin, h, w], Distribution::Normal(0.0, 1.0), &device);
+        for c in CASES {
+            let (conv, x0, what) = case(c, &device);
             let (xa, xb) = (
                 x0.clone().detach().require_grad(),
                 x0.detach().require_grad(),
@@ -594,7 +602,6 @@ mod tests {
             let geom = applies(&conv, &xa).expect("the fast path applies");
             let ya = conv2d(&conv, xa.clone(), geom);
             let yb = conv.forward(xb.clone());
-            let what = format!("b{b} {cin}->{cout} {h}x{w} k{k} s{s} p{p}");
             close(
                 &format!("{what} y"),
                 &to_vec(ya.clone()),
