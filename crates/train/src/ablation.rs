@@ -23,7 +23,7 @@ use citrus_data::DataConfig;
 use citrus_model::ModelConfig;
 use serde::{Deserialize, Serialize};
 
-use crate::config::RunConfig;
+use crate::config::{RunConfig, RunConfigError, set_flags};
 use crate::trainer::{self, TrainOptions, write_atomic};
 
 /// One row of a table: a model config, trained as the others are.
@@ -146,6 +146,11 @@ pub struct AblationOptions {
 }
 
 impl AblationOptions {
+    /// The base run config with [`Self::sets`] applied, validated.
+    pub fn base_config(&self) -> Result<RunConfig, RunConfigError> {
+        RunConfig::from_file_with(&self.base, &self.sets)
+    }
+
     /// The rows to run: the table's, filtered by [`Self::only`]. An unknown key is an error
     /// naming the table's keys.
     pub fn rows(&self) -> anyhow::Result<Vec<&'static Row>> {
@@ -266,7 +271,7 @@ pub const FIGURES: [(&str, &str); 10] = [
 /// table's data, size, epochs, seed and run name. Validated (the size must suit every row's
 /// stride).
 pub fn row_config(opts: &AblationOptions, row: &Row, seed: u64) -> anyhow::Result<RunConfig> {
-    let mut cfg = RunConfig::from_file_with(&opts.base, &opts.sets)?;
+    let mut cfg = opts.base_config()?;
     cfg.model = ModelConfig::from_file(opts.configs.join(row.config))?;
     cfg.train.name = run_name(row, seed);
     cfg.train.data = opts.data.clone();
@@ -280,11 +285,12 @@ pub fn row_config(opts: &AblationOptions, row: &Row, seed: u64) -> anyhow::Resul
 
 /// The base config as the report names it: its path, and the overrides applied to it.
 fn base_name(opts: &AblationOptions) -> String {
-    let mut name = opts.base.display().to_string();
-    for set in &opts.sets {
-        name += &format!(" --set {set}");
+    let path = opts.base.display().to_string();
+    if opts.sets.is_empty() {
+        path
+    } else {
+        format!("{path} {}", set_flags(&opts.sets))
     }
-    name
 }
 
 fn run_name(row: &Row, seed: u64) -> String {
@@ -293,9 +299,7 @@ fn run_name(row: &Row, seed: u64) -> String {
 
 /// The seeds of a table: the base config's seed and the next ones.
 pub fn seeds(opts: &AblationOptions) -> anyhow::Result<Vec<u64>> {
-    let base = RunConfig::from_file_with(&opts.base, &opts.sets)?
-        .train
-        .seed;
+    let base = opts.base_config()?.train.seed;
     Ok((0..opts.seeds as u64).map(|k| base + k).collect())
 }
 
@@ -509,9 +513,7 @@ pub fn run_table(opts: &AblationOptions) -> anyhow::Result<TableReport> {
 /// A table needs a test split: checked before any training.
 fn check_test_split(opts: &AblationOptions) -> anyhow::Result<()> {
     if opts.data == "synthetic" {
-        let s = RunConfig::from_file_with(&opts.base, &opts.sets)?
-            .train
-            .synth;
+        let s = opts.base_config()?.train.synth;
         if s.test_fraction <= 0.0 {
             bail!(
                 "{}: [train.synth] test_fraction is 0: the synthetic orchard would have no \

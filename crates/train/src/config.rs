@@ -380,9 +380,9 @@ impl RunConfig {
             toml::Value::Table(doc)
                 .try_into()
                 .map_err(|e: toml::de::Error| {
-                    let with = sets.join(" ");
+                    let with = set_flags(sets);
                     in_file(RunConfigError::Parse(format!(
-                        "{} (with --set {with})",
+                        "{} (with {with})",
                         e.message()
                     )))
                 })?
@@ -424,6 +424,12 @@ impl RunConfig {
     pub fn accumulate(&self) -> usize {
         ((self.train.nbs as f64 / self.train.batch as f64).round() as usize).max(1)
     }
+}
+
+/// Overrides as they are written on a command line: `--set a=1 --set b=2`.
+pub fn set_flags(sets: &[String]) -> String {
+    let flags: Vec<String> = sets.iter().map(|s| format!("--set {s}")).collect();
+    flags.join(" ")
 }
 
 /// Sets `doc[a][b]... = value` for one `a.b...=value` override, making missing tables.
