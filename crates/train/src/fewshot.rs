@@ -43,6 +43,37 @@ pub struct FewShot {
     pub only: Vec<usize>,
     /// Backend name (`flex` by default).
     pub device: Option<String>,
+    /// Source-domain images trained beside every fold's tiles, so fine-tuning does not forget
+    /// what the pretrained model knew (none: the tiles alone).
+    pub mix: Option<Mix>,
+}
+
+/// Images of another dataset added to each fold's training list, and how the tiles are
+/// weighted against them.
+#[derive(Debug, Clone)]
+pub struct Mix {
+    /// The source images (with labels beside them in the dataset's layout), absolute paths.
+    pub images: Vec<PathBuf>,
+    /// Each tile is listed this many times, so a few dozen tiles are not drowned by hundreds
+    /// of source images (>= 1).
+    pub tile_repeat: usize,
+}
+
+impl Mix {
+    /// `count` images spread evenly over `ds` (every `len/count`-th, so the pick is
+    /// deterministic and covers the whole split); all of them when `count` is 0 or larger.
+    pub fn evenly(ds: &Dataset, count: usize, tile_repeat: usize) -> Self {
+        let n = ds.samples.len();
+        let count = if count == 0 { n } else { count.min(n) };
+        let images = (0..count)
+            .map(|i| ds.samples[i * n / count.max(1)].image.clone())
+            .map(|p| std::path::absolute(&p).unwrap_or(p))
+            .collect();
+        Self {
+            images,
+            tile_repeat: tile_repeat.max(1),
+        }
+    }
 }
 
 /// The result of one fold.
@@ -126,8 +157,13 @@ impl FewShot {
     fn fold(&self, k: usize, tiling: &TileConfig, pooled: &mut Evaluator) -> anyhow::Result<Fold> {
         let dir = self.work.join(format!("fold-{k}"));
         let yaml = self.tiles(Some(k), &dir)?;
+        // Tiles are listed relative to the folder (maybe repeated), mixed-in images absolute.
         let train_tiles = std::fs::read_to_string(dir.join("tiles/train.txt"))
-            .map(|s| s.lines().count())
+            .map(|s| {
+                let tiles: std::collections::HashSet<&str> =
+                    s.lines().filter(|l| !Path::new(l).is_absolute()).collect();
+                tiles.len()
+            })
             .unwrap_or(0);
         let (last, train_seconds) = self.train_on(&yaml, &dir)?;
         let cfg = &self.run;
@@ -199,7 +235,18 @@ impl FewShot {
             bail!("{}: the photos gave no tile with a box", out.display());
         }
         let rel = |p: &PathBuf| p.strip_prefix(&out).unwrap_or(p).display().to_string();
-        let list: String = written.iter().map(|p| rel(p) + "\n").collect();
+        let tiles: String = written.iter().map(|p| rel(p) + "\n").collect();
+        let list = match &self.mix {
+            None => tiles,
+            Some(m) => {
+                let source: String = m
+                    .images
+                    .iter()
+                    .map(|p| p.display().to_string() + "\n")
+                    .collect();
+                tiles.repeat(m.tile_repeat) + &source
+            }
+        };
         let val: String = written
             .iter()
             .take(VAL_TILES)
@@ -209,6 +256,14 @@ impl FewShot {
             let p = out.join(name);
             std::fs::write(&p, text).with_context(|| format!("writing {}", p.display()))?;
         }
+        let mixed = match &self.mix {
+            None => String::new(),
+            Some(m) => format!(
+                " Each tile listed {}x, then {} source images.",
+                m.tile_repeat,
+                m.images.len()
+            ),
+        };
         let comment = match exclude {
             Some(k) => format!(
                 "Fold {k} of a leave-one-photo-out protocol: tiles of every photo of {} but {}.",
@@ -216,7 +271,7 @@ impl FewShot {
                 photo_name(&self.photos, k)
             ),
             None => format!("Tiles of every photo of {}.", self.photos.root.display()),
-        };
+        } + &mixed;
         // Written last: its presence marks the tiles complete.
         write_data_yaml(
             &yaml,

@@ -8,7 +8,7 @@ mod common;
 use citrus_data::DataConfig;
 use citrus_data::tile_cut::TileCut;
 use citrus_train::config::RunConfig;
-use citrus_train::fewshot::FewShot;
+use citrus_train::fewshot::{FewShot, Mix};
 
 #[test]
 fn every_photo_is_held_out_once_and_never_trained_on() {
@@ -66,6 +66,7 @@ mosaic = 0.0
         work: root.join("work"),
         only: vec![],
         device: None,
+        mix: None,
     };
     let report = fs.run().unwrap();
     assert_eq!(report.folds.len(), 3);
@@ -94,6 +95,22 @@ mosaic = 0.0
     let again = fs.run().unwrap();
     assert!(again.folds.iter().all(|f| f.train_seconds == 0.0));
     assert_eq!(again.pooled.map50, report.pooled.map50);
+    // A mix lists each tile `tile_repeat` times, then the source images by absolute path; the
+    // fold still counts its tiles once.
+    let mixed = FewShot {
+        work: root.join("work-mix"),
+        only: vec![0],
+        mix: Some(Mix::evenly(&photos, 2, 3)),
+        ..fs.clone()
+    };
+    let m = mixed.run().unwrap();
+    let list = std::fs::read_to_string(root.join("work-mix/fold-0/tiles/train.txt")).unwrap();
+    let (abs, rel): (Vec<&str>, Vec<&str>) = list
+        .lines()
+        .partition(|l| std::path::Path::new(l).is_absolute());
+    assert_eq!(abs.len(), 2, "{list}");
+    assert_eq!(rel.len(), 3 * m.folds[0].train_tiles, "{list}");
+    assert_eq!(m.folds[0].train_tiles, report.folds[0].train_tiles);
     // Holding out a photo that does not exist is an error.
     let bad = FewShot {
         only: vec![5],

@@ -15,7 +15,7 @@ use citrus_data::DataConfig;
 use citrus_data::tile_cut::TileCut;
 use citrus_model::alloc::CachingAlloc;
 use citrus_train::config::{RunConfig, RunConfigError};
-use citrus_train::fewshot::FewShot;
+use citrus_train::fewshot::{FewShot, Mix};
 use clap::Parser;
 
 // As `train`: reuse the step's large blocks instead of faulting them in again.
@@ -63,6 +63,20 @@ struct Args {
     /// weights; the protocol's pooled figure is their estimate) and copy its last weights here.
     #[arg(long, value_name = "W.safetensors")]
     release: Option<PathBuf>,
+    /// Also train every fold on images of this data.yaml (its `--mix-split`), the source domain
+    /// the pretrained model learnt, so the few tiles do not make it forget. Use a new `--work`
+    /// per mix: a fold's tiles folder, once written, is reused as it is.
+    #[arg(long, value_name = "DATA.yaml")]
+    mix: Option<PathBuf>,
+    /// Split of `--mix`.
+    #[arg(long, default_value = "train")]
+    mix_split: String,
+    /// How many `--mix` images, spread evenly over the split (0: all).
+    #[arg(long, default_value_t = 300)]
+    mix_images: usize,
+    /// With `--mix`: each tile listed this many times.
+    #[arg(long, default_value_t = 2)]
+    tile_repeat: usize,
     /// Held-out photos detected at this many tile scales (the config's tile, half of it, ...)
     /// instead of the config's `[train.tiling] scales`: finished folds are only re-evaluated.
     #[arg(long)]
@@ -93,6 +107,14 @@ fn run(a: Args) -> anyhow::Result<()> {
     };
     cut.validate()
         .map_err(|e| cli::usage(format!("--sides/--overlap/--min-visible: {e}")))?;
+    let mix = match &a.mix {
+        None => None,
+        Some(y) => {
+            let (ds, check) = DataConfig::from_yaml(y)?.split(&a.mix_split)?;
+            eprintln!("mix: {check}");
+            Some(Mix::evenly(&ds, a.mix_images, a.tile_repeat))
+        }
+    };
     let fs = FewShot {
         run,
         photos,
@@ -100,6 +122,7 @@ fn run(a: Args) -> anyhow::Result<()> {
         work: a.work.clone(),
         only: a.only.clone(),
         device: a.device.clone(),
+        mix,
     };
     if let Some(dest) = &a.release {
         let last = fs.train_all()?;
@@ -129,6 +152,10 @@ fn run(a: Args) -> anyhow::Result<()> {
         "data": yaml.display().to_string(),
         "sides": a.sides, "overlap": a.overlap, "min_visible": a.min_visible,
         "keep_empty": a.keep_empty,
+        "mix": a.mix.as_ref().map(|m| serde_json::json!({
+            "data": m.display().to_string(), "split": a.mix_split,
+            "images": fs.mix.as_ref().map_or(0, |m| m.images.len()), "tile_repeat": a.tile_repeat,
+        })),
         "report": report,
     });
     std::fs::write(&json, serde_json::to_string_pretty(&doc)? + "\n")
