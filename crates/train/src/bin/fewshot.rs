@@ -14,7 +14,7 @@ use citrus_core::cli;
 use citrus_data::DataConfig;
 use citrus_data::tile_cut::TileCut;
 use citrus_model::alloc::CachingAlloc;
-use citrus_train::config::{RunConfig, RunConfigError};
+use citrus_train::config::{RunConfig, RunConfigError, set_flags};
 use citrus_train::fewshot::{FewShot, Mix};
 use clap::Parser;
 
@@ -29,6 +29,10 @@ struct Args {
     /// how a held-out photo is cut).
     #[arg(long)]
     config: PathBuf,
+    /// Override a field of the config, `KEY=VALUE` (e.g. `--set train.epochs=6`); repeatable.
+    /// A finished fold is not retrained: use a new `--work` for a changed run.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    sets: Vec<String>,
     /// The photos: a data.yaml, or a folder with one.
     #[arg(long)]
     data: PathBuf,
@@ -84,8 +88,8 @@ struct Args {
 }
 
 fn run(a: Args) -> anyhow::Result<()> {
-    let mut run =
-        RunConfig::from_file(&a.config).map_err(|e| cli::usage(cli::format_error(&e.into())))?;
+    let mut run = RunConfig::from_file_with(&a.config, &a.sets)
+        .map_err(|e| cli::usage(cli::format_error(&e.into())))?;
     if let (Some(n), Some(t)) = (a.tile_scales, run.train.tiling.as_mut()) {
         t.scales = n;
         t.validate()
@@ -149,6 +153,7 @@ fn run(a: Args) -> anyhow::Result<()> {
     let md = a.out.with_extension("md");
     let doc = serde_json::json!({
         "config": a.config.display().to_string(),
+        "set": a.sets,
         "data": yaml.display().to_string(),
         "sides": a.sides, "overlap": a.overlap, "min_visible": a.min_visible,
         "keep_empty": a.keep_empty,
@@ -160,12 +165,26 @@ fn run(a: Args) -> anyhow::Result<()> {
     });
     std::fs::write(&json, serde_json::to_string_pretty(&doc)? + "\n")
         .with_context(|| format!("writing {}", json.display()))?;
+    let mut recipe = String::new();
+    if !a.sets.is_empty() {
+        recipe += &format!(" with `{}`", set_flags(&a.sets));
+    }
+    if let (Some(y), Some(m)) = (&a.mix, &fs.mix) {
+        recipe += &format!(
+            ", trained beside {} images of `{}` ({} split; each tile listed {}x)",
+            m.images.len(),
+            y.display(),
+            a.mix_split,
+            m.tile_repeat
+        );
+    }
     let text = format!(
-        "Leave-one-photo-out on `{}` ({} photos), run config `{}`; held-out photos detected in \
+        "Leave-one-photo-out on `{}` ({} photos), run config `{}`{}; held-out photos detected in \
          tiles of {} px at {} scale(s) (overlap {}, full pass {}), merged.\n\n{}",
         yaml.display(),
         fs.photos.len(),
         a.config.display(),
+        recipe,
         report.tiling.tile,
         report.tiling.scales,
         report.tiling.overlap,
