@@ -74,6 +74,14 @@ impl ConvBnActConfig {
 impl ConvBnAct {
     /// `[B, in, H, W]` -> `[B, out, ceil(H/stride), ceil(W/stride)]`.
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        // Inference on Flex: BN and the activation applied inside the conv's op.
+        if fused::applies(&x)
+            && let Some(geom) = conv_train::applies(&self.conv, &x)
+        {
+            let y = conv_train::conv_bn_act(&self.conv, &self.bn, self.act, x, geom);
+            flops::record_conv(&self.conv.weight.dims(), &y.dims());
+            return y;
+        }
         bn_act(conv2d(&self.conv, x), &self.bn, self.act)
     }
 

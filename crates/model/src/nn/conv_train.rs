@@ -19,14 +19,17 @@ use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::flex::FlexTensor;
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{Backend, Dispatch, Flex, backend_extension};
-use burn::nn::PaddingConfig2d;
 use burn::nn::conv::Conv2d;
+use burn::nn::{BatchNorm, PaddingConfig2d};
 use burn::prelude::*;
 use rayon::prelude::*;
 
 use std::cell::Cell;
 use std::mem::MaybeUninit;
+use std::ops::Range;
 
+use super::act_kind::ActKind;
+use super::fused;
 use super::fused_train::{self, assume_init, tensor, uninit, values};
 
 /// `(kernel, stride, padding)` where the fast path applies to `conv` on `x`: training on Flex
@@ -76,6 +79,101 @@ pub fn conv2d(conv: &Conv2d, x: Tensor<4>, (k, s, p): (usize, usize, usize)) -> 
         p,
     );
     Tensor::from_dispatch(out)
+}
+
+/// `act(bn(conv(x)))` at inference (Flex, no autodiff) in one op: BN (running statistics)
+/// and the activation are applied to each band of the conv's output right after its
+/// product, while it is in cache, instead of in a pass of their own. Callers check
+/// [`applies`] and that `x` has no autodiff ([`fused::applies`](super::fused::applies)).
+///
+/// Shapes: as [`conv2d`].
+pub fn conv_bn_act(
+    conv: &Conv2d,
+    bn: &BatchNorm,
+    act: ActKind,
+    x: Tensor<4>,
+    (k, s, p): (usize, usize, usize),
+) -> Tensor<4> {
+    debug_assert_eq!(conv.kernel_size, [k, k]);
+    debug_assert!(!x.device().is_autodiff());
+    let bias = match &conv.bias {
+        Some(b) => b.val(),
+        None => Tensor::zeros([conv.weight.dims()[0]], &x.device()),
+    };
+    let out = <Dispatch as ConvInferOps>::conv2d_bn_act(
+        x.into_dispatch(),
+        conv.weight.val().into_dispatch(),
+        bias.into_dispatch(),
+        bn.gamma.val().into_dispatch(),
+        bn.beta.val().into_dispatch(),
+        bn.running_mean.value().into_dispatch(),
+        bn.running_var.value().into_dispatch(),
+        bn.epsilon,
+        act,
+        s,
+        p,
+    );
+    Tensor::from_dispatch(out)
+}
+
+/// The inference conv + BN + activation as a backend extension (Flex only: training takes
+/// [`ConvTrainOps`] and BN's batch statistics).
+#[backend_extension(Flex)]
+pub trait ConvInferOps: Backend {
+    /// [`ConvTrainOps::conv2d_train`], then `act((y - mean) / sqrt(var + eps) gamma + beta)`
+    /// per output channel (`gamma`, `beta`, `mean`, `var`: `[Cout]`).
+    #[allow(clippy::too_many_arguments)]
+    fn conv2d_bn_act(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        beta: FloatTensor<Self>,
+        mean: FloatTensor<Self>,
+        var: FloatTensor<Self>,
+        epsilon: f64,
+        act: ActKind,
+        stride: usize,
+        padding: usize,
+    ) -> FloatTensor<Self>;
+}
+
+impl ConvInferOps for Flex {
+    fn conv2d_bn_act(
+        x: FlexTensor,
+        weight: FlexTensor,
+        bias: FlexTensor,
+        gamma: FlexTensor,
+        beta: FlexTensor,
+        mean: FlexTensor,
+        var: FlexTensor,
+        epsilon: f64,
+        act: ActKind,
+        stride: usize,
+        padding: usize,
+    ) -> FlexTensor {
+        let g = Geom::of(&x, &weight, stride, padding);
+        let [gamma, beta, mean, var] = [&gamma, &beta, &mean, &var].map(values);
+        let scale: Vec<f32> = gamma
+            .iter()
+            .zip(var.iter())
+            .map(|(g, v)| g / (v + epsilon as f32).sqrt())
+            .collect();
+        let shift: Vec<f32> = beta
+            .iter()
+            .zip(mean.iter())
+            .zip(&scale)
+            .map(|((b, m), s)| b - m * s)
+            .collect();
+        let post = |co: usize, v: &mut [f32]| fused::apply_wide(act, v, scale[co], shift[co]);
+        forward_then(
+            &g,
+            &values(&x),
+            &values(&weight),
+            &values(&bias),
+            Some(&post),
+        )
+    }
 }
 
 /// The convolution as a backend extension (Flex, and Flex under autodiff).
@@ -233,15 +331,15 @@ struct Span {
     first: usize,
 }
 
-/// Calls `f(r, oh, span)` for every row `r` of the im2col matrix and output row `oh`, `span`
-/// being `None` where the input row lies in the padding. The one place of the index
+/// Calls `f(r, oh, span)` for every row `r` of the im2col matrix and output row `oh` in `ohs`,
+/// `span` being `None` where the input row lies in the padding. The one place of the index
 /// arithmetic [`im2col`] and [`col2im`] share.
-fn for_each_span(g: &Geom, mut f: impl FnMut(usize, usize, Option<Span>)) {
+fn for_each_span(g: &Geom, ohs: Range<usize>, mut f: impl FnMut(usize, usize, Option<Span>)) {
     let k = g.k;
     for r in 0..g.rows() {
         let (ci, kh, kw) = (r / (k * k), (r / k) % k, r % k);
         let (lo, hi) = g.valid_cols(kw);
-        for oh in 0..g.ho {
+        for oh in ohs.clone() {
             let ih = (oh * g.s + kh) as isize - g.p as isize;
             let inside = ih >= 0 && ih < g.h as isize && lo < hi;
             let span = inside.then(|| Span {
@@ -258,9 +356,15 @@ fn for_each_span(g: &Geom, mut f: impl FnMut(usize, usize, Option<Span>)) {
 /// `col = im2col(x)` of one image: row `(ci, kh, kw)` holds `x[ci, oh s + kh - p, ow s + kw - p]`
 /// over the output positions, zero outside the image. Every value of `col` is written.
 fn im2col(g: &Geom, x: &[f32], col: &mut [f32]) {
-    let (pos, wo) = (g.positions(), g.wo);
-    for_each_span(g, |r, oh, span| {
-        let out = &mut col[r * pos + oh * wo..][..wo];
+    im2col_band(g, x, 0..g.ho, col)
+}
+
+/// [`im2col`] of the output rows `ohs` only: `col` is `[Cin k k, ohs.len() Wo]`.
+fn im2col_band(g: &Geom, x: &[f32], ohs: Range<usize>, col: &mut [f32]) {
+    let (first_oh, wo) = (ohs.start, g.wo);
+    let pos = ohs.len() * wo;
+    for_each_span(g, ohs, |r, oh, span| {
+        let out = &mut col[r * pos + (oh - first_oh) * wo..][..wo];
         let Some(Span {
             offset,
             lo,
@@ -287,7 +391,7 @@ fn im2col(g: &Geom, x: &[f32], col: &mut [f32]) {
 /// `dx += col2im(dcol)` of one image: the adjoint of [`im2col`].
 fn col2im(g: &Geom, dcol: &[f32], dx: &mut [f32]) {
     let (pos, wo) = (g.positions(), g.wo);
-    for_each_span(g, |r, oh, span| {
+    for_each_span(g, 0..g.ho, |r, oh, span| {
         let Some(Span {
             offset,
             lo,
@@ -328,25 +432,58 @@ fn matmul(
     assert!(dst.len() >= m * n);
     assert!(m == 0 || k == 0 || lhs.len() > (m - 1) * lhs_rs + (k - 1) * lhs_cs);
     assert!(k == 0 || n == 0 || rhs.len() > (k - 1) * rhs_rs + (n - 1) * rhs_cs);
+    // SAFETY: the asserts above keep every element the strides reach inside the slices.
+    unsafe {
+        gemm_raw(
+            (m, n, k),
+            dst.as_mut_ptr().cast::<f32>(),
+            n,
+            accumulate,
+            lhs.as_ptr(),
+            (lhs_rs, lhs_cs),
+            rhs.as_ptr(),
+            (rhs_rs, rhs_cs),
+            threads,
+        )
+    }
+}
+
+/// [`matmul`] on raw pointers, `dst` rows `dst_rs` apart (a band of a wider matrix).
+///
+/// # Safety
+/// Every element the sizes and strides reach must be inside its allocation, and nothing else
+/// may access `dst`'s elements meanwhile.
+#[allow(clippy::too_many_arguments)]
+unsafe fn gemm_raw(
+    (m, n, k): (usize, usize, usize),
+    dst: *mut f32,
+    dst_rs: usize,
+    accumulate: bool,
+    lhs: *const f32,
+    (lhs_rs, lhs_cs): (usize, usize),
+    rhs: *const f32,
+    (rhs_rs, rhs_cs): (usize, usize),
+    threads: usize,
+) {
     let par = if threads > 1 {
         gemm::Parallelism::Rayon(threads)
     } else {
         gemm::Parallelism::None
     };
-    // SAFETY: the asserts above keep every element the strides reach inside the slices.
+    // SAFETY: the caller's promise.
     unsafe {
         gemm::gemm(
             m,
             n,
             k,
-            dst.as_mut_ptr().cast::<f32>(),
+            dst,
             1,
-            n as isize,
+            dst_rs as isize,
             accumulate,
-            lhs.as_ptr(),
+            lhs,
             lhs_cs as isize,
             lhs_rs as isize,
-            rhs.as_ptr(),
+            rhs,
             rhs_cs as isize,
             rhs_rs as isize,
             if accumulate { 1.0 } else { 0.0 },
@@ -402,8 +539,20 @@ fn inner_threads(images: usize) -> usize {
     if images >= pool { 1 } else { pool }
 }
 
+/// What runs on each output channel's values once its product is done: `post(co, values)`.
+type Post<'a> = &'a (dyn Fn(usize, &mut [f32]) + Sync);
+
 /// `y[b] = W im2col(x[b]) + bias`, images in parallel.
 fn forward(g: &Geom, x: &[f32], w: &[f32], bias: &[f32]) -> FlexTensor {
+    forward_then(g, x, w, bias, None)
+}
+
+/// [`forward`], then `post` on each image's channels while they are fresh (fewer images than
+/// threads: in bands of output rows, [`forward_banded`]).
+fn forward_then(g: &Geom, x: &[f32], w: &[f32], bias: &[f32], post: Option<Post>) -> FlexTensor {
+    if g.b < rayon::current_num_threads() {
+        return forward_banded(g, x, w, bias, post);
+    }
     let (rows, pos) = (g.rows(), g.positions());
     let threads = inner_threads(g.b);
     let mut y = uninit(g.b * g.cout * pos);
@@ -427,10 +576,95 @@ fn forward(g: &Geom, x: &[f32], w: &[f32], bias: &[f32]) -> FlexTensor {
                     (pos, 1),
                     threads,
                 )
-            })
+            });
+            if let Some(post) = post {
+                // SAFETY: the bias and the product wrote every value of the image.
+                let yb = unsafe { &mut *(yb as *mut [MaybeUninit<f32>] as *mut [f32]) };
+                for (co, row) in yb.chunks_exact_mut(pos).enumerate() {
+                    post(co, row);
+                }
+            }
         });
     // SAFETY: the bias rows cover every value of y (bias has Cout values).
     tensor(unsafe { assume_init(y) }, vec![g.b, g.cout, g.ho, g.wo])
+}
+
+/// [`forward`] for fewer images than threads (inference at batch 1): each image's output rows
+/// are cut into bands, one job per band doing its own im2col and a one-thread product. One
+/// fork per conv instead of the threaded GEMM's several, and the im2col threaded too.
+fn forward_banded(g: &Geom, x: &[f32], w: &[f32], bias: &[f32], post: Option<Post>) -> FlexTensor {
+    let (rows, pos) = (g.rows(), g.positions());
+    let bands = rayon::current_num_threads()
+        .div_ceil(g.b)
+        .clamp(1, g.ho.max(1));
+    let image = g.cin * g.h * g.w;
+    let mut y = uninit(g.b * g.cout * pos);
+    let out = SendPtr(y.as_mut_ptr().cast::<f32>());
+    (0..g.b * bands).into_par_iter().for_each(|job| {
+        let (b, band) = (job / bands, job % bands);
+        let ohs = band * g.ho / bands..(band + 1) * g.ho / bands;
+        let (p0, n) = (ohs.start * g.wo, ohs.len() * g.wo);
+        if n == 0 {
+            return;
+        }
+        let xb = &x[b * image..][..image];
+        // SAFETY: the band's values y[b, co, p0..p0 + n] (every co) lie inside y and are
+        // written by this job alone: bands and images do not overlap.
+        let yb = unsafe { out.get().add(b * g.cout * pos + p0) };
+        for (co, &v) in bias.iter().enumerate() {
+            // SAFETY: as above; the product accumulates onto these bias values.
+            unsafe { std::slice::from_raw_parts_mut(yb.add(co * pos), n) }.fill(v);
+        }
+        // SAFETY: W is cout x rows; col is rows x n (its rows `col_rs` apart) inside its
+        // slice; yb's rows are `pos` apart inside y (above).
+        let product = |col: &[f32], col_rs: usize| unsafe {
+            assert!(col.len() >= (rows - 1) * col_rs + n);
+            gemm_raw(
+                (g.cout, n, rows),
+                yb,
+                pos,
+                true,
+                w.as_ptr(),
+                (rows, 1),
+                col.as_ptr(),
+                (col_rs, 1),
+                1,
+            )
+        };
+        if g.pointwise() {
+            product(&xb[p0..], pos);
+        } else {
+            with_scratch(rows * n, |col| {
+                im2col_band(g, xb, ohs.clone(), col);
+                product(col, n)
+            });
+        }
+        if let Some(post) = post {
+            for co in 0..g.cout {
+                // SAFETY: the band's row of channel co, written above and this job's alone.
+                post(co, unsafe {
+                    std::slice::from_raw_parts_mut(yb.add(co * pos), n)
+                });
+            }
+        }
+    });
+    // SAFETY: the bands cover every output row of every image, and each band wrote its
+    // bias values before accumulating onto them.
+    tensor(unsafe { assume_init(y) }, vec![g.b, g.cout, g.ho, g.wo])
+}
+
+/// A pointer the banded jobs share, each writing its own elements.
+#[derive(Clone, Copy)]
+struct SendPtr(*mut f32);
+// SAFETY: used only where each job writes elements no other job touches.
+unsafe impl Send for SendPtr {}
+unsafe impl Sync for SendPtr {}
+
+impl SendPtr {
+    /// The pointer (a method, so closures capture the whole `Sync` wrapper).
+    fn get(self) -> *mut f32 {
+        self.0
+    }
 }
 
 /// `dbias[co] = sum over images and positions of dy[b, co]`.
@@ -585,6 +819,68 @@ mod tests {
                 &to_vec(conv2d(&conv, x.clone(), geom)),
                 &to_vec(conv.forward(x)),
             );
+        }
+    }
+
+    /// With more threads than images the forward runs in bands of output rows: the same
+    /// values as Flex's conv, including more bands than rows (a 1-row output) and 1x1 convs.
+    #[test]
+    fn banded_forward_matches_flexs_conv() {
+        let device = Device::flex();
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(5)
+            .build()
+            .unwrap();
+        let extra = [(1, 4, 6, 3, 9, 3, 2, 0), (1, 5, 3, 11, 6, 1, 1, 0)];
+        pool.install(|| {
+            for c in CASES.into_iter().chain(extra) {
+                let (conv, x, what) = case(c, &device);
+                let geom = applies(&conv, &x).expect("the fast path applies at inference");
+                close(
+                    &what,
+                    &to_vec(conv2d(&conv, x.clone(), geom)),
+                    &to_vec(conv.forward(x)),
+                );
+            }
+        });
+    }
+
+    /// The fused inference op equals burn's conv, BN (running statistics) and activation, in
+    /// the images-in-parallel path (one thread) and the banded one (five), every activation.
+    #[test]
+    fn conv_bn_act_matches_burns_ops() {
+        use burn::module::{Param, RunningState};
+        use burn::nn::BatchNormConfig;
+        let device = Device::flex();
+        for threads in [1, 5] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            pool.install(|| {
+                for c in CASES {
+                    let (conv, x, what) = case(c, &device);
+                    let cout = conv.weight.dims()[0];
+                    let mut bn = BatchNormConfig::new(cout).with_epsilon(1e-3).init(&device);
+                    let per = |mean: f64, std: f64| {
+                        Tensor::<1>::random([cout], Distribution::Normal(mean, std), &device)
+                    };
+                    bn.gamma = Param::from_tensor(per(1.0, 0.5));
+                    bn.beta = Param::from_tensor(per(0.0, 1.0));
+                    bn.running_mean = RunningState::new(per(0.0, 1.0));
+                    bn.running_var = RunningState::new(per(0.0, 1.0).abs() + 0.05);
+                    let geom = applies(&conv, &x).expect("the fast path applies at inference");
+                    for act in ActKind::ALL {
+                        let want = act.forward_generic(bn.forward(conv.forward(x.clone())));
+                        let got = conv_bn_act(&conv, &bn, act, x.clone(), geom);
+                        close(
+                            &format!("{what} {act:?} on {threads} threads"),
+                            &to_vec(got),
+                            &to_vec(want),
+                        );
+                    }
+                }
+            });
         }
     }
 

@@ -63,7 +63,7 @@ pub fn act<const D: usize>(x: Tensor<D>, act: ActKind) -> Tensor<D> {
 
 /// `v = act(v * scale + shift)` compiled for the widest vector unit the CPU has: the crate is
 /// built for baseline x86-64 (4 lanes), AVX2 has 8 and AVX-512 16.
-fn apply_wide(act: ActKind, v: &mut [f32], scale: f32, shift: f32) {
+pub(super) fn apply_wide(act: ActKind, v: &mut [f32], scale: f32, shift: f32) {
     #[cfg(target_arch = "x86_64")]
     {
         if std::arch::is_x86_feature_detected!("avx512f") {
