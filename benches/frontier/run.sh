@@ -7,6 +7,11 @@
 #   bash benches/frontier/setup.sh                      # once: ultralytics, onnxruntime, matplotlib
 #   bash benches/frontier/run.sh [--epochs 30] [--ours A.safetensors,B.safetensors]
 #        [--theirs yolov8n,yolo11n] [--sizes 320,640] [--batches 1,8] [--threads 2] [--no-train]
+#        [--iou 0.7]
+#
+# Both sides' test predictions use the same NMS IoU, ultralytics' validation default 0.7 (on
+# applebbch81's val split it also gave our ac-yolo-n-30e a higher mAP50-95 than our own
+# default 0.6: 0.534 against 0.530).
 #
 # Resumable: every step writes one file under runs/frontier/<model>/ and is skipped when that
 # file exists (ultralytics' training resumes from its last.pt). Time it on an idle machine:
@@ -22,6 +27,7 @@ sizes=320,640
 batches=1,8
 threads=2
 train=1
+iou=0.7
 while [ $# -gt 0 ]; do
     case "$1" in
         --epochs) epochs=$2; shift 2 ;;
@@ -31,6 +37,7 @@ while [ $# -gt 0 ]; do
         --batches) batches=$2; shift 2 ;;
         --threads) threads=$2; shift 2 ;;
         --no-train) train=0; shift ;;
+        --iou) iou=$2; shift 2 ;;
         *) echo "run.sh: unknown argument $1" >&2; exit 2 ;;
     esac
 done
@@ -75,7 +82,7 @@ for ck in ${ours//,/ }; do
     mkdir -p "$d"
     if [ ! -f "$d/test-metrics.json" ]; then
         "$bin/eval" --weights "$ck" --data "$data/data.yaml" --split test --imgsz 320 \
-            --project "$d" --name eval
+            --iou "$iou" --project "$d" --name eval
         cp "$d/eval/metrics.json" "$d/test-metrics.json"
     fi
     "$py" - "$d" "$name" <<'PY'
@@ -109,7 +116,7 @@ for m in ${theirs//,/ }; do
     fi
     w="$d/weights/best.pt"
     [ -f "$d/dt-test.json" ] || "$py" "$fr" predict --weights "$w" --gt "$gt" --images "$data" \
-        --imgsz 320 --out "$d/dt-test.json"
+        --imgsz 320 --iou "$iou" --out "$d/dt-test.json"
     [ -f "$d/test-metrics.json" ] || "$bin/eval" --coco-gt "$gt" --coco-dt "$d/dt-test.json" \
         --json "$d/test-metrics.json"
     echo "{\"name\": \"$m\", \"source\": \"ultralytics\", \"epochs\": $epochs}" > "$d/model.json"

@@ -550,6 +550,9 @@ fn forward(g: &Geom, x: &[f32], w: &[f32], bias: &[f32]) -> FlexTensor {
 /// [`forward`], then `post` on each image's channels while they are fresh (fewer images than
 /// threads: in bands of output rows, [`forward_banded`]).
 fn forward_then(g: &Geom, x: &[f32], w: &[f32], bias: &[f32], post: Option<Post>) -> FlexTensor {
+    // A zero bias (every conv before a BN) is not written first: the product alone writes
+    // every value, a pass over the output saved.
+    let bias = bias.iter().any(|&b| b != 0.0).then_some(bias);
     if g.b < rayon::current_num_threads() {
         return forward_banded(g, x, w, bias, post);
     }
@@ -560,7 +563,7 @@ fn forward_then(g: &Geom, x: &[f32], w: &[f32], bias: &[f32], post: Option<Post>
         .zip(x.par_chunks(g.cin * g.h * g.w))
         .for_each(|(yb, xb)| {
             // The product accumulates onto the bias, which writes every value first.
-            for (row, &b) in yb.chunks_exact_mut(pos).zip(bias) {
+            for (row, &b) in yb.chunks_exact_mut(pos).zip(bias.unwrap_or_default()) {
                 row.iter_mut().for_each(|v| {
                     v.write(b);
                 });
@@ -569,7 +572,7 @@ fn forward_then(g: &Geom, x: &[f32], w: &[f32], bias: &[f32], post: Option<Post>
                 matmul(
                     (g.cout, pos, rows),
                     yb,
-                    true,
+                    bias.is_some(),
                     w,
                     (rows, 1),
                     col,
@@ -578,21 +581,27 @@ fn forward_then(g: &Geom, x: &[f32], w: &[f32], bias: &[f32], post: Option<Post>
                 )
             });
             if let Some(post) = post {
-                // SAFETY: the bias and the product wrote every value of the image.
+                // SAFETY: the product (onto the bias, if any) wrote every value of the image.
                 let yb = unsafe { &mut *(yb as *mut [MaybeUninit<f32>] as *mut [f32]) };
                 for (co, row) in yb.chunks_exact_mut(pos).enumerate() {
                     post(co, row);
                 }
             }
         });
-    // SAFETY: the bias rows cover every value of y (bias has Cout values).
+    // SAFETY: the product writes every value of y (the bias rows too, when there is one).
     tensor(unsafe { assume_init(y) }, vec![g.b, g.cout, g.ho, g.wo])
 }
 
 /// [`forward`] for fewer images than threads (inference at batch 1): each image's output rows
 /// are cut into bands, one job per band doing its own im2col and a one-thread product. One
 /// fork per conv instead of the threaded GEMM's several, and the im2col threaded too.
-fn forward_banded(g: &Geom, x: &[f32], w: &[f32], bias: &[f32], post: Option<Post>) -> FlexTensor {
+fn forward_banded(
+    g: &Geom,
+    x: &[f32],
+    w: &[f32],
+    bias: Option<&[f32]>,
+    post: Option<Post>,
+) -> FlexTensor {
     let (rows, pos) = (g.rows(), g.positions());
     let bands = rayon::current_num_threads()
         .div_ceil(g.b)
@@ -611,7 +620,7 @@ fn forward_banded(g: &Geom, x: &[f32], w: &[f32], bias: &[f32], post: Option<Pos
         // SAFETY: the band's values y[b, co, p0..p0 + n] (every co) lie inside y and are
         // written by this job alone: bands and images do not overlap.
         let yb = unsafe { out.get().add(b * g.cout * pos + p0) };
-        for (co, &v) in bias.iter().enumerate() {
+        for (co, &v) in bias.unwrap_or_default().iter().enumerate() {
             // SAFETY: as above; the product accumulates onto these bias values.
             unsafe { std::slice::from_raw_parts_mut(yb.add(co * pos), n) }.fill(v);
         }
@@ -623,7 +632,7 @@ fn forward_banded(g: &Geom, x: &[f32], w: &[f32], bias: &[f32], post: Option<Pos
                 (g.cout, n, rows),
                 yb,
                 pos,
-                true,
+                bias.is_some(),
                 w.as_ptr(),
                 (rows, 1),
                 col.as_ptr(),
@@ -648,8 +657,8 @@ fn forward_banded(g: &Geom, x: &[f32], w: &[f32], bias: &[f32], post: Option<Pos
             }
         }
     });
-    // SAFETY: the bands cover every output row of every image, and each band wrote its
-    // bias values before accumulating onto them.
+    // SAFETY: the bands cover every output row of every image, and each band's product
+    // wrote its values (onto its bias values, when there is a bias).
     tensor(unsafe { assume_init(y) }, vec![g.b, g.cout, g.ho, g.wo])
 }
 
