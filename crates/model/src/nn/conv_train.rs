@@ -1,16 +1,16 @@
 //! The fast path of the plain convolution (one group, no dilation, square stride and
 //! symmetric padding: every conv of a [`super::conv::ConvBnAct`], the heads, CBAM and
-//! CoordAttention): one autodiff op on Flex whose forward and backward are NCHW im2col + GEMM,
-//! images in parallel. Its forward also serves inference on Flex: 20-25 % off the forward of
-//! ac-yolo-n and ca-yolov7-n at 320 px against Flex's convolution.
+//! CoordAttention): one autodiff op on Flex whose forward and backward are NCHW im2col + GEMM.
+//! Its forward also serves inference on Flex (there with BN and the activation applied in the
+//! same op, [`conv_bn_act`]).
 //!
 //! Why: Flex convolves through an NHWC transpose, per-tile im2col and a scatter back, and
 //! burn differentiates a conv with two more convolutions (the weight gradient as a conv whose
 //! kernel is the output gradient, the input gradient as a transposed conv): together about 40 %
 //! of the training step in strided scalar copies, transposes and zero fills. Here, per image,
-//! `col = im2col(x)` (`[Cin k k, Ho Wo]`; a 1x1 stride-1 conv uses `x` itself), `y = W col`,
-//! `dW += dy colᵀ`, `dbias = sum dy` and `dx = col2im(Wᵀ dy)`, the products in the `gemm`
-//! crate Flex uses.
+//! `col = im2col(x)` (`[Cin k k, Ho Wo]`, in bands of output rows in the forward; a 1x1
+//! stride-1 conv uses `x` itself), `y = W col`, `dW += dy colᵀ`, `dbias = sum dy` and
+//! `dx = col2im(Wᵀ dy)`, the products in the `gemm` crate Flex uses.
 
 use burn::backend::autodiff::Autodiff;
 use burn::backend::autodiff::checkpoint::{base::Checkpointer, strategy::CheckpointStrategy};
@@ -542,70 +542,33 @@ fn inner_threads(images: usize) -> usize {
 /// What runs on each output channel's values once its product is done: `post(co, values)`.
 type Post<'a> = &'a (dyn Fn(usize, &mut [f32]) + Sync);
 
-/// `y[b] = W im2col(x[b]) + bias`, images in parallel.
+/// `y[b] = W im2col(x[b]) + bias`.
 fn forward(g: &Geom, x: &[f32], w: &[f32], bias: &[f32]) -> FlexTensor {
     forward_then(g, x, w, bias, None)
 }
 
-/// [`forward`], then `post` on each image's channels while they are fresh (fewer images than
-/// threads: in bands of output rows, [`forward_banded`]).
+/// Bytes of one band's im2col matrix that stay in a core's L2 cache (Zen 3 has 512 KiB, most
+/// recent Intel cores 1-2 MiB) beside the GEMM's packed panels.
+const BAND_BYTES: usize = 256 << 10;
+
+/// [`forward`], then `post` on each output channel's values while they are in cache.
+///
+/// Each image's output rows are cut into bands, one job per band: its own im2col (small
+/// enough to stay in cache, [`BAND_BYTES`]), a one-thread product, `post`. Against a
+/// whole-image im2col and one threaded GEMM per image this forks once per conv, threads the
+/// im2col and reads the im2col matrix from cache instead of memory.
 fn forward_then(g: &Geom, x: &[f32], w: &[f32], bias: &[f32], post: Option<Post>) -> FlexTensor {
     // A zero bias (every conv before a BN) is not written first: the product alone writes
     // every value, a pass over the output saved.
     let bias = bias.iter().any(|&b| b != 0.0).then_some(bias);
-    if g.b < rayon::current_num_threads() {
-        return forward_banded(g, x, w, bias, post);
-    }
     let (rows, pos) = (g.rows(), g.positions());
-    let threads = inner_threads(g.b);
-    let mut y = uninit(g.b * g.cout * pos);
-    y.par_chunks_mut(g.cout * pos)
-        .zip(x.par_chunks(g.cin * g.h * g.w))
-        .for_each(|(yb, xb)| {
-            // The product accumulates onto the bias, which writes every value first.
-            for (row, &b) in yb.chunks_exact_mut(pos).zip(bias.unwrap_or_default()) {
-                row.iter_mut().for_each(|v| {
-                    v.write(b);
-                });
-            }
-            with_col(g, xb, |col| {
-                matmul(
-                    (g.cout, pos, rows),
-                    yb,
-                    bias.is_some(),
-                    w,
-                    (rows, 1),
-                    col,
-                    (pos, 1),
-                    threads,
-                )
-            });
-            if let Some(post) = post {
-                // SAFETY: the product (onto the bias, if any) wrote every value of the image.
-                let yb = unsafe { &mut *(yb as *mut [MaybeUninit<f32>] as *mut [f32]) };
-                for (co, row) in yb.chunks_exact_mut(pos).enumerate() {
-                    post(co, row);
-                }
-            }
-        });
-    // SAFETY: the product writes every value of y (the bias rows too, when there is one).
-    tensor(unsafe { assume_init(y) }, vec![g.b, g.cout, g.ho, g.wo])
-}
-
-/// [`forward`] for fewer images than threads (inference at batch 1): each image's output rows
-/// are cut into bands, one job per band doing its own im2col and a one-thread product. One
-/// fork per conv instead of the threaded GEMM's several, and the im2col threaded too.
-fn forward_banded(
-    g: &Geom,
-    x: &[f32],
-    w: &[f32],
-    bias: Option<&[f32]>,
-    post: Option<Post>,
-) -> FlexTensor {
-    let (rows, pos) = (g.rows(), g.positions());
-    let bands = rayon::current_num_threads()
-        .div_ceil(g.b)
-        .clamp(1, g.ho.max(1));
+    let for_threads = rayon::current_num_threads().div_ceil(g.b);
+    let for_cache = if g.pointwise() {
+        1
+    } else {
+        (rows * pos * std::mem::size_of::<f32>()).div_ceil(BAND_BYTES)
+    };
+    let bands = for_threads.max(for_cache).clamp(1, g.ho.max(1));
     let image = g.cin * g.h * g.w;
     let mut y = uninit(g.b * g.cout * pos);
     let out = SendPtr(y.as_mut_ptr().cast::<f32>());
@@ -831,27 +794,34 @@ mod tests {
         }
     }
 
-    /// With more threads than images the forward runs in bands of output rows: the same
-    /// values as Flex's conv, including more bands than rows (a 1-row output) and 1x1 convs.
+    /// The forward runs in bands of output rows (for the threads, and for the cache): the
+    /// same values as Flex's conv on one thread and on five, including more bands than rows
+    /// (a 1-row output), 1x1 convs and an im2col large enough to be cut for the cache.
     #[test]
     fn banded_forward_matches_flexs_conv() {
         let device = Device::flex();
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(5)
-            .build()
-            .unwrap();
-        let extra = [(1, 4, 6, 3, 9, 3, 2, 0), (1, 5, 3, 11, 6, 1, 1, 0)];
-        pool.install(|| {
-            for c in CASES.into_iter().chain(extra) {
-                let (conv, x, what) = case(c, &device);
-                let geom = applies(&conv, &x).expect("the fast path applies at inference");
-                close(
-                    &what,
-                    &to_vec(conv2d(&conv, x.clone(), geom)),
-                    &to_vec(conv.forward(x)),
-                );
-            }
-        });
+        let extra = [
+            (1, 4, 6, 3, 9, 3, 2, 0),
+            (1, 5, 3, 11, 6, 1, 1, 0),
+            (2, 16, 8, 64, 61, 3, 1, 1),
+        ];
+        for threads in [1, 5] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            pool.install(|| {
+                for c in CASES.into_iter().chain(extra) {
+                    let (conv, x, what) = case(c, &device);
+                    let geom = applies(&conv, &x).expect("the fast path applies at inference");
+                    close(
+                        &format!("{what} on {threads} threads"),
+                        &to_vec(conv2d(&conv, x.clone(), geom)),
+                        &to_vec(conv.forward(x)),
+                    );
+                }
+            });
+        }
     }
 
     /// The fused inference op equals burn's conv, BN (running statistics) and activation, in
