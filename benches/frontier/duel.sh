@@ -5,7 +5,7 @@
 # PyTorch fused at both OpenMP wait policies. This VM drifts 10-30 % from minute to minute, so
 # one sequential pass (run.sh) can put the same network at 30 or 45 ms; alternating rounds
 # expose both sides to the same drift. Writes runs/frontier/duel/<ours>-<theirs>-<size>-b<batch>.json
-# and prints the medians over rounds.
+# and prints the medians over rounds (benches/frontier/duel-*.json: copies of results quoted in the README).
 #
 #   bash benches/frontier/duel.sh --ours checkpoints/ac-yolo-n-applebbch81-30e.safetensors \
 #        [--theirs yolov8n] [--rounds 7] [--imgsz 320] [--batch 1] [--threads 2]

@@ -245,16 +245,16 @@ def cmd_report(a):
             continue
         colour = f"C{i % 10}"
         mark = "o" if m["source"] == "citrus" else "s"
+        # Named in the legend, not beside the points: models of one accuracy overprint.
+        label = m["name"]
         for key, face in (("native-320-b1", colour), ("onnxruntime-320-b1", "none")):
             x = ms(m, key)
             if x is not None:
                 ax.scatter([x], [m["map50_95"]], marker=mark, s=55, facecolors=face,
-                           edgecolors=colour)
-        x = ms(m, "native-320-b1") or ms(m, "onnxruntime-320-b1")
-        if x is not None:
-            ax.annotate(m["name"], (x, m["map50_95"]), textcoords="offset points", xytext=(5, 4))
-    # Room on the right for the last point's label.
-    ax.set_xlim(0, ax.get_xlim()[1] * 1.3)
+                           edgecolors=colour, label=label)
+                label = None
+    ax.set_xlim(0, ax.get_xlim()[1] * 1.05)
+    ax.legend(loc="center right", fontsize=8)
     ax.set_xlabel("ms per image, batch 1, 320 px, 2 threads\n"
                   "filled: ours on Flex, ultralytics on PyTorch fused; hollow: ONNX Runtime")
     ax.set_ylabel("applebbch81 test mAP50-95")
