@@ -241,9 +241,13 @@ def cmd_report(a):
     fig, ax = plt.subplots(figsize=(7, 5))
     # Filled: each side's own runtime; hollow: the same model through ONNX Runtime.
     for i, m in enumerate(models):
-        if m.get("map50_95") is None:
-            continue
         colour = f"C{i % 10}"
+        if m.get("map50_95") is None:
+            # A config without a checkpoint at this budget: its latency as a line.
+            x = ms(m, "native-320-b1")
+            if x is not None:
+                ax.axvline(x, color=colour, ls="--", lw=1, label=f"{m['name']}: latency only")
+            continue
         mark = "o" if m["source"] == "citrus" else "s"
         # Named in the legend, not beside the points: models of one accuracy overprint.
         label = m["name"]
@@ -253,8 +257,9 @@ def cmd_report(a):
                 ax.scatter([x], [m["map50_95"]], marker=mark, s=55, facecolors=face,
                            edgecolors=colour, label=label)
                 label = None
-    ax.set_xlim(0, ax.get_xlim()[1] * 1.05)
-    ax.legend(loc="center right", fontsize=8)
+    # Log scale: the full-width configs are ten times slower than the nano ones.
+    ax.set_xscale("log")
+    ax.legend(loc="center right", fontsize=7)
     ax.set_xlabel("ms per image, batch 1, 320 px, 2 threads\n"
                   "filled: ours on Flex, ultralytics on PyTorch fused; hollow: ONNX Runtime")
     ax.set_ylabel("applebbch81 test mAP50-95")

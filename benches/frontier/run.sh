@@ -7,7 +7,10 @@
 #   bash benches/frontier/setup.sh                      # once: ultralytics, onnxruntime, matplotlib
 #   bash benches/frontier/run.sh [--epochs 30] [--ours A.safetensors,B.safetensors]
 #        [--theirs yolov8n,yolo11n] [--sizes 320,640] [--batches 1,8] [--threads 2] [--no-train]
-#        [--iou 0.7]
+#        [--iou 0.7] [--papers configs/ac-yolo.toml,configs/ca-yolov7.toml]
+#
+# The papers' own full-width configs (--papers) are timed only: no applebbch81 checkpoint of
+# them exists at this budget on 2 cores, so the plot shows their latency as a line.
 #
 # Both sides' test predictions use the same NMS IoU, ultralytics' validation default 0.7 (on
 # applebbch81's val split it also gave our ac-yolo-n-30e a higher mAP50-95 than our own
@@ -28,6 +31,7 @@ batches=1,8
 threads=2
 train=1
 iou=0.7
+papers=configs/ac-yolo.toml,configs/ca-yolov7.toml
 while [ $# -gt 0 ]; do
     case "$1" in
         --epochs) epochs=$2; shift 2 ;;
@@ -38,6 +42,7 @@ while [ $# -gt 0 ]; do
         --threads) threads=$2; shift 2 ;;
         --no-train) train=0; shift ;;
         --iou) iou=$2; shift 2 ;;
+        --papers) papers=$2; shift 2 ;;
         *) echo "run.sh: unknown argument $1" >&2; exit 2 ;;
     esac
 done
@@ -102,6 +107,23 @@ PY
         [ -f "$d/model-$s.onnx" ] || "$bin/export" --weights "$ck" --imgsz "$s" --dynamic-batch \
             --out "$d/model-$s.onnx"
         ort_latency "$d" "$s"
+    done
+done
+
+# The papers' configs: latency only (random weights time the same as trained ones).
+for cfg in ${papers//,/ }; do
+    name="$(basename "$cfg" .toml) (paper's, untrained)"
+    d="$runs/paper-$(basename "$cfg" .toml)"
+    mkdir -p "$d"
+    echo "{\"name\": \"$name\", \"source\": \"citrus\"}" > "$d/model.json"
+    for s in ${sizes//,/ }; do
+        for b in ${batches//,/ }; do
+            out="$d/latency-flex-$s-b$b.json"
+            [ -f "$out" ] && continue
+            "$bin/bench_predict" --configs "$cfg" --imgsz "$s" --batch "$b" --tile-runs 0 \
+                --runs $((b == 1 ? 10 : 3)) --warmup 1 --out "$d/bench-$s-b$b.json"
+            "$py" "$fr" bench --json "$d/bench-$s-b$b.json" --out "$out"
+        done
     done
 done
 
