@@ -66,11 +66,7 @@ fn inference_applies(x: &Tensor<4>) -> bool {
 /// Shapes: `[B, Cin, H, W]` -> `[B, Cout, (H + 2p - k) / s + 1, (W + 2p - k) / s + 1]`.
 pub fn conv2d(conv: &Conv2d, x: Tensor<4>, (k, s, p): (usize, usize, usize)) -> Tensor<4> {
     debug_assert_eq!(conv.kernel_size, [k, k]);
-    let bias = match &conv.bias {
-        Some(b) => b.val(),
-        // A constant: no gradient is computed for it.
-        None => Tensor::zeros([conv.weight.dims()[0]], &x.device()),
-    };
+    let bias = bias_or_zeros(conv, &x.device());
     let out = <Dispatch as ConvTrainOps>::conv2d_train(
         x.into_dispatch(),
         conv.weight.val().into_dispatch(),
@@ -79,6 +75,14 @@ pub fn conv2d(conv: &Conv2d, x: Tensor<4>, (k, s, p): (usize, usize, usize)) -> 
         p,
     );
     Tensor::from_dispatch(out)
+}
+
+/// The conv's bias, or zeros where it has none (a constant: no gradient is computed for it).
+fn bias_or_zeros(conv: &Conv2d, device: &Device) -> Tensor<1> {
+    match &conv.bias {
+        Some(b) => b.val(),
+        None => Tensor::zeros([conv.weight.dims()[0]], device),
+    }
 }
 
 /// `act(bn(conv(x)))` at inference (Flex, no autodiff) in one op: BN (running statistics)
@@ -96,10 +100,7 @@ pub fn conv_bn_act(
 ) -> Tensor<4> {
     debug_assert_eq!(conv.kernel_size, [k, k]);
     debug_assert!(!x.device().is_autodiff());
-    let bias = match &conv.bias {
-        Some(b) => b.val(),
-        None => Tensor::zeros([conv.weight.dims()[0]], &x.device()),
-    };
+    let bias = bias_or_zeros(conv, &x.device());
     let out = <Dispatch as ConvInferOps>::conv2d_bn_act(
         x.into_dispatch(),
         conv.weight.val().into_dispatch(),
@@ -154,17 +155,7 @@ impl ConvInferOps for Flex {
     ) -> FlexTensor {
         let g = Geom::of(&x, &weight, stride, padding);
         let [gamma, beta, mean, var] = [&gamma, &beta, &mean, &var].map(values);
-        let scale: Vec<f32> = gamma
-            .iter()
-            .zip(var.iter())
-            .map(|(g, v)| g / (v + epsilon as f32).sqrt())
-            .collect();
-        let shift: Vec<f32> = beta
-            .iter()
-            .zip(mean.iter())
-            .zip(&scale)
-            .map(|((b, m), s)| b - m * s)
-            .collect();
+        let (scale, shift) = fused::affine(&gamma, &beta, &mean, &var, epsilon);
         let post = |co: usize, v: &mut [f32]| fused::apply_wide(act, v, scale[co], shift[co]);
         forward_then(
             &g,

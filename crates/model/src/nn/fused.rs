@@ -28,14 +28,26 @@ pub fn bn_affine(bn: &BatchNorm) -> (Vec<f32>, Vec<f32>) {
     let v = |t: Tensor<1>| t.into_data().try_into_vec_as::<f32>().unwrap();
     let (gamma, beta) = (v(bn.gamma.val()), v(bn.beta.val()));
     let (mean, var) = (v(bn.running_mean.value()), v(bn.running_var.value()));
+    affine(&gamma, &beta, &mean, &var, bn.epsilon)
+}
+
+/// BN's per-channel `(scale, shift)` from its parameters and running statistics:
+/// `scale = gamma / sqrt(var + eps)`, `shift = beta - mean scale`.
+pub fn affine(
+    gamma: &[f32],
+    beta: &[f32],
+    mean: &[f32],
+    var: &[f32],
+    epsilon: f64,
+) -> (Vec<f32>, Vec<f32>) {
     let scale: Vec<f32> = gamma
         .iter()
-        .zip(&var)
-        .map(|(g, v)| g / (v + bn.epsilon as f32).sqrt())
+        .zip(var)
+        .map(|(g, v)| g / (v + epsilon as f32).sqrt())
         .collect();
     let shift = beta
         .iter()
-        .zip(&mean)
+        .zip(mean)
         .zip(&scale)
         .map(|((b, m), s)| b - m * s)
         .collect();
