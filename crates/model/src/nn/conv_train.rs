@@ -12,6 +12,9 @@
 //! stride-1 conv uses `x` itself), `y = W col`, `dW += dy colᵀ`, `dbias = sum dy` and
 //! `dx = col2im(Wᵀ dy)`, the products in the `gemm` crate Flex uses.
 
+use super::act_kind::ActKind;
+use super::fused;
+use super::fused_train::{self, values};
 use burn::backend::autodiff::Autodiff;
 use burn::backend::autodiff::checkpoint::{base::Checkpointer, strategy::CheckpointStrategy};
 use burn::backend::autodiff::grads::Gradients;
@@ -22,15 +25,9 @@ use burn::backend::{Backend, Dispatch, Flex, backend_extension};
 use burn::nn::conv::Conv2d;
 use burn::nn::{BatchNorm, PaddingConfig2d};
 use burn::prelude::*;
-use rayon::prelude::*;
 
-use std::cell::Cell;
-use std::mem::MaybeUninit;
-use std::ops::Range;
-
-use super::act_kind::ActKind;
-use super::fused;
-use super::fused_train::{self, assume_init, tensor, uninit, values};
+mod kernels;
+use kernels::{Geom, bias_grad, forward, forward_then, input_grad, weight_grad};
 
 /// `(kernel, stride, padding)` where the fast path applies to `conv` on `x`: training on Flex
 /// ([`fused_train::applies`]), one group, no dilation, square kernel and stride, the same
@@ -250,477 +247,6 @@ impl<C: CheckpointStrategy> ConvTrainOps for Autodiff<Flex, C> {
     }
 }
 
-/// Sizes of one convolution.
-#[derive(Debug, Clone, Copy)]
-struct Geom {
-    b: usize,
-    cin: usize,
-    h: usize,
-    w: usize,
-    cout: usize,
-    k: usize,
-    s: usize,
-    p: usize,
-    ho: usize,
-    wo: usize,
-}
-
-impl Geom {
-    fn of(x: &FlexTensor, weight: &FlexTensor, s: usize, p: usize) -> Self {
-        let d = x.layout().shape().to_vec();
-        let wd = weight.layout().shape().to_vec();
-        let (h, w, k) = (d[2], d[3], wd[2]);
-        Geom {
-            b: d[0],
-            cin: d[1],
-            h,
-            w,
-            cout: wd[0],
-            k,
-            s,
-            p,
-            ho: (h + 2 * p - k) / s + 1,
-            wo: (w + 2 * p - k) / s + 1,
-        }
-    }
-
-    /// Rows of the im2col matrix, `Cin k k`.
-    fn rows(&self) -> usize {
-        self.cin * self.k * self.k
-    }
-
-    /// Output positions per image, `Ho Wo`.
-    fn positions(&self) -> usize {
-        self.ho * self.wo
-    }
-
-    /// A 1x1 stride-1 conv without padding: the image is its own im2col matrix.
-    fn pointwise(&self) -> bool {
-        self.k == 1 && self.s == 1 && self.p == 0
-    }
-
-    /// Inside-image range of output columns `ow` for kernel column `kw`:
-    /// `0 <= ow s + kw - p < w`.
-    fn valid_cols(&self, kw: usize) -> (usize, usize) {
-        let lo = self.p.saturating_sub(kw).div_ceil(self.s);
-        let hi = (self.w + self.p)
-            .saturating_sub(kw)
-            .div_ceil(self.s)
-            .min(self.wo);
-        (lo.min(hi), hi)
-    }
-}
-
-/// Where row `(ci, kh, kw)` of the im2col matrix reads input row `ih` for output row `oh`:
-/// output columns `lo..hi` take the input's columns `first, first + s, ...` of its row at
-/// `offset`; the others (and every column of a row outside the image) are zero padding.
-#[derive(Debug, Clone, Copy)]
-struct Span {
-    offset: usize,
-    lo: usize,
-    hi: usize,
-    first: usize,
-}
-
-/// Calls `f(r, oh, span)` for every row `r` of the im2col matrix and output row `oh` in `ohs`,
-/// `span` being `None` where the input row lies in the padding. The one place of the index
-/// arithmetic [`im2col`] and [`col2im`] share.
-fn for_each_span(g: &Geom, ohs: Range<usize>, mut f: impl FnMut(usize, usize, Option<Span>)) {
-    let k = g.k;
-    for r in 0..g.rows() {
-        let (ci, kh, kw) = (r / (k * k), (r / k) % k, r % k);
-        let (lo, hi) = g.valid_cols(kw);
-        for oh in ohs.clone() {
-            let ih = (oh * g.s + kh) as isize - g.p as isize;
-            let inside = ih >= 0 && ih < g.h as isize && lo < hi;
-            let span = inside.then(|| Span {
-                offset: (ci * g.h + ih as usize) * g.w,
-                lo,
-                hi,
-                first: lo * g.s + kw - g.p,
-            });
-            f(r, oh, span);
-        }
-    }
-}
-
-/// `col = im2col(x)` of one image: row `(ci, kh, kw)` holds `x[ci, oh s + kh - p, ow s + kw - p]`
-/// over the output positions, zero outside the image. Every value of `col` is written.
-fn im2col(g: &Geom, x: &[f32], col: &mut [f32]) {
-    im2col_band(g, x, 0..g.ho, col)
-}
-
-/// [`im2col`] of the output rows `ohs` only: `col` is `[Cin k k, ohs.len() Wo]`.
-fn im2col_band(g: &Geom, x: &[f32], ohs: Range<usize>, col: &mut [f32]) {
-    let (first_oh, wo) = (ohs.start, g.wo);
-    let pos = ohs.len() * wo;
-    for_each_span(g, ohs, |r, oh, span| {
-        let out = &mut col[r * pos + (oh - first_oh) * wo..][..wo];
-        let Some(Span {
-            offset,
-            lo,
-            hi,
-            first,
-        }) = span
-        else {
-            out.fill(0.0);
-            return;
-        };
-        let src = &x[offset..][..g.w];
-        out[..lo].fill(0.0);
-        out[hi..].fill(0.0);
-        if g.s == 1 {
-            out[lo..hi].copy_from_slice(&src[first..first + hi - lo]);
-        } else {
-            for (o, &v) in out[lo..hi].iter_mut().zip(src[first..].iter().step_by(g.s)) {
-                *o = v;
-            }
-        }
-    });
-}
-
-/// `dx += col2im(dcol)` of one image: the adjoint of [`im2col`].
-fn col2im(g: &Geom, dcol: &[f32], dx: &mut [f32]) {
-    let (pos, wo) = (g.positions(), g.wo);
-    for_each_span(g, 0..g.ho, |r, oh, span| {
-        let Some(Span {
-            offset,
-            lo,
-            hi,
-            first,
-        }) = span
-        else {
-            return;
-        };
-        let d = &dcol[r * pos + oh * wo..][lo..hi];
-        let dst = &mut dx[offset..][..g.w];
-        if g.s == 1 {
-            for (o, &v) in dst[first..first + hi - lo].iter_mut().zip(d) {
-                *o += v;
-            }
-        } else {
-            for (o, &v) in dst[first..].iter_mut().step_by(g.s).zip(d) {
-                *o += v;
-            }
-        }
-    });
-}
-
-/// `dst (m x n) = [dst +] lhs (m x k) rhs (k x n)`, row-major `dst`, operands given by their
-/// row and column strides (so a transposed operand costs nothing). `dst` may be unwritten
-/// unless `accumulate` ([`init`] views a written buffer so).
-#[allow(clippy::too_many_arguments)]
-fn matmul(
-    (m, n, k): (usize, usize, usize),
-    dst: &mut [MaybeUninit<f32>],
-    accumulate: bool,
-    lhs: &[f32],
-    (lhs_rs, lhs_cs): (usize, usize),
-    rhs: &[f32],
-    (rhs_rs, rhs_cs): (usize, usize),
-    threads: usize,
-) {
-    assert!(dst.len() >= m * n);
-    assert!(m == 0 || k == 0 || lhs.len() > (m - 1) * lhs_rs + (k - 1) * lhs_cs);
-    assert!(k == 0 || n == 0 || rhs.len() > (k - 1) * rhs_rs + (n - 1) * rhs_cs);
-    // SAFETY: the asserts above keep every element the strides reach inside the slices.
-    unsafe {
-        gemm_raw(
-            (m, n, k),
-            dst.as_mut_ptr().cast::<f32>(),
-            n,
-            accumulate,
-            lhs.as_ptr(),
-            (lhs_rs, lhs_cs),
-            rhs.as_ptr(),
-            (rhs_rs, rhs_cs),
-            threads,
-        )
-    }
-}
-
-/// [`matmul`] on raw pointers, `dst` rows `dst_rs` apart (a band of a wider matrix).
-///
-/// # Safety
-/// Every element the sizes and strides reach must be inside its allocation, and nothing else
-/// may access `dst`'s elements meanwhile.
-#[allow(clippy::too_many_arguments)]
-unsafe fn gemm_raw(
-    (m, n, k): (usize, usize, usize),
-    dst: *mut f32,
-    dst_rs: usize,
-    accumulate: bool,
-    lhs: *const f32,
-    (lhs_rs, lhs_cs): (usize, usize),
-    rhs: *const f32,
-    (rhs_rs, rhs_cs): (usize, usize),
-    threads: usize,
-) {
-    let par = if threads > 1 {
-        gemm::Parallelism::Rayon(threads)
-    } else {
-        gemm::Parallelism::None
-    };
-    // SAFETY: the caller's promise.
-    unsafe {
-        gemm::gemm(
-            m,
-            n,
-            k,
-            dst,
-            1,
-            dst_rs as isize,
-            accumulate,
-            lhs,
-            lhs_cs as isize,
-            lhs_rs as isize,
-            rhs,
-            rhs_cs as isize,
-            rhs_rs as isize,
-            if accumulate { 1.0 } else { 0.0 },
-            1.0,
-            false,
-            false,
-            false,
-            par,
-        );
-    }
-}
-
-/// A written buffer as [`matmul`]'s destination.
-fn init(v: &mut [f32]) -> &mut [MaybeUninit<f32>] {
-    // SAFETY: same layout; what is stored through the view is always a written f32.
-    unsafe { &mut *(v as *mut [f32] as *mut [MaybeUninit<f32>]) }
-}
-
-thread_local! {
-    /// Each thread's im2col buffer, kept from conv to conv and step to step.
-    static SCRATCH: Cell<Vec<f32>> = const { Cell::new(Vec::new()) };
-}
-
-/// Runs `f` on `n` values of the thread's kept buffer (contents left by earlier use): a
-/// fresh buffer per image was zero-filled every time, 8 % of ca-yolov7-n's step in memset.
-/// Re-entry (a job stolen while gemm waits) finds the slot empty and uses a buffer of its own.
-fn with_scratch<R>(n: usize, f: impl FnOnce(&mut [f32]) -> R) -> R {
-    let mut buf = SCRATCH.take();
-    if buf.len() < n {
-        buf.resize(n, 0.0);
-    }
-    let r = f(&mut buf[..n]);
-    let other = SCRATCH.take();
-    SCRATCH.set(if other.len() > buf.len() { other } else { buf });
-    r
-}
-
-/// Runs `f` on `im2col(xb)` of one image: `xb` itself for a 1x1 stride-1 conv, else the
-/// thread's scratch buffer filled by [`im2col`].
-fn with_col<R>(g: &Geom, xb: &[f32], f: impl FnOnce(&[f32]) -> R) -> R {
-    if g.pointwise() {
-        return f(xb);
-    }
-    with_scratch(g.rows() * g.positions(), |col| {
-        im2col(g, xb, col);
-        f(col)
-    })
-}
-
-/// Threads inside one product: the pool's when images are too few to share out.
-fn inner_threads(images: usize) -> usize {
-    let pool = rayon::current_num_threads();
-    if images >= pool { 1 } else { pool }
-}
-
-/// What runs on each output channel's values once its product is done: `post(co, values)`.
-type Post<'a> = &'a (dyn Fn(usize, &mut [f32]) + Sync);
-
-/// `y[b] = W im2col(x[b]) + bias`.
-fn forward(g: &Geom, x: &[f32], w: &[f32], bias: &[f32]) -> FlexTensor {
-    forward_then(g, x, w, bias, None)
-}
-
-/// Bytes of one band's im2col matrix that stay in a core's L2 cache (Zen 3 has 512 KiB, most
-/// recent Intel cores 1-2 MiB) beside the GEMM's packed panels.
-const BAND_BYTES: usize = 256 << 10;
-
-/// [`forward`], then `post` on each output channel's values while they are in cache.
-///
-/// Each image's output rows are cut into bands, one job per band: its own im2col (small
-/// enough to stay in cache, [`BAND_BYTES`]), a one-thread product, `post`. Against a
-/// whole-image im2col and one threaded GEMM per image this forks once per conv, threads the
-/// im2col and reads the im2col matrix from cache instead of memory.
-fn forward_then(g: &Geom, x: &[f32], w: &[f32], bias: &[f32], post: Option<Post>) -> FlexTensor {
-    // A zero bias (every conv before a BN) is not written first: the product alone writes
-    // every value, a pass over the output saved.
-    let bias = bias.iter().any(|&b| b != 0.0).then_some(bias);
-    let (rows, pos) = (g.rows(), g.positions());
-    let for_threads = rayon::current_num_threads().div_ceil(g.b);
-    let for_cache = if g.pointwise() {
-        1
-    } else {
-        (rows * pos * std::mem::size_of::<f32>()).div_ceil(BAND_BYTES)
-    };
-    let bands = for_threads.max(for_cache).clamp(1, g.ho.max(1));
-    let image = g.cin * g.h * g.w;
-    let mut y = uninit(g.b * g.cout * pos);
-    let out = SendPtr(y.as_mut_ptr().cast::<f32>());
-    (0..g.b * bands).into_par_iter().for_each(|job| {
-        let (b, band) = (job / bands, job % bands);
-        let ohs = band * g.ho / bands..(band + 1) * g.ho / bands;
-        let (p0, n) = (ohs.start * g.wo, ohs.len() * g.wo);
-        if n == 0 {
-            return;
-        }
-        let xb = &x[b * image..][..image];
-        // SAFETY: the band's values y[b, co, p0..p0 + n] (every co) lie inside y and are
-        // written by this job alone: bands and images do not overlap.
-        let yb = unsafe { out.get().add(b * g.cout * pos + p0) };
-        for (co, &v) in bias.unwrap_or_default().iter().enumerate() {
-            // SAFETY: as above; the product accumulates onto these bias values.
-            unsafe { std::slice::from_raw_parts_mut(yb.add(co * pos), n) }.fill(v);
-        }
-        // SAFETY: W is cout x rows; col is rows x n (its rows `col_rs` apart) inside its
-        // slice; yb's rows are `pos` apart inside y (above).
-        let product = |col: &[f32], col_rs: usize| unsafe {
-            assert!(col.len() >= (rows - 1) * col_rs + n);
-            gemm_raw(
-                (g.cout, n, rows),
-                yb,
-                pos,
-                bias.is_some(),
-                w.as_ptr(),
-                (rows, 1),
-                col.as_ptr(),
-                (col_rs, 1),
-                1,
-            )
-        };
-        if g.pointwise() {
-            product(&xb[p0..], pos);
-        } else {
-            with_scratch(rows * n, |col| {
-                im2col_band(g, xb, ohs.clone(), col);
-                product(col, n)
-            });
-        }
-        if let Some(post) = post {
-            for co in 0..g.cout {
-                // SAFETY: the band's row of channel co, written above and this job's alone.
-                post(co, unsafe {
-                    std::slice::from_raw_parts_mut(yb.add(co * pos), n)
-                });
-            }
-        }
-    });
-    // SAFETY: the bands cover every output row of every image, and each band's product
-    // wrote its values (onto its bias values, when there is a bias).
-    tensor(unsafe { assume_init(y) }, vec![g.b, g.cout, g.ho, g.wo])
-}
-
-/// A pointer the banded jobs share, each writing its own elements.
-#[derive(Clone, Copy)]
-struct SendPtr(*mut f32);
-// SAFETY: used only where each job writes elements no other job touches.
-unsafe impl Send for SendPtr {}
-unsafe impl Sync for SendPtr {}
-
-impl SendPtr {
-    /// The pointer (a method, so closures capture the whole `Sync` wrapper).
-    fn get(self) -> *mut f32 {
-        self.0
-    }
-}
-
-/// `dbias[co] = sum over images and positions of dy[b, co]`.
-fn bias_grad(g: &Geom, dy: &[f32]) -> FlexTensor {
-    let pos = g.positions();
-    let db: Vec<f32> = (0..g.cout)
-        .into_par_iter()
-        .map(|co| {
-            (0..g.b)
-                .map(|b| {
-                    dy[(b * g.cout + co) * pos..][..pos]
-                        .iter()
-                        .map(|&v| v as f64)
-                        .sum::<f64>()
-                })
-                .sum::<f64>() as f32
-        })
-        .collect();
-    tensor(db, vec![g.cout])
-}
-
-/// `dW = sum_b dy[b] im2col(x[b])ᵀ`: per-thread partial sums, then their total.
-fn weight_grad(g: &Geom, x: &[f32], dy: &[f32]) -> FlexTensor {
-    let (rows, pos) = (g.rows(), g.positions());
-    let threads = inner_threads(g.b);
-    let dw = x
-        .par_chunks(g.cin * g.h * g.w)
-        .zip(dy.par_chunks(g.cout * pos))
-        .fold(
-            || vec![0.0f32; g.cout * rows],
-            |mut dw, (xb, dyb)| {
-                with_col(g, xb, |col| {
-                    matmul(
-                        (g.cout, rows, pos),
-                        init(&mut dw),
-                        true,
-                        dyb,
-                        (pos, 1),
-                        col,
-                        (1, pos),
-                        threads,
-                    )
-                });
-                dw
-            },
-        )
-        .reduce_with(|mut a, b| {
-            a.iter_mut().zip(&b).for_each(|(p, q)| *p += q);
-            a
-        })
-        .unwrap_or_else(|| vec![0.0; g.cout * rows]);
-    tensor(dw, vec![g.cout, g.cin, g.k, g.k])
-}
-
-/// `dx[b] = col2im(Wᵀ dy[b])`, images in parallel.
-fn input_grad(g: &Geom, w: &[f32], dy: &[f32]) -> FlexTensor {
-    let (rows, pos) = (g.rows(), g.positions());
-    let threads = inner_threads(g.b);
-    let n = g.b * g.cin * g.h * g.w;
-    let product = |dst: &mut [MaybeUninit<f32>], dyb: &[f32]| {
-        matmul(
-            (rows, pos, g.cout),
-            dst,
-            false,
-            w,
-            (1, rows),
-            dyb,
-            (pos, 1),
-            threads,
-        )
-    };
-    if g.pointwise() {
-        // dx is the product itself, every value written.
-        let mut dx = uninit(n);
-        dx.par_chunks_mut(g.cin * g.h * g.w)
-            .zip(dy.par_chunks(g.cout * pos))
-            .for_each(|(dxb, dyb)| product(dxb, dyb));
-        // SAFETY: each image's product wrote its rows x positions = Cin H W values.
-        return tensor(unsafe { assume_init(dx) }, vec![g.b, g.cin, g.h, g.w]);
-    }
-    // col2im adds overlapping windows (and skips the padding): dx starts at zero.
-    let mut dx = vec![0.0f32; n];
-    dx.par_chunks_mut(g.cin * g.h * g.w)
-        .zip(dy.par_chunks(g.cout * pos))
-        .for_each(|(dxb, dyb)| {
-            with_scratch(rows * pos, |dcol| {
-                product(init(dcol), dyb);
-                col2im(g, dcol, dxb);
-            })
-        });
-    tensor(dx, vec![g.b, g.cin, g.h, g.w])
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -770,6 +296,18 @@ mod tests {
         )
     }
 
+    /// Runs `f(threads)` inside a rayon pool of one thread and of five: one band per image, and
+    /// several (the banded forward's two regimes).
+    fn on_pools(f: impl Fn(usize) + Sync) {
+        for threads in [1, 5] {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap()
+                .install(|| f(threads));
+        }
+    }
+
     /// Without autodiff (inference) the same forward serves, and equals Flex's convolution.
     #[test]
     fn inference_matches_flexs_conv() {
@@ -796,62 +334,50 @@ mod tests {
             (1, 5, 3, 11, 6, 1, 1, 0),
             (2, 16, 8, 64, 61, 3, 1, 1),
         ];
-        for threads in [1, 5] {
-            let pool = rayon::ThreadPoolBuilder::new()
-                .num_threads(threads)
-                .build()
-                .unwrap();
-            pool.install(|| {
-                for c in CASES.into_iter().chain(extra) {
-                    let (conv, x, what) = case(c, &device);
-                    let geom = applies(&conv, &x).expect("the fast path applies at inference");
-                    close(
-                        &format!("{what} on {threads} threads"),
-                        &to_vec(conv2d(&conv, x.clone(), geom)),
-                        &to_vec(conv.forward(x)),
-                    );
-                }
-            });
-        }
+        on_pools(|threads| {
+            for c in CASES.into_iter().chain(extra) {
+                let (conv, x, what) = case(c, &device);
+                let geom = applies(&conv, &x).expect("the fast path applies at inference");
+                close(
+                    &format!("{what} on {threads} threads"),
+                    &to_vec(conv2d(&conv, x.clone(), geom)),
+                    &to_vec(conv.forward(x)),
+                );
+            }
+        });
     }
 
-    /// The fused inference op equals burn's conv, BN (running statistics) and activation, in
-    /// the images-in-parallel path (one thread) and the banded one (five), every activation.
+    /// The fused inference op equals burn's conv, BN (running statistics) and activation, on
+    /// one thread (one band per image) and on five (several), every activation.
     #[test]
     fn conv_bn_act_matches_burns_ops() {
         use burn::module::{Param, RunningState};
         use burn::nn::BatchNormConfig;
         let device = Device::flex();
-        for threads in [1, 5] {
-            let pool = rayon::ThreadPoolBuilder::new()
-                .num_threads(threads)
-                .build()
-                .unwrap();
-            pool.install(|| {
-                for c in CASES {
-                    let (conv, x, what) = case(c, &device);
-                    let cout = conv.weight.dims()[0];
-                    let mut bn = BatchNormConfig::new(cout).with_epsilon(1e-3).init(&device);
-                    let per = |mean: f64, std: f64| {
-                        Tensor::<1>::random([cout], Distribution::Normal(mean, std), &device)
-                    };
-                    bn.gamma = Param::from_tensor(per(1.0, 0.5));
-                    bn.beta = Param::from_tensor(per(0.0, 1.0));
-                    bn.running_mean = RunningState::new(per(0.0, 1.0));
-                    bn.running_var = RunningState::new(per(0.0, 1.0).abs() + 0.05);
-                    let geom = applies(&conv, &x).expect("the fast path applies at inference");
-                    for act in ActKind::ALL {
-                        let want = act.forward_generic(bn.forward(conv.forward(x.clone())));
-                        let got = conv_bn_act(&conv, &bn, act, x.clone(), geom);
-                        close(
-                            &format!("{what} {act:?} on {threads} threads"),
-                            &to_vec(got),
-                            &to_vec(want),
-                        );
-                    }
+        on_pools(|threads| {
+            for c in CASES {
+                let (conv, x, what) = case(c, &device);
+                let cout = conv.weight.dims()[0];
+                let mut bn = BatchNormConfig::new(cout).with_epsilon(1e-3).init(&device);
+                let per = |mean: f64, std: f64| {
+                    Tensor::<1>::random([cout], Distribution::Normal(mean, std), &device)
+                };
+                bn.gamma = Param::from_tensor(per(1.0, 0.5));
+                bn.beta = Param::from_tensor(per(0.0, 1.0));
+                bn.running_mean = RunningState::new(per(0.0, 1.0));
+                bn.running_var = RunningState::new(per(0.0, 1.0).abs() + 0.05);
+                let geom = applies(&conv, &x).expect("the fast path applies at inference");
+                for act in ActKind::ALL {
+                    let want = act.forward_generic(bn.forward(conv.forward(x.clone())));
+                    let got = conv_bn_act(&conv, &bn, act, x.clone(), geom);
+                    close(
+                        &format!("{what} {act:?} on {threads} threads"),
+                        &to_vec(got),
+                        &to_vec(want),
+                    );
                 }
-            });
-        }
+            }
+        });
     }
 
     /// Output and the gradients of input and weight equal burn's conv for the kernels,
