@@ -79,6 +79,19 @@ ort_latency() {
     done
 }
 
+# Our latency at size S, every batch, into DIR/latency-flex-S-bB.json: bench_predict on the
+# network SOURCE... names (--weights W or --configs C), RUNS1 runs at batch 1 and RUNSB above.
+flex_latency() {
+    local d=$1 s=$2 runs1=$3 runsb=$4 warmup=$5 b out
+    shift 5
+    for b in ${batches//,/ }; do
+        out="$d/latency-flex-$s-b$b.json"
+        [ -f "$out" ] && continue
+        "$bin/bench_predict" "$@" --imgsz "$s" --batch "$b" --tile-runs 0 \
+            --runs $((b == 1 ? runs1 : runsb)) --warmup "$warmup" --out "$d/bench-$s-b$b.json"
+        "$py" "$fr" bench --json "$d/bench-$s-b$b.json" --out "$out"
+    done
+}
 # Our latency: bench_predict on the checkpoint (its own config and weights), and its ONNX
 # export through ONNX Runtime.
 for ck in ${ours//,/ }; do
@@ -97,13 +110,7 @@ m = json.loads((d / "test-metrics.json").read_text())["model"]
 (d / "model.json").write_text(json.dumps({"name": name, "source": "citrus", "params": m["params"]}) + "\n")
 PY
     for s in ${sizes//,/ }; do
-        for b in ${batches//,/ }; do
-            out="$d/latency-flex-$s-b$b.json"
-            [ -f "$out" ] && continue
-            "$bin/bench_predict" --weights "$ck" --imgsz "$s" --batch "$b" --tile-runs 0 \
-                --runs $((b == 1 ? 30 : 8)) --warmup 3 --out "$d/bench-$s-b$b.json"
-            "$py" "$fr" bench --json "$d/bench-$s-b$b.json" --out "$out"
-        done
+        flex_latency "$d" "$s" 30 8 3 --weights "$ck"
         [ -f "$d/model-$s.onnx" ] || "$bin/export" --weights "$ck" --imgsz "$s" --dynamic-batch \
             --out "$d/model-$s.onnx"
         ort_latency "$d" "$s"
@@ -117,13 +124,7 @@ for cfg in ${papers//,/ }; do
     mkdir -p "$d"
     echo "{\"name\": \"$name\", \"source\": \"citrus\"}" > "$d/model.json"
     for s in ${sizes//,/ }; do
-        for b in ${batches//,/ }; do
-            out="$d/latency-flex-$s-b$b.json"
-            [ -f "$out" ] && continue
-            "$bin/bench_predict" --configs "$cfg" --imgsz "$s" --batch "$b" --tile-runs 0 \
-                --runs $((b == 1 ? 10 : 3)) --warmup 1 --out "$d/bench-$s-b$b.json"
-            "$py" "$fr" bench --json "$d/bench-$s-b$b.json" --out "$out"
-        done
+        flex_latency "$d" "$s" 10 3 1 --configs "$cfg"
     done
 done
 

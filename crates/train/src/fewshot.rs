@@ -66,7 +66,7 @@ impl Mix {
         let n = ds.samples.len();
         let count = if count == 0 { n } else { count.min(n) };
         let images = (0..count)
-            .map(|i| ds.samples[i * n / count.max(1)].image.clone())
+            .map(|i| ds.samples[i * n / count].image.clone())
             .map(|p| std::path::absolute(&p).unwrap_or(p))
             .collect();
         Self {
