@@ -18,9 +18,11 @@ use super::act_kind::ActKind;
 /// costs tens of microseconds).
 const MIN_PER_THREAD: usize = 1 << 15;
 
-/// True where the fast path applies: f32 data on a device without autodiff.
+/// True where the fast path applies: f32 data on Flex without autodiff (on a GPU the pass
+/// would copy the tensor to the host and back).
 pub fn applies<const D: usize>(x: &Tensor<D>) -> bool {
-    x.dtype() == DType::F32 && !x.device().is_autodiff()
+    let device = x.device();
+    x.dtype() == DType::F32 && !device.is_autodiff() && device == Device::flex()
 }
 
 /// `bn(x) = x * scale + shift` per channel, with BN's running statistics.

@@ -13,6 +13,7 @@ pub mod fused;
 pub mod fused_train;
 pub mod head;
 pub mod inverted_residual;
+pub mod max_pool;
 pub mod mp;
 pub mod repconv;
 pub mod spp;

@@ -8,6 +8,7 @@ use burn::prelude::*;
 use super::act::ActKind;
 use super::conv::{ConvBnAct, ConvBnActConfig};
 use super::coord_attention::{CoordAttention, CoordAttentionConfig};
+use super::max_pool;
 
 /// Configuration of an [`Mp`] (MP-1, MP-2, or MP-2-CA with `coord_attention`).
 #[derive(Config, Debug)]
@@ -64,7 +65,9 @@ impl MpConfig {
 impl Mp {
     /// `[B, in, H, W]` -> `[B, 2 * branch, H/2, W/2]`, the conv path first.
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        let pooled = self.pool_conv.forward(self.pool.forward(x.clone()));
+        let pooled = self
+            .pool_conv
+            .forward(max_pool::forward(&self.pool, x.clone()));
         let mut conv = self.conv2.forward(self.conv1.forward(x));
         if let Some(ca) = &self.ca {
             conv = ca.forward(conv);

@@ -6,6 +6,7 @@ use burn::prelude::*;
 
 use super::act::ActKind;
 use super::conv::{ConvBnAct, ConvBnActConfig};
+use super::max_pool;
 
 /// The pooling kernels of both papers.
 pub const SPP_KERNELS: [usize; 3] = [5, 9, 13];
@@ -30,10 +31,10 @@ fn pools() -> Vec<MaxPool2d> {
 /// pool was 16 % of ac-yolo-n's forward).
 fn pyramid(pools: &[MaxPool2d], x: Tensor<4>) -> Tensor<4> {
     debug_assert_eq!(SPP_KERNELS, [5, 9, 13]);
-    let p5 = &pools[0];
-    let a = p5.forward(x.clone());
-    let b = p5.forward(a.clone());
-    let c = p5.forward(b.clone());
+    let p5 = |x: Tensor<4>| max_pool::forward(&pools[0], x);
+    let a = p5(x.clone());
+    let b = p5(a.clone());
+    let c = p5(b.clone());
     Tensor::cat(vec![x, a, b, c], 1)
 }
 
