@@ -4,9 +4,15 @@ repetitions within a time budget, median), each row in a child process with its 
 Inference rows run BN folded into the convs (ultralytics' `fuse()`), as ours do.
 
     python bench.py [--rows a,b] [--threads 2] [--json out.json] [--wait-policies default,PASSIVE]
+        [--device cpu|cuda] [--autocast bf16]
 
 Each row runs once per OpenMP wait policy (OMP_WAIT_POLICY unset, and PASSIVE) and reports
 the faster median, with the policy that gave it (`omp_wait_policy`) and both medians.
+
+`--device cuda` runs the rows on the GPU (eager; every timed run ends with a
+`torch.cuda.synchronize()`, and rows report the CUDA allocator's peak memory); `--autocast bf16`
+runs them under `torch.autocast(dtype=torch.bfloat16)`. Besides the listed rows, `infer/NAME`
+and `train/NAME` take any configs/NAME.toml, as ours do.
 """
 
 import argparse
@@ -85,7 +91,7 @@ def prepare(row, a):
                  and p.shape[1] > 1]
         ids = {id(p) for p in decay}
         plain = [p for p in m.parameters() if id(p) not in ids]
-        batch = FULL_WIDTH_BATCH if name == "ac-yolo" else a.train_batch
+        batch = a.full_width_batch if name == "ac-yolo" else a.train_batch
         accumulate = max(round(64 / batch), 1)
         wd = 5e-4 * batch * accumulate / 64
         opt = torch.optim.SGD([{"params": plain}, {"params": decay, "weight_decay": wd}],
@@ -150,10 +156,31 @@ def peak_rss_mib():
     return None
 
 
+def on_device(run, a):
+    """`run` under autocast where asked, and on a GPU waiting for the device to finish."""
+    if a.autocast:
+        inner = run
+
+        def run():
+            with torch.autocast(device_type=a.device, dtype=torch.bfloat16):
+                inner()
+    if a.device == "cuda":
+        queued = run
+
+        def run():
+            queued()
+            torch.cuda.synchronize()
+    return run
+
+
 def run_row(row, a):
     torch.set_num_threads(a.threads)
     torch.set_num_interop_threads(1)
+    if a.device == "cuda":
+        # Models, inputs and the loss's tensors are all made with the default device.
+        torch.set_default_device("cuda")
     run, params, shape = prepare(row, a)
+    run = on_device(run, a)
     last = float("inf")
     for _ in range(max(a.warmup, 1)):
         t = time.perf_counter()
@@ -164,6 +191,8 @@ def run_row(row, a):
         Path("/proc/self/clear_refs").write_text("5")
     except OSError:
         pass
+    if a.device == "cuda":
+        torch.cuda.reset_peak_memory_stats()
     # process_time is clock_gettime(CLOCK_PROCESS_CPUTIME_ID): nanoseconds, all threads.
     secs, cpu0, span = [], time.process_time(), time.perf_counter()
     for _ in range(reps):
@@ -176,10 +205,19 @@ def run_row(row, a):
         run()
         cpu_runs += 1
     cpu_ms = (time.process_time() - cpu0) * 1e3 / cpu_runs
-    return dict(row=row, implementation="pytorch", backend=f"torch {torch.__version__}",
+    backend = f"torch {torch.__version__}"
+    device_mib = {}
+    if a.device == "cuda":
+        backend += f" cuda {torch.cuda.get_device_name()}"
+        device_mib = dict(device_reserved_mib=torch.cuda.max_memory_reserved() / 2**20,
+                          device_peak_allocated_mib=torch.cuda.max_memory_allocated() / 2**20)
+    if a.autocast:
+        backend += f" autocast {a.autocast}"
+    return dict(row=row, implementation="pytorch", backend=backend,
                 threads=a.threads, shape=shape, median_ms=statistics.median(secs) * 1e3,
                 min_ms=min(secs) * 1e3, reps=reps, cpu_ms=cpu_ms, cpu_runs=cpu_runs,
-                peak_rss_mib=peak_rss_mib(), params=params, gflops=None, gflops_per_s=None)
+                peak_rss_mib=peak_rss_mib(), params=params, gflops=None, gflops_per_s=None,
+                **device_mib)
 
 
 def run_child(r, a, policy):
@@ -189,8 +227,10 @@ def run_child(r, a, policy):
     if policy != "default":
         env["OMP_WAIT_POLICY"] = policy
     args = [sys.executable, __file__, "--child", "--rows", r] + [
-        x for k in ("threads", "configs", "imgsz", "train_imgsz", "train_batch", "gemm",
-                    "warmup", "reps", "min_reps", "budget")
+        x for k in ("threads", "configs", "imgsz", "train_imgsz", "train_batch",
+                    "full_width_batch", "gemm", "warmup", "reps", "min_reps", "budget", "device",
+                    "autocast")
+        if getattr(a, k) is not None
         for x in (f"--{k.replace('_', '-')}", str(getattr(a, k)))]
     out = subprocess.run(args, env=env, capture_output=True, text=True)
     if out.returncode != 0:
@@ -206,20 +246,41 @@ def main():
     p.add_argument("--imgsz", type=int, default=640)
     p.add_argument("--train-imgsz", type=int, default=320)
     p.add_argument("--train-batch", type=int, default=8)
+    p.add_argument("--full-width-batch", type=int, default=FULL_WIDTH_BATCH,
+                   help="batch of train/ac-yolo (16 on a GPU)")
     p.add_argument("--gemm", type=int, default=2048)
     p.add_argument("--warmup", type=int, default=2)
     p.add_argument("--reps", type=int, default=15)
     p.add_argument("--min-reps", type=int, default=3)
     p.add_argument("--budget", type=float, default=10.0)
     p.add_argument("--json")
-    p.add_argument("--wait-policies", default="default,PASSIVE",
-                   help="OMP_WAIT_POLICY values to run each row under; the fastest is reported")
+    p.add_argument("--wait-policies",
+                   help="OMP_WAIT_POLICY values to run each row under; the fastest is reported "
+                        "(default: default,PASSIVE on the CPU, default alone on cuda)")
+    # `--backend` is the name ours gives the same option.
+    p.add_argument("--device", "--backend", choices=["cpu", "flex", "cuda"], default="cpu",
+                   help="flex means cpu, so one set of arguments serves both benchmarks")
+    p.add_argument("--autocast", choices=["bf16"],
+                   help="run under torch.autocast(dtype=torch.bfloat16)")
     p.add_argument("--child", action="store_true")
     a = p.parse_args()
+    if a.device == "flex":
+        a.device = "cpu"
+    if a.device == "cuda" and not torch.cuda.is_available():
+        sys.exit(f"--device cuda: torch {torch.__version__} sees no CUDA device")
+    if a.autocast and a.device != "cuda":
+        sys.exit("--autocast bf16 is for --device cuda")
+    if a.wait_policies is None:
+        # The GPU does the work: the OpenMP policy only matters to the CPU rows.
+        a.wait_policies = "default" if a.device == "cuda" else "default,PASSIVE"
     rows = [r for r in a.rows.split(",") if r]
     for r in rows:
-        if r not in ROWS:
-            sys.exit(f"unknown row {r!r} (rows: {', '.join(ROWS)})")
+        kind, _, name = r.partition("/")
+        config_row = kind in ("infer", "train") and name and "/" not in name and "." not in name \
+            and (Path(a.configs) / f"{name}.toml").is_file()
+        if r not in ROWS and not config_row:
+            sys.exit(f"unknown row {r!r} (rows: {', '.join(ROWS)}; or infer/NAME, train/NAME "
+                     f"for a config {a.configs}/NAME.toml)")
     if a.child:
         print(json.dumps(run_row(rows[0], a)))
         return

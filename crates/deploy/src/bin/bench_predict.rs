@@ -1,6 +1,6 @@
-//! `bench_predict`: CPU inference speed. Milliseconds per 640x640 image at batch 1 (median
-//! after warm-up, split into preprocess / forward + decode / NMS) for each model config, and
-//! seconds per 4032x3024 photo in panorama mode (tiles of 640 with overlap 0.2) for the
+//! `bench_predict`: inference speed (on the CPU unless `--device` names another backend).
+//! Milliseconds per 640x640 image at batch 1 (median after warm-up, split into preprocess /
+//! forward + decode / NMS) for each model config, and seconds per 4032x3024 photo in panorama mode (tiles of 640 with overlap 0.2) for the
 //! first config. Random-init weights: speed does not depend on the weights' values, except
 //! through the number of boxes reaching NMS, which the YOLO bias prior keeps small.
 //! `--weights` times trained checkpoints instead (their own config and weights), `--batch`
@@ -27,7 +27,7 @@ use citrus_model::{Detector, ModelConfig};
 #[derive(Parser, Debug)]
 #[command(
     name = "bench_predict",
-    about = "CPU inference benchmark (batch 1 and panorama mode)"
+    about = "Inference benchmark (batch 1 and panorama mode), on the CPU unless --device"
 )]
 struct Args {
     #[arg(long, num_args = 1.., default_values = ["configs/ac-yolo-n.toml", "configs/ac-yolo.toml"])]
@@ -60,6 +60,9 @@ struct Args {
     tile_batch: usize,
     #[arg(long, default_value = "runs/bench/predict.json")]
     out: PathBuf,
+    /// Backend: flex (CPU), or ndarray/wgpu/cuda when compiled in.
+    #[arg(long)]
+    device: Option<String>,
     /// Only write the first config's random-init weights here (a checkpoint to try
     /// `predict` and `eval` with before any training) and exit.
     #[arg(long, value_name = "W.safetensors")]
@@ -138,9 +141,9 @@ fn pattern(w: u32, h: u32) -> RgbImage {
     })
 }
 
-fn load_model(path: &PathBuf, imgsz: u32) -> Result<Predictor> {
+fn load_model(path: &PathBuf, imgsz: u32, device: Option<&str>) -> Result<Predictor> {
     let cfg = ModelConfig::from_file(path)?;
-    let device = citrus_model::device::device(None)?;
+    let device = citrus_model::device::device(device)?;
     let model = Detector::new(&cfg, &device);
     Predictor::new(model, predict_config(imgsz), device)
 }
@@ -161,7 +164,7 @@ fn run(args: Args) -> Result<()> {
     }
     let loadavg_before = loadavg();
     if let Some(w) = &args.save_init {
-        let p = load_model(&args.configs[0], args.imgsz)?;
+        let p = load_model(&args.configs[0], args.imgsz, args.device.as_deref())?;
         citrus_model::checkpoint::save(p.model(), w, &[("init", "random".to_string())])?;
         println!(
             "random-init {} written to {}",
@@ -179,10 +182,10 @@ fn run(args: Args) -> Result<()> {
     };
     for (path, trained) in timed {
         let mut p = if trained {
-            let device = citrus_model::device::device(None)?;
+            let device = citrus_model::device::device(args.device.as_deref())?;
             Predictor::load(path, predict_config(args.imgsz), device)?
         } else {
-            load_model(path, args.imgsz)?
+            load_model(path, args.imgsz, args.device.as_deref())?
         };
         for _ in 0..args.warmup {
             p.predict_batch(&imgs)?;
@@ -214,7 +217,7 @@ fn run(args: Args) -> Result<()> {
     }
     let panorama = if args.tile_runs > 0 {
         let path = &args.configs[0];
-        let mut p = load_model(path, args.tile)?;
+        let mut p = load_model(path, args.tile, args.device.as_deref())?;
         let (photo, label) = match &args.photo {
             Some(f) => (open_rgb(f)?, f.display().to_string()),
             None => (pattern(4032, 3024), "synthetic 4032x3024".to_string()),

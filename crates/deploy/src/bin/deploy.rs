@@ -39,6 +39,10 @@ struct Cli {
     /// Robot configuration (TOML). The default path falls back to built-in defaults if absent.
     #[arg(long, global = true, default_value = "configs/robot.toml")]
     robot_config: PathBuf,
+    /// Backend of the detector (`--weights`): flex (CPU), or ndarray/wgpu/cuda when compiled
+    /// in (`--features citrus-deploy/wgpu`, `citrus-deploy/cuda`).
+    #[arg(long, global = true)]
+    device: Option<String>,
     #[command(subcommand)]
     cmd: Cmd,
 }
@@ -262,7 +266,12 @@ fn load_robot(path: &Path) -> Result<Robot> {
 
 /// The trained model as the trial's detector.
 #[cfg(feature = "detector")]
-fn model_detector(weights: &Path, conf: f32, imgsz: Option<u32>) -> Result<Box<dyn FruitDetector>> {
+fn model_detector(
+    weights: &Path,
+    conf: f32,
+    imgsz: Option<u32>,
+    device: Option<&str>,
+) -> Result<Box<dyn FruitDetector>> {
     use citrus_deploy::detector::ModelDetector;
     use citrus_deploy::infer::{PredictConfig, Predictor};
     float_in("--conf", f64::from(conf), 0.0, 1.0).map_err(cli::usage)?;
@@ -277,7 +286,7 @@ fn model_detector(weights: &Path, conf: f32, imgsz: Option<u32>) -> Result<Box<d
         conf,
         ..PredictConfig::default()
     };
-    let device = citrus_model::device::device(None)?;
+    let device = citrus_model::device::device(device)?;
     Ok(Box::new(ModelDetector {
         predictor: Predictor::load(weights, pc, device)?,
         tile: None,
@@ -291,6 +300,7 @@ fn model_detector(
     weights: &Path,
     _conf: f32,
     _imgsz: Option<u32>,
+    _device: Option<&str>,
 ) -> Result<Box<dyn FruitDetector>> {
     Err(cli::usage(format!(
         "--weights {}: this deploy was built without the trained detector (the `detector` \
@@ -552,7 +562,7 @@ fn run(cli: Cli) -> Result<()> {
                 _ => citrus_deploy::robot::scenes::renderer(&robot)?,
             };
             let mut detector: Box<dyn FruitDetector> = match &weights {
-                Some(w) => model_detector(w, conf, imgsz)?,
+                Some(w) => model_detector(w, conf, imgsz, cli.device.as_deref())?,
                 None => Box::new(GroundTruthDetector::new(
                     &robot.cfg.simulation,
                     seed ^ 0x5eed,
@@ -637,7 +647,7 @@ fn run(cli: Cli) -> Result<()> {
         } => {
             let mut robot = load_robot(&cli.robot_config)?;
             let detector = match &weights {
-                Some(w) => Some(model_detector(w, conf, imgsz)?),
+                Some(w) => Some(model_detector(w, conf, imgsz, cli.device.as_deref())?),
                 None => None,
             };
             // SIGINT: the loop stops before the next command, a running AUBO move stops at

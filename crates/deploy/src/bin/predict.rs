@@ -60,7 +60,7 @@ struct Args {
     /// Take the class names from this data.yaml.
     #[arg(long)]
     data: Option<PathBuf>,
-    /// Backend: flex (CPU), or ndarray/wgpu when compiled in.
+    /// Backend: flex (CPU), or ndarray/wgpu/cuda when compiled in.
     #[arg(long)]
     device: Option<String>,
     #[command(flatten)]

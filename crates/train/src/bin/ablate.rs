@@ -57,7 +57,7 @@ struct Args {
     /// Parent of the tables' run folders.
     #[arg(long, default_value = "runs/ablation")]
     runs: PathBuf,
-    /// Backend: flex (default, CPU), or wgpu / ndarray when built with that feature.
+    /// Backend: flex (default, CPU), or wgpu / cuda / ndarray when built with that feature.
     #[arg(long)]
     device: Option<String>,
     /// Only these rows, by key (comma-separated; e.g. `ca-yolov7` with `--set

@@ -85,7 +85,7 @@ struct Args {
     name: Option<String>,
     #[arg(long, default_value = "runs/eval")]
     project: PathBuf,
-    /// Backend: flex (CPU), or ndarray/wgpu when compiled in.
+    /// Backend: flex (CPU), or ndarray/wgpu/cuda when compiled in.
     #[arg(long)]
     device: Option<String>,
     #[command(flatten)]

@@ -60,7 +60,7 @@ struct Args {
     /// Results are written to OUT.json and OUT.md.
     #[arg(long, default_value = "runs/fewshot/loo")]
     out: PathBuf,
-    /// Backend: flex (default, CPU), or wgpu / ndarray when built with that feature.
+    /// Backend: flex (default, CPU), or wgpu / cuda / ndarray when built with that feature.
     #[arg(long)]
     device: Option<String>,
     /// Instead of the protocol: train the same run on tiles of every photo (the release

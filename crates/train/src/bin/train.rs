@@ -48,7 +48,7 @@ struct Args {
     /// Parent folder of run folders.
     #[arg(long, default_value = "runs")]
     runs: PathBuf,
-    /// Backend: flex (default, CPU), or wgpu / ndarray when built with that feature.
+    /// Backend: flex (default, CPU), or wgpu / cuda / ndarray when built with that feature.
     #[arg(long)]
     device: Option<String>,
     /// Override a field of the config, `KEY=VALUE` (e.g. `--set train.lr0=0.002`,

@@ -8,9 +8,12 @@
 //!
 //! ```text
 //! cargo run --release -p citrus-train --bin bench -- [--rows infer/ac-yolo-n,gemm] [--threads 2]
-//!     [--backend flex|ndarray] [--json out.json] [--table out.md]
+//!     [--backend flex|ndarray|wgpu|cuda] [--json out.json] [--table out.md]
 //! ```
-//! NdArray needs `--features citrus-model/ndarray` at build time.
+//! NdArray, wgpu and CUDA need `--features citrus-model/<name>` at build time. On a GPU every
+//! timed run ends with a device sync (the backend queues work), and rows report the device
+//! allocator's reserved memory beside the process's RSS. Besides the listed rows, `infer/NAME`
+//! and `train/NAME` take any `configs/NAME.toml` (`train/ca-yolov7` at batch 16 on a GPU).
 
 mod measure;
 mod rows;
@@ -32,15 +35,16 @@ use serde::{Deserialize, Serialize};
 static ALLOC: CachingAlloc = CachingAlloc::new(6 << 30);
 
 #[derive(Parser, Debug, Clone)]
-#[command(about = "Time inference, a training step, blocks and GEMM on the CPU")]
+#[command(about = "Time inference, a training step, blocks and GEMM on the CPU or a GPU")]
 struct Args {
     /// Comma-separated rows (default: all; `--list` prints them).
     #[arg(long, value_delimiter = ',')]
     rows: Vec<String>,
     #[arg(long)]
     list: bool,
-    /// flex (default) or ndarray (when built with `--features citrus-model/ndarray`).
-    #[arg(long, default_value = "flex")]
+    /// flex (default), or ndarray, wgpu, cuda (each when built with
+    /// `--features citrus-model/<name>`).
+    #[arg(long, alias = "device", default_value = "flex")]
     backend: String,
     /// Worker threads of the rayon pool the backend computes on.
     #[arg(long, default_value_t = 2)]
@@ -53,6 +57,10 @@ struct Args {
     train_imgsz: usize,
     #[arg(long, default_value_t = 8)]
     train_batch: usize,
+    /// Batch of the full-width `train/ac-yolo` row (what a 2-core CPU trains it at; 16 on a
+    /// GPU).
+    #[arg(long, default_value_t = rows::FULL_WIDTH_BATCH)]
+    full_width_batch: usize,
     /// Side of the square GEMM.
     #[arg(long, default_value_t = 2048)]
     gemm: usize,
@@ -101,6 +109,10 @@ struct RowResult {
     cpu_runs: usize,
     /// Peak resident memory during the timed runs (MiB), runtime and weights included.
     peak_rss_mib: Option<f64>,
+    /// Memory the device's allocator holds after the timed runs (MiB): on a GPU, the
+    /// device memory the row needed (its pools keep their pages); none on the CPU backends.
+    #[serde(default)]
+    device_reserved_mib: Option<f64>,
     params: Option<usize>,
     /// Convolution GFLOPs of one run.
     gflops: Option<f64>,
@@ -123,10 +135,11 @@ fn run(args: Args) -> anyhow::Result<()> {
         args.rows.clone()
     };
     for r in &selected {
-        if !rows::ROWS.contains(&r.as_str()) {
+        if !rows::ROWS.contains(&r.as_str()) && !config_row(&args, r) {
             return Err(cli::usage(format!(
-                "unknown row '{r}' (rows: {})",
-                rows::ROWS.join(", ")
+                "unknown row '{r}' (rows: {}; or infer/NAME, train/NAME for a config {}/NAME.toml)",
+                rows::ROWS.join(", "),
+                args.configs.display()
             )));
         }
     }
@@ -158,6 +171,18 @@ fn run(args: Args) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// `infer/NAME` or `train/NAME` for a network config in `--configs` outside the default rows.
+fn config_row(args: &Args, row: &str) -> bool {
+    match row.split_once('/') {
+        Some(("infer" | "train", name)) => {
+            !name.is_empty()
+                && !name.contains(['/', '.'])
+                && args.configs.join(format!("{name}.toml")).is_file()
+        }
+        _ => false,
+    }
+}
+
 /// Runs this binary on one row in a fresh process and reads back its JSON line.
 fn spawn_child(args: &Args, row: &str) -> anyhow::Result<RowResult> {
     let exe = std::env::current_exe()?;
@@ -172,6 +197,7 @@ fn spawn_child(args: &Args, row: &str) -> anyhow::Result<RowResult> {
                 ("--imgsz", args.imgsz.to_string()),
                 ("--train-imgsz", args.train_imgsz.to_string()),
                 ("--train-batch", args.train_batch.to_string()),
+                ("--full-width-batch", args.full_width_batch.to_string()),
                 ("--gemm", args.gemm.to_string()),
                 ("--warmup", args.warmup.to_string()),
                 ("--reps", args.reps.to_string()),
@@ -205,15 +231,29 @@ fn run_row(args: &Args, row: &str) -> anyhow::Result<RowResult> {
         .num_threads(args.threads)
         .build_global()
         .context("rayon pool")?;
+    let device = citrus_model::device::device(Some(&args.backend))?;
     let setup = rows::Setup {
-        device: citrus_model::device::device(Some(&args.backend))?,
+        device: device.clone(),
         configs: args.configs.clone(),
         imgsz: args.imgsz,
         train_imgsz: args.train_imgsz,
         train_batch: args.train_batch,
+        full_width_batch: args.full_width_batch,
         gemm_size: args.gemm,
     };
     let mut p = rows::prepare(row, &setup)?;
+    if citrus_model::device::is_gpu(&device) {
+        // A GPU backend returns once the work is queued: a run ends when the device is done.
+        let (mut inner, dev) = (p.run, device.clone());
+        p.run = Box::new(move || {
+            inner();
+            if let Err(e) = dev.sync() {
+                // The timing closure returns nothing; a failed kernel ends the row's process.
+                eprintln!("device sync failed: {e:?}");
+                std::process::exit(1);
+            }
+        });
+    }
     let plan = measure::Plan {
         warmup: args.warmup,
         reps: args.reps,
@@ -235,6 +275,9 @@ fn run_row(args: &Args, row: &str) -> anyhow::Result<RowResult> {
         cpu_ms: t.cpu_per_run().map(|c| c * 1e3),
         cpu_runs: t.cpu_runs,
         peak_rss_mib: measure::peak_rss_mib(),
+        device_reserved_mib: device
+            .memory_pool_usage()
+            .map(|u| u.bytes_reserved as f64 / (1 << 20) as f64),
         params: p.params,
         gflops,
         gflops_per_s: gflops.filter(|&g| g > 0.0).map(|g| g / median),
@@ -246,14 +289,14 @@ fn render_table(rows: &[RowResult]) -> String {
     let opt = |v: Option<f64>, prec: usize| v.map_or("-".into(), |v| format!("{v:.prec$}"));
     writeln!(
         s,
-        "| row | shape | median ms | min ms | CPU ms | reps | peak MiB | params | GFLOPs | GFLOP/s |"
+        "| row | shape | median ms | min ms | CPU ms | reps | peak MiB | device MiB | params | GFLOPs | GFLOP/s |"
     )
     .unwrap();
-    writeln!(s, "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|").unwrap();
+    writeln!(s, "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|").unwrap();
     for r in rows {
         writeln!(
             s,
-            "| {} | {} | {:.2} | {:.2} | {} | {} | {} | {} | {} | {} |",
+            "| {} | {} | {:.2} | {:.2} | {} | {} | {} | {} | {} | {} | {} |",
             r.row,
             r.shape,
             r.median_ms,
@@ -261,6 +304,7 @@ fn render_table(rows: &[RowResult]) -> String {
             opt(r.cpu_ms, 2),
             r.reps,
             opt(r.peak_rss_mib, 0),
+            opt(r.device_reserved_mib, 0),
             r.params.map_or("-".into(), |p| p.to_string()),
             opt(r.gflops, 2),
             opt(r.gflops_per_s, 1),

@@ -56,6 +56,8 @@ pub struct Setup {
     pub imgsz: usize,
     pub train_imgsz: usize,
     pub train_batch: usize,
+    /// Batch of the full-width `train/ac-yolo` row ([`FULL_WIDTH_BATCH`] by default).
+    pub full_width_batch: usize,
     pub gemm_size: usize,
 }
 
@@ -142,14 +144,15 @@ pub fn synthetic_targets(batch: usize) -> Vec<Target> {
 /// One optimizer step as the trainer takes it: forward, YOLO loss, backward, SGD update
 /// (the config's optimizer and parameter groups; no EMA, no gradient accumulation).
 ///
-/// The full-width `ac-yolo` steps batch [`FULL_WIDTH_BATCH`]; every row uses YOLOv5's
+/// The full-width `ac-yolo` steps batch `full_width_batch` ([`FULL_WIDTH_BATCH`] unless
+/// told); every row uses YOLOv5's
 /// assignment (`ComputeLoss`), which `bench.py`'s loss implements, so both sides time the same
 /// step (the yolov7 family trains with OTA by default).
 fn train(s: &Setup, name: &str) -> anyhow::Result<Prepared> {
     let path = s.configs.join(format!("{name}.toml"));
     let mut cfg = RunConfig::from_file(&path)?;
     let batch = if name == "ac-yolo" {
-        FULL_WIDTH_BATCH
+        s.full_width_batch
     } else {
         s.train_batch
     };
