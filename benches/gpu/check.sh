@@ -5,7 +5,7 @@
 #
 #   bash benches/gpu/check.sh [wgpu] [cuda]      (default: both)
 #
-# wgpu runs on the machine's GPU where one is found (an NVIDIA card: its Vulkan driver), else
+# wgpu runs on an NVIDIA card's Vulkan driver where there is one (nvidia_icd.json), else
 # on Mesa's software Vulkan (lavapipe; installed with apt where missing and allowed), so this
 # runs anywhere. The cuda feature needs no CUDA toolkit (cudarc loads libcuda and NVRTC at run
 # time), but cubecl-cuda's build downloads a prebuilt LLVM (tracel-llvm, from GitHub) into
@@ -76,10 +76,15 @@ for f in "${features[@]}"; do
 
     env_run=(env "CITRUS_GPU_DEVICE=$f")
     if [ "$f" = wgpu ]; then
-        if [ "${CITRUS_WGPU_SOFTWARE:-0}" = 1 ] || ! have_nvidia; then
+        nvidia_icd="$(ls /usr/share/vulkan/icd.d/nvidia_icd*.json /etc/vulkan/icd.d/nvidia_icd*.json 2>/dev/null | head -n1 || true)"
+        if [ "${CITRUS_WGPU_SOFTWARE:-0}" != 1 ] && have_nvidia && [ -n "$nvidia_icd" ]; then
+            # Pinned, so a software adapter beside the card is never what gets checked.
+            echo "check: wgpu on the NVIDIA Vulkan driver ($nvidia_icd)" >&2
+            env_run+=("VK_ICD_FILENAMES=$nvidia_icd")
+        else
             icd="$(lavapipe_icd)"
             if [ -z "$icd" ]; then
-                summary+=("wgpu: NOT RUN: no GPU and no lavapipe (apt-get install mesa-vulkan-drivers)")
+                summary+=("wgpu: NOT RUN: no NVIDIA Vulkan driver and no lavapipe (apt-get install mesa-vulkan-drivers)")
                 status=1
                 continue
             fi
