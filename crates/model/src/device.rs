@@ -125,8 +125,8 @@ fn cuda() -> anyhow::Result<Device> {
 fn probe(name: &str, dev: &Device) -> Result<(), String> {
     use std::panic::{AssertUnwindSafe, catch_unwind};
     // The default hook would print the backend's panic as if the program had crashed; the
-    // message goes into the error instead. Device selection happens before any other thread
-    // of ours runs, so swapping the process-wide hook is safe here.
+    // message goes into the error instead. The hook is process-wide: for the one small
+    // operation below (once per process), a panic on another thread would unwind unprinted.
     let hook = std::panic::take_hook();
     std::panic::set_hook(Box::new(|_| {}));
     let result = catch_unwind(AssertUnwindSafe(|| {
