@@ -24,7 +24,8 @@
 # pinned with VK_ICD_FILENAMES so a software adapter is never what gets timed). CITRUS_GPU=cuda
 # or wgpu forces one. The choice is kept in $OUT/backend for the later steps.
 #
-# Environment: OUT, CITRUS_DATA (default ../shared/datasets/applebbch81/data.yaml),
+# Environment: OUT, CITRUS_DATA (default ../shared/datasets/applebbch81/data.yaml, or
+# `synthetic`: the built-in orchard, CITRUS_SYNTH_IMAGES of them),
 # CITRUS_TRAIN_IMAGES (images per training epoch, default 480: 30 steps of batch 16, two
 # epochs), CITRUS_PYTHON (a python with CUDA torch; default benches/pytorch/.venv/bin/python,
 # then python3).
@@ -43,7 +44,10 @@ export CARGO_NET_OFFLINE=true
 bin="${CITRUS_GPU_BIN:-$root/${CARGO_TARGET_DIR:-target}/release}"
 export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-/tmp}"
 tracel_llvm="$HOME/.local/share/tracel/tracel-llvm-23.1.0-4/.tracel-llvm-installed"
-nvidia_icd="$(ls /usr/share/vulkan/icd.d/nvidia_icd*.json /etc/vulkan/icd.d/nvidia_icd*.json 2>/dev/null | head -n1)"
+# The driver's Vulkan ICD: the distribution's places, or the mounted driver folder of the
+# lent machines (/usr/local/nvidia).
+nvidia_icd="$(ls /usr/share/vulkan/icd.d/nvidia_icd*.json /etc/vulkan/icd.d/nvidia_icd*.json \
+    /usr/local/nvidia/share/vulkan/icd.d/nvidia_icd*.json 2>/dev/null | head -n1)"
 rows="infer/ac-yolo,infer/ca-yolov7,train/ac-yolo,train/ca-yolov7"
 sizes=(--imgsz 640 --train-imgsz 640 --train-batch 16 --full-width-batch 16)
 timing=(--warmup 3 --reps 10 --min-reps 3 --budget 4 --threads "$threads")
@@ -150,10 +154,14 @@ for s in "${steps[@]}"; do
             # Two epochs of $train_images images (the first includes CUDA's kernel compilation,
             # the second is the steady rate), validation on the 192 val images after each.
             rm -rf "$OUT/runs/ac-yolo-640"
+            # `CITRUS_DATA=synthetic`: the built-in orchard, generated first (a few seconds on 16
+            # cores), 600 images by default (CITRUS_SYNTH_IMAGES).
+            synth=()
+            [ "$data" = synthetic ] && synth=(--set "train.synth.images=${CITRUS_SYNTH_IMAGES:-600}")
             step train 150 "$bin/train" --config configs/ac-yolo.toml --data "$data" --device "$gpu" \
                 --runs "$OUT/runs" --name ac-yolo-640 --epochs 2 --set train.imgsz=640 \
                 --set train.batch=16 --set "train.max_train_images=$train_images" \
-                --set train.cache_images=true
+                --set train.cache_images=true "${synth[@]}"
             ;;
         bench)
             step bench 120 "$bin/bench" --backend "$gpu" --rows "$rows" "${sizes[@]}" "${timing[@]}" \
