@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# The command for the GPU machine, after bundle.sh: unpacks .gpu/ (the Vulkan loader into /,
+# The command for the GPU machine, after bundle.sh (`device.sh [STEP...]`, run.sh's steps;
+# default check train bench torch summary): unpacks .gpu/ (the Vulkan loader into /,
 # the binaries into /tmp/gpubin) and runs run.sh's steps on wgpu with them, the machine's own
 # python3 (CUDA PyTorch) for the PyTorch rows. Training uses the built-in synthetic orchard:
 # ../shared does not travel and 64 MiB holds no applebbch81 copy beside the binaries (the
@@ -16,4 +17,6 @@ for f in .gpu/bin/*.xz; do
 done
 export CITRUS_GPU_BIN=/tmp/gpubin CITRUS_GPU=wgpu CITRUS_DATA=synthetic CITRUS_PYTHON=python3
 export OUT="${OUT:-runs/gpu}"
-bash benches/gpu/run.sh check train bench torch summary
+steps=("$@")
+[ ${#steps[@]} -gt 0 ] || steps=(check train bench torch summary)
+bash benches/gpu/run.sh "${steps[@]}"
