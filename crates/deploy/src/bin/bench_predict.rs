@@ -15,6 +15,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use burn::module::Module;
+use burn::prelude::Device;
 use clap::Parser;
 use image::{Rgb, RgbImage};
 use serde::Serialize;
@@ -141,11 +142,10 @@ fn pattern(w: u32, h: u32) -> RgbImage {
     })
 }
 
-fn load_model(path: &PathBuf, imgsz: u32, device: Option<&str>) -> Result<Predictor> {
+fn load_model(path: &PathBuf, imgsz: u32, device: &Device) -> Result<Predictor> {
     let cfg = ModelConfig::from_file(path)?;
-    let device = citrus_model::device::device(device)?;
-    let model = Detector::new(&cfg, &device);
-    Predictor::new(model, predict_config(imgsz), device)
+    let model = Detector::new(&cfg, device);
+    Predictor::new(model, predict_config(imgsz), device.clone())
 }
 
 fn predict_config(imgsz: u32) -> PredictConfig {
@@ -162,9 +162,10 @@ fn run(args: Args) -> Result<()> {
     if args.batch == 0 {
         return Err(cli::usage("--batch must be at least 1"));
     }
+    let device = citrus_model::device::device(args.device.as_deref())?;
     let loadavg_before = loadavg();
     if let Some(w) = &args.save_init {
-        let p = load_model(&args.configs[0], args.imgsz, args.device.as_deref())?;
+        let p = load_model(&args.configs[0], args.imgsz, &device)?;
         citrus_model::checkpoint::save(p.model(), w, &[("init", "random".to_string())])?;
         println!(
             "random-init {} written to {}",
@@ -182,10 +183,9 @@ fn run(args: Args) -> Result<()> {
     };
     for (path, trained) in timed {
         let mut p = if trained {
-            let device = citrus_model::device::device(args.device.as_deref())?;
-            Predictor::load(path, predict_config(args.imgsz), device)?
+            Predictor::load(path, predict_config(args.imgsz), device.clone())?
         } else {
-            load_model(path, args.imgsz, args.device.as_deref())?
+            load_model(path, args.imgsz, &device)?
         };
         for _ in 0..args.warmup {
             p.predict_batch(&imgs)?;
@@ -217,7 +217,7 @@ fn run(args: Args) -> Result<()> {
     }
     let panorama = if args.tile_runs > 0 {
         let path = &args.configs[0];
-        let mut p = load_model(path, args.tile, args.device.as_deref())?;
+        let mut p = load_model(path, args.tile, &device)?;
         let (photo, label) = match &args.photo {
             Some(f) => (open_rgb(f)?, f.display().to_string()),
             None => (pattern(4032, 3024), "synthetic 4032x3024".to_string()),

@@ -51,11 +51,7 @@ pub fn applies(conv: &Conv2d, x: &Tensor<4>) -> Option<(usize, usize, usize)> {
 fn inference_applies(x: &Tensor<4>) -> bool {
     static ENABLED: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
     let enabled = *ENABLED.get_or_init(|| std::env::var("CITRUS_NCHW_CONV").as_deref() != Ok("0"));
-    let device = x.device();
-    enabled
-        && x.dtype() == burn::tensor::DType::F32
-        && !device.is_autodiff()
-        && device == Device::flex()
+    enabled && fused::applies(x)
 }
 
 /// `conv(x)` through the fast path. Callers check [`applies`], which gives `k, s, p`.

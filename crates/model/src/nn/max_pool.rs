@@ -14,6 +14,8 @@ use burn::prelude::*;
 use burn::tensor::TensorData;
 use rayon::prelude::*;
 
+use super::fused;
+
 /// `pool(x)`: the fast path where it applies (f32 on Flex without autodiff, dilation 1, floor
 /// mode, the same padding on all sides, below half the kernel), else burn's pool.
 ///
@@ -34,9 +36,6 @@ struct Geom {
 }
 
 fn fast_geometry(pool: &MaxPool2d, x: &Tensor<4>) -> Option<Geom> {
-    let device = x.device();
-    let flex =
-        x.dtype() == burn::tensor::DType::F32 && !device.is_autodiff() && device == Device::flex();
     let p = match pool.padding {
         PaddingConfig2d::Valid => [0, 0],
         PaddingConfig2d::Explicit(t, l, b, r) if t == b && l == r => [t, l],
@@ -53,7 +52,7 @@ fn fast_geometry(pool: &MaxPool2d, x: &Tensor<4>) -> Option<Geom> {
     let fits = (0..2).all(|a| {
         g.k[a] > 0 && g.s[a] > 0 && 2 * g.p[a] < g.k[a] + 1 && [h, w][a] + 2 * g.p[a] >= g.k[a]
     });
-    (flex && fits && pool.dilation == [1, 1] && !pool.ceil_mode).then_some(g)
+    (fused::applies(x) && fits && pool.dilation == [1, 1] && !pool.ceil_mode).then_some(g)
 }
 
 /// The pool of every `[H, W]` plane, planes shared out among the pool's threads.
