@@ -57,6 +57,8 @@ pub struct Mix {
     /// Each tile is listed this many times, so a few dozen tiles are not drowned by hundreds
     /// of source images (>= 1).
     pub tile_repeat: usize,
+    /// How many of `images` each source gave, in order (one entry for a single source).
+    pub per_source: Vec<usize>,
 }
 
 impl Mix {
@@ -65,14 +67,31 @@ impl Mix {
     pub fn evenly(ds: &Dataset, count: usize, tile_repeat: usize) -> Self {
         let n = ds.samples.len();
         let count = if count == 0 { n } else { count.min(n) };
-        let images = (0..count)
+        let images: Vec<PathBuf> = (0..count)
             .map(|i| ds.samples[i * n / count].image.clone())
             .map(|p| std::path::absolute(&p).unwrap_or(p))
             .collect();
         Self {
+            per_source: vec![images.len()],
             images,
             tile_repeat: tile_repeat.max(1),
         }
+    }
+
+    /// Several sources as one mix, their images listed in order; none when `sources` is
+    /// empty. The first source's `tile_repeat` is kept (every source was built with the same).
+    pub fn join(sources: Vec<Mix>) -> Option<Mix> {
+        let tile_repeat = sources.first()?.tile_repeat;
+        let mut out = Mix {
+            images: Vec::new(),
+            tile_repeat,
+            per_source: Vec::new(),
+        };
+        for m in sources {
+            out.per_source.extend(m.per_source);
+            out.images.extend(m.images);
+        }
+        Some(out)
     }
 }
 

@@ -95,12 +95,15 @@ mosaic = 0.0
     let again = fs.run().unwrap();
     assert!(again.folds.iter().all(|f| f.train_seconds == 0.0));
     assert_eq!(again.pooled.map50, report.pooled.map50);
-    // A mix lists each tile `tile_repeat` times, then the source images by absolute path; the
-    // fold still counts its tiles once.
+    // A mix lists each tile `tile_repeat` times, then every source's images by absolute path
+    // (two sources here, 2 and 1 images); the fold still counts its tiles once.
+    let mix = Mix::join(vec![Mix::evenly(&photos, 2, 3), Mix::evenly(&photos, 1, 3)]).unwrap();
+    assert_eq!(mix.per_source, [2, 1]);
+    assert!(Mix::join(vec![]).is_none());
     let mixed = FewShot {
         work: root.join("work-mix"),
         only: vec![0],
-        mix: Some(Mix::evenly(&photos, 2, 3)),
+        mix: Some(mix),
         ..fs.clone()
     };
     let m = mixed.run().unwrap();
@@ -108,7 +111,7 @@ mosaic = 0.0
     let (abs, rel): (Vec<&str>, Vec<&str>) = list
         .lines()
         .partition(|l| std::path::Path::new(l).is_absolute());
-    assert_eq!(abs.len(), 2, "{list}");
+    assert_eq!(abs.len(), 3, "{list}");
     assert_eq!(rel.len(), 3 * m.folds[0].train_tiles, "{list}");
     assert_eq!(m.folds[0].train_tiles, report.folds[0].train_tiles);
     // Holding out a photo that does not exist is an error.

@@ -68,16 +68,18 @@ struct Args {
     #[arg(long, value_name = "W.safetensors")]
     release: Option<PathBuf>,
     /// Also train every fold on images of this data.yaml (its `--mix-split`), the source domain
-    /// the pretrained model learnt, so the few tiles do not make it forget. Use a new `--work`
-    /// per mix: a fold's tiles folder, once written, is reused as it is.
+    /// the pretrained model learnt, so the few tiles do not make it forget. Repeatable: several
+    /// sources (e.g. real apples and the synthetic orchard), each with its own `--mix-images`
+    /// count. Use a new `--work` per mix: a fold's tiles folder, once written, is reused as it is.
     #[arg(long, value_name = "DATA.yaml")]
-    mix: Option<PathBuf>,
-    /// Split of `--mix`.
+    mix: Vec<PathBuf>,
+    /// Split of every `--mix`.
     #[arg(long, default_value = "train")]
     mix_split: String,
-    /// How many `--mix` images, spread evenly over the split (0: all).
-    #[arg(long, default_value_t = 300)]
-    mix_images: usize,
+    /// How many images of each `--mix`, spread evenly over its split (0: all): one count for
+    /// every source, or one per `--mix`, comma-separated, in their order.
+    #[arg(long, value_delimiter = ',', default_value = "300")]
+    mix_images: Vec<usize>,
     /// With `--mix`: each tile listed this many times.
     #[arg(long, default_value_t = 2)]
     tile_repeat: usize,
@@ -111,14 +113,23 @@ fn run(a: Args) -> anyhow::Result<()> {
     };
     cut.validate()
         .map_err(|e| cli::usage(format!("--sides/--overlap/--min-visible: {e}")))?;
-    let mix = match &a.mix {
-        None => None,
-        Some(y) => {
-            let (ds, check) = DataConfig::from_yaml(y)?.split(&a.mix_split)?;
-            eprintln!("mix: {check}");
-            Some(Mix::evenly(&ds, a.mix_images, a.tile_repeat))
+    let counts = match a.mix_images.len() {
+        1 => vec![a.mix_images[0]; a.mix.len()],
+        n if n == a.mix.len() => a.mix_images.clone(),
+        n => {
+            return Err(cli::usage(format!(
+                "--mix-images has {n} counts for {} --mix sources: give one for all, or one each",
+                a.mix.len()
+            )));
         }
     };
+    let mut sources = Vec::new();
+    for (y, &count) in a.mix.iter().zip(&counts) {
+        let (ds, check) = DataConfig::from_yaml(y)?.split(&a.mix_split)?;
+        eprintln!("mix: {check}");
+        sources.push(Mix::evenly(&ds, count, a.tile_repeat));
+    }
+    let mix = Mix::join(sources);
     let fs = FewShot {
         run,
         photos,
@@ -151,16 +162,22 @@ fn run(a: Args) -> anyhow::Result<()> {
     }
     let json = a.out.with_extension("json");
     let md = a.out.with_extension("md");
+    // Each source with the number of its images actually listed (a split smaller than the
+    // count gives all it has).
+    let mixed: Vec<(&PathBuf, usize)> = match &fs.mix {
+        None => Vec::new(),
+        Some(m) => a.mix.iter().zip(m.per_source.iter().copied()).collect(),
+    };
     let doc = serde_json::json!({
         "config": a.config.display().to_string(),
         "set": a.sets,
         "data": yaml.display().to_string(),
         "sides": a.sides, "overlap": a.overlap, "min_visible": a.min_visible,
         "keep_empty": a.keep_empty,
-        "mix": a.mix.as_ref().map(|m| serde_json::json!({
-            "data": m.display().to_string(), "split": a.mix_split,
-            "images": fs.mix.as_ref().map_or(0, |m| m.images.len()), "tile_repeat": a.tile_repeat,
-        })),
+        "mix": mixed.iter().map(|(y, n)| serde_json::json!({
+            "data": y.display().to_string(), "split": a.mix_split, "images": n,
+        })).collect::<Vec<_>>(),
+        "tile_repeat": fs.mix.as_ref().map(|m| m.tile_repeat),
         "report": report,
     });
     std::fs::write(&json, serde_json::to_string_pretty(&doc)? + "\n")
@@ -169,11 +186,14 @@ fn run(a: Args) -> anyhow::Result<()> {
     if !a.sets.is_empty() {
         recipe += &format!(" with `{}`", set_flags(&a.sets));
     }
-    if let (Some(y), Some(m)) = (&a.mix, &fs.mix) {
+    if let Some(m) = &fs.mix {
+        let sources: Vec<String> = mixed
+            .iter()
+            .map(|(y, n)| format!("{n} images of `{}`", y.display()))
+            .collect();
         recipe += &format!(
-            ", trained beside {} images of `{}` ({} split; each tile listed {}x)",
-            m.images.len(),
-            y.display(),
+            ", trained beside {} ({} split; each tile listed {}x)",
+            sources.join(" and "),
             a.mix_split,
             m.tile_repeat
         );
