@@ -9,7 +9,7 @@
 //!   90 degrees clockwise, labels untouched.
 //! - `dataset synth --out DIR --images N --seed S [--val-fraction 0.2]`
 //! - `dataset synth --generator v2 --out DIR [--panoramas N] [--crops N] [--size WxH]...
-//!   [--crop-size 640] [--depth] [--options FILE.json]`: the synthetic orchard v2 (whole-tree
+//!   [--crop-size 640] [--depth] [--boxes visible|whole] [--options FILE.json]`: the synthetic orchard v2 (whole-tree
 //!   panoramas and crops, `names: {0: orange}`); v1 stays the default.
 //!
 //! Exit codes (citrus_core::cli): 0 ok, 1 runtime error or failed check, 2 usage error.
@@ -19,7 +19,7 @@ use citrus_core::bounds::float_in;
 use citrus_core::cli;
 use citrus_data::convert::{ConvertOptions, Format, convert};
 use citrus_data::dataset::{CacheMode, LoadOptions};
-use citrus_data::synth::v2::{SynthV2Options, generate as generate_v2};
+use citrus_data::synth::v2::{BoxExtent, SynthV2Options, generate as generate_v2};
 use citrus_data::synth::{SynthOptions, write_dataset};
 use citrus_data::{DataConfig, DatasetError};
 use clap::{Parser, Subcommand, ValueEnum};
@@ -158,6 +158,10 @@ struct SynthV2Args {
     /// v2: also write depth/*.png (16-bit mm).
     #[arg(long)]
     depth: bool,
+    /// v2: what a label box covers: `visible` (the fruit's visible pixels, the default) or
+    /// `whole` (the whole fruit, as people box a half-hidden one).
+    #[arg(long)]
+    boxes: Option<BoxExtent>,
     /// v2: every setting as JSON (the library's SynthV2Options; flags override it).
     #[arg(long)]
     options: Option<PathBuf>,
@@ -171,6 +175,7 @@ impl SynthV2Args {
             || self.crop_size.is_some()
             || self.crops_per_scene.is_some()
             || self.depth
+            || self.boxes.is_some()
             || self.options.is_some()
     }
 }
@@ -287,7 +292,7 @@ fn run() -> Result<()> {
         } => {
             if v2.any() {
                 return Err(cli::usage(
-                    "--panoramas, --crops, --size, --crop-size, --crops-per-scene, --depth and --options need --generator v2",
+                    "--panoramas, --crops, --size, --crop-size, --crops-per-scene, --depth, --boxes and --options need --generator v2",
                 ));
             }
             let images = images.unwrap_or(500);
@@ -358,6 +363,9 @@ fn synth_v2(
         opts.crops_per_scene = k;
     }
     opts.write_depth |= a.depth;
+    if let Some(e) = a.boxes {
+        opts.labels.extent = e;
+    }
     if let Some(v) = val_fraction {
         opts.val_fraction = v;
     }

@@ -97,8 +97,18 @@ pub(super) fn place_fruit(
     }
 }
 
-/// Draws a fruit with id `id`; returns (pixels it covers unoccluded on the whole sensor,
-/// those of them inside the window).
+/// What a fruit would cover unoccluded.
+#[derive(Debug, Clone, Copy, Default)]
+pub(super) struct Footprint {
+    /// Pixels on the whole sensor.
+    pub(super) total: usize,
+    /// Those of them inside the window.
+    pub(super) inside: usize,
+    /// Box of the inside ones `[x1, y1, x2, y2]` (pixel edges), `None` if none.
+    pub(super) bbox: Option<[f32; 4]>,
+}
+
+/// Draws a fruit with id `id`; returns what it covers unoccluded.
 pub(super) fn draw_fruit(
     fr: &mut Frame,
     cam: &Camera,
@@ -107,13 +117,13 @@ pub(super) fn draw_fruit(
     sun: &Sun,
     light_seed: u64,
     id: i32,
-) -> (usize, usize) {
+) -> Footprint {
     let c = cam.to_cam(p.center);
     if c[2] < p.radius + 0.05 {
-        return (0, 0);
+        return Footprint::default();
     }
     let Some(uv) = cam.project_cam(c) else {
-        return (0, 0);
+        return Footprint::default();
     };
     let rp = cam.f * p.radius / (c[2] * c[2] - p.radius * p.radius).sqrt();
     // The polar axis (world up) on screen; seen from above the fruit looks round.
@@ -134,7 +144,7 @@ pub(super) fn draw_fruit(
     );
     // Wholly outside the window: not in this image's truth, nothing to count.
     if x1 < 0 || y1 < 0 || x0 >= fr.w as i64 || y0 >= fr.h as i64 {
-        return (0, 0);
+        return Footprint::default();
     }
     let sun_c = cam.dir_to_cam(sun.dir);
     let half = norm([sun_c[0], sun_c[1], sun_c[2] - 1.0]);
@@ -147,6 +157,7 @@ pub(super) fn draw_fruit(
     let ao = (-t.depth_inside(p.center) / 0.3).exp() * 0.7 + 0.3;
     let (ia, ib) = (1.0 / ra, 1.0 / rb);
     let (mut total, mut inside) = (0usize, 0usize);
+    let mut bbox = [f32::MAX, f32::MAX, f32::MIN, f32::MIN];
     for y in y0..=y1 {
         for x in x0..=x1 {
             let dx = x as f32 + 0.5 - uv[0];
@@ -162,6 +173,13 @@ pub(super) fn draw_fruit(
                 continue;
             }
             inside += 1;
+            let (xf, yf) = (x as f32, y as f32);
+            bbox = [
+                bbox[0].min(xf),
+                bbox[1].min(yf),
+                bbox[2].max(xf + 1.0),
+                bbox[3].max(yf + 1.0),
+            ];
             let nz = -(1.0 - rr).sqrt();
             // Normal in the camera frame: across, along the projected axis, towards us.
             let n = [
@@ -200,5 +218,9 @@ pub(super) fn draw_fruit(
             fr.put(x as usize, y as usize, z, col, id);
         }
     }
-    (total, inside)
+    Footprint {
+        total,
+        inside,
+        bbox: (inside > 0).then_some(bbox),
+    }
 }

@@ -136,6 +136,33 @@ pub struct LabelRules {
     pub min_visible: f64,
     /// Least box side, pixels.
     pub min_box_px: f64,
+    /// What a label's box covers (the rules above still decide which fruit get one).
+    pub extent: BoxExtent,
+}
+
+/// What a fruit's label box covers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum BoxExtent {
+    /// The fruit's visible pixels (v2's first datasets).
+    #[default]
+    Visible,
+    /// The whole fruit as if unoccluded, clipped to the image: how people box a fruit they
+    /// can see part of (OrangeFruitNet's photos box a half-hidden orange whole).
+    Whole,
+}
+
+impl std::str::FromStr for BoxExtent {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "visible" => Ok(Self::Visible),
+            "whole" => Ok(Self::Whole),
+            other => Err(format!(
+                "unknown box extent '{other}' (use visible or whole)"
+            )),
+        }
+    }
 }
 
 impl Default for LabelRules {
@@ -145,6 +172,7 @@ impl Default for LabelRules {
             min_visible: 0.2,
             // Slivers under 10 px are not what a person boxes (real photos: 15 px and up).
             min_box_px: 10.0,
+            extent: BoxExtent::Visible,
         }
     }
 }

@@ -91,6 +91,9 @@ pub struct FruitTruthV2 {
     pub in_image_fraction: f64,
     /// Box of the visible pixels `[x1, y1, x2, y2]` (pixel edges), `None` if none visible.
     pub bbox: Option<[f32; 4]>,
+    /// Box of the whole fruit as if unoccluded, clipped to the image (pixel edges).
+    #[serde(default)]
+    pub whole_bbox: Option<[f32; 4]>,
     /// True when it is labelled (visible enough, inside enough, big enough).
     pub labelled: bool,
 }
@@ -139,7 +142,11 @@ pub(super) fn render_view(
     // Placed index -> truth index (fruit outside the window have no truth).
     let mut index = vec![-1i32; placed.len()];
     for (i, p) in placed.iter().enumerate() {
-        let (total, inside) = totals[i];
+        let super::fruit::Footprint {
+            total,
+            inside,
+            bbox: whole_bbox,
+        } = totals[i];
         if inside == 0 || total == 0 {
             continue;
         }
@@ -161,6 +168,7 @@ pub(super) fn render_view(
             visible_fraction: (frac * 1e4).round() / 1e4,
             in_image_fraction: (in_image * 1e4).round() / 1e4,
             bbox,
+            whole_bbox: whole_bbox.filter(|_| bbox.is_some()),
             labelled,
         });
     }

@@ -73,6 +73,10 @@ fn options_refuse_out_of_range_values_naming_the_field() {
     // A misspelt setting in an options file is refused, not ignored.
     let e = serde_json::from_str::<SynthV2Options>(r#"{"scene": {"fov": 3}}"#).unwrap_err();
     assert!(e.to_string().contains("unknown field `fov`"), "{e}");
+    let o: SynthV2Options = serde_json::from_str(r#"{"labels": {"extent": "whole"}}"#).unwrap();
+    assert_eq!(o.labels.extent, BoxExtent::Whole);
+    let e = serde_json::from_str::<SynthV2Options>(r#"{"labels": {"extent": "all"}}"#).unwrap_err();
+    assert!(e.to_string().contains("unknown variant `all`"), "{e}");
     // generate refuses them too, before writing anything.
     let d = crate::testutil::tmpdir("v2-refuse");
     let mut o = small();
@@ -86,7 +90,7 @@ fn options_refuse_out_of_range_values_naming_the_field() {
 #[test]
 fn boxes_bound_exactly_the_visible_fruit_pixels() {
     let o = small();
-    let mut labelled = 0;
+    let (mut labelled, mut hidden, mut grew) = (0, 0, 0);
     for seed in [1u64, 2, 3] {
         let lay = scene_layout(&o, seed);
         let v = render(&o, &lay, &lay.camera, seed);
@@ -117,13 +121,26 @@ fn boxes_bound_exactly_the_visible_fruit_pixels() {
             assert!((0.0..=1.0).contains(&f.visible_fraction), "{f:?}");
             assert!((0.0..=1.0).contains(&f.in_image_fraction), "{f:?}");
             assert!(f.visible_fraction <= f.in_image_fraction + 1e-9, "{f:?}");
-            match f.bbox {
-                Some(b) => {
+            match (f.bbox, f.whole_bbox) {
+                (Some(b), Some(wb)) => {
                     assert_eq!(b, boxes[k], "fruit {k}");
                     assert!(b[0] >= 0.0 && b[1] >= 0.0 && b[2] <= w as f32 && b[3] <= h as f32);
                     assert!(count[k] > 0);
+                    // The whole fruit's box holds its visible pixels and stays in the image.
+                    assert!(
+                        wb[0] <= b[0] && wb[1] <= b[1] && wb[2] >= b[2] && wb[3] >= b[3],
+                        "fruit {k}: whole {wb:?} visible {b:?}"
+                    );
+                    assert!(wb[0] >= 0.0 && wb[1] >= 0.0 && wb[2] <= w as f32 && wb[3] <= h as f32);
+                    let area = (wb[2] - wb[0]) * (wb[3] - wb[1]);
+                    if f.visible_fraction < 0.5 * f.in_image_fraction {
+                        hidden += 1;
+                        // Half hidden: its box grows beyond the visible part.
+                        grew += usize::from(area > (b[2] - b[0]) * (b[3] - b[1]));
+                    }
                 }
-                None => assert_eq!(count[k], 0),
+                (None, None) => assert_eq!(count[k], 0),
+                other => panic!("fruit {k}: visible and whole boxes disagree: {other:?}"),
             }
             if f.labelled {
                 labelled += 1;
@@ -139,15 +156,19 @@ fn boxes_bound_exactly_the_visible_fruit_pixels() {
         }
         // Fruit pixels are orange to green: more red than blue on average.
         assert!(rgb[0] > rgb[2] * 1.3, "{rgb:?}");
-        assert_eq!(
-            super::write::view_labels(&v).len(),
-            v.fruits.iter().filter(|f| f.labelled).count()
-        );
+        for extent in [BoxExtent::Visible, BoxExtent::Whole] {
+            assert_eq!(
+                super::write::view_labels(&v, extent).len(),
+                v.fruits.iter().filter(|f| f.labelled).count()
+            );
+        }
     }
     assert!(
         labelled >= 3,
         "only {labelled} labelled fruit in three scenes"
     );
+    // Most half-hidden fruit show a box that misses some of the fruit.
+    assert!(hidden >= 3 && grew * 2 > hidden, "{grew} of {hidden} grew");
 }
 
 #[test]

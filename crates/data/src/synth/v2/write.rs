@@ -6,7 +6,7 @@ use super::canopy::tree_on_screen;
 use super::fruit::{FruitPlaced, place_fruit};
 use super::render::{FruitTruthV2, View};
 use super::scene::{Camera, Layout, ViewKind};
-use super::{SynthV2Options, render, scene_layout};
+use super::{BoxExtent, SynthV2Options, render, scene_layout};
 use crate::camera::Intrinsics;
 use crate::config::write_data_yaml;
 use crate::imageio::save_rgb;
@@ -133,13 +133,16 @@ fn crop_windows(lay: &Layout, opts: &SynthV2Options, seed: u64, k: usize) -> Vec
         .collect()
 }
 
-/// YOLO labels of a view's labelled fruit.
-pub fn view_labels(v: &View) -> Vec<Label> {
+/// YOLO labels of a view's labelled fruit, boxes covering `extent`.
+pub fn view_labels(v: &View, extent: BoxExtent) -> Vec<Label> {
     let (w, h) = (v.rgb.width() as f32, v.rgb.height() as f32);
     v.fruits
         .iter()
         .filter(|f| f.labelled)
-        .filter_map(|f| f.bbox)
+        .filter_map(|f| match extent {
+            BoxExtent::Visible => f.bbox,
+            BoxExtent::Whole => f.whole_bbox,
+        })
         .map(|b| Label::from_xyxy(0, [b[0] / w, b[1] / h, b[2] / w, b[3] / h]))
         .collect()
 }
@@ -156,7 +159,7 @@ fn write_image(
 ) -> Result<(usize, usize)> {
     let img = format!("images/{name}.jpg");
     save_rgb(&view.rgb, &out.join(&img), opts.jpeg_quality)?;
-    let labels = view_labels(view);
+    let labels = view_labels(view, opts.labels.extent);
     let lp = out.join(format!("labels/{name}.txt"));
     std::fs::write(&lp, format_labels(&labels))
         .with_context(|| format!("cannot write {}", lp.display()))?;
