@@ -34,6 +34,11 @@ pub struct PredictConfig {
     pub iou: f32,
     /// At most this many boxes per image.
     pub max_det: usize,
+    /// Test-time augmentation: each image is also seen mirrored left-right and both views'
+    /// boxes go through one NMS (ultralytics' `augment`, its flip only: its downscaled views
+    /// lose the small fruit). Twice the forward work.
+    #[serde(default)]
+    pub augment: bool,
 }
 
 impl Default for PredictConfig {
@@ -44,6 +49,7 @@ impl Default for PredictConfig {
             conf: 0.25,
             iou: 0.45,
             max_det: 300,
+            augment: false,
         }
     }
 }
@@ -57,6 +63,7 @@ impl PredictConfig {
             conf: 0.001,
             iou: 0.6,
             max_det: 300,
+            augment: false,
         }
     }
 
@@ -118,9 +125,10 @@ impl Timings {
 }
 
 /// Detections for an input batch `[B, 3, H, W]` already letterboxed (the loader's, in
-/// validation): forward, decode at `cfg.conf`, NMS per image, boxes mapped back through each
-/// image's letterbox (kept in input pixels where none is given). Adds the forward and NMS
-/// times, and `B` images, to `t`.
+/// validation): forward (with `cfg.augment`, of the batch and its mirror image as one batch),
+/// decode at `cfg.conf`, NMS per image, boxes mapped back through each image's letterbox
+/// (kept in input pixels where none is given). Adds the forward and NMS times, and `B`
+/// images, to `t`.
 pub fn predict_tensor(
     model: &Detector,
     x: Tensor<4>,
@@ -129,10 +137,19 @@ pub fn predict_tensor(
     t: &mut Timings,
 ) -> Vec<Vec<Detection>> {
     let t0 = Instant::now();
+    let [batch, _, _, width] = x.dims();
+    let x = if cfg.augment {
+        Tensor::cat(vec![x.clone(), x.flip([3])], 0)
+    } else {
+        x
+    };
     let maps = model.forward(x);
     // The config's decoding (darknet's for imported yolov4 weights, YOLOv5's otherwise).
     let how = decode::LevelDecode::per_level(&model.config);
-    let cands = decode::decode_with(maps, &model.spec(), &how, cfg.conf);
+    let mut cands = decode::decode_with(maps, &model.spec(), &how, cfg.conf);
+    if cfg.augment {
+        cands = join_mirrored(cands, batch, width as f32);
+    }
     let t1 = Instant::now();
     let out = cands
         .iter()
@@ -314,6 +331,24 @@ pub fn postprocess(
         .collect()
 }
 
+/// Candidates of a batch of `batch` images followed by their mirror images (`width` wide):
+/// each mirror's boxes, mirrored back, join its image's.
+fn join_mirrored(mut cands: Vec<Vec<Detection>>, batch: usize, width: f32) -> Vec<Vec<Detection>> {
+    let mirrored = cands.split_off(batch);
+    for (c, m) in cands.iter_mut().zip(mirrored) {
+        c.extend(m.into_iter().map(|d| Detection {
+            bbox: mirror_x(d.bbox, width),
+            ..d
+        }));
+    }
+    cands
+}
+
+/// A box `[x1, y1, x2, y2]` of an image `width` wide, mirrored left-right.
+fn mirror_x(b: [f32; 4], width: f32) -> [f32; 4] {
+    [width - b[2], b[1], width - b[0], b[3]]
+}
+
 /// HWC u8 to CHW f32 in 0..1 (as the training loader).
 fn to_chw(img: &RgbImage, out: &mut [f32]) {
     let plane = (img.width() * img.height()) as usize;
@@ -378,6 +413,7 @@ mod tests {
             conf: 0.0,
             iou: 0.45,
             max_det: 50,
+            augment: false,
         };
         Predictor::new(model, pc, device).unwrap()
     }
@@ -405,6 +441,83 @@ mod tests {
         assert_eq!(p.timings().images, 2);
         assert!(p.timings().inference_ms > 0.0);
         assert_eq!(p.name(0), "class0");
+    }
+
+    /// The mirrored half of a batch's candidates comes back mirrored onto its own image.
+    #[test]
+    fn mirrored_views_join_their_image() {
+        let d = |bbox: [f32; 4], score: f32| Detection {
+            bbox,
+            score,
+            class: 0,
+        };
+        // Batch of 2 seen with its mirror: candidates of images 0, 1, mirror 0, mirror 1.
+        let cands = vec![
+            vec![d([1.0, 2.0, 5.0, 6.0], 0.9)],
+            vec![],
+            vec![d([50.0, 2.0, 60.0, 6.0], 0.8)],
+            vec![d([0.0, 10.0, 4.0, 20.0], 0.7)],
+        ];
+        let joined = join_mirrored(cands, 2, 64.0);
+        assert_eq!(
+            joined,
+            vec![
+                vec![d([1.0, 2.0, 5.0, 6.0], 0.9), d([4.0, 2.0, 14.0, 6.0], 0.8)],
+                vec![d([60.0, 10.0, 64.0, 20.0], 0.7)],
+            ]
+        );
+    }
+
+    /// With the mirrored view, detecting an image, or detecting its mirror and mirroring the
+    /// boxes back, is the same (both see the same two views): a trained model (a random one
+    /// scores every box alike), a few red discs.
+    #[test]
+    fn augment_is_mirror_symmetric() {
+        let w = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../../checkpoints/ac-yolo-n-applebbch81.safetensors");
+        let pc = PredictConfig {
+            imgsz: 128,
+            conf: 0.01,
+            augment: true,
+            ..PredictConfig::default()
+        };
+        let mut p = Predictor::load(&w, pc, Device::default()).unwrap();
+        let discs = [
+            (30.0f32, 40.0f32, 12.0f32),
+            (90.0, 70.0, 16.0),
+            (60.0, 105.0, 9.0),
+        ];
+        let img = RgbImage::from_fn(128, 128, |x, y| {
+            let inside = discs
+                .iter()
+                .any(|&(cx, cy, r)| (x as f32 - cx).powi(2) + (y as f32 - cy).powi(2) < r * r);
+            if inside {
+                image::Rgb([200, 30, 40])
+            } else {
+                image::Rgb([60, (90 + (x + 2 * y) % 40) as u8, 40])
+            }
+        });
+        let a = p.predict(&img).unwrap();
+        let b = p.predict(&image::imageops::flip_horizontal(&img)).unwrap();
+        assert_eq!(p.timings().images, 2);
+        assert!(a.iter().any(|d| d.score > 0.25), "{a:?}");
+        let key = |d: &Detection| {
+            let q = |v: f32, s: f32| (v * s).round() as i64;
+            (q(d.score, 1e4), d.bbox.map(|v| q(v, 10.0)))
+        };
+        let mut a: Vec<_> = a.iter().map(key).collect();
+        let mut b: Vec<_> = b
+            .iter()
+            .map(|d| {
+                key(&Detection {
+                    bbox: mirror_x(d.bbox, 128.0),
+                    ..*d
+                })
+            })
+            .collect();
+        a.sort();
+        b.sort();
+        assert_eq!(a, b);
     }
 
     #[test]

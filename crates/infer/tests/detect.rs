@@ -148,6 +148,7 @@ fn predictor_in_tiles_keeps_boxes_inside_the_image() {
         conf: 0.0,
         iou: 0.45,
         max_det: 20,
+        augment: false,
     };
     let mut p = Predictor::new(tiny_model(), pc, Default::default()).unwrap();
     let img = RgbImage::from_fn(200, 150, |x, y| Rgb([(x % 256) as u8, (y % 256) as u8, 60]));

@@ -46,6 +46,9 @@ pub struct FewShot {
     /// Source-domain images trained beside every fold's tiles, so fine-tuning does not forget
     /// what the pretrained model knew (none: the tiles alone).
     pub mix: Option<Mix>,
+    /// Detect the held-out photo's tiles mirrored too (test-time augmentation); finished folds
+    /// are only re-evaluated.
+    pub augment: bool,
 }
 
 /// Images of another dataset added to each fold's training list, and how the tiles are
@@ -121,6 +124,8 @@ pub struct FewShotReport {
     pub pooled: Summary,
     /// The tiling the held-out photos were detected with.
     pub tiling: TileConfig,
+    /// Whether each tile was also detected mirrored.
+    pub augment: bool,
     /// Seconds, all folds.
     pub seconds: f64,
 }
@@ -167,6 +172,7 @@ impl FewShot {
             folds,
             pooled: pooled.summary(),
             tiling,
+            augment: self.augment,
             seconds: t0.elapsed().as_secs_f64(),
         })
     }
@@ -187,7 +193,11 @@ impl FewShot {
         let (last, train_seconds) = self.train_on(&yaml, &dir)?;
         let cfg = &self.run;
         let device = citrus_model::device::device(self.device.as_deref())?;
-        let mut p = Predictor::load(&last, PredictConfig::val(cfg.train.imgsz as u32), device)?;
+        let pc = PredictConfig {
+            augment: self.augment,
+            ..PredictConfig::val(cfg.train.imgsz as u32)
+        };
+        let mut p = Predictor::load(&last, pc, device)?;
         let mut ev = Evaluator::with_config(self.photos.class_names.clone(), EvalConfig::default());
         validate_tiled(&mut p, &self.photos, &[k], tiling, 300, &mut ev)?;
         validate_tiled(&mut p, &self.photos, &[k], tiling, 300, pooled)?;

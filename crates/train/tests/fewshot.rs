@@ -67,6 +67,7 @@ mosaic = 0.0
         only: vec![],
         device: None,
         mix: None,
+        augment: false,
     };
     let report = fs.run().unwrap();
     assert_eq!(report.folds.len(), 3);

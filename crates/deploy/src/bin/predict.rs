@@ -48,6 +48,9 @@ struct Args {
     imgsz: Option<u32>,
     #[arg(long, default_value_t = 300)]
     max_det: usize,
+    /// Test-time augmentation: also detect each image (each tile) mirrored left-right.
+    #[arg(long)]
+    augment: bool,
     /// Where the JSON (and drawn images) go.
     #[arg(long, default_value = "runs/predict")]
     save_dir: PathBuf,
@@ -122,6 +125,7 @@ fn run(args: Args) -> Result<()> {
         conf: args.conf,
         iou: args.iou,
         max_det: args.max_det,
+        augment: args.augment,
     };
     let stride = citrus_model::checkpoint::read_config(&args.weights)?.max_stride() as u32;
     cfg.validate(stride).map_err(cli::usage)?;

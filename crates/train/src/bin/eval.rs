@@ -77,6 +77,9 @@ struct Args {
     /// Boxes per image after NMS (and after merging, with --tile).
     #[arg(long, default_value_t = 300)]
     max_det: usize,
+    /// Test-time augmentation: also detect each image (each tile) mirrored left-right.
+    #[arg(long)]
+    augment: bool,
     /// Images per forward pass (whole-image mode).
     #[arg(long, default_value_t = 8)]
     batch: usize,
@@ -195,6 +198,7 @@ fn run_weights(args: &Args, weights: &Path, yaml: &Path) -> Result<()> {
         conf: args.conf,
         iou: args.iou,
         max_det: args.max_det,
+        augment: args.augment,
     };
     let stride = checkpoint::read_config(weights)?.max_stride() as u32;
     cfg.validate(stride).map_err(cli::usage)?;
@@ -255,6 +259,7 @@ fn run_weights(args: &Args, weights: &Path, yaml: &Path) -> Result<()> {
         "split": args.split,
         "settings": {
             "imgsz": imgsz, "conf": args.conf, "iou": args.iou, "max_det": args.max_det,
+            "augment": args.augment,
         },
         "model": {
             "name": model_name,

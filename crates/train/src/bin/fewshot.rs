@@ -87,6 +87,10 @@ struct Args {
     /// instead of the config's `[train.tiling] scales`: finished folds are only re-evaluated.
     #[arg(long)]
     tile_scales: Option<u32>,
+    /// Also detect every held-out tile mirrored left-right (test-time augmentation): finished
+    /// folds are only re-evaluated.
+    #[arg(long)]
+    augment: bool,
 }
 
 fn run(a: Args) -> anyhow::Result<()> {
@@ -138,6 +142,7 @@ fn run(a: Args) -> anyhow::Result<()> {
         only: a.only.clone(),
         device: a.device.clone(),
         mix,
+        augment: a.augment,
     };
     if let Some(dest) = &a.release {
         let last = fs.train_all()?;
@@ -200,7 +205,7 @@ fn run(a: Args) -> anyhow::Result<()> {
     }
     let text = format!(
         "Leave-one-photo-out on `{}` ({} photos), run config `{}`{}; held-out photos detected in \
-         tiles of {} px at {} scale(s) (overlap {}, full pass {}), merged.\n\n{}",
+         tiles of {} px at {} scale(s) (overlap {}, full pass {}{}), merged.\n\n{}",
         yaml.display(),
         fs.photos.len(),
         a.config.display(),
@@ -209,6 +214,11 @@ fn run(a: Args) -> anyhow::Result<()> {
         report.tiling.scales,
         report.tiling.overlap,
         report.tiling.full_pass,
+        if a.augment {
+            ", each tile also mirrored"
+        } else {
+            ""
+        },
         report.markdown()
     );
     std::fs::write(&md, &text).with_context(|| format!("writing {}", md.display()))?;

@@ -272,6 +272,7 @@ impl Trainer {
             conf: t.val_conf,
             iou: t.val_iou,
             max_det: t.max_det,
+            augment: false,
         };
         eprintln!(
             "{}: {} params, {} train / {} val images at {}, batch {} x accumulate {}, {} epochs on {:?}",
