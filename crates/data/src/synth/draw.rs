@@ -4,6 +4,7 @@
 
 use crate::camera::Intrinsics;
 use crate::rng::splitmix64;
+use citrus_core::geometry::union_box;
 
 /// Hash of (seed, x, y) to [0, 1).
 pub(super) fn hash01(seed: u64, x: i64, y: i64) -> f32 {
@@ -285,13 +286,7 @@ pub(crate) fn visible_pixels(id: &[i32], w: usize, n: usize) -> (Vec<usize>, Vec
             let (x, y) = ((k % w) as f32, (k / w) as f32);
             let i = i as usize;
             vis[i] += 1;
-            let b = &mut boxes[i];
-            *b = [
-                b[0].min(x),
-                b[1].min(y),
-                b[2].max(x + 1.0),
-                b[3].max(y + 1.0),
-            ];
+            boxes[i] = union_box(&boxes[i], &[x, y, x + 1.0, y + 1.0]);
         }
     }
     (vis, boxes)

@@ -9,6 +9,7 @@ use super::noise::noise as value_noise;
 use super::render::{Frame, linear_hsv, sunlit};
 use super::scene::{Camera, Sun, Tree, add, count, dot, norm, range};
 use crate::rng::rng_for;
+use citrus_core::geometry::union_box;
 use rand::Rng;
 
 /// A fruit placed in the world.
@@ -174,12 +175,7 @@ pub(super) fn draw_fruit(
             }
             inside += 1;
             let (xf, yf) = (x as f32, y as f32);
-            bbox = [
-                bbox[0].min(xf),
-                bbox[1].min(yf),
-                bbox[2].max(xf + 1.0),
-                bbox[3].max(yf + 1.0),
-            ];
+            bbox = union_box(&bbox, &[xf, yf, xf + 1.0, yf + 1.0]);
             let nz = -(1.0 - rr).sqrt();
             // Normal in the camera frame: across, along the projected axis, towards us.
             let n = [
