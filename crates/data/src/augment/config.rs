@@ -57,6 +57,10 @@ pub struct AugmentConfig {
     /// Probability of recolouring the fruit in the boxes toward citrus (cross-fruit transfer
     /// from an apple orchard, [`super::fruit_colour`]); 0 (the default) draws nothing.
     pub fruit_recolour: f32,
+    /// Fraction of each sample's boxes copied, mirrored, to the mirrored place in the sample
+    /// (ultralytics' `copy_paste`, cut out by the ellipse in the box: [`super::transforms::CopyPaste`]);
+    /// 0 (the default) draws nothing.
+    pub copy_paste: f32,
 }
 
 impl Default for AugmentConfig {
@@ -85,6 +89,7 @@ impl Default for AugmentConfig {
             min_box_px: 2.0,
             pad_value: 114,
             fruit_recolour: 0.0,
+            copy_paste: 0.0,
         }
     }
 }
@@ -121,6 +126,7 @@ impl AugmentConfig {
             ("crop_p", self.crop_p),
             ("min_visible", self.min_visible),
             ("fruit_recolour", self.fruit_recolour),
+            ("copy_paste", self.copy_paste),
         ];
         for (name, v) in probs {
             if !(0.0..=1.0).contains(&v) {

@@ -241,6 +241,7 @@ mod tests {
             rotation_p: 0.5,
             crop_p: 0.5,
             flipud: 0.5,
+            copy_paste: 0.5,
             ..AugmentConfig::default()
         };
         let aug = Augmenter::new(cfg, imgsz).with_filter(permissive());

@@ -85,6 +85,10 @@ impl Augmenter {
             let other = apply_affine(src2, &post.after(&m2), s, s, pad, &self.filter);
             out = mixup(out, other, rng);
         }
+        // After the warp, so a copy lands in the sample's own frame; off without drawing the RNG.
+        if c.copy_paste > 0.0 {
+            out = CopyPaste { p: c.copy_paste }.apply(out, rng);
+        }
         // Before the photometric jitter, so recoloured fruit is jittered like everything else;
         // off by default without drawing the RNG (runs without it keep their numbers).
         if c.fruit_recolour > 0.0 && chance(rng, c.fruit_recolour) {

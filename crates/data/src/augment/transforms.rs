@@ -6,6 +6,7 @@
 use crate::imgops::{Affine, warp_affine};
 use crate::label::Label;
 use crate::letterbox::letterbox;
+use citrus_core::geometry::{area, intersection};
 use image::RgbImage;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
@@ -204,6 +205,70 @@ impl Transform for FlipUD {
             }
         }
         s
+    }
+}
+
+/// Copy-paste (ultralytics' `copy_paste`, flip mode): a fraction `p` of the boxes, drawn at
+/// random, are copied mirrored left-right to the mirrored place of the same image, unless the
+/// copy would cover 30 % or more of a box already there. Without instance masks the fruit is
+/// cut out by the ellipse inscribed in its box: citrus are round, so the ellipse holds the fruit
+/// and little background. Each copy puts a real fruit in a new surround (a sunlit leaf, the
+/// ground), so the fruit's own look, not its place, is what marks it.
+pub struct CopyPaste {
+    /// Fraction of the boxes copied.
+    pub p: f32,
+}
+
+impl Transform for CopyPaste {
+    fn apply(&self, mut s: AugSample, rng: &mut ChaCha8Rng) -> AugSample {
+        let n = s.boxes.len();
+        let k = (self.p * n as f32).round() as usize;
+        if k == 0 {
+            return s;
+        }
+        let src = s.image.clone();
+        let w = src.width() as f32;
+        for j in rand::seq::index::sample(rng, n, k.min(n)) {
+            let b = s.boxes[j];
+            let m = [w - b.b[2], b.b[1], w - b.b[0], b.b[3]];
+            let covers = s
+                .boxes
+                .iter()
+                .any(|o| intersection(&m, &o.b) >= 0.3 * area(&o.b).max(f32::MIN_POSITIVE));
+            if covers {
+                continue;
+            }
+            paste_ellipse_mirrored(&mut s.image, &src, &m);
+            s.boxes.push(PixBox {
+                class: b.class,
+                b: m,
+            });
+        }
+        s
+    }
+}
+
+/// Writes into `dst`, inside the ellipse inscribed in box `m`, the pixels of `src` mirrored
+/// left-right (pixel column x takes `src`'s column `width - 1 - x`).
+fn paste_ellipse_mirrored(dst: &mut RgbImage, src: &RgbImage, m: &[f32; 4]) {
+    let (wi, hi) = (src.width(), src.height());
+    let (cx, cy) = ((m[0] + m[2]) / 2.0, (m[1] + m[3]) / 2.0);
+    let (rx, ry) = ((m[2] - m[0]) / 2.0, (m[3] - m[1]) / 2.0);
+    if rx <= 0.0 || ry <= 0.0 {
+        return;
+    }
+    let y0 = m[1].floor().max(0.0) as u32;
+    let y1 = (m[3].ceil().max(0.0) as u32).min(hi);
+    let x0 = m[0].floor().max(0.0) as u32;
+    let x1 = (m[2].ceil().max(0.0) as u32).min(wi);
+    for y in y0..y1 {
+        let dy = (y as f32 + 0.5 - cy) / ry;
+        for x in x0..x1 {
+            let dx = (x as f32 + 0.5 - cx) / rx;
+            if dx * dx + dy * dy <= 1.0 {
+                dst.put_pixel(x, y, *src.get_pixel(wi - 1 - x, y));
+            }
+        }
     }
 }
 
@@ -515,6 +580,69 @@ fn apply_lut(img: &mut RgbImage, lut: &[u8]) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rand::SeedableRng;
+
+    /// A 100x60 grey image with a red fruit box at the left and a blue one in the middle.
+    fn two_fruit() -> AugSample {
+        let mut image = RgbImage::from_pixel(100, 60, image::Rgb([50, 50, 50]));
+        for y in 10..30 {
+            for x in 10..30 {
+                image.put_pixel(x, y, image::Rgb([200, (x * 5) as u8, 0]));
+            }
+        }
+        let boxes = vec![
+            PixBox {
+                class: 0,
+                b: [10.0, 10.0, 30.0, 30.0],
+            },
+            PixBox {
+                class: 1,
+                b: [45.0, 30.0, 55.0, 40.0],
+            },
+        ];
+        AugSample { image, boxes }
+    }
+
+    #[test]
+    fn copy_paste_mirrors_the_fruit_inside_its_ellipse() {
+        let s = two_fruit();
+        let mut rng = ChaCha8Rng::seed_from_u64(0);
+        let out = CopyPaste { p: 1.0 }.apply(s.clone(), &mut rng);
+        // The left fruit is copied to [70, 10, 90, 30]; the centred box would cover itself.
+        assert_eq!(out.boxes.len(), 3, "{:?}", out.boxes);
+        assert_eq!(out.boxes[2].b, [70.0, 10.0, 90.0, 30.0]);
+        assert_eq!(out.boxes[2].class, 0);
+        // Inside the ellipse: the mirrored pixel (column 99 - x); its corners: untouched.
+        for (x, y) in [(80, 20), (75, 20), (85, 14), (71, 20)] {
+            assert_eq!(
+                out.image.get_pixel(x, y),
+                s.image.get_pixel(99 - x, y),
+                "({x}, {y})"
+            );
+        }
+        assert_eq!(out.image.get_pixel(71, 11), s.image.get_pixel(71, 11));
+        assert_eq!(*out.image.get_pixel(89, 29), image::Rgb([50, 50, 50]));
+        // Outside the copy nothing changed.
+        for (x, y) in [(20, 20), (50, 35), (5, 5), (95, 50)] {
+            assert_eq!(out.image.get_pixel(x, y), s.image.get_pixel(x, y));
+        }
+    }
+
+    #[test]
+    fn copy_paste_fraction_and_occupied_places() {
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        // Nothing drawn below half a box.
+        let out = CopyPaste { p: 0.2 }.apply(two_fruit(), &mut rng);
+        assert_eq!(out, two_fruit());
+        // A fruit already at the mirrored place blocks the copy (it would cover 30 % of it).
+        let mut s = two_fruit();
+        s.boxes.push(PixBox {
+            class: 0,
+            b: [72.0, 12.0, 84.0, 24.0],
+        });
+        let out = CopyPaste { p: 1.0 }.apply(s.clone(), &mut rng);
+        assert_eq!(out.boxes, s.boxes, "no copy may land on a fruit");
+    }
 
     #[test]
     fn hsv_round_trip_is_close() {
