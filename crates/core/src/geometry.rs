@@ -106,6 +106,11 @@ pub fn union_box<T: Coord>(a: &[T; 4], b: &[T; 4]) -> [T; 4] {
     ]
 }
 
+/// The box of an image `width` wide, mirrored left-right (a horizontal flip of the image).
+pub fn mirror_x<T: Coord>(b: &[T; 4], width: T) -> [T; 4] {
+    [width - b[2], b[1], width - b[0], b[3]]
+}
+
 /// `[cx, cy, w, h]` -> `[x1, y1, x2, y2]`.
 pub fn xywh_to_xyxy<T: Coord>(b: &[T; 4]) -> [T; 4] {
     let (hw, hh) = (b[2] / T::TWO, b[3] / T::TWO);
@@ -131,6 +136,14 @@ pub fn clip<T: Coord>(b: &[T; 4], w: T, h: T) -> [T; 4] {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn mirror_x_closed_form_and_involution() {
+        let b = [10.0f32, 5.0, 30.0, 25.0];
+        assert_eq!(mirror_x(&b, 100.0), [70.0, 5.0, 90.0, 25.0]);
+        assert_eq!(mirror_x(&mirror_x(&b, 100.0), 100.0), b);
+        assert_eq!(area(&mirror_x(&b, 100.0)), area(&b));
+    }
 
     #[test]
     fn iou_closed_form() {

@@ -9,6 +9,7 @@ use anyhow::{Context, Result, ensure};
 use burn::prelude::*;
 use citrus_core::Detection;
 use citrus_core::bounds::{self, MAX_IMGSZ};
+use citrus_core::geometry::mirror_x;
 use citrus_data::letterbox::{Letterbox, letterbox};
 use citrus_model::{Detector, checkpoint, decode, nms};
 use image::RgbImage;
@@ -337,16 +338,11 @@ fn join_mirrored(mut cands: Vec<Vec<Detection>>, batch: usize, width: f32) -> Ve
     let mirrored = cands.split_off(batch);
     for (c, m) in cands.iter_mut().zip(mirrored) {
         c.extend(m.into_iter().map(|d| Detection {
-            bbox: mirror_x(d.bbox, width),
+            bbox: mirror_x(&d.bbox, width),
             ..d
         }));
     }
     cands
-}
-
-/// A box `[x1, y1, x2, y2]` of an image `width` wide, mirrored left-right.
-fn mirror_x(b: [f32; 4], width: f32) -> [f32; 4] {
-    [width - b[2], b[1], width - b[0], b[3]]
 }
 
 /// HWC u8 to CHW f32 in 0..1 (as the training loader).
@@ -510,7 +506,7 @@ mod tests {
             .iter()
             .map(|d| {
                 key(&Detection {
-                    bbox: mirror_x(d.bbox, 128.0),
+                    bbox: mirror_x(&d.bbox, 128.0),
                     ..*d
                 })
             })

@@ -10,7 +10,7 @@ use image::RgbImage;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
-use super::transforms::PixBox;
+use super::transforms::{PixBox, ellipse_pixels};
 
 /// Hues (degrees) of apple pixels that are recoloured: red through yellow. Leaf green (above
 /// about 65 degrees, sunlit leaves included) is left alone.
@@ -73,7 +73,7 @@ fn is_fruit(h: f32, s: f32, v: f32) -> bool {
 /// Recolours the fruit of every box of `img` toward citrus (see the module doc). Draws the
 /// RNG a fixed number of times per box.
 pub fn recolour_fruit(img: &mut RgbImage, boxes: &[PixBox], rng: &mut ChaCha8Rng) {
-    let (w, h) = (img.width() as i64, img.height() as i64);
+    let (w, h) = img.dimensions();
     for b in boxes {
         let target = if rng.random::<f32>() < UNRIPE {
             rng.random_range(50.0..75.0)
@@ -81,52 +81,28 @@ pub fn recolour_fruit(img: &mut RgbImage, boxes: &[PixBox], rng: &mut ChaCha8Rng
             rng.random_range(18.0..42.0)
         };
         let sat_gain = rng.random_range(1.1..1.5);
-        let (x0, y0) = (
-            (b.b[0].floor() as i64).max(0),
-            (b.b[1].floor() as i64).max(0),
-        );
-        let (x1, y1) = ((b.b[2].ceil() as i64).min(w), (b.b[3].ceil() as i64).min(h));
-        if x1 <= x0 || y1 <= y0 {
-            continue;
-        }
-        let (cx, cy) = ((b.b[0] + b.b[2]) / 2.0, (b.b[1] + b.b[3]) / 2.0);
-        let (rx, ry) = ((b.width() / 2.0).max(0.5), (b.height() / 2.0).max(0.5));
-        let inside = |x: i64, y: i64| {
-            let (dx, dy) = ((x as f32 + 0.5 - cx) / rx, (y as f32 + 0.5 - cy) / ry);
-            dx * dx + dy * dy <= 1.0
-        };
         // The box's mean fruit hue (signed), so each pixel keeps part of its offset.
         let (mut sum, mut n) = (0.0f32, 0usize);
-        for y in y0..y1 {
-            for x in x0..x1 {
-                if !inside(x, y) {
-                    continue;
-                }
-                let p = img.get_pixel(x as u32, y as u32).0;
-                let (hh, s, v) = rgb_to_hsv(p[0], p[1], p[2]);
-                if is_fruit(hh, s, v) {
-                    sum += signed(hh);
-                    n += 1;
-                }
+        for (x, y) in ellipse_pixels(&b.b, w, h) {
+            let p = img.get_pixel(x, y).0;
+            let (hh, s, v) = rgb_to_hsv(p[0], p[1], p[2]);
+            if is_fruit(hh, s, v) {
+                sum += signed(hh);
+                n += 1;
             }
         }
         if n == 0 {
             continue;
         }
         let mean = sum / n as f32;
-        for y in y0..y1 {
-            for x in x0..x1 {
-                if !inside(x, y) {
-                    continue;
-                }
-                let px = img.get_pixel_mut(x as u32, y as u32);
-                let (hh, s, v) = rgb_to_hsv(px.0[0], px.0[1], px.0[2]);
-                if !is_fruit(hh, s, v) {
-                    continue;
-                }
-                let nh = target + KEEP_SPREAD * (signed(hh) - mean);
-                px.0 = hsv_to_rgb(nh, (s * sat_gain).min(1.0), v);
+        for (x, y) in ellipse_pixels(&b.b, w, h) {
+            let px = img.get_pixel_mut(x, y);
+            let (hh, s, v) = rgb_to_hsv(px.0[0], px.0[1], px.0[2]);
+            if !is_fruit(hh, s, v) {
+                continue;
             }
+            let nh = target + KEEP_SPREAD * (signed(hh) - mean);
+            px.0 = hsv_to_rgb(nh, (s * sat_gain).min(1.0), v);
         }
     }
 }

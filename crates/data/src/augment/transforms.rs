@@ -6,7 +6,7 @@
 use crate::imgops::{Affine, warp_affine};
 use crate::label::Label;
 use crate::letterbox::letterbox;
-use citrus_core::geometry::{area, intersection};
+use citrus_core::geometry::{area, intersection, mirror_x};
 use image::RgbImage;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
@@ -182,7 +182,7 @@ impl Transform for FlipLR {
             image::imageops::flip_horizontal_in_place(&mut s.image);
             let w = s.image.width() as f32;
             for b in &mut s.boxes {
-                b.b = [w - b.b[2], b.b[1], w - b.b[0], b.b[3]];
+                b.b = mirror_x(&b.b, w);
             }
         }
         s
@@ -230,7 +230,7 @@ impl Transform for CopyPaste {
         let w = src.width() as f32;
         for j in rand::seq::index::sample(rng, n, k.min(n)) {
             let b = s.boxes[j];
-            let m = [w - b.b[2], b.b[1], w - b.b[0], b.b[3]];
+            let m = mirror_x(&b.b, w);
             let covers = s
                 .boxes
                 .iter()
@@ -251,25 +251,31 @@ impl Transform for CopyPaste {
 /// Writes into `dst`, inside the ellipse inscribed in box `m`, the pixels of `src` mirrored
 /// left-right (pixel column x takes `src`'s column `width - 1 - x`).
 fn paste_ellipse_mirrored(dst: &mut RgbImage, src: &RgbImage, m: &[f32; 4]) {
-    let (wi, hi) = (src.width(), src.height());
-    let (cx, cy) = ((m[0] + m[2]) / 2.0, (m[1] + m[3]) / 2.0);
-    let (rx, ry) = ((m[2] - m[0]) / 2.0, (m[3] - m[1]) / 2.0);
-    if rx <= 0.0 || ry <= 0.0 {
-        return;
+    let wi = src.width();
+    for (x, y) in ellipse_pixels(m, wi, src.height()) {
+        dst.put_pixel(x, y, *src.get_pixel(wi - 1 - x, y));
     }
-    let y0 = m[1].floor().max(0.0) as u32;
-    let y1 = (m[3].ceil().max(0.0) as u32).min(hi);
-    let x0 = m[0].floor().max(0.0) as u32;
-    let x1 = (m[2].ceil().max(0.0) as u32).min(wi);
-    for y in y0..y1 {
-        let dy = (y as f32 + 0.5 - cy) / ry;
-        for x in x0..x1 {
-            let dx = (x as f32 + 0.5 - cx) / rx;
-            if dx * dx + dy * dy <= 1.0 {
-                dst.put_pixel(x, y, *src.get_pixel(wi - 1 - x, y));
-            }
-        }
-    }
+}
+
+/// The pixels of a `w` x `h` image whose centres lie in the ellipse inscribed in box `b`
+/// (radii at least half a pixel), row by row: where a round fruit in its box is.
+pub(crate) fn ellipse_pixels(b: &[f32; 4], w: u32, h: u32) -> impl Iterator<Item = (u32, u32)> {
+    let x0 = (b[0].floor() as i64).max(0);
+    let y0 = (b[1].floor() as i64).max(0);
+    let x1 = (b[2].ceil() as i64).min(w as i64).max(x0);
+    let y1 = (b[3].ceil() as i64).min(h as i64).max(y0);
+    let (cx, cy) = ((b[0] + b[2]) / 2.0, (b[1] + b[3]) / 2.0);
+    let (rx, ry) = (
+        ((b[2] - b[0]) / 2.0).max(0.5),
+        ((b[3] - b[1]) / 2.0).max(0.5),
+    );
+    (y0..y1)
+        .flat_map(move |y| (x0..x1).map(move |x| (x, y)))
+        .filter(move |&(x, y)| {
+            let (dx, dy) = ((x as f32 + 0.5 - cx) / rx, (y as f32 + 0.5 - cy) / ry);
+            dx * dx + dy * dy <= 1.0
+        })
+        .map(|(x, y)| (x as u32, y as u32))
 }
 
 /// Rotation about the image centre by a uniform angle in +/- `degrees`, with probability `p`
