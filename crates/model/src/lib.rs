@@ -6,7 +6,8 @@
 //! - [`decode`], [`nms`]: raw head maps to detections.
 //! - [`checkpoint`]: SafeTensors weights with the config inside; [`summary`]: size and FLOPs.
 //! - [`alloc`]: a caching global allocator for binaries (no page faults on reused tensors).
-//! - [`device`]: the backend chosen by name; [`flops`]: conv FLOPs counted during a forward.
+//! - [`device`]: the backend chosen by name; [`flops`]: conv FLOPs counted during a forward;
+//!   [`precision`]: fp32 or bf16 products.
 //!
 //! Every block documents its paper and its shapes as `[B, C, H, W] -> [B, C', H', W']`.
 //! The most used types are re-exported at the root: [`ModelConfig`], [`Detector`],
@@ -27,6 +28,7 @@ pub mod nms;
 pub mod nn;
 pub mod npy;
 pub mod onnx;
+pub mod precision;
 pub mod summary;
 pub mod weights;
 pub mod yolov7;

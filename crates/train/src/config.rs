@@ -147,6 +147,10 @@ pub struct TrainConfig {
     /// The tiling a whole photo wants at inference (recorded in the checkpoints' metadata,
     /// read by `predict`/`eval --tile auto`): for models trained on tiles of larger photos.
     pub tiling: Option<citrus_model::checkpoint::TilingHint>,
+    /// Arithmetic of the convolutions' products, training and validation alike: `"fp32"`, or
+    /// `"bf16"` (operands rounded to bf16, f32 accumulation and master weights; emulated on
+    /// the CPU backend only, see `citrus_model::precision`).
+    pub precision: citrus_model::precision::Precision,
 }
 
 impl Default for TrainConfig {
@@ -182,6 +186,7 @@ impl Default for TrainConfig {
             freeze: 0,
             freeze_epochs: 0,
             tiling: None,
+            precision: Default::default(),
         }
     }
 }
@@ -491,6 +496,11 @@ mod tests {
         assert!(e.contains("dotted"), "{e}");
         let e = err(&["train.lr0.x=1"]);
         assert!(e.contains("train.lr0 is a value"), "{e}");
+        // An enum takes its names only (the precision: fp32 or bf16).
+        let c = set(&["train.precision=bf16"]).unwrap();
+        assert_eq!(c.train.precision, citrus_model::precision::Precision::Bf16);
+        let e = err(&["train.precision=fp16"]);
+        assert!(e.contains("fp16") && e.contains("bf16"), "{e}");
     }
 
     fn default_text() -> String {

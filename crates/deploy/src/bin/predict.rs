@@ -66,6 +66,10 @@ struct Args {
     /// Backend: flex (CPU), or ndarray/wgpu/cuda when compiled in.
     #[arg(long)]
     device: Option<String>,
+    /// Arithmetic of the convolutions: fp32, or bf16 (operands rounded to bf16, f32
+    /// accumulation; CPU only).
+    #[arg(long, default_value = "fp32")]
+    precision: citrus_model::precision::Precision,
     #[command(flatten)]
     tiles: TileArgs,
 }
@@ -120,6 +124,7 @@ fn run(args: Args) -> Result<()> {
         .unwrap_or(640);
     let tile = args.tiles.config(&args.weights).map_err(cli::usage)?;
     let device = citrus_model::device::device(args.device.as_deref())?;
+    citrus_model::precision::set_for(args.precision, &device).map_err(cli::usage)?;
     let cfg = PredictConfig {
         imgsz,
         conf: args.conf,

@@ -10,11 +10,13 @@
 //! of the training step in strided scalar copies, transposes and zero fills. Here, per image,
 //! `col = im2col(x)` (`[Cin k k, Ho Wo]`, in bands of output rows in the forward; a 1x1
 //! stride-1 conv uses `x` itself), `y = W col`, `dW += dy colᵀ`, `dbias = sum dy` and
-//! `dx = col2im(Wᵀ dy)`, the products in the `gemm` crate Flex uses.
+//! `dx = col2im(Wᵀ dy)`, the products in the `gemm` crate Flex uses. Under
+//! [`crate::precision::Precision::Bf16`] the products' operands are rounded to bf16 first.
 
 use super::act_kind::ActKind;
 use super::fused;
 use super::fused_train::{self, values};
+use crate::precision;
 use burn::backend::autodiff::Autodiff;
 use burn::backend::autodiff::checkpoint::{base::Checkpointer, strategy::CheckpointStrategy};
 use burn::backend::autodiff::grads::Gradients;
@@ -150,10 +152,11 @@ impl ConvInferOps for Flex {
         let [gamma, beta, mean, var] = [&gamma, &beta, &mean, &var].map(values);
         let (scale, shift) = fused::affine(&gamma, &beta, &mean, &var, epsilon);
         let post = |co: usize, v: &mut [f32]| fused::apply_wide(act, v, scale[co], shift[co]);
+        let (x, w) = (values(&x), values(&weight));
         forward_then(
             &g,
-            &values(&x),
-            &values(&weight),
+            &precision::operand(&x),
+            &precision::operand(&w),
             &values(&bias),
             Some(&post),
         )
@@ -183,7 +186,13 @@ impl ConvTrainOps for Flex {
         padding: usize,
     ) -> FlexTensor {
         let g = Geom::of(&x, &weight, stride, padding);
-        forward(&g, &values(&x), &values(&weight), &values(&bias))
+        let (x, w) = (values(&x), values(&weight));
+        forward(
+            &g,
+            &precision::operand(&x),
+            &precision::operand(&w),
+            &values(&bias),
+        )
     }
 }
 
@@ -213,14 +222,19 @@ impl<C: CheckpointStrategy> ConvTrainOps for Autodiff<Flex, C> {
                 let (x, w, stride, padding) = ops.state;
                 let g = Geom::of(&x, &w, stride, padding);
                 let (xs, ws, dys) = (values(&x), values(&w), values(&dy));
+                // Under bf16 the products' operands are rounded; the bias gradient (a sum,
+                // no product) and everything returned stay f32.
+                let dyp = precision::operand(&dys);
                 if let Some(node) = node_w {
-                    grads.register::<Flex>(node.id, weight_grad(&g, &xs, &dys));
+                    let xs = precision::operand(&xs);
+                    grads.register::<Flex>(node.id, weight_grad(&g, &xs, &dyp));
                 }
                 if let Some(node) = node_b {
                     grads.register::<Flex>(node.id, bias_grad(&g, &dys));
                 }
                 if let Some(node) = node_x {
-                    grads.register::<Flex>(node.id, input_grad(&g, &ws, &dys));
+                    let ws = precision::operand(&ws);
+                    grads.register::<Flex>(node.id, input_grad(&g, &ws, &dyp));
                 }
             }
         }
@@ -235,7 +249,13 @@ impl<C: CheckpointStrategy> ConvTrainOps for Autodiff<Flex, C> {
             bias.into_primitive(),
         );
         let g = Geom::of(&x, &w, stride, padding);
-        let y = forward(&g, &values(&x), &values(&w), &values(&b));
+        let (xs, ws) = (values(&x), values(&w));
+        let y = forward(
+            &g,
+            &precision::operand(&xs),
+            &precision::operand(&ws),
+            &values(&b),
+        );
         match prep {
             OpsKind::Tracked(prep) => prep.finish((x, w, stride, padding), y),
             OpsKind::UnTracked(prep) => prep.finish(y),

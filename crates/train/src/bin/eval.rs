@@ -91,6 +91,10 @@ struct Args {
     /// Backend: flex (CPU), or ndarray/wgpu/cuda when compiled in.
     #[arg(long)]
     device: Option<String>,
+    /// Arithmetic of the convolutions: fp32, or bf16 (operands rounded to bf16, f32
+    /// accumulation; CPU only): bf16's accuracy cost.
+    #[arg(long, default_value = "fp32")]
+    precision: citrus_model::precision::Precision,
     #[command(flatten)]
     tiles: TileArgs,
 }
@@ -183,6 +187,7 @@ fn run_weights(args: &Args, weights: &Path, yaml: &Path) -> Result<()> {
         .unwrap_or(640);
     let tile = args.tiles.config(weights).map_err(cli::usage)?;
     let device = citrus_model::device::device(args.device.as_deref())?;
+    citrus_model::precision::set_for(args.precision, &device).map_err(cli::usage)?;
     let data = data_config(yaml, weights)?;
     let (ds, check) = data.split(&args.split)?;
     eprintln!("{check}");

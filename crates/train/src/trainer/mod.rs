@@ -206,6 +206,7 @@ impl Trainer {
         let nb = loader.len();
 
         let device = citrus_model::device::device(opts.device.as_deref())?;
+        citrus_model::precision::set_for(t.precision, &device).context("train.precision")?;
         device.seed(t.seed);
         let ad = device.clone().autodiff();
         let mut model = Detector::new(&cfg.model, &ad);
