@@ -9,6 +9,7 @@
 //! ```text
 //! cargo run --release -p citrus-train --bin bench -- [--rows infer/ac-yolo-n,gemm] [--threads 2]
 //!     [--backend flex|ndarray|wgpu|cuda] [--json out.json] [--table out.md]
+//! cargo run --release -p citrus-train --bin bench -- --peak   # one core's ceiling (peak.rs)
 //! ```
 //! NdArray, wgpu and CUDA need `--features citrus-model/<name>` at build time. On a GPU every
 //! timed run ends with a device sync (the backend queues work), and rows report the device
@@ -16,10 +17,11 @@
 //! and `train/NAME` take any `configs/NAME.toml` (`train/ca-yolov7` at batch 16 on a GPU).
 
 mod measure;
+mod peak;
 mod rows;
 
 use std::io::Write;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::{Command, ExitCode};
 
 use anyhow::{Context, bail};
@@ -42,6 +44,10 @@ struct Args {
     rows: Vec<String>,
     #[arg(long)]
     list: bool,
+    /// Print the peak GFLOP/s of one core (register-only FMA and bf16 dot loops) instead of
+    /// the rows: the ceiling each row's GFLOP/s is read against.
+    #[arg(long)]
+    peak: bool,
     /// flex (default), or ndarray, wgpu, cuda (each when built with
     /// `--features citrus-model/<name>`).
     #[arg(long, alias = "device", default_value = "flex")]
@@ -129,6 +135,17 @@ fn run(args: Args) -> anyhow::Result<()> {
         println!("{}", rows::ROWS.join("\n"));
         return Ok(());
     }
+    if args.peak {
+        let peaks = peak::measure();
+        print!("{}", peak::table(&peaks));
+        if let Some(p) = &args.json {
+            write_json(
+                p,
+                &serde_json::json!({ "implementation": "citrus", "peak": peaks }),
+            )?;
+        }
+        return Ok(());
+    }
     let selected: Vec<String> = if args.rows.is_empty() {
         rows::ROWS.iter().map(|r| r.to_string()).collect()
     } else {
@@ -164,11 +181,18 @@ fn run(args: Args) -> anyhow::Result<()> {
         std::fs::write(p, &table).with_context(|| format!("cannot write {}", p.display()))?;
     }
     if let Some(p) = &args.json {
-        let doc = serde_json::json!({ "implementation": "citrus", "rows": results });
-        std::fs::write(p, serde_json::to_string_pretty(&doc)?)
-            .with_context(|| format!("cannot write {}", p.display()))?;
+        write_json(
+            p,
+            &serde_json::json!({ "implementation": "citrus", "rows": results }),
+        )?;
     }
     Ok(())
+}
+
+/// `doc` as pretty JSON at `path` (the `--json` of the rows and of `--peak`).
+fn write_json(path: &Path, doc: &serde_json::Value) -> anyhow::Result<()> {
+    std::fs::write(path, serde_json::to_string_pretty(doc)?)
+        .with_context(|| format!("cannot write {}", path.display()))
 }
 
 /// `infer/NAME` or `train/NAME` for a network config in `--configs` outside the default rows.
