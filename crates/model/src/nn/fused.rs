@@ -14,6 +14,9 @@ use burn::tensor::DType;
 
 use super::act_kind::ActKind;
 
+#[cfg(target_arch = "x86_64")]
+mod avx2;
+
 /// Tensors smaller than this many elements per thread are not split across threads (spawning
 /// costs tens of microseconds).
 const MIN_PER_THREAD: usize = 1 << 15;
@@ -102,7 +105,14 @@ unsafe fn apply_avx512(act: ActKind, v: &mut [f32], scale: f32, shift: f32) {
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn apply_avx2(act: ActKind, v: &mut [f32], scale: f32, shift: f32) {
-    apply(act, v, |x| x * scale + shift)
+    // SiLU and Mish in intrinsics (FMA polynomial, no division); the tail and the rest
+    // auto-vectorised.
+    let done = match act {
+        ActKind::Silu => avx2::silu(v, scale, shift),
+        ActKind::Mish => avx2::mish(v, scale, shift),
+        _ => 0,
+    };
+    apply(act, &mut v[done..], |x| x * scale + shift)
 }
 
 /// Runs `f(channel, plane)` over every `[.., plane]` run of the tensor's contiguous data (the

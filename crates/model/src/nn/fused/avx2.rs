@@ -1,0 +1,98 @@
+//! SiLU and Mish after the BN affine, eight values at a time in AVX2 + FMA intrinsics.
+//!
+//! Why: auto-vectorised, [`super::exp`]'s polynomial compiles to separate multiplies and adds
+//! (Rust does not contract `a * b + c` into an FMA) and the activations' division waits on
+//! `vdivps`; the two made the fused pass 12 % of ca-yolov7-n's inference. Here the polynomial
+//! is Horner in FMAs and `1 / d` is `rcp` refined by one Newton step (relative error about
+//! 2^-22, against the division's 2^-24).
+
+use std::arch::x86_64::*;
+
+/// `e^x` as [`super::exp`]: `x = k ln2 + r`, a degree-6 polynomial in `r`, `2^k` in the
+/// exponent bits.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn exp8(x: __m256) -> __m256 {
+    const ROUND: f32 = 12_582_912.0;
+    let x = _mm256_min_ps(
+        _mm256_max_ps(x, _mm256_set1_ps(-87.0)),
+        _mm256_set1_ps(88.0),
+    );
+    let shifted = _mm256_fmadd_ps(
+        x,
+        _mm256_set1_ps(std::f32::consts::LOG2_E),
+        _mm256_set1_ps(ROUND),
+    );
+    let k = _mm256_sub_ps(shifted, _mm256_set1_ps(ROUND));
+    let k_int = _mm256_sub_epi32(
+        _mm256_castps_si256(shifted),
+        _mm256_set1_epi32(ROUND.to_bits() as i32),
+    );
+    let r = _mm256_fnmadd_ps(k, _mm256_set1_ps(0.693_359_4), x);
+    let r = _mm256_fnmadd_ps(k, _mm256_set1_ps(-2.121_944_4e-4), r);
+    let mut p = _mm256_set1_ps(1.0 / 720.0);
+    for c in [1.0 / 120.0, 1.0 / 24.0, 1.0 / 6.0, 0.5, 1.0, 1.0] {
+        p = _mm256_fmadd_ps(p, r, _mm256_set1_ps(c));
+    }
+    let two_k = _mm256_castsi256_ps(_mm256_slli_epi32::<23>(_mm256_add_epi32(
+        k_int,
+        _mm256_set1_epi32(127),
+    )));
+    _mm256_mul_ps(p, two_k)
+}
+
+/// `1 / d` for `d >= 1`: `rcp` (12 bits) and one Newton step `r (2 - d r)`.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn recip8(d: __m256) -> __m256 {
+    let r = _mm256_rcp_ps(d);
+    _mm256_mul_ps(r, _mm256_fnmadd_ps(d, r, _mm256_set1_ps(2.0)))
+}
+
+/// `x / (1 + e^-x)`.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn silu8(x: __m256) -> __m256 {
+    let e = exp8(_mm256_sub_ps(_mm256_setzero_ps(), x));
+    _mm256_mul_ps(x, recip8(_mm256_add_ps(e, _mm256_set1_ps(1.0))))
+}
+
+/// `x n / (n + 2)`, `n = e^x (e^x + 2)`, `e^x` clamped at `e^20` as in [`super::mish`].
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn mish8(x: __m256) -> __m256 {
+    let e = exp8(_mm256_min_ps(x, _mm256_set1_ps(20.0)));
+    let n = _mm256_mul_ps(e, _mm256_add_ps(e, _mm256_set1_ps(2.0)));
+    _mm256_mul_ps(
+        _mm256_mul_ps(x, n),
+        recip8(_mm256_add_ps(n, _mm256_set1_ps(2.0))),
+    )
+}
+
+/// `v = $f(v * scale + shift)` over the leading multiple of 8 values; returns how many.
+macro_rules! map8 {
+    ($v:expr, $scale:expr, $shift:expr, $f:ident) => {{
+        let (s, t) = (_mm256_set1_ps($scale), _mm256_set1_ps($shift));
+        let done = $v.len() / 8 * 8;
+        for chunk in $v[..done].chunks_exact_mut(8) {
+            // SAFETY: the chunk holds 8 values.
+            let x = unsafe { _mm256_loadu_ps(chunk.as_ptr()) };
+            let y = $f(_mm256_fmadd_ps(x, s, t));
+            // SAFETY: as above.
+            unsafe { _mm256_storeu_ps(chunk.as_mut_ptr(), y) };
+        }
+        done
+    }};
+}
+
+/// SiLU of the BN affine over the leading multiple of 8 values of `v`; returns how many.
+#[target_feature(enable = "avx2,fma")]
+pub(super) fn silu(v: &mut [f32], scale: f32, shift: f32) -> usize {
+    map8!(v, scale, shift, silu8)
+}
+
+/// Mish of the BN affine over the leading multiple of 8 values of `v`; returns how many.
+#[target_feature(enable = "avx2,fma")]
+pub(super) fn mish(v: &mut [f32], scale: f32, shift: f32) -> usize {
+    map8!(v, scale, shift, mish8)
+}
