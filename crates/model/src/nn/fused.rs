@@ -15,7 +15,7 @@ use burn::tensor::DType;
 use super::act_kind::ActKind;
 
 #[cfg(target_arch = "x86_64")]
-mod avx2;
+pub(super) mod avx2;
 
 /// Tensors smaller than this many elements per thread are not split across threads (spawning
 /// costs tens of microseconds).

@@ -435,6 +435,8 @@ fn act_backward(x: &FlexTensor, dy: FlexTensor, act: ActKind) -> FlexTensor {
 const ACT_BLOCK: usize = 4096;
 
 /// The inner loops (AVX-512, AVX2 or baseline x86-64, picked at run time).
+#[cfg(target_arch = "x86_64")]
+mod avx2;
 mod kernels;
 
 #[cfg(test)]
@@ -465,7 +467,9 @@ mod tests {
     #[test]
     fn bn_act_matches_burns_ops_and_gradients() {
         let device = Device::flex().autodiff();
-        let (b, c, h, w) = (4, 5, 40, 41); // more than one parallel task
+        // More than one parallel task; planes of 41 x 41 leave tails after the AVX2 kernels'
+        // blocks of 8 and 16.
+        let (b, c, h, w) = (4, 5, 41, 41);
         for act in ActKind::ALL {
             // Two BNs with equal parameters and their own running statistics.
             let make = || {

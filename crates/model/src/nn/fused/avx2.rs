@@ -12,7 +12,7 @@ use std::arch::x86_64::*;
 /// exponent bits.
 #[inline]
 #[target_feature(enable = "avx2,fma")]
-fn exp8(x: __m256) -> __m256 {
+pub(crate) fn exp8(x: __m256) -> __m256 {
     const ROUND: f32 = 12_582_912.0;
     let x = _mm256_min_ps(
         _mm256_max_ps(x, _mm256_set1_ps(-87.0)),
@@ -44,7 +44,7 @@ fn exp8(x: __m256) -> __m256 {
 /// `1 / d` for `d >= 1`: `rcp` (12 bits) and one Newton step `r (2 - d r)`.
 #[inline]
 #[target_feature(enable = "avx2,fma")]
-fn recip8(d: __m256) -> __m256 {
+pub(crate) fn recip8(d: __m256) -> __m256 {
     let r = _mm256_rcp_ps(d);
     _mm256_mul_ps(r, _mm256_fnmadd_ps(d, r, _mm256_set1_ps(2.0)))
 }
@@ -52,7 +52,7 @@ fn recip8(d: __m256) -> __m256 {
 /// `x / (1 + e^-x)`.
 #[inline]
 #[target_feature(enable = "avx2,fma")]
-fn silu8(x: __m256) -> __m256 {
+pub(crate) fn silu8(x: __m256) -> __m256 {
     let e = exp8(_mm256_sub_ps(_mm256_setzero_ps(), x));
     _mm256_mul_ps(x, recip8(_mm256_add_ps(e, _mm256_set1_ps(1.0))))
 }
@@ -60,13 +60,39 @@ fn silu8(x: __m256) -> __m256 {
 /// `x n / (n + 2)`, `n = e^x (e^x + 2)`, `e^x` clamped at `e^20` as in [`super::mish`].
 #[inline]
 #[target_feature(enable = "avx2,fma")]
-fn mish8(x: __m256) -> __m256 {
+pub(crate) fn mish8(x: __m256) -> __m256 {
     let e = exp8(_mm256_min_ps(x, _mm256_set1_ps(20.0)));
     let n = _mm256_mul_ps(e, _mm256_add_ps(e, _mm256_set1_ps(2.0)));
     _mm256_mul_ps(
         _mm256_mul_ps(x, n),
         recip8(_mm256_add_ps(n, _mm256_set1_ps(2.0))),
     )
+}
+
+/// SiLU' `s (1 + z (1 - s))`, `s = sigmoid z`, as `fused_train`'s scalar `silu_grad`.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+pub(crate) fn silu_grad8(z: __m256) -> __m256 {
+    let one = _mm256_set1_ps(1.0);
+    let s = recip8(_mm256_add_ps(
+        exp8(_mm256_sub_ps(_mm256_setzero_ps(), z)),
+        one,
+    ));
+    _mm256_mul_ps(s, _mm256_fmadd_ps(z, _mm256_sub_ps(one, s), one))
+}
+
+/// Mish' `t + z sigmoid(z) (1 - t^2)`, `t = n / (n + 2)`, as `fused_train`'s scalar
+/// `mish_grad` (`e^z` clamped at `e^20`).
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+pub(crate) fn mish_grad8(z: __m256) -> __m256 {
+    let (one, two) = (_mm256_set1_ps(1.0), _mm256_set1_ps(2.0));
+    let e = exp8(_mm256_min_ps(z, _mm256_set1_ps(20.0)));
+    let n = _mm256_mul_ps(e, _mm256_add_ps(e, two));
+    let t = _mm256_mul_ps(n, recip8(_mm256_add_ps(n, two)));
+    let sig = _mm256_mul_ps(e, recip8(_mm256_add_ps(e, one)));
+    let one_minus_t2 = _mm256_fnmadd_ps(t, t, one);
+    _mm256_fmadd_ps(_mm256_mul_ps(z, sig), one_minus_t2, t)
 }
 
 /// `v = $f(v * scale + shift)` over the leading multiple of 8 values; returns how many.

@@ -2,6 +2,8 @@
 //! and picked at run time (the crate is built for baseline x86-64), with the activation
 //! matched once per slice.
 
+#[cfg(target_arch = "x86_64")]
+use super::avx2;
 use crate::nn::{act_kind::ActKind, fused};
 use std::mem::MaybeUninit;
 
@@ -32,6 +34,23 @@ macro_rules! wide {
             inner($($arg),*)
         }
     };
+}
+
+/// `$avx2` (the SiLU and Mish kernels of [`avx2`] on the leading values) where the CPU runs
+/// it, else `$none`: what it did, the rest left to the auto-vectorised kernel.
+macro_rules! lead {
+    ($avx2:expr, $none:expr) => {{
+        #[cfg(target_arch = "x86_64")]
+        let done = if avx2::available() {
+            // SAFETY: the CPU has AVX2 and FMA, checked just above.
+            unsafe { $avx2 }
+        } else {
+            $none
+        };
+        #[cfg(not(target_arch = "x86_64"))]
+        let done = $none;
+        done
+    }};
 }
 
 /// Lanes of the reductions: partial sums in 16 f32 accumulators vectorise (a single
@@ -124,9 +143,15 @@ macro_rules! each_act {
     };
 }
 
+/// `out = act(x * scale + shift)`, every value of `out` written.
+pub fn act_affine(act: ActKind, x: &[f32], out: &mut [MaybeUninit<f32>], scale: f32, shift: f32) {
+    let done = lead!(avx2::act_affine(act, x, out, scale, shift), 0);
+    act_affine_wide(act, &x[done..], &mut out[done..], scale, shift)
+}
+
 wide! {
-    /// `out = act(x * scale + shift)`, every value of `out` written.
-    fn act_affine(act: ActKind, x: &[f32], out: &mut [MaybeUninit<f32>], scale: f32, shift: f32) {
+    /// [`act_affine`] auto-vectorised.
+    fn act_affine_wide(act: ActKind, x: &[f32], out: &mut [MaybeUninit<f32>], scale: f32, shift: f32) {
         assert_eq!(x.len(), out.len());
         each_act!(act, |f, _df| {
             for (o, &v) in out.iter_mut().zip(x) {
@@ -136,9 +161,15 @@ wide! {
     }
 }
 
+/// `io = io * act'(x)`: dy in, dx out.
+pub fn act_grad(act: ActKind, x: &[f32], io: &mut [f32]) {
+    let done = lead!(avx2::act_grad(act, x, io), 0);
+    act_grad_wide(act, &x[done..], &mut io[done..])
+}
+
 wide! {
-    /// `io = io * act'(x)`: dy in, dx out.
-    fn act_grad(act: ActKind, x: &[f32], io: &mut [f32]) {
+    /// [`act_grad`] auto-vectorised.
+    fn act_grad_wide(act: ActKind, x: &[f32], io: &mut [f32]) {
         each_act!(act, |_f, df| {
             for (d, &v) in io.iter_mut().zip(x) {
                 *d *= df(v);
@@ -147,9 +178,26 @@ wide! {
     }
 }
 
+/// `(sum g, sum g (x - mean))` with `g = dy * act'(x * scale + shift)`.
+pub fn grad_sums(
+    act: ActKind,
+    x: &[f32],
+    dy: &[f32],
+    scale: f32,
+    shift: f32,
+    mean: f32,
+) -> (f64, f64) {
+    let (done, g, gx) = lead!(
+        avx2::grad_sums(act, x, dy, scale, shift, mean),
+        (0, 0.0, 0.0)
+    );
+    let (tg, tgx) = grad_sums_wide(act, &x[done..], &dy[done..], scale, shift, mean);
+    (g + tg, gx + tgx)
+}
+
 wide! {
-    /// `(sum g, sum g (x - mean))` with `g = dy * act'(x * scale + shift)`.
-    fn grad_sums(act: ActKind, x: &[f32], dy: &[f32], scale: f32, shift: f32, mean: f32) -> (f64, f64) {
+    /// [`grad_sums`] auto-vectorised.
+    fn grad_sums_wide(act: ActKind, x: &[f32], dy: &[f32], scale: f32, shift: f32, mean: f32) -> (f64, f64) {
         each_act!(act, |_f, df| {
             reduce2(x, dy, |v, d| {
                 let g = d * df(v * scale + shift);
@@ -160,6 +208,7 @@ wide! {
 }
 
 /// The per-channel constants of the input gradient of BN + act.
+#[derive(Clone, Copy)]
 pub struct BnGrad<'a> {
     pub x: &'a [f32],
     pub scale: f32,
@@ -172,10 +221,20 @@ pub struct BnGrad<'a> {
     pub mean_gx: f32,
 }
 
+/// `io = gamma istd (g - mean_g - xhat mean_gx)` (`gamma istd` being `scale`), with
+/// `g = dy act'(z)`: dy in, dx out.
+pub fn bn_input_grad(act: ActKind, k: BnGrad<'_>, io: &mut [f32]) {
+    let done = lead!(avx2::bn_input_grad(act, &k, io), 0);
+    let rest = BnGrad {
+        x: &k.x[done..],
+        ..k
+    };
+    bn_input_grad_wide(act, rest, &mut io[done..])
+}
+
 wide! {
-    /// `io = gamma istd (g - mean_g - xhat mean_gx)` (`gamma istd` being `scale`), with
-    /// `g = dy act'(z)`: dy in, dx out.
-    fn bn_input_grad(act: ActKind, k: BnGrad<'_>, io: &mut [f32]) {
+    /// [`bn_input_grad`] auto-vectorised.
+    fn bn_input_grad_wide(act: ActKind, k: BnGrad<'_>, io: &mut [f32]) {
         let BnGrad { x, scale, shift, mean, istd, mean_g, mean_gx } = k;
         each_act!(act, |_f, df| {
             for (d, &v) in io.iter_mut().zip(x) {
