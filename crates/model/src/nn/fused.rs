@@ -105,7 +105,7 @@ unsafe fn apply_avx512(act: ActKind, v: &mut [f32], scale: f32, shift: f32) {
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn apply_avx2(act: ActKind, v: &mut [f32], scale: f32, shift: f32) {
-    // SiLU and Mish in intrinsics (FMA polynomial, no division); the tail and the rest
+    // SiLU and Mish in intrinsics (the polynomial in FMAs); the tail and the rest
     // auto-vectorised.
     let done = match act {
         ActKind::Silu => avx2::silu(v, scale, shift),

@@ -1,10 +1,11 @@
 //! SiLU and Mish after the BN affine, eight values at a time in AVX2 + FMA intrinsics.
 //!
 //! Why: auto-vectorised, [`super::exp`]'s polynomial compiles to separate multiplies and adds
-//! (Rust does not contract `a * b + c` into an FMA) and the activations' division waits on
-//! `vdivps`; the two made the fused pass 12 % of ca-yolov7-n's inference. Here the polynomial
-//! is Horner in FMAs and `1 / d` is `rcp` refined by one Newton step (relative error about
-//! 2^-22, against the division's 2^-24).
+//! (Rust does not contract `a * b + c` into an FMA); with the activations this made the fused
+//! pass 12 % of ca-yolov7-n's inference. Here the polynomial is Horner in FMAs. `1 / d` stays a
+//! division: `rcp` refined by one Newton step measured no faster in the training step, and its
+//! last-bit bias sent one seed of `crates/train/tests/learns.rs` into a bad basin (val mAP50
+//! 0.04 against 0.42 with the division; session 15).
 
 use std::arch::x86_64::*;
 
@@ -41,12 +42,11 @@ pub(crate) fn exp8(x: __m256) -> __m256 {
     _mm256_mul_ps(p, two_k)
 }
 
-/// `1 / d` for `d >= 1`: `rcp` (12 bits) and one Newton step `r (2 - d r)`.
+/// `1 / d`, correctly rounded.
 #[inline]
 #[target_feature(enable = "avx2,fma")]
 pub(crate) fn recip8(d: __m256) -> __m256 {
-    let r = _mm256_rcp_ps(d);
-    _mm256_mul_ps(r, _mm256_fnmadd_ps(d, r, _mm256_set1_ps(2.0)))
+    _mm256_div_ps(_mm256_set1_ps(1.0), d)
 }
 
 /// `x / (1 + e^-x)`.

@@ -1,9 +1,9 @@
 //! The training kernels of [`super::kernels`] for SiLU and Mish in AVX2 + FMA intrinsics, on
 //! the leading multiple of 8 values (the callers do the rest with the scalar kernels).
 //!
-//! Why: the auto-vectorised kernels divide (`vdivps`) once or twice per value for the
-//! activation's derivative and multiply and add separately; the three BN kernels below were
-//! 14 % of ca-yolov7-n's training step. The functions are [`crate::nn::fused::avx2`]'s.
+//! Why: the auto-vectorised kernels multiply and add separately (no FMA contraction) around
+//! the activation's `e^x`; the three BN kernels below were 14 % of ca-yolov7-n's training step.
+//! The activation functions are [`crate::nn::fused::avx2`]'s.
 
 use std::arch::x86_64::*;
 use std::mem::MaybeUninit;
