@@ -198,26 +198,38 @@ pub fn silu(x: f32) -> f32 {
     x / (1.0 + exp(-x))
 }
 
+/// Cody-Waite split of ln 2 for [`exp`] (and its AVX2 twin): `LN2_HI` has few significant
+/// bits, so `k * LN2_HI` is exact.
+const LN2_HI: f32 = 0.693_359_4;
+const LN2_LO: f32 = -2.121_944_4e-4;
+/// Adding 1.5 * 2^23 rounds to an integer k held in the low mantissa bits (|k| < 2^22), so k is
+/// read off as an integer without a float-to-int conversion, which does not vectorise.
+const ROUND: f32 = 12_582_912.0;
+/// `e^r`'s Taylor coefficients, degree 6 first: Horner's order.
+const EXP_TAYLOR: [f32; 7] = [
+    1.0 / 720.0,
+    1.0 / 120.0,
+    1.0 / 24.0,
+    1.0 / 6.0,
+    0.5,
+    1.0,
+    1.0,
+];
+
 /// `e^x` without branches or calls, so loops over it vectorise: `x = k ln2 + r` with
 /// `|r| <= ln2 / 2`, `e^r` by its degree-6 Taylor polynomial (relative error below 2e-7 there),
 /// `2^k` built in the exponent bits. `x` is clamped to the normal range of f32.
 #[inline(always)]
 pub fn exp(x: f32) -> f32 {
-    // Cody-Waite split of ln 2: LN2_HI has few significant bits, so k * LN2_HI is exact.
-    const LN2_HI: f32 = 0.693_359_4;
-    const LN2_LO: f32 = -2.121_944_4e-4;
-    // Adding 1.5 * 2^23 rounds to an integer k held in the low mantissa bits (|k| < 2^22), so
-    // k is read off as an integer without a float-to-int conversion, which does not vectorise.
-    const ROUND: f32 = 12_582_912.0;
     let x = x.clamp(-87.0, 88.0);
     let shifted = x * std::f32::consts::LOG2_E + ROUND;
     let k = shifted - ROUND;
     let k_int = shifted.to_bits().wrapping_sub(ROUND.to_bits());
     let r = (x - k * LN2_HI) - k * LN2_LO;
-    let p = 1.0
-        + r * (1.0
-            + r * (0.5
-                + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
+    let mut p = EXP_TAYLOR[0];
+    for &c in &EXP_TAYLOR[1..] {
+        p = c + r * p;
+    }
     p * f32::from_bits(k_int.wrapping_add(127) << 23)
 }
 

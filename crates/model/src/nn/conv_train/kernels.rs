@@ -131,11 +131,7 @@ fn im2col_band(g: &Geom, x: &[f32], ohs: Range<usize>, col: &mut [f32]) {
         let src = &x[offset..][..g.w];
         out[..lo].fill(0.0);
         out[hi..].fill(0.0);
-        if g.s == 1 {
-            out[lo..hi].copy_from_slice(&src[first..first + hi - lo]);
-        } else {
-            gather_strided(&mut out[lo..hi], &src[first..], g.s);
-        }
+        gather_strided(&mut out[lo..hi], &src[first..], g.s);
     });
 }
 
@@ -154,20 +150,17 @@ fn col2im(g: &Geom, dcol: &[f32], dx: &mut [f32]) {
         };
         let d = &dcol[r * pos + oh * wo..][lo..hi];
         let dst = &mut dx[offset..][..g.w];
-        if g.s == 1 {
-            for (o, &v) in dst[first..first + hi - lo].iter_mut().zip(d) {
-                *o += v;
-            }
-        } else {
-            scatter_add_strided(&mut dst[first..], d, g.s);
-        }
+        scatter_add_strided(&mut dst[first..], d, g.s);
     });
 }
 
-/// `out[i] = src[i s]`: a strided conv's im2col row. Stride 2 (every downsampling conv) has
-/// an AVX2 path: as a scalar loop it was 8 % of ca-yolov7-n's inference (session 15).
+/// `out[i] = src[i s]`: an im2col row. Stride 1 is a copy; stride 2 (every downsampling conv)
+/// has an AVX2 path: as a scalar loop it was 8 % of ca-yolov7-n's inference (session 15).
 fn gather_strided(out: &mut [f32], src: &[f32], s: usize) {
     let n = out.len();
+    if s == 1 {
+        return out.copy_from_slice(&src[..n]);
+    }
     if n == 0 {
         return;
     }
@@ -188,6 +181,12 @@ fn gather_strided(out: &mut [f32], src: &[f32], s: usize) {
 /// `dst[i s] += d[i]`: the adjoint of [`gather_strided`], in col2im.
 fn scatter_add_strided(dst: &mut [f32], d: &[f32], s: usize) {
     let n = d.len();
+    if s == 1 {
+        for (o, &v) in dst[..n].iter_mut().zip(d) {
+            *o += v;
+        }
+        return;
+    }
     if n == 0 {
         return;
     }

@@ -9,12 +9,13 @@
 
 use std::arch::x86_64::*;
 
-/// `e^x` as [`super::exp`]: `x = k ln2 + r`, a degree-6 polynomial in `r`, `2^k` in the
-/// exponent bits.
+use super::{EXP_TAYLOR, LN2_HI, LN2_LO, ROUND};
+
+/// `e^x` as [`super::exp`], with its constants: `x = k ln2 + r`, a degree-6 polynomial in `r`,
+/// `2^k` in the exponent bits.
 #[inline]
 #[target_feature(enable = "avx2,fma")]
-pub(crate) fn exp8(x: __m256) -> __m256 {
-    const ROUND: f32 = 12_582_912.0;
+fn exp8(x: __m256) -> __m256 {
     let x = _mm256_min_ps(
         _mm256_max_ps(x, _mm256_set1_ps(-87.0)),
         _mm256_set1_ps(88.0),
@@ -29,10 +30,10 @@ pub(crate) fn exp8(x: __m256) -> __m256 {
         _mm256_castps_si256(shifted),
         _mm256_set1_epi32(ROUND.to_bits() as i32),
     );
-    let r = _mm256_fnmadd_ps(k, _mm256_set1_ps(0.693_359_4), x);
-    let r = _mm256_fnmadd_ps(k, _mm256_set1_ps(-2.121_944_4e-4), r);
-    let mut p = _mm256_set1_ps(1.0 / 720.0);
-    for c in [1.0 / 120.0, 1.0 / 24.0, 1.0 / 6.0, 0.5, 1.0, 1.0] {
+    let r = _mm256_fnmadd_ps(k, _mm256_set1_ps(LN2_HI), x);
+    let r = _mm256_fnmadd_ps(k, _mm256_set1_ps(LN2_LO), r);
+    let mut p = _mm256_set1_ps(EXP_TAYLOR[0]);
+    for &c in &EXP_TAYLOR[1..] {
         p = _mm256_fmadd_ps(p, r, _mm256_set1_ps(c));
     }
     let two_k = _mm256_castsi256_ps(_mm256_slli_epi32::<23>(_mm256_add_epi32(
@@ -45,16 +46,23 @@ pub(crate) fn exp8(x: __m256) -> __m256 {
 /// `1 / d`, correctly rounded.
 #[inline]
 #[target_feature(enable = "avx2,fma")]
-pub(crate) fn recip8(d: __m256) -> __m256 {
+fn recip8(d: __m256) -> __m256 {
     _mm256_div_ps(_mm256_set1_ps(1.0), d)
+}
+
+/// `1 / (1 + e^-x)`.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn sigmoid8(x: __m256) -> __m256 {
+    let e = exp8(_mm256_sub_ps(_mm256_setzero_ps(), x));
+    recip8(_mm256_add_ps(e, _mm256_set1_ps(1.0)))
 }
 
 /// `x / (1 + e^-x)`.
 #[inline]
 #[target_feature(enable = "avx2,fma")]
 pub(crate) fn silu8(x: __m256) -> __m256 {
-    let e = exp8(_mm256_sub_ps(_mm256_setzero_ps(), x));
-    _mm256_mul_ps(x, recip8(_mm256_add_ps(e, _mm256_set1_ps(1.0))))
+    _mm256_mul_ps(x, sigmoid8(x))
 }
 
 /// `x n / (n + 2)`, `n = e^x (e^x + 2)`, `e^x` clamped at `e^20` as in [`super::mish`].
@@ -74,10 +82,7 @@ pub(crate) fn mish8(x: __m256) -> __m256 {
 #[target_feature(enable = "avx2,fma")]
 pub(crate) fn silu_grad8(z: __m256) -> __m256 {
     let one = _mm256_set1_ps(1.0);
-    let s = recip8(_mm256_add_ps(
-        exp8(_mm256_sub_ps(_mm256_setzero_ps(), z)),
-        one,
-    ));
+    let s = sigmoid8(z);
     _mm256_mul_ps(s, _mm256_fmadd_ps(z, _mm256_sub_ps(one, s), one))
 }
 
