@@ -33,7 +33,7 @@ import models  # noqa: E402
 from loss import YoloLoss  # noqa: E402
 
 ROWS = [
-    "gemm", "infer/ac-yolo-n", "infer/ac-yolo", "infer/ca-yolov7-n", "train/ac-yolo-n",
+    "gemm", "gemm/burn", "infer/ac-yolo-n", "infer/ac-yolo", "infer/ca-yolov7-n", "train/ac-yolo-n",
     "train/ca-yolov7-n", "train/ac-yolo",
     "block/conv-bn-act", "block/csp", "block/cbam", "block/ac-fusion", "block/upsample-concat",
     "op/batchnorm", "op/mish", "op/silu",
@@ -67,7 +67,7 @@ def prepare(row, a):
     """Returns (closure, params, shape description)."""
     torch.manual_seed(0)
     kind, _, name = row.partition("/")
-    if row == "gemm":
+    if row in ("gemm", "gemm/burn"):
         n = a.gemm
         x, y = torch.rand(n, n) * 2 - 1, torch.rand(n, n) * 2 - 1
         return (lambda: torch.matmul(x, y)), None, f"{n}x{n} @ {n}x{n}"

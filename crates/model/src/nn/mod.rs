@@ -11,6 +11,7 @@ pub mod csp;
 pub mod elan;
 pub mod fused;
 pub mod fused_train;
+pub mod gemm;
 pub mod head;
 pub mod inverted_residual;
 pub mod max_pool;

@@ -1,5 +1,6 @@
 //! The kernels of the plain convolution's fast path ([`super`]): the geometry of one conv,
-//! im2col and its adjoint col2im, the GEMM calls, the banded forward and the three gradients.
+//! im2col and its adjoint col2im, the products ([`super::super::gemm`]), the banded forward
+//! and the three gradients.
 //! Everything here works on plain `f32` slices in NCHW; the ops that wrap them in tensors and
 //! autodiff live in the parent module.
 
@@ -11,6 +12,7 @@ use std::mem::MaybeUninit;
 use std::ops::Range;
 
 use super::super::fused_train::{assume_init, tensor, uninit};
+use super::super::gemm::{matmul, matmul_raw};
 
 /// Sizes of one convolution.
 #[derive(Debug, Clone, Copy)]
@@ -261,87 +263,6 @@ mod strided2 {
     }
 }
 
-/// `dst (m x n) = [dst +] lhs (m x k) rhs (k x n)`, row-major `dst`, operands given by their
-/// row and column strides (so a transposed operand costs nothing). `dst` may be unwritten
-/// unless `accumulate` ([`init`] views a written buffer so).
-#[allow(clippy::too_many_arguments)]
-fn matmul(
-    (m, n, k): (usize, usize, usize),
-    dst: &mut [MaybeUninit<f32>],
-    accumulate: bool,
-    lhs: &[f32],
-    (lhs_rs, lhs_cs): (usize, usize),
-    rhs: &[f32],
-    (rhs_rs, rhs_cs): (usize, usize),
-    threads: usize,
-) {
-    assert!(dst.len() >= m * n);
-    assert!(m == 0 || k == 0 || lhs.len() > (m - 1) * lhs_rs + (k - 1) * lhs_cs);
-    assert!(k == 0 || n == 0 || rhs.len() > (k - 1) * rhs_rs + (n - 1) * rhs_cs);
-    // SAFETY: the asserts above keep every element the strides reach inside the slices.
-    unsafe {
-        gemm_raw(
-            (m, n, k),
-            dst.as_mut_ptr().cast::<f32>(),
-            n,
-            accumulate,
-            lhs.as_ptr(),
-            (lhs_rs, lhs_cs),
-            rhs.as_ptr(),
-            (rhs_rs, rhs_cs),
-            threads,
-        )
-    }
-}
-
-/// [`matmul`] on raw pointers, `dst` rows `dst_rs` apart (a band of a wider matrix).
-///
-/// # Safety
-/// Every element the sizes and strides reach must be inside its allocation, and nothing else
-/// may access `dst`'s elements meanwhile.
-#[allow(clippy::too_many_arguments)]
-unsafe fn gemm_raw(
-    (m, n, k): (usize, usize, usize),
-    dst: *mut f32,
-    dst_rs: usize,
-    accumulate: bool,
-    lhs: *const f32,
-    (lhs_rs, lhs_cs): (usize, usize),
-    rhs: *const f32,
-    (rhs_rs, rhs_cs): (usize, usize),
-    threads: usize,
-) {
-    let par = if threads > 1 {
-        gemm::Parallelism::Rayon(threads)
-    } else {
-        gemm::Parallelism::None
-    };
-    // SAFETY: the caller's promise.
-    unsafe {
-        gemm::gemm(
-            m,
-            n,
-            k,
-            dst,
-            1,
-            dst_rs as isize,
-            accumulate,
-            lhs,
-            lhs_cs as isize,
-            lhs_rs as isize,
-            rhs,
-            rhs_cs as isize,
-            rhs_rs as isize,
-            if accumulate { 1.0 } else { 0.0 },
-            1.0,
-            false,
-            false,
-            false,
-            par,
-        );
-    }
-}
-
 /// A written buffer as [`matmul`]'s destination.
 fn init(v: &mut [f32]) -> &mut [MaybeUninit<f32>] {
     // SAFETY: same layout; what is stored through the view is always a written f32.
@@ -443,7 +364,7 @@ pub(super) fn forward_then(
         // slice; yb's rows are `pos` apart inside y (above).
         let product = |col: &[f32], col_rs: usize| unsafe {
             assert!(col.len() >= (rows - 1) * col_rs + n);
-            gemm_raw(
+            matmul_raw(
                 (g.cout, n, rows),
                 yb,
                 pos,

@@ -14,6 +14,7 @@ use citrus_model::ac_yolo::AcYolo;
 use citrus_model::ac_yolo::panet::{Panet, upsample2};
 use citrus_model::detector::Net;
 use citrus_model::nn::act::ActKind;
+use citrus_model::nn::gemm;
 use citrus_model::{Detector, ModelConfig, flops};
 use citrus_train::config::RunConfig;
 use citrus_train::loss::{Target, YoloLoss};
@@ -22,6 +23,7 @@ use citrus_train::optim::{build_optimizer, build_scheduler};
 /// Every row, in the order the table prints them.
 pub const ROWS: &[&str] = &[
     "gemm",
+    "gemm/burn",
     "infer/ac-yolo-n",
     "infer/ac-yolo",
     "infer/ca-yolov7-n",
@@ -86,6 +88,7 @@ pub fn prepare(row: &str, s: &Setup) -> anyhow::Result<Prepared> {
     s.device.seed(0);
     match row.split_once('/') {
         None if row == "gemm" => gemm(s),
+        Some(("gemm", "burn")) => gemm_burn(s),
         Some(("infer", name)) => infer(s, name),
         Some(("train", name)) => train(s, name),
         Some(("block", name)) | Some(("op", name)) => block(s, name),
@@ -93,8 +96,50 @@ pub fn prepare(row: &str, s: &Setup) -> anyhow::Result<Prepared> {
     }
 }
 
-/// `[n, n] x [n, n]`: the GEMM the backend's convolutions and matmuls run on.
+/// `[n, n] x [n, n]`: the product the convolutions run on (`citrus_model::nn::gemm`), on the
+/// pool's threads.
 fn gemm(s: &Setup) -> anyhow::Result<Prepared> {
+    let n = s.gemm_size;
+    let values = |t: Tensor<2>| t.into_data().try_into_vec::<f32>().expect("an f32 tensor");
+    let a = values(Tensor::random(
+        [n, n],
+        Distribution::Uniform(-1.0, 1.0),
+        &s.device,
+    ));
+    let b = values(Tensor::random(
+        [n, n],
+        Distribution::Uniform(-1.0, 1.0),
+        &s.device,
+    ));
+    let threads = rayon::current_num_threads();
+    Ok(Prepared {
+        run: Box::new(move || {
+            // A fresh destination per run, as a tensor op allocates its result.
+            let mut c = Vec::with_capacity(n * n);
+            gemm::matmul(
+                (n, n, n),
+                &mut c.spare_capacity_mut()[..n * n],
+                false,
+                &a,
+                (n, 1),
+                &b,
+                (n, 1),
+                threads,
+            );
+            // SAFETY: the product wrote all n x n values.
+            unsafe { c.set_len(n * n) };
+            drop(c);
+        }),
+        params: None,
+        flops: Some(2.0 * (n as f64).powi(3)),
+        shape: format!("{n}x{n} @ {n}x{n}"),
+    })
+}
+
+/// The same product through burn's `Tensor::matmul` (Flex: the `gemm` crate's own threading,
+/// one fixed share of each k-panel per thread). The convolutions do not call it; the row shows
+/// what the tiles of [`gemm`] change.
+fn gemm_burn(s: &Setup) -> anyhow::Result<Prepared> {
     let n = s.gemm_size;
     let a = Tensor::<2>::random([n, n], Distribution::Uniform(-1.0, 1.0), &s.device);
     let b = Tensor::<2>::random([n, n], Distribution::Uniform(-1.0, 1.0), &s.device);
