@@ -87,8 +87,8 @@ impl Setup {
 pub fn prepare(row: &str, s: &Setup) -> anyhow::Result<Prepared> {
     s.device.seed(0);
     match row.split_once('/') {
-        None if row == "gemm" => gemm(s),
-        Some(("gemm", "burn")) => gemm_burn(s),
+        None if row == "gemm" => gemm(s, false),
+        Some(("gemm", "burn")) => gemm(s, true),
         Some(("infer", name)) => infer(s, name),
         Some(("train", name)) => train(s, name),
         Some(("block", name)) | Some(("op", name)) => block(s, name),
@@ -96,24 +96,21 @@ pub fn prepare(row: &str, s: &Setup) -> anyhow::Result<Prepared> {
     }
 }
 
-/// `[n, n] x [n, n]`: the product the convolutions run on (`citrus_model::nn::gemm`), on the
-/// pool's threads.
-fn gemm(s: &Setup) -> anyhow::Result<Prepared> {
+/// `[n, n] x [n, n]`: the product the convolutions run on (`citrus_model::nn::gemm`, its tiles
+/// on the pool's threads), or (`via_burn`, the `gemm/burn` row) the same operands through burn's
+/// `Tensor::matmul` (Flex: the `gemm` crate's own threading, one fixed share of each k-panel per
+/// thread), which the convolutions do not call: the row shows what the tiles change.
+fn gemm(s: &Setup, via_burn: bool) -> anyhow::Result<Prepared> {
     let n = s.gemm_size;
-    let values = |t: Tensor<2>| t.into_data().try_into_vec::<f32>().expect("an f32 tensor");
-    let a = values(Tensor::random(
-        [n, n],
-        Distribution::Uniform(-1.0, 1.0),
-        &s.device,
-    ));
-    let b = values(Tensor::random(
-        [n, n],
-        Distribution::Uniform(-1.0, 1.0),
-        &s.device,
-    ));
-    let threads = rayon::current_num_threads();
-    Ok(Prepared {
-        run: Box::new(move || {
+    let a = Tensor::<2>::random([n, n], Distribution::Uniform(-1.0, 1.0), &s.device);
+    let b = Tensor::<2>::random([n, n], Distribution::Uniform(-1.0, 1.0), &s.device);
+    let run: Box<dyn FnMut()> = if via_burn {
+        Box::new(move || drop(a.clone().matmul(b.clone())))
+    } else {
+        let values = |t: Tensor<2>| t.into_data().try_into_vec::<f32>().expect("an f32 tensor");
+        let (a, b) = (values(a), values(b));
+        let threads = rayon::current_num_threads();
+        Box::new(move || {
             // A fresh destination per run, as a tensor op allocates its result.
             let mut c = Vec::with_capacity(n * n);
             gemm::matmul(
@@ -128,23 +125,10 @@ fn gemm(s: &Setup) -> anyhow::Result<Prepared> {
             );
             // SAFETY: the product wrote all n x n values.
             unsafe { c.set_len(n * n) };
-            drop(c);
-        }),
-        params: None,
-        flops: Some(2.0 * (n as f64).powi(3)),
-        shape: format!("{n}x{n} @ {n}x{n}"),
-    })
-}
-
-/// The same product through burn's `Tensor::matmul` (Flex: the `gemm` crate's own threading,
-/// one fixed share of each k-panel per thread). The convolutions do not call it; the row shows
-/// what the tiles of [`gemm`] change.
-fn gemm_burn(s: &Setup) -> anyhow::Result<Prepared> {
-    let n = s.gemm_size;
-    let a = Tensor::<2>::random([n, n], Distribution::Uniform(-1.0, 1.0), &s.device);
-    let b = Tensor::<2>::random([n, n], Distribution::Uniform(-1.0, 1.0), &s.device);
+        })
+    };
     Ok(Prepared {
-        run: Box::new(move || drop(a.clone().matmul(b.clone()))),
+        run,
         params: None,
         flops: Some(2.0 * (n as f64).powi(3)),
         shape: format!("{n}x{n} @ {n}x{n}"),
