@@ -11,6 +11,8 @@
 //! - `dataset synth --generator v2 --out DIR [--panoramas N] [--crops N] [--size WxH]...
 //!   [--crop-size 640] [--depth] [--boxes visible|whole] [--options FILE.json]`: the synthetic orchard v2 (whole-tree
 //!   panoramas and crops, `names: {0: orange}`); v1 stays the default.
+//! - `dataset synth --generator v3 ...`: v2 with whole-fruit boxes, windfalls on the ground
+//!   (never labelled), backlit views and lens glare (`SynthV2Options::v3`); the same flags.
 //!
 //! Exit codes (citrus_core::cli): 0 ok, 1 runtime error or failed check, 2 usage error.
 
@@ -110,7 +112,8 @@ enum Cmd {
         #[arg(long)]
         out: PathBuf,
         /// v1: 640x480 robot-camera scenes with depth (the default training data); v2:
-        /// whole-tree panoramas and crops made to transfer to real photos.
+        /// whole-tree panoramas and crops made to transfer to real photos; v3: v2 with
+        /// whole-fruit boxes, unlabelled windfalls, backlit views and glare.
         #[arg(long, value_enum, default_value_t = Generator::V1)]
         generator: Generator,
         /// v1 only: images to render (default 500).
@@ -134,6 +137,7 @@ enum Cmd {
 enum Generator {
     V1,
     V2,
+    V3,
 }
 
 /// Flags of `synth --generator v2`.
@@ -267,7 +271,7 @@ fn run() -> Result<()> {
         }
         Cmd::Synth {
             out,
-            generator: Generator::V2,
+            generator: generator @ (Generator::V2 | Generator::V3),
             images,
             seed,
             val_fraction,
@@ -276,10 +280,15 @@ fn run() -> Result<()> {
         } => {
             if images.is_some() {
                 return Err(cli::usage(
-                    "--images is v1's; v2 takes --panoramas and --crops",
+                    "--images is v1's; v2 and v3 take --panoramas and --crops",
                 ));
             }
-            synth_v2(out, seed, val_fraction, test_fraction, v2)
+            let base = if generator == Generator::V3 {
+                SynthV2Options::v3()
+            } else {
+                SynthV2Options::default()
+            };
+            synth_v2(out, seed, val_fraction, test_fraction, v2, base)
         }
         Cmd::Synth {
             out,
@@ -292,7 +301,7 @@ fn run() -> Result<()> {
         } => {
             if v2.any() {
                 return Err(cli::usage(
-                    "--panoramas, --crops, --size, --crop-size, --crops-per-scene, --depth, --boxes and --options need --generator v2",
+                    "--panoramas, --crops, --size, --crop-size, --crops-per-scene, --depth, --boxes and --options need --generator v2 or v3",
                 ));
             }
             let images = images.unwrap_or(500);
@@ -331,13 +340,15 @@ fn run() -> Result<()> {
     }
 }
 
-/// `synth --generator v2`: options from `--options` (JSON) if given, then the flags.
+/// `synth --generator v2|v3`: options from `--options` (JSON) if given, else the generator's
+/// own, then the flags.
 fn synth_v2(
     out: PathBuf,
     seed: u64,
     val_fraction: Option<f64>,
     test_fraction: Option<f64>,
     a: SynthV2Args,
+    base: SynthV2Options,
 ) -> Result<()> {
     let mut opts = match &a.options {
         Some(p) => {
@@ -346,7 +357,7 @@ fn synth_v2(
             serde_json::from_str::<SynthV2Options>(&text)
                 .map_err(|e| cli::usage(format!("--options {}: {e}", p.display())))?
         }
-        None => SynthV2Options::default(),
+        None => base,
     };
     opts.seed = seed;
     if a.panoramas.is_some() || a.crops.is_some() {

@@ -6,7 +6,7 @@
 use super::CameraV2Config;
 use super::noise::hash;
 use super::render::Frame;
-use super::scene::range;
+use super::scene::{Camera, Layout, dot, norm, range};
 use crate::rng::rng_for;
 use image::{Rgb, RgbImage};
 use rand::Rng;
@@ -34,6 +34,8 @@ pub struct Effects {
     pub jpeg: Option<u8>,
     /// Seed of the noise.
     pub seed: u64,
+    /// Strength of the glare from a sun in front of the lens (0 = none).
+    pub glare: f32,
 }
 
 impl Effects {
@@ -42,7 +44,7 @@ impl Effects {
         let mut rng = rng_for(seed, &[0xCA3]);
         let wb = range(&mut rng, (-cfg.white_balance, cfg.white_balance));
         let tint = range(&mut rng, (-cfg.white_balance, cfg.white_balance)) * 0.5;
-        Effects {
+        let mut fx = Effects {
             exposure: 2f32.powf(range(&mut rng, cfg.exposure_ev)),
             wb: [1.0 + wb, 1.0 + tint, 1.0 - wb],
             vignette: range(&mut rng, (0.0, 0.35)),
@@ -65,6 +67,41 @@ impl Effects {
                 ) as u8
             }),
             seed: rng.random(),
+            glare: 0.0,
+        };
+        // Drawn last and only when asked for, so v2's effects stay what they were.
+        if cfg.glare.1 > 0.0 {
+            fx.glare = range(&mut rng, cfg.glare);
+        }
+        fx
+    }
+}
+
+/// Adds the light a lens scatters from a sun in front of it (linear light, before the
+/// camera's exposure): a bright core around the sun's direction, a wide halo, and a veil over
+/// the whole frame that grows as the sun nears the view axis; the canopy between the camera
+/// and the sun dims it (sun through gaps in the leaves still flares, as in backlit orchard
+/// photos). Sun behind the camera: nothing.
+pub(super) fn glare(fr: &mut Frame, cam: &Camera, lay: &Layout, strength: f32) {
+    let sun = &lay.sun;
+    let towards = cam.dir_to_cam(sun.dir)[2];
+    if sun.overcast || towards <= 0.0 {
+        return;
+    }
+    let chord: f32 = lay.trees.iter().map(|t| t.chord(cam.pos, sun.dir)).sum();
+    let through = (-sun.extinction * 0.25 * chord).exp().max(0.15);
+    let k = strength * sun.intensity * through;
+    let veil = 0.06 * towards.powi(4);
+    let tint = [1.0, 0.96, 0.86];
+    for y in 0..fr.h {
+        for x in 0..fr.w {
+            let d = norm(cam.ray(x as f32 + 0.5, y as f32 + 0.5));
+            let a = dot(d, sun.dir).clamp(-1.0, 1.0).acos();
+            let g = k * (0.9 * (-a / 0.05).exp() + 0.35 * (-a / 0.3).exp() + veil);
+            let p = &mut fr.rgb[y * fr.w + x];
+            for c in 0..3 {
+                p[c] += g * tint[c];
+            }
         }
     }
 }

@@ -31,6 +31,8 @@ pub(super) struct FruitPlaced {
     pub(super) gloss: [f32; 2],
     /// Seed of its peel texture.
     pub(super) tex_seed: u64,
+    /// Lying on the ground (a windfall): drawn, never labelled.
+    pub(super) on_ground: bool,
 }
 
 /// Places tree `t`'s fruit (those on the side facing the camera) after `out`'s.
@@ -92,9 +94,51 @@ pub(super) fn place_fruit(
                 hsv: [hue, sat, val],
                 gloss: [range(&mut rng, (0.08, 0.35)), range(&mut rng, (8.0, 30.0))],
                 tex_seed: rng.random(),
+                on_ground: false,
             });
             break;
         }
+    }
+}
+
+/// Places the windfalls under and around tree `t` after `out`'s: ripe to overripe fruit on
+/// the ground, which the people who box orchard photos leave out (only fruit on the tree
+/// are picked), so a detector must learn to pass them by. Drawn from a stream of their own:
+/// the tree's hanging fruit are the same with or without them.
+pub(super) fn place_fallen(out: &mut Vec<FruitPlaced>, t: &Tree, tree: usize, cfg: &SceneV2Config) {
+    if cfg.fallen_fruit.1 == 0 {
+        return;
+    }
+    let mut rng = rng_for(t.seed, &[0xF2]);
+    let n = count(&mut rng, cfg.fallen_fruit);
+    let d_mean = range(&mut rng, cfg.fruit_diameter_mm) / 1000.0;
+    for _ in 0..n {
+        let r = d_mean / 2.0 * range(&mut rng, (0.85, 1.12));
+        let aspect = range(&mut rng, (0.82, 1.0));
+        // Most fall under the crown's skirt, some roll further out.
+        let a = range(&mut rng, (0.0, std::f64::consts::TAU));
+        let s = 1.5 * rng.random::<f32>().sqrt();
+        let center = [
+            t.center[0] + t.radii[0] * s * a.cos(),
+            r * aspect,
+            t.center[2] + t.radii[2] * s * a.sin(),
+        ];
+        let ripeness = range(&mut rng, (0.6, 1.0));
+        // Bruised and drying on the soil: browner, duller, less glossy than on the tree.
+        let hue = 70.0 - 50.0 * ripeness - range(&mut rng, (0.0, 8.0));
+        let sat = range(&mut rng, (0.5, 0.9));
+        let val = range(&mut rng, (0.45, 0.95));
+        out.push(FruitPlaced {
+            tree,
+            center,
+            radius: r,
+            aspect,
+            ripeness,
+            hsv: [hue, sat, val],
+            gloss: [range(&mut rng, (0.02, 0.15)), range(&mut rng, (5.0, 20.0))],
+            tex_seed: rng.random(),
+            on_ground: true,
+        });
     }
 }
 

@@ -64,6 +64,11 @@ pub struct SceneV2Config {
     pub overcast_probability: f64,
     /// Sun elevation, degrees.
     pub sun_elevation_deg: (f64, f64),
+    /// Windfalls per tree lying on the ground around it, never labelled (v3).
+    pub fallen_fruit: (usize, usize),
+    /// Probability that a ground or alley view looks towards a low sun (at the top of the
+    /// frame or just above it): the backlit shots with haze and flare (v3).
+    pub backlight_probability: f64,
 }
 
 impl Default for SceneV2Config {
@@ -81,6 +86,8 @@ impl Default for SceneV2Config {
             max_leaves_per_tree: 60_000,
             overcast_probability: 0.2,
             sun_elevation_deg: (15.0, 70.0),
+            fallen_fruit: (0, 0),
+            backlight_probability: 0.0,
         }
     }
 }
@@ -107,6 +114,9 @@ pub struct CameraV2Config {
     pub jpeg_probability: f64,
     /// Quality of that re-encoding.
     pub jpeg_quality: (u8, u8),
+    /// Veiling glare and flare from a sun in front of the lens: strength drawn per image
+    /// (0 = none; 1 = about the sun's own light scattered over the frame near it) (v3).
+    pub glare: (f64, f64),
 }
 
 impl Default for CameraV2Config {
@@ -121,6 +131,7 @@ impl Default for CameraV2Config {
             noise: (1.0, 4.0),
             jpeg_probability: 0.5,
             jpeg_quality: (35, 85),
+            glare: (0.0, 0.0),
         }
     }
 }
@@ -229,6 +240,30 @@ impl Default for SynthV2Options {
     }
 }
 
+impl SynthV2Options {
+    /// The v3 orchard: v2 with whole-fruit boxes, windfalls on the ground, backlit views and
+    /// lens glare, the three things the real photos' false positives and misses pointed at
+    /// (`benches/citrus/README.md`, sessions 13 and 19). v2's images are unchanged by it.
+    pub fn v3() -> Self {
+        let mut o = Self::default();
+        o.scene.fallen_fruit = (0, 12);
+        o.scene.backlight_probability = 0.3;
+        o.camera.glare = (0.1, 1.0);
+        o.labels.extent = BoxExtent::Whole;
+        o
+    }
+
+    /// "v3" when any of v3's additions is on, else "v2" (the name data.yaml records).
+    pub fn generation(&self) -> &'static str {
+        let (s, c) = (&self.scene, &self.camera);
+        if s.fallen_fruit.1 > 0 || s.backlight_probability > 0.0 || c.glare.1 > 0.0 {
+            "v3"
+        } else {
+            "v2"
+        }
+    }
+}
+
 /// Most panoramas or crops of one dataset.
 pub const MAX_V2_IMAGES: u64 = 1_000_000;
 
@@ -299,6 +334,21 @@ impl SynthV2Options {
             "drone_probability + alley_probability must not exceed 1",
         )?;
         float_in("scene.shell_depth_m", s.shell_depth_m, 0.0, 2.0)?;
+        float_in(
+            "scene.backlight_probability",
+            s.backlight_probability,
+            0.0,
+            1.0,
+        )?;
+        in_range("scene.fallen_fruit", s.fallen_fruit.1 as u64, 0, 500)?;
+        rule(
+            "scene.fallen_fruit",
+            s.fallen_fruit.0 <= s.fallen_fruit.1,
+            format!(
+                "min {} must not exceed max {}",
+                s.fallen_fruit.0, s.fallen_fruit.1
+            ),
+        )?;
         in_range("scene.fruit_per_tree", s.fruit_per_tree.1 as u64, 0, 2000)?;
         rule(
             "scene.fruit_per_tree",
@@ -326,6 +376,7 @@ impl SynthV2Options {
         )?;
         check_range("camera.motion_px", c.motion_px, 0.0, 50.0)?;
         check_range("camera.noise", c.noise, 0.0, 64.0)?;
+        check_range("camera.glare", c.glare, 0.0, 4.0)?;
         float_in("camera.motion_probability", c.motion_probability, 0.0, 1.0)?;
         float_in("camera.jpeg_probability", c.jpeg_probability, 0.0, 1.0)?;
         let (q0, q1) = c.jpeg_quality;

@@ -3,7 +3,7 @@
 //! with a fruit id per pixel; the truth of each fruit (visible fraction, box of its visible
 //! pixels) is read from that buffer, then the camera effects turn light into 8-bit colour.
 
-use super::fruit::{FruitPlaced, draw_fruit, place_fruit};
+use super::fruit::{FruitPlaced, draw_fruit, place_fallen, place_fruit};
 use super::noise::fbm;
 use super::scene::{Camera, Layout, Sun, Tree, dot, norm};
 use super::{SceneV2Config, camera, canopy, sky};
@@ -94,8 +94,11 @@ pub struct FruitTruthV2 {
     /// Box of the whole fruit as if unoccluded, clipped to the image (pixel edges).
     #[serde(default)]
     pub whole_bbox: Option<[f32; 4]>,
-    /// True when it is labelled (visible enough, inside enough, big enough).
+    /// True when it is labelled (visible enough, inside enough, big enough, on the tree).
     pub labelled: bool,
+    /// A windfall lying on the ground (never labelled).
+    #[serde(default)]
+    pub on_ground: bool,
 }
 
 /// A rendered view: the image and the truth of every fruit that reaches it.
@@ -130,6 +133,12 @@ pub(super) fn render_view(
         canopy::draw_tree(&mut fr, cam, t, i, &lay.sun, cfg, light_seed);
         place_fruit(&mut placed, t, i, cam, cfg);
     }
+    // Windfalls after every hanging fruit, so those keep their indices.
+    for (i, t) in lay.trees.iter().enumerate() {
+        if canopy::tree_on_screen(t, cam).is_some() {
+            place_fallen(&mut placed, t, i, cfg);
+        }
+    }
     let mut totals = Vec::with_capacity(placed.len());
     for (k, p) in placed.iter().enumerate() {
         let t = &lay.trees[p.tree];
@@ -154,12 +163,13 @@ pub(super) fn render_view(
         let frac = vis[i] as f64 / total as f64;
         let in_image = inside as f64 / total as f64;
         let bbox = (vis[i] > 0).then_some(boxes[i]);
-        let labelled = bbox.is_some_and(|b| {
-            in_image >= labels.min_in_image
-                && vis[i] as f64 / inside as f64 >= labels.min_visible
-                && ((b[2] - b[0]) as f64) >= labels.min_box_px
-                && ((b[3] - b[1]) as f64) >= labels.min_box_px
-        });
+        let labelled = !p.on_ground
+            && bbox.is_some_and(|b| {
+                in_image >= labels.min_in_image
+                    && vis[i] as f64 / inside as f64 >= labels.min_visible
+                    && ((b[2] - b[0]) as f64) >= labels.min_box_px
+                    && ((b[3] - b[1]) as f64) >= labels.min_box_px
+            });
         let c = cam.to_cam(p.center);
         fruits.push(FruitTruthV2 {
             center_mm: c.map(|v| (v as f64 * 1000.0 * 10.0).round() / 10.0),
@@ -170,7 +180,11 @@ pub(super) fn render_view(
             bbox,
             whole_bbox: whole_bbox.filter(|_| bbox.is_some()),
             labelled,
+            on_ground: p.on_ground,
         });
+    }
+    if fx.glare > 0.0 {
+        camera::glare(&mut fr, cam, lay, fx.glare);
     }
     let rgb = camera::develop(&fr, fx, cam.sensor, [cam.window[0], cam.window[1]]);
     let ids = fr

@@ -310,7 +310,8 @@ pub fn generate(out: &Path, opts: &SynthV2Options) -> Result<SynthV2Summary> {
         ],
         &names,
         &format!(
-            "Synthetic citrus orchard v2 (citrus-data synth --generator v2): {what}.\nSplits hold {}; 3D fruit truth (camera frame, mm) in truth/.",
+            "Synthetic citrus orchard {} (citrus-data synth --generator {0}): {what}.\nSplits hold {}; 3D fruit truth (camera frame, mm) in truth/.",
+            opts.generation(),
             if crops.is_empty() {
                 "the panoramas"
             } else {
