@@ -280,6 +280,15 @@ fn check_range(name: &str, r: (f64, f64), lo: f64, hi: f64) -> Result<(), Bounds
     )
 }
 
+fn check_count(name: &str, r: (usize, usize), max: u64) -> Result<(), BoundsError> {
+    in_range(name, r.1 as u64, 0, max)?;
+    rule(
+        name,
+        r.0 <= r.1,
+        format!("min {} must not exceed max {}", r.0, r.1),
+    )
+}
+
 impl SynthV2Options {
     /// Checks every setting against its bounds, naming the field: floats finite and in
     /// range, `min <= max` for each range, counts and sizes bounded, crops inside a sensor.
@@ -325,6 +334,7 @@ impl SynthV2Options {
             ("scene.alley_probability", s.alley_probability),
             ("scene.green_tree_probability", s.green_tree_probability),
             ("scene.overcast_probability", s.overcast_probability),
+            ("scene.backlight_probability", s.backlight_probability),
         ] {
             float_in(name, v, 0.0, 1.0)?;
         }
@@ -334,30 +344,8 @@ impl SynthV2Options {
             "drone_probability + alley_probability must not exceed 1",
         )?;
         float_in("scene.shell_depth_m", s.shell_depth_m, 0.0, 2.0)?;
-        float_in(
-            "scene.backlight_probability",
-            s.backlight_probability,
-            0.0,
-            1.0,
-        )?;
-        in_range("scene.fallen_fruit", s.fallen_fruit.1 as u64, 0, 500)?;
-        rule(
-            "scene.fallen_fruit",
-            s.fallen_fruit.0 <= s.fallen_fruit.1,
-            format!(
-                "min {} must not exceed max {}",
-                s.fallen_fruit.0, s.fallen_fruit.1
-            ),
-        )?;
-        in_range("scene.fruit_per_tree", s.fruit_per_tree.1 as u64, 0, 2000)?;
-        rule(
-            "scene.fruit_per_tree",
-            s.fruit_per_tree.0 <= s.fruit_per_tree.1,
-            format!(
-                "min {} must not exceed max {}",
-                s.fruit_per_tree.0, s.fruit_per_tree.1
-            ),
-        )?;
+        check_count("scene.fallen_fruit", s.fallen_fruit, 500)?;
+        check_count("scene.fruit_per_tree", s.fruit_per_tree, 2000)?;
         in_range(
             "scene.max_leaves_per_tree",
             s.max_leaves_per_tree as u64,
