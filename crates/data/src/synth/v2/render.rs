@@ -126,18 +126,19 @@ pub(super) fn render_view(
     sky::draw_background(&mut fr, cam, lay);
     let light_seed = derive_seed(lay.seed, &[0x5F1]);
     let mut placed: Vec<FruitPlaced> = Vec::new();
-    for (i, t) in lay.trees.iter().enumerate() {
-        if canopy::tree_on_screen(t, cam).is_none() {
-            continue;
-        }
+    let in_view: Vec<(usize, &Tree)> = lay
+        .trees
+        .iter()
+        .enumerate()
+        .filter(|(_, t)| canopy::tree_on_screen(t, cam).is_some())
+        .collect();
+    for &(i, t) in &in_view {
         canopy::draw_tree(&mut fr, cam, t, i, &lay.sun, cfg, light_seed);
         place_fruit(&mut placed, t, i, cam, cfg);
     }
     // Windfalls after every hanging fruit, so those keep their indices.
-    for (i, t) in lay.trees.iter().enumerate() {
-        if canopy::tree_on_screen(t, cam).is_some() {
-            place_fallen(&mut placed, t, i, cfg);
-        }
+    for &(i, t) in &in_view {
+        place_fallen(&mut placed, t, i, cfg);
     }
     let mut totals = Vec::with_capacity(placed.len());
     for (k, p) in placed.iter().enumerate() {

@@ -324,18 +324,18 @@ pub fn layout(cfg: &SceneV2Config, sensor: [u32; 2], rng: &mut ChaCha8Rng) -> La
     let warm = range(rng, (-0.08, 0.1));
     // Backlit views: the sun low ahead, at the top of the frame or just above it. From a
     // copy of the stream set to another stream, so layouts without them are v2's own.
-    let (elev, az) = if cfg.backlight_probability > 0.0 && view != ViewKind::Drone {
-        let mut b = rng.clone();
-        b.set_stream(0xB1);
-        if !overcast && b.random::<f64>() < cfg.backlight_probability {
-            let half_h = (sensor[0] as f32 / 2.0 / f).atan();
-            let half_v = (sensor[1] as f32 / 2.0 / f).atan();
-            let az = yaw + range(&mut b, (-1.0, 1.0)) * (half_h + 0.25);
-            let elev = (-pitch + half_v * range(&mut b, (0.2, 1.6))).max(0.14);
-            (elev, az)
-        } else {
-            (elev, az)
-        }
+    let mut b = rng.clone();
+    b.set_stream(0xB1);
+    let (elev, az) = if cfg.backlight_probability > 0.0
+        && view != ViewKind::Drone
+        && !overcast
+        && b.random::<f64>() < cfg.backlight_probability
+    {
+        let half_h = (sensor[0] as f32 / 2.0 / f).atan();
+        let half_v = (sensor[1] as f32 / 2.0 / f).atan();
+        let az = yaw + range(&mut b, (-1.0, 1.0)) * (half_h + 0.25);
+        let elev = (-pitch + half_v * range(&mut b, (0.2, 1.6))).max(0.14);
+        (elev, az)
     } else {
         (elev, az)
     };

@@ -316,12 +316,12 @@ const V2_DIGEST: u64 = 4164430125326861244;
 fn v3_windfalls_are_drawn_but_never_labelled() {
     let mut o = small();
     o.scene.fallen_fruit = (25, 25);
+    let mut plain = o.clone();
+    plain.scene.fallen_fruit = (0, 0);
     let mut seen = 0;
     for seed in 0..3 {
         let lay = scene_layout(&o, seed);
         let with = render(&o, &lay, &lay.camera, seed);
-        let mut plain = o.clone();
-        plain.scene.fallen_fruit = (0, 0);
         let without = render(&plain, &lay, &lay.camera, seed);
         let hanging: Vec<_> = with.fruits.iter().filter(|f| !f.on_ground).collect();
         // The hanging fruit are the same fruit, in the same order, with or without them.
