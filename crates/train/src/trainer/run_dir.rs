@@ -320,11 +320,15 @@ mod tests {
         let b = RunDir::create(&root, "exp").unwrap();
         assert_eq!(a.path(), root.join("exp"));
         assert_eq!(b.path(), root.join("exp2"));
-        for bad in ["../../x", "a/b", "..", ".", "", "/abs"] {
+        // A probe name nothing else uses, so a stray `/tmp/x` cannot fail the check below.
+        let probe = format!("citrus-escape-probe-{}", std::process::id());
+        let escape = format!("../../{probe}");
+        for bad in [escape.as_str(), "a/b", "..", ".", "", "/abs"] {
             let e = RunDir::create(&root, bad).unwrap_err().to_string();
             assert!(e.contains("train.name"), "{bad}: {e}");
         }
-        assert!(!root.join("x").exists() && !root.parent().unwrap().join("x").exists());
+        // Nothing was made where the escaping name points, nor on the way there.
+        assert!(root.ancestors().take(3).all(|d| !d.join(&probe).exists()));
         std::fs::remove_dir_all(&root).unwrap();
     }
 
