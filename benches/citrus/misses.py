@@ -4,9 +4,11 @@ Reads `predict` JSON (one folder per fold, `DIR/f<k>/<stem>.json`, each made by 
 weights on its held-out photo at conf 0.001) and the photos' YOLO labels, and prints per photo:
 the largest recall reachable at IoU 0.5 / 0.3 / 0.1 among the top `--cap` boxes (is the fruit
 found at all, or found with a box too small or too large?), an AP50 (101-point, greedy
-matching; within ~0.01 of `eval`, which is the figure to quote), and how the false positives
+matching; within ~0.01 of `eval`, which is the figure to quote), how the false positives
 ranked above 80 % recall split: duplicates of a matched fruit (IoU >= 0.5), loose boxes on a
-fruit (0.1-0.5), background (< 0.1). numpy only; not part of CI.
+fruit (0.1-0.5), background (< 0.1), and the side of each fruit's best box (IoU >= 0.3) over
+the fruit's, median (below 1: fruit boxed smaller than labelled, e.g. an occluded fruit found
+as its visible pieces). numpy only; not part of CI.
 
     for k in 0 1 2 3 4; do img=runs/orangefruitnet/$(sed -n "$((k+1))p" runs/orangefruitnet/all.txt)
       cargo run --release --bin predict -- --weights runs/fewshot/RUN/fold-$k/run/weights/last.safetensors \
@@ -14,6 +16,9 @@ fruit (0.1-0.5), background (< 0.1). numpy only; not part of CI.
         --save-dir /tmp/misses/f$k
     done
     python3 benches/citrus/misses.py /tmp/misses
+
+A model evaluated zero-shot (no photo trained on) is the same command with one `--weights` for
+all five folds.
 """
 
 import argparse
@@ -86,8 +91,15 @@ def main():
             else:
                 fps[kind] += 1
         reach = " ".join(f"{(best >= t).mean():.2f}" for t in (0.5, 0.3, 0.1))
+        side = float("nan")
+        if len(db):
+            j = m.argmax(1)
+            found = best >= 0.3
+            area = lambda b: (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])
+            if found.any():
+                side = float(np.median(np.sqrt(area(db[j[found]]) / area(gt[found]))))
         print(f"{stem[:24]:24} fruit {len(gt):3} recall@.5/.3/.1 {reach}  AP50 {ap101(tp, ds, len(gt)):.3f}"
-              f"  FP before 80% recall: {fps}")
+              f"  FP before 80% recall: {fps}  box side / fruit side {side:.2f}")
         all_tp += list(tp)
         all_s += list(ds)
         total += len(gt)
