@@ -265,7 +265,16 @@ pub(super) fn draw_tree(
     while drawn < n_leaves {
         // Each cluster draws from its own stream, so culling a cluster outside the window
         // leaves the others unchanged: a crop is exactly a window of its panorama.
-        let mut rng = ChaCha8Rng::seed_from_u64(rng.random());
+        let cluster_seed: u64 = rng.random();
+        let mut rng = ChaCha8Rng::seed_from_u64(cluster_seed);
+        // A pale cluster colours its leaves from a stream of its own (none drawn when off).
+        let mut pale = None;
+        if cfg.pale_leaf_fraction > 0.0 {
+            let mut p = rng_for(cluster_seed, &[0x9A1E]);
+            if p.random::<f64>() < cfg.pale_leaf_fraction {
+                pale = Some(p);
+            }
+        }
         let w = facing_dir(&mut rng, t, cam);
         let depth = cfg.shell_depth_m as f32 * rng.random::<f32>().powf(1.6);
         let base = shell_point(t, w, depth);
@@ -347,6 +356,14 @@ pub(super) fn draw_tree(
                     range(&mut rng, (0.45, 0.75)),
                     range(&mut rng, (0.34, 0.54)),
                 )
+            };
+            let (hue, sat, val) = match pale.as_mut() {
+                Some(p) if !underside => (
+                    range(p, (50.0, 72.0)),
+                    range(p, (0.45, 0.8)),
+                    range(p, (0.55, 0.8)),
+                ),
+                _ => (hue, sat, val),
             };
             let alb = linear_hsv(hue, sat, val);
             let up = (dot(nc, view_up) * 0.5 + 0.5).clamp(0.0, 1.0);

@@ -69,6 +69,11 @@ pub struct SceneV2Config {
     /// Probability that a ground or alley view looks towards a low sun (at the top of the
     /// frame or just above it): the backlit shots with haze and flare (v3).
     pub backlight_probability: f64,
+    /// Share of leaf clusters that are pale yellow-green (young flush, chlorotic or ageing
+    /// leaves): in the sun they are as light as an unripe fruit, so colour alone stops telling
+    /// fruit from leaf. Off (0) by default; drawn from a stream of their own, so the scene and
+    /// its labels are the same with it on.
+    pub pale_leaf_fraction: f64,
 }
 
 impl Default for SceneV2Config {
@@ -88,6 +93,7 @@ impl Default for SceneV2Config {
             sun_elevation_deg: (15.0, 70.0),
             fallen_fruit: (0, 0),
             backlight_probability: 0.0,
+            pale_leaf_fraction: 0.0,
         }
     }
 }
@@ -335,6 +341,7 @@ impl SynthV2Options {
             ("scene.green_tree_probability", s.green_tree_probability),
             ("scene.overcast_probability", s.overcast_probability),
             ("scene.backlight_probability", s.backlight_probability),
+            ("scene.pale_leaf_fraction", s.pale_leaf_fraction),
         ] {
             float_in(name, v, 0.0, 1.0)?;
         }

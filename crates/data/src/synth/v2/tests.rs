@@ -418,3 +418,38 @@ fn v3_options_are_v2_with_the_additions_on() {
     let e = bad(|o| o.camera.glare = (0.0, 9.0));
     assert!(e.to_string().contains("camera.glare"), "{e}");
 }
+
+#[test]
+fn pale_leaves_change_leaf_colours_only() {
+    use crate::augment::fruit_colour::rgb_to_hsv;
+    let mut o = small();
+    o.scene.pale_leaf_fraction = 1.0;
+    o.validate().unwrap();
+    let plain = small();
+    let yellow_green = |v: &View| {
+        v.rgb
+            .pixels()
+            .zip(&v.ids)
+            .filter(|(p, id)| {
+                let (h, s, val) = rgb_to_hsv(p[0], p[1], p[2]);
+                **id < 0 && (45.0..75.0).contains(&h) && s > 0.35 && val > 0.45
+            })
+            .count()
+    };
+    for seed in [5, 6] {
+        let lay = scene_layout(&o, seed);
+        let pale = render(&o, &lay, &lay.camera, seed);
+        let base = render(&plain, &lay, &lay.camera, seed);
+        // The same scene: every fruit, its box and what hides it are unchanged.
+        assert_eq!(pale.fruits, base.fruits, "seed {seed}");
+        assert_eq!(pale.ids, base.ids, "seed {seed}");
+        // Only the leaves' colour moved, toward the light yellow-green of unripe fruit.
+        let (a, b) = (yellow_green(&pale), yellow_green(&base));
+        assert!(
+            a > 2 * b + 50,
+            "seed {seed}: {a} yellow-green leaf pixels vs {b}"
+        );
+    }
+    let e = bad(|o| o.scene.pale_leaf_fraction = 1.5);
+    assert!(e.to_string().starts_with("scene.pale_leaf_fraction"), "{e}");
+}
