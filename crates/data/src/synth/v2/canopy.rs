@@ -357,6 +357,8 @@ pub(super) fn draw_tree(
                     range(&mut rng, (0.34, 0.54)),
                 )
             };
+            // Drawn after the plain colour, so the cluster's own stream (and all it places) is
+            // the same with pale leaves on.
             let (hue, sat, val) = match pale.as_mut() {
                 Some(p) if !underside => (
                     range(p, (50.0, 72.0)),
