@@ -121,6 +121,10 @@ pub struct TrainConfig {
     pub seed: u64,
     /// Turn mosaic off for the last N epochs (ultralytics' close_mosaic).
     pub close_mosaic: usize,
+    /// Multi-scale training (ultralytics' multi_scale): each batch is resized to a side
+    /// drawn from `imgsz x (1 +- multi_scale)`, in multiples of the model's stride
+    /// (0: off, every batch at `imgsz`; 0.5: YOLOv5's `--multi-scale`).
+    pub multi_scale: f64,
     /// Validation confidence threshold (ultralytics val: 0.001).
     pub val_conf: f32,
     /// Validation NMS IoU threshold (ultralytics val: 0.6).
@@ -176,6 +180,7 @@ impl Default for TrainConfig {
             patience: 50,
             seed: 0,
             close_mosaic: 10,
+            multi_scale: 0.0,
             val_conf: 0.001,
             val_iou: 0.6,
             max_det: 300,
@@ -311,6 +316,8 @@ impl TrainConfig {
         // Decay 1 would freeze the EMA at the initial weights: the saved model learns nothing.
         below_one("train.ema_decay", self.ema_decay)?;
         positive("train.ema_tau", self.ema_tau, 1e9)?;
+        // Below 1: a side of imgsz x (1 - multi_scale) must stay above zero.
+        bounds::float_in("train.multi_scale", self.multi_scale, 0.0, 0.9)?;
         bounds::float_in("train.val_conf", self.val_conf as f64, 0.0, 1.0)?;
         bounds::float_in("train.val_iou", self.val_iou as f64, 0.0, 1.0)?;
         bounds::in_range("train.max_det", self.max_det as u64, 1, MAX_DET)?;
@@ -541,6 +548,8 @@ mod tests {
         assert_eq!(e, "train.momentum = NaN is not a finite number");
         let e = err_with("lr0 = 0.004", "lr0 = 0.004\nema_decay = 2");
         assert_eq!(e, "train.ema_decay = 2 is outside 0..=1");
+        let e = err_with("lr0 = 0.004", "lr0 = 0.004\nmulti_scale = 1");
+        assert_eq!(e, "train.multi_scale = 1 is outside 0..=0.9");
         let e = err_with("lr0 = 0.004", "lr0 = 0.004\nval_iou = 5");
         assert_eq!(e, "train.val_iou = 5 is outside 0..=1");
         let e = err_with("lr0 = 0.004", "lr0 = 0.004\nmax_det = 0");

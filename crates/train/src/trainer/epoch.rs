@@ -12,7 +12,7 @@ use citrus_infer::Timings;
 use citrus_model::{Detector, checkpoint};
 use indicatif::{ProgressBar, ProgressStyle};
 
-use super::{EpochRow, EpochStats, MAX_SKIPPED_IN_A_ROW, TrainOutcome, Trainer, data};
+use super::{EpochRow, EpochStats, MAX_SKIPPED_IN_A_ROW, TrainOutcome, Trainer, data, multi_scale};
 use crate::metrics::{self, Summary};
 use crate::validator::validate;
 
@@ -119,6 +119,7 @@ impl Trainer {
         }
         let nb = self.loader.len();
         let accumulate = self.cfg.accumulate();
+        let stride = self.cfg.model.max_stride();
         let bar = progress_bar(nb, format!("{}/{}", epoch + 1, t.epochs));
         let t_epoch = Instant::now();
         let mut accum = GradientsAccumulator::<Detector>::new();
@@ -132,6 +133,8 @@ impl Trainer {
                 ),
                 &self.ad,
             );
+            let side = multi_scale::side(t.imgsz, t.multi_scale, stride, t.seed, epoch, i);
+            let x = multi_scale::resize(x, side);
             let out = self.loss_fn.forward(model.forward(x), &batch.targets);
             let parts = [out.box_loss, out.obj_loss, out.cls_loss];
             if parts.iter().any(|v| !v.is_finite()) {

@@ -17,6 +17,7 @@
 mod data;
 mod epoch;
 pub mod freeze;
+mod multi_scale;
 mod run_dir;
 
 use std::path::{Path, PathBuf};
@@ -275,6 +276,10 @@ impl Trainer {
             max_det: t.max_det,
             augment: false,
         };
+        if t.multi_scale > 0.0 {
+            let (lo, hi) = multi_scale::range(t.imgsz, t.multi_scale, cfg.model.max_stride());
+            eprintln!("multi-scale: each batch resized to a side in {lo}..={hi}");
+        }
         eprintln!(
             "{}: {} params, {} train / {} val images at {}, batch {} x accumulate {}, {} epochs on {:?}",
             cfg.model.name,
