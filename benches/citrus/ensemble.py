@@ -22,7 +22,7 @@ import struct
 
 import numpy as np
 
-from misses import ap101, iou
+from misses import ap101, greedy_tp, iou, labels_xyxy
 
 DTYPES = {"F32": np.float32, "F64": np.float64, "F16": np.float16, "I64": np.int64, "I32": np.int32}
 
@@ -84,20 +84,11 @@ def score(dirs, data, listing, thr, cap):
             boxes += [x["bbox"] for x in j["detections"]]
             scores += [x["score"] for x in j["detections"]]
         b, s = np.array(boxes).reshape(-1, 4), np.array(scores)
+        # Both orders are best first: NMS keeps in score order.
         keep = nms(b, s, thr) if len(dirs) > 1 else np.argsort(-s, kind="stable")
-        keep = keep[np.argsort(-s[keep], kind="stable")][:cap]
-        b, s = b[keep], s[keep]
-        g = np.loadtxt(os.path.join(data, "labels", stem + ".txt"), ndmin=2)
-        gt = np.stack(
-            [(g[:, 1] - g[:, 3] / 2) * w, (g[:, 2] - g[:, 4] / 2) * h,
-             (g[:, 1] + g[:, 3] / 2) * w, (g[:, 2] + g[:, 4] / 2) * h], 1)
-        m = iou(gt, b)
-        tp, used = np.zeros(len(b)), set()
-        for j in range(len(b)):
-            cand = [(m[i, j], i) for i in range(len(gt)) if i not in used and m[i, j] >= 0.5]
-            if cand:
-                used.add(max(cand)[1])
-                tp[j] = 1
+        b, s = b[keep[:cap]], s[keep[:cap]]
+        gt = labels_xyxy(data, stem, w, h)
+        tp = greedy_tp(iou(gt, b))
         per.append(ap101(tp, s, len(gt)))
         all_tp += list(tp)
         all_s += list(s)

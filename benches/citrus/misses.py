@@ -39,6 +39,26 @@ def iou(a, b):
     return inter / (aa[:, None] + bb[None, :] - inter)
 
 
+def labels_xyxy(data, stem, w, h):
+    """The photo's YOLO labels (`DATA/labels/STEM.txt`) as pixel boxes x1, y1, x2, y2."""
+    g = np.loadtxt(os.path.join(data, "labels", stem + ".txt"), ndmin=2)
+    return np.stack(
+        [(g[:, 1] - g[:, 3] / 2) * w, (g[:, 2] - g[:, 4] / 2) * h,
+         (g[:, 1] + g[:, 3] / 2) * w, (g[:, 2] + g[:, 4] / 2) * h], 1)
+
+
+def greedy_tp(m):
+    """True positives at IoU 0.5 of detections in score order, `m` = IoU [fruit, detection]:
+    each detection takes the best-overlapping fruit not yet taken (COCO's greedy matching)."""
+    tp, used = np.zeros(m.shape[1]), set()
+    for j in range(m.shape[1]):
+        cand = [(m[i, j], i) for i in range(m.shape[0]) if i not in used and m[i, j] >= 0.5]
+        if cand:
+            used.add(max(cand)[1])
+            tp[j] = 1
+    return tp
+
+
 def ap101(tp, scores, n):
     """COCO's 101-point AP: the precision envelope read at recall 0, 0.01, .., 1."""
     order = np.argsort(-scores, kind="stable")
@@ -63,25 +83,17 @@ def main():
         stem = os.path.splitext(os.path.basename(name))[0]
         d = json.load(open(os.path.join(a.dir, f"f{k}", stem + ".json")))
         w, h = d["width"], d["height"]
-        g = np.loadtxt(os.path.join(a.data, "labels", stem + ".txt"), ndmin=2)
-        gt = np.stack(
-            [(g[:, 1] - g[:, 3] / 2) * w, (g[:, 2] - g[:, 4] / 2) * h,
-             (g[:, 1] + g[:, 3] / 2) * w, (g[:, 2] + g[:, 4] / 2) * h], 1)
+        gt = labels_xyxy(a.data, stem, w, h)
         dets = sorted(d["detections"], key=lambda x: -x["score"])[: a.cap]
         db = np.array([x["bbox"] for x in dets]).reshape(-1, 4)
         ds = np.array([x["score"] for x in dets])
         m = iou(gt, db)
         best = m.max(1) if len(db) else np.zeros(len(gt))
-        tp, used, kinds = np.zeros(len(db)), set(), []
+        tp = greedy_tp(m)
+        kinds = []
         for j in range(len(db)):
-            cand = [(m[i, j], i) for i in range(len(gt)) if i not in used and m[i, j] >= 0.5]
-            if cand:
-                used.add(max(cand)[1])
-                tp[j] = 1
-                kinds.append("T")
-            else:
-                v = m[:, j].max()
-                kinds.append("dup" if v >= 0.5 else "loose" if v >= 0.1 else "bg")
+            v = m[:, j].max()
+            kinds.append("T" if tp[j] else "dup" if v >= 0.5 else "loose" if v >= 0.1 else "bg")
         n_t, fps = 0, {"dup": 0, "loose": 0, "bg": 0}
         for kind in kinds:
             if kind == "T":
