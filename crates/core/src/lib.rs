@@ -4,6 +4,8 @@
 //!   [`Detection`] type of decode, NMS, merging, the metrics and the robot.
 //! - [`bounds`]: the bounds policy: every size-like or float input is checked against a
 //!   named range, and the error names the field, the value and the range.
+//! - [`camera`]: the pinhole [`camera::Intrinsics`] and a fruit's [`camera::FruitTruth`],
+//!   shared by the synthetic orchard and the robot.
 //! - [`tiles`]: panorama tile geometry (tile starts, the grid of tiles of an image).
 //! - [`hash`]: SplitMix64's integer mix (seeds, hashed test values).
 //! - [`cli`]: the CLI edge: one error printer and one exit-code policy for every binary
@@ -12,6 +14,7 @@
 #![warn(missing_docs)]
 
 pub mod bounds;
+pub mod camera;
 pub mod cli;
 pub mod geometry;
 pub mod hash;

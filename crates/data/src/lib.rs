@@ -17,15 +17,14 @@
 //! [`Augmenter`] pipeline), [`letterbox`], [`imgops`], [`loader`] ([`Loader`] makes
 //! deterministic [`Batch`]es), [`rng`] (per-sample seeds), [`anchors`] (k-means++).
 //!
-//! Synthetic data: [`synth`] (the orchard renderer and dataset writer) and [`camera`]
-//! (the pinhole model the robot shares).
+//! Synthetic data: [`synth`] (the orchard renderer and dataset writer) (its camera is
+//! `citrus_core::camera`, which the robot shares).
 
 #![warn(missing_docs)]
 
 pub mod anchors;
 pub mod augment;
 pub mod cache;
-pub mod camera;
 pub mod check;
 pub mod coco;
 pub mod config;

@@ -2,7 +2,7 @@
 //! leaf, branch and fruit shapes drawn into it. Split from `render` (which places the scene)
 //! so each file holds one concern; the code is unchanged, so scenes are byte for byte the same.
 
-use crate::camera::Intrinsics;
+use citrus_core::camera::Intrinsics;
 use crate::rng::splitmix64;
 use citrus_core::geometry::union_box;
 

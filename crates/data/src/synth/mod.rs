@@ -8,7 +8,7 @@ pub mod v2;
 
 pub use render::{DepthMap, FruitSpec, FruitTruth, Scene, SceneConfig, render_scene};
 
-use crate::camera::Intrinsics;
+use citrus_core::camera::Intrinsics;
 use crate::config::write_data_yaml;
 use crate::imageio::save_rgb;
 use crate::label::format_labels;

@@ -7,7 +7,7 @@
 //! Camera frame and units are those of [`crate::camera`]: X right, Y down, Z forward, mm.
 
 use super::draw::*;
-use crate::camera::Intrinsics;
+use citrus_core::camera::Intrinsics;
 use crate::label::Label;
 use crate::rng::rng_for;
 use citrus_core::BoundsError;
@@ -168,21 +168,7 @@ impl SceneConfig {
     }
 }
 
-/// Truth of one fruit.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct FruitTruth {
-    /// Camera-frame centre, mm.
-    pub center_mm: [f64; 3],
-    /// Radius, mm.
-    pub radius_mm: f64,
-    /// Visible pixels over the pixels the sphere would cover unoccluded (with the part
-    /// outside the image counted as hidden).
-    pub visible_fraction: f64,
-    /// Box of the visible pixels `[x1, y1, x2, y2]` (pixel edges), `None` if none visible.
-    pub bbox: Option<[f32; 4]>,
-    /// True when the fruit is visible enough to be labelled (`min_visible`, `min_box_px`).
-    pub labelled: bool,
-}
+pub use citrus_core::camera::FruitTruth;
 
 /// A rendered scene.
 #[derive(Debug, Clone, PartialEq)]

@@ -1,6 +1,6 @@
 //! From a detection box and the aligned depth map to the fruit's centre in the camera frame.
 //!
-//! Camera frame and pixels as `citrus_data::camera`: X right, Y down, Z forward, millimetres;
+//! Camera frame and pixels as `citrus_core::camera`: X right, Y down, Z forward, millimetres;
 //! u right, v down. The depth at the box centre is the median of the valid pixels of a small
 //! window (zeros are holes); it is the fruit's near surface Zw. The paper's radius from the
 //! box width w = xb - xa (pixels), R = Zw w / (2 fx - w) (the sphere seen at its centre depth
@@ -8,7 +8,7 @@
 //! the box centre.
 
 use citrus_core::BoundsError;
-use citrus_data::camera::Intrinsics;
+use citrus_core::camera::Intrinsics;
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 use std::path::Path;

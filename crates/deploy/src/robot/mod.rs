@@ -1,7 +1,7 @@
 //! The picking robot after the detector: localization, hand-eye, Aubo i5 kinematics,
 //! trajectories, the flexible claw, the pick order, the pick sequence and a simulated
 //! field trial. Geometry is nalgebra; lengths are metres in robot frames and millimetres
-//! in camera frames (as `citrus_data::camera`), angles are radians.
+//! in camera frames (as `citrus_core::camera`), angles are radians.
 //!
 //! Layers, each using only those above it: [`joints`] (joint vectors, limits, the one limit
 //! check) -> [`trajectory`] -> [`arm`] (kinematics, grasp poses, the `Arm` trait) ->

@@ -7,7 +7,7 @@ use super::fruit::{FruitPlaced, place_fruit};
 use super::render::{FruitTruthV2, View};
 use super::scene::{Camera, Layout, ViewKind};
 use super::{BoxExtent, SynthV2Options, render, scene_layout};
-use crate::camera::Intrinsics;
+use citrus_core::camera::Intrinsics;
 use crate::config::write_data_yaml;
 use crate::imageio::save_rgb;
 use crate::label::{Label, format_labels};

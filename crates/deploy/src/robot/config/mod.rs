@@ -5,7 +5,7 @@
 //! `_mm` millimetres.
 
 use citrus_core::BoundsError;
-use citrus_data::camera::Intrinsics;
+use citrus_core::camera::Intrinsics;
 use nalgebra::Isometry3;
 use serde::{Deserialize, Serialize};
 use std::f64::consts::FRAC_PI_2;

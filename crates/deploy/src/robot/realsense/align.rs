@@ -4,7 +4,7 @@
 //! depth, the nearest surface winning where several land (occlusion). Colour pixels no depth
 //! pixel reaches stay 0 (a hole). The output keeps the depth units.
 
-use citrus_data::camera::Intrinsics;
+use citrus_core::camera::Intrinsics;
 
 use super::Extrinsics;
 use crate::robot::localization::DepthImage;

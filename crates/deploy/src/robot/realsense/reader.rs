@@ -1,7 +1,7 @@
 //! Opening a RealSense recording and reading its frames: a rosbag2 `.db3` (layout in the
 //! parent module's docs) or, by its magic line, a ROS1 `.bag` ([`super::ros1`]).
 
-use citrus_data::camera::Intrinsics;
+use citrus_core::camera::Intrinsics;
 use rusqlite::{Connection, OpenFlags, OptionalExtension};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};

@@ -9,7 +9,7 @@
 //! visible colour pixels (pixel edges; absent when hidden).
 
 use anyhow::{Context, Result, bail, ensure};
-use citrus_data::camera::Intrinsics;
+use citrus_core::camera::Intrinsics;
 use citrus_data::synth::FruitTruth;
 use serde::Deserialize;
 use std::path::Path;

@@ -13,7 +13,7 @@
 //! ROS1 serialization: little-endian, no alignment; strings and variable arrays are a u32
 //! length then the bytes (no NUL); fixed arrays are the elements alone.
 
-use citrus_data::camera::Intrinsics;
+use citrus_core::camera::Intrinsics;
 use std::collections::HashMap;
 use std::path::Path;
 

@@ -2,7 +2,7 @@
 //! leaf in front of some, and their true visible boxes, so the trial's tests need neither
 //! the orchard renderer nor its RGB.
 
-use citrus_data::camera::Intrinsics;
+use citrus_core::camera::Intrinsics;
 use citrus_data::synth::FruitTruth;
 use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};

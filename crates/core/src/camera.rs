@@ -1,5 +1,6 @@
-//! Pinhole camera model shared by the synthetic orchard (which renders through it) and the
-//! robot's localization (which deprojects through it), so both agree on one convention:
+//! The camera types shared by the synthetic orchard (which renders through them) and the
+//! robot (which deprojects through them and scores against the truth), so both agree on one
+//! convention:
 //! pixel (u, v) with u to the right and v down, camera frame X right, Y down, Z forward,
 //! lengths in millimetres unless a name says otherwise.
 
@@ -57,6 +58,22 @@ impl Intrinsics {
         let [u, v] = uv;
         [(u - self.cx) / self.fx * z, (v - self.cy) / self.fy * z, z]
     }
+}
+
+/// Truth of one fruit seen by a camera (the renderer's, or a recording's sidecar).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FruitTruth {
+    /// Camera-frame centre, mm.
+    pub center_mm: [f64; 3],
+    /// Radius, mm.
+    pub radius_mm: f64,
+    /// Visible pixels over the pixels the sphere would cover unoccluded (with the part
+    /// outside the image counted as hidden).
+    pub visible_fraction: f64,
+    /// Box of the visible pixels `[x1, y1, x2, y2]` (pixel edges), `None` if none visible.
+    pub bbox: Option<[f32; 4]>,
+    /// True when the fruit is visible enough to be labelled (`min_visible`, `min_box_px`).
+    pub labelled: bool,
 }
 
 impl Default for Intrinsics {
