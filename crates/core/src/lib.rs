@@ -8,16 +8,22 @@
 //!   shared by the synthetic orchard and the robot.
 //! - [`tiles`]: panorama tile geometry (tile starts, the grid of tiles of an image).
 //! - [`hash`]: SplitMix64's integer mix (seeds, hashed test values).
+//! - [`fs`]: the one input guard (regular files only, size bounds) and the one durable,
+//!   atomic write, with the output guard (never over an input or a device node).
+//! - [`memory`]: the one memory budget large allocations are checked against.
 //! - [`cli`]: the CLI edge: one error printer and one exit-code policy for every binary
 //!   (0 ok, 1 runtime error, 2 usage error).
 
 #![warn(missing_docs)]
+#![forbid(unsafe_code)]
 
 pub mod bounds;
 pub mod camera;
 pub mod cli;
+pub mod fs;
 pub mod geometry;
 pub mod hash;
+pub mod memory;
 pub mod tiles;
 
 pub use bounds::BoundsError;

@@ -1,0 +1,139 @@
+//! The one memory budget: a large allocation (a batch of images, a tensor read from a file,
+//! the activations a training config implies) is checked against it before it is made, so a
+//! size the machine cannot hold is a clear error naming the value, not an abort.
+//!
+//! The budget is `CITRUS_MAX_TENSOR_BYTES` when set (bytes, an integer), else half of the
+//! physical memory (`/proc/meminfo`'s `MemTotal`), else 8 GiB where that cannot be read.
+
+/// The environment variable that sets the budget, in bytes.
+pub const ENV: &str = "CITRUS_MAX_TENSOR_BYTES";
+
+/// The budget where physical memory cannot be read.
+const FALLBACK_BYTES: u64 = 8 << 30;
+
+/// A size over the budget, or a budget that cannot be parsed.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum MemoryError {
+    /// `what` needs more than the budget.
+    #[error(
+        "{what} needs {bytes} bytes, over the memory budget of {budget} bytes ({source_of_budget})"
+    )]
+    OverBudget {
+        /// What was sized, with its value (`"forward input [65536, 3, 64, 64]"`).
+        what: String,
+        /// The bytes it needs.
+        bytes: u128,
+        /// The budget.
+        budget: u64,
+        /// Where the budget came from: the env var or physical memory.
+        source_of_budget: String,
+    },
+    /// `CITRUS_MAX_TENSOR_BYTES` is not a positive integer.
+    #[error("{ENV}={value:?} is not a positive number of bytes")]
+    BadEnv {
+        /// The value found.
+        value: String,
+    },
+}
+
+/// The budget in bytes and a phrase saying where it came from.
+pub fn budget() -> Result<(u64, String), MemoryError> {
+    if let Ok(v) = std::env::var(ENV) {
+        return match v.trim().parse::<u64>() {
+            Ok(b) if b > 0 => Ok((b, format!("set by {ENV}"))),
+            _ => Err(MemoryError::BadEnv { value: v }),
+        };
+    }
+    Ok(match physical_memory_bytes() {
+        Some(total) => (
+            total / 2,
+            format!("half of this machine's {total} bytes; set {ENV} to change it"),
+        ),
+        None => (
+            FALLBACK_BYTES,
+            format!("physical memory unknown; set {ENV} to change it"),
+        ),
+    })
+}
+
+/// The budget in bytes (see [`budget`]).
+pub fn budget_bytes() -> Result<u64, MemoryError> {
+    budget().map(|(b, _)| b)
+}
+
+/// Refuses `bytes` over the budget, naming `what`.
+pub fn check_bytes(what: &str, bytes: u128) -> Result<(), MemoryError> {
+    let (budget, source_of_budget) = budget()?;
+    if bytes > u128::from(budget) {
+        return Err(MemoryError::OverBudget {
+            what: what.to_string(),
+            bytes,
+            budget,
+            source_of_budget,
+        });
+    }
+    Ok(())
+}
+
+/// Refuses a tensor of `shape` with elements of `elem_bytes` over the budget; the product is
+/// taken in u128, so no shape overflows it.
+pub fn check_tensor(what: &str, shape: &[usize], elem_bytes: usize) -> Result<(), MemoryError> {
+    let bytes = shape
+        .iter()
+        .fold(elem_bytes as u128, |acc, &d| acc.saturating_mul(d as u128));
+    check_bytes(&format!("{what} {shape:?}"), bytes)
+}
+
+/// `MemTotal` of `/proc/meminfo`, bytes.
+fn physical_memory_bytes() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = text.lines().find(|l| l.starts_with("MemTotal:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    kb.checked_mul(1024)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    // The env var is process-wide: only this test sets it, and every other test here reads
+    // sizes far from any plausible budget.
+    #[test]
+    fn env_sets_the_budget_and_errors_name_the_tensor() {
+        // `set_var` is unsafe in edition 2024 (other threads may read the environment) and
+        // this crate forbids unsafe, so the env path runs in a child test process.
+        let exe = std::env::current_exe().unwrap();
+        let out = std::process::Command::new(exe)
+            .args(["--exact", "memory::tests::child_reads_env", "--nocapture"])
+            .env(ENV, "1000")
+            .env("CITRUS_MEMORY_CHILD", "1")
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+
+    #[test]
+    fn child_reads_env() {
+        if std::env::var("CITRUS_MEMORY_CHILD").is_err() {
+            return;
+        }
+        assert_eq!(budget_bytes().unwrap(), 1000);
+        check_tensor("input", &[10, 25], 4).unwrap();
+        let e = check_tensor("input", &[10, 26], 4).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "input [10, 26] needs 1040 bytes, over the memory budget of 1000 bytes (set by CITRUS_MAX_TENSOR_BYTES)"
+        );
+    }
+
+    #[test]
+    fn huge_shapes_saturate_instead_of_wrapping() {
+        let e = check_tensor("x", &[usize::MAX, usize::MAX, usize::MAX], 4).unwrap_err();
+        assert!(matches!(e, MemoryError::OverBudget { .. }), "{e}");
+        check_tensor("small", &[1, 3, 8, 8], 4).unwrap();
+    }
+}
