@@ -7,11 +7,11 @@
 //! Camera frame and units are those of [`crate::camera`]: X right, Y down, Z forward, mm.
 
 use super::draw::*;
-use citrus_core::camera::Intrinsics;
 use crate::label::Label;
 use crate::rng::rng_for;
 use citrus_core::BoundsError;
 use citrus_core::bounds::{finite, float_in, in_range, rule};
+use citrus_core::camera::Intrinsics;
 use image::{ImageBuffer, Luma, Rgb, RgbImage};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
@@ -693,6 +693,70 @@ mod tests {
             );
         }
     }
+
+    /// A digest of bytes (splitmix64 chained over 8-byte words), as v2's tests pin theirs.
+    fn digest(bytes: &[u8]) -> u64 {
+        bytes.chunks(8).fold(bytes.len() as u64, |h, c| {
+            let mut w = [0u8; 8];
+            w[..c.len()].copy_from_slice(c);
+            citrus_core::hash::splitmix64(h ^ u64::from_le_bytes(w))
+        })
+    }
+
+    /// Digests of a scene's colour, depth and truth (every float by its bits).
+    fn scene_digests(s: &Scene) -> [u64; 3] {
+        let depth: Vec<u8> = s
+            .depth
+            .as_raw()
+            .iter()
+            .flat_map(|d| d.to_le_bytes())
+            .collect();
+        let mut truth = Vec::new();
+        for f in &s.fruits {
+            for v in f
+                .center_mm
+                .into_iter()
+                .chain([f.radius_mm, f.visible_fraction])
+            {
+                truth.extend(v.to_bits().to_le_bytes());
+            }
+            for v in f.bbox.unwrap_or([-1.0; 4]) {
+                truth.extend(v.to_bits().to_le_bytes());
+            }
+            truth.extend([f.bbox.is_some() as u8, f.labelled as u8]);
+        }
+        [digest(s.rgb.as_raw()), digest(&depth), digest(&truth)]
+    }
+
+    #[test]
+    fn v1_scenes_stay_what_they_were() {
+        // v1 scenes are the default training data and the simulated robot's camera: the
+        // renderer's stages may be reorganised, never its pixels, depth or truth.
+        let cfg = SceneConfig::default();
+        let got: Vec<[u64; 3]> = [0, 7, 42]
+            .iter()
+            .map(|&s| scene_digests(&render_scene(&cfg, s)))
+            .collect();
+        assert_eq!(got, V1_DIGESTS, "{got:?}");
+    }
+
+    const V1_DIGESTS: [[u64; 3]; 3] = [
+        [
+            14489507409503833838,
+            16229036239882925419,
+            4645516026439038369,
+        ],
+        [
+            15885297991004852307,
+            388938406448664651,
+            16400569679053247124,
+        ],
+        [
+            17509523492449194767,
+            4624640636404064944,
+            16707698955443661585,
+        ],
+    ];
 
     #[test]
     fn occluded_fruit_are_not_labelled() {
