@@ -4,6 +4,7 @@
 
 mod draw;
 pub mod render;
+mod stages;
 pub mod v2;
 
 pub use render::{DepthMap, FruitSpec, FruitTruth, Scene, SceneConfig, render_scene};
