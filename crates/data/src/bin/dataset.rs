@@ -17,8 +17,8 @@
 //! Exit codes (citrus_core::cli): 0 ok, 1 runtime error or failed check, 2 usage error.
 
 use anyhow::{Context, Result, bail};
-use citrus_core::bounds::float_in;
 use citrus_core::cli;
+use citrus_core::fs::{MAX_CONFIG_BYTES, read_input_string};
 use citrus_data::convert::{ConvertOptions, Format, convert};
 use citrus_data::dataset::{CacheMode, LoadOptions};
 use citrus_data::synth::v2::{BoxExtent, SynthV2Options, generate as generate_v2};
@@ -34,6 +34,36 @@ use std::time::Instant;
 struct Cli {
     #[command(subcommand)]
     cmd: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Check every sample of a dataset (all splits unless --split); exit 1 if any was skipped.
+    Check(CheckArgs),
+    /// Convert a dataset between formats; exit 1 if any sample was skipped.
+    Convert(ConvertArgs),
+    /// Copy a YOLO dataset folder with the named photos turned 90 degrees clockwise (labels
+    /// untouched): for labels drawn on the turned photo of a file stored unturned.
+    Turn(TurnArgs),
+    /// Generate the synthetic orchard dataset.
+    Synth(SynthArgs),
+}
+
+/// Flags of `check`.
+#[derive(Debug, clap::Args)]
+struct CheckArgs {
+    data: PathBuf,
+    #[arg(long)]
+    split: Option<String>,
+    /// Decode every image, not only headers and end markers.
+    #[arg(long)]
+    full_decode: bool,
+    /// Do not read or write the label cache.
+    #[arg(long)]
+    no_cache: bool,
+    /// Print at most this many issues per split (the summary always counts all).
+    #[arg(long, default_value_t = 200)]
+    max_issues: usize,
 }
 
 /// The formats as flag values (the library parses them with `FromStr` too).
@@ -54,82 +84,71 @@ impl From<FormatArg> for Format {
     }
 }
 
-#[derive(Subcommand)]
-enum Cmd {
-    /// Check every sample of a dataset (all splits unless --split); exit 1 if any was skipped.
-    Check {
-        data: PathBuf,
-        #[arg(long)]
-        split: Option<String>,
-        /// Decode every image, not only headers and end markers.
-        #[arg(long)]
-        full_decode: bool,
-        /// Do not read or write the label cache.
-        #[arg(long)]
-        no_cache: bool,
-        /// Print at most this many issues per split (the summary always counts all).
-        #[arg(long, default_value_t = 200)]
-        max_issues: usize,
-    },
-    /// Convert a dataset between formats; exit 1 if any sample was skipped.
-    Convert {
-        #[arg(long, value_enum)]
-        from: FormatArg,
-        #[arg(long, value_enum)]
-        to: FormatArg,
-        /// yolo: data.yaml; coco: the JSON file; voc: folder with Annotations/ (and JPEGImages/).
-        #[arg(long)]
-        input: PathBuf,
-        /// Output folder (not the input's folder nor inside it).
-        #[arg(long)]
-        output: PathBuf,
-        /// Split to read from a YOLO dataset (default: all), or name of the split written.
-        #[arg(long)]
-        split: Option<String>,
-        /// Image folder for COCO (default: beside the JSON) or VOC (default: INPUT/JPEGImages).
-        #[arg(long)]
-        images: Option<PathBuf>,
-        /// VOC only: class names in class-id order, comma-separated (default: the object
-        /// names found, sorted). Objects with any other name skip their image.
-        #[arg(long, value_delimiter = ',')]
-        names: Option<Vec<String>>,
-    },
-    /// Copy a YOLO dataset folder with the named photos turned 90 degrees clockwise (labels
-    /// untouched): for labels drawn on the turned photo of a file stored unturned.
-    Turn {
-        /// The dataset folder (with images/ and labels/).
-        #[arg(long)]
-        data: PathBuf,
-        /// Output folder (not the input's folder nor inside it).
-        #[arg(long)]
-        out: PathBuf,
-        /// Photos to turn: comma-separated prefixes of their file names under images/.
-        #[arg(long, value_delimiter = ',', required = true)]
-        photos: Vec<String>,
-    },
-    /// Generate the synthetic orchard dataset.
-    Synth {
-        #[arg(long)]
-        out: PathBuf,
-        /// v1: 640x480 robot-camera scenes with depth (the default training data); v2:
-        /// whole-tree panoramas and crops made to transfer to real photos; v3: v2 with
-        /// whole-fruit boxes, unlabelled windfalls, backlit views and glare.
-        #[arg(long, value_enum, default_value_t = Generator::V1)]
-        generator: Generator,
-        /// v1 only: images to render (default 500).
-        #[arg(long)]
-        images: Option<usize>,
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        /// Default: 0.2 (v1), 0.1 of the scenes (v2).
-        #[arg(long)]
-        val_fraction: Option<f64>,
-        /// Default: 0.1 (v1), 0 (v2).
-        #[arg(long)]
-        test_fraction: Option<f64>,
-        #[command(flatten)]
-        v2: SynthV2Args,
-    },
+/// Flags of `convert`.
+#[derive(Debug, clap::Args)]
+struct ConvertArgs {
+    #[arg(long, value_enum)]
+    from: FormatArg,
+    #[arg(long, value_enum)]
+    to: FormatArg,
+    /// yolo: data.yaml; coco: the JSON file; voc: folder with Annotations/ (and JPEGImages/).
+    #[arg(long)]
+    input: PathBuf,
+    /// Output folder (not the input's folder nor inside it).
+    #[arg(long)]
+    output: PathBuf,
+    /// Split to read from a YOLO dataset (default: all), or name of the split written.
+    #[arg(long)]
+    split: Option<String>,
+    /// Image folder for COCO (default: beside the JSON) or VOC (default: INPUT/JPEGImages).
+    #[arg(long)]
+    images: Option<PathBuf>,
+    /// VOC only: class names in class-id order, comma-separated (default: the object
+    /// names found, sorted). Objects with any other name skip their image.
+    #[arg(long, value_delimiter = ',', value_parser = class_name)]
+    names: Option<Vec<String>>,
+}
+
+/// Flags of `turn`.
+#[derive(Debug, clap::Args)]
+struct TurnArgs {
+    /// The dataset folder (with images/ and labels/).
+    #[arg(long)]
+    data: PathBuf,
+    /// Output folder (not the input's folder nor inside it).
+    #[arg(long)]
+    out: PathBuf,
+    /// Photos to turn: comma-separated prefixes of their file names under images/.
+    #[arg(long, value_delimiter = ',', required = true)]
+    photos: Vec<String>,
+}
+
+/// Largest `synth --images` (a 640x480 scene is about 60 kB of JPEG and depth: 6 GB).
+const MAX_SYNTH_IMAGES: u64 = 100_000;
+
+/// Flags of `synth`.
+#[derive(Debug, clap::Args)]
+struct SynthArgs {
+    #[arg(long)]
+    out: PathBuf,
+    /// v1: 640x480 robot-camera scenes with depth (the default training data); v2:
+    /// whole-tree panoramas and crops made to transfer to real photos; v3: v2 with
+    /// whole-fruit boxes, unlabelled windfalls, backlit views and glare.
+    #[arg(long, value_enum, default_value_t = Generator::V1)]
+    generator: Generator,
+    /// v1 only: images to render (default 500).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=MAX_SYNTH_IMAGES))]
+    images: Option<u64>,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Default: 0.2 (v1), 0.1 of the scenes (v2).
+    #[arg(long, value_parser = fraction)]
+    val_fraction: Option<f64>,
+    /// Default: 0.1 (v1), 0 (v2).
+    #[arg(long, value_parser = fraction)]
+    test_fraction: Option<f64>,
+    #[command(flatten)]
+    v2: SynthV2Args,
 }
 
 /// Which synthetic orchard.
@@ -197,8 +216,27 @@ fn parse_size(s: &str) -> Result<(u32, u32), String> {
     Ok((n(w)?, n(h)?))
 }
 
-/// Largest `synth --images` (a 640x480 scene is about 60 kB of JPEG and depth: 6 GB).
-const MAX_SYNTH_IMAGES: u64 = 100_000;
+/// A fraction of the scenes, `0..=1`.
+fn fraction(s: &str) -> Result<f64, String> {
+    let v: f64 = s
+        .trim()
+        .parse()
+        .map_err(|e| format!("{s:?} is not a number: {e}"))?;
+    if (0.0..=1.0).contains(&v) {
+        Ok(v)
+    } else {
+        Err(format!("{v} is outside 0..=1"))
+    }
+}
+
+/// One class name of `--names`: not empty (an empty name would label boxes with nothing).
+fn class_name(s: &str) -> Result<String, String> {
+    if s.trim().is_empty() {
+        Err("an empty class name".to_string())
+    } else {
+        Ok(s.to_string())
+    }
+}
 
 fn main() -> ExitCode {
     cli::run(run)
@@ -206,181 +244,210 @@ fn main() -> ExitCode {
 
 fn run() -> Result<()> {
     match Cli::parse().cmd {
-        Cmd::Check {
-            data,
-            split,
-            full_decode,
-            no_cache,
-            max_issues,
-        } => check(data, split, full_decode, no_cache, max_issues),
-        Cmd::Convert {
-            from,
-            to,
-            input,
-            output,
-            split,
-            images,
-            names,
-        } => {
-            let (from, to) = (Format::from(from), Format::from(to));
-            if names.is_some() && from != Format::Voc {
-                return Err(cli::usage(format!(
-                    "--names applies to --from voc only (a {from} dataset names its classes)"
-                )));
-            }
-            if let Some(n) = &names
-                && let Some(bad) = n.iter().find(|s| s.trim().is_empty())
-            {
-                return Err(cli::usage(format!("--names has an empty name: {bad:?}")));
-            }
-            let opts = ConvertOptions {
-                split,
-                images,
-                names,
-            };
-            let done = match convert(from, to, &input, &output, &opts) {
-                Ok(d) => d,
-                Err(e @ DatasetError::OutputInsideInput { .. }) => return Err(cli::usage(e)),
-                Err(e) => return Err(e.into()),
-            };
-            println!("{}", done.summary);
-            if done.skipped > 0 {
-                return Err(anyhow::Error::new(cli::Failed(format!(
-                    "{} samples skipped (listed above); {} written to {}",
-                    done.skipped,
-                    done.written,
-                    output.display()
-                ))));
-            }
-            Ok(())
+        Cmd::Check(a) => check(a),
+        Cmd::Convert(a) => convert_cmd(a),
+        Cmd::Turn(a) => turn(a),
+        Cmd::Synth(a) => synth(a),
+    }
+}
+
+/// `check`: every split (or `--split`), its issues (at most `--max-issues`), notes and
+/// summary; exit 1 when a sample was skipped.
+fn check(a: CheckArgs) -> Result<()> {
+    let mut cfg = DataConfig::from_yaml(&a.data)?;
+    cfg.options = LoadOptions {
+        full_decode: a.full_decode,
+        cache: if a.no_cache {
+            CacheMode::Off
+        } else {
+            CacheMode::Auto
+        },
+        ..Default::default()
+    };
+    let splits: Vec<String> = match a.split {
+        Some(s) if !cfg.splits.contains_key(&s) => {
+            return Err(cli::usage(format!(
+                "--split {s}: {} has no such split (has {})",
+                a.data.display(),
+                cfg.split_names().join(", ")
+            )));
         }
-        Cmd::Turn { data, out, photos } => {
-            let done = match citrus_data::turn::turned_copy(&data, &out, &photos) {
-                Ok(d) => d,
-                Err(e @ DatasetError::OutputInsideInput { .. }) => return Err(cli::usage(e)),
-                Err(e) => return Err(e.into()),
-            };
-            println!(
-                "turned {} ({}), copied {} files into {}",
-                done.turned.len(),
-                done.turned.join(", "),
-                done.copied,
-                out.display()
-            );
-            Ok(())
+        Some(s) => vec![s],
+        None => cfg.split_names().iter().map(|s| s.to_string()).collect(),
+    };
+    let mut skipped = 0;
+    let mut lines = Vec::new();
+    for s in &splits {
+        let t = Instant::now();
+        let (_, r) = cfg.split(s)?;
+        for i in r.issues.iter().take(a.max_issues) {
+            println!("{i}");
         }
-        Cmd::Synth {
-            out,
-            generator: generator @ (Generator::V2 | Generator::V3),
-            images,
-            seed,
-            val_fraction,
-            test_fraction,
-            v2,
-        } => {
-            if images.is_some() {
-                return Err(cli::usage(
-                    "--images is v1's; v2 and v3 take --panoramas and --crops",
-                ));
-            }
-            let base = if generator == Generator::V3 {
-                SynthV2Options::v3()
-            } else {
-                SynthV2Options::default()
-            };
-            synth_v2(out, seed, val_fraction, test_fraction, v2, base)
+        if r.issues.len() > a.max_issues {
+            println!("... {} more issues in {s}", r.issues.len() - a.max_issues);
         }
-        Cmd::Synth {
-            out,
-            generator: Generator::V1,
-            images,
-            seed,
-            val_fraction,
-            test_fraction,
-            v2,
-        } => {
-            if v2.any() {
+        for n in &r.notes {
+            println!("note: {n}");
+        }
+        lines.push(format!(
+            "{} in {:.2} s",
+            r.summary(),
+            t.elapsed().as_secs_f64()
+        ));
+        skipped += r.skipped;
+    }
+    println!("{} ({})", a.data.display(), cfg.class_names.join(", "));
+    for l in lines {
+        println!("  {l}");
+    }
+    if skipped > 0 {
+        return Err(anyhow::Error::new(cli::Failed(format!(
+            "{skipped} samples skipped in {} (listed above)",
+            a.data.display()
+        ))));
+    }
+    Ok(())
+}
+
+/// `convert`: exit 1 when a sample was skipped (the output holds the others), 2 when the
+/// output folder is inside the input.
+fn convert_cmd(a: ConvertArgs) -> Result<()> {
+    let (from, to) = (Format::from(a.from), Format::from(a.to));
+    if a.names.is_some() && from != Format::Voc {
+        return Err(cli::usage(format!(
+            "--names applies to --from voc only (a {from} dataset names its classes)"
+        )));
+    }
+    let opts = ConvertOptions {
+        split: a.split,
+        images: a.images,
+        names: a.names,
+    };
+    let done = match convert(from, to, &a.input, &a.output, &opts) {
+        Ok(d) => d,
+        Err(e @ DatasetError::OutputInsideInput { .. }) => return Err(cli::usage(e)),
+        Err(e) => return Err(e.into()),
+    };
+    println!("{}", done.summary);
+    if done.skipped > 0 {
+        return Err(anyhow::Error::new(cli::Failed(format!(
+            "{} samples skipped (listed above); {} written to {}",
+            done.skipped,
+            done.written,
+            a.output.display()
+        ))));
+    }
+    Ok(())
+}
+
+/// `turn`: the copy with the named photos turned; 2 when the output is inside the input.
+fn turn(a: TurnArgs) -> Result<()> {
+    let done = match citrus_data::turn::turned_copy(&a.data, &a.out, &a.photos) {
+        Ok(d) => d,
+        Err(e @ DatasetError::OutputInsideInput { .. }) => return Err(cli::usage(e)),
+        Err(e) => return Err(e.into()),
+    };
+    println!(
+        "turned {} ({}), copied {} files into {}",
+        done.turned.len(),
+        done.turned.join(", "),
+        done.copied,
+        a.out.display()
+    );
+    Ok(())
+}
+
+/// `synth`: the generator's own flags only, then v1 or v2/v3.
+fn synth(a: SynthArgs) -> Result<()> {
+    match a.generator {
+        Generator::V1 => {
+            if a.v2.any() {
                 return Err(cli::usage(
                     "--panoramas, --crops, --size, --crop-size, --crops-per-scene, --depth, --boxes and --options need --generator v2 or v3",
                 ));
             }
-            let images = images.unwrap_or(500);
-            let val_fraction = val_fraction.unwrap_or(0.2);
-            let test_fraction = test_fraction.unwrap_or(0.1);
-            citrus_core::bounds::in_range("--images", images as u64, 1, MAX_SYNTH_IMAGES)
-                .map_err(cli::usage)?;
-            float_in("--val-fraction", val_fraction, 0.0, 1.0).map_err(cli::usage)?;
-            float_in("--test-fraction", test_fraction, 0.0, 1.0).map_err(cli::usage)?;
-            let t = Instant::now();
-            let opts = SynthOptions {
-                images,
-                seed,
-                val_fraction,
-                test_fraction,
-                ..Default::default()
-            };
-            let s = write_dataset(&out, &opts)
-                .with_context(|| format!("synth into {}", out.display()))?;
-            let secs = t.elapsed().as_secs_f64();
-            println!(
-                "wrote {} ({} train, {} val, {} test): {} fruit, {} labelled, in {secs:.2} s ({:.0} images/s)",
-                s.yaml.display(),
-                s.train,
-                s.val,
-                s.test,
-                s.fruits,
-                s.labelled,
-                images as f64 / secs
-            );
-            if s.labelled == 0 {
-                bail!("no fruit labelled: check the scene settings");
+            synth_v1(a)
+        }
+        Generator::V2 | Generator::V3 => {
+            if a.images.is_some() {
+                return Err(cli::usage(
+                    "--images is v1's; v2 and v3 take --panoramas and --crops",
+                ));
             }
-            Ok(())
+            let base = if a.generator == Generator::V3 {
+                SynthV2Options::v3()
+            } else {
+                SynthV2Options::default()
+            };
+            synth_v2(a, base)
         }
     }
 }
 
+/// `synth --generator v1`: 640x480 robot-camera scenes with depth.
+fn synth_v1(a: SynthArgs) -> Result<()> {
+    let images = a.images.unwrap_or(500) as usize;
+    let t = Instant::now();
+    let opts = SynthOptions {
+        images,
+        seed: a.seed,
+        val_fraction: a.val_fraction.unwrap_or(0.2),
+        test_fraction: a.test_fraction.unwrap_or(0.1),
+        ..Default::default()
+    };
+    let s =
+        write_dataset(&a.out, &opts).with_context(|| format!("synth into {}", a.out.display()))?;
+    let secs = t.elapsed().as_secs_f64();
+    println!(
+        "wrote {} ({} train, {} val, {} test): {} fruit, {} labelled, in {secs:.2} s ({:.0} images/s)",
+        s.yaml.display(),
+        s.train,
+        s.val,
+        s.test,
+        s.fruits,
+        s.labelled,
+        images as f64 / secs
+    );
+    if s.labelled == 0 {
+        bail!("no fruit labelled: check the scene settings");
+    }
+    Ok(())
+}
+
 /// `synth --generator v2|v3`: options from `--options` (JSON) if given, else the generator's
-/// own, then the flags.
-fn synth_v2(
-    out: PathBuf,
-    seed: u64,
-    val_fraction: Option<f64>,
-    test_fraction: Option<f64>,
-    a: SynthV2Args,
-    base: SynthV2Options,
-) -> Result<()> {
-    let mut opts = match &a.options {
+/// own (`base`), then the flags.
+fn synth_v2(a: SynthArgs, base: SynthV2Options) -> Result<()> {
+    let v2 = a.v2;
+    let mut opts = match &v2.options {
         Some(p) => {
-            let text = std::fs::read_to_string(p)
-                .with_context(|| format!("cannot read {}", p.display()))?;
+            let text = read_input_string(p, MAX_CONFIG_BYTES)?;
             serde_json::from_str::<SynthV2Options>(&text)
                 .map_err(|e| cli::usage(format!("--options {}: {e}", p.display())))?
         }
         None => base,
     };
-    opts.seed = seed;
-    if a.panoramas.is_some() || a.crops.is_some() {
-        opts.panoramas = a.panoramas.unwrap_or(0);
-        opts.crops = a.crops.unwrap_or(0);
+    opts.seed = a.seed;
+    if v2.panoramas.is_some() || v2.crops.is_some() {
+        opts.panoramas = v2.panoramas.unwrap_or(0);
+        opts.crops = v2.crops.unwrap_or(0);
     }
-    if !a.size.is_empty() {
-        opts.panorama_sizes = a.size;
+    if !v2.size.is_empty() {
+        opts.panorama_sizes = v2.size;
     }
-    if let Some(c) = a.crop_size {
+    if let Some(c) = v2.crop_size {
         opts.crop_size = c;
     }
-    if let Some(k) = a.crops_per_scene {
+    if let Some(k) = v2.crops_per_scene {
         opts.crops_per_scene = k;
     }
-    opts.write_depth |= a.depth;
-    if let Some(e) = a.boxes {
+    opts.write_depth |= v2.depth;
+    if let Some(e) = v2.boxes {
         opts.labels.extent = e;
     }
-    if let Some(v) = val_fraction {
+    if let Some(v) = a.val_fraction {
         opts.val_fraction = v;
     }
-    if let Some(v) = test_fraction {
+    if let Some(v) = a.test_fraction {
         opts.test_fraction = v;
     }
     // Name the flag where a flag set the field (settings from --options keep their names).
@@ -397,8 +464,9 @@ fn synth_v2(
         };
         cli::usage(format!("{flag}{}", &m[field.len()..]))
     })?;
+    let out = &a.out;
     let t = Instant::now();
-    let s = generate_v2(&out, &opts).with_context(|| format!("synth v2 into {}", out.display()))?;
+    let s = generate_v2(out, &opts).with_context(|| format!("synth v2 into {}", out.display()))?;
     let secs = t.elapsed().as_secs_f64();
     let images = s.panoramas + s.crops;
     println!(
@@ -418,68 +486,6 @@ fn synth_v2(
     }
     if s.labelled == 0 {
         bail!("no fruit labelled: check the scene settings");
-    }
-    Ok(())
-}
-
-fn check(
-    data: PathBuf,
-    split: Option<String>,
-    full_decode: bool,
-    no_cache: bool,
-    max_issues: usize,
-) -> Result<()> {
-    let mut cfg = DataConfig::from_yaml(&data)?;
-    cfg.options = LoadOptions {
-        full_decode,
-        cache: if no_cache {
-            CacheMode::Off
-        } else {
-            CacheMode::Auto
-        },
-        ..Default::default()
-    };
-    let splits: Vec<String> = match split {
-        Some(s) if !cfg.splits.contains_key(&s) => {
-            return Err(cli::usage(format!(
-                "--split {s}: {} has no such split (has {})",
-                data.display(),
-                cfg.split_names().join(", ")
-            )));
-        }
-        Some(s) => vec![s],
-        None => cfg.split_names().iter().map(|s| s.to_string()).collect(),
-    };
-    let mut skipped = 0;
-    let mut lines = Vec::new();
-    for s in &splits {
-        let t = Instant::now();
-        let (_, r) = cfg.split(s)?;
-        for i in r.issues.iter().take(max_issues) {
-            println!("{i}");
-        }
-        if r.issues.len() > max_issues {
-            println!("... {} more issues in {s}", r.issues.len() - max_issues);
-        }
-        for n in &r.notes {
-            println!("note: {n}");
-        }
-        lines.push(format!(
-            "{} in {:.2} s",
-            r.summary(),
-            t.elapsed().as_secs_f64()
-        ));
-        skipped += r.skipped;
-    }
-    println!("{} ({})", data.display(), cfg.class_names.join(", "));
-    for l in lines {
-        println!("  {l}");
-    }
-    if skipped > 0 {
-        return Err(anyhow::Error::new(cli::Failed(format!(
-            "{skipped} samples skipped in {} (listed above)",
-            data.display()
-        ))));
     }
     Ok(())
 }
