@@ -7,6 +7,7 @@
 use crate::check::{CacheMode, LoadOptions, Verified};
 use crate::imageio::ImageLimits;
 use crate::label::label_path_for;
+use citrus_core::fs::write_atomic;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -14,7 +15,8 @@ use std::time::UNIX_EPOCH;
 
 /// Bumped whenever the stored format or the check rules change (2: truncated images and
 /// negative box sizes skip the sample; the image limits are part of the key).
-const VERSION: u32 = 2;
+// 3: label files over `MAX_LABEL_BOXES` rows are skipped and issues are capped per kind.
+const VERSION: u32 = 3;
 
 #[derive(Serialize, Deserialize)]
 struct CacheFile {
@@ -212,26 +214,20 @@ pub(crate) fn store(
             why.push(format!("{} is read-only", dir.display()));
             continue;
         }
+        if let Err(e) = std::fs::create_dir_all(dir) {
+            why.push(format!("{}: {e}", dir.display()));
+            continue;
+        }
+        // Durable and atomic: a crash leaves the old cache or the new one, never half of one.
         match write_atomic(&path, &body) {
             Ok(()) => {
                 notes.push(format!("label cache written to {}", path.display()));
                 return;
             }
-            Err(e) => why.push(format!("{}: {e}", path.display())),
+            Err(e) => why.push(e.to_string()),
         }
     }
     notes.push(format!("label cache not written ({})", why.join("; ")));
-}
-
-fn write_atomic(path: &Path, body: &[u8]) -> std::io::Result<()> {
-    if let Some(d) = path.parent() {
-        std::fs::create_dir_all(d)?;
-    }
-    let tmp = path.with_extension(format!("tmp{}", std::process::id()));
-    std::fs::write(&tmp, body)?;
-    std::fs::rename(&tmp, path).inspect_err(|_| {
-        let _ = std::fs::remove_file(&tmp);
-    })
 }
 
 #[cfg(test)]

@@ -5,9 +5,9 @@
 
 use crate::error::DatasetError;
 use crate::imageio::{ImageLimits, check_image_with};
-use crate::label::{Label, LabelCheck, label_path_for, parse_labels};
+use crate::label::{Label, LabelCheck, MAX_LABEL_BYTES, label_path_for, parse_labels};
 use crate::report::{Action, CheckReport, Issue};
-use crate::textfile::read_text;
+use crate::textfile::read_text_within;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -77,7 +77,7 @@ pub(crate) fn verify_sample(
     };
     v.size = (w, h);
     let label_path = label_path_for(image);
-    match read_text(&label_path) {
+    match read_text_within(&label_path, MAX_LABEL_BYTES) {
         Err(DatasetError::Read { err, .. }) if err.kind() == std::io::ErrorKind::NotFound => {
             v.status = Status::Background
         }

@@ -19,9 +19,9 @@
 
 use crate::report::{Action, Issue};
 use anyhow::{Context, Result, bail};
+use citrus_core::fs::{FsError, open_input};
 use image::{DynamicImage, ImageDecoder, ImageFormat, ImageReader, Limits, RgbImage};
 use std::fmt;
-use std::fs::File;
 use std::io::{BufReader, Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
 
@@ -109,7 +109,7 @@ pub enum DecodeError {
     NotAFile {
         /// The image file.
         path: PathBuf,
-        /// What it is instead ("a folder", "a FIFO", ...).
+        /// What it is instead: "a folder" or "a device, FIFO or socket".
         kind: &'static str,
     },
     /// The file is larger than [`ImageLimits::max_bytes`].
@@ -241,27 +241,18 @@ pub struct ImageHeader {
     pub bytes: u64,
 }
 
-fn file_kind(ft: std::fs::FileType) -> &'static str {
-    #[cfg(unix)]
-    {
-        use std::os::unix::fs::FileTypeExt;
-        if ft.is_fifo() {
-            return "a FIFO";
-        }
-        if ft.is_char_device() {
-            return "a character device";
-        }
-        if ft.is_block_device() {
-            return "a block device";
-        }
-        if ft.is_socket() {
-            return "a socket";
-        }
-    }
-    if ft.is_dir() {
-        "a folder"
-    } else {
-        "not a file"
+/// A refusal of the workspace's input guard (`citrus_core::fs`) as a [`DecodeError`].
+fn from_fs(e: FsError) -> DecodeError {
+    match e {
+        FsError::Io { path, source, .. } => DecodeError::Open { path, err: source },
+        FsError::NotAFile { path, kind } => DecodeError::NotAFile { path, kind },
+        FsError::TooLarge {
+            path, bytes, limit, ..
+        } => DecodeError::TooManyBytes { path, bytes, limit },
+        other => DecodeError::Open {
+            path: other.path().to_path_buf(),
+            err: std::io::Error::other(other.to_string()),
+        },
     }
 }
 
@@ -275,31 +266,10 @@ fn guarded_decoder(
         path: path.to_path_buf(),
         err,
     };
-    // `metadata` follows symlinks: what counts is the file the path resolves to. Checked
-    // before opening because opening a FIFO blocks until a writer comes.
-    let meta = std::fs::metadata(path).map_err(open)?;
-    if !meta.is_file() {
-        return Err(DecodeError::NotAFile {
-            path: path.to_path_buf(),
-            kind: file_kind(meta.file_type()),
-        });
-    }
-    let file = File::open(path).map_err(open)?;
-    // Checked again on the open handle: the path may have been swapped in between.
-    let meta = file.metadata().map_err(open)?;
-    if !meta.is_file() {
-        return Err(DecodeError::NotAFile {
-            path: path.to_path_buf(),
-            kind: file_kind(meta.file_type()),
-        });
-    }
-    if meta.len() > limits.max_bytes {
-        return Err(DecodeError::TooManyBytes {
-            path: path.to_path_buf(),
-            bytes: meta.len(),
-            limit: limits.max_bytes,
-        });
-    }
+    // The one input guard: regular file (checked before opening, since opening a FIFO blocks
+    // until a writer comes, and again on the handle), within the byte limit.
+    let file = open_input(path, limits.max_bytes).map_err(from_fs)?;
+    let bytes = file.metadata().map_err(open)?.len();
     let mut reader = ImageReader::new(BufReader::new(file))
         .with_guessed_format()
         .map_err(open)?;
@@ -336,7 +306,7 @@ fn guarded_decoder(
         width,
         height,
         format,
-        bytes: meta.len(),
+        bytes,
     };
     Ok((Box::new(decoder), header))
 }
@@ -359,10 +329,7 @@ pub use self::open_rgb as load_rgb;
 /// [`open_rgb`] with explicit limits.
 pub fn open_rgb_with(path: &Path, limits: &ImageLimits) -> Result<RgbImage, DecodeError> {
     let (mut decoder, header) = guarded_decoder(path, limits)?;
-    if !has_end_marker(path, header.format).map_err(|err| DecodeError::Open {
-        path: path.to_path_buf(),
-        err,
-    })? {
+    if !has_end_marker(path, header.format, limits)? {
         return Err(DecodeError::Truncated {
             path: path.to_path_buf(),
             format: format_name(header.format),
@@ -391,20 +358,28 @@ fn format_name(f: ImageFormat) -> &'static str {
 
 /// True when the file ends with its format's end marker (JPEG EOI `FF D9`, PNG `IEND` chunk).
 /// A missing marker is how a truncated download or copy shows.
-fn has_end_marker(path: &Path, format: ImageFormat) -> std::io::Result<bool> {
+fn has_end_marker(
+    path: &Path,
+    format: ImageFormat,
+    limits: &ImageLimits,
+) -> Result<bool, DecodeError> {
     let tail: &[u8] = match format {
         ImageFormat::Jpeg => &[0xFF, 0xD9],
         ImageFormat::Png => &[0x49, 0x45, 0x4E, 0x44, 0xAE, 0x42, 0x60, 0x82],
         _ => return Ok(true),
     };
-    let mut f = BufReader::new(File::open(path)?);
-    let len = f.seek(SeekFrom::End(0))?;
+    let mut f = BufReader::new(open_input(path, limits.max_bytes).map_err(from_fs)?);
+    let read = |err| DecodeError::Open {
+        path: path.to_path_buf(),
+        err,
+    };
+    let len = f.seek(SeekFrom::End(0)).map_err(read)?;
     if len < tail.len() as u64 {
         return Ok(false);
     }
-    f.seek(SeekFrom::End(-(tail.len() as i64)))?;
+    f.seek(SeekFrom::End(-(tail.len() as i64))).map_err(read)?;
     let mut buf = vec![0u8; tail.len()];
-    f.read_exact(&mut buf)?;
+    f.read_exact(&mut buf).map_err(read)?;
     Ok(buf == tail)
 }
 
@@ -448,7 +423,7 @@ pub fn check_image_with(
     if w < 10 || h < 10 {
         return skip(issues, format!("image is {w}x{h} px, under 10 px"));
     }
-    match has_end_marker(path, header.format) {
+    match has_end_marker(path, header.format, limits) {
         Ok(true) => {}
         Ok(false) => {
             let e = DecodeError::Truncated {
@@ -457,7 +432,7 @@ pub fn check_image_with(
             };
             return skip(issues, e.reason());
         }
-        Err(e) => return skip(issues, format!("unreadable image: {e}")),
+        Err(e) => return skip(issues, format!("unreadable image: {}", e.reason())),
     }
     if full_decode {
         match open_rgb_with(path, limits) {
@@ -486,7 +461,7 @@ pub fn save_rgb(img: &RgbImage, path: &Path, jpeg_quality: u8) -> Result<()> {
         .unwrap_or("")
         .to_ascii_lowercase();
     let file = std::io::BufWriter::new(
-        File::create(path).with_context(|| format!("cannot create {}", path.display()))?,
+        std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?,
     );
     match ext.as_str() {
         "jpg" | "jpeg" => {

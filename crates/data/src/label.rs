@@ -146,10 +146,125 @@ pub struct ParsedLabels {
     pub reject: bool,
 }
 
+/// Most boxes (rows) one label file may hold. Far above any real image (a dense orchard
+/// photo has a few hundred fruit), and low enough that a runaway file (10 million rows took
+/// 4 min 49 s and 4.65 GB before this bound) is refused before a row of it is parsed.
+pub const MAX_LABEL_BOXES: usize = 10_000;
+
+/// Largest label file read, bytes: 10 000 rows of 6.7 kB each (polygons of 370 points), so
+/// reading one is bounded in memory before [`MAX_LABEL_BOXES`] is counted.
+pub const MAX_LABEL_BYTES: u64 = 64 << 20;
+
+/// Issues of one kind listed per label file; the rest are counted in one issue
+/// ("... and N more"), so a broken file cannot print megabytes of warnings.
+pub const MAX_ISSUES_PER_KIND: usize = 10;
+
+/// What can be wrong with a row (the kinds [`MAX_ISSUES_PER_KIND`] counts separately).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Problem {
+    Fields,
+    ClassId,
+    NotANumber,
+    ClassRange,
+    Negative,
+    ZeroSize,
+    Clipped,
+    Far,
+    Duplicate,
+}
+
+impl Problem {
+    const COUNT: usize = 9;
+    const ALL: [Problem; Problem::COUNT] = [
+        Problem::Fields,
+        Problem::ClassId,
+        Problem::NotANumber,
+        Problem::ClassRange,
+        Problem::Negative,
+        Problem::ZeroSize,
+        Problem::Clipped,
+        Problem::Far,
+        Problem::Duplicate,
+    ];
+
+    /// What is done to the sample: a row that cannot be trusted skips it, a repair keeps it.
+    fn action(self) -> Action {
+        match self {
+            Problem::ZeroSize | Problem::Clipped | Problem::Duplicate => Action::Fixed,
+            _ => Action::Skipped,
+        }
+    }
+
+    /// The problem in words, for the count of the unlisted ones.
+    fn rows(self) -> &'static str {
+        match self {
+            Problem::Fields => "with a wrong field count",
+            Problem::ClassId => "whose class id is not a non-negative integer",
+            Problem::NotANumber => "with a coordinate that is not a finite number",
+            Problem::ClassRange => "whose class id is out of range",
+            Problem::Negative => "with a negative box size",
+            Problem::ZeroSize => "with a zero-size box, dropped",
+            Problem::Clipped => "slightly outside [0, 1], clipped",
+            Problem::Far => "far outside [0, 1]",
+            Problem::Duplicate => "duplicating an earlier row, removed",
+        }
+    }
+}
+
+/// The issues of one label file, at most [`MAX_ISSUES_PER_KIND`] of each kind.
+struct Reporter<'a> {
+    path: &'a Path,
+    issues: &'a mut Vec<Issue>,
+    /// Per kind: rows found so far, and the line of the first one not listed.
+    seen: [(usize, usize); Problem::COUNT],
+}
+
+impl<'a> Reporter<'a> {
+    fn new(path: &'a Path, issues: &'a mut Vec<Issue>) -> Self {
+        Self {
+            path,
+            issues,
+            seen: [(0, 0); Problem::COUNT],
+        }
+    }
+
+    /// Reports `kind` at `line`; the message is only formatted when it is listed.
+    fn push(&mut self, kind: Problem, line: usize, msg: impl FnOnce() -> String) {
+        let s = &mut self.seen[kind as usize];
+        s.0 += 1;
+        if s.0 <= MAX_ISSUES_PER_KIND {
+            let issue = Issue::new(self.path, Some(line), msg(), kind.action());
+            self.issues.push(issue);
+        } else if s.0 == MAX_ISSUES_PER_KIND + 1 {
+            s.1 = line;
+        }
+    }
+
+    /// One issue per kind with unlisted rows: how many, from the first unlisted line.
+    fn finish(self) {
+        for (kind, (count, line)) in Problem::ALL.into_iter().zip(self.seen) {
+            if count > MAX_ISSUES_PER_KIND {
+                let more = count - MAX_ISSUES_PER_KIND;
+                self.issues.push(Issue::new(
+                    self.path,
+                    Some(line),
+                    format!(
+                        "... and {more} more rows {} from this line on (not listed)",
+                        kind.rows()
+                    ),
+                    kind.action(),
+                ));
+            }
+        }
+    }
+}
+
 /// Parses and validates the text of a label file. `nc` is the number of classes, `img_w` and
 /// `img_h` the image size in pixels (for the zero-size check). Every problem is pushed to
-/// `issues` with `path` and its 1-based line. Rows of 7+ (odd) fields are polygons
-/// (`class x1 y1 x2 y2 ...`, ultralytics' segment format) and become their bounding box.
+/// `issues` with `path` and its 1-based line, at most [`MAX_ISSUES_PER_KIND`] of each kind
+/// (the rest counted in one issue). Rows of 7+ (odd) fields are polygons
+/// (`class x1 y1 x2 y2 ...`, ultralytics' segment format) and become their bounding box. A
+/// file of more than [`MAX_LABEL_BOXES`] rows is rejected before any row is parsed.
 pub fn parse_labels(
     text: &str,
     path: &Path,
@@ -159,12 +274,33 @@ pub fn parse_labels(
     check: &LabelCheck,
     issues: &mut Vec<Issue>,
 ) -> ParsedLabels {
+    let rejected = ParsedLabels {
+        labels: Vec::new(),
+        fixed: false,
+        reject: true,
+    };
+    // Counted first, stopping at the first row over: nothing of a runaway file is parsed.
+    if let Some((i, _)) = text
+        .lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+        .nth(MAX_LABEL_BOXES)
+    {
+        issues.push(Issue::new(
+            path,
+            Some(i + 1),
+            format!(
+                "more than {MAX_LABEL_BOXES} boxes, the most a label file may hold \
+                 (MAX_LABEL_BOXES): the file is refused"
+            ),
+            Action::Skipped,
+        ));
+        return rejected;
+    }
     let mut labels: Vec<(Label, usize)> = Vec::new();
     let mut fixed = false;
     let mut reject = false;
-    let bad = |line: usize, msg: String, issues: &mut Vec<Issue>| {
-        issues.push(Issue::new(path, Some(line), msg, Action::Skipped));
-    };
+    let mut rep = Reporter::new(path, issues);
     for (i, raw) in text.lines().enumerate() {
         let line = i + 1;
         let row = raw.trim();
@@ -174,22 +310,18 @@ pub fn parse_labels(
         let fields: Vec<&str> = row.split_whitespace().collect();
         let n = fields.len();
         if !(n == 5 || (n >= 7 && n % 2 == 1)) {
-            bad(
-                line,
-                format!("expected 5 fields `class cx cy w h`, found {n}: {row:?}"),
-                issues,
-            );
+            rep.push(Problem::Fields, line, || {
+                format!("expected 5 fields `class cx cy w h`, found {n}: {row:?}")
+            });
             reject = true;
             continue;
         }
         let class = match parse_class(fields[0]) {
             Some(c) => c,
             None => {
-                bad(
-                    line,
-                    format!("class id {:?} is not a non-negative integer", fields[0]),
-                    issues,
-                );
+                rep.push(Problem::ClassId, line, || {
+                    format!("class id {:?} is not a non-negative integer", fields[0])
+                });
                 reject = true;
                 continue;
             }
@@ -206,23 +338,19 @@ pub fn parse_labels(
             }
         }
         if let Some(f) = non_number {
-            bad(
-                line,
-                format!("coordinate {f:?} is not a finite number"),
-                issues,
-            );
+            rep.push(Problem::NotANumber, line, || {
+                format!("coordinate {f:?} is not a finite number")
+            });
             reject = true;
             continue;
         }
         if class >= nc {
-            bad(
-                line,
+            rep.push(Problem::ClassRange, line, || {
                 format!(
                     "class id {class} out of range (the dataset has {nc} classes, ids 0..{})",
                     nc.saturating_sub(1)
-                ),
-                issues,
-            );
+                )
+            });
             reject = true;
             continue;
         }
@@ -231,21 +359,16 @@ pub fn parse_labels(
             // A negative size is not a rounding slip but a broken exporter (x2 - x1 the
             // wrong way round, or corners written as sizes): nothing to repair it from.
             if w < 0.0 || h < 0.0 {
-                bad(
-                    line,
-                    format!("negative box size (w {w}, h {h}): width and height must be positive"),
-                    issues,
-                );
+                rep.push(Problem::Negative, line, || {
+                    format!("negative box size (w {w}, h {h}): width and height must be positive")
+                });
                 reject = true;
                 continue;
             }
             if w == 0.0 || h == 0.0 {
-                issues.push(Issue::new(
-                    path,
-                    Some(line),
-                    format!("zero-size box (w {w}, h {h}) dropped"),
-                    Action::Fixed,
-                ));
+                rep.push(Problem::ZeroSize, line, || {
+                    format!("zero-size box (w {w}, h {h}) dropped")
+                });
                 fixed = true;
                 continue;
             }
@@ -264,12 +387,9 @@ pub fn parse_labels(
         let b = match check_box(b, img_w, img_h, check) {
             BoxCheck::Ok(b) => b,
             BoxCheck::Clipped(b) => {
-                issues.push(Issue::new(
-                    path,
-                    Some(line),
-                    format!("{what} slightly outside [0, 1], clipped"),
-                    Action::Fixed,
-                ));
+                rep.push(Problem::Clipped, line, || {
+                    format!("{what} slightly outside [0, 1], clipped")
+                });
                 fixed = true;
                 b
             }
@@ -279,44 +399,38 @@ pub fn parse_labels(
                 } else {
                     ""
                 };
-                bad(
-                    line,
+                rep.push(Problem::Far, line, || {
                     format!(
                         "{what} corners ({:.4}, {:.4}, {:.4}, {:.4}) far outside [0, 1]{hint}",
                         b[0], b[1], b[2], b[3]
-                    ),
-                    issues,
-                );
+                    )
+                });
                 reject = true;
                 continue;
             }
             BoxCheck::TooSmall(wp, hp) => {
-                issues.push(Issue::new(
-                    path,
-                    Some(line),
+                rep.push(Problem::ZeroSize, line, || {
                     format!(
                         "zero-size box ({wp:.2} x {hp:.2} px, under {} px) dropped",
                         check.min_size_px
-                    ),
-                    Action::Fixed,
-                ));
+                    )
+                });
                 fixed = true;
                 continue;
             }
         };
         let label = Label::from_xyxy(class, b);
         if let Some((_, first)) = labels.iter().find(|(l, _)| *l == label) {
-            issues.push(Issue::new(
-                path,
-                Some(line),
-                format!("duplicate of line {first} removed"),
-                Action::Fixed,
-            ));
+            let first = *first;
+            rep.push(Problem::Duplicate, line, || {
+                format!("duplicate of line {first} removed")
+            });
             fixed = true;
             continue;
         }
         labels.push((label, line));
     }
+    rep.finish();
     ParsedLabels {
         labels: labels.into_iter().map(|(l, _)| l).collect(),
         fixed,
@@ -465,6 +579,51 @@ mod tests {
         ] {
             let _ = parse(text);
         }
+    }
+
+    #[test]
+    fn issues_of_a_kind_are_capped_and_the_rest_counted() {
+        let mut text = "0 0.5 0.5\n".repeat(25);
+        text.push_str("0 0.5 0.5 0 0.1\n");
+        let (p, issues) = parse(&text);
+        assert!(p.reject);
+        // 10 listed, one count of the other 15 from line 11; the zero-size row on its own.
+        assert_eq!(issues.len(), MAX_ISSUES_PER_KIND + 2, "{issues:?}");
+        let more = issues.last().unwrap();
+        assert_eq!(more.line, Some(MAX_ISSUES_PER_KIND + 1));
+        assert_eq!(
+            more.message,
+            "... and 15 more rows with a wrong field count from this line on (not listed)"
+        );
+        assert_eq!(more.action, Action::Skipped);
+        assert!(
+            issues[10].message.starts_with("zero-size box"),
+            "{}",
+            issues[10]
+        );
+    }
+
+    #[test]
+    fn a_file_over_the_box_limit_is_refused_before_parsing() {
+        // Distinct valid rows, blank lines between them (they do not count).
+        let row = |i: usize| format!("0 0.5 0.5 0.1 {:.6}\n\n", 0.01 + i as f64 * 1e-5);
+        let at_limit: String = (0..MAX_LABEL_BOXES).map(row).collect();
+        let (p, issues) = parse(&at_limit);
+        assert!(issues.is_empty() && !p.reject, "{:?}", &issues[..1]);
+        assert_eq!(p.labels.len(), MAX_LABEL_BOXES);
+        // One row more: one issue at the row that went over, and no row parsed.
+        let over = format!("{at_limit}0 0.5 0.5 x\n");
+        let (p, issues) = parse(&over);
+        assert!(p.reject && p.labels.is_empty());
+        assert_eq!(issues.len(), 1, "{issues:?}");
+        assert_eq!(issues[0].line, Some(2 * MAX_LABEL_BOXES + 1));
+        assert!(
+            issues[0]
+                .to_string()
+                .starts_with("l.txt:20001: more than 10000 boxes, the most a label file may hold"),
+            "{}",
+            issues[0]
+        );
     }
 
     #[test]

@@ -21,6 +21,7 @@
 //! `citrus_core::camera`, which the robot shares).
 
 #![warn(missing_docs)]
+#![forbid(unsafe_code)]
 
 pub mod anchors;
 pub mod augment;

@@ -4,7 +4,7 @@
 
 use citrus_data::coco::read_coco;
 use citrus_data::imageio::{DecodeError, ENV_MAX_PIXELS, ImageLimits, open_rgb, save_rgb};
-use citrus_data::label::LabelCheck;
+use citrus_data::label::{LabelCheck, MAX_LABEL_BOXES, MAX_LABEL_BYTES};
 use citrus_data::{DataConfig, DatasetError};
 use image::RgbImage;
 use std::path::{Path, PathBuf};
@@ -98,6 +98,40 @@ fn yolo_dataset(d: &Path, extra: &[(&str, &[u8])]) -> PathBuf {
 }
 
 #[test]
+fn runaway_label_files_are_refused_at_once() {
+    // Before: 10 million rows took 4 min 49 s, 4.65 GB and printed 859 MB of warnings.
+    let d = tmpdir("runaway");
+    let rows = "0 0.5 0.5 0.25 0.25\n".repeat(2 * MAX_LABEL_BOXES);
+    let yaml = yolo_dataset(&d, &[("labels/good.txt", rows.as_bytes())]);
+    let (code, out, err) = dataset(&["check", yaml.to_str().unwrap(), "--no-cache"], &[]);
+    assert_eq!(code, 1, "{out}{err}");
+    assert!(
+        out.contains("labels/good.txt:10001: more than 10000 boxes")
+            && out.contains("(sample skipped)"),
+        "{out}"
+    );
+    assert_eq!(
+        out.lines().filter(|l| l.contains("good.txt")).count(),
+        1,
+        "{out}"
+    );
+    // Over the byte bound (a sparse file: nothing is written): refused from its size.
+    let f = std::fs::File::create(d.join("labels/good.txt")).unwrap();
+    f.set_len(MAX_LABEL_BYTES + 1).unwrap();
+    drop(f);
+    let (code, out, _) = dataset(&["check", yaml.to_str().unwrap(), "--no-cache"], &[]);
+    assert_eq!(code, 1, "{out}");
+    assert!(
+        out.contains(&format!(
+            "labels/good.txt: unreadable label file: file is {} bytes, over the limit of {MAX_LABEL_BYTES} bytes",
+            MAX_LABEL_BYTES + 1
+        )),
+        "{out}"
+    );
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
 fn png_bomb_is_refused_from_its_header() {
     let d = tmpdir("bomb");
     let bomb = png_claiming(60000, 60000);
@@ -168,7 +202,7 @@ fn byte_limit_and_non_files_are_refused() {
             matches!(
                 e,
                 DecodeError::NotAFile {
-                    kind: "a character device",
+                    kind: "a device, FIFO or socket",
                     ..
                 }
             ),
@@ -179,7 +213,7 @@ fn byte_limit_and_non_files_are_refused() {
         let (code, out, _) = dataset(&["check", yaml.to_str().unwrap(), "--no-cache"], &[]);
         assert_eq!(code, 1);
         assert!(
-            out.contains("images/zero.jpg: unreadable image: is a character device"),
+            out.contains("images/zero.jpg: unreadable image: is a device, FIFO or socket"),
             "{out}"
         );
         std::fs::remove_file(&link).unwrap();
@@ -199,7 +233,13 @@ fn byte_limit_and_non_files_are_refused() {
     {
         let e = open_rgb(&fifo).unwrap_err();
         assert!(
-            matches!(e, DecodeError::NotAFile { kind: "a FIFO", .. }),
+            matches!(
+                e,
+                DecodeError::NotAFile {
+                    kind: "a device, FIFO or socket",
+                    ..
+                }
+            ),
             "{e}"
         );
     } else {
