@@ -6,7 +6,7 @@ use image::RgbImage;
 
 use citrus_infer::{Predictor, TileConfig, detect_image};
 
-use crate::robot::trial::{Frame, FruitBox, FruitDetector};
+use citrus_robot::perception::{Frame, FruitBox, FruitDetector};
 
 /// A [`Predictor`] (optionally tiled) behind the trial's [`FruitDetector`] trait. All classes
 /// are fruit.

@@ -1,19 +1,23 @@
-//! citrus-deploy: the picking robot after the detector.
+//! citrus-deploy: what joins the robot (citrus-robot) to the detector and the scenes.
 //!
-//! - [`robot`]: localization (aligned depth, the paper's radius formula), hand-eye
-//!   calibration, Aubo i5 kinematics and trajectories, the stepper-driven claw, the pick
-//!   order, the pick sequence and the simulated field trial. Builds without Burn.
+//! - [`trial`]: the simulated field trial (detection, localization, hand-eye, IK, ordering
+//!   and picking with the simulated arm and claw, scored against the truth);
+//! - [`scenes`]: the trial's synthetic orchard scenes, rendered through the robot's camera;
+//! - [`replay`]: a RealSense recording (and its truth sidecar) as the trial's scene source;
 //! - [`detector`] (feature `detector`, on by default): the trained model (a
-//!   `citrus_infer::Predictor`, optionally tiled) as the trial's fruit detector.
+//!   `citrus_infer::Predictor`, optionally tiled) behind the robot's
+//!   `citrus_robot::perception::FruitDetector`.
 //!
-//! The binaries: `deploy` (kinematics, hand-eye, simulate), `predict` and `bench_predict`
-//! (the latter two need the `detector` feature).
+//! The binaries: `deploy` (kinematics, hand-eye, simulate, aubo-sim, camera, run), `predict`
+//! and `bench_predict` (the latter two need the `detector` feature).
 
 #![warn(missing_docs)]
 
 #[cfg(feature = "detector")]
 pub mod detector;
-pub mod robot;
+pub mod replay;
+pub mod scenes;
+pub mod trial;
 
 #[cfg(feature = "detector")]
 pub use citrus_infer as infer;

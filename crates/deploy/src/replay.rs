@@ -14,10 +14,10 @@ use citrus_data::synth::FruitTruth;
 use serde::Deserialize;
 use std::path::Path;
 
-use super::Recording;
-use crate::robot::localization::{DepthImage, MAX_DEPTH_MM};
-use crate::robot::scenes::Renderer;
-use crate::robot::trial::Frame;
+use crate::scenes::Renderer;
+use citrus_robot::localization::{DepthImage, MAX_DEPTH_MM};
+use citrus_robot::perception::Frame;
+use citrus_robot::realsense::Recording;
 
 /// The sidecar truth of a recording.
 #[derive(Debug, Clone, Deserialize)]

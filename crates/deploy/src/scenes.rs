@@ -5,9 +5,9 @@
 use anyhow::{Result, ensure};
 use citrus_data::synth::{Scene, SceneConfig, render_scene};
 
-use super::config::Robot;
-use super::localization::DepthImage;
-use super::trial::Frame;
+use citrus_robot::config::Robot;
+use citrus_robot::localization::DepthImage;
+use citrus_robot::perception::Frame;
 
 /// A scene renderer: `(scene index, scene seed) -> Frame`.
 pub type Renderer = Box<dyn FnMut(usize, u64) -> Result<Frame>>;
@@ -53,8 +53,8 @@ pub fn renderer(robot: &Robot) -> Result<Renderer> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::robot::config::RobotConfig;
-    use crate::robot::localization::localize;
+    use citrus_robot::config::RobotConfig;
+    use citrus_robot::localization::localize;
 
     #[test]
     fn orchard_scenes_convert_and_localize_against_their_truth() {

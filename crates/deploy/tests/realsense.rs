@@ -3,7 +3,7 @@
 //! script wrote: frame counts, intrinsics, depth units, extrinsics, timestamps, the depth
 //! frames' medians, the colour of the fruit, depth aligned to colour; and bad recordings.
 
-use citrus_deploy::robot::realsense::{CameraError, Recording};
+use citrus_robot::realsense::{CameraError, Recording};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 
@@ -242,8 +242,8 @@ fn deploy_camera_writes_the_summary() {
 
 #[test]
 fn localization_from_the_recording_is_within_the_scene_tolerance() {
-    use citrus_deploy::robot::localization::{LocalizerConfig, localize};
-    use citrus_deploy::robot::realsense::replay;
+    use citrus_deploy::replay;
+    use citrus_robot::localization::{LocalizerConfig, localize};
     let rec = Recording::open(&fixture("orchard.db3")).unwrap();
     let truth = replay::load_truth(&fixture("orchard_truth.json"), &rec).unwrap();
     let k = replay::camera(&rec);
@@ -268,7 +268,7 @@ fn localization_from_the_recording_is_within_the_scene_tolerance() {
         );
         errs.push(rel);
     }
-    // The in-memory orchard's tolerance (robot::scenes tests): mean relative Z error < 3 %.
+    // The in-memory orchard's tolerance (citrus_deploy::scenes tests): mean relative Z error < 3 %.
     let mean = errs.iter().sum::<f64>() / errs.len() as f64;
     assert!(mean < 0.03, "mean relative Z error {mean}: {errs:?}");
     // A truth file of another length is refused.

@@ -3,7 +3,7 @@
 //! layout, written by rosbags 0.11.9) reads into the same `Recording` as the `.db3`;
 //! truncated, damaged and depth-less bags are typed errors.
 
-use citrus_deploy::robot::realsense::{CameraError, Recording};
+use citrus_robot::realsense::{CameraError, Recording};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::Command;

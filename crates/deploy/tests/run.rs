@@ -3,13 +3,14 @@
 //! move sent), a connection lost mid-pick (the loop stops, nothing sent after it), and the
 //! command line.
 
-use citrus_deploy::robot::aubo::sim::{SimOptions, SimServer};
-use citrus_deploy::robot::claw::{ClawController, SimClaw};
-use citrus_deploy::robot::config::{Robot, RobotConfig};
-use citrus_deploy::robot::field::aubo_arm::AuboArm;
-use citrus_deploy::robot::field::{FruitLine, RunError, RunOptions, run};
-use citrus_deploy::robot::realsense::{Recording, replay};
-use citrus_deploy::robot::trial::GroundTruthDetector;
+use citrus_deploy::replay;
+use citrus_robot::aubo::sim::{SimOptions, SimServer};
+use citrus_robot::claw::{ClawController, SimClaw};
+use citrus_robot::config::{Robot, RobotConfig};
+use citrus_robot::field::aubo_arm::AuboArm;
+use citrus_robot::field::{FruitLine, RunError, RunOptions, run};
+use citrus_robot::perception::GroundTruthDetector;
+use citrus_robot::realsense::Recording;
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -51,7 +52,7 @@ fn run_fixture(
     arm: &mut AuboArm,
     opts: RunOptions,
 ) -> (
-    Result<citrus_deploy::robot::field::RunSummary, RunError>,
+    Result<citrus_robot::field::RunSummary, RunError>,
     Vec<FruitLine>,
 ) {
     let rec = Recording::open(&fixture("orchard.db3")).unwrap();
@@ -231,9 +232,8 @@ fn an_interrupt_stops_the_moving_arm_at_once() {
     let home = robot.cfg.arm.home_joints;
     let b = lines[0].base_m.unwrap();
     let fruit = nalgebra::Vector3::new(b[0], b[1], b[2]);
-    let plan =
-        citrus_deploy::robot::pick::plan_pick(&robot.kin, &robot.pick, &fruit, &home).unwrap();
-    use citrus_deploy::robot::arm::joint_distance;
+    let plan = citrus_robot::pick::plan_pick(&robot.kin, &robot.pick, &fruit, &home).unwrap();
+    use citrus_robot::arm::joint_distance;
     assert!(
         joint_distance(&q1, &plan.pre_grasp) > 0.01,
         "{q1:?} reached the target"
@@ -347,8 +347,8 @@ fn sigint_stops_the_arm_before_deploy_run_exits() {
 
 #[test]
 fn deploy_run_picks_with_the_claw_on_a_serial_line() {
-    use citrus_deploy::robot::claw::ClawConfig;
-    use citrus_deploy::robot::claw_serial::device::ClawDevice;
+    use citrus_robot::claw::ClawConfig;
+    use citrus_robot::claw_serial::device::ClawDevice;
     use serialport::TTYPort;
     // The claw simulator on a pseudo-terminal, a 65 mm fruit always between its fingers;
     // deploy opens the terminal side by its path, as a field port. `tty` stays open (never

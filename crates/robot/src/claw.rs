@@ -13,7 +13,21 @@ use serde::{Deserialize, Serialize};
 
 use citrus_core::bounds::{self, BoundsError};
 
-use super::arm::gaussian;
+use super::noise::gaussian;
+
+/// The error of the link to a claw's hardware, boxed so that the claw knows no link: the
+/// link's module turns its own error into this, and callers downcast for the details
+/// (`fault.0.downcast_ref::<claw_serial::LinkError>()`). Two faults are equal when their
+/// messages are (the boxed error has no `PartialEq`).
+#[derive(Debug, thiserror::Error)]
+#[error(transparent)]
+pub struct LinkFault(pub Box<dyn std::error::Error + Send + Sync>);
+
+impl PartialEq for LinkFault {
+    fn eq(&self, other: &Self) -> bool {
+        self.0.to_string() == other.0.to_string()
+    }
+}
 
 /// A refused claw command, a failed grasp or a hardware fault.
 #[derive(Debug, thiserror::Error, PartialEq)]
@@ -66,9 +80,10 @@ pub enum ClawError {
     /// The hardware reported a fault.
     #[error("claw hardware fault: {0}")]
     Hardware(String),
-    /// The serial link to the claw failed (timeout, bad checksum, refused command).
+    /// The link to the claw failed (for the serial claw a `claw_serial::LinkError`: timeout,
+    /// bad checksum, refused command).
     #[error(transparent)]
-    Serial(#[from] super::claw_serial::LinkError),
+    Link(LinkFault),
 }
 
 /// A stepper motor with an absolute step count (0 = the open end stop).

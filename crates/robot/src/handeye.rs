@@ -18,7 +18,8 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use super::arm::{gaussian, pose_from_xyz_rpy};
+use super::arm::pose_from_xyz_rpy;
+use super::noise::gaussian;
 use std::f64::consts::{FRAC_PI_2, PI};
 
 /// Where the camera is mounted.

@@ -3,15 +3,15 @@
 //! matching of detections to the true fruit that the report scores against.
 
 use anyhow::Result;
+use citrus_core::camera::FruitTruth;
 use citrus_core::geometry::iou;
-use citrus_data::synth::FruitTruth;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
-use super::super::arm::gaussian;
-use super::super::config::SimulationConfig;
-use super::super::localization::DepthImage;
+use crate::config::SimulationConfig;
+use crate::localization::DepthImage;
+use crate::noise::gaussian;
 
 /// One camera frame and its truth.
 #[derive(Debug, Clone)]

@@ -294,9 +294,9 @@ pub fn tcp_position(flange: &Isometry3<f64>, tcp_offset: f64) -> Vector3<f64> {
 
 #[cfg(test)]
 mod tests {
-    use super::super::arm::{SimArm, pose_from_xyz_rpy};
-    use super::super::claw::{ClawConfig, SimClaw};
     use super::*;
+    use crate::arm::{SimArm, pose_from_xyz_rpy};
+    use crate::claw::{ClawConfig, SimClaw};
 
     pub(crate) fn cfg(kin: &AuboI5) -> PickConfig {
         let basket = pose_from_xyz_rpy([0.0, -0.45, 0.45], [std::f64::consts::PI, 0.0, 0.0]);

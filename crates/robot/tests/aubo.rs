@@ -3,17 +3,17 @@
 //! tests skip with a message otherwise. All traffic is to 127.0.0.1, on ports picked by the OS.
 
 use serde_json::{Value, json};
-use std::io::{BufRead, BufReader, Read, Write};
+use std::io::{Read, Write};
 use std::net::TcpListener;
 use std::path::PathBuf;
-use std::process::{Command, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
-use citrus_deploy::robot::arm::{AuboI5, pose_from_xyz_rpy};
-use citrus_deploy::robot::aubo::client::{AuboClient, AuboError, ClientOptions};
-use citrus_deploy::robot::aubo::sim::{SimOptions, SimServer};
-use citrus_deploy::robot::joints::{JointLimits, LimitError};
-use citrus_deploy::robot::trajectory::{Profile, plan_move};
+use citrus_robot::arm::{AuboI5, pose_from_xyz_rpy};
+use citrus_robot::aubo::client::{AuboClient, AuboError, ClientOptions};
+use citrus_robot::aubo::sim::{SimOptions, SimServer};
+use citrus_robot::joints::{JointLimits, LimitError};
+use citrus_robot::trajectory::{Profile, plan_move};
 
 const TARGET: [f64; 6] = [0.3, -0.1, 1.5, 0.3, 1.4, 0.2];
 
@@ -451,47 +451,6 @@ fn simulator_answers_bad_frames_and_survives() {
     // Other clients are unaffected.
     let mut c = client(&s);
     assert_eq!(c.robot_names().unwrap(), ["rob1"]);
-}
-
-/// Spawns `deploy aubo-sim --listen 127.0.0.1:0 ARGS` and returns it with its address.
-fn spawn_cli(args: &[&str]) -> (std::process::Child, String) {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_deploy"))
-        .args(["aubo-sim", "--listen", "127.0.0.1:0"])
-        .args(args)
-        .stdout(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut line = String::new();
-    BufReader::new(child.stdout.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
-    let addr = line
-        .trim()
-        .strip_prefix("listening on ")
-        .unwrap()
-        .to_string();
-    (child, addr)
-}
-
-#[test]
-fn cli_aubo_sim_serves_the_rust_client() {
-    let (mut child, addr) = spawn_cli(&["--time-scale", "10", "--password", "s3cret"]);
-    let mut c = AuboClient::connect(&addr, AuboI5::default(), ClientOptions::default()).unwrap();
-    c.login("aubo", "s3cret").unwrap();
-    c.move_joint("rob1", &TARGET, 1.2, 0.8).unwrap();
-    let end = c.wait_arrival("rob1", Duration::from_secs(10)).unwrap();
-    assert!(max_diff(&end, &TARGET) < 1e-9);
-    child.kill().unwrap();
-    let _ = child.wait();
-    let out = Command::new(env!("CARGO_BIN_EXE_deploy"))
-        .args(["aubo-sim", "--time-scale", "0"])
-        .output()
-        .unwrap();
-    assert_eq!(
-        out.status.code(),
-        Some(2),
-        "a bad --time-scale is a usage error"
-    );
 }
 
 /// The Python with pyaubo-sdk, or None after telling the log why the test skips.

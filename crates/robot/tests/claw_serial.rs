@@ -5,11 +5,11 @@
 use std::io::{Read, Write};
 use std::time::{Duration, Instant};
 
-use citrus_deploy::robot::claw::{ClawConfig, ClawController, ClawError, SimClaw, Stepper};
-use citrus_deploy::robot::claw_serial::device::{ClawDevice, DeviceHandle};
-use citrus_deploy::robot::claw_serial::master::{LinkOptions, SerialClaw};
-use citrus_deploy::robot::claw_serial::proto::{ClawState, crc16_modbus};
-use citrus_deploy::robot::claw_serial::{ClawLink, LinkError, open_port};
+use citrus_robot::claw::{ClawConfig, ClawController, ClawError, SimClaw, Stepper};
+use citrus_robot::claw_serial::device::{ClawDevice, DeviceHandle};
+use citrus_robot::claw_serial::master::{LinkOptions, SerialClaw};
+use citrus_robot::claw_serial::proto::{ClawState, crc16_modbus};
+use citrus_robot::claw_serial::{ClawLink, LinkError, open_port};
 use serialport::TTYPort;
 use std::sync::atomic::Ordering;
 
@@ -31,6 +31,14 @@ fn rig(fruit: Option<f64>) -> (SerialClaw<TTYPort>, DeviceHandle) {
     let dev = ClawDevice::new(claw, 1, 1000.0).spawn(pty_master);
     let m = SerialClaw::new(tty, ClawConfig::default(), opts()).expect("the claw answers");
     (m, dev)
+}
+
+/// The serial link's error inside a claw error (the claw carries it boxed).
+fn link_error(e: &ClawError) -> Option<&LinkError> {
+    match e {
+        ClawError::Link(fault) => fault.0.downcast_ref::<LinkError>(),
+        _ => None,
+    }
 }
 
 #[test]
@@ -99,14 +107,14 @@ fn persistent_bad_checksums_are_a_clear_error() {
     dev.faults.corrupt_replies.store(100, Ordering::SeqCst);
     let mut c = ClawController::new(m, ClawConfig::default()).unwrap();
     let e = c.grasp().unwrap_err();
-    match &e {
-        ClawError::Serial(LinkError::BadChecksum {
+    match link_error(&e) {
+        Some(LinkError::BadChecksum {
             tries, got, want, ..
         }) => {
             assert_eq!(*tries, 3);
             assert_ne!(got, want);
         }
-        e => panic!("{e}"),
+        _ => panic!("{e}"),
     }
     assert!(e.to_string().contains("bad checksum"), "{e}");
     dev.stop();
@@ -139,7 +147,7 @@ fn a_silent_claw_is_a_timeout() {
     let mut c = ClawController::new(m, ClawConfig::default()).unwrap();
     let e = c.grasp().unwrap_err();
     assert!(
-        matches!(e, ClawError::Serial(LinkError::Timeout { .. })),
+        matches!(link_error(&e), Some(LinkError::Timeout { .. })),
         "{e}"
     );
     assert!(e.to_string().contains("did not answer"), "{e}");

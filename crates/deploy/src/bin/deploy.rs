@@ -20,15 +20,14 @@ use std::process::ExitCode;
 
 use citrus_core::bounds::{float_in, in_range};
 use citrus_core::cli;
-use citrus_deploy::robot::arm::{AuboI5, pose_error, pose_from_xyz_rpy, rotation_rows};
-use citrus_deploy::robot::config::{ConfigError, Robot, RobotConfig};
-use citrus_deploy::robot::handeye::{
+use citrus_deploy::trial::{MAX_TRIAL_FRUITS, MAX_TRIAL_SCENES, TrialOptions, run_trial};
+use citrus_robot::arm::{AuboI5, pose_error, pose_from_xyz_rpy, rotation_rows};
+use citrus_robot::config::{ConfigError, Robot, RobotConfig};
+use citrus_robot::handeye::{
     HandEyeMethod, HandEyeMode, MAX_POSES, MAX_SYNTHETIC_NOISE, SyntheticSession, calibrate,
     evaluate_synthetic,
 };
-use citrus_deploy::robot::trial::{
-    FruitDetector, GroundTruthDetector, MAX_TRIAL_FRUITS, MAX_TRIAL_SCENES, TrialOptions, run_trial,
-};
+use citrus_robot::perception::{FruitDetector, GroundTruthDetector};
 
 #[derive(Parser)]
 #[command(
@@ -129,7 +128,7 @@ enum Cmd {
         #[arg(long, requires = "camera_truth")]
         camera: Option<PathBuf>,
         /// With --camera: the recording's fruit truth (JSON, see
-        /// `citrus_deploy::robot::realsense::replay`), which the trial scores against.
+        /// `citrus_deploy::replay`), which the trial scores against.
         #[arg(long, requires = "camera")]
         camera_truth: Option<PathBuf>,
     },
@@ -312,8 +311,8 @@ fn model_detector(
 
 /// The arm of `--arm`.
 enum RunArm {
-    Sim(Box<citrus_deploy::robot::arm::SimArm>),
-    Aubo(Box<citrus_deploy::robot::field::aubo_arm::AuboArm>),
+    Sim(Box<citrus_robot::arm::SimArm>),
+    Aubo(Box<citrus_robot::field::aubo_arm::AuboArm>),
 }
 
 /// Opens the recording, the detector, the arm and the claw of `deploy run`, and runs.
@@ -325,16 +324,16 @@ fn run_field(
     arm: &str,
     claw: &str,
     detector: Option<Box<dyn FruitDetector>>,
-    opts: citrus_deploy::robot::field::RunOptions,
+    opts: citrus_robot::field::RunOptions,
     login: (&str, &str),
     baud: u32,
     seed: u64,
-) -> Result<citrus_deploy::robot::field::RunSummary> {
-    use citrus_deploy::robot::claw::{ClawController, ClawHardware, SimClaw};
-    use citrus_deploy::robot::claw_serial::{master::LinkOptions, master::SerialClaw, open_port};
-    use citrus_deploy::robot::field::{aubo_arm::AuboArm, run};
-    use citrus_deploy::robot::realsense::Recording;
-    use citrus_deploy::robot::realsense::replay::{self, RecordingTruth, TruthFrame};
+) -> Result<citrus_robot::field::RunSummary> {
+    use citrus_deploy::replay::{self, RecordingTruth, TruthFrame};
+    use citrus_robot::claw::{ClawController, ClawHardware, SimClaw};
+    use citrus_robot::claw_serial::{master::LinkOptions, master::SerialClaw, open_port};
+    use citrus_robot::field::{aubo_arm::AuboArm, run};
+    use citrus_robot::realsense::Recording;
     let rec = Recording::open(camera).context("--camera")?;
     let truth = match camera_truth {
         Some(p) => replay::load_truth(p, &rec).context("--camera-truth")?,
@@ -355,13 +354,8 @@ fn run_field(
     let kin = robot.kin.clone();
     let floor = robot.cfg.arm.min_flange_z_m;
     let mut arm = if arm == "sim" {
-        let mut a = citrus_deploy::robot::arm::SimArm::new(
-            kin,
-            robot.cfg.arm.home_joints,
-            [0.0; 6],
-            0.0,
-            seed,
-        )?;
+        let mut a =
+            citrus_robot::arm::SimArm::new(kin, robot.cfg.arm.home_joints, [0.0; 6], 0.0, seed)?;
         a.min_flange_z = floor;
         RunArm::Sim(Box::new(a))
     } else if let Some(addr) = arm.strip_prefix("aubo://") {
@@ -385,7 +379,7 @@ fn run_field(
     };
     let mut claw = ClawController::new(hw, robot.cfg.claw)?;
     let mut frames = |i: usize| (i < rec.pairs().len()).then(|| replay::frame(&rec, i, &truth));
-    let mut emit = |l: &citrus_deploy::robot::field::FruitLine| -> Result<()> {
+    let mut emit = |l: &citrus_robot::field::FruitLine| -> Result<()> {
         use std::io::Write;
         let mut out = std::io::stdout().lock();
         writeln!(out, "{}", serde_json::to_string(l)?)?;
@@ -551,7 +545,8 @@ fn run(cli: Cli) -> Result<()> {
             let mut robot = load_robot(&cli.robot_config)?;
             let mut render = match (&camera, &camera_truth) {
                 (Some(cam), Some(truth)) => {
-                    use citrus_deploy::robot::realsense::{Recording, replay};
+                    use citrus_deploy::replay;
+                    use citrus_robot::realsense::Recording;
                     let rec = Recording::open(cam).context("--camera")?;
                     let truth = replay::load_truth(truth, &rec).context("--camera-truth")?;
                     // The recording's camera is the robot's camera; it has so many scenes.
@@ -559,7 +554,7 @@ fn run(cli: Cli) -> Result<()> {
                     max_scenes = max_scenes.min(rec.pairs().len());
                     replay::renderer(rec, truth)
                 }
-                _ => citrus_deploy::robot::scenes::renderer(&robot)?,
+                _ => citrus_deploy::scenes::renderer(&robot)?,
             };
             let mut detector: Box<dyn FruitDetector> = match &weights {
                 Some(w) => model_detector(w, conf, imgsz, cli.device.as_deref())?,
@@ -602,7 +597,7 @@ fn run(cli: Cli) -> Result<()> {
             time_scale,
             log_frames,
         } => {
-            use citrus_deploy::robot::aubo::sim::{SimOptions, SimServer};
+            use citrus_robot::aubo::sim::{SimOptions, SimServer};
             float_in("--time-scale", time_scale, 0.0, 1000.0).map_err(cli::usage)?;
             if time_scale <= 0.0 {
                 return Err(cli::usage(format!(
@@ -660,7 +655,7 @@ fn run(cli: Cli) -> Result<()> {
                 }
             })
             .context("cannot install the SIGINT handler")?;
-            let opts = citrus_deploy::robot::field::RunOptions {
+            let opts = citrus_robot::field::RunOptions {
                 dry_run,
                 stop: Some(stop),
             };
@@ -685,7 +680,7 @@ fn run(cli: Cli) -> Result<()> {
             }
         }
         Cmd::Camera { camera, json } => {
-            use citrus_deploy::robot::realsense::Recording;
+            use citrus_robot::realsense::Recording;
             let rec = Recording::open(&camera).context("--camera")?;
             let summary = rec.summary().context("--camera")?;
             let text = serde_json::to_string_pretty(&summary)?;

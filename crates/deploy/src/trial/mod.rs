@@ -9,8 +9,9 @@
 //! visible enough to be labelled): positioning success = the claw enveloped the fruit,
 //! picking success = the fruit ended in the basket.
 //!
-//! - [`perception`]: the [`Frame`], the [`FruitDetector`] trait, the ground-truth detector
-//!   and the matching of detections to the truth;
+//! - `citrus_robot::perception` (not here: `deploy run` needs it too): the [`Frame`], the
+//!   [`FruitDetector`] trait, the ground-truth detector and the matching of detections to
+//!   the truth;
 //! - `world`: the simulated world, arm and claw;
 //! - [`report`]: records, localization statistics, the [`TrialReport`];
 //! - here: the loop, one scene at a time in named steps: perceive (detect and match),
@@ -24,13 +25,12 @@ use rand_chacha::ChaCha8Rng;
 use std::collections::BTreeMap;
 use std::time::Instant;
 
-use super::arm::Arm;
-use super::config::Robot;
-use super::localization::{FruitLocation, localize};
-use super::order::{Candidate, PickOrder, order};
-use super::pick::{PickOutcome, execute_pick, move_to, plan_pick};
+use citrus_robot::arm::Arm;
+use citrus_robot::config::Robot;
+use citrus_robot::localization::{FruitLocation, localize};
+use citrus_robot::order::{Candidate, PickOrder, order};
+use citrus_robot::pick::{PickOutcome, execute_pick, move_to, plan_pick};
 
-pub mod perception;
 pub mod report;
 mod world;
 
@@ -39,7 +39,7 @@ pub(crate) mod test_scene;
 #[cfg(test)]
 mod tests;
 
-pub use perception::{Frame, FruitBox, FruitDetector, GroundTruthDetector, match_detections};
+use citrus_robot::perception::{Frame, FruitBox, FruitDetector, match_detections};
 pub use report::{
     Axes, FruitOutcome, FruitRecord, LocalizationStats, PAPER, PaperFigures, TrialReport,
     localization_stats,
@@ -130,7 +130,7 @@ impl Scene<'_> {
         &self,
         locs: &[Result<FruitLocation, String>],
         est_cam: &Isometry3<f64>,
-        here: &super::joints::Joints,
+        here: &citrus_robot::joints::Joints,
     ) -> (Vec<Candidate>, BTreeMap<usize, String>, PickOrder) {
         let r = self.robot;
         let mut cands = Vec::new();

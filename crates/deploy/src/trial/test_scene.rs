@@ -8,9 +8,9 @@ use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use super::super::arm::gaussian;
-use super::super::localization::DepthImage;
 use super::Frame;
+use citrus_robot::localization::DepthImage;
+use citrus_robot::noise::gaussian;
 
 /// A minimal test-only scene: spheres (camera frame, mm) ray-cast into a depth map with
 /// Z^2-growing noise and random holes, a leaf plane in front of some of them (hole

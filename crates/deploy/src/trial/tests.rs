@@ -4,10 +4,11 @@
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use super::super::config::{Robot, RobotConfig};
-use super::super::localization::DepthImage;
 use super::test_scene::test_scene;
 use super::*;
+use citrus_robot::config::{Robot, RobotConfig};
+use citrus_robot::localization::DepthImage;
+use citrus_robot::perception::GroundTruthDetector;
 
 fn robot(cfg: RobotConfig) -> Robot {
     cfg.build().unwrap()

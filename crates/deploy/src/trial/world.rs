@@ -11,13 +11,14 @@ use std::rc::Rc;
 
 use citrus_data::synth::FruitTruth;
 
-use super::super::arm::{Arm, ArmError, SimArm, gaussian};
-use super::super::claw::{ClawController, ClawError, ClawHardware, SimClaw, Stepper};
-use super::super::config::{Robot, SimulationConfig};
-use super::super::handeye::HandEyeMode;
-use super::super::joints::Joints;
-use super::super::pick::tcp_position;
-use super::super::trajectory::JointMove;
+use citrus_robot::arm::{Arm, ArmError, SimArm};
+use citrus_robot::claw::{ClawController, ClawError, ClawHardware, SimClaw, Stepper};
+use citrus_robot::config::{Robot, SimulationConfig};
+use citrus_robot::handeye::HandEyeMode;
+use citrus_robot::joints::Joints;
+use citrus_robot::noise::gaussian;
+use citrus_robot::pick::tcp_position;
+use citrus_robot::trajectory::JointMove;
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(super) enum FruitState {

@@ -1,18 +1,16 @@
-//! Aubo i5 kinematics (modified DH, Craig's convention), the grasp pose, and
-//! the `Arm` hardware trait with a simulated arm.
+//! Aubo i5 kinematics (modified DH, Craig's convention) and pose helpers.
 //!
 //! Frames: the base frame has Z up through joint 1; the flange frame is DH frame 6 (Z out
 //! of the flange). Lengths in metres, angles in radians. Orientation as roll/pitch/yaw is
 //! R = Rz(yaw) Ry(pitch) Rx(roll), as in ROS.
 
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use std::f64::consts::{FRAC_PI_2, PI};
+use std::f64::consts::PI;
 
-use super::joints::{JointLimits, Joints, LimitError};
-use super::trajectory::{JointMove, TrajectoryError, check_move};
+use super::hardware::ArmError;
+use crate::joints::{JointLimits, Joints};
+use crate::trajectory::{JointMove, check_move};
 
 /// One modified-DH link: T(i-1 -> i) = RotX(alpha_prev) TransX(a_prev) RotZ(theta) TransZ(d),
 /// theta = q + theta_offset.
@@ -35,43 +33,6 @@ impl MdhLink {
             * Isometry3::rotation(Vector3::z() * (q + self.theta_offset))
             * Isometry3::translation(0.0, 0.0, self.d)
     }
-}
-
-/// Why the arm refused a pose, a move or a parameter.
-#[derive(Debug, thiserror::Error, PartialEq)]
-pub enum ArmError {
-    /// Joints outside the limits (or not finite), or unusable limits.
-    #[error(transparent)]
-    Limit(#[from] LimitError),
-    /// No joint solution reaches the pose within the limits.
-    #[error("pose unreachable: {0}")]
-    Unreachable(String),
-    /// An input that is NaN or infinite (named).
-    #[error("{0} is not finite")]
-    NotFinite(&'static str),
-    /// A planned move breaks the velocity, acceleration or position limits.
-    #[error("trajectory rejected: {0}")]
-    Trajectory(#[from] TrajectoryError),
-    /// A move that does not start where the arm is.
-    #[error("trajectory starts at {start:?} but the arm is at {actual:?}")]
-    StartMismatch {
-        /// The move's start, rad.
-        start: Joints,
-        /// The arm's measured joints, rad.
-        actual: Joints,
-    },
-    /// The flange would pass below the floor limit.
-    #[error("flange would go below the floor limit: z = {z:.3} m < {min:.3} m")]
-    Floor {
-        /// Lowest flange height on the path, m.
-        z: f64,
-        /// The floor limit, m.
-        min: f64,
-    },
-    /// The link to the arm's controller failed (connection lost, no arrival, a controller
-    /// error): the arm's state is not known, so nothing more may be commanded over it.
-    #[error("arm link failed: {0}")]
-    Link(String),
 }
 
 /// Aubo i5 kinematic model.
@@ -313,178 +274,12 @@ pub fn rotation_rows(r: &UnitQuaternion<f64>) -> [[f64; 3]; 3] {
     ]
 }
 
-/// How the claw meets a fruit (the paper's grasp): roll and pitch fixed, yaw from the grasp
-/// angle, the approach horizontal along the flange Z axis.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct GraspConfig {
-    /// Fixed roll, rad.
-    #[serde(rename = "roll_rad")]
-    pub roll: f64,
-    /// Fixed pitch, rad; pi/2 makes the flange Z axis (the approach) horizontal.
-    #[serde(rename = "pitch_rad")]
-    pub pitch: f64,
-    /// `None`: the grasp angle is the fruit's azimuth from the base (approach radially
-    /// outward from the robot); `Some(yaw)`: a fixed approach yaw, rad.
-    #[serde(default, rename = "fixed_yaw_rad")]
-    pub fixed_yaw: Option<f64>,
-    /// Distance of the pre-grasp pose in front of the grasp pose along the approach, m.
-    #[serde(rename = "standoff_m")]
-    pub standoff: f64,
-    /// Flange to the claw's grasp centre along flange Z, m.
-    #[serde(rename = "tcp_offset_m")]
-    pub tcp_offset: f64,
-}
-
-impl Default for GraspConfig {
-    fn default() -> Self {
-        GraspConfig {
-            roll: 0.0,
-            pitch: FRAC_PI_2,
-            fixed_yaw: None,
-            standoff: 0.10,
-            tcp_offset: 0.16,
-        }
-    }
-}
-
-/// Flange poses that put the claw's grasp centre on a fruit.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct GraspPoses {
-    /// Grasp angle used (yaw), rad.
-    pub yaw: f64,
-    /// Flange pose `standoff` before the grasp, base frame.
-    pub pre_grasp: Isometry3<f64>,
-    /// Flange pose with the grasp centre at the fruit centre, base frame.
-    pub grasp: Isometry3<f64>,
-}
-
-impl GraspConfig {
-    /// Grasp and pre-grasp flange poses for a fruit centre in the base frame (m).
-    pub fn poses(&self, fruit_base: &Vector3<f64>) -> Result<GraspPoses, ArmError> {
-        if !fruit_base.iter().all(|x| x.is_finite()) {
-            return Err(ArmError::NotFinite("fruit position"));
-        }
-        let yaw = match self.fixed_yaw {
-            Some(y) => y,
-            None => {
-                if fruit_base.x.hypot(fruit_base.y) < 1e-6 {
-                    return Err(ArmError::Unreachable("fruit on the base axis".into()));
-                }
-                fruit_base.y.atan2(fruit_base.x)
-            }
-        };
-        let rot = rotation_from_rpy(self.roll, self.pitch, yaw);
-        let approach = rot * Vector3::z();
-        let grasp_p = fruit_base - self.tcp_offset * approach;
-        let pre_p = grasp_p - self.standoff * approach;
-        Ok(GraspPoses {
-            yaw,
-            pre_grasp: Isometry3::from_parts(Translation3::from(pre_p), rot),
-            grasp: Isometry3::from_parts(Translation3::from(grasp_p), rot),
-        })
-    }
-}
-
-/// An arm controller: reports its joints and executes checked joint moves.
-pub trait Arm {
-    /// Measured joint angles, rad.
-    fn joints(&self) -> Joints;
-    /// Executes a move; implementations must reject moves that break their limits or that
-    /// do not start at the current joints.
-    fn execute(&mut self, mv: &JointMove) -> Result<(), ArmError>;
-}
-
-/// A simulated Aubo i5: validates every move against the limits like the controller would,
-/// and lands with joint errors (a fixed per-arm offset plus per-move Gaussian noise).
-#[derive(Debug, Clone)]
-pub struct SimArm {
-    /// The arm's kinematics and limits.
-    pub kin: AuboI5,
-    joints: Joints,
-    /// Systematic joint offsets (calibration error), rad.
-    pub joint_offset: Joints,
-    /// Per-move joint noise (standard deviation), rad.
-    pub joint_noise: f64,
-    /// Floor limit for the flange, m.
-    pub min_flange_z: f64,
-    /// Total time spent moving, s.
-    pub elapsed_s: f64,
-    /// Tolerance for "the move starts where the arm is", rad.
-    pub start_tolerance: f64,
-    rng: ChaCha8Rng,
-}
-
-impl SimArm {
-    /// An arm at `start` (checked against the limits), with fixed joint offsets and per-move
-    /// noise (rad) drawn from `seed`.
-    pub fn new(
-        kin: AuboI5,
-        start: Joints,
-        joint_offset: Joints,
-        joint_noise: f64,
-        seed: u64,
-    ) -> Result<Self, ArmError> {
-        kin.limits.check_position(&start)?;
-        Ok(SimArm {
-            kin,
-            joints: start,
-            joint_offset,
-            joint_noise,
-            min_flange_z: 0.05,
-            elapsed_s: 0.0,
-            start_tolerance: 1e-6,
-            rng: ChaCha8Rng::seed_from_u64(seed),
-        })
-    }
-
-    /// True flange pose (the commanded joints plus the arm's errors).
-    pub fn flange_pose(&self) -> Isometry3<f64> {
-        self.kin.fk(&self.joints)
-    }
-}
-
-/// A standard normal sample (Box-Muller; rand_distr is not worth a dependency for this).
-pub fn gaussian(rng: &mut impl Rng) -> f64 {
-    let u1: f64 = rng.random::<f64>().max(1e-300);
-    let u2: f64 = rng.random();
-    (-2.0 * u1.ln()).sqrt() * (2.0 * PI * u2).cos()
-}
-
-impl Arm for SimArm {
-    fn joints(&self) -> Joints {
-        // The encoders read the joints; the offset is what they cannot see.
-        let mut q = self.joints;
-        for i in 0..6 {
-            q[i] -= self.joint_offset[i];
-        }
-        q
-    }
-
-    fn execute(&mut self, mv: &JointMove) -> Result<(), ArmError> {
-        let now = self.joints();
-        if joint_distance(&mv.start, &now) > self.start_tolerance {
-            return Err(ArmError::StartMismatch {
-                start: mv.start,
-                actual: now,
-            });
-        }
-        self.kin.check_move(mv, self.min_flange_z)?;
-        let mut q = mv.end;
-        for i in 0..6 {
-            q[i] += self.joint_offset[i] + self.joint_noise * gaussian(&mut self.rng);
-        }
-        // The encoders then read q - offset; we plan the next move from that.
-        self.joints = q;
-        self.elapsed_s += mv.duration();
-        Ok(())
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-    use rand::Rng;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+    use std::f64::consts::FRAC_PI_2;
 
     fn random_joints(rng: &mut impl Rng, lim: &JointLimits) -> Joints {
         let mut q = [0.0; 6];
@@ -634,56 +429,5 @@ mod tests {
         assert!((m.matrix() - expect).norm() < 1e-12);
         let (r2, p2, y2) = m.euler_angles();
         assert!((r2 - r).abs() < 1e-12 && (p2 - p).abs() < 1e-12 && (y2 - y).abs() < 1e-12);
-    }
-
-    #[test]
-    fn grasp_pose_is_horizontal_and_offset_along_approach() {
-        let g = GraspConfig::default();
-        let fruit = Vector3::new(0.5, 0.2, 0.8);
-        let p = g.poses(&fruit).unwrap();
-        let yaw = 0.2f64.atan2(0.5);
-        assert!((p.yaw - yaw).abs() < 1e-12);
-        let approach = p.grasp.rotation * Vector3::z();
-        assert!(
-            approach.z.abs() < 1e-12,
-            "approach not horizontal: {approach}"
-        );
-        assert!((approach - Vector3::new(yaw.cos(), yaw.sin(), 0.0)).norm() < 1e-12);
-        assert!((p.grasp.translation.vector + g.tcp_offset * approach - fruit).norm() < 1e-12);
-        assert!(
-            (p.pre_grasp.translation.vector + (g.tcp_offset + g.standoff) * approach - fruit)
-                .norm()
-                < 1e-12
-        );
-        // A fruit in front of the robot at mid height is reachable with this grasp.
-        let arm = AuboI5::default();
-        assert!(arm.ik(&p.grasp, &[0.0; 6]).is_ok());
-        assert!(arm.ik(&p.pre_grasp, &[0.0; 6]).is_ok());
-    }
-
-    #[test]
-    fn sim_arm_rejects_bad_moves_and_lands_with_errors() {
-        use super::super::trajectory::{Profile, plan_move};
-        let kin = AuboI5::default();
-        let mut arm = SimArm::new(kin.clone(), [0.0; 6], [0.0; 6], 0.0, 1).unwrap();
-        let target = [0.2, -0.3, 0.5, 0.1, 0.4, 0.0];
-        let mv = plan_move(&arm.joints(), &target, &kin.limits, Profile::Trapezoidal).unwrap();
-        arm.execute(&mv).unwrap();
-        assert!(joint_distance(&arm.joints(), &target) < 1e-12);
-        // Starting elsewhere than the arm is refused.
-        assert!(matches!(
-            arm.execute(&mv),
-            Err(ArmError::StartMismatch { .. })
-        ));
-        // A hand-made move that is too fast is refused.
-        let slow = plan_move(&arm.joints(), &[0.0; 6], &kin.limits, Profile::Trapezoidal).unwrap();
-        let fast = slow.retimed(slow.duration() * 0.5);
-        assert!(matches!(arm.execute(&fast), Err(ArmError::Trajectory(_))));
-        // With noise the landing differs but stays close.
-        let mut noisy = SimArm::new(kin.clone(), [0.0; 6], [1e-3; 6], 1e-3, 2).unwrap();
-        let mv = plan_move(&noisy.joints(), &target, &kin.limits, Profile::Quintic).unwrap();
-        noisy.execute(&mv).unwrap();
-        let d = joint_distance(&noisy.joints(), &target);
-        assert!(d > 1e-6 && d < 0.02, "{d}");
     }
 }

@@ -11,8 +11,8 @@ use std::time::{Duration, Instant};
 
 use super::frame::{FrameError, MAX_BODY, read_frame, write_frame};
 use super::{INTERFACE_VERSION_CODE, login_body};
-use crate::robot::arm::{ArmError, AuboI5, pose_from_xyz_rpy};
-use crate::robot::joints::{Joints, LimitError};
+use crate::arm::{ArmError, AuboI5, pose_from_xyz_rpy};
+use crate::joints::{Joints, LimitError};
 
 /// Why a call to the controller failed.
 #[derive(Debug, thiserror::Error)]

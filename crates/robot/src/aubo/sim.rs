@@ -30,9 +30,9 @@ use std::time::{Duration, Instant};
 
 use super::frame::{FrameError, MAX_BODY, encode_frame, read_frame, write_frame};
 use super::{INTERFACE_VERSION_CODE, codes, login_token};
-use crate::robot::arm::{AuboI5, joint_distance, pose_from_xyz_rpy};
-use crate::robot::joints::{JointLimits, Joints};
-use crate::robot::trajectory::{JointMove, Profile, plan_move};
+use crate::arm::{AuboI5, joint_distance, pose_from_xyz_rpy};
+use crate::joints::{JointLimits, Joints};
+use crate::trajectory::{JointMove, Profile, plan_move};
 
 /// How the simulator runs.
 #[derive(Debug, Clone)]

@@ -9,7 +9,7 @@ use std::time::Duration;
 
 use super::ClawLink;
 use super::proto::{self, ClawState, NAK, Nak, Parsed, REPLY, Status, cmd};
-use crate::robot::claw::{ClawError, ClawHardware, SimClaw, Stepper};
+use crate::claw::{ClawError, ClawHardware, SimClaw, Stepper};
 
 /// Motor current at rest, mA, and its rise per newton of grip (a stepper driver's current
 /// follows the load; the device reports it as the "current" feedback).

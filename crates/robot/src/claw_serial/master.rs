@@ -1,6 +1,6 @@
 //! The master side of the claw protocol: commands with timeouts and retries over a
 //! [`ClawLink`]. [`SerialClaw`] is also the claw's [`ClawHardware`], so the existing
-//! [`crate::robot::claw::ClawController`] (close until contact, diameter check, squeeze,
+//! [`crate::claw::ClawController`] (close until contact, diameter check, squeeze,
 //! release) runs unchanged over the serial line.
 
 use std::io::ErrorKind;
@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 
 use super::ClawLink;
 use super::proto::{self, LinkError, NAK, Nak, Parsed, REPLY, Status, cmd};
-use crate::robot::claw::{ClawConfig, ClawError, ClawHardware, Stepper};
+use crate::claw::{ClawConfig, ClawError, ClawHardware, Stepper};
 
 /// Address, timeout and retries of a link.
 #[derive(Debug, Clone, Copy, PartialEq)]

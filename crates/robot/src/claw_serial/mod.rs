@@ -2,7 +2,7 @@
 //! stepper driver of the three-finger claw (device), the master ([`master::SerialClaw`],
 //! over any [`ClawLink`]: a serial port via `serialport` in the field, a pseudo-terminal in
 //! tests), and a device simulator ([`device::ClawDevice`]) that serves the simulated claw
-//! ([`crate::robot::claw::SimClaw`]) over the same bytes.
+//! ([`crate::claw::SimClaw`]) over the same bytes.
 //!
 //! # Protocol
 //!

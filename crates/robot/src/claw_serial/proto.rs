@@ -133,6 +133,14 @@ pub enum LinkError {
     },
 }
 
+// The claw knows no link; the serial link turns into the claw's boxed link error here, so
+// `?` works in the master and callers downcast to `LinkError` for the details.
+impl From<LinkError> for crate::claw::ClawError {
+    fn from(e: LinkError) -> Self {
+        crate::claw::ClawError::Link(crate::claw::LinkFault(Box::new(e)))
+    }
+}
+
 /// CRC-16/MODBUS (reflected polynomial 0xA001, initial value 0xFFFF).
 pub fn crc16_modbus(data: &[u8]) -> u16 {
     let mut crc = 0xFFFFu16;

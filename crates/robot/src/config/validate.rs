@@ -10,8 +10,8 @@ use citrus_core::bounds::{float_in, in_range, rule};
 use std::f64::consts::PI;
 
 use super::RobotConfig;
-use crate::robot::joints::JointLimits;
-use crate::robot::localization::{MAX_DEPTH_MM, validate_intrinsics};
+use crate::joints::JointLimits;
+use crate::localization::{MAX_DEPTH_MM, validate_intrinsics};
 
 /// Most fruit per synthetic scene (the orchard renders 3-10 by default; each fruit brings
 /// its leaves, so the render cost grows with the count).

@@ -10,10 +10,10 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use crate::robot::arm::{Arm, ArmError, AuboI5, joint_distance};
-use crate::robot::aubo::client::{AuboClient, AuboError, ClientOptions};
-use crate::robot::joints::Joints;
-use crate::robot::trajectory::JointMove;
+use crate::arm::{Arm, ArmError, AuboI5, joint_distance};
+use crate::aubo::client::{AuboClient, AuboError, ClientOptions};
+use crate::joints::Joints;
+use crate::trajectory::JointMove;
 
 /// An Aubo i5 behind its controller.
 pub struct AuboArm {

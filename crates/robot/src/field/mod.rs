@@ -23,8 +23,8 @@ use super::claw::{ClawController, ClawError, ClawHardware, Stepper};
 use super::config::Robot;
 use super::localization::localize;
 use super::order::{Candidate, order};
+use super::perception::{Frame, FruitDetector};
 use super::pick::{PickError, PickOutcome, execute_pick, move_to, plan_pick};
-use super::trial::{Frame, FruitDetector};
 
 /// Milliseconds spent in each stage.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
@@ -143,7 +143,7 @@ pub enum RunError {
 fn link_failure(e: &PickError) -> bool {
     matches!(
         e,
-        PickError::Arm(ArmError::Link(_)) | PickError::Claw(ClawError::Serial(_))
+        PickError::Arm(ArmError::Link(_)) | PickError::Claw(ClawError::Link(_))
     )
 }
 
@@ -329,10 +329,10 @@ pub fn run<A: Arm, H: ClawHardware>(
 
 /// Boxed arms drive the loop too (the CLI picks the arm at run time).
 impl Arm for Box<dyn Arm> {
-    fn joints(&self) -> crate::robot::joints::Joints {
+    fn joints(&self) -> crate::joints::Joints {
         (**self).joints()
     }
-    fn execute(&mut self, mv: &crate::robot::trajectory::JointMove) -> Result<(), ArmError> {
+    fn execute(&mut self, mv: &crate::trajectory::JointMove) -> Result<(), ArmError> {
         (**self).execute(mv)
     }
 }

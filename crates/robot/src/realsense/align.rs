@@ -6,8 +6,8 @@
 
 use citrus_core::camera::Intrinsics;
 
-use super::Extrinsics;
-use crate::robot::localization::DepthImage;
+use super::extrinsics::Extrinsics;
+use crate::localization::DepthImage;
 
 /// Depth in the colour camera's pixel grid. `depth` is sized by `depth_k`; the result by
 /// `color_k`. Values stay in the recording's depth units (`units_m` metres per unit).

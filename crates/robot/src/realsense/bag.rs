@@ -13,7 +13,7 @@ use std::fs::File;
 use std::io::{Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
 
-use super::CameraError;
+use super::error::CameraError;
 
 /// The first bytes of a ROS1 bag v2.0.
 pub const MAGIC: &[u8] = b"#ROSBAG V2.0\n";

@@ -19,9 +19,10 @@ use std::path::Path;
 
 use super::bag::Bag;
 use super::cdr::CdrError;
+use super::error::CameraError;
+use super::extrinsics::Extrinsics;
 use super::msgs::{self, ImageError, Pixels, StreamIntrinsics};
-use super::reader::{FrameRef, Stream, checked_intrinsics, depth_to_color, find_stream, tf_topic};
-use super::{CameraError, Extrinsics};
+use super::stream::{FrameRef, Stream, checked_intrinsics, depth_to_color, find_stream, tf_topic};
 
 /// A cursor over one ROS1-serialized message; every read is bounds-checked.
 pub struct Ros1<'a> {

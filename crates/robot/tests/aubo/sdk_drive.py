@@ -8,7 +8,7 @@ Usage: sdk_drive.py PORT SCENARIO [TARGET_JSON [POSE_JSON]]
   frames:    the calls the Rust client makes in tests/aubo.rs `sdk_and_rust_frames_match`, in
              the same order with the same arguments, for the simulator's frame log.
   bad_login: log in with a wrong password (and try a call if login returns).
-Prints one JSON object. Run by crates/deploy/tests/aubo.rs; needs `pip install pyaubo-sdk==0.24.1`.
+Prints one JSON object. Run by crates/robot/tests/aubo.rs; needs `pip install pyaubo-sdk==0.24.1`.
 """
 
 import json
