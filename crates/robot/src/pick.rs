@@ -374,7 +374,7 @@ mod tests {
         let c = cfg(&kin);
         let fruit = Vector3::new(0.55, 0.15, 0.75);
         let plan = plan_pick(&kin, &c, &fruit, &[0.0; 6]).unwrap();
-        let mut arm = SimArm::new(kin.clone(), [0.0; 6], [0.0; 6], 0.0, 3).unwrap();
+        let mut arm = SimArm::new(kin.clone(), [0.0; 6], [0.0; 6], 0.0, 0.05, 3).unwrap();
         let mut hw = SimClaw::new(ClawConfig::default(), 3);
         hw.fruit_diameter_mm = Some(66.0);
         let mut claw = ClawController::new(hw, ClawConfig::default()).unwrap();
@@ -388,7 +388,7 @@ mod tests {
         );
         assert!(arm.elapsed_s > 0.5);
         // No fruit between the fingers: grasp fails, the arm backs out to the pre-grasp.
-        let mut arm = SimArm::new(kin.clone(), [0.0; 6], [0.0; 6], 0.0, 3).unwrap();
+        let mut arm = SimArm::new(kin.clone(), [0.0; 6], [0.0; 6], 0.0, 0.05, 3).unwrap();
         let mut claw = ClawController::new(
             SimClaw::new(ClawConfig::default(), 3),
             ClawConfig::default(),

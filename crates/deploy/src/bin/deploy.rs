@@ -12,7 +12,7 @@
 //!   [--dry-run]`: the field loop over a recording, a JSON line per fruit on stdout.
 
 use anyhow::{Context, Result};
-use clap::{Parser, Subcommand, ValueEnum};
+use clap::{Args, Parser, Subcommand, ValueEnum};
 use nalgebra::Isometry3;
 use serde_json::json;
 use std::path::{Path, PathBuf};
@@ -20,6 +20,7 @@ use std::process::ExitCode;
 
 use citrus_core::bounds::{float_in, in_range};
 use citrus_core::cli;
+use citrus_deploy::replay;
 use citrus_deploy::trial::{MAX_TRIAL_FRUITS, MAX_TRIAL_SCENES, TrialOptions, run_trial};
 use citrus_robot::arm::{AuboI5, pose_error, pose_from_xyz_rpy, rotation_rows};
 use citrus_robot::config::{ConfigError, Robot, RobotConfig};
@@ -28,6 +29,7 @@ use citrus_robot::handeye::{
     evaluate_synthetic,
 };
 use citrus_robot::perception::{FruitDetector, GroundTruthDetector};
+use citrus_robot::realsense::Recording;
 
 #[derive(Parser)]
 #[command(
@@ -62,153 +64,219 @@ enum Method {
 #[derive(Subcommand)]
 enum Cmd {
     /// Forward kinematics: flange pose in the base frame.
-    Fk {
-        /// Six joint angles, rad.
-        #[arg(long, num_args = 6, allow_negative_numbers = true, required = true)]
-        joints: Vec<f64>,
-    },
+    Fk(FkArgs),
     /// Inverse kinematics: the in-limits solution closest to the seed joints.
-    Ik {
-        /// x y z (m) roll pitch yaw (rad) of the flange in the base frame.
-        #[arg(long, num_args = 6, allow_negative_numbers = true, required = true)]
-        pose: Vec<f64>,
-        /// Current joints, rad (default all zero).
-        #[arg(long, num_args = 6, allow_negative_numbers = true)]
-        seed_joints: Option<Vec<f64>>,
-        /// Also list every solution (in limits or not).
-        #[arg(long)]
-        all: bool,
-    },
+    Ik(IkArgs),
     /// Hand-eye calibration (AX = XB).
-    Handeye {
-        #[arg(long, value_enum, default_value = "eye-to-hand")]
-        mode: Mode,
-        #[arg(long, value_enum, default_value = "both")]
-        method: Method,
-        /// JSON file {"robot": [[x,y,z,roll,pitch,yaw], ...], "camera": [[...], ...]}: flange
-        /// in base and target in camera, m and rad. Without it, a synthetic session.
-        #[arg(long)]
-        input: Option<PathBuf>,
-        /// Synthetic session: number of poses, noise on the observed target poses.
-        #[arg(long, default_value_t = 20)]
-        poses: usize,
-        #[arg(long, default_value_t = 0.1)]
-        rot_noise_deg: f64,
-        #[arg(long, default_value_t = 1.0)]
-        trans_noise_mm: f64,
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-    },
+    Handeye(HandeyeArgs),
     /// Simulated field trial over synthetic orchard scenes.
-    Simulate {
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        /// Target fruit to attempt in total.
-        #[arg(long, default_value_t = 100)]
-        fruits: usize,
-        /// Detect with these trained weights on the rendered RGB frames (default: the
-        /// renderer's true boxes with the configured misses and jitter).
-        #[arg(long)]
-        weights: Option<PathBuf>,
-        /// With --weights: minimum box score.
-        #[arg(long, default_value_t = 0.25, requires = "weights")]
-        conf: f32,
-        /// With --weights: model input side (default: the size the weights were trained at,
-        /// else 640).
-        #[arg(long, requires = "weights")]
-        imgsz: Option<u32>,
-        /// Write the JSON report here.
-        #[arg(long)]
-        json: Option<PathBuf>,
-        /// Stop after this many scenes.
-        #[arg(long, default_value_t = 1000)]
-        max_scenes: usize,
-        /// Scenes from this RealSense recording (rosbag2 `.db3`) instead of the synthetic
-        /// orchard: its colour frames with depth aligned to them, its colour intrinsics.
-        #[arg(long, requires = "camera_truth")]
-        camera: Option<PathBuf>,
-        /// With --camera: the recording's fruit truth (JSON, see
-        /// `citrus_deploy::replay`), which the trial scores against.
-        #[arg(long, requires = "camera")]
-        camera_truth: Option<PathBuf>,
-    },
+    Simulate(SimulateArgs),
     /// AUBO controller simulator: serves the simulated Aubo i5 over the AUBO RPC protocol
     /// (JSON-RPC 2.0 in SOF frames) until killed. Prints `listening on ADDR` first.
-    AuboSim {
-        /// Address to listen on (port 0 picks a free port, printed at start).
-        #[arg(long, default_value = "127.0.0.1:30004")]
-        listen: String,
-        /// User the login must name.
-        #[arg(long, default_value = "aubo")]
-        user: String,
-        /// Password the login must carry.
-        #[arg(long, default_value = "123456")]
-        password: String,
-        /// Name of the served robot.
-        #[arg(long, default_value = "rob1")]
-        robot_name: String,
-        /// Simulated seconds per wall-clock second (10: a 2 s move arrives in 0.2 s).
-        #[arg(long, default_value_t = 1.0)]
-        time_scale: f64,
-        /// Append every received frame to this file as a JSON line.
-        #[arg(long)]
-        log_frames: Option<PathBuf>,
-    },
+    AuboSim(AuboSimArgs),
     /// The field loop: perceive, localize, order, pick, record per fruit, over a RealSense
     /// recording, with the simulated arm or an AUBO controller and the simulated or the
     /// serial claw. A JSON line per fruit on stdout, the summary on stderr.
-    Run {
-        /// The recording (rosbag2 `.db3`).
-        #[arg(long)]
-        camera: PathBuf,
-        /// The recording's fruit truth: without --weights, its boxes (with the configured
-        /// detector errors) are the detections.
-        #[arg(long)]
-        camera_truth: Option<PathBuf>,
-        /// `sim` (the simulated Aubo i5) or `aubo://HOST:PORT` (an AUBO controller).
-        #[arg(long, default_value = "sim")]
-        arm: String,
-        /// `sim` (a simulated claw, with no fruit between its fingers) or `serial:PATH`.
-        #[arg(long, default_value = "sim")]
-        claw: String,
-        /// Detect with these trained weights.
-        #[arg(long)]
-        weights: Option<PathBuf>,
-        /// With --weights: minimum box score.
-        #[arg(long, default_value_t = 0.25, requires = "weights")]
-        conf: f32,
-        /// With --weights: model input side.
-        #[arg(long, requires = "weights")]
-        imgsz: Option<u32>,
-        /// Plan and print every pick without moving the arm or the claw.
-        #[arg(long)]
-        dry_run: bool,
-        /// AUBO controller login.
-        #[arg(long, default_value = "aubo")]
-        aubo_user: String,
-        /// AUBO controller password.
-        #[arg(long, default_value = "123456")]
-        aubo_password: String,
-        /// Serial claw baud rate.
-        #[arg(long, default_value_t = 115_200)]
-        baud: u32,
-        /// Seed of the simulated parts (detector errors, claw noise).
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        /// Also write the summary JSON here.
-        #[arg(long)]
-        json: Option<PathBuf>,
-    },
+    Run(RunArgs),
     /// A RealSense recording (librealsense's rosbag2 `.db3`): frame counts, both streams'
     /// intrinsics, depth units, extrinsics, timestamps and the first depth frame's median.
-    Camera {
-        /// The recording.
-        #[arg(long)]
-        camera: PathBuf,
-        /// Also write the JSON here.
-        #[arg(long)]
-        json: Option<PathBuf>,
-    },
+    Camera(CameraArgs),
+}
+
+// `deploy fk`.
+#[derive(Args)]
+struct FkArgs {
+    /// Six joint angles, rad.
+    #[arg(long, num_args = 6, allow_negative_numbers = true, required = true)]
+    joints: Vec<f64>,
+}
+
+// `deploy ik`.
+#[derive(Args)]
+struct IkArgs {
+    /// x y z (m) roll pitch yaw (rad) of the flange in the base frame.
+    #[arg(long, num_args = 6, allow_negative_numbers = true, required = true)]
+    pose: Vec<f64>,
+    /// Current joints, rad (default all zero).
+    #[arg(long, num_args = 6, allow_negative_numbers = true)]
+    seed_joints: Option<Vec<f64>>,
+    /// Also list every solution (in limits or not).
+    #[arg(long)]
+    all: bool,
+}
+
+// `deploy handeye`.
+#[derive(Args)]
+struct HandeyeArgs {
+    #[arg(long, value_enum, default_value = "eye-to-hand")]
+    mode: Mode,
+    #[arg(long, value_enum, default_value = "both")]
+    method: Method,
+    /// JSON file {"robot": [[x,y,z,roll,pitch,yaw], ...], "camera": [[...], ...]}: flange
+    /// in base and target in camera, m and rad. Without it, a synthetic session.
+    #[arg(long)]
+    input: Option<PathBuf>,
+    /// Synthetic session: number of poses, noise on the observed target poses.
+    #[arg(long, default_value_t = 20)]
+    poses: usize,
+    #[arg(long, default_value_t = 0.1)]
+    rot_noise_deg: f64,
+    #[arg(long, default_value_t = 1.0)]
+    trans_noise_mm: f64,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+}
+
+// `deploy simulate`.
+#[derive(Args)]
+struct SimulateArgs {
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Target fruit to attempt in total.
+    #[arg(long, default_value_t = 100)]
+    fruits: usize,
+    /// Detect with these trained weights on the rendered RGB frames (default: the
+    /// renderer's true boxes with the configured misses and jitter).
+    #[arg(long)]
+    weights: Option<PathBuf>,
+    /// With --weights: minimum box score.
+    #[arg(long, default_value_t = 0.25, requires = "weights")]
+    conf: f32,
+    /// With --weights: model input side (default: the size the weights were trained at,
+    /// else 640).
+    #[arg(long, requires = "weights")]
+    imgsz: Option<u32>,
+    /// Write the JSON report here.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// Stop after this many scenes.
+    #[arg(long, default_value_t = 1000)]
+    max_scenes: usize,
+    /// Scenes from this RealSense recording (rosbag2 `.db3`) instead of the synthetic
+    /// orchard: its colour frames with depth aligned to them, its colour intrinsics.
+    #[arg(long, requires = "camera_truth")]
+    camera: Option<PathBuf>,
+    /// With --camera: the recording's fruit truth (JSON, see
+    /// `citrus_deploy::replay`), which the trial scores against.
+    #[arg(long, requires = "camera")]
+    camera_truth: Option<PathBuf>,
+}
+
+// `deploy aubo-sim`.
+#[derive(Args)]
+struct AuboSimArgs {
+    /// Address to listen on (port 0 picks a free port, printed at start).
+    #[arg(long, default_value = "127.0.0.1:30004")]
+    listen: String,
+    /// User the login must name.
+    #[arg(long, default_value = "aubo")]
+    user: String,
+    /// Password the login must carry.
+    #[arg(long, default_value = "123456")]
+    password: String,
+    /// Name of the served robot.
+    #[arg(long, default_value = "rob1")]
+    robot_name: String,
+    /// Simulated seconds per wall-clock second (10: a 2 s move arrives in 0.2 s).
+    #[arg(long, default_value_t = 1.0)]
+    time_scale: f64,
+    /// Append every received frame to this file as a JSON line.
+    #[arg(long)]
+    log_frames: Option<PathBuf>,
+}
+
+// `deploy run`.
+#[derive(Args)]
+struct RunArgs {
+    /// The recording (rosbag2 `.db3`).
+    #[arg(long)]
+    camera: PathBuf,
+    /// The recording's fruit truth: without --weights, its boxes (with the configured
+    /// detector errors) are the detections.
+    #[arg(long)]
+    camera_truth: Option<PathBuf>,
+    /// `sim` (the simulated Aubo i5) or `aubo://HOST:PORT` (an AUBO controller).
+    #[arg(long, default_value = "sim", value_parser = ArmSpec::parse)]
+    arm: ArmSpec,
+    /// `sim` (a simulated claw, with no fruit between its fingers) or `serial:PATH`.
+    #[arg(long, default_value = "sim", value_parser = ClawSpec::parse)]
+    claw: ClawSpec,
+    /// Detect with these trained weights.
+    #[arg(long)]
+    weights: Option<PathBuf>,
+    /// With --weights: minimum box score.
+    #[arg(long, default_value_t = 0.25, requires = "weights")]
+    conf: f32,
+    /// With --weights: model input side.
+    #[arg(long, requires = "weights")]
+    imgsz: Option<u32>,
+    /// Plan and print every pick without moving the arm or the claw.
+    #[arg(long)]
+    dry_run: bool,
+    /// AUBO controller login.
+    #[arg(long, default_value = "aubo")]
+    aubo_user: String,
+    /// AUBO controller password.
+    #[arg(long, default_value = "123456")]
+    aubo_password: String,
+    /// Serial claw baud rate.
+    #[arg(long, default_value_t = 115_200)]
+    baud: u32,
+    /// Seed of the simulated parts (detector errors, claw noise).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Also write the summary JSON here.
+    #[arg(long)]
+    json: Option<PathBuf>,
+}
+
+// `deploy camera`.
+#[derive(Args)]
+struct CameraArgs {
+    /// The recording.
+    #[arg(long)]
+    camera: PathBuf,
+    /// Also write the JSON here.
+    #[arg(long)]
+    json: Option<PathBuf>,
+}
+
+/// `--arm`: the arm `deploy run` drives.
+#[derive(Clone, Debug, PartialEq)]
+enum ArmSpec {
+    /// `sim`: the simulated Aubo i5.
+    Sim,
+    /// `aubo://HOST:PORT`: an AUBO controller.
+    Aubo(String),
+}
+
+impl ArmSpec {
+    fn parse(s: &str) -> Result<ArmSpec, String> {
+        match s.strip_prefix("aubo://") {
+            _ if s == "sim" => Ok(ArmSpec::Sim),
+            Some(addr) if !addr.is_empty() => Ok(ArmSpec::Aubo(addr.to_string())),
+            _ => Err("expected sim or aubo://HOST:PORT".to_string()),
+        }
+    }
+}
+
+/// `--claw`: the claw `deploy run` drives.
+#[derive(Clone, Debug, PartialEq)]
+enum ClawSpec {
+    /// `sim`: a simulated claw (no fruit between its fingers).
+    Sim,
+    /// `serial:PATH`: the claw on this serial port.
+    Serial(String),
+}
+
+impl ClawSpec {
+    fn parse(s: &str) -> Result<ClawSpec, String> {
+        match s.strip_prefix("serial:") {
+            _ if s == "sim" => Ok(ClawSpec::Sim),
+            Some(path) if !path.is_empty() => Ok(ClawSpec::Serial(path.to_string())),
+            _ => Err("expected sim or serial:PATH".to_string()),
+        }
+    }
 }
 
 /// Six finite values from a `num_args = 6` flag (clap already counted them).
@@ -321,19 +389,18 @@ fn run_field(
     robot: &mut Robot,
     camera: &Path,
     camera_truth: Option<&Path>,
-    arm: &str,
-    claw: &str,
+    arm: &ArmSpec,
+    claw: &ClawSpec,
     detector: Option<Box<dyn FruitDetector>>,
     opts: citrus_robot::field::RunOptions,
     login: (&str, &str),
     baud: u32,
     seed: u64,
 ) -> Result<citrus_robot::field::RunSummary> {
-    use citrus_deploy::replay::{self, RecordingTruth, TruthFrame};
+    use citrus_deploy::replay::{RecordingTruth, TruthFrame};
     use citrus_robot::claw::{ClawController, ClawHardware, SimClaw};
     use citrus_robot::claw_serial::{master::LinkOptions, master::SerialClaw, open_port};
     use citrus_robot::field::{aubo_arm::AuboArm, run};
-    use citrus_robot::realsense::Recording;
     let rec = Recording::open(camera).context("--camera")?;
     let truth = match camera_truth {
         Some(p) => replay::load_truth(p, &rec).context("--camera-truth")?,
@@ -353,29 +420,25 @@ fn run_field(
     robot.intrinsics = replay::camera(&rec);
     let kin = robot.kin.clone();
     let floor = robot.cfg.arm.min_flange_z_m;
-    let mut arm = if arm == "sim" {
-        let mut a =
-            citrus_robot::arm::SimArm::new(kin, robot.cfg.arm.home_joints, [0.0; 6], 0.0, seed)?;
-        a.min_flange_z = floor;
-        RunArm::Sim(Box::new(a))
-    } else if let Some(addr) = arm.strip_prefix("aubo://") {
-        let mut a = AuboArm::connect(addr, kin, floor, login.0, login.1).context("--arm")?;
-        a.interrupt = opts.stop.clone();
-        RunArm::Aubo(Box::new(a))
-    } else {
-        return Err(cli::usage(format!(
-            "--arm {arm}: expected sim or aubo://HOST:PORT"
-        )));
+    let mut arm = match arm {
+        ArmSpec::Sim => {
+            let home = robot.cfg.arm.home_joints;
+            let a = citrus_robot::arm::SimArm::new(kin, home, [0.0; 6], 0.0, floor, seed)?;
+            RunArm::Sim(Box::new(a))
+        }
+        ArmSpec::Aubo(addr) => {
+            let mut a = AuboArm::connect(addr, kin, floor, login.0, login.1).context("--arm")?;
+            a.interrupt = opts.stop.clone();
+            RunArm::Aubo(Box::new(a))
+        }
     };
-    let hw: Box<dyn ClawHardware> = if claw == "sim" {
-        Box::new(SimClaw::new(robot.cfg.claw, seed))
-    } else if let Some(path) = claw.strip_prefix("serial:") {
-        let port = open_port(path, baud).context("--claw")?;
-        Box::new(SerialClaw::new(port, robot.cfg.claw, LinkOptions::default()).context("--claw")?)
-    } else {
-        return Err(cli::usage(format!(
-            "--claw {claw}: expected sim or serial:PATH"
-        )));
+    let hw: Box<dyn ClawHardware> = match claw {
+        ClawSpec::Sim => Box::new(SimClaw::new(robot.cfg.claw, seed)),
+        ClawSpec::Serial(path) => {
+            let port = open_port(path, baud).context("--claw")?;
+            let link = LinkOptions::default();
+            Box::new(SerialClaw::new(port, robot.cfg.claw, link).context("--claw")?)
+        }
     };
     let mut claw = ClawController::new(hw, robot.cfg.claw)?;
     let mut frames = |i: usize| (i < rec.pairs().len()).then(|| replay::frame(&rec, i, &truth));
@@ -405,291 +468,314 @@ fn main() -> ExitCode {
 }
 
 fn run(cli: Cli) -> Result<()> {
+    let (config, device) = (cli.robot_config.as_path(), cli.device.as_deref());
     match cli.cmd {
-        Cmd::Fk { joints } => {
-            let q = joints6("--joints", &joints)?;
-            let arm = AuboI5::default();
-            let within = arm.limits.check_position(&q);
-            let mut out = pose_json(&arm.fk(&q));
-            out["joints"] = json!(q);
-            out["within_limits"] = json!(within.is_ok());
-            if let Err(e) = within {
-                out["limit_violation"] = json!(e.to_string());
-            }
-            println!("{}", serde_json::to_string_pretty(&out)?);
+        Cmd::Fk(a) => fk(a),
+        Cmd::Ik(a) => ik(a),
+        Cmd::Handeye(a) => handeye(a),
+        Cmd::Simulate(a) => simulate(a, config, device),
+        Cmd::AuboSim(a) => aubo_sim(a, config),
+        Cmd::Run(a) => field_run(a, config, device),
+        Cmd::Camera(a) => camera(a),
+    }
+}
+
+/// `deploy fk`: the flange pose of the joints, and whether they are within the limits.
+fn fk(a: FkArgs) -> Result<()> {
+    let q = joints6("--joints", &a.joints)?;
+    let arm = AuboI5::default();
+    let within = arm.limits.check_position(&q);
+    let mut out = pose_json(&arm.fk(&q));
+    out["joints"] = json!(q);
+    out["within_limits"] = json!(within.is_ok());
+    if let Err(e) = within {
+        out["limit_violation"] = json!(e.to_string());
+    }
+    println!("{}", serde_json::to_string_pretty(&out)?);
+    Ok(())
+}
+
+/// `deploy ik`: the in-limits solution nearest the seed joints (and all, with `--all`).
+fn ik(a: IkArgs) -> Result<()> {
+    let p = joints6("--pose", &a.pose)?;
+    let seed = match a.seed_joints {
+        Some(s) => joints6("--seed-joints", &s)?,
+        None => [0.0; 6],
+    };
+    let arm = AuboI5::default();
+    let target = pose_from_xyz_rpy([p[0], p[1], p[2]], [p[3], p[4], p[5]]);
+    let best = arm
+        .ik(&target, &seed)
+        .with_context(|| "the pose is not reachable within the joint limits")?;
+    let reached = arm.fk(&best);
+    let (dp, dr) = pose_error(&reached, &target);
+    let mut out = pose_json(&reached);
+    out["joints"] = json!(best);
+    out["position_error_m"] = json!(dp);
+    out["rotation_error_rad"] = json!(dr);
+    if a.all {
+        let sols: Vec<_> = arm
+            .ik_all(&target, seed[5])
+            .into_iter()
+            .map(|q| json!({"joints": q, "within_limits": arm.limits.within(&q)}))
+            .collect();
+        out["solutions"] = json!(sols);
+    }
+    println!("{}", serde_json::to_string_pretty(&out)?);
+    Ok(())
+}
+
+/// `deploy handeye`: calibrate from a pose file, or evaluate a synthetic session.
+fn handeye(a: HandeyeArgs) -> Result<()> {
+    let mode = match a.mode {
+        Mode::EyeToHand => HandEyeMode::EyeToHand,
+        Mode::EyeInHand => HandEyeMode::EyeInHand,
+    };
+    let methods = match a.method {
+        Method::TsaiLenz => vec![HandEyeMethod::TsaiLenz],
+        Method::ParkMartin => vec![HandEyeMethod::ParkMartin],
+        Method::Both => vec![HandEyeMethod::TsaiLenz, HandEyeMethod::ParkMartin],
+    };
+    match &a.input {
+        Some(path) => handeye_file(path, mode, &methods),
+        None => handeye_synthetic(&a, mode, &methods),
+    }
+}
+
+/// Hand-eye calibration of the poses in `path`, by each method.
+fn handeye_file(path: &Path, mode: HandEyeMode, methods: &[HandEyeMethod]) -> Result<()> {
+    #[derive(serde::Deserialize)]
+    struct Poses {
+        robot: Vec<[f64; 6]>,
+        camera: Vec<[f64; 6]>,
+    }
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let p: Poses =
+        serde_json::from_str(&text).with_context(|| format!("cannot parse {}", path.display()))?;
+    let to = |v: &[[f64; 6]]| -> Vec<Isometry3<f64>> {
+        v.iter()
+            .map(|a| pose_from_xyz_rpy([a[0], a[1], a[2]], [a[3], a[4], a[5]]))
+            .collect()
+    };
+    let (r, c) = (to(&p.robot), to(&p.camera));
+    let mut out = Vec::new();
+    for &m in methods {
+        let he = calibrate(&r, &c, mode, m)?;
+        let t = he.transform;
+        let mut j = pose_json(&t);
+        j["method"] = json!(m);
+        let (a, b, cc) = t.rotation.euler_angles();
+        j["rpy_deg"] = json!([a.to_degrees(), b.to_degrees(), cc.to_degrees()]);
+        out.push(j);
+    }
+    println!(
+        "{}",
+        serde_json::to_string_pretty(&json!({"mode": mode, "results": out}))?
+    );
+    Ok(())
+}
+
+/// A synthetic noisy hand-eye session and each method's error on it.
+fn handeye_synthetic(a: &HandeyeArgs, mode: HandEyeMode, methods: &[HandEyeMethod]) -> Result<()> {
+    in_range("--poses", a.poses, 3, MAX_POSES).map_err(cli::usage)?;
+    let (max_rot, max_trans) = MAX_SYNTHETIC_NOISE;
+    float_in("--rot-noise-deg", a.rot_noise_deg, 0.0, max_rot).map_err(cli::usage)?;
+    float_in("--trans-noise-mm", a.trans_noise_mm, 0.0, max_trans).map_err(cli::usage)?;
+    let session = SyntheticSession {
+        mode,
+        poses: a.poses,
+        rot_noise_deg: a.rot_noise_deg,
+        trans_noise_mm: a.trans_noise_mm,
+        seed: a.seed,
+    };
+    let results = evaluate_synthetic(&session)?;
+    let data = session.generate();
+    let results: Vec<_> = results
+        .into_iter()
+        .filter(|r| methods.contains(&r.method))
+        .collect();
+    println!(
+        "{}",
+        serde_json::to_string_pretty(&json!({
+            "synthetic": session,
+            "truth": pose_json(&data.truth),
+            "results": results,
+        }))?
+    );
+    Ok(())
+}
+
+/// `deploy simulate`: the simulated field trial over synthetic scenes or a recording.
+fn simulate(a: SimulateArgs, config: &Path, device: Option<&str>) -> Result<()> {
+    let (fruits, mut max_scenes) = (a.fruits, a.max_scenes);
+    in_range("--fruits", fruits, 1, MAX_TRIAL_FRUITS).map_err(cli::usage)?;
+    in_range("--max-scenes", max_scenes, 1, MAX_TRIAL_SCENES).map_err(cli::usage)?;
+    let mut robot = load_robot(config)?;
+    let mut render = match (&a.camera, &a.camera_truth) {
+        (Some(cam), Some(truth)) => {
+            let rec = Recording::open(cam).context("--camera")?;
+            let truth = replay::load_truth(truth, &rec).context("--camera-truth")?;
+            // The recording's camera is the robot's camera; it has so many scenes.
+            robot.intrinsics = replay::camera(&rec);
+            max_scenes = max_scenes.min(rec.pairs().len());
+            replay::renderer(rec, truth)
         }
-        Cmd::Ik {
-            pose,
-            seed_joints,
-            all,
-        } => {
-            let p = joints6("--pose", &pose)?;
-            let seed = match seed_joints {
-                Some(s) => joints6("--seed-joints", &s)?,
-                None => [0.0; 6],
-            };
-            let arm = AuboI5::default();
-            let target = pose_from_xyz_rpy([p[0], p[1], p[2]], [p[3], p[4], p[5]]);
-            let best = arm
-                .ik(&target, &seed)
-                .with_context(|| "the pose is not reachable within the joint limits")?;
-            let reached = arm.fk(&best);
-            let (dp, dr) = pose_error(&reached, &target);
-            let mut out = pose_json(&reached);
-            out["joints"] = json!(best);
-            out["position_error_m"] = json!(dp);
-            out["rotation_error_rad"] = json!(dr);
-            if all {
-                let sols: Vec<_> = arm
-                    .ik_all(&target, seed[5])
-                    .into_iter()
-                    .map(|q| json!({"joints": q, "within_limits": arm.limits.within(&q)}))
-                    .collect();
-                out["solutions"] = json!(sols);
-            }
-            println!("{}", serde_json::to_string_pretty(&out)?);
-        }
-        Cmd::Handeye {
-            mode,
-            method,
-            input,
-            poses,
-            rot_noise_deg,
-            trans_noise_mm,
-            seed,
-        } => {
-            let mode = match mode {
-                Mode::EyeToHand => HandEyeMode::EyeToHand,
-                Mode::EyeInHand => HandEyeMode::EyeInHand,
-            };
-            let methods = match method {
-                Method::TsaiLenz => vec![HandEyeMethod::TsaiLenz],
-                Method::ParkMartin => vec![HandEyeMethod::ParkMartin],
-                Method::Both => vec![HandEyeMethod::TsaiLenz, HandEyeMethod::ParkMartin],
-            };
-            match input {
-                Some(path) => {
-                    #[derive(serde::Deserialize)]
-                    struct Poses {
-                        robot: Vec<[f64; 6]>,
-                        camera: Vec<[f64; 6]>,
-                    }
-                    let text = std::fs::read_to_string(&path)
-                        .with_context(|| format!("cannot read {}", path.display()))?;
-                    let p: Poses = serde_json::from_str(&text)
-                        .with_context(|| format!("cannot parse {}", path.display()))?;
-                    let to = |v: &[[f64; 6]]| -> Vec<Isometry3<f64>> {
-                        v.iter()
-                            .map(|a| pose_from_xyz_rpy([a[0], a[1], a[2]], [a[3], a[4], a[5]]))
-                            .collect()
-                    };
-                    let (r, c) = (to(&p.robot), to(&p.camera));
-                    let mut out = Vec::new();
-                    for m in methods {
-                        let he = calibrate(&r, &c, mode, m)?;
-                        let t = he.transform;
-                        let mut j = pose_json(&t);
-                        j["method"] = json!(m);
-                        let (a, b, cc) = t.rotation.euler_angles();
-                        j["rpy_deg"] = json!([a.to_degrees(), b.to_degrees(), cc.to_degrees()]);
-                        out.push(j);
-                    }
-                    println!(
-                        "{}",
-                        serde_json::to_string_pretty(&json!({"mode": mode, "results": out}))?
-                    );
-                }
-                None => {
-                    in_range("--poses", poses, 3, MAX_POSES).map_err(cli::usage)?;
-                    let (max_rot, max_trans) = MAX_SYNTHETIC_NOISE;
-                    float_in("--rot-noise-deg", rot_noise_deg, 0.0, max_rot).map_err(cli::usage)?;
-                    float_in("--trans-noise-mm", trans_noise_mm, 0.0, max_trans)
-                        .map_err(cli::usage)?;
-                    let session = SyntheticSession {
-                        mode,
-                        poses,
-                        rot_noise_deg,
-                        trans_noise_mm,
-                        seed,
-                    };
-                    let results = evaluate_synthetic(&session)?;
-                    let data = session.generate();
-                    let results: Vec<_> = results
-                        .into_iter()
-                        .filter(|r| methods.contains(&r.method))
-                        .collect();
-                    println!(
-                        "{}",
-                        serde_json::to_string_pretty(&json!({
-                            "synthetic": session,
-                            "truth": pose_json(&data.truth),
-                            "results": results,
-                        }))?
-                    );
-                }
-            }
-        }
-        Cmd::Simulate {
-            seed,
-            fruits,
-            weights,
-            conf,
-            imgsz,
-            json,
-            mut max_scenes,
-            camera,
-            camera_truth,
-        } => {
-            in_range("--fruits", fruits, 1, MAX_TRIAL_FRUITS).map_err(cli::usage)?;
-            in_range("--max-scenes", max_scenes, 1, MAX_TRIAL_SCENES).map_err(cli::usage)?;
-            let mut robot = load_robot(&cli.robot_config)?;
-            let mut render = match (&camera, &camera_truth) {
-                (Some(cam), Some(truth)) => {
-                    use citrus_deploy::replay;
-                    use citrus_robot::realsense::Recording;
-                    let rec = Recording::open(cam).context("--camera")?;
-                    let truth = replay::load_truth(truth, &rec).context("--camera-truth")?;
-                    // The recording's camera is the robot's camera; it has so many scenes.
-                    robot.intrinsics = replay::camera(&rec);
-                    max_scenes = max_scenes.min(rec.pairs().len());
-                    replay::renderer(rec, truth)
-                }
-                _ => citrus_deploy::scenes::renderer(&robot)?,
-            };
-            let mut detector: Box<dyn FruitDetector> = match &weights {
-                Some(w) => model_detector(w, conf, imgsz, cli.device.as_deref())?,
-                None => Box::new(GroundTruthDetector::new(
-                    &robot.cfg.simulation,
-                    seed ^ 0x5eed,
-                )),
-            };
-            let opts = TrialOptions {
-                seed,
-                n_fruits: fruits,
-                max_scenes,
-            };
-            let report = run_trial(&robot, &opts, detector.as_mut(), &mut render)?;
-            print!("{}", report.summary());
-            if let Some(path) = json {
-                std::fs::write(&path, serde_json::to_string_pretty(&report)?)
-                    .with_context(|| format!("cannot write {}", path.display()))?;
-                eprintln!("report written to {}", path.display());
-            }
-            if report.n_fruits == 0 {
-                return Err(anyhow::Error::new(cli::Failed(format!(
-                    "no target fruit in {} scenes: the trial has nothing to report",
-                    report.scenes
-                ))));
-            }
-            if report.n_fruits < fruits {
-                eprintln!(
-                    "warning: only {} of the {fruits} target fruit asked for (--fruits) were \
-                     seen in {} scenes (--max-scenes {max_scenes}); every rate is over those {}",
-                    report.n_fruits, report.scenes, report.n_fruits
-                );
-            }
-        }
-        Cmd::AuboSim {
-            listen,
-            user,
-            password,
-            robot_name,
-            time_scale,
-            log_frames,
-        } => {
-            use citrus_robot::aubo::sim::{SimOptions, SimServer};
-            float_in("--time-scale", time_scale, 0.0, 1000.0).map_err(cli::usage)?;
-            if time_scale <= 0.0 {
-                return Err(cli::usage(format!(
-                    "--time-scale must be above 0, got {time_scale}"
-                )));
-            }
-            // The served arm is the configured one: its joint limits, floor and home pose.
-            let robot = load_robot(&cli.robot_config)?;
-            let opts = SimOptions {
-                kin: robot.kin.clone(),
-                min_flange_z: robot.cfg.arm.min_flange_z_m,
-                start: robot.cfg.arm.home_joints,
-                user,
-                password,
-                robot_name,
-                time_scale,
-                log_frames,
-            };
-            let server = SimServer::start(&listen, opts).with_context(|| "aubo-sim --listen")?;
-            {
-                use std::io::Write;
-                let mut out = std::io::stdout().lock();
-                writeln!(out, "listening on {}", server.addr())?;
-                out.flush()?;
-            }
-            server.wait();
-        }
-        Cmd::Run {
-            camera,
-            camera_truth,
-            arm,
-            claw,
-            weights,
-            conf,
-            imgsz,
-            dry_run,
-            aubo_user,
-            aubo_password,
-            baud,
-            seed,
-            json,
-        } => {
-            let mut robot = load_robot(&cli.robot_config)?;
-            let detector = match &weights {
-                Some(w) => Some(model_detector(w, conf, imgsz, cli.device.as_deref())?),
-                None => None,
-            };
-            // SIGINT: the loop stops before the next command, a running AUBO move stops at
-            // once; a second SIGINT ends the process.
-            let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-            let flag = stop.clone();
-            ctrlc::set_handler(move || {
-                if flag.swap(true, std::sync::atomic::Ordering::SeqCst) {
-                    std::process::exit(130);
-                }
-            })
-            .context("cannot install the SIGINT handler")?;
-            let opts = citrus_robot::field::RunOptions {
-                dry_run,
-                stop: Some(stop),
-            };
-            let login = (aubo_user.as_str(), aubo_password.as_str());
-            let summary = run_field(
-                &mut robot,
-                &camera,
-                camera_truth.as_deref(),
-                &arm,
-                &claw,
-                detector,
-                opts,
-                login,
-                baud,
-                seed,
-            )?;
-            let text = serde_json::to_string(&summary)?;
-            eprintln!("{text}");
-            if let Some(path) = json {
-                std::fs::write(&path, text + "\n")
-                    .with_context(|| format!("cannot write {}", path.display()))?;
-            }
-        }
-        Cmd::Camera { camera, json } => {
-            use citrus_robot::realsense::Recording;
-            let rec = Recording::open(&camera).context("--camera")?;
-            let summary = rec.summary().context("--camera")?;
-            let text = serde_json::to_string_pretty(&summary)?;
-            println!("{text}");
-            if let Some(path) = json {
-                std::fs::write(&path, text + "\n")
-                    .with_context(|| format!("cannot write {}", path.display()))?;
-            }
-        }
+        _ => citrus_deploy::scenes::renderer(&robot)?,
+    };
+    let mut detector: Box<dyn FruitDetector> = match &a.weights {
+        Some(w) => model_detector(w, a.conf, a.imgsz, device)?,
+        None => Box::new(GroundTruthDetector::new(
+            &robot.cfg.simulation,
+            a.seed ^ 0x5eed,
+        )),
+    };
+    let opts = TrialOptions {
+        seed: a.seed,
+        n_fruits: fruits,
+        max_scenes,
+    };
+    let report = run_trial(&robot, &opts, detector.as_mut(), &mut render)?;
+    print!("{}", report.summary());
+    if let Some(path) = &a.json {
+        std::fs::write(path, serde_json::to_string_pretty(&report)?)
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        eprintln!("report written to {}", path.display());
+    }
+    if report.n_fruits == 0 {
+        return Err(anyhow::Error::new(cli::Failed(format!(
+            "no target fruit in {} scenes: the trial has nothing to report",
+            report.scenes
+        ))));
+    }
+    if report.n_fruits < fruits {
+        eprintln!(
+            "warning: only {} of the {fruits} target fruit asked for (--fruits) were \
+             seen in {} scenes (--max-scenes {max_scenes}); every rate is over those {}",
+            report.n_fruits, report.scenes, report.n_fruits
+        );
     }
     Ok(())
+}
+
+/// `deploy aubo-sim`: serves the configured arm over the AUBO RPC protocol until killed.
+fn aubo_sim(a: AuboSimArgs, config: &Path) -> Result<()> {
+    use citrus_robot::aubo::sim::{SimOptions, SimServer};
+    float_in("--time-scale", a.time_scale, 0.0, 1000.0).map_err(cli::usage)?;
+    if a.time_scale <= 0.0 {
+        return Err(cli::usage(format!(
+            "--time-scale must be above 0, got {}",
+            a.time_scale
+        )));
+    }
+    // The served arm is the configured one: its joint limits, floor and home pose.
+    let robot = load_robot(config)?;
+    let opts = SimOptions {
+        kin: robot.kin.clone(),
+        min_flange_z: robot.cfg.arm.min_flange_z_m,
+        start: robot.cfg.arm.home_joints,
+        user: a.user,
+        password: a.password,
+        robot_name: a.robot_name,
+        time_scale: a.time_scale,
+        log_frames: a.log_frames,
+    };
+    let server = SimServer::start(&a.listen, opts).with_context(|| "aubo-sim --listen")?;
+    {
+        use std::io::Write;
+        let mut out = std::io::stdout().lock();
+        writeln!(out, "listening on {}", server.addr())?;
+        out.flush()?;
+    }
+    server.wait();
+    Ok(())
+}
+
+/// `deploy run`: the field loop over a recording, stopped by SIGINT.
+fn field_run(a: RunArgs, config: &Path, device: Option<&str>) -> Result<()> {
+    let mut robot = load_robot(config)?;
+    let detector = match &a.weights {
+        Some(w) => Some(model_detector(w, a.conf, a.imgsz, device)?),
+        None => None,
+    };
+    // SIGINT: the loop stops before the next command, a running AUBO move stops at
+    // once; a second SIGINT ends the process.
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let flag = stop.clone();
+    ctrlc::set_handler(move || {
+        if flag.swap(true, std::sync::atomic::Ordering::SeqCst) {
+            std::process::exit(130);
+        }
+    })
+    .context("cannot install the SIGINT handler")?;
+    let opts = citrus_robot::field::RunOptions {
+        dry_run: a.dry_run,
+        stop: Some(stop),
+    };
+    let login = (a.aubo_user.as_str(), a.aubo_password.as_str());
+    let summary = run_field(
+        &mut robot,
+        &a.camera,
+        a.camera_truth.as_deref(),
+        &a.arm,
+        &a.claw,
+        detector,
+        opts,
+        login,
+        a.baud,
+        a.seed,
+    )?;
+    let text = serde_json::to_string(&summary)?;
+    eprintln!("{text}");
+    if let Some(path) = &a.json {
+        std::fs::write(path, text + "\n")
+            .with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    Ok(())
+}
+
+/// `deploy camera`: a recording at a glance.
+fn camera(a: CameraArgs) -> Result<()> {
+    let rec = Recording::open(&a.camera).context("--camera")?;
+    let summary = rec.summary().context("--camera")?;
+    let text = serde_json::to_string_pretty(&summary)?;
+    println!("{text}");
+    if let Some(path) = &a.json {
+        std::fs::write(path, text + "\n")
+            .with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn arm_and_claw_specs_parse_or_say_what_they_expect() {
+        assert_eq!(ArmSpec::parse("sim"), Ok(ArmSpec::Sim));
+        assert_eq!(
+            ArmSpec::parse("aubo://10.0.0.2:30004"),
+            Ok(ArmSpec::Aubo("10.0.0.2:30004".into()))
+        );
+        for bad in ["", "aubo://", "ur5://x", "SIM"] {
+            assert_eq!(
+                ArmSpec::parse(bad),
+                Err("expected sim or aubo://HOST:PORT".into()),
+                "{bad}"
+            );
+        }
+        assert_eq!(ClawSpec::parse("sim"), Ok(ClawSpec::Sim));
+        assert_eq!(
+            ClawSpec::parse("serial:/dev/ttyUSB0"),
+            Ok(ClawSpec::Serial("/dev/ttyUSB0".into()))
+        );
+        for bad in ["", "serial:", "usb:/dev/x"] {
+            assert_eq!(
+                ClawSpec::parse(bad),
+                Err("expected sim or serial:PATH".into()),
+                "{bad}"
+            );
+        }
+    }
 }

@@ -214,14 +214,14 @@ impl Rig {
             *o = sim.joint_offset_rad * gaussian(rng);
         }
         let start = robot.cfg.arm.home_joints;
-        let mut arm_sim = SimArm::new(
+        let arm_sim = SimArm::new(
             robot.kin.clone(),
             start,
             offsets,
             sim.joint_noise_rad,
+            robot.pick.min_flange_z,
             rng.random(),
         )?;
-        arm_sim.min_flange_z = robot.pick.min_flange_z;
         // The offsets shift the true pose; the encoders read `start`.
         let basket_flange = robot.kin.fk(&robot.pick.basket_joints);
         let world = Rc::new(RefCell::new(World {

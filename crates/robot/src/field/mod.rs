@@ -14,6 +14,7 @@ pub mod aubo_arm;
 
 use nalgebra::Point3;
 use serde::Serialize;
+use std::collections::BTreeMap;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
@@ -21,10 +22,11 @@ use std::time::Instant;
 use super::arm::{Arm, ArmError};
 use super::claw::{ClawController, ClawError, ClawHardware, Stepper};
 use super::config::Robot;
-use super::localization::localize;
+use super::joints::Joints;
+use super::localization::{FruitLocation, LocalizationError, localize};
 use super::order::{Candidate, order};
-use super::perception::{Frame, FruitDetector};
-use super::pick::{PickError, PickOutcome, execute_pick, move_to, plan_pick};
+use super::perception::{Frame, FruitBox, FruitDetector};
+use super::pick::{PickError, PickOutcome, PickPlan, execute_pick, move_to, plan_pick};
 
 /// Milliseconds spent in each stage.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
@@ -147,6 +149,93 @@ fn link_failure(e: &PickError) -> bool {
     )
 }
 
+/// Each detection localized in the camera frame (or why not).
+fn localize_all(
+    robot: &Robot,
+    dets: &[FruitBox],
+    frame: &Frame,
+) -> Vec<Result<FruitLocation, LocalizationError>> {
+    let (k, cfg) = (&robot.intrinsics, &robot.cfg.localization);
+    dets.iter()
+        .map(|d| localize(d.bbox, &frame.depth, k, cfg))
+        .collect()
+}
+
+/// Frames per second of perception, localization and ordering together (0 before any).
+fn perception_fps(sum: &RunSummary) -> f64 {
+    let per = sum.totals.perceive_ms + sum.totals.localize_ms + sum.totals.order_ms;
+    if per > 0.0 {
+        sum.frames as f64 / (per / 1e3)
+    } else {
+        0.0
+    }
+}
+
+/// Each localized fruit in the base frame, with its grasp joints where a pick plans from
+/// `here`, and why not where it does not (by detection index).
+fn candidates(
+    robot: &Robot,
+    locs: &[Result<FruitLocation, LocalizationError>],
+    here: &Joints,
+) -> (Vec<Candidate>, BTreeMap<usize, String>) {
+    let cam = robot.hand_eye.camera_to_base(&robot.kin.fk(here));
+    let mut cands = Vec::new();
+    let mut why = BTreeMap::new();
+    for (d, l) in locs.iter().enumerate() {
+        if let Ok(l) = l {
+            let p = (cam * Point3::from(l.centre() * 1e-3)).coords;
+            let q = plan_pick(&robot.kin, &robot.pick, &p, here)
+                .map_err(|e| why.insert(d, e.to_string()))
+                .ok()
+                .map(|plan| plan.grasp_joints());
+            cands.push(Candidate {
+                id: d,
+                position: p,
+                grasp_joints: q,
+            });
+        }
+    }
+    (cands, why)
+}
+
+/// Executes one planned pick (or, dry, only names it): `(outcome, reason, link lost)`. A
+/// refused move or a claw fault releases and goes back over the basket before the next
+/// fruit; a link failure on the way is a lost link.
+fn attempt<A: Arm, H: ClawHardware>(
+    robot: &Robot,
+    arm: &mut A,
+    claw: &mut ClawController<H>,
+    plan: &PickPlan,
+    opts: &RunOptions,
+) -> (&'static str, Option<String>, bool) {
+    if opts.dry_run {
+        return ("planned", None, false);
+    }
+    match execute_pick(arm, claw, &robot.kin, &robot.pick, plan) {
+        Ok(PickOutcome::Picked { .. }) => ("picked", None, false),
+        Ok(PickOutcome::GraspFailed { reason }) => ("grasp_failed", Some(reason), false),
+        Ok(PickOutcome::Dropped) => (
+            "dropped",
+            Some("fruit lost before the basket".into()),
+            false,
+        ),
+        Err(e) if opts.stopped() => ("interrupted", Some(e.to_string()), true),
+        Err(e) if link_failure(&e) => ("link_lost", Some(e.to_string()), true),
+        Err(e) => {
+            let mut reason = format!("fault: {e}");
+            let back = claw.release().map_err(PickError::from).and_then(|_| {
+                move_to(arm, &robot.kin, &robot.pick, &robot.pick.basket_joints)
+                    .map_err(PickError::from)
+            });
+            let lost = back.as_ref().is_err_and(link_failure);
+            if let Err(b) = back {
+                reason.push_str(&format!("; recovery failed: {b}"));
+            }
+            (if lost { "link_lost" } else { "fault" }, Some(reason), lost)
+        }
+    }
+}
+
 /// Runs the loop over `frames(i)` (`None`: no more frames), writing each fruit's line
 /// through `emit` as soon as it is known.
 pub fn run<A: Arm, H: ClawHardware>(
@@ -187,37 +276,11 @@ pub fn run<A: Arm, H: ClawHardware>(
             ..StageTimes::default()
         };
         let t = Instant::now();
-        let locs: Vec<_> = dets
-            .iter()
-            .map(|d| {
-                localize(
-                    d.bbox,
-                    &frame.depth,
-                    &robot.intrinsics,
-                    &robot.cfg.localization,
-                )
-            })
-            .collect();
+        let locs = localize_all(robot, &dets, &frame);
         st.localize_ms = ms(t);
         let t = Instant::now();
         let here = arm.joints();
-        let cam = robot.hand_eye.camera_to_base(&robot.kin.fk(&here));
-        let mut cands = Vec::new();
-        let mut why = std::collections::BTreeMap::new();
-        for (d, l) in locs.iter().enumerate() {
-            if let Ok(l) = l {
-                let p = (cam * Point3::from(l.centre() * 1e-3)).coords;
-                let q = plan_pick(&robot.kin, &robot.pick, &p, &here)
-                    .map_err(|e| why.insert(d, e.to_string()))
-                    .ok()
-                    .map(|plan| plan.grasp_joints());
-                cands.push(Candidate {
-                    id: d,
-                    position: p,
-                    grasp_joints: q,
-                });
-            }
-        }
+        let (cands, why) = candidates(robot, &locs, &here);
         let ord = order(&cands, &here, robot.cfg.order, &robot.kin.limits);
         st.order_ms = ms(t);
         sum.totals.perceive_ms += st.perceive_ms;
@@ -269,37 +332,7 @@ pub fn run<A: Arm, H: ClawHardware>(
                     continue;
                 }
             };
-            let (outcome, reason, lost) = if opts.dry_run {
-                ("planned", None, false)
-            } else {
-                match execute_pick(arm, claw, &robot.kin, &robot.pick, &plan) {
-                    Ok(PickOutcome::Picked { .. }) => ("picked", None, false),
-                    Ok(PickOutcome::GraspFailed { reason }) => {
-                        ("grasp_failed", Some(reason), false)
-                    }
-                    Ok(PickOutcome::Dropped) => (
-                        "dropped",
-                        Some("fruit lost before the basket".into()),
-                        false,
-                    ),
-                    Err(e) if opts.stopped() => ("interrupted", Some(e.to_string()), true),
-                    Err(e) if link_failure(&e) => ("link_lost", Some(e.to_string()), true),
-                    Err(e) => {
-                        // A refused move or a claw fault: release and go back over the basket
-                        // before the next fruit; a link failure on the way stops the loop.
-                        let mut reason = format!("fault: {e}");
-                        let back = claw.release().map_err(PickError::from).and_then(|_| {
-                            move_to(arm, &robot.kin, &robot.pick, &robot.pick.basket_joints)
-                                .map_err(PickError::from)
-                        });
-                        let lost = back.as_ref().is_err_and(link_failure);
-                        if let Err(b) = back {
-                            reason.push_str(&format!("; recovery failed: {b}"));
-                        }
-                        (if lost { "link_lost" } else { "fault" }, Some(reason), lost)
-                    }
-                }
-            };
+            let (outcome, reason, lost) = attempt(robot, arm, claw, &plan, &opts);
             let mut l = line(d, outcome, reason.clone());
             l.plan_s = Some(plan.duration_s);
             l.timings.pick_ms = ms(t);
@@ -318,12 +351,7 @@ pub fn run<A: Arm, H: ClawHardware>(
         sum.frames += 1;
         index += 1;
     }
-    let per = sum.totals.perceive_ms + sum.totals.localize_ms + sum.totals.order_ms;
-    sum.perception_fps = if per > 0.0 {
-        sum.frames as f64 / (per / 1e3)
-    } else {
-        0.0
-    };
+    sum.perception_fps = perception_fps(&sum);
     Ok(sum)
 }
 
