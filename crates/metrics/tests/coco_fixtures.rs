@@ -4,9 +4,9 @@
 
 use std::path::{Path, PathBuf};
 
-use citrus_train::metrics::coco::STAT_KEYS;
-use citrus_train::metrics::coco_json::evaluate_files;
-use citrus_train::metrics::{CocoParams, CocoStats};
+use citrus_metrics::coco::STAT_KEYS;
+use citrus_metrics::coco_json::evaluate_files;
+use citrus_metrics::{CocoParams, CocoStats};
 
 fn fixtures_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/coco")

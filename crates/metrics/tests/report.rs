@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use citrus_train::metrics::{Detection, Evaluator, GroundTruth, write_report};
+use citrus_metrics::{Detection, Evaluator, GroundTruth, write_report};
 
 /// Small deterministic generator (no dependency on rand's stream stability).
 struct Lcg(u64);

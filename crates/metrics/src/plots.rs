@@ -9,13 +9,22 @@
 use std::path::Path;
 use std::sync::Once;
 
-use anyhow::{Context, Result, anyhow, bail};
+use citrus_core::fs::read_input_string;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 use plotters::style::{FontStyle, register_font};
 
 pub use plotters::style::RGBColor;
+
+use crate::MetricsError;
+
+/// Largest results.csv read (one short row per epoch: a few hundred kB at most).
+pub const MAX_RESULTS_CSV_BYTES: u64 = 64 << 20;
+
+/// What the drawing code returns: plotters' error as text (its type borrows the backend);
+/// [`render_png`] names the file.
+type Drawn = Result<(), String>;
 
 const FONT: &str = "sans-serif";
 
@@ -46,21 +55,32 @@ fn ensure_fonts() {
 fn render_png(
     path: &Path,
     (w, h): (u32, u32),
-    draw: impl FnOnce(&DrawingArea<BitMapBackend<'_>, Shift>) -> Result<()>,
-) -> Result<()> {
+    draw: impl FnOnce(&DrawingArea<BitMapBackend<'_>, Shift>) -> Drawn,
+) -> Result<(), MetricsError> {
     ensure_fonts();
     let mut buf = vec![255u8; (w * h * 3) as usize];
-    {
+    (|| {
         let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
-        root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
+        root.fill(&WHITE).map_err(|e| e.to_string())?;
         draw(&root)?;
-        root.present().map_err(|e| anyhow!("{e}"))?;
-    }
+        root.present().map_err(|e| e.to_string())
+    })()
+    .map_err(|msg| MetricsError::Draw {
+        path: path.to_path_buf(),
+        msg,
+    })?;
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        std::fs::create_dir_all(dir).map_err(|source| MetricsError::CreateDir {
+            path: dir.to_path_buf(),
+            source,
+        })?;
     }
-    image::save_buffer(path, &buf, w, h, image::ExtendedColorType::Rgb8)
-        .with_context(|| format!("writing {}", path.display()))
+    image::save_buffer(path, &buf, w, h, image::ExtendedColorType::Rgb8).map_err(|source| {
+        MetricsError::Png {
+            path: path.to_path_buf(),
+            source,
+        }
+    })
 }
 
 /// Where the legend goes.
@@ -162,8 +182,8 @@ fn draw_lines(
     spec: &LinePlot,
     lines: &[Line],
     title_size: u32,
-) -> Result<()> {
-    let e = |e: DrawingAreaErrorKind<_>| anyhow!("{e}");
+) -> Drawn {
+    let e = |e: DrawingAreaErrorKind<_>| e.to_string();
     let x_range = spec
         .x_range
         .unwrap_or_else(|| fit_range(lines.iter().flat_map(|l| l.points.iter().map(|p| p.0))));
@@ -229,7 +249,11 @@ fn draw_lines(
 }
 
 /// Plot lines with full control over layout.
-pub fn line_plot_with(path: impl AsRef<Path>, spec: &LinePlot, lines: &[Line]) -> Result<()> {
+pub fn line_plot_with(
+    path: impl AsRef<Path>,
+    spec: &LinePlot,
+    lines: &[Line],
+) -> Result<(), MetricsError> {
     render_png(path.as_ref(), spec.size, |root| {
         draw_lines(root, spec, lines, 26)
     })
@@ -242,7 +266,7 @@ pub fn line_plot<S: AsRef<str>>(
     title: &str,
     x_label: &str,
     series: &[(S, Vec<(f64, f64)>)],
-) -> Result<()> {
+) -> Result<(), MetricsError> {
     let lines: Vec<Line> = series
         .iter()
         .enumerate()
@@ -265,28 +289,34 @@ pub struct ResultsTable {
     pub rows: Vec<Vec<f64>>,
 }
 
-/// Parse a results.csv: a header row whose first column is `epoch`, then one
-/// row per epoch. Cells are trimmed (ultralytics pads them with spaces).
-pub fn parse_results_csv(text: &str) -> Result<ResultsTable> {
+/// Parse a results.csv (`text`, named `path` in errors): a header row whose first column
+/// is `epoch`, then one row per epoch. Cells are trimmed (ultralytics pads them with spaces).
+pub fn parse_results_csv(path: &Path, text: &str) -> Result<ResultsTable, MetricsError> {
+    let invalid = |msg: String| MetricsError::Invalid {
+        path: path.to_path_buf(),
+        msg,
+    };
     let mut lines = text.lines().filter(|l| !l.trim().is_empty());
-    let header = lines.next().context("empty results.csv (no header row)")?;
+    let header = lines
+        .next()
+        .ok_or_else(|| invalid("empty results.csv (no header row)".into()))?;
     let columns: Vec<String> = header.split(',').map(|c| c.trim().to_string()).collect();
     if columns.first().map(String::as_str) != Some("epoch") {
-        bail!(
+        return Err(invalid(format!(
             "results.csv header must start with `epoch`, got `{}`",
             columns.first().map(String::as_str).unwrap_or("")
-        );
+        )));
     }
     let mut rows = Vec::new();
     for (n, line) in lines.enumerate() {
         let cells: Vec<&str> = line.split(',').collect();
         if cells.len() != columns.len() {
-            bail!(
+            return Err(invalid(format!(
                 "results.csv row {} has {} cells, header has {}",
                 n + 2,
                 cells.len(),
                 columns.len()
-            );
+            )));
         }
         rows.push(
             cells
@@ -332,8 +362,8 @@ fn draw_panel(
     name: &str,
     points: &[(f64, f64)],
     smooth: &[(f64, f64)],
-) -> Result<()> {
-    let e = |e: DrawingAreaErrorKind<_>| anyhow!("{e}");
+) -> Drawn {
+    let e = |e: DrawingAreaErrorKind<_>| e.to_string();
     let xr = fit_range(points.iter().map(|p| p.0));
     let yr = fit_range(points.iter().map(|p| p.1));
     let mut chart = ChartBuilder::on(area)
@@ -376,15 +406,19 @@ fn draw_panel(
 
 /// Plot every column of a results.csv against `epoch`, one small panel each
 /// (5 per row), with the values as dots and line and a smoothed dotted line.
-pub fn results_grid(csv_path: impl AsRef<Path>, png_path: impl AsRef<Path>) -> Result<()> {
+pub fn results_grid(
+    csv_path: impl AsRef<Path>,
+    png_path: impl AsRef<Path>,
+) -> Result<(), MetricsError> {
     let csv_path = csv_path.as_ref();
-    let text = std::fs::read_to_string(csv_path)
-        .with_context(|| format!("reading {}", csv_path.display()))?;
-    let table =
-        parse_results_csv(&text).with_context(|| format!("parsing {}", csv_path.display()))?;
+    let text = read_input_string(csv_path, MAX_RESULTS_CSV_BYTES)?;
+    let table = parse_results_csv(csv_path, &text)?;
     let panels = table.columns.len() - 1;
     if panels == 0 {
-        bail!("{}: no metric columns besides epoch", csv_path.display());
+        return Err(MetricsError::Invalid {
+            path: csv_path.to_path_buf(),
+            msg: "no metric columns besides epoch".into(),
+        });
     }
     let ncols = panels.min(5);
     let nrows = panels.div_ceil(ncols);
@@ -429,10 +463,14 @@ pub fn confusion_matrix_plot(
     title: &str,
     values: &[Vec<f64>],
     labels: &[String],
-) -> Result<()> {
+) -> Result<(), MetricsError> {
+    let path = path.as_ref();
     let n = values.len();
     if n == 0 || labels.len() != n || values.iter().any(|r| r.len() != n) {
-        bail!("confusion matrix must be square with one label per row");
+        return Err(MetricsError::Invalid {
+            path: path.to_path_buf(),
+            msg: "confusion matrix must be square with one label per row".into(),
+        });
     }
     let cell = (640 / n as u32).clamp(24, 140);
     let grid = cell * n as u32;
@@ -443,8 +481,8 @@ pub fn confusion_matrix_plot(
     let top = 70u32;
     let bottom = 150u32;
     let size = (width, top + grid + bottom);
-    render_png(path.as_ref(), size, |root| {
-        let e = |e: DrawingAreaErrorKind<_>| anyhow!("{e}");
+    render_png(path, size, |root| {
+        let e = |e: DrawingAreaErrorKind<_>| e.to_string();
         let title_style =
             TextStyle::from((FONT, 24).into_font()).pos(Pos::new(HPos::Center, VPos::Top));
         root.draw_text(title, &title_style, (size.0 as i32 / 2, 18))
@@ -555,21 +593,44 @@ mod tests {
     #[test]
     fn results_csv_parsing_and_grid() {
         let csv = "epoch, train/box_loss, metrics/mAP50(B)\n1, 2.0, 0.1\n2, 1.5,\n3, 1.2, 0.3\n";
-        let t = parse_results_csv(csv).unwrap();
+        let t = parse_results_csv(Path::new("results.csv"), csv).unwrap();
         assert_eq!(
             t.columns,
             vec!["epoch", "train/box_loss", "metrics/mAP50(B)"]
         );
         assert_eq!(t.rows.len(), 3);
         assert!(t.rows[1][2].is_nan());
-        assert!(parse_results_csv("loss,epoch\n1,2\n").is_err());
-        assert!(parse_results_csv("epoch,a\n1,2,3\n").is_err());
+        let e = parse_results_csv(Path::new("r.csv"), "loss,epoch\n1,2\n").unwrap_err();
+        assert!(
+            e.to_string().starts_with("r.csv: results.csv header"),
+            "{e}"
+        );
+        let e = parse_results_csv(Path::new("r.csv"), "epoch,a\n1,2,3\n").unwrap_err();
+        assert!(e.to_string().contains("row 2 has 3 cells"), "{e}");
         let c = tmp("results.csv");
         std::fs::write(&c, csv).unwrap();
         let p = tmp("results.png");
         results_grid(&c, &p).unwrap();
         let img = image::open(&p).unwrap();
         assert_eq!((img.width(), img.height()), (800, 320));
+    }
+
+    #[test]
+    fn results_grid_errors_name_the_csv() {
+        let c = tmp("epoch_only.csv");
+        std::fs::write(&c, "epoch\n1\n").unwrap();
+        let e = results_grid(&c, tmp("x.png")).unwrap_err().to_string();
+        assert!(
+            e.ends_with("epoch_only.csv: no metric columns besides epoch"),
+            "{e}"
+        );
+        let e = results_grid(tmp("missing.csv"), tmp("x.png"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.starts_with("cannot read ") && e.contains("missing.csv"),
+            "{e}"
+        );
     }
 
     #[test]
@@ -609,6 +670,11 @@ mod tests {
         let labels = vec!["orange".to_string(), "background".to_string()];
         confusion_matrix_plot(&p, "Confusion Matrix", &v, &labels).unwrap();
         assert!(dark_pixels(&p) > 200);
-        assert!(confusion_matrix_plot(&p, "x", &v, &labels[..1]).is_err());
+        let e = confusion_matrix_plot(&p, "x", &v, &labels[..1]).unwrap_err();
+        assert!(
+            e.to_string()
+                .contains("cm.png: confusion matrix must be square"),
+            "{e}"
+        );
     }
 }

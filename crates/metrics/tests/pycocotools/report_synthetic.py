@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Reference values of crates/train/tests/report.rs: its synthetic two-class validation set
+"""Reference values of crates/metrics/tests/report.rs: its synthetic two-class validation set
 (the same LCG, the same f32 roundings) evaluated by pycocotools' COCOeval (the 12 numbers)
 and by ultralytics' `ap_per_class` rules for P/R/F1 at the best smoothed-F1 confidence
 (written out below, on COCOeval's IoU-0.5 matches, as citrus' metrics/ap.rs documents).
@@ -7,7 +7,7 @@ and by ultralytics' `ap_per_class` rules for P/R/F1 at the best smoothed-F1 conf
 Not part of CI (report.rs holds the printed values). To rerun:
 
     pip install pycocotools numpy
-    python3 crates/train/tests/pycocotools/report_synthetic.py   # writes gt.json, dt.json here
+    python3 crates/metrics/tests/pycocotools/report_synthetic.py   # writes gt.json, dt.json here
 """
 import json, numpy as np
 M=2**64

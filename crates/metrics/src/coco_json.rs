@@ -9,28 +9,31 @@
 //! Stricter than pycocotools (which crashes or silently drops these): unknown
 //! image or category ids, negative or non-finite sizes and non-finite scores are
 //! errors naming the file and the entry. A gt without `area` (pycocotools raises
-//! KeyError) falls back to its bbox `w * h`.
+//! KeyError) falls back to its bbox `w * h`. Files are read through
+//! [`citrus_core::fs::read_input`]: a FIFO, device or folder is refused before it is opened,
+//! so `--coco-gt /some/fifo` fails instead of blocking.
 
 use std::collections::HashMap;
 use std::fmt;
 use std::path::{Path, PathBuf};
 
+use citrus_core::fs::{FsError, read_input};
 use serde::Deserialize;
 use serde_json::Value;
 
-use super::coco::{CocoDt, CocoEval, CocoGt, CocoImage, CocoParams, evaluate};
+use crate::coco::{CocoDt, CocoEval, CocoGt, CocoImage, CocoParams, evaluate};
+
+/// Largest COCO JSON file read: COCO's own `instances_train2017.json` is 448 MB, and
+/// serde_json holds a file in memory a few times over while parsing it.
+pub const MAX_COCO_JSON_BYTES: u64 = 1 << 30;
 
 /// Why a COCO JSON pair could not be loaded; every variant names the file.
 #[derive(Debug, thiserror::Error)]
 pub enum CocoJsonError {
-    /// The file could not be read.
-    #[error("{}: cannot read: {source}", path.display())]
-    Io {
-        /// The file.
-        path: PathBuf,
-        /// The read error.
-        source: std::io::Error,
-    },
+    /// The file was refused (not a regular file, over [`MAX_COCO_JSON_BYTES`]) or could not
+    /// be read; the [`FsError`] names it.
+    #[error(transparent)]
+    Read(#[from] FsError),
     /// The file is not JSON of the expected shape.
     #[error("{}: not a valid COCO {what} file: {source}", path.display())]
     Parse {
@@ -140,13 +143,6 @@ fn invalid(path: &Path, msg: String) -> CocoJsonError {
     }
 }
 
-fn read(path: &Path) -> Result<String, CocoJsonError> {
-    std::fs::read_to_string(path).map_err(|source| CocoJsonError::Io {
-        path: path.to_path_buf(),
-        source,
-    })
-}
-
 /// Check a COCO `[x, y, w, h]`.
 fn check_bbox(path: &Path, what: &str, bbox: &[f64]) -> Result<[f64; 4], CocoJsonError> {
     let b: [f64; 4] = bbox.try_into().map_err(|_| {
@@ -183,23 +179,24 @@ fn truthy(v: &Value) -> bool {
 }
 
 /// Load ground truth from `gt_text` (named `gt_path` in errors) and detections
-/// from `dt_text` (named `dt_path`).
+/// from `dt_text` (named `dt_path`); both are JSON bytes (UTF-8, as JSON requires).
 pub fn parse_dataset(
     gt_path: &Path,
-    gt_text: &str,
+    gt_text: &[u8],
     dt_path: &Path,
-    dt_text: &str,
+    dt_text: &[u8],
 ) -> Result<CocoDataset, CocoJsonError> {
-    let gt: GtFile = serde_json::from_str(gt_text).map_err(|source| CocoJsonError::Parse {
+    let gt: GtFile = serde_json::from_slice(gt_text).map_err(|source| CocoJsonError::Parse {
         path: gt_path.to_path_buf(),
         what: "ground-truth (object with images, annotations, categories)",
         source,
     })?;
-    let dts: Vec<DtAnn> = serde_json::from_str(dt_text).map_err(|source| CocoJsonError::Parse {
-        path: dt_path.to_path_buf(),
-        what: "results (list of {image_id, category_id, bbox, score})",
-        source,
-    })?;
+    let dts: Vec<DtAnn> =
+        serde_json::from_slice(dt_text).map_err(|source| CocoJsonError::Parse {
+            path: dt_path.to_path_buf(),
+            what: "results (list of {image_id, category_id, bbox, score})",
+            source,
+        })?;
     let mut warnings = Vec::new();
 
     let mut image_ids: Vec<ImageId> = gt.images.iter().map(|i| i.id.clone()).collect();
@@ -316,10 +313,11 @@ pub fn parse_dataset(
     })
 }
 
-/// Read and validate a COCO ground-truth file and a results file.
+/// Read and validate a COCO ground-truth file and a results file (regular files of at most
+/// [`MAX_COCO_JSON_BYTES`]).
 pub fn load_dataset(gt_path: &Path, dt_path: &Path) -> Result<CocoDataset, CocoJsonError> {
-    let gt_text = read(gt_path)?;
-    let dt_text = read(dt_path)?;
+    let gt_text = read_input(gt_path, MAX_COCO_JSON_BYTES)?;
+    let dt_text = read_input(dt_path, MAX_COCO_JSON_BYTES)?;
     parse_dataset(gt_path, &gt_text, dt_path, &dt_text)
 }
 
@@ -342,7 +340,12 @@ mod tests {
     }"#;
 
     fn parse(gt: &str, dt: &str) -> Result<CocoDataset, CocoJsonError> {
-        parse_dataset(Path::new("gt.json"), gt, Path::new("dt.json"), dt)
+        parse_dataset(
+            Path::new("gt.json"),
+            gt.as_bytes(),
+            Path::new("dt.json"),
+            dt.as_bytes(),
+        )
     }
 
     #[test]

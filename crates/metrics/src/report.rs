@@ -5,13 +5,12 @@
 use std::fmt::Write as _;
 use std::path::Path;
 
-use anyhow::{Context, Result, bail};
 use serde_json::Value;
 
-use super::Summary;
-use super::ap::smooth;
-use super::coco::CocoParams;
-use super::plots::{self, Legend, Line, LinePlot, PALETTE, RGBColor};
+use crate::ap::smooth;
+use crate::coco::CocoParams;
+use crate::plots::{self, Legend, Line, LinePlot, PALETTE, RGBColor};
+use crate::{MetricsError, Summary};
 
 /// ultralytics stops drawing per-class lines (draws them grey) from 21 classes.
 const MAX_LEGEND_CLASSES: usize = 20;
@@ -73,26 +72,36 @@ struct MetricsFile<'a> {
 
 /// `metrics.json`: the summary (without curves) in field order, `fitness`, then
 /// the fields of `extra` (a JSON object, or null).
-pub fn metrics_json(summary: &Summary, extra: &Value) -> Result<String> {
+pub fn metrics_json(summary: &Summary, extra: &Value) -> Result<String, MetricsError> {
     let empty = serde_json::Map::new();
     let extra = match extra {
         Value::Null => &empty,
         Value::Object(m) => m,
-        other => bail!("extra report fields must be a JSON object, got {other}"),
+        other => {
+            return Err(MetricsError::ExtraFields(format!(
+                "extra report fields must be a JSON object, got {other}"
+            )));
+        }
     };
-    let own = serde_json::to_value(summary)?;
+    let json = |source| MetricsError::Json {
+        what: "the metrics",
+        source,
+    };
+    let own = serde_json::to_value(summary).map_err(json)?;
     if let Some(k) = extra
         .keys()
         .find(|k| k.as_str() == "fitness" || own.get(k.as_str()).is_some())
     {
-        bail!("extra report field `{k}` would overwrite a metric of the same name");
+        return Err(MetricsError::ExtraFields(format!(
+            "extra report field `{k}` would overwrite a metric of the same name"
+        )));
     }
     let file = MetricsFile {
         summary,
         fitness: summary.fitness(),
         extra,
     };
-    Ok(serde_json::to_string_pretty(&file)? + "\n")
+    Ok(serde_json::to_string_pretty(&file).map_err(json)? + "\n")
 }
 
 fn class_color(i: usize, n: usize) -> RGBColor {
@@ -104,15 +113,24 @@ fn class_color(i: usize, n: usize) -> RGBColor {
 }
 
 /// Write the report files into `dir` (created if missing).
-pub fn write_report(dir: impl AsRef<Path>, summary: &Summary, extra: &Value) -> Result<()> {
+pub fn write_report(
+    dir: impl AsRef<Path>,
+    summary: &Summary,
+    extra: &Value,
+) -> Result<(), MetricsError> {
     let dir = dir.as_ref();
-    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    std::fs::create_dir_all(dir).map_err(|source| MetricsError::CreateDir {
+        path: dir.to_path_buf(),
+        source,
+    })?;
     let json = metrics_json(summary, extra)?;
-    let path = dir.join("metrics.json");
-    std::fs::write(&path, json).with_context(|| format!("writing {}", path.display()))?;
-    let path = dir.join("metrics.txt");
-    std::fs::write(&path, format_table(summary))
-        .with_context(|| format!("writing {}", path.display()))?;
+    for (name, text) in [
+        ("metrics.json", json),
+        ("metrics.txt", format_table(summary)),
+    ] {
+        let path = dir.join(name);
+        std::fs::write(&path, text).map_err(|source| MetricsError::Write { path, source })?;
+    }
 
     let cc = &summary.curves.confidence;
     let n_with = cc.classes_with_gt.len();

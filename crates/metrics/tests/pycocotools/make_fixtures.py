@@ -1,13 +1,13 @@
 #!/usr/bin/env python3
 """Generate COCO GT/DT fixture pairs and pycocotools' summarize() values for
-crates/train/tests/coco_fixtures.rs.
+crates/metrics/tests/coco_fixtures.rs.
 
 Not part of CI (the Rust test only reads the JSON files written here). To
 regenerate:
 
     python3 -m venv /tmp/cocovenv
     /tmp/cocovenv/bin/pip install pycocotools numpy
-    /tmp/cocovenv/bin/python crates/train/tests/pycocotools/make_fixtures.py
+    /tmp/cocovenv/bin/python crates/metrics/tests/pycocotools/make_fixtures.py
 
 Each case is random but seeded, and mixes what COCOeval treats specially
 (each of these changes the numbers if handled differently; checked by

@@ -1,26 +1,39 @@
-//! Detection metrics for validation and the `eval` binary.
+//! citrus-metrics: the detection metrics of the workspace, without Burn.
+//!
+//! It owns the numbers every report and paper table is made of, so a metrics job (scoring a
+//! COCO results file, drawing a report) builds and runs without the model or tensor crates:
 //!
 //! - [`coco`]: the COCO (pycocotools `COCOeval`) matching and accumulation, the
-//!   only AP implementation; [`coco_json`] loads COCO JSON files into it.
+//!   only AP implementation; [`coco_json`] loads COCO JSON files into it, and
+//!   [`coco_files`] is the whole files-to-table job of `coco_eval` and `eval --coco-gt`.
 //! - [`ap`]: ultralytics-style P/R/F1 curves over confidence and the best-F1 point.
 //! - [`confusion`]: ultralytics-style confusion matrix.
 //! - [`Evaluator`]: per-image accumulator for the training loop, giving a [`Summary`].
 //! - [`report`]: `metrics.json`, `metrics.txt` and PNG plots; [`plots`]: the plots.
+//! - [`MetricsError`]: why a job failed, naming the file.
 //!
 //! Boxes here are plain `[f32; 4]` xyxy in pixels of the original image, so
-//! this module does not depend on the model or tensor crates.
+//! this crate does not depend on the model or tensor crates.
+
+#![forbid(unsafe_code)]
+#![warn(missing_docs)]
 
 pub mod ap;
 pub mod coco;
+pub mod coco_files;
 pub mod coco_json;
 pub mod confusion;
+mod error;
 pub mod plots;
 pub mod report;
 
 use serde::{Deserialize, Serialize};
 
 pub use coco::{CocoParams, CocoStats};
+pub use coco_files::evaluate_coco_files;
+pub use coco_json::CocoJsonError;
 pub use confusion::ConfusionMatrix;
+pub use error::MetricsError;
 pub use report::write_report;
 
 /// A predicted box, `[x1, y1, x2, y2]` in original-image pixels: the workspace's one
