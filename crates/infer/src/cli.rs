@@ -4,10 +4,10 @@
 use std::path::Path;
 use std::str::FromStr;
 
-use anyhow::{Result, bail};
 use citrus_model::checkpoint;
 use clap::Args;
 
+use crate::error::InferError;
 use crate::merge::{MatchMetric, MergeConfig, Postprocess};
 use crate::tiling::TileConfig;
 
@@ -77,27 +77,25 @@ impl FromStr for TileSide {
 }
 
 fn parse_postprocess(s: &str) -> Result<Postprocess, String> {
-    s.parse().map_err(|e: anyhow::Error| e.to_string())
+    s.parse().map_err(|e: InferError| e.to_string())
 }
 
 fn parse_metric(s: &str) -> Result<MatchMetric, String> {
-    s.parse().map_err(|e: anyhow::Error| e.to_string())
+    s.parse().map_err(|e: InferError| e.to_string())
 }
 
 impl TileArgs {
     /// The tile settings, or `None` without `--tile`; checked. `--tile auto` reads the
     /// tiling recorded in `weights` (an error naming the file when it records none).
-    pub fn config(&self, weights: &Path) -> Result<Option<TileConfig>> {
+    pub fn config(&self, weights: &Path) -> Result<Option<TileConfig>, InferError> {
         let base = match self.tile {
             None => return Ok(None),
             Some(TileSide::Px(px)) => TileConfig::new(px, 0.2),
             Some(TileSide::Auto) => {
                 let Some(h) = checkpoint::tiling_hint(weights)? else {
-                    bail!(
-                        "--tile auto: {} records no tiling (metadata {}); give --tile PX",
-                        weights.display(),
-                        checkpoint::TILING_KEY
-                    );
+                    return Err(InferError::NoTiling {
+                        path: weights.to_path_buf(),
+                    });
                 };
                 TileConfig::from_hint(&h)
             }

@@ -7,22 +7,27 @@
 //! - [`tiling`] and [`merge`]: the AC-YOLO paper's panorama mode (tiles with overlap, boxes
 //!   matched across tiles and merged, with SAHI's postprocesses).
 //! - [`draw`]: boxes and labels on the image; [`sources`]: what `predict` reads.
-//! - `cli` (feature `cli`): the panorama-mode flags shared by the binaries.
+//! - [`error`]: [`InferError`], the one error type of all of these.
+//! - `cli` (feature `cli`, default): the panorama-mode flags shared by the binaries, which
+//!   are here too (`predict`, `bench_predict`).
 //!
 //! Box geometry (IoU, IoS) is `citrus_core::geometry`; decoding and NMS are the model
 //! crate's.
 
+#![forbid(unsafe_code)]
 #![warn(missing_docs)]
 
 #[cfg(feature = "cli")]
 pub mod cli;
 pub mod draw;
+pub mod error;
 pub mod merge;
 pub mod predictor;
 pub mod sources;
 pub mod tiling;
 
 pub use citrus_core::Detection;
+pub use error::InferError;
 pub use merge::{MatchMetric, MergeConfig, Postprocess, merge};
 pub use predictor::{PredictConfig, Predictor, Timings, predict_tensor};
 pub use tiling::{ImageDetector, TileConfig, TiledResult, detect_image, detect_tiled};

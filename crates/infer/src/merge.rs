@@ -35,6 +35,8 @@ use citrus_core::Detection;
 use citrus_core::geometry::{ios, iou, union_box};
 use serde::{Deserialize, Serialize};
 
+use crate::error::InferError;
+
 /// How boxes are compared.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -46,12 +48,12 @@ pub enum MatchMetric {
 }
 
 impl std::str::FromStr for MatchMetric {
-    type Err = anyhow::Error;
-    fn from_str(s: &str) -> anyhow::Result<Self> {
+    type Err = InferError;
+    fn from_str(s: &str) -> Result<Self, InferError> {
         match s.to_ascii_lowercase().as_str() {
             "iou" => Ok(Self::Iou),
             "ios" => Ok(Self::Ios),
-            other => anyhow::bail!("unknown match metric '{other}' (use iou or ios)"),
+            other => Err(InferError::UnknownMetric(other.to_string())),
         }
     }
 }
@@ -69,13 +71,13 @@ pub enum Postprocess {
 }
 
 impl std::str::FromStr for Postprocess {
-    type Err = anyhow::Error;
-    fn from_str(s: &str) -> anyhow::Result<Self> {
+    type Err = InferError;
+    fn from_str(s: &str) -> Result<Self, InferError> {
         match s.to_ascii_lowercase().replace('_', "-").as_str() {
             "nms" => Ok(Self::Nms),
             "nmm" => Ok(Self::Nmm),
             "greedy-nmm" | "greedynmm" => Ok(Self::GreedyNmm),
-            other => anyhow::bail!("unknown merge '{other}' (use nms, nmm or greedy-nmm)"),
+            other => Err(InferError::UnknownMerge(other.to_string())),
         }
     }
 }
@@ -114,12 +116,10 @@ impl Default for MergeConfig {
 
 impl MergeConfig {
     /// Checks the threshold is in 0..=1.
-    pub fn validate(&self) -> anyhow::Result<()> {
-        anyhow::ensure!(
-            (0.0..=1.0).contains(&self.threshold),
-            "match threshold {} must be in 0..=1",
-            self.threshold
-        );
+    pub fn validate(&self) -> Result<(), InferError> {
+        if !(0.0..=1.0).contains(&self.threshold) {
+            return Err(InferError::MatchThreshold(self.threshold));
+        }
         Ok(())
     }
 }
@@ -469,8 +469,10 @@ mod tests {
         assert_eq!("IOS".parse::<MatchMetric>().unwrap(), MatchMetric::Ios);
         let e = "soft".parse::<Postprocess>().unwrap_err().to_string();
         assert!(e.contains("soft") && e.contains("greedy-nmm"), "{e}");
-        let mut c = MergeConfig::default();
-        c.threshold = 1.5;
+        let c = MergeConfig {
+            threshold: 1.5,
+            ..MergeConfig::default()
+        };
         assert!(c.validate().is_err());
     }
 }

@@ -5,7 +5,6 @@
 use std::path::Path;
 use std::time::Instant;
 
-use anyhow::{Context, Result, ensure};
 use burn::prelude::*;
 use citrus_core::Detection;
 use citrus_core::bounds::{self, MAX_IMGSZ};
@@ -15,6 +14,7 @@ use citrus_model::{Detector, checkpoint, decode, nms};
 use image::RgbImage;
 use serde::{Deserialize, Serialize};
 
+use crate::error::InferError;
 use crate::tiling::ImageDetector;
 
 /// Grey of the letterbox padding, as in training (YOLO's 114).
@@ -70,13 +70,14 @@ impl PredictConfig {
 
     /// Checks the thresholds (in `0..=1`), the box count (1 to 100,000) and that `imgsz` is a
     /// positive multiple of `stride` no larger than `MAX_IMGSZ`.
-    pub fn validate(&self, stride: u32) -> Result<()> {
+    pub fn validate(&self, stride: u32) -> Result<(), InferError> {
         bounds::in_range("imgsz", u64::from(self.imgsz), 1, MAX_IMGSZ)?;
-        ensure!(
-            self.imgsz % stride == 0,
-            "imgsz {} must be a positive multiple of the model's stride {stride}",
-            self.imgsz
-        );
+        if !self.imgsz.is_multiple_of(stride) {
+            return Err(InferError::Stride {
+                imgsz: self.imgsz,
+                stride,
+            });
+        }
         bounds::float_in("conf", f64::from(self.conf), 0.0, 1.0)?;
         bounds::float_in("iou", f64::from(self.iou), 0.0, 1.0)?;
         bounds::in_range("max_det", self.max_det, 1, 100_000)?;
@@ -179,7 +180,7 @@ pub struct Predictor {
 impl Predictor {
     /// Wraps a model (random init for benchmarks, or loaded elsewhere); `cfg` is checked
     /// against the model's stride.
-    pub fn new(model: Detector, cfg: PredictConfig, device: Device) -> Result<Self> {
+    pub fn new(model: Detector, cfg: PredictConfig, device: Device) -> Result<Self, InferError> {
         cfg.validate(model.max_stride() as u32)?;
         let names = (0..model.config.num_classes)
             .map(|i| format!("class{i}"))
@@ -195,33 +196,32 @@ impl Predictor {
 
     /// Loads a checkpoint written by `citrus_model::checkpoint::save` (class names from its
     /// metadata when present).
-    pub fn load(weights: &Path, cfg: PredictConfig, device: Device) -> Result<Self> {
+    pub fn load(weights: &Path, cfg: PredictConfig, device: Device) -> Result<Self, InferError> {
         let model = checkpoint::load(weights, &device)?;
         let mut p = Self::new(model, cfg, device)?;
         let meta = checkpoint::read_metadata(weights)?;
         if let Some(json) = meta.get(NAMES_KEY) {
-            let names: Vec<String> = serde_json::from_str(json).with_context(|| {
-                format!(
-                    "{}: metadata {NAMES_KEY} is not a JSON list of strings",
-                    weights.display()
-                )
-            })?;
+            let names: Vec<String> =
+                serde_json::from_str(json).map_err(|source| InferError::NamesNotJson {
+                    path: weights.to_path_buf(),
+                    source,
+                })?;
             p = p
                 .with_names(names)
-                .with_context(|| weights.display().to_string())?;
+                .map_err(|e| InferError::CheckpointNames {
+                    path: weights.to_path_buf(),
+                    source: Box::new(e),
+                })?;
         }
         Ok(p)
     }
 
     /// Sets the class names; there must be one per model class.
-    pub fn with_names(mut self, names: Vec<String>) -> Result<Self> {
-        ensure!(
-            names.len() == self.model.config.num_classes,
-            "{} class names ({}) for a model of {} classes",
-            names.len(),
-            names.join(", "),
-            self.model.config.num_classes
-        );
+    pub fn with_names(mut self, names: Vec<String>) -> Result<Self, InferError> {
+        let classes = self.model.config.num_classes;
+        if names.len() != classes {
+            return Err(InferError::NameCount { names, classes });
+        }
         self.names = names;
         Ok(self)
     }
@@ -262,7 +262,7 @@ impl Predictor {
     }
 
     /// Detects one image; boxes xyxy in its pixels, best first.
-    pub fn predict(&mut self, img: &RgbImage) -> Result<Vec<Detection>> {
+    pub fn predict(&mut self, img: &RgbImage) -> Result<Vec<Detection>, InferError> {
         Ok(self.predict_batch(std::slice::from_ref(img))?.remove(0))
     }
 
@@ -270,17 +270,15 @@ impl Predictor {
     /// an input `[B, 3, imgsz, imgsz]` of RGB in 0..1, as in training; the head maps
     /// `[B, 3 * (5 + nc), imgsz / s, imgsz / s]` are decoded at `conf`, NMS-ed per image and
     /// mapped back through each image's letterbox. Returns per image its boxes, best first.
-    pub fn predict_batch(&mut self, imgs: &[RgbImage]) -> Result<Vec<Vec<Detection>>> {
+    pub fn predict_batch(&mut self, imgs: &[RgbImage]) -> Result<Vec<Vec<Detection>>, InferError> {
         if imgs.is_empty() {
             return Ok(vec![]);
         }
-        for img in imgs {
-            ensure!(
-                img.width() > 0 && img.height() > 0,
-                "empty image ({}x{})",
-                img.width(),
-                img.height()
-            );
+        if let Some(img) = imgs.iter().find(|i| i.width() == 0 || i.height() == 0) {
+            return Err(InferError::EmptyImage {
+                width: img.width(),
+                height: img.height(),
+            });
         }
         let t0 = Instant::now();
         let s = self.cfg.imgsz as usize;
@@ -305,10 +303,10 @@ impl Predictor {
 }
 
 impl ImageDetector for Predictor {
-    fn detect(&mut self, img: &RgbImage) -> Result<Vec<Detection>> {
+    fn detect(&mut self, img: &RgbImage) -> Result<Vec<Detection>, InferError> {
         self.predict(img)
     }
-    fn detect_many(&mut self, imgs: &[RgbImage]) -> Result<Vec<Vec<Detection>>> {
+    fn detect_many(&mut self, imgs: &[RgbImage]) -> Result<Vec<Vec<Detection>>, InferError> {
         self.predict_batch(imgs)
     }
 }
@@ -528,10 +526,21 @@ mod tests {
             .err()
             .unwrap();
         assert!(
+            matches!(
+                e,
+                InferError::Stride {
+                    imgsz: 100,
+                    stride: 16
+                }
+            ),
+            "{e}"
+        );
+        assert!(
             e.to_string().contains("multiple of the model's stride 16"),
             "{e}"
         );
         let e = p.with_names(vec!["a".into(), "b".into()]).err().unwrap();
+        assert!(matches!(e, InferError::NameCount { classes: 1, .. }), "{e}");
         assert!(e.to_string().contains("for a model of 1 classes"), "{e}");
         let mut p = Predictor::new(
             model,
@@ -542,7 +551,13 @@ mod tests {
             Device::default(),
         )
         .unwrap();
-        assert!(p.predict(&RgbImage::new(0, 5)).is_err());
+        assert!(matches!(
+            p.predict(&RgbImage::new(0, 5)),
+            Err(InferError::EmptyImage {
+                width: 0,
+                height: 5
+            })
+        ));
         let e = Predictor::load(
             Path::new("/nonexistent/w.safetensors"),
             *p.config(),
@@ -550,9 +565,40 @@ mod tests {
         )
         .err()
         .unwrap();
+        assert!(matches!(e, InferError::Checkpoint(_)), "{e:?}");
+        assert!(e.to_string().contains("/nonexistent/w.safetensors"), "{e}");
+    }
+
+    /// Class names in a checkpoint's metadata that are not JSON, or not one per class: errors
+    /// naming the file.
+    #[test]
+    fn bad_names_in_a_checkpoint_name_the_file() {
+        let d = std::env::temp_dir().join(format!("citrus-infer-names-{}", std::process::id()));
+        std::fs::create_dir_all(&d).unwrap();
+        let model = tiny().model().clone();
+        let pc = PredictConfig {
+            imgsz: 64,
+            ..Default::default()
+        };
+        let w = d.join("not-json.safetensors");
+        checkpoint::save(&model, &w, &[(NAMES_KEY, "orange".to_string())]).unwrap();
+        let e = Predictor::load(&w, pc, Device::default()).err().unwrap();
+        assert!(matches!(e, InferError::NamesNotJson { .. }), "{e:?}");
         assert!(
-            format!("{e:#}").contains("/nonexistent/w.safetensors"),
-            "{e:#}"
+            e.to_string().contains("not-json.safetensors")
+                && e.to_string().contains("not a JSON list of strings"),
+            "{e}"
         );
+        let w = d.join("two-names.safetensors");
+        checkpoint::save(&model, &w, &[(NAMES_KEY, r#"["a","b"]"#.to_string())]).unwrap();
+        let e = Predictor::load(&w, pc, Device::default()).err().unwrap();
+        assert_eq!(
+            e.to_string(),
+            format!(
+                "{}: 2 class names (a, b) for a model of 1 classes",
+                w.display()
+            )
+        );
+        let _ = std::fs::remove_dir_all(&d);
     }
 }

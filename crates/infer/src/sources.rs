@@ -3,31 +3,40 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result, bail};
-use citrus_data::imageio::{IMAGE_EXTENSIONS, is_image_path};
+use citrus_core::fs::read_input_string;
+use citrus_data::imageio::is_image_path;
+
+use crate::error::InferError;
+
+/// Largest list file read: a million paths of 60 characters.
+pub const MAX_LIST_BYTES: u64 = 64 << 20;
 
 /// The image paths named by `source`. Paths in a list file are returned even if they do not
 /// exist, so the caller reports each bad entry and goes on with the rest.
-pub fn image_paths(source: &Path) -> Result<Vec<PathBuf>> {
+pub fn image_paths(source: &Path) -> Result<Vec<PathBuf>, InferError> {
     if source.is_dir() {
         let mut out: Vec<PathBuf> = std::fs::read_dir(source)
-            .with_context(|| format!("cannot list {}", source.display()))?
+            .map_err(|e| InferError::ListFolder {
+                path: source.to_path_buf(),
+                source: e,
+            })?
             .filter_map(|e| e.ok().map(|e| e.path()))
             .filter(|p| p.is_file() && is_image_path(p))
             .collect();
         out.sort();
         if out.is_empty() {
-            bail!(
-                "{}: no images ({}) in this folder",
-                source.display(),
-                IMAGE_EXTENSIONS.join(", ")
-            );
+            return Err(InferError::NoImages {
+                path: source.to_path_buf(),
+            });
         }
         return Ok(out);
     }
     if !source.exists() {
-        bail!("{} does not exist", source.display());
+        return Err(InferError::NoSource {
+            path: source.to_path_buf(),
+        });
     }
+    // An image is opened (through the decoder's guard) by the caller.
     if is_image_path(source) {
         return Ok(vec![source.to_path_buf()]);
     }
@@ -36,14 +45,15 @@ pub fn image_paths(source: &Path) -> Result<Vec<PathBuf>> {
         .and_then(|e| e.to_str())
         .is_some_and(|e| e.eq_ignore_ascii_case("txt"));
     if !is_list {
-        bail!(
-            "{}: not an image ({}), a folder or a .txt list of images",
-            source.display(),
-            IMAGE_EXTENSIONS.join(", ")
-        );
+        return Err(InferError::NotASource {
+            path: source.to_path_buf(),
+        });
     }
-    let text = std::fs::read_to_string(source)
-        .with_context(|| format!("cannot read list {}", source.display()))?;
+    // The guard: a `list.txt` that is a FIFO or a device is refused, not read forever.
+    let text = read_input_string(source, MAX_LIST_BYTES).map_err(|e| InferError::ReadList {
+        path: source.to_path_buf(),
+        source: e,
+    })?;
     let base = source.parent().unwrap_or(Path::new("."));
     let out: Vec<PathBuf> = text
         .lines()
@@ -55,7 +65,9 @@ pub fn image_paths(source: &Path) -> Result<Vec<PathBuf>> {
         })
         .collect();
     if out.is_empty() {
-        bail!("list {} names no images", source.display());
+        return Err(InferError::EmptyList {
+            path: source.to_path_buf(),
+        });
     }
     Ok(out)
 }
@@ -87,17 +99,40 @@ mod tests {
             image_paths(&d.join("imgs/b.jpg")).unwrap(),
             vec![d.join("imgs/b.jpg")]
         );
-        let e = image_paths(&d.join("missing")).unwrap_err().to_string();
-        assert!(e.contains("does not exist"), "{e}");
+        let e = image_paths(&d.join("missing")).unwrap_err();
+        assert!(matches!(e, InferError::NoSource { .. }), "{e}");
+        assert!(e.to_string().contains("does not exist"), "{e}");
         std::fs::create_dir_all(d.join("empty")).unwrap();
-        assert!(
-            image_paths(&d.join("empty"))
-                .unwrap_err()
-                .to_string()
-                .contains("no images")
-        );
+        let e = image_paths(&d.join("empty")).unwrap_err();
+        assert!(matches!(e, InferError::NoImages { .. }), "{e}");
+        assert!(e.to_string().contains("no images"), "{e}");
         std::fs::write(d.join("x.bmp"), b"x").unwrap();
-        assert!(image_paths(&d.join("x.bmp")).is_err());
+        let e = image_paths(&d.join("x.bmp")).unwrap_err();
+        assert!(matches!(e, InferError::NotASource { .. }), "{e}");
+        std::fs::write(d.join("blank.txt"), "# nothing\n\n").unwrap();
+        let e = image_paths(&d.join("blank.txt")).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            format!("list {} names no images", d.join("blank.txt").display())
+        );
+        // A list that is a device: refused by the guard at once, not read forever.
+        #[cfg(unix)]
+        {
+            let dev = d.join("zero.txt");
+            std::os::unix::fs::symlink("/dev/zero", &dev).unwrap();
+            let e = image_paths(&dev).unwrap_err();
+            assert!(
+                matches!(
+                    &e,
+                    InferError::ReadList {
+                        source: citrus_core::fs::FsError::NotAFile { .. },
+                        ..
+                    }
+                ),
+                "{e:?}"
+            );
+            assert!(e.to_string().contains("zero.txt"), "{e}");
+        }
         let _ = std::fs::remove_dir_all(&d);
     }
 }

@@ -13,13 +13,13 @@
 //! detector letterboxes each tile to its input size (a tile larger than the input size is
 //! seen downscaled: how a model trained on downscaled photos sees a whole tree).
 
-use anyhow::{Result, ensure};
 use citrus_core::Detection;
 use citrus_core::bounds::{self, MAX_IMGSZ, MAX_TILE_SCALES};
 use citrus_model::checkpoint::TilingHint;
 use image::RgbImage;
 use serde::{Deserialize, Serialize};
 
+use crate::error::InferError;
 use crate::merge::{MergeConfig, merge_tiles};
 
 pub use citrus_core::tiles::{Tile, tile_starts, tiles};
@@ -30,17 +30,23 @@ pub use citrus_core::tiles::{Tile, tile_starts, tiles};
 /// [`Predictor`]: super::predictor::Predictor
 pub trait ImageDetector {
     /// Detects one image; boxes in its pixels, best first.
-    fn detect(&mut self, img: &RgbImage) -> Result<Vec<Detection>>;
+    fn detect(&mut self, img: &RgbImage) -> Result<Vec<Detection>, InferError>;
 
     /// Detects several images; a model runs them as one batch.
-    fn detect_many(&mut self, imgs: &[RgbImage]) -> Result<Vec<Vec<Detection>>> {
+    fn detect_many(&mut self, imgs: &[RgbImage]) -> Result<Vec<Vec<Detection>>, InferError> {
         imgs.iter().map(|i| self.detect(i)).collect()
     }
 }
 
-impl<F: FnMut(&RgbImage) -> Result<Vec<Detection>>> ImageDetector for F {
-    fn detect(&mut self, img: &RgbImage) -> Result<Vec<Detection>> {
-        self(img)
+/// A function of the pixels, with any error type (`anyhow::Error`, [`InferError`], ...): its
+/// error comes back as [`InferError::Detector`].
+impl<F, E> ImageDetector for F
+where
+    F: FnMut(&RgbImage) -> Result<Vec<Detection>, E>,
+    E: Into<Box<dyn std::error::Error + Send + Sync>>,
+{
+    fn detect(&mut self, img: &RgbImage) -> Result<Vec<Detection>, InferError> {
+        self(img).map_err(|e| InferError::Detector(e.into()))
     }
 }
 
@@ -93,21 +99,20 @@ impl TileConfig {
     /// Checks the tile side (32 px up to `MAX_IMGSZ`, the finest scale's too), the scales (1
     /// to [`MAX_TILE_SCALES`]), the overlap (a fraction in `0..1`) and the batch (1 to 256 tiles
     /// per pass).
-    pub fn validate(&self) -> Result<()> {
+    pub fn validate(&self) -> Result<(), InferError> {
         bounds::in_range("tile", u64::from(self.tile), 32, MAX_IMGSZ)?;
         bounds::in_range("tile scales", u64::from(self.scales), 1, MAX_TILE_SCALES)?;
         let finest = self.tile >> (self.scales - 1);
-        ensure!(
-            finest >= 32,
-            "tile {} at {} scales halves to {finest} px, under 32",
-            self.tile,
-            self.scales
-        );
-        ensure!(
-            (0.0..1.0).contains(&self.overlap),
-            "overlap {} must be in 0..1 (a fraction of the tile)",
-            self.overlap
-        );
+        if finest < 32 {
+            return Err(InferError::TileTooFine {
+                tile: self.tile,
+                scales: self.scales,
+                finest,
+            });
+        }
+        if !(0.0..1.0).contains(&self.overlap) {
+            return Err(InferError::Overlap(self.overlap));
+        }
         bounds::in_range("tile batch", self.batch, 1, 256)?;
         self.merge.validate()
     }
@@ -160,7 +165,7 @@ pub fn detect_image(
     det: &mut dyn ImageDetector,
     img: &RgbImage,
     tile: Option<&TileConfig>,
-) -> Result<Vec<Detection>> {
+) -> Result<Vec<Detection>, InferError> {
     match tile {
         Some(t) => Ok(detect_tiled(det, img, t)?.detections),
         None => det.detect(img),
@@ -172,7 +177,7 @@ pub fn detect_tiled(
     det: &mut dyn ImageDetector,
     img: &RgbImage,
     cfg: &TileConfig,
-) -> Result<TiledResult> {
+) -> Result<TiledResult, InferError> {
     cfg.validate()?;
     let grid: Vec<Tile> = cfg
         .sides()
@@ -186,12 +191,12 @@ pub fn detect_tiled(
             .map(|t| image::imageops::crop_imm(img, t.x, t.y, t.width, t.height).to_image())
             .collect();
         let found = det.detect_many(&crops)?;
-        ensure!(
-            found.len() == chunk.len(),
-            "detector returned {} results for {} tiles",
-            found.len(),
-            chunk.len()
-        );
+        if found.len() != chunk.len() {
+            return Err(InferError::TileCount {
+                results: found.len(),
+                tiles: chunk.len(),
+            });
+        }
         for (k, (t, ds)) in chunk.iter().zip(found).enumerate() {
             sources.extend(std::iter::repeat_n(c * cfg.batch + k, ds.len()));
             cut.extend(ds.iter().map(|d| is_cut(t, &d.bbox, w, h)));
@@ -272,10 +277,28 @@ mod tests {
             class: 0,
         };
         assert_eq!(to_image(&t, d).bbox, [512.5, 1025.25, 522.0, 1663.75]);
-        let mut f = |_: &RgbImage| -> Result<Vec<Detection>> { Ok(vec![]) };
+        let mut f = |_: &RgbImage| -> Result<Vec<Detection>, InferError> { Ok(vec![]) };
         let img = RgbImage::new(100, 100);
-        for bad in [TileConfig::new(640, 1.0), TileConfig::new(8, 0.2)] {
-            assert!(detect_tiled(&mut f, &img, &bad).is_err());
-        }
+        let e = detect_tiled(&mut f, &img, &TileConfig::new(640, 1.0)).unwrap_err();
+        assert!(matches!(e, InferError::Overlap(o) if o == 1.0), "{e}");
+        let e = detect_tiled(&mut f, &img, &TileConfig::new(8, 0.2)).unwrap_err();
+        assert!(matches!(e, InferError::Bounds(_)), "{e}");
+        assert_eq!(e.to_string(), "tile = 8 is outside 32..=8192");
+        let fine = TileConfig {
+            scales: 3,
+            ..TileConfig::new(64, 0.2)
+        };
+        let e = fine.validate().unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "tile 64 at 3 scales halves to 16 px, under 32"
+        );
+        // A closure's own error comes back as the detector's, with its text.
+        let mut failing = |_: &RgbImage| -> Result<Vec<Detection>, std::io::Error> {
+            Err(std::io::Error::other("camera unplugged"))
+        };
+        let e = detect_image(&mut failing, &img, None).unwrap_err();
+        assert!(matches!(e, InferError::Detector(_)), "{e:?}");
+        assert_eq!(e.to_string(), "camera unplugged");
     }
 }

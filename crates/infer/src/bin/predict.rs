@@ -215,8 +215,11 @@ fn run(args: Args) -> Result<()> {
             total_ms: t0.elapsed().as_secs_f64() * 1e3,
         };
         let json_path = args.save_dir.join(format!("{stem}.json"));
-        std::fs::write(&json_path, serde_json::to_string_pretty(&out)? + "\n")
-            .with_context(|| format!("cannot write {}", json_path.display()))?;
+        // Atomic: an interrupted run leaves no truncated JSON beside the finished ones.
+        citrus_core::fs::write_atomic(
+            &json_path,
+            (serde_json::to_string_pretty(&out)? + "\n").as_bytes(),
+        )?;
         println!(
             "{}: {}x{}, {} boxes{}, {:.1} ms (pre {:.1}, model {:.1}, nms {:.1})",
             path.display(),

@@ -145,7 +145,11 @@ fn pattern(w: u32, h: u32) -> RgbImage {
 fn load_model(path: &PathBuf, imgsz: u32, device: &Device) -> Result<Predictor> {
     let cfg = ModelConfig::from_file(path)?;
     let model = Detector::new(&cfg, device);
-    Predictor::new(model, predict_config(imgsz), device.clone())
+    Ok(Predictor::new(
+        model,
+        predict_config(imgsz),
+        device.clone(),
+    )?)
 }
 
 fn predict_config(imgsz: u32) -> PredictConfig {
@@ -298,8 +302,10 @@ fn run(args: Args) -> Result<()> {
     if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     }
-    std::fs::write(&args.out, serde_json::to_string_pretty(&report)? + "\n")
-        .with_context(|| format!("cannot write {}", args.out.display()))?;
+    citrus_core::fs::write_atomic(
+        &args.out,
+        (serde_json::to_string_pretty(&report)? + "\n").as_bytes(),
+    )?;
     println!(
         "load average before: {}, after: {}",
         report.loadavg_before, report.loadavg_after

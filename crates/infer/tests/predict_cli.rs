@@ -1,4 +1,5 @@
-//! The `predict` and `deploy simulate --weights` binaries with a tiny random-init checkpoint.
+//! The `predict` binary with a tiny random-init checkpoint (`deploy simulate --weights` is
+//! citrus-deploy's `tests/simulate_weights.rs`).
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -127,39 +128,6 @@ fn predict_writes_json_and_drawings_and_skips_bad_images() {
         .output()
         .unwrap();
     assert!(String::from_utf8_lossy(&o.stderr).contains("greedy-nmm"));
-    let _ = std::fs::remove_dir_all(&d);
-}
-
-#[test]
-fn simulate_runs_the_trained_model_on_rendered_frames() {
-    let d = tmpdir("simulate");
-    let w = save_tiny_checkpoint(&d);
-    let json = d.join("r.json");
-    let cfg = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/robot.toml");
-    let o = Command::new(env!("CARGO_BIN_EXE_deploy"))
-        .args([
-            "--robot-config",
-            cfg,
-            "simulate",
-            "--seed",
-            "1",
-            "--fruits",
-            "3",
-        ])
-        .args(["--max-scenes", "2", "--imgsz", "64", "--weights"])
-        .arg(&w)
-        .arg("--json")
-        .arg(&json)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let v: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-    let text = serde_json::to_string(&v).unwrap();
-    assert!(
-        text.contains("tiny.safetensors"),
-        "the report names the model detector"
-    );
     let _ = std::fs::remove_dir_all(&d);
 }
 

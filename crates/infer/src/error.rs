@@ -1,0 +1,152 @@
+//! The one error type of the inference layer. Errors of the crates below it (a checkpoint,
+//! a file guard, a bound) are variants of their own, so a caller can branch on them without
+//! downcasting; every message names the file or the value, as the binaries print it.
+
+use std::path::PathBuf;
+
+use citrus_core::BoundsError;
+use citrus_core::fs::FsError;
+use citrus_data::imageio::IMAGE_EXTENSIONS;
+use citrus_model::checkpoint::{CheckpointError, NAMES_KEY, TILING_KEY};
+
+/// Why a prediction, a tiling, a merge setting or a source could not be used.
+#[derive(Debug, thiserror::Error)]
+pub enum InferError {
+    /// A setting outside its bounds (`imgsz`, `conf`, `tile`, ...).
+    #[error(transparent)]
+    Bounds(#[from] BoundsError),
+    /// The weights could not be read or do not fit.
+    #[error(transparent)]
+    Checkpoint(#[from] CheckpointError),
+    /// An input file refused by the file guard (missing, a folder, a device, too large).
+    #[error(transparent)]
+    File(#[from] FsError),
+    /// The input size is not a multiple of the model's largest stride.
+    #[error("imgsz {imgsz} must be a positive multiple of the model's stride {stride}")]
+    Stride {
+        /// The size asked for.
+        imgsz: u32,
+        /// The model's largest stride.
+        stride: u32,
+    },
+    /// An image with no pixels.
+    #[error("empty image ({width}x{height})")]
+    EmptyImage {
+        /// Its width.
+        width: u32,
+        /// Its height.
+        height: u32,
+    },
+    /// Not one class name per model class.
+    #[error("{} class names ({}) for a model of {classes} classes", names.len(), names.join(", "))]
+    NameCount {
+        /// The names given.
+        names: Vec<String>,
+        /// The model's class count.
+        classes: usize,
+    },
+    /// The class names a checkpoint records are not a JSON list of strings.
+    #[error("{}: metadata {NAMES_KEY} is not a JSON list of strings", path.display())]
+    NamesNotJson {
+        /// The checkpoint.
+        path: PathBuf,
+        /// The JSON error.
+        #[source]
+        source: serde_json::Error,
+    },
+    /// The class names a checkpoint records do not fit its model.
+    #[error("{}: {source}", path.display())]
+    CheckpointNames {
+        /// The checkpoint.
+        path: PathBuf,
+        /// What is wrong with them ([`InferError::NameCount`]).
+        #[source]
+        source: Box<InferError>,
+    },
+    /// The finest tile scale is too small to detect in.
+    #[error("tile {tile} at {scales} scales halves to {finest} px, under 32")]
+    TileTooFine {
+        /// The coarsest tile side.
+        tile: u32,
+        /// The scale count.
+        scales: u32,
+        /// The finest side.
+        finest: u32,
+    },
+    /// A tile overlap outside `0..1`.
+    #[error("overlap {0} must be in 0..1 (a fraction of the tile)")]
+    Overlap(f32),
+    /// A merge threshold outside `0..=1`.
+    #[error("match threshold {0} must be in 0..=1")]
+    MatchThreshold(f32),
+    /// A match metric that is neither `iou` nor `ios`.
+    #[error("unknown match metric '{0}' (use iou or ios)")]
+    UnknownMetric(String),
+    /// A merge that is none of `nms`, `nmm`, `greedy-nmm`.
+    #[error("unknown merge '{0}' (use nms, nmm or greedy-nmm)")]
+    UnknownMerge(String),
+    /// `--tile auto` on weights that record no tiling.
+    #[error("--tile auto: {} records no tiling (metadata {TILING_KEY}); give --tile PX", path.display())]
+    NoTiling {
+        /// The weights.
+        path: PathBuf,
+    },
+    /// An [`ImageDetector`](crate::ImageDetector) returned another number of results than
+    /// it was given tiles.
+    #[error("detector returned {results} results for {tiles} tiles")]
+    TileCount {
+        /// Results returned.
+        results: usize,
+        /// Tiles given.
+        tiles: usize,
+    },
+    /// The error of a caller's own [`ImageDetector`](crate::ImageDetector) (a closure's).
+    #[error(transparent)]
+    Detector(Box<dyn std::error::Error + Send + Sync>),
+    /// A source that does not exist.
+    #[error("{} does not exist", path.display())]
+    NoSource {
+        /// The path given.
+        path: PathBuf,
+    },
+    /// A source folder that cannot be listed.
+    #[error("cannot list {}", path.display())]
+    ListFolder {
+        /// The folder.
+        path: PathBuf,
+        /// The OS error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A source folder without images.
+    #[error("{}: no images ({}) in this folder", path.display(), IMAGE_EXTENSIONS.join(", "))]
+    NoImages {
+        /// The folder.
+        path: PathBuf,
+    },
+    /// A source that is neither an image, a folder nor a `.txt` list.
+    #[error(
+        "{}: not an image ({}), a folder or a .txt list of images",
+        path.display(),
+        IMAGE_EXTENSIONS.join(", ")
+    )]
+    NotASource {
+        /// The path given.
+        path: PathBuf,
+    },
+    /// A list file that cannot be read (the file guard's refusal is the source).
+    #[error("cannot read list {}", path.display())]
+    ReadList {
+        /// The list file.
+        path: PathBuf,
+        /// Why.
+        #[source]
+        source: FsError,
+    },
+    /// A list file that names no image.
+    #[error("list {} names no images", path.display())]
+    EmptyList {
+        /// The list file.
+        path: PathBuf,
+    },
+}
