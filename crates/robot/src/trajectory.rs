@@ -51,6 +51,44 @@ pub enum TrajectoryError {
         /// Time into the move, s.
         t: f64,
     },
+    /// Rate limits so small against the distance that the move never ends.
+    #[error(
+        "move duration {duration} s is not finite: the rate limits are too small for the distance"
+    )]
+    Unbounded {
+        /// The duration worked out, s (infinite or NaN).
+        duration: f64,
+    },
+    /// A move too long to check: sampling it would take more than [`MAX_CHECK_SAMPLES`].
+    #[error("a move of {duration} s sampled every {dt} s needs more than {max} samples")]
+    TooLong {
+        /// The move's duration, s.
+        duration: f64,
+        /// The sampling step, s.
+        dt: f64,
+        /// The most samples a check takes.
+        max: usize,
+    },
+}
+
+/// Most samples one check of a move takes (over 2.7 hours at the 0.01 s step): a bound on
+/// the work a move of unchecked duration can ask for.
+pub const MAX_CHECK_SAMPLES: usize = 1_000_000;
+
+/// Samples (intervals) to check a move of `duration` s every `dt` s: at least 1, refused
+/// when not finite or over [`MAX_CHECK_SAMPLES`], so no duration makes a check allocate or
+/// loop without bound.
+pub fn sample_count(duration: f64, dt: f64) -> Result<usize, TrajectoryError> {
+    let n = (duration / dt).ceil();
+    // Written so that NaN fails too.
+    if !(n <= MAX_CHECK_SAMPLES as f64) {
+        return Err(TrajectoryError::TooLong {
+            duration,
+            dt,
+            max: MAX_CHECK_SAMPLES,
+        });
+    }
+    Ok((n as usize).max(1))
 }
 
 /// Joint position, velocity and acceleration at one instant.
@@ -78,15 +116,33 @@ pub struct JointMove {
     t_acc: f64,
 }
 
+/// Rest-to-rest time over distance `d` at peak rate `v` and acceleration `a`, in closed
+/// form: `d/v + v/a` when the cruise speed is reached (`d >= v^2/a`), else the triangle's
+/// `2 sqrt(d/a)`. Rates that underflow to 0 give infinity, never NaN, so a caller can bound
+/// the duration before anything is sampled.
+pub fn trapezoid_duration(d: f64, v: f64, a: f64) -> f64 {
+    trapezoid_phases(d, v, a).0
+}
+
+/// (duration, acceleration time) of [`trapezoid_duration`]'s profile: (0, 0) for no
+/// distance.
+pub fn trapezoid_phases(d: f64, v: f64, a: f64) -> (f64, f64) {
+    if !(d > 0.0) {
+        return (0.0, 0.0);
+    }
+    // `v * v / a` is NaN when both rates are 0: that case takes the triangle, infinite.
+    if d >= v * v / a {
+        (d / v + v / a, v / a)
+    } else {
+        let ta = (d / a).sqrt();
+        (2.0 * ta, ta)
+    }
+}
+
 /// Trapezoid on s in [0, 1] with peak rate `v` (1/s) and acceleration `a` (1/s^2):
 /// returns (duration, acceleration time). Triangle when the cruise speed is not reached.
 fn trapezoid_timing(v: f64, a: f64) -> (f64, f64) {
-    if v * v / a >= 1.0 {
-        let ta = (1.0 / a).sqrt();
-        (2.0 * ta, ta)
-    } else {
-        (1.0 / v + v / a, v / a)
-    }
+    trapezoid_phases(1.0, v, a)
 }
 
 /// Peak |s'| T and peak |s''| T^2 of the quintic 10 t^3 - 15 t^4 + 6 t^5.
@@ -125,6 +181,10 @@ pub fn plan_move(
             }
         }
     };
+    // Tiny rates over a long distance overflow: such a move never ends.
+    if !duration.is_finite() {
+        return Err(TrajectoryError::Unbounded { duration });
+    }
     Ok(JointMove {
         start: *start,
         end: *end,
@@ -158,7 +218,8 @@ impl JointMove {
     /// (s, s', s'') at time t (clamped to [0, duration]).
     fn law(&self, t: f64) -> (f64, f64, f64) {
         let tt = self.duration;
-        if tt <= 0.0 {
+        // Also NaN (a `retimed(NaN)`): `clamp` below panics on a NaN bound.
+        if !(tt > 0.0) {
             return (1.0, 0.0, 0.0);
         }
         let t = t.clamp(0.0, tt);
@@ -211,23 +272,24 @@ impl JointMove {
 
 /// Verifies a move against the limits: endpoints within the position limits, and the
 /// velocity and acceleration (sampled every `dt` s and at the phase boundaries) within theirs.
+/// A move needing more than [`MAX_CHECK_SAMPLES`] samples is refused unchecked.
 pub fn check_move(mv: &JointMove, limits: &JointLimits, dt: f64) -> Result<(), TrajectoryError> {
     limits.check_position(&mv.start)?;
     limits.check_position(&mv.end)?;
     let tt = mv.duration();
-    let n = ((tt / dt.max(1e-4)).ceil() as usize).max(1);
-    let mut times: Vec<f64> = (0..=n).map(|k| tt * k as f64 / n as f64).collect();
+    let n = sample_count(tt, dt.max(1e-4))?;
     // The trapezoid's peaks sit on its phase boundaries; the quintic's acceleration peaks at
-    // x = 1/2 -+ sqrt(3)/6.
-    times.extend([
+    // x = 1/2 -+ sqrt(3)/6. Iterated, not collected: nothing is allocated per sample.
+    let peaks = [
         mv.t_acc,
         tt - mv.t_acc,
         tt * (0.5 - 3f64.sqrt() / 6.0),
         tt * (0.5 + 3f64.sqrt() / 6.0),
         tt * 0.5,
-    ]);
+    ];
+    let times = (0..=n).map(|k| tt * k as f64 / n as f64).chain(peaks);
     const TOL: f64 = 1e-9;
-    for &t in &times {
+    for t in times {
         let st = mv.sample(t);
         for i in 0..6 {
             let (v, a) = (limits.max_velocity[i], limits.max_acceleration[i]);
@@ -402,5 +464,45 @@ mod tests {
         let mv = plan_move(&b, &b, &L, Profile::Quintic).unwrap();
         assert_eq!(mv.duration(), 0.0);
         check_move(&mv, &L, 0.01).unwrap();
+    }
+
+    #[test]
+    fn tiny_rates_are_errors_not_unbounded_work() {
+        let b = [0.5, 0.0, 0.0, 0.0, 0.0, 0.0];
+        let with = |v: f64, a: f64| JointLimits {
+            max_velocity: [v; 6],
+            max_acceleration: [a; 6],
+            ..L
+        };
+        // Rates that underflow: the duration is infinite and the plan is refused.
+        for profile in [Profile::Trapezoidal, Profile::Quintic] {
+            let e = plan_move(&[0.0; 6], &b, &with(5e-324, 5e-324), profile).unwrap_err();
+            assert!(matches!(e, TrajectoryError::Unbounded { .. }), "{e}");
+            assert!(e.to_string().contains("not finite"), "{e}");
+        }
+        // A finite but huge duration plans; checking it is refused before any sampling
+        // (it once asked for a 1.26e15-byte sample list, or overflowed the capacity).
+        for (v, a) in [(1e-12, 1e-12), (1e-300, 1e-300)] {
+            let mv = plan_move(&[0.0; 6], &b, &with(v, a), Profile::Trapezoidal).unwrap();
+            assert!(mv.duration().is_finite() && mv.duration() > 1e10);
+            let e = check_move(&mv, &with(v, a), 0.01).unwrap_err();
+            assert!(matches!(e, TrajectoryError::TooLong { .. }), "{e}");
+            assert!(
+                e.to_string().contains("needs more than 1000000 samples"),
+                "{e}"
+            );
+        }
+        assert_eq!(sample_count(1.0, 0.01), Ok(100));
+        assert_eq!(sample_count(0.0, 0.01), Ok(1));
+        assert!(sample_count(f64::NAN, 0.01).is_err());
+        assert!(sample_count(f64::INFINITY, 0.01).is_err());
+        // A NaN duration samples as the end, without the panic of `clamp(0, NaN)`.
+        let mv = plan_move(&[0.0; 6], &b, &L, Profile::Trapezoidal).unwrap();
+        assert_eq!(mv.retimed(f64::NAN).sample(0.1).q, b);
+        // The closed form: cruise reached (d >= v^2/a), triangle, zero rates.
+        assert!((trapezoid_duration(2.0, 1.0, 2.0) - 2.5).abs() < 1e-15);
+        assert!((trapezoid_duration(0.5, 2.0, 2.0) - 1.0).abs() < 1e-15);
+        assert_eq!(trapezoid_duration(1.0, 0.0, 0.0), f64::INFINITY);
+        assert_eq!(trapezoid_duration(0.0, 0.0, 0.0), 0.0);
     }
 }

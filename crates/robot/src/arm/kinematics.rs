@@ -10,7 +10,7 @@ use std::f64::consts::PI;
 
 use super::hardware::ArmError;
 use crate::joints::{JointLimits, Joints};
-use crate::trajectory::{JointMove, check_move};
+use crate::trajectory::{JointMove, check_move, sample_count};
 
 /// One modified-DH link: T(i-1 -> i) = RotX(alpha_prev) TransX(a_prev) RotZ(theta) TransZ(d),
 /// theta = q + theta_offset.
@@ -215,10 +215,19 @@ impl AuboI5 {
     }
 
     /// Checks a planned move against this arm's joint, velocity and acceleration limits and a
-    /// floor: the flange (sampled every `dt` s) must stay above `min_flange_z` m.
+    /// floor: the flange (sampled every 0.02 s, or every 0.005 rad of the farthest joint's
+    /// mean travel where that is sparser) must stay above `min_flange_z` m.
     pub fn check_move(&self, mv: &JointMove, min_flange_z: f64) -> Result<(), ArmError> {
         check_move(mv, &self.limits, 0.01)?;
-        let n = ((mv.duration() / 0.02).ceil() as usize).max(1);
+        // The path does not depend on the timing: a slow move needs no more FK calls than a
+        // fast one over the same path (a 600 s move once took seconds to check). Peak speed
+        // is under twice the mean, so samples stay under 0.01 rad apart. `sample_count`
+        // bounds it like `check_move`: no duration makes this run without end.
+        let travel = (0..6)
+            .map(|i| (mv.end[i] - mv.start[i]).abs())
+            .fold(0.0, f64::max);
+        let by_path = ((travel / 0.005).ceil() as usize).max(1);
+        let n = sample_count(mv.duration(), 0.02)?.min(by_path);
         for k in 0..=n {
             let t = mv.duration() * k as f64 / n as f64;
             let z = self.fk(&mv.sample(t).q).translation.z;

@@ -428,9 +428,8 @@ impl AuboClient {
                 why: "must be finite".into(),
             });
         }
-        // A field arm's TCP: 2 m/s and 20 m/s^2 are well above any Aubo i5 figure.
-        Self::check_rate("line speed", v, 2.0)?;
-        Self::check_rate("line acceleration", a, 20.0)?;
+        Self::check_rate("line speed", v, super::MAX_LINE_SPEED)?;
+        Self::check_rate("line acceleration", a, super::MAX_LINE_ACCELERATION)?;
         let now = self.joint_positions(robot)?;
         let target = pose_from_xyz_rpy([pose[0], pose[1], pose[2]], [pose[3], pose[4], pose[5]]);
         self.kin.ik(&target, &now).map_err(AuboError::Unreachable)?;
@@ -469,7 +468,7 @@ impl AuboClient {
 
     /// Stops a joint move with deceleration `acc`, rad/s^2 (`stopJoint`).
     pub fn stop_joint(&mut self, robot: &str, acc: f64) -> Result<(), AuboError> {
-        Self::check_rate("stop acceleration", acc, 1e3)?;
+        Self::check_rate("stop acceleration", acc, super::MAX_STOP_ACCELERATION)?;
         self.move_result(
             &format!("{robot}.MotionControl.stopJoint"),
             json!({"acc": acc}),

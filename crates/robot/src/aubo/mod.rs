@@ -41,6 +41,17 @@ pub const INTERFACE_VERSION_CODE: i64 = 24000;
 /// The SDK version string sent as the login frame's last line.
 pub const SDK_VERSION: &str = "0.24.0";
 
+/// Fastest flange speed a line may ask for, m/s: well above any Aubo i5 figure, the bound
+/// both the client and the simulator check.
+pub const MAX_LINE_SPEED: f64 = 2.0;
+
+/// Largest flange acceleration a line may ask for, m/s^2 (as [`MAX_LINE_SPEED`]).
+pub const MAX_LINE_ACCELERATION: f64 = 20.0;
+
+/// Largest deceleration a `stopJoint` may ask for, rad/s^2 (the arm brakes at most at its
+/// own joint limit).
+pub const MAX_STOP_ACCELERATION: f64 = 1e3;
+
 /// `AuboErrorCodes` of pyaubo-sdk 0.24.1 used here (positive, as the SDK enumerates them;
 /// replies carry them negated).
 pub mod codes {
@@ -58,6 +69,8 @@ pub mod codes {
     pub const PARSE_ERROR: i64 = -32700;
     /// JSON-RPC 2.0 "invalid params".
     pub const INVALID_PARAMS: i64 = -32602;
+    /// JSON-RPC 2.0 "internal error": the simulator failed while handling a call.
+    pub const INTERNAL_ERROR: i64 = -32603;
 }
 
 /// What pyaubo-sdk 0.24.1 puts in the login frame for a password: a fixed 20-digit prefix,

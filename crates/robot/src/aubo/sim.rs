@@ -17,22 +17,37 @@
 //! `stopJoint(acc)`/`stopMove` brake along the
 //! current joint-space direction (a braking line leaves the Cartesian line by the braking
 //! distance's curvature), never past the move's own end.
+//!
+//! Hostile calls: every parameter is checked against the arm's limits first (`params`),
+//! and a move whose closed-form duration is over [`MAX_MOVE_S`] is refused before any
+//! sampling (`motion`), each with -AUBO_INVL_ARGUMENT. Planning holds no lock a reader or a
+//! stop needs (one planner at a time; a stop that comes while a move is planned drops that
+//! move, as it drops the queued ones), and a panic while handling a call is answered as
+//! JSON-RPC -32603 on that connection: every call gets a reply, and no call takes down
+//! another connection or the server.
+
+mod motion;
+mod params;
 
 use serde_json::{Value, json};
 use std::collections::VecDeque;
 use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::net::{Shutdown, SocketAddr, TcpListener, TcpStream};
+use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::thread::JoinHandle;
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use super::frame::{FrameError, MAX_BODY, encode_frame, read_frame, write_frame};
 use super::{INTERFACE_VERSION_CODE, codes, login_token};
-use crate::arm::{AuboI5, joint_distance, pose_from_xyz_rpy};
-use crate::joints::{JointLimits, Joints};
-use crate::trajectory::{JointMove, Profile, plan_move};
+use crate::arm::AuboI5;
+use crate::joints::Joints;
+#[cfg(doc)]
+use crate::trajectory::plan_move;
+use motion::{ArmState, plan_joint, plan_line};
+use params::Call;
 
 /// How the simulator runs.
 #[derive(Debug, Clone)]
@@ -92,169 +107,19 @@ pub enum SimError {
     },
 }
 
-/// A motion being executed: a joint-space move, or a line as joint waypoints on a
-/// trapezoidal path parameter.
-#[derive(Debug, Clone)]
-enum Motion {
-    Joint(JointMove),
-    Line {
-        waypoints: Vec<Joints>,
-        duration: f64,
-        t_acc: f64,
-    },
-    /// Braking to rest along `dir` (the fastest joint's |dir| is 1) from speed `speed`
-    /// (rad/s of that joint) at `decel` rad/s^2.
-    Stop {
-        from: Joints,
-        dir: Joints,
-        speed: f64,
-        decel: f64,
-    },
-}
-
-impl Motion {
-    fn duration(&self) -> f64 {
-        match self {
-            Motion::Joint(m) => m.duration(),
-            Motion::Line { duration, .. } => *duration,
-            Motion::Stop { speed, decel, .. } => speed / decel,
-        }
-    }
-    fn sample(&self, t: f64) -> Joints {
-        match self {
-            Motion::Joint(m) => m.sample(t).q,
-            Motion::Line {
-                waypoints,
-                duration,
-                t_acc,
-            } => {
-                let s = trapezoid_s(t, *duration, *t_acc);
-                let f = s * (waypoints.len() - 1) as f64;
-                let k = (f.floor() as usize).min(waypoints.len() - 2);
-                let w = f - k as f64;
-                let (a, b) = (waypoints[k], waypoints[k + 1]);
-                std::array::from_fn(|i| a[i] + w * (b[i] - a[i]))
-            }
-            Motion::Stop {
-                from,
-                dir,
-                speed,
-                decel,
-            } => {
-                let t = t.clamp(0.0, speed / decel);
-                let u = speed * t - 0.5 * decel * t * t;
-                std::array::from_fn(|i| from[i] + dir[i] * u)
-            }
-        }
-    }
-
-    /// The motion that brakes this one at time `t` with deceleration `acc` (rad/s^2 of
-    /// the fastest joint), never past this motion's own end; `None` when already at rest.
-    fn braked(&self, t: f64, acc: f64) -> Option<Motion> {
-        // Joint velocities by central difference: the same for every kind of motion.
-        let h = 1e-4;
-        let (q0, q1) = (self.sample(t - h), self.sample(t + h));
-        let from = self.sample(t);
-        let qd: Joints = std::array::from_fn(|i| (q1[i] - q0[i]) / (2.0 * h));
-        let (k, speed) = qd
-            .iter()
-            .map(|v| v.abs())
-            .enumerate()
-            .fold((0, 0.0), |b, (i, v)| if v > b.1 { (i, v) } else { b });
-        if speed < 1e-9 {
-            return None;
-        }
-        let dir: Joints = std::array::from_fn(|i| qd[i] / speed);
-        // Brake harder when `acc` would carry the arm past where this motion ends.
-        let left = (self.sample(self.duration())[k] - from[k]).abs();
-        let decel = if left > 1e-12 {
-            acc.max(speed * speed / (2.0 * left))
-        } else {
-            return None;
-        };
-        Some(Motion::Stop {
-            from,
-            dir,
-            speed,
-            decel,
-        })
-    }
-}
-
-/// Path fraction at time t of a rest-to-rest trapezoid of duration `tt`, ramps `ta`.
-fn trapezoid_s(t: f64, tt: f64, ta: f64) -> f64 {
-    if tt <= 0.0 || t >= tt {
-        return 1.0;
-    }
-    let t = t.max(0.0);
-    let v = 1.0 / (tt - ta);
-    let a = v / ta;
-    if t < ta {
-        0.5 * a * t * t
-    } else if t <= tt - ta {
-        0.5 * a * ta * ta + v * (t - ta)
-    } else {
-        let r = tt - t;
-        1.0 - 0.5 * a * r * r
-    }
-}
-
-/// (duration, ramp time) of a trapezoid over `len` at peak `v`, acceleration `a`.
-fn trapezoid_timing(len: f64, v: f64, a: f64) -> (f64, f64) {
-    if len <= 0.0 {
-        return (0.0, 0.0);
-    }
-    if v * v / a >= len {
-        let ta = (len / a).sqrt();
-        (2.0 * ta, ta)
-    } else {
-        (len / v + v / a, v / a)
-    }
-}
-
 /// Most moves waiting behind the executing one (more: -AUBO_QUEUE_FULL).
 pub const MAX_QUEUED: usize = 64;
 
-struct ArmState {
-    kin: AuboI5,
-    rest: Joints,
-    /// The executing motion, when it started, its exec id.
-    motion: Option<(Motion, Instant, i64)>,
-    /// Moves accepted but not started: each starts where and when the one before ends.
-    queue: VecDeque<(Motion, i64)>,
-    next_exec: i64,
-}
-
-impl ArmState {
-    /// Joints now; a finished motion becomes the rest position and starts the next one
-    /// at the instant it ended.
-    fn joints(&mut self, scale: f64) -> Joints {
-        while let Some((m, t0, _)) = &self.motion {
-            let t = t0.elapsed().as_secs_f64() * scale;
-            if t < m.duration() {
-                return m.sample(t);
-            }
-            self.rest = m.sample(m.duration());
-            let ended = *t0 + Duration::from_secs_f64(m.duration() / scale);
-            self.motion = self.queue.pop_front().map(|(m, id)| (m, ended, id));
-        }
-        self.rest
-    }
-
-    /// Where the last accepted move ends: the start of the next one.
-    fn plan_start(&self) -> Joints {
-        let last = self
-            .queue
-            .back()
-            .map(|(m, _)| m)
-            .or(self.motion.as_ref().map(|m| &m.0));
-        last.map_or(self.rest, |m| m.sample(m.duration()))
-    }
-}
+/// Longest move accepted, s of simulated time: a move whose closed-form duration is longer
+/// (tiny speeds, or rates that underflow) is refused before it is sampled.
+pub const MAX_MOVE_S: f64 = 600.0;
 
 struct Shared {
     opts: SimOptions,
     arm: Mutex<ArmState>,
+    /// Held while a move is planned, so moves are planned one at a time in the order they
+    /// are accepted, without holding `arm`.
+    planner: Mutex<()>,
     /// Open connections by number (clones, to shut them down from outside).
     conns: Mutex<Vec<(usize, TcpStream)>>,
     log: Mutex<Option<BufWriter<File>>>,
@@ -274,7 +139,8 @@ pub struct SimServer {
     accept: Option<JoinHandle<()>>,
 }
 
-/// A JSON-RPC error the simulator answers with.
+/// A JSON-RPC error the simulator answers with: (code, message).
+#[derive(Debug)]
 struct RpcFail(i64, String);
 
 fn fail(code: i64, msg: impl Into<String>) -> RpcFail {
@@ -291,8 +157,8 @@ impl SimServer {
                 why: format!("{} not in (0, 1000]", opts.time_scale),
             });
         }
-        let kin = opts.kin.clone();
-        kin.limits
+        opts.kin
+            .limits
             .check_position(&opts.start)
             .map_err(|e| SimError::Option {
                 what: "start",
@@ -321,12 +187,13 @@ impl SimServer {
         })?;
         let shared = Arc::new(Shared {
             arm: Mutex::new(ArmState {
-                kin,
                 rest: opts.start,
                 motion: None,
                 queue: VecDeque::new(),
                 next_exec: 1,
+                stops: 0,
             }),
+            planner: Mutex::new(()),
             opts,
             conns: Mutex::new(Vec::new()),
             log: Mutex::new(log),
@@ -421,6 +288,13 @@ fn reply(stream: &mut TcpStream, v: &Value) -> bool {
     write_frame(stream, &body).is_ok()
 }
 
+/// What the connection does after a reply.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum After {
+    Continue,
+    HangUp,
+}
+
 /// One connection: frames in, replies out, until the client leaves or breaks the framing.
 fn serve(sh: &Shared, mut stream: TcpStream, conn: usize) {
     let mut logged_in = false;
@@ -440,112 +314,82 @@ fn serve(sh: &Shared, mut stream: TcpStream, conn: usize) {
             }
         };
         log_frame(sh, conn, &body);
-        if let Some(rest) = body.strip_prefix(b"__login__\n") {
-            let text = String::from_utf8_lossy(rest);
-            let mut lines = text.split('\n');
-            let (user, token) = (lines.next().unwrap_or(""), lines.next().unwrap_or(""));
-            if user == sh.opts.user && token == login_token(&sh.opts.password) {
-                logged_in = true;
-                if !reply(
-                    &mut stream,
-                    &json!({"jsonrpc": "2.0", "id": null, "result": 0}),
-                ) {
-                    return;
-                }
-            } else {
-                let _ = reply(
-                    &mut stream,
-                    &json!({"jsonrpc": "2.0", "id": null, "error": {
-                        "code": -codes::NO_ACCESS,
-                        "message": format!("login failed for user {user:?}: wrong user or password")}}),
-                );
-                let _ = stream.shutdown(Shutdown::Both);
-                return;
-            }
-            continue;
-        }
-        let req: Value = match serde_json::from_slice(&body) {
-            Ok(v) => v,
-            Err(e) => {
-                let v = json!({"jsonrpc": "2.0", "id": null,
-                               "error": {"code": codes::PARSE_ERROR, "message": format!("parse error: {e}")}});
-                if !reply(&mut stream, &v) {
-                    return;
-                }
-                continue;
-            }
-        };
-        let id = req.get("id").cloned().unwrap_or(Value::Null);
-        let method = req.get("method").and_then(Value::as_str).unwrap_or("");
-        let params = req.get("params").cloned().unwrap_or(Value::Null);
-        let out = if !logged_in && method != "SystemInfo.getInterfaceVersionCode" {
-            Err(fail(-codes::NO_ACCESS, format!("{method}: not logged in")))
-        } else {
-            dispatch(sh, method, &params)
-        };
-        let v = match out {
-            Ok(result) => json!({"jsonrpc": "2.0", "id": id, "result": result}),
-            Err(RpcFail(code, message)) => {
-                json!({"jsonrpc": "2.0", "id": id, "error": {"code": code, "message": message}})
-            }
-        };
-        if !reply(&mut stream, &v) {
+        let (v, after) = guarded(&body, || handle(sh, &body, &mut logged_in));
+        if !reply(&mut stream, &v) || after == After::HangUp {
+            let _ = stream.shutdown(Shutdown::Both);
             return;
         }
     }
 }
 
-fn num(p: &Value, key: &str) -> Result<f64, RpcFail> {
-    p.get(key)
-        .and_then(Value::as_f64)
-        .filter(|x| x.is_finite())
-        .ok_or_else(|| {
-            fail(
-                codes::INVALID_PARAMS,
-                format!("param {key:?} missing or not a finite number"),
-            )
-        })
+/// What `handle` answers, or a JSON-RPC -32603 reply to the request's id when it panics:
+/// the panic ends the call, never the connection or the server.
+fn guarded(body: &[u8], handle: impl FnOnce() -> (Value, After)) -> (Value, After) {
+    catch_unwind(AssertUnwindSafe(handle)).unwrap_or_else(|panic| {
+        let why = panic
+            .downcast_ref::<&str>()
+            .map(|s| s.to_string())
+            .or_else(|| panic.downcast_ref::<String>().cloned())
+            .unwrap_or_else(|| "unknown cause".into());
+        let req: Option<Value> = serde_json::from_slice(body).ok();
+        let id = req.as_ref().and_then(|r| r.get("id")).cloned();
+        let method = req
+            .as_ref()
+            .and_then(|r| r.get("method"))
+            .and_then(Value::as_str)
+            .unwrap_or("the call")
+            .to_string();
+        let v = json!({"jsonrpc": "2.0", "id": id.unwrap_or(Value::Null), "error": {
+            "code": codes::INTERNAL_ERROR,
+            "message": format!("internal error in {method}: {why}")}});
+        (v, After::Continue)
+    })
 }
 
-fn six(p: &Value, key: &str) -> Result<Joints, RpcFail> {
-    let v: Vec<f64> = p
-        .get(key)
-        .and_then(|v| serde_json::from_value(v.clone()).ok())
-        .ok_or_else(|| {
-            fail(
-                codes::INVALID_PARAMS,
-                format!("param {key:?} missing or not a list of numbers"),
-            )
-        })?;
-    let q: Joints = v.try_into().map_err(|v: Vec<f64>| {
-        fail(
-            -codes::INVL_ARGUMENT,
-            format!("{key}: {} values, expected 6", v.len()),
-        )
-    })?;
-    if q.iter().any(|x| !x.is_finite()) {
-        return Err(fail(
-            -codes::INVL_ARGUMENT,
-            format!("{key}: values must be finite"),
-        ));
+/// One frame: a login, or a JSON-RPC call; its reply.
+fn handle(sh: &Shared, body: &[u8], logged_in: &mut bool) -> (Value, After) {
+    if let Some(rest) = body.strip_prefix(b"__login__\n") {
+        let text = String::from_utf8_lossy(rest);
+        let mut lines = text.split('\n');
+        let (user, token) = (lines.next().unwrap_or(""), lines.next().unwrap_or(""));
+        if user == sh.opts.user && token == login_token(&sh.opts.password) {
+            *logged_in = true;
+            return (
+                json!({"jsonrpc": "2.0", "id": null, "result": 0}),
+                After::Continue,
+            );
+        }
+        let v = json!({"jsonrpc": "2.0", "id": null, "error": {
+            "code": -codes::NO_ACCESS,
+            "message": format!("login failed for user {user:?}: wrong user or password")}});
+        return (v, After::HangUp);
     }
-    Ok(q)
-}
-
-/// Speed and acceleration `(v, a)` of a move call: positive and finite.
-fn rates(p: &Value) -> Result<(f64, f64), RpcFail> {
-    let (v, a) = (num(p, "v")?, num(p, "a")?);
-    if v <= 0.0 || a <= 0.0 {
-        return Err(fail(
-            -codes::INVL_ARGUMENT,
-            format!("v = {v} and a = {a} must be positive"),
-        ));
-    }
-    Ok((v, a))
+    let req: Value = match serde_json::from_slice(body) {
+        Ok(v) => v,
+        Err(e) => {
+            let v = json!({"jsonrpc": "2.0", "id": null,
+                           "error": {"code": codes::PARSE_ERROR, "message": format!("parse error: {e}")}});
+            return (v, After::Continue);
+        }
+    };
+    let id = req.get("id").cloned().unwrap_or(Value::Null);
+    let method = req.get("method").and_then(Value::as_str).unwrap_or("");
+    let params = req.get("params").cloned().unwrap_or(Value::Null);
+    let out = if !*logged_in && method != "SystemInfo.getInterfaceVersionCode" {
+        Err(fail(-codes::NO_ACCESS, format!("{method}: not logged in")))
+    } else {
+        dispatch(sh, method, &params)
+    };
+    let v = match out {
+        Ok(result) => json!({"jsonrpc": "2.0", "id": id, "result": result}),
+        Err(RpcFail(code, message)) => {
+            json!({"jsonrpc": "2.0", "id": id, "error": {"code": code, "message": message}})
+        }
+    };
+    (v, After::Continue)
 }
 
 fn dispatch(sh: &Shared, method: &str, p: &Value) -> Result<Value, RpcFail> {
-    let scale = sh.opts.time_scale;
     match method {
         "SystemInfo.getInterfaceVersionCode" => return Ok(json!(INTERFACE_VERSION_CODE)),
         "getRobotNames" => return Ok(json!([sh.opts.robot_name])),
@@ -561,186 +405,126 @@ fn dispatch(sh: &Shared, method: &str, p: &Value) -> Result<Value, RpcFail> {
             format!("method not found: {method}"),
         ));
     };
-    let mut arm = lock(&sh.arm);
-    let q = arm.joints(scale);
-    match call {
-        "RobotState.getJointPositions" => Ok(json!(q)),
-        "RobotState.isSteady" => Ok(json!(arm.motion.is_none())),
-        "RobotState.getTcpPose" => {
-            // No tool is configured in the simulator: the TCP is the flange.
-            let t = arm.kin.fk(&q);
-            let (r, pi, y) = t.rotation.euler_angles();
-            Ok(json!([
-                t.translation.x,
-                t.translation.y,
-                t.translation.z,
-                r,
-                pi,
-                y
-            ]))
-        }
-        "MotionControl.getExecId" => Ok(json!(arm.motion.as_ref().map_or(-1, |m| m.2))),
-        "MotionControl.stopJoint" | "MotionControl.stopMove" => {
-            // stopJoint brakes at its `acc`; stopMove at the joints' limit (quick) or
-            // half of it.
-            let l = arm.kin.limits.max_acceleration;
-            let top = l.iter().copied().fold(f64::INFINITY, f64::min);
-            let acc = if call == "MotionControl.stopJoint" {
-                let acc = num(p, "acc")?;
-                if acc <= 0.0 {
-                    return Err(fail(
-                        -codes::INVL_ARGUMENT,
-                        format!("acc = {acc} must be positive"),
-                    ));
-                }
-                acc.min(top)
-            } else if p.get("quick").and_then(Value::as_bool).unwrap_or(true) {
-                top
-            } else {
-                top / 2.0
-            };
-            arm.rest = q;
-            arm.queue.clear();
-            let braked = arm.motion.take().and_then(|(m, t0, id)| {
-                let t = t0.elapsed().as_secs_f64() * scale;
-                m.braked(t, acc).map(|b| (b, Instant::now(), id))
+    let kin = &sh.opts.kin;
+    // stopJoint brakes at its `acc`, stopMove at the joints' limit (quick) or half of it;
+    // never harder than the joints can.
+    let top = kin
+        .limits
+        .max_acceleration
+        .iter()
+        .copied()
+        .fold(f64::INFINITY, f64::min);
+    Ok(match params::parse(call, method, p, &kin.limits)? {
+        Call::MoveJoint { q, v, a } => {
+            return queue_move(sh, |from| {
+                plan_joint(kin, from, &q, v, a, sh.opts.min_flange_z)
             });
-            arm.motion = braked;
-            Ok(json!(0))
         }
-        "MotionControl.getQueueSize" => Ok(json!(arm.queue.len())),
-        "MotionControl.moveJoint" | "MotionControl.moveLine" => {
-            let (v, a) = rates(p)?;
-            if arm.queue.len() >= MAX_QUEUED {
-                return Err(fail(
-                    -codes::QUEUE_FULL,
-                    format!("{MAX_QUEUED} moves already queued"),
-                ));
-            }
-            let from = arm.plan_start();
-            let motion = if call == "MotionControl.moveJoint" {
-                plan_joint(&arm.kin, &from, &six(p, "q")?, v, a, sh.opts.min_flange_z)?
-            } else {
-                plan_line(
-                    &arm.kin,
-                    &from,
-                    &six(p, "pose")?,
-                    v,
-                    a,
-                    sh.opts.min_flange_z,
-                )?
-            };
-            let id = arm.next_exec;
-            arm.next_exec += 1;
-            if arm.motion.is_none() {
-                arm.rest = q;
-                arm.motion = Some((motion, Instant::now(), id));
-            } else {
-                arm.queue.push_back((motion, id));
-            }
-            Ok(json!(0))
+        Call::MoveLine { pose, v, a } => {
+            return queue_move(sh, |from| {
+                plan_line(kin, from, &pose, v, a, sh.opts.min_flange_z)
+            });
         }
-        _ => Err(fail(
-            codes::METHOD_NOT_FOUND,
-            format!("method not found: {method}"),
-        )),
-    }
-}
-
-fn plan_joint(
-    kin: &AuboI5,
-    q: &Joints,
-    target: &Joints,
-    v: f64,
-    a: f64,
-    floor: f64,
-) -> Result<Motion, RpcFail> {
-    let bad = |e: String| fail(-codes::INVL_ARGUMENT, e);
-    kin.limits
-        .check_position(target)
-        .map_err(|e| bad(format!("target {e}")))?;
-    let l = &kin.limits;
-    let lim = JointLimits {
-        max_velocity: std::array::from_fn(|i| v.min(l.max_velocity[i])),
-        max_acceleration: std::array::from_fn(|i| a.min(l.max_acceleration[i])),
-        ..*l
-    };
-    let mv = plan_move(q, target, &lim, Profile::Trapezoidal).map_err(|e| bad(e.to_string()))?;
-    kin.check_move(&mv, floor).map_err(|e| bad(e.to_string()))?;
-    Ok(Motion::Joint(mv))
-}
-
-fn plan_line(
-    kin: &AuboI5,
-    q: &Joints,
-    pose: &Joints,
-    v: f64,
-    a: f64,
-    floor: f64,
-) -> Result<Motion, RpcFail> {
-    let start = kin.fk(q);
-    let end = pose_from_xyz_rpy([pose[0], pose[1], pose[2]], [pose[3], pose[4], pose[5]]);
-    let len = (end.translation.vector - start.translation.vector).norm();
-    let ang = start.rotation.angle_to(&end.rotation);
-    // Waypoints every 5 mm and 1 degree: dense enough that the joints between two are a
-    // straight interpolation of the flange path to well under a millimetre.
-    let n = ((len / 0.005).max(ang / 1f64.to_radians()).ceil() as usize).clamp(1, 5000);
-    let mut waypoints = vec![*q];
-    let mut prev = *q;
-    for k in 1..=n {
-        let s = k as f64 / n as f64;
-        let pose_k = start.lerp_slerp(&end, s);
-        let qk = kin.ik(&pose_k, &prev).map_err(|e| {
-            fail(
-                -codes::IK_NO_SOLU,
-                format!("line leaves the workspace at {:.0}%: {e}", s * 100.0),
-            )
-        })?;
-        if joint_distance(&qk, &prev) > 0.2 {
-            return Err(fail(
-                -codes::IK_NO_SOLU,
-                format!(
-                    "line passes a singularity at {:.0}% (joint jump)",
-                    s * 100.0
-                ),
-            ));
+        Call::JointPositions => json!(arm_now(sh).1),
+        Call::IsSteady => json!(arm_now(sh).0.motion.is_none()),
+        Call::TcpPose => {
+            // No tool is configured in the simulator: the TCP is the flange.
+            let t = kin.fk(&arm_now(sh).1);
+            let (r, pi, y) = t.rotation.euler_angles();
+            json!([t.translation.x, t.translation.y, t.translation.z, r, pi, y])
         }
-        if kin.fk(&qk).translation.z < floor {
-            return Err(fail(
-                -codes::INVL_ARGUMENT,
-                format!("line goes below the floor limit {floor} m"),
-            ));
-        }
-        waypoints.push(qk);
-        prev = qk;
-    }
-    // The path at v m/s (or v rad/s for a pure rotation), slowed until no joint outruns its
-    // limit: a trapezoid's peak rate is at most twice its mean, so twice the time each
-    // segment needs at full joint speed is enough.
-    let (path, v, a) = if len > 1e-9 { (len, v, a) } else { (ang, v, a) };
-    let (mut duration, mut t_acc) = trapezoid_timing(path, v, a);
-    let l = &kin.limits;
-    let t_joint: f64 = waypoints
-        .windows(2)
-        .map(|w| {
-            (0..6)
-                .map(|i| (w[1][i] - w[0][i]).abs() / l.max_velocity[i])
-                .fold(0.0, f64::max)
-        })
-        .sum::<f64>()
-        * 2.0;
-    if t_joint > duration {
-        t_acc *= t_joint / duration.max(1e-12);
-        duration = t_joint;
-        t_acc = t_acc.min(duration / 2.0);
-    }
-    if duration <= 0.0 {
-        duration = 0.0;
-        t_acc = 0.0;
-    }
-    Ok(Motion::Line {
-        waypoints,
-        duration,
-        t_acc,
+        Call::ExecId => json!(arm_now(sh).0.motion.as_ref().map_or(-1, |m| m.2)),
+        Call::QueueSize => json!(arm_now(sh).0.queue.len()),
+        Call::StopJoint { acc } => stop(sh, acc.min(top)),
+        Call::StopMove { quick } => stop(sh, if quick { top } else { top / 2.0 }),
     })
+}
+
+/// The arm, its finished motions retired, and its joints now.
+fn arm_now(sh: &Shared) -> (MutexGuard<'_, ArmState>, Joints) {
+    let mut arm = lock(&sh.arm);
+    let q = arm.joints(sh.opts.time_scale);
+    (arm, q)
+}
+
+/// Clears the queue and brakes the executing motion at `acc` rad/s^2 (of the fastest joint).
+fn stop(sh: &Shared, acc: f64) -> Value {
+    let (mut arm, q) = arm_now(sh);
+    arm.rest = q;
+    arm.queue.clear();
+    arm.stops += 1;
+    let scale = sh.opts.time_scale;
+    let braked = arm.motion.take().and_then(|(m, t0, id)| {
+        let t = t0.elapsed().as_secs_f64() * scale;
+        m.braked(t, acc).map(|b| (b, Instant::now(), id))
+    });
+    arm.motion = braked;
+    json!(0)
+}
+
+/// Plans a move from where the last accepted one ends, without holding the arm's lock, and
+/// queues it (or starts it when the arm is at rest).
+fn queue_move(
+    sh: &Shared,
+    plan: impl FnOnce(&Joints) -> Result<motion::Motion, RpcFail>,
+) -> Result<Value, RpcFail> {
+    let queue_full = || {
+        fail(
+            -codes::QUEUE_FULL,
+            format!("{MAX_QUEUED} moves already queued"),
+        )
+    };
+    let _planning = lock(&sh.planner);
+    let (from, stops) = {
+        let mut arm = lock(&sh.arm);
+        arm.joints(sh.opts.time_scale);
+        if arm.queue.len() >= MAX_QUEUED {
+            return Err(queue_full());
+        }
+        (arm.plan_start(), arm.stops)
+    };
+    let motion = plan(&from)?;
+    let mut arm = lock(&sh.arm);
+    let q = arm.joints(sh.opts.time_scale);
+    if arm.stops != stops {
+        // A stop came after this move was sent: it drops it, as it dropped the queued ones.
+        return Ok(json!(0));
+    }
+    // Only a planner adds moves, and this one holds `planner`: the start is still `from`.
+    if arm.queue.len() >= MAX_QUEUED {
+        return Err(queue_full());
+    }
+    let id = arm.next_exec;
+    arm.next_exec += 1;
+    if arm.motion.is_none() {
+        arm.rest = q;
+        arm.motion = Some((motion, Instant::now(), id));
+    } else {
+        arm.queue.push_back((motion, id));
+    }
+    Ok(json!(0))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_panic_while_handling_a_call_is_an_error_reply() {
+        let body = br#"{"id":"p1","jsonrpc":"2.0","method":"rob1.RobotState.isSteady"}"#;
+        let (v, after) = guarded(body, || panic!("planner bug"));
+        assert_eq!(after, After::Continue);
+        assert_eq!(v["id"], "p1");
+        assert_eq!(v["error"]["code"], -32603);
+        assert_eq!(
+            v["error"]["message"],
+            "internal error in rob1.RobotState.isSteady: planner bug"
+        );
+        // A formatted panic message, and a body that is not JSON.
+        let (v, _) = guarded(b"{x", || panic!("{} of {}", 3, 4));
+        assert_eq!(v["id"], Value::Null);
+        assert_eq!(v["error"]["message"], "internal error in the call: 3 of 4");
+        let ok = || (json!({"result": 0}), After::Continue);
+        assert_eq!(guarded(b"", ok).0, json!({"result": 0}));
+    }
 }

@@ -140,10 +140,9 @@ impl Bag {
     /// Reads the bag's records: connections and message positions.
     pub fn open(path: &Path) -> Result<Bag, CameraError> {
         let p = path.to_path_buf();
-        let mut file = File::open(path).map_err(|e| CameraError::Open {
-            path: p.clone(),
-            detail: e.to_string(),
-        })?;
+        // A FIFO or folder is refused before it is opened (a FIFO would block the open).
+        let mut file =
+            citrus_core::fs::open_input(path, u64::MAX).map_err(|e| CameraError::input(path, e))?;
         let size = file
             .metadata()
             .map_err(|e| CameraError::Open {

@@ -1,7 +1,10 @@
 //! Why a recording could not be read.
 
 use citrus_core::BoundsError;
-use std::path::PathBuf;
+use citrus_core::fs::FsError;
+use std::path::{Path, PathBuf};
+
+use super::extrinsics::ExtrinsicsError;
 
 /// Why a recording could not be read.
 #[derive(Debug, thiserror::Error)]
@@ -14,6 +17,10 @@ pub enum CameraError {
         /// The reason.
         detail: String,
     },
+    /// A recording path that is not a regular file (a folder, a FIFO, a device): refused
+    /// before anything opens it, as opening a FIFO blocks until a writer comes.
+    #[error("recording {0}")]
+    NotAFile(FsError),
     /// Not an intact SQLite database (truncated, damaged, or another format).
     #[error("recording {path} is damaged or not a rosbag2 .db3 (truncated?): {detail}")]
     Corrupt {
@@ -86,6 +93,16 @@ pub enum CameraError {
         /// The accepted range.
         range: &'static str,
     },
+    /// Extrinsics that are not a rigid transform between two streams of one camera.
+    #[error("recording {path}: extrinsics in {topic}: {reason}")]
+    BadExtrinsics {
+        /// The recording.
+        path: PathBuf,
+        /// Where they were read.
+        topic: String,
+        /// What is wrong with them.
+        reason: ExtrinsicsError,
+    },
     /// A frame whose size is not its stream's.
     #[error(
         "recording {path}: frame {index} of {topic} is {width}x{height}, the stream is {sw}x{sh}"
@@ -140,4 +157,18 @@ pub enum CameraError {
         /// Frames in the stream.
         len: usize,
     },
+}
+
+impl CameraError {
+    /// A refusal of citrus_core's input guard for recording `path`: an OS error (a missing
+    /// file, no permission) is [`CameraError::Open`], anything else [`CameraError::NotAFile`].
+    pub(crate) fn input(path: &Path, e: FsError) -> CameraError {
+        match e {
+            FsError::Io { source, .. } => CameraError::Open {
+                path: path.to_path_buf(),
+                detail: source.to_string(),
+            },
+            other => CameraError::NotAFile(other),
+        }
+    }
 }

@@ -19,12 +19,16 @@
 //!   librealsense extrinsics from the reference stream to that stream (rotation
 //!   column-major, metres; the depth stream is its own reference, identity). Depth to colour
 //!   is then colour's after the inverse of depth's, which is what librealsense's own
-//!   playback reports (`get_extrinsics_to`) for the fixture.
+//!   playback reports (`get_extrinsics_to`) for the fixture. Each stream's must be a rigid
+//!   transform ([`Extrinsics::validate`]: orthonormal, not mirrored, at most 10 m).
 //!
 //! Frames are decoded on demand (a minute of 640x480 at 30 fps is gigabytes decoded).
 //! A damaged file (truncated, not SQLite) fails its integrity check at [`Recording::open`].
+//! A path that is not a regular file (a FIFO, a folder) is refused before it is opened
+//! (citrus_core's input guard), and a `.db3` is opened read-only and immutable: reading a
+//! WAL-mode recording writes no `-shm`/`-wal` beside it.
 //!
-//! Modules, each using only those before it: [`error`] and [`extrinsics`]; [`bag`] (ROS1
+//! Modules, each using only those before it: [`extrinsics`], [`error`]; [`bag`] (ROS1
 //! records), [`cdr`] -> [`msgs`]; [`align`]; [`stream`] (topics, streams and the checks both
 //! formats share) -> [`ros1`] -> `reader` ([`Recording`]). citrus-deploy's `replay` turns a
 //! recording (and a truth sidecar) into the trial's scenes.

@@ -50,19 +50,23 @@ impl Recording {
     /// the depth units and the extrinsics. Frames are listed, not decoded.
     pub fn open(path: &Path) -> Result<Recording, CameraError> {
         let p = path.to_path_buf();
-        if let Err(e) = std::fs::metadata(path) {
-            return Err(CameraError::Open {
-                path: p,
-                detail: e.to_string(),
-            });
-        }
-        if is_ros1_bag(path) {
+        // Checked before anything opens it (a FIFO would block the open, a folder reach
+        // SQLite as "disk I/O error"), and again on the handle the magic is read from.
+        let file =
+            citrus_core::fs::open_input(path, u64::MAX).map_err(|e| CameraError::input(path, e))?;
+        if is_ros1_bag(file) {
             return Self::open_bag(path);
         }
-        let flags = OpenFlags::SQLITE_OPEN_READ_ONLY | OpenFlags::SQLITE_OPEN_NO_MUTEX;
-        let conn = Connection::open_with_flags(path, flags).map_err(|e| CameraError::Open {
-            path: p.clone(),
-            detail: e.to_string(),
+        // Read-only and immutable: SQLite then takes no locks and never writes `-shm` or
+        // `-wal` files beside a WAL-mode recording (a plain read-only open does).
+        let flags = OpenFlags::SQLITE_OPEN_READ_ONLY
+            | OpenFlags::SQLITE_OPEN_URI
+            | OpenFlags::SQLITE_OPEN_NO_MUTEX;
+        let conn = Connection::open_with_flags(immutable_uri(path), flags).map_err(|e| {
+            CameraError::Open {
+                path: p.clone(),
+                detail: e.to_string(),
+            }
         })?;
         let corrupt = |e: rusqlite::Error| CameraError::Corrupt {
             path: p.clone(),
@@ -312,14 +316,16 @@ impl Recording {
                 value: text.clone(),
                 range: "rotation=9 numbers;translation=3 numbers",
             })?;
-        let name = topic[prefix.len()..].to_string();
-        Ok((
-            name,
-            Extrinsics {
-                rotation,
-                translation_m,
-            },
-        ))
+        let e = Extrinsics {
+            rotation,
+            translation_m,
+        };
+        e.validate().map_err(|reason| CameraError::BadExtrinsics {
+            path: self.path.clone(),
+            topic: topic.to_string(),
+            reason,
+        })?;
+        Ok((topic[prefix.len()..].to_string(), e))
     }
 
     fn image(
@@ -525,12 +531,39 @@ fn list_topics(conn: &Connection) -> Sql<HashMap<String, i64>> {
 }
 
 /// Whether the file starts with the ROS1 bag v2.0 magic line.
-fn is_ros1_bag(path: &Path) -> bool {
+fn is_ros1_bag(mut file: std::fs::File) -> bool {
     use std::io::Read;
     let mut magic = [0u8; super::bag::MAGIC.len()];
-    std::fs::File::open(path)
-        .and_then(|mut f| f.read_exact(&mut magic))
+    file.read_exact(&mut magic)
         .is_ok_and(|_| magic == super::bag::MAGIC)
+}
+
+/// The SQLite URI opening `path` read-only and immutable: `file:` and the path with every
+/// byte outside the URI's unreserved set (and '/') percent-encoded, so '%', '?' and '#' in a
+/// name stay part of it; an absolute path gets the empty authority (`file:///abs`), so a
+/// path starting with `//` is not read as a host.
+fn immutable_uri(path: &Path) -> String {
+    #[cfg(unix)]
+    let bytes = {
+        use std::os::unix::ffi::OsStrExt;
+        path.as_os_str().as_bytes().to_vec()
+    };
+    #[cfg(not(unix))]
+    let bytes = path.to_string_lossy().replace('\\', "/").into_bytes();
+    let mut uri = String::from(if bytes.first() == Some(&b'/') {
+        "file://"
+    } else {
+        "file:"
+    });
+    for b in bytes {
+        if b.is_ascii_alphanumeric() || b"/-._~".contains(&b) {
+            uri.push(char::from(b));
+        } else {
+            uri.push_str(&format!("%{b:02X}"));
+        }
+    }
+    uri.push_str("?immutable=1");
+    uri
 }
 
 #[cfg(test)]
@@ -556,5 +589,21 @@ mod tests {
         assert_eq!(median_mm(&[0, 3, 1, 0, 2], 0.001), Some(2.0));
         assert_eq!(median_mm(&[0, 4, 2], 0.001), Some(3.0));
         assert_eq!(median_mm(&[0, 0], 0.001), None);
+    }
+
+    #[test]
+    fn uris_escape_what_sqlite_would_read_as_syntax() {
+        assert_eq!(
+            immutable_uri(Path::new("/tmp/a b/r?x#1%.db3")),
+            "file:///tmp/a%20b/r%3Fx%231%25.db3?immutable=1"
+        );
+        assert_eq!(
+            immutable_uri(Path::new("rec.db3")),
+            "file:rec.db3?immutable=1"
+        );
+        assert_eq!(
+            immutable_uri(Path::new("//host/rec.db3")),
+            "file:////host/rec.db3?immutable=1"
+        );
     }
 }

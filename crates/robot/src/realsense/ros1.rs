@@ -279,14 +279,12 @@ impl Ctx<'_> {
             .first(topic)?
             .ok_or_else(|| self.missing("the stream's extrinsics", topic.to_string()))?;
         let e = decode_transform(&data).map_err(|e| self.bad(topic, i, e))?;
-        if !e
-            .rotation
-            .iter()
-            .chain(&e.translation_m)
-            .all(|x| x.is_finite())
-        {
-            return Err(self.bad(topic, i, "a non-finite transform"));
-        }
+        // A quaternion that is not unit length gives a scaled matrix: refused here.
+        e.validate().map_err(|reason| CameraError::BadExtrinsics {
+            path: self.bag.path().to_path_buf(),
+            topic: topic.to_string(),
+            reason,
+        })?;
         Ok((topic[prefix.len()..].to_string(), e))
     }
 }
@@ -409,5 +407,15 @@ mod tests {
         }
         let p = decode_transform(&t).unwrap().apply_mm([1.0, 0.0, 0.0]);
         assert!(p[0].abs() < 1e-12 && (p[1] - 1.0).abs() < 1e-12, "{p:?}");
+        // A quaternion of length sqrt(2): quat2rot gives no rotation, and the check says so.
+        let mut t = vec![0u8; 24];
+        for v in [1.0f64, 0.0, 0.0, 1.0] {
+            t.extend(v.to_le_bytes());
+        }
+        let e = decode_transform(&t).unwrap().validate().unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "rotation is not orthonormal (|R^T R - I| = 4)"
+        );
     }
 }
