@@ -136,6 +136,7 @@ impl CocoDataset {
     }
 }
 
+/// A [`CocoJsonError::Invalid`] naming `path`.
 fn invalid(path: &Path, msg: String) -> CocoJsonError {
     CocoJsonError::Invalid {
         path: path.to_path_buf(),
@@ -186,20 +187,59 @@ pub fn parse_dataset(
     dt_path: &Path,
     dt_text: &[u8],
 ) -> Result<CocoDataset, CocoJsonError> {
-    let gt: GtFile = serde_json::from_slice(gt_text).map_err(|source| CocoJsonError::Parse {
-        path: gt_path.to_path_buf(),
-        what: "ground-truth (object with images, annotations, categories)",
-        source,
-    })?;
-    let dts: Vec<DtAnn> =
-        serde_json::from_slice(dt_text).map_err(|source| CocoJsonError::Parse {
-            path: dt_path.to_path_buf(),
-            what: "results (list of {image_id, category_id, bbox, score})",
-            source,
-        })?;
-    let mut warnings = Vec::new();
+    let gt: GtFile = parse_json(
+        gt_path,
+        gt_text,
+        "ground-truth (object with images, annotations, categories)",
+    )?;
+    let dts: Vec<DtAnn> = parse_json(
+        dt_path,
+        dt_text,
+        "results (list of {image_id, category_id, bbox, score})",
+    )?;
+    let image_ids = sorted_image_ids(gt_path, &gt.images)?;
+    let cats = sorted_categories(&gt.categories);
+    let index = IdIndex::new(&image_ids, &cats);
 
-    let mut image_ids: Vec<ImageId> = gt.images.iter().map(|i| i.id.clone()).collect();
+    let mut images = vec![CocoImage::default(); image_ids.len()];
+    let mut warnings = Vec::new();
+    let id_zero = add_ground_truth(gt_path, &gt.annotations, &index, &mut images)?;
+    if id_zero > 0 {
+        warnings.push(format!(
+            "{}: {id_zero} annotation(s) have id 0; pycocotools would count detections matched \
+             to them as false positives (it tests the matched id against 0); citrus does not",
+            gt_path.display()
+        ));
+    }
+    add_detections(gt_path, dt_path, &dts, &index, &mut images)?;
+
+    Ok(CocoDataset {
+        image_ids,
+        category_ids: cats.iter().map(|c| c.0).collect(),
+        category_names: cats.into_iter().map(|c| c.1).collect(),
+        images,
+        warnings,
+    })
+}
+
+/// Deserialize one file's JSON; `what` names the expected kind of file and its
+/// shape in the error.
+fn parse_json<T: serde::de::DeserializeOwned>(
+    path: &Path,
+    text: &[u8],
+    what: &'static str,
+) -> Result<T, CocoJsonError> {
+    serde_json::from_slice(text).map_err(|source| CocoJsonError::Parse {
+        path: path.to_path_buf(),
+        what,
+        source,
+    })
+}
+
+/// The ground truth's image ids, sorted and without duplicates (pycocotools'
+/// evaluation order); an error if integers and strings are mixed.
+fn sorted_image_ids(gt_path: &Path, images: &[GtImage]) -> Result<Vec<ImageId>, CocoJsonError> {
+    let mut image_ids: Vec<ImageId> = images.iter().map(|i| i.id.clone()).collect();
     image_ids.sort();
     image_ids.dedup();
     if matches!(image_ids.first(), Some(ImageId::Int(_)))
@@ -210,32 +250,61 @@ pub fn parse_dataset(
             "image ids mix integers and strings (pycocotools cannot sort them either)".into(),
         ));
     }
-    let image_index: HashMap<&ImageId, usize> = image_ids
-        .iter()
-        .enumerate()
-        .map(|(i, id)| (id, i))
-        .collect();
+    Ok(image_ids)
+}
 
-    let mut cats: Vec<(i64, String)> = gt
-        .categories
+/// `(id, name)` of the categories sorted by id, the first of each id kept; a
+/// category without a name is named by its id.
+fn sorted_categories(categories: &[GtCat]) -> Vec<(i64, String)> {
+    let mut cats: Vec<(i64, String)> = categories
         .iter()
         .map(|c| (c.id, c.name.clone().unwrap_or_else(|| c.id.to_string())))
         .collect();
     cats.sort_by_key(|c| c.0);
     cats.dedup_by_key(|c| c.0);
-    let cat_index: HashMap<i64, usize> = cats.iter().enumerate().map(|(i, c)| (c.0, i)).collect();
+    cats
+}
 
-    let mut images = vec![CocoImage::default(); image_ids.len()];
+/// Image ids and category ids to their positions in evaluation order.
+struct IdIndex<'a> {
+    /// Image id to its index in `CocoDataset::images`.
+    images: HashMap<&'a ImageId, usize>,
+    /// Category id to its category index.
+    categories: HashMap<i64, usize>,
+}
+
+impl<'a> IdIndex<'a> {
+    /// Index the sorted `image_ids` and categories.
+    fn new(image_ids: &'a [ImageId], cats: &[(i64, String)]) -> Self {
+        Self {
+            images: image_ids
+                .iter()
+                .enumerate()
+                .map(|(i, id)| (id, i))
+                .collect(),
+            categories: cats.iter().enumerate().map(|(i, c)| (c.0, i)).collect(),
+        }
+    }
+}
+
+/// Check each gt annotation and add it to its image, in file order; returns how
+/// many have `id` 0 (the caller warns about them).
+fn add_ground_truth(
+    gt_path: &Path,
+    annotations: &[GtAnn],
+    index: &IdIndex<'_>,
+    images: &mut [CocoImage],
+) -> Result<usize, CocoJsonError> {
     let mut id_zero = 0usize;
-    for (n, ann) in gt.annotations.iter().enumerate() {
+    for (n, ann) in annotations.iter().enumerate() {
         let what = format!("annotations[{n}]");
-        let &img = image_index.get(&ann.image_id).ok_or_else(|| {
+        let &img = index.images.get(&ann.image_id).ok_or_else(|| {
             invalid(
                 gt_path,
                 format!("{what}: image_id {} is not in \"images\"", ann.image_id),
             )
         })?;
-        let &category = cat_index.get(&ann.category_id).ok_or_else(|| {
+        let &category = index.categories.get(&ann.category_id).ok_or_else(|| {
             invalid(
                 gt_path,
                 format!(
@@ -262,17 +331,21 @@ pub fn parse_dataset(
             iscrowd: ann.iscrowd.as_ref().is_some_and(truthy),
         });
     }
-    if id_zero > 0 {
-        warnings.push(format!(
-            "{}: {id_zero} annotation(s) have id 0; pycocotools would count detections matched \
-             to them as false positives (it tests the matched id against 0); citrus does not",
-            gt_path.display()
-        ));
-    }
+    Ok(id_zero)
+}
 
+/// Check each detection (errors name `dt_path`, and `gt_path` for unknown ids)
+/// and add it to its image, in file order, with area `w * h` as `loadRes` sets it.
+fn add_detections(
+    gt_path: &Path,
+    dt_path: &Path,
+    dts: &[DtAnn],
+    index: &IdIndex<'_>,
+    images: &mut [CocoImage],
+) -> Result<(), CocoJsonError> {
     for (n, d) in dts.iter().enumerate() {
         let what = format!("detection [{n}]");
-        let &img = image_index.get(&d.image_id).ok_or_else(|| {
+        let &img = index.images.get(&d.image_id).ok_or_else(|| {
             invalid(
                 dt_path,
                 format!(
@@ -282,7 +355,7 @@ pub fn parse_dataset(
                 ),
             )
         })?;
-        let &category = cat_index.get(&d.category_id).ok_or_else(|| {
+        let &category = index.categories.get(&d.category_id).ok_or_else(|| {
             invalid(
                 dt_path,
                 format!(
@@ -303,14 +376,7 @@ pub fn parse_dataset(
             score: d.score,
         });
     }
-
-    Ok(CocoDataset {
-        image_ids,
-        category_ids: cats.iter().map(|c| c.0).collect(),
-        category_names: cats.into_iter().map(|c| c.1).collect(),
-        images,
-        warnings,
-    })
+    Ok(())
 }
 
 /// Read and validate a COCO ground-truth file and a results file (regular files of at most

@@ -7,7 +7,7 @@ use std::path::Path;
 
 use serde_json::Value;
 
-use crate::ap::smooth;
+use crate::ap::{ConfidenceCurves, smooth};
 use crate::coco::CocoParams;
 use crate::plots::{self, Legend, Line, LinePlot, PALETTE, RGBColor};
 use crate::{MetricsError, Summary};
@@ -104,6 +104,8 @@ pub fn metrics_json(summary: &Summary, extra: &Value) -> Result<String, MetricsE
     Ok(serde_json::to_string_pretty(&file).map_err(json)? + "\n")
 }
 
+/// Colour of the `i`-th per-class line of a plot when `n` classes have gt: the
+/// palette in turn, or grey for all of them beyond [`MAX_LEGEND_CLASSES`].
 fn class_color(i: usize, n: usize) -> RGBColor {
     if n > MAX_LEGEND_CLASSES {
         RGBColor(150, 150, 150)
@@ -112,7 +114,9 @@ fn class_color(i: usize, n: usize) -> RGBColor {
     }
 }
 
-/// Write the report files into `dir` (created if missing).
+/// Write the report files into `dir` (created if missing): `metrics.json` and
+/// `metrics.txt`, then the PR curve, the three confidence curves and the
+/// confusion matrix, in that order (the first error stops it).
 pub fn write_report(
     dir: impl AsRef<Path>,
     summary: &Summary,
@@ -123,6 +127,15 @@ pub fn write_report(
         path: dir.to_path_buf(),
         source,
     })?;
+    write_text_files(dir, summary, extra)?;
+    let legend = ClassLegend::new(summary);
+    write_pr_curve(dir, summary, &legend)?;
+    write_confidence_curves(dir, summary, &legend)?;
+    write_confusion_matrix(dir, summary)
+}
+
+/// `metrics.json` (see [`metrics_json`]) and `metrics.txt` (see [`format_table`]).
+fn write_text_files(dir: &Path, summary: &Summary, extra: &Value) -> Result<(), MetricsError> {
     let json = metrics_json(summary, extra)?;
     for (name, text) in [
         ("metrics.json", json),
@@ -131,13 +144,68 @@ pub fn write_report(
         let path = dir.join(name);
         std::fs::write(&path, text).map_err(|source| MetricsError::Write { path, source })?;
     }
+    Ok(())
+}
 
-    let cc = &summary.curves.confidence;
-    let n_with = cc.classes_with_gt.len();
-    let per_class_legend = n_with <= MAX_LEGEND_CLASSES;
-    let name = |c: usize| summary.names[c].as_str();
+/// How per-class lines are drawn, as ultralytics does: coloured and named in the
+/// legend up to [`MAX_LEGEND_CLASSES`] classes with gt, grey and unnamed beyond.
+struct ClassLegend<'a> {
+    /// Class names, index = class.
+    names: &'a [String],
+    /// Number of classes with gt (the per-class lines of the confidence curves).
+    n_with: usize,
+    /// Whether per-class lines get a legend entry.
+    per_class: bool,
+}
 
-    // PR curve: COCO interpolated precision at IoU 0.5 (the curve AP50 integrates).
+impl<'a> ClassLegend<'a> {
+    /// The legend rules for `summary`'s classes.
+    fn new(summary: &'a Summary) -> Self {
+        let n_with = summary.curves.confidence.classes_with_gt.len();
+        Self {
+            names: &summary.names,
+            n_with,
+            per_class: n_with <= MAX_LEGEND_CLASSES,
+        }
+    }
+
+    /// The legend entry of class `c`: `label(name)`, or empty beyond the limit.
+    fn label(&self, c: usize, label: impl FnOnce(&str) -> String) -> String {
+        if self.per_class {
+            label(self.names[c].as_str())
+        } else {
+            String::new()
+        }
+    }
+
+    /// A thin per-class line, the `i`-th drawn on its plot.
+    fn class_line(&self, i: usize, name: String, points: Vec<(f64, f64)>) -> Line {
+        Line {
+            name,
+            points,
+            color: class_color(i, self.n_with),
+            width: 1,
+        }
+    }
+}
+
+/// The thick blue "all classes" line drawn over the per-class ones.
+fn mean_line(name: String, points: Vec<(f64, f64)>) -> Line {
+    Line {
+        name,
+        points,
+        color: RGBColor(0, 0, 255),
+        width: 3,
+    }
+}
+
+/// `PR_curve.png`: COCO interpolated precision at IoU 0.5 (the curve AP50
+/// integrates) per class with gt, and its mean over those classes.
+fn write_pr_curve(
+    dir: &Path,
+    summary: &Summary,
+    legend: &ClassLegend<'_>,
+) -> Result<(), MetricsError> {
     let rt = &summary.curves.recall_thrs;
     let mut lines = Vec::new();
     let mut mean = vec![0.0; rt.len()];
@@ -148,26 +216,18 @@ pub fn write_report(
             *m += v;
         }
         n_pr += 1;
-        let label = if per_class_legend {
-            format!("{} {:.3}", name(c), summary.per_class[c].ap50)
-        } else {
-            String::new()
-        };
-        lines.push(Line {
-            name: label,
-            points: rt.iter().copied().zip(pr.iter().copied()).collect(),
-            color: class_color(lines.len(), n_with),
-            width: 1,
+        let label = legend.label(c, |name| {
+            format!("{} {:.3}", name, summary.per_class[c].ap50)
         });
+        let points = rt.iter().copied().zip(pr.iter().copied()).collect();
+        lines.push(legend.class_line(lines.len(), label, points));
     }
     if n_pr > 0 {
         mean.iter_mut().for_each(|v| *v /= n_pr as f64);
-        lines.push(Line {
-            name: format!("all classes {:.3} mAP@0.5", summary.map50),
-            points: rt.iter().copied().zip(mean).collect(),
-            color: RGBColor(0, 0, 255),
-            width: 3,
-        });
+        lines.push(mean_line(
+            format!("all classes {:.3} mAP@0.5", summary.map50),
+            rt.iter().copied().zip(mean).collect(),
+        ));
     }
     let spec = LinePlot {
         x_range: Some((0.0, 1.0)),
@@ -175,10 +235,16 @@ pub fn write_report(
         legend: Legend::LowerLeft,
         ..LinePlot::new("Precision-Recall Curve", "Recall", "Precision")
     };
-    plots::line_plot_with(dir.join("PR_curve.png"), &spec, &lines)?;
+    plots::line_plot_with(dir.join("PR_curve.png"), &spec, &lines)
+}
 
-    // Curves over confidence, with the smoothed class mean as ultralytics draws it.
-    let conf = &cc.conf;
+/// `F1_curve.png`, `P_curve.png` and `R_curve.png`: the curves over confidence.
+fn write_confidence_curves(
+    dir: &Path,
+    summary: &Summary,
+    legend: &ClassLegend<'_>,
+) -> Result<(), MetricsError> {
+    let cc = &summary.curves.confidence;
     for (file, title, ylabel, curves) in [
         ("F1_curve.png", "F1-Confidence Curve", "F1", &cc.f1),
         (
@@ -194,38 +260,7 @@ pub fn write_report(
             &cc.recall,
         ),
     ] {
-        let mut lines = Vec::new();
-        for &c in &cc.classes_with_gt {
-            lines.push(Line {
-                name: if per_class_legend {
-                    name(c).to_string()
-                } else {
-                    String::new()
-                },
-                points: conf
-                    .iter()
-                    .copied()
-                    .zip(curves[c].iter().copied())
-                    .collect(),
-                color: class_color(lines.len(), n_with),
-                width: 1,
-            });
-        }
-        if n_with > 0 {
-            let y = smooth(&cc.mean_curve(curves), 0.05);
-            let (mut bi, mut bv) = (0usize, f64::NEG_INFINITY);
-            for (i, &v) in y.iter().enumerate() {
-                if v > bv {
-                    (bi, bv) = (i, v);
-                }
-            }
-            lines.push(Line {
-                name: format!("all classes {:.2} at {:.3}", bv, conf[bi]),
-                points: conf.iter().copied().zip(y).collect(),
-                color: RGBColor(0, 0, 255),
-                width: 3,
-            });
-        }
+        let lines = confidence_lines(cc, curves, legend);
         let spec = LinePlot {
             x_range: Some((0.0, 1.0)),
             y_range: Some((0.0, 1.01)),
@@ -238,7 +273,46 @@ pub fn write_report(
         };
         plots::line_plot_with(dir.join(file), &spec, &lines)?;
     }
+    Ok(())
+}
 
+/// The lines of one confidence plot: `curves[c]` for each class with gt, then
+/// the smoothed class mean as ultralytics draws it, labelled with its maximum
+/// and the confidence where it is reached (the first, on ties).
+fn confidence_lines(
+    cc: &ConfidenceCurves,
+    curves: &[Vec<f64>],
+    legend: &ClassLegend<'_>,
+) -> Vec<Line> {
+    let conf = &cc.conf;
+    let mut lines = Vec::new();
+    for &c in &cc.classes_with_gt {
+        let points = conf
+            .iter()
+            .copied()
+            .zip(curves[c].iter().copied())
+            .collect();
+        lines.push(legend.class_line(lines.len(), legend.label(c, str::to_string), points));
+    }
+    if legend.n_with > 0 {
+        let y = smooth(&cc.mean_curve(curves), 0.05);
+        let (mut bi, mut bv) = (0usize, f64::NEG_INFINITY);
+        for (i, &v) in y.iter().enumerate() {
+            if v > bv {
+                (bi, bv) = (i, v);
+            }
+        }
+        lines.push(mean_line(
+            format!("all classes {:.2} at {:.3}", bv, conf[bi]),
+            conf.iter().copied().zip(y).collect(),
+        ));
+    }
+    lines
+}
+
+/// `confusion_matrix.png`: the matrix normalized per true class, with the class
+/// names and "background" as labels.
+fn write_confusion_matrix(dir: &Path, summary: &Summary) -> Result<(), MetricsError> {
     let mut labels: Vec<String> = summary.names.clone();
     labels.push("background".into());
     plots::confusion_matrix_plot(
@@ -249,6 +323,5 @@ pub fn write_report(
         ),
         &summary.confusion.normalized(),
         &labels,
-    )?;
-    Ok(())
+    )
 }

@@ -215,6 +215,10 @@ impl CocoEval {
     }
 }
 
+/// `evaluateImg` results of one image: `[k]` is category k's result for every area
+/// range (`None` when the image has neither gt nor detections of that category).
+type ImageEvals = Vec<Option<Vec<ImgEval>>>;
+
 /// Run COCO evaluation over `images` (in evaluation order: pycocotools sorts
 /// image ids) with categories `0..num_categories`.
 ///
@@ -226,30 +230,50 @@ pub fn evaluate(images: &[CocoImage], num_categories: usize, params: &CocoParams
         "max_dets must be ascending"
     );
     let nk = num_categories;
+    // per_image[i][k] = evaluateImg results for every area range.
+    let per_image: Vec<ImageEvals> = images
+        .par_iter()
+        .map(|img| evaluate_image(img, nk, params))
+        .collect();
+    let (precision, recall) = accumulate(&per_image, nk, params);
+    let (num_gt, outcomes50) = outcomes_at_50(&per_image, nk, params);
+    let mut ev = CocoEval {
+        params: params.clone(),
+        num_categories: nk,
+        precision,
+        recall,
+        stats: CocoStats::from_array([-1.0; 12]),
+        num_gt,
+        outcomes50,
+    };
+    ev.stats = ev.summarize();
+    ev
+}
+
+/// `evaluateImg` for every category of one image: its gt and detections split by
+/// category (keeping their order), each category evaluated on its own.
+fn evaluate_image(img: &CocoImage, nk: usize, params: &CocoParams) -> ImageEvals {
+    let mut gts: Vec<Vec<&CocoGt>> = vec![Vec::new(); nk];
+    let mut dts: Vec<Vec<(usize, &CocoDt)>> = vec![Vec::new(); nk];
+    for g in &img.gts {
+        assert!(g.category < nk, "gt category {} >= {nk}", g.category);
+        gts[g.category].push(g);
+    }
+    for (i, d) in img.dts.iter().enumerate() {
+        assert!(d.category < nk, "detection category {} >= {nk}", d.category);
+        dts[d.category].push((i, d));
+    }
+    (0..nk)
+        .map(|k| evaluate_img_cat(&gts[k], &dts[k], params))
+        .collect()
+}
+
+/// pycocotools' `accumulate`: `(precision [T][R][K][A][M], recall [T][K][A][M])`,
+/// -1 where a category and area range have no evaluated image or no gt.
+fn accumulate(per_image: &[ImageEvals], nk: usize, params: &CocoParams) -> (Vec<f64>, Vec<f64>) {
     let nt = params.iou_thrs.len();
     let nr = params.rec_thrs.len();
     let (na, nm) = (4usize, 3usize);
-
-    // per_image[i][k] = evaluateImg results for every area range.
-    let per_image: Vec<Vec<Option<Vec<ImgEval>>>> = images
-        .par_iter()
-        .map(|img| {
-            let mut gts: Vec<Vec<&CocoGt>> = vec![Vec::new(); nk];
-            let mut dts: Vec<Vec<(usize, &CocoDt)>> = vec![Vec::new(); nk];
-            for g in &img.gts {
-                assert!(g.category < nk, "gt category {} >= {nk}", g.category);
-                gts[g.category].push(g);
-            }
-            for (i, d) in img.dts.iter().enumerate() {
-                assert!(d.category < nk, "detection category {} >= {nk}", d.category);
-                dts[d.category].push((i, d));
-            }
-            (0..nk)
-                .map(|k| evaluate_img_cat(&gts[k], &dts[k], params))
-                .collect()
-        })
-        .collect();
-
     let mut precision = vec![-1.0; nt * nr * nk * na * nm];
     let mut recall = vec![-1.0; nt * nk * na * nm];
     for k in 0..nk {
@@ -266,52 +290,92 @@ pub fn evaluate(images: &[CocoImage], num_categories: usize, params: &CocoParams
                 continue;
             }
             for (m, &max_det) in params.max_dets.iter().enumerate() {
-                // (score, eval index, det index) concatenated in image order, then
-                // stable-sorted so cross-image ties keep image order.
-                let mut cols: Vec<(f64, usize, usize)> = Vec::new();
-                for (ei, e) in evals.iter().enumerate() {
-                    let n = e.dt_scores.len().min(max_det);
-                    cols.extend((0..n).map(|d| (e.dt_scores[d], ei, d)));
-                }
-                cols.sort_by(|x, y| desc_score(x.0, y.0));
-                let nd = cols.len();
+                let cols = sorted_detections(&evals, max_det);
                 for t in 0..nt {
-                    let (mut tp, mut fp) = (0usize, 0usize);
-                    let mut rc = Vec::with_capacity(nd);
-                    let mut pr = Vec::with_capacity(nd);
-                    for &(_, ei, d) in &cols {
-                        let e = evals[ei];
-                        let n = e.dt_scores.len();
-                        if !e.dt_ignore[t * n + d] {
-                            if e.dt_matched[t * n + d] {
-                                tp += 1;
-                            } else {
-                                fp += 1;
-                            }
-                        }
-                        let (tpf, fpf) = (tp as f64, fp as f64);
-                        rc.push(tpf / npig as f64);
-                        pr.push(tpf / (fpf + tpf + f64::EPSILON));
-                    }
+                    let (rc, pr) = cumulative_pr(&evals, &cols, t, npig);
+                    let nd = cols.len();
                     recall[((t * nk + k) * na + a) * nm + m] =
                         if nd > 0 { rc[nd - 1] } else { 0.0 };
-                    for i in (1..nd).rev() {
-                        if pr[i] > pr[i - 1] {
-                            pr[i - 1] = pr[i];
-                        }
-                    }
-                    for (r, &thr) in params.rec_thrs.iter().enumerate() {
-                        // searchsorted(rc, thr, side='left'); past the end the
-                        // remaining thresholds stay 0, as pycocotools' try/except.
-                        let pi = rc.partition_point(|&x| x < thr);
-                        let q = if pi < nd { pr[pi] } else { 0.0 };
+                    let q = interpolated_precision(&rc, pr, &params.rec_thrs);
+                    for (r, q) in q.into_iter().enumerate() {
                         precision[(((t * nr + r) * nk + k) * na + a) * nm + m] = q;
                     }
                 }
             }
         }
     }
+    (precision, recall)
+}
 
+/// The first `max_det` detections of each of `evals` as `(score, eval index,
+/// det index)`, concatenated in image order, then stable-sorted by descending
+/// score so cross-image ties keep image order.
+fn sorted_detections(evals: &[&ImgEval], max_det: usize) -> Vec<(f64, usize, usize)> {
+    let mut cols: Vec<(f64, usize, usize)> = Vec::new();
+    for (ei, e) in evals.iter().enumerate() {
+        let n = e.dt_scores.len().min(max_det);
+        cols.extend((0..n).map(|d| (e.dt_scores[d], ei, d)));
+    }
+    cols.sort_by(|x, y| desc_score(x.0, y.0));
+    cols
+}
+
+/// Cumulative recall and precision after each detection of `cols` at IoU index
+/// `t` (`npig` non-ignored gt); ignored detections add a point without counting.
+fn cumulative_pr(
+    evals: &[&ImgEval],
+    cols: &[(f64, usize, usize)],
+    t: usize,
+    npig: usize,
+) -> (Vec<f64>, Vec<f64>) {
+    let nd = cols.len();
+    let (mut tp, mut fp) = (0usize, 0usize);
+    let mut rc = Vec::with_capacity(nd);
+    let mut pr = Vec::with_capacity(nd);
+    for &(_, ei, d) in cols {
+        let e = evals[ei];
+        let n = e.dt_scores.len();
+        if !e.dt_ignore[t * n + d] {
+            if e.dt_matched[t * n + d] {
+                tp += 1;
+            } else {
+                fp += 1;
+            }
+        }
+        let (tpf, fpf) = (tp as f64, fp as f64);
+        rc.push(tpf / npig as f64);
+        pr.push(tpf / (fpf + tpf + f64::EPSILON));
+    }
+    (rc, pr)
+}
+
+/// Interpolated precision at each of `rec_thrs`: the monotone envelope of `pr`,
+/// read at `searchsorted(rc, thr, side='left')`.
+fn interpolated_precision(rc: &[f64], mut pr: Vec<f64>, rec_thrs: &[f64]) -> Vec<f64> {
+    let nd = pr.len();
+    for i in (1..nd).rev() {
+        if pr[i] > pr[i - 1] {
+            pr[i - 1] = pr[i];
+        }
+    }
+    rec_thrs
+        .iter()
+        .map(|&thr| {
+            // Past the end the remaining thresholds stay 0, as pycocotools' try/except.
+            let pi = rc.partition_point(|&x| x < thr);
+            if pi < nd { pr[pi] } else { 0.0 }
+        })
+        .collect()
+}
+
+/// Non-ignored gt per category at area "all", and the outcome at IoU 0.5 of
+/// every non-ignored detection at area "all" in image then category order
+/// (none when 0.5 is not an IoU threshold).
+fn outcomes_at_50(
+    per_image: &[ImageEvals],
+    nk: usize,
+    params: &CocoParams,
+) -> (Vec<usize>, Vec<DetOutcome>) {
     let mut num_gt = vec![0usize; nk];
     let mut outcomes50 = Vec::new();
     let t50 = params.iou_thrs.iter().position(|&t| t == 0.5);
@@ -336,16 +400,5 @@ pub fn evaluate(images: &[CocoImage], num_categories: usize, params: &CocoParams
             }
         }
     }
-
-    let mut ev = CocoEval {
-        params: params.clone(),
-        num_categories: nk,
-        precision,
-        recall,
-        stats: CocoStats::from_array([-1.0; 12]),
-        num_gt,
-        outcomes50,
-    };
-    ev.stats = ev.summarize();
-    ev
+    (num_gt, outcomes50)
 }
