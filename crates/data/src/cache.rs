@@ -240,9 +240,10 @@ mod tests {
         let ro = d.join("ds");
         std::fs::create_dir_all(ro.join("labels")).unwrap();
         let images = vec![ro.join("images/a.jpg")];
-        let mut perm = std::fs::metadata(&ro).unwrap().permissions();
+        let writable = std::fs::metadata(&ro).unwrap().permissions();
+        let mut perm = writable.clone();
         perm.set_readonly(true);
-        std::fs::set_permissions(&ro, perm.clone()).unwrap();
+        std::fs::set_permissions(&ro, perm).unwrap();
         // Auto mode's first location is inside the read-only folder: never written there.
         let locs = locations("train", &images, &CacheMode::Auto);
         assert_eq!(
@@ -258,8 +259,7 @@ mod tests {
                 .any(|n| n.contains("read-only") || n.contains("written to")),
             "{notes:?}"
         );
-        perm.set_readonly(false);
-        std::fs::set_permissions(&ro, perm).unwrap();
+        std::fs::set_permissions(&ro, writable).unwrap();
         // A writable folder takes it, and the key must match to be used.
         let mut notes = Vec::new();
         let one = Verified {

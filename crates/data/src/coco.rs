@@ -3,7 +3,7 @@
 
 use crate::error::{DatasetError, json_kind};
 use crate::imageio::{ImageLimits, check_image_with};
-use crate::label::{BoxCheck, Label, LabelCheck, check_box};
+use crate::label::{BoxCheck, BoxOutcome, Label, LabelCheck, check_box};
 use crate::report::{Action, CheckReport, Issue};
 use crate::sample::{Dataset, Sample};
 use crate::textfile::read_text;
@@ -214,25 +214,23 @@ fn parse_coco(text: &str, json: &Path) -> Result<CocoFile, DatasetError> {
     Ok(out)
 }
 
-/// Reads a COCO JSON whose `file_name`s are relative to `images_dir`. Categories become
-/// classes in order of their ids. Per-annotation problems are issues naming the annotation's
-/// index and id (JSON has no useful line per entry); crowd annotations are left out as
-/// ultralytics does. Errors when the file is unreadable, not JSON (with its line and
-/// column), not COCO-shaped (naming the entry and field) or repeats an id.
-pub fn read_coco(
-    json: &Path,
-    images_dir: &Path,
-    check: &LabelCheck,
-) -> Result<(Dataset, CheckReport), DatasetError> {
-    let text = read_text(json)?;
-    let coco = parse_coco(&text, json)?;
-    let limits = ImageLimits::from_env()?;
+/// Classes in order of their category ids: category id to class, and the class names.
+fn class_table(coco: &CocoFile) -> (HashMap<u64, usize>, Vec<String>) {
     let mut cats: Vec<&CocoCategory> = coco.categories.iter().collect();
     cats.sort_by_key(|c| c.id);
     let class_of: HashMap<u64, usize> = cats.iter().enumerate().map(|(i, c)| (c.id, i)).collect();
     let class_names: Vec<String> = cats.iter().map(|c| c.name.clone()).collect();
-    let mut issues = Vec::new();
-    let mut notes = Vec::new();
+    (class_of, class_names)
+}
+
+/// Annotations (with their index) by image id. One naming an unknown image is dropped with
+/// an issue; crowd annotations are left out and counted in a note.
+fn group_annotations<'a>(
+    json: &Path,
+    coco: &'a CocoFile,
+    issues: &mut Vec<Issue>,
+    notes: &mut Vec<String>,
+) -> BTreeMap<u64, Vec<(usize, &'a CocoAnnotation)>> {
     let mut by_image: BTreeMap<u64, Vec<(usize, &CocoAnnotation)>> = BTreeMap::new();
     let image_ids: HashMap<u64, usize> = coco
         .images
@@ -264,161 +262,166 @@ pub fn read_coco(
     if crowd > 0 {
         notes.push(format!("{crowd} crowd annotations left out"));
     }
-    let results: Vec<(Option<Sample>, Vec<Issue>, bool)> = coco
-        .images
-        .par_iter()
-        .map(|im| {
-            let mut iss = Vec::new();
-            let path = images_dir.join(&im.file_name);
-            let Some((w, h)) = check_image_with(&path, false, &limits, &mut iss) else {
-                return (None, iss, false);
-            };
-            if let (Some(cw), Some(ch)) = (im.width, im.height)
-                && (cw, ch) != (w, h)
-            {
-                // Boxes are in the annotated size's pixels: a different real size makes them unreliable.
-                iss.push(Issue::new(
-                    json,
-                    None,
-                    format!(
-                        "images id {}: annotated as {cw}x{ch} but {} is {w}x{h}",
-                        im.id,
-                        path.display()
-                    ),
-                    Action::Skipped,
-                ));
-                return (None, iss, false);
-            }
-            let mut labels: Vec<Label> = Vec::new();
-            let (mut reject, mut fixed) = (false, false);
-            for (k, a) in by_image.get(&im.id).map(|v| v.as_slice()).unwrap_or(&[]) {
-                let at = format!("annotations[{k}]{}", id_note(a.id));
-                let Some(&class) = class_of.get(&a.category_id) else {
-                    iss.push(Issue::new(
-                        json,
-                        None,
-                        format!("{at}: category_id {} not in categories", a.category_id),
-                        Action::Skipped,
-                    ));
-                    reject = true;
-                    continue;
-                };
-                let nums: Vec<f64> = a
-                    .bbox
-                    .iter()
-                    .filter_map(|v| v.as_f64())
-                    .filter(|v| v.is_finite())
-                    .collect();
-                if a.bbox.len() != 4 || nums.len() != 4 {
-                    iss.push(Issue::new(
-                        json,
-                        None,
-                        format!(
-                            "{at}: bbox must be 4 finite numbers [x, y, w, h], found {:?}",
-                            a.bbox
-                        ),
-                        Action::Skipped,
-                    ));
-                    reject = true;
-                    continue;
-                }
-                let (x, y, bw, bh) = (nums[0], nums[1], nums[2], nums[3]);
-                if bw < 0.0 || bh < 0.0 {
-                    iss.push(Issue::new(
-                        json,
-                        None,
-                        format!(
-                            "{at}: bbox {nums:?} has a negative width or height \
-                             (COCO boxes are [x, y, width, height])"
-                        ),
-                        Action::Skipped,
-                    ));
-                    reject = true;
-                    continue;
-                }
-                if bw == 0.0 || bh == 0.0 {
-                    iss.push(Issue::new(
-                        json,
-                        None,
-                        format!("{at}: zero-size bbox dropped"),
-                        Action::Fixed,
-                    ));
-                    fixed = true;
-                    continue;
-                }
-                let b = [
-                    (x / w as f64) as f32,
-                    (y / h as f64) as f32,
-                    ((x + bw) / w as f64) as f32,
-                    ((y + bh) / h as f64) as f32,
-                ];
-                let b = match check_box(b, w, h, check) {
-                    BoxCheck::Ok(b) => b,
-                    BoxCheck::Clipped(b) => {
-                        iss.push(Issue::new(
-                            json,
-                            None,
-                            format!("{at}: bbox slightly outside the image, clipped"),
-                            Action::Fixed,
-                        ));
-                        fixed = true;
-                        b
-                    }
-                    BoxCheck::Far(_) => {
-                        iss.push(Issue::new(
-                            json,
-                            None,
-                            format!("{at}: bbox {:?} far outside the {w}x{h} image", nums),
-                            Action::Skipped,
-                        ));
-                        reject = true;
-                        continue;
-                    }
-                    BoxCheck::TooSmall(wp, hp) => {
-                        iss.push(Issue::new(
-                            json,
-                            None,
-                            format!("{at}: bbox {wp:.2} x {hp:.2} px dropped as zero-size"),
-                            Action::Fixed,
-                        ));
-                        fixed = true;
-                        continue;
-                    }
-                };
-                let l = Label::from_xyxy(class, b);
-                if labels.contains(&l) {
-                    iss.push(Issue::new(
-                        json,
-                        None,
-                        format!("{at}: duplicate box removed"),
-                        Action::Fixed,
-                    ));
-                    fixed = true;
-                    continue;
-                }
-                labels.push(l);
-            }
-            if reject {
-                return (None, iss, false);
-            }
-            (
-                Some(Sample {
-                    image: path,
-                    width: w,
-                    height: h,
-                    labels,
-                }),
-                iss,
-                fixed,
-            )
-        })
-        .collect();
-    let mut report = CheckReport {
-        split: json.display().to_string(),
-        notes,
-        ..Default::default()
+    by_image
+}
+
+/// What every image is checked with.
+struct ImageContext<'a> {
+    json: &'a Path,
+    images_dir: &'a Path,
+    limits: &'a ImageLimits,
+    class_of: &'a HashMap<u64, usize>,
+    check: &'a LabelCheck,
+}
+
+/// One image checked: its sample (`None`: skipped), its issues, and whether a box was repaired.
+type ImageCheck = (Option<Sample>, Vec<Issue>, bool);
+
+/// Checks one image entry: the file (decodable, of the annotated size), then each of its
+/// annotations `anns`.
+fn check_image(im: &CocoImage, anns: &[(usize, &CocoAnnotation)], cx: &ImageContext) -> ImageCheck {
+    let json = cx.json;
+    let mut iss = Vec::new();
+    let path = cx.images_dir.join(&im.file_name);
+    let Some((w, h)) = check_image_with(&path, false, cx.limits, &mut iss) else {
+        return (None, iss, false);
     };
-    report.issues = issues;
+    if let (Some(cw), Some(ch)) = (im.width, im.height)
+        && (cw, ch) != (w, h)
+    {
+        // Boxes are in the annotated size's pixels: a different real size makes them unreliable.
+        iss.push(Issue::new(
+            json,
+            None,
+            format!(
+                "images id {}: annotated as {cw}x{ch} but {} is {w}x{h}",
+                im.id,
+                path.display()
+            ),
+            Action::Skipped,
+        ));
+        return (None, iss, false);
+    }
+    let mut labels: Vec<Label> = Vec::new();
+    let (mut reject, mut fixed) = (false, false);
+    for (k, a) in anns {
+        let at = format!("annotations[{k}]{}", id_note(a.id));
+        let verdict = annotation_label(&at, a, (w, h), cx, &mut iss);
+        let Some(l) = verdict.apply(&mut fixed, &mut reject) else {
+            continue;
+        };
+        if labels.contains(&l) {
+            iss.push(Issue::new(
+                json,
+                None,
+                format!("{at}: duplicate box removed"),
+                Action::Fixed,
+            ));
+            fixed = true;
+            continue;
+        }
+        labels.push(l);
+    }
+    if reject {
+        return (None, iss, false);
+    }
+    (
+        Some(Sample {
+            image: path,
+            width: w,
+            height: h,
+            labels,
+        }),
+        iss,
+        fixed,
+    )
+}
+
+/// Checks one annotation (`at` names it) of a `w` x `h` image: its category, then its bbox;
+/// every problem is pushed to `iss`.
+fn annotation_label(
+    at: &str,
+    a: &CocoAnnotation,
+    (w, h): (u32, u32),
+    cx: &ImageContext,
+    iss: &mut Vec<Issue>,
+) -> BoxOutcome {
+    let issue = |msg: String, action| Issue::new(cx.json, None, msg, action);
+    let Some(&class) = cx.class_of.get(&a.category_id) else {
+        iss.push(issue(
+            format!("{at}: category_id {} not in categories", a.category_id),
+            Action::Skipped,
+        ));
+        return BoxOutcome::Rejected;
+    };
+    let nums: Vec<f64> = a
+        .bbox
+        .iter()
+        .filter_map(|v| v.as_f64())
+        .filter(|v| v.is_finite())
+        .collect();
+    if a.bbox.len() != 4 || nums.len() != 4 {
+        iss.push(issue(
+            format!(
+                "{at}: bbox must be 4 finite numbers [x, y, w, h], found {:?}",
+                a.bbox
+            ),
+            Action::Skipped,
+        ));
+        return BoxOutcome::Rejected;
+    }
+    let (x, y, bw, bh) = (nums[0], nums[1], nums[2], nums[3]);
+    if bw < 0.0 || bh < 0.0 {
+        iss.push(issue(
+            format!(
+                "{at}: bbox {nums:?} has a negative width or height \
+                 (COCO boxes are [x, y, width, height])"
+            ),
+            Action::Skipped,
+        ));
+        return BoxOutcome::Rejected;
+    }
+    if bw == 0.0 || bh == 0.0 {
+        iss.push(issue(
+            format!("{at}: zero-size bbox dropped"),
+            Action::Fixed,
+        ));
+        return BoxOutcome::Dropped;
+    }
+    let b = [
+        (x / w as f64) as f32,
+        (y / h as f64) as f32,
+        ((x + bw) / w as f64) as f32,
+        ((y + bh) / h as f64) as f32,
+    ];
+    match check_box(b, w, h, cx.check) {
+        BoxCheck::Ok(b) => BoxOutcome::Kept(Label::from_xyxy(class, b)),
+        BoxCheck::Clipped(b) => {
+            iss.push(issue(
+                format!("{at}: bbox slightly outside the image, clipped"),
+                Action::Fixed,
+            ));
+            BoxOutcome::Clipped(Label::from_xyxy(class, b))
+        }
+        BoxCheck::Far(_) => {
+            iss.push(issue(
+                format!("{at}: bbox {:?} far outside the {w}x{h} image", nums),
+                Action::Skipped,
+            ));
+            BoxOutcome::Rejected
+        }
+        BoxCheck::TooSmall(wp, hp) => {
+            iss.push(issue(
+                format!("{at}: bbox {wp:.2} x {hp:.2} px dropped as zero-size"),
+                Action::Fixed,
+            ));
+            BoxOutcome::Dropped
+        }
+    }
+}
+
+/// Counts the checked images into `report`, in image order, and returns the samples kept.
+fn tally(report: &mut CheckReport, results: Vec<ImageCheck>) -> Vec<Sample> {
     let mut samples = Vec::new();
     for (s, iss, fixed) in results {
         report.images += 1;
@@ -438,6 +441,48 @@ pub fn read_coco(
             }
         }
     }
+    samples
+}
+
+/// Reads a COCO JSON whose `file_name`s are relative to `images_dir`. Categories become
+/// classes in order of their ids. Per-annotation problems are issues naming the annotation's
+/// index and id (JSON has no useful line per entry); crowd annotations are left out as
+/// ultralytics does. Errors when the file is unreadable, not JSON (with its line and
+/// column), not COCO-shaped (naming the entry and field) or repeats an id.
+pub fn read_coco(
+    json: &Path,
+    images_dir: &Path,
+    check: &LabelCheck,
+) -> Result<(Dataset, CheckReport), DatasetError> {
+    let text = read_text(json)?;
+    let coco = parse_coco(&text, json)?;
+    let limits = ImageLimits::from_env()?;
+    let (class_of, class_names) = class_table(&coco);
+    let mut issues = Vec::new();
+    let mut notes = Vec::new();
+    let by_image = group_annotations(json, &coco, &mut issues, &mut notes);
+    let cx = ImageContext {
+        json,
+        images_dir,
+        limits: &limits,
+        class_of: &class_of,
+        check,
+    };
+    let results: Vec<ImageCheck> = coco
+        .images
+        .par_iter()
+        .map(|im| {
+            let anns = by_image.get(&im.id).map(|v| v.as_slice()).unwrap_or(&[]);
+            check_image(im, anns, &cx)
+        })
+        .collect();
+    let mut report = CheckReport {
+        split: json.display().to_string(),
+        notes,
+        ..Default::default()
+    };
+    report.issues = issues;
+    let samples = tally(&mut report, results);
     let root = images_dir.to_path_buf();
     Ok((
         Dataset {

@@ -242,6 +242,43 @@ pub fn convert(
     output: &Path,
     opts: &ConvertOptions,
 ) -> Result<Converted, DatasetError> {
+    refuse_output_inside_input(from, input, output, opts)?;
+    let splits = read_splits(from, input, opts)?;
+    let names = splits[0].1.class_names.clone();
+    mkdir(output)?;
+    let mut summary = read_summary(from, opts, &splits, &names);
+    let mut used = HashSet::new();
+    let out = Output {
+        from,
+        input,
+        output,
+        names: &names,
+    };
+    match to {
+        Format::Yolo => out.write_yolo(&splits, &mut used, &mut summary)?,
+        Format::Coco => out.write_coco(&splits, &mut used, &mut summary)?,
+        Format::Voc => out.write_voc(&splits, &mut used, &mut summary)?,
+    }
+    let skipped = splits.iter().map(|(_, _, r)| r.skipped).sum();
+    let written = splits.iter().map(|(_, ds, _)| ds.len()).sum();
+    Ok(Converted {
+        summary: summary.trim_end().to_string(),
+        reports: splits.into_iter().map(|(_, _, r)| r).collect(),
+        skipped,
+        written,
+    })
+}
+
+/// Splits read by [`read_any`]: name, dataset, check report.
+type Splits = Vec<(String, Dataset, CheckReport)>;
+
+/// Refuses an `output` equal to or inside any folder the conversion reads.
+fn refuse_output_inside_input(
+    from: Format,
+    input: &Path,
+    output: &Path,
+    opts: &ConvertOptions,
+) -> Result<(), DatasetError> {
     let out_abs = resolved(output);
     for dir in input_dirs(from, input, opts) {
         if out_abs.starts_with(resolved(&dir)) {
@@ -251,6 +288,12 @@ pub fn convert(
             });
         }
     }
+    Ok(())
+}
+
+/// Reads the input; an error when no sample passed the check or the splits name other
+/// classes.
+fn read_splits(from: Format, input: &Path, opts: &ConvertOptions) -> Result<Splits, DatasetError> {
     let splits = read_any(from, input, opts)?;
     if splits.iter().all(|(_, ds, _)| ds.is_empty()) {
         return Err(DatasetError::invalid(
@@ -258,20 +301,20 @@ pub fn convert(
             "nothing to convert (no sample passed the check)",
         ));
     }
-    let names = splits[0].1.class_names.clone();
-    if let Some((s, _, _)) = splits.iter().find(|(_, ds, _)| ds.class_names != names) {
+    let names = &splits[0].1.class_names;
+    if let Some((s, _, _)) = splits.iter().find(|(_, ds, _)| &ds.class_names != names) {
         return Err(DatasetError::invalid(
             input,
             format!("split {s} has other classes than {}", splits[0].0),
         ));
     }
-    let mkdir = |d: &Path| std::fs::create_dir_all(d).map_err(|e| DatasetError::write(d, e));
-    let write =
-        |p: &Path, text: &str| std::fs::write(p, text).map_err(|e| DatasetError::write(p, e));
-    mkdir(output)?;
-    let mut used = HashSet::new();
+    Ok(splits)
+}
+
+/// The start of the summary: each split's issues and counts, then the classes.
+fn read_summary(from: Format, opts: &ConvertOptions, splits: &Splits, names: &[String]) -> String {
     let mut summary = String::new();
-    for (_, _, r) in &splits {
+    for (_, _, r) in splits {
         for i in &r.issues {
             summary.push_str(&format!("{i}\n"));
         }
@@ -288,87 +331,123 @@ pub fn convert(
         .map(|(i, n)| format!("{i} {n}"))
         .collect();
     summary.push_str(&format!("classes{order}: {}\n", listed.join(", ")));
-    match to {
-        Format::Yolo => {
-            let mut lists = Vec::new();
-            for (s, ds, _) in &splits {
-                let files = place_images(ds, &output.join("images"), &mut used)?;
-                mkdir(&output.join("labels"))?;
-                let mut list = String::new();
-                for (smp, f) in ds.samples.iter().zip(&files) {
-                    let stem = Path::new(f).with_extension("txt");
-                    let lp = output.join("labels").join(stem);
-                    write(&lp, &format_labels(&smp.labels))?;
-                    list.push_str(&format!("images/{f}\n"));
-                }
-                let lf = format!("{s}.txt");
-                write(&output.join(&lf), &list)?;
-                lists.push((s.clone(), lf));
+    summary
+}
+
+fn mkdir(d: &Path) -> Result<(), DatasetError> {
+    std::fs::create_dir_all(d).map_err(|e| DatasetError::write(d, e))
+}
+
+fn write(p: &Path, text: &str) -> Result<(), DatasetError> {
+    std::fs::write(p, text).map_err(|e| DatasetError::write(p, e))
+}
+
+/// Where and what a conversion writes.
+struct Output<'a> {
+    from: Format,
+    input: &'a Path,
+    output: &'a Path,
+    names: &'a [String],
+}
+
+impl Output<'_> {
+    /// YOLO: `images/`, `labels/`, one list file per split and `data.yaml`.
+    fn write_yolo(
+        &self,
+        splits: &Splits,
+        used: &mut HashSet<String>,
+        summary: &mut String,
+    ) -> Result<(), DatasetError> {
+        let output = self.output;
+        let mut lists = Vec::new();
+        for (s, ds, _) in splits {
+            let files = place_images(ds, &output.join("images"), used)?;
+            mkdir(&output.join("labels"))?;
+            let mut list = String::new();
+            for (smp, f) in ds.samples.iter().zip(&files) {
+                let stem = Path::new(f).with_extension("txt");
+                let lp = output.join("labels").join(stem);
+                write(&lp, &format_labels(&smp.labels))?;
+                list.push_str(&format!("images/{f}\n"));
             }
-            let pairs: Vec<(&str, &str)> = lists
-                .iter()
-                .map(|(a, b)| (a.as_str(), b.as_str()))
-                .collect();
-            write_data_yaml(
-                &output.join("data.yaml"),
-                &pairs,
-                &names,
-                &format!("Converted from {from} {}", input.display()),
-            )?;
-            summary.push_str(&format!("wrote {}", output.join("data.yaml").display()));
+            let lf = format!("{s}.txt");
+            write(&output.join(&lf), &list)?;
+            lists.push((s.clone(), lf));
         }
-        Format::Coco => {
-            for (s, ds, _) in &splits {
-                let files = place_images(ds, &output.join("images"), &mut used)?;
-                let json = output.join(format!("{s}.json"));
-                write_coco(
-                    ds,
-                    &files
-                        .iter()
-                        .map(|f| format!("images/{f}"))
-                        .collect::<Vec<_>>(),
-                    &json,
-                )?;
-                summary.push_str(&format!(
-                    "wrote {} ({} images, {} boxes)\n",
-                    json.display(),
-                    ds.len(),
-                    ds.num_boxes()
-                ));
-            }
-        }
-        Format::Voc => {
-            let ann = output.join("Annotations");
-            mkdir(&ann)?;
-            mkdir(&output.join("ImageSets/Main"))?;
-            for (s, ds, _) in &splits {
-                let files = place_images(ds, &output.join("JPEGImages"), &mut used)?;
-                let mut list = String::new();
-                for (smp, f) in ds.samples.iter().zip(&files) {
-                    let stem = Path::new(f)
-                        .file_stem()
-                        .map(|x| x.to_string_lossy().into_owned())
-                        .unwrap_or_default();
-                    write_voc_xml(smp, &names, f, &ann.join(format!("{stem}.xml")))?;
-                    list.push_str(&format!("{stem}\n"));
-                }
-                write(&output.join(format!("ImageSets/Main/{s}.txt")), &list)?;
-                summary.push_str(&format!(
-                    "wrote {} ({} {s} images)\n",
-                    ann.display(),
-                    ds.len()
-                ));
-            }
-        }
+        let pairs: Vec<(&str, &str)> = lists
+            .iter()
+            .map(|(a, b)| (a.as_str(), b.as_str()))
+            .collect();
+        write_data_yaml(
+            &output.join("data.yaml"),
+            &pairs,
+            self.names,
+            &format!("Converted from {} {}", self.from, self.input.display()),
+        )?;
+        summary.push_str(&format!("wrote {}", output.join("data.yaml").display()));
+        Ok(())
     }
-    let skipped = splits.iter().map(|(_, _, r)| r.skipped).sum();
-    let written = splits.iter().map(|(_, ds, _)| ds.len()).sum();
-    Ok(Converted {
-        summary: summary.trim_end().to_string(),
-        reports: splits.into_iter().map(|(_, _, r)| r).collect(),
-        skipped,
-        written,
-    })
+
+    /// COCO: `images/` and one JSON per split.
+    fn write_coco(
+        &self,
+        splits: &Splits,
+        used: &mut HashSet<String>,
+        summary: &mut String,
+    ) -> Result<(), DatasetError> {
+        for (s, ds, _) in splits {
+            let files = place_images(ds, &self.output.join("images"), used)?;
+            let json = self.output.join(format!("{s}.json"));
+            write_coco(
+                ds,
+                &files
+                    .iter()
+                    .map(|f| format!("images/{f}"))
+                    .collect::<Vec<_>>(),
+                &json,
+            )?;
+            summary.push_str(&format!(
+                "wrote {} ({} images, {} boxes)\n",
+                json.display(),
+                ds.len(),
+                ds.num_boxes()
+            ));
+        }
+        Ok(())
+    }
+
+    /// VOC: `JPEGImages/`, one XML per image in `Annotations/`, and the split lists in
+    /// `ImageSets/Main/`.
+    fn write_voc(
+        &self,
+        splits: &Splits,
+        used: &mut HashSet<String>,
+        summary: &mut String,
+    ) -> Result<(), DatasetError> {
+        let output = self.output;
+        let ann = output.join("Annotations");
+        mkdir(&ann)?;
+        mkdir(&output.join("ImageSets/Main"))?;
+        for (s, ds, _) in splits {
+            let files = place_images(ds, &output.join("JPEGImages"), used)?;
+            let mut list = String::new();
+            for (smp, f) in ds.samples.iter().zip(&files) {
+                let stem = Path::new(f)
+                    .file_stem()
+                    .map(|x| x.to_string_lossy().into_owned())
+                    .unwrap_or_default();
+                write_voc_xml(smp, self.names, f, &ann.join(format!("{stem}.xml")))?;
+                list.push_str(&format!("{stem}\n"));
+            }
+            write(&output.join(format!("ImageSets/Main/{s}.txt")), &list)?;
+            summary.push_str(&format!(
+                "wrote {} ({} {s} images)\n",
+                ann.display(),
+                ds.len()
+            ));
+        }
+        Ok(())
+    }
 }
 
 #[cfg(test)]

@@ -3,7 +3,7 @@
 
 use crate::error::DatasetError;
 use crate::imageio::{ImageLimits, check_image_with};
-use crate::label::{BoxCheck, Label, LabelCheck, check_box};
+use crate::label::{BoxCheck, BoxOutcome, Label, LabelCheck, check_box};
 use crate::report::{Action, CheckReport, Issue};
 use crate::sample::{Dataset, Sample};
 use crate::textfile::read_bytes;
@@ -143,17 +143,8 @@ fn parse_xml(text: &str) -> Parsed {
     Ok(out)
 }
 
-/// Reads every `*.xml` under `annotations` with images in `images_dir`. Classes are the
-/// object names found, sorted by name, unless `class_names` is given: then those are the
-/// classes in that order and any other name is an issue that skips its sample (never a
-/// silent class 0). Objects marked difficult are left out as ultralytics' VOC conversion
-/// does. A file that is truncated or not VOC XML skips its sample.
-pub fn read_voc(
-    annotations: &Path,
-    images_dir: &Path,
-    class_names: Option<&[String]>,
-    check: &LabelCheck,
-) -> Result<(Dataset, CheckReport), DatasetError> {
+/// The `*.xml` files directly in `annotations`, sorted; none is an error.
+fn xml_files(annotations: &Path) -> Result<Vec<PathBuf>, DatasetError> {
     let mut files: Vec<PathBuf> = std::fs::read_dir(annotations)
         .map_err(|e| DatasetError::read(annotations, e))?
         .filter_map(|e| e.ok().map(|e| e.path()))
@@ -166,8 +157,13 @@ pub fn read_voc(
             "no .xml files in this folder",
         ));
     }
-    let limits = ImageLimits::from_env()?;
-    let parsed: Vec<(PathBuf, Parsed)> = files
+    Ok(files)
+}
+
+/// Reads and parses every file in parallel; a file that cannot be read is an XML error
+/// without a line (it skips its sample like any other).
+fn parse_files(files: &[PathBuf]) -> Vec<(PathBuf, Parsed)> {
+    files
         .par_iter()
         .map(|f| {
             let r = match read_bytes(f) {
@@ -178,8 +174,12 @@ pub fn read_voc(
             };
             (f.clone(), r)
         })
-        .collect();
-    let names: Vec<String> = match class_names {
+        .collect()
+}
+
+/// The classes: `class_names` when given, else every object name found, sorted by name.
+fn class_list(class_names: Option<&[String]>, parsed: &[(PathBuf, Parsed)]) -> Vec<String> {
+    match class_names {
         Some(n) => n.to_vec(),
         None => {
             let set: BTreeSet<String> = parsed
@@ -189,194 +189,244 @@ pub fn read_voc(
                 .collect();
             set.into_iter().collect()
         }
+    }
+}
+
+/// A VOC number: text that parses as a finite `f64`.
+fn parse_num(s: &Option<String>) -> Option<f64> {
+    s.as_deref()
+        .and_then(|t| t.parse::<f64>().ok())
+        .filter(|v| v.is_finite())
+}
+
+/// One annotation file checked against its image.
+struct FileCheck {
+    /// The sample, `None` when it is skipped.
+    sample: Option<Sample>,
+    /// Its issues, in file order.
+    issues: Vec<Issue>,
+    /// Some object was repaired.
+    fixed: bool,
+}
+
+/// What one file needs besides itself: where its image lies and what its objects are
+/// checked against.
+struct FileContext<'a> {
+    images_dir: &'a Path,
+    limits: &'a ImageLimits,
+    names: &'a [String],
+    check: &'a LabelCheck,
+}
+
+/// Checks one parsed file: its image (decodable, the size `<size>` says, else a warning),
+/// then its objects; `difficult` counts the objects left out as difficult.
+fn check_file(file: &Path, v: &VocFile, cx: &FileContext, difficult: &mut usize) -> FileCheck {
+    let stem = file
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let image = cx
+        .images_dir
+        .join(v.filename.clone().unwrap_or_else(|| format!("{stem}.jpg")));
+    let mut iss = Vec::new();
+    let Some((w, h)) = check_image_with(&image, false, cx.limits, &mut iss) else {
+        return FileCheck {
+            sample: None,
+            issues: iss,
+            fixed: false,
+        };
     };
+    if let (Some(sw), Some(sh)) = (parse_num(&v.size.0), parse_num(&v.size.1))
+        && (sw as u32, sh as u32) != (w, h)
+        && sw > 0.0
+    {
+        iss.push(Issue::new(
+            file,
+            None,
+            format!(
+                "<size> says {sw}x{sh} but {} is {w}x{h}; using the image",
+                image.display()
+            ),
+            Action::Warned,
+        ));
+    }
+    let (mut reject, mut fixed) = (false, false);
+    let mut labels: Vec<Label> = Vec::new();
+    for o in &v.objects {
+        if o.difficult {
+            *difficult += 1;
+            continue;
+        }
+        let verdict = object_label(file, o, (w, h), cx, &mut iss);
+        let Some(l) = verdict.apply(&mut fixed, &mut reject) else {
+            continue;
+        };
+        if labels.contains(&l) {
+            iss.push(Issue::new(
+                file,
+                Some(o.line),
+                "duplicate box removed",
+                Action::Fixed,
+            ));
+            fixed = true;
+            continue;
+        }
+        labels.push(l);
+    }
+    FileCheck {
+        sample: (!reject).then_some(Sample {
+            image,
+            width: w,
+            height: h,
+            labels,
+        }),
+        issues: iss,
+        fixed,
+    }
+}
+
+/// Checks one (not difficult) object of a `w` x `h` image: its name against the classes,
+/// its box against the image; every problem is pushed to `iss`.
+fn object_label(
+    file: &Path,
+    o: &VocObject,
+    (w, h): (u32, u32),
+    cx: &FileContext,
+    iss: &mut Vec<Issue>,
+) -> BoxOutcome {
+    let line = Some(o.line);
+    let skip = |msg: String| Issue::new(file, line, msg, Action::Skipped);
+    let Some(name) = &o.name else {
+        iss.push(skip("object without <name>".into()));
+        return BoxOutcome::Rejected;
+    };
+    let names = cx.names;
+    let Some(class) = names.iter().position(|n| n == name) else {
+        iss.push(skip(format!("class {name:?} not in {names:?}")));
+        return BoxOutcome::Rejected;
+    };
+    let nums: Vec<Option<f64>> = o.bndbox.iter().map(parse_num).collect();
+    let [Some(x1), Some(y1), Some(x2), Some(y2)] = nums[..] else {
+        iss.push(skip(format!(
+            "<bndbox> needs numeric xmin, ymin, xmax, ymax, found {:?}",
+            o.bndbox
+        )));
+        return BoxOutcome::Rejected;
+    };
+    if x2 < x1 || y2 < y1 {
+        // Corners the wrong way round: which pair is wrong cannot be told.
+        iss.push(skip(format!(
+            "inverted box: xmax {x2} < xmin {x1} or ymax {y2} < ymin {y1}"
+        )));
+        return BoxOutcome::Rejected;
+    }
+    if x2 == x1 || y2 == y1 {
+        iss.push(Issue::new(
+            file,
+            line,
+            format!("zero-size box ({x1}, {y1}, {x2}, {y2}) dropped"),
+            Action::Fixed,
+        ));
+        return BoxOutcome::Dropped;
+    }
+    // VOC pixels are 1-based; ultralytics' conversion subtracts 1 from both corners.
+    let (fw, fh) = (w as f64, h as f64);
+    let b = [
+        ((x1 - 1.0) / fw) as f32,
+        ((y1 - 1.0) / fh) as f32,
+        ((x2 - 1.0) / fw) as f32,
+        ((y2 - 1.0) / fh) as f32,
+    ];
+    match check_box(b, w, h, cx.check) {
+        BoxCheck::Ok(b) => BoxOutcome::Kept(Label::from_xyxy(class, b)),
+        BoxCheck::Clipped(b) => {
+            iss.push(Issue::new(
+                file,
+                line,
+                "box slightly outside the image, clipped",
+                Action::Fixed,
+            ));
+            BoxOutcome::Clipped(Label::from_xyxy(class, b))
+        }
+        BoxCheck::Far(_) => {
+            iss.push(skip(format!(
+                "box ({x1}, {y1}, {x2}, {y2}) far outside the {w}x{h} image"
+            )));
+            BoxOutcome::Rejected
+        }
+        BoxCheck::TooSmall(wp, hp) => {
+            iss.push(Issue::new(
+                file,
+                line,
+                format!("box {wp:.2} x {hp:.2} px dropped as zero-size"),
+                Action::Fixed,
+            ));
+            BoxOutcome::Dropped
+        }
+    }
+}
+
+/// Counts one checked file into `report` and keeps its sample.
+fn tally(report: &mut CheckReport, samples: &mut Vec<Sample>, c: FileCheck) {
+    report.issues.extend(c.issues);
+    let Some(s) = c.sample else {
+        report.skipped += 1;
+        return;
+    };
+    report.kept += 1;
+    report.fixed += c.fixed as usize;
+    report.boxes += s.labels.len();
+    if s.labels.is_empty() {
+        report.backgrounds += 1;
+    } else {
+        report.labelled += 1;
+    }
+    samples.push(s);
+}
+
+/// Reads every `*.xml` under `annotations` with images in `images_dir`. Classes are the
+/// object names found, sorted by name, unless `class_names` is given: then those are the
+/// classes in that order and any other name is an issue that skips its sample (never a
+/// silent class 0). Objects marked difficult are left out as ultralytics' VOC conversion
+/// does. A file that is truncated or not VOC XML skips its sample.
+pub fn read_voc(
+    annotations: &Path,
+    images_dir: &Path,
+    class_names: Option<&[String]>,
+    check: &LabelCheck,
+) -> Result<(Dataset, CheckReport), DatasetError> {
+    let files = xml_files(annotations)?;
+    let limits = ImageLimits::from_env()?;
+    let parsed = parse_files(&files);
+    let names = class_list(class_names, &parsed);
     let mut report = CheckReport {
         split: annotations.display().to_string(),
         ..Default::default()
+    };
+    let cx = FileContext {
+        images_dir,
+        limits: &limits,
+        names: &names,
+        check,
     };
     let mut samples = Vec::new();
     let mut difficult = 0;
     for (file, r) in parsed {
         report.images += 1;
-        let v = match r {
-            Ok(v) => v,
-            Err((line, msg)) => {
-                report.issues.push(Issue::new(
+        let checked = match r {
+            Ok(v) => check_file(&file, &v, &cx, &mut difficult),
+            Err((line, msg)) => FileCheck {
+                sample: None,
+                issues: vec![Issue::new(
                     &file,
                     (line > 0).then_some(line),
                     format!("invalid XML: {msg}"),
                     Action::Skipped,
-                ));
-                report.skipped += 1;
-                continue;
-            }
+                )],
+                fixed: false,
+            },
         };
-        let stem = file
-            .file_stem()
-            .map(|s| s.to_string_lossy().into_owned())
-            .unwrap_or_default();
-        let image = images_dir.join(v.filename.clone().unwrap_or_else(|| format!("{stem}.jpg")));
-        let mut iss = Vec::new();
-        let Some((w, h)) = check_image_with(&image, false, &limits, &mut iss) else {
-            report.issues.extend(iss);
-            report.skipped += 1;
-            continue;
-        };
-        let parse_num = |s: &Option<String>| {
-            s.as_deref()
-                .and_then(|t| t.parse::<f64>().ok())
-                .filter(|v| v.is_finite())
-        };
-        if let (Some(sw), Some(sh)) = (parse_num(&v.size.0), parse_num(&v.size.1))
-            && (sw as u32, sh as u32) != (w, h)
-            && sw > 0.0
-        {
-            iss.push(Issue::new(
-                &file,
-                None,
-                format!(
-                    "<size> says {sw}x{sh} but {} is {w}x{h}; using the image",
-                    image.display()
-                ),
-                Action::Warned,
-            ));
-        }
-        let (mut reject, mut fixed) = (false, false);
-        let mut labels: Vec<Label> = Vec::new();
-        for o in &v.objects {
-            let line = Some(o.line);
-            if o.difficult {
-                difficult += 1;
-                continue;
-            }
-            let Some(name) = &o.name else {
-                iss.push(Issue::new(
-                    &file,
-                    line,
-                    "object without <name>",
-                    Action::Skipped,
-                ));
-                reject = true;
-                continue;
-            };
-            let Some(class) = names.iter().position(|n| n == name) else {
-                iss.push(Issue::new(
-                    &file,
-                    line,
-                    format!("class {name:?} not in {names:?}"),
-                    Action::Skipped,
-                ));
-                reject = true;
-                continue;
-            };
-            let nums: Vec<Option<f64>> = o.bndbox.iter().map(parse_num).collect();
-            let [Some(x1), Some(y1), Some(x2), Some(y2)] = nums[..] else {
-                iss.push(Issue::new(
-                    &file,
-                    line,
-                    format!(
-                        "<bndbox> needs numeric xmin, ymin, xmax, ymax, found {:?}",
-                        o.bndbox
-                    ),
-                    Action::Skipped,
-                ));
-                reject = true;
-                continue;
-            };
-            if x2 < x1 || y2 < y1 {
-                // Corners the wrong way round: which pair is wrong cannot be told.
-                iss.push(Issue::new(
-                    &file,
-                    line,
-                    format!("inverted box: xmax {x2} < xmin {x1} or ymax {y2} < ymin {y1}"),
-                    Action::Skipped,
-                ));
-                reject = true;
-                continue;
-            }
-            if x2 == x1 || y2 == y1 {
-                iss.push(Issue::new(
-                    &file,
-                    line,
-                    format!("zero-size box ({x1}, {y1}, {x2}, {y2}) dropped"),
-                    Action::Fixed,
-                ));
-                fixed = true;
-                continue;
-            }
-            // VOC pixels are 1-based; ultralytics' conversion subtracts 1 from both corners.
-            let (fw, fh) = (w as f64, h as f64);
-            let b = [
-                ((x1 - 1.0) / fw) as f32,
-                ((y1 - 1.0) / fh) as f32,
-                ((x2 - 1.0) / fw) as f32,
-                ((y2 - 1.0) / fh) as f32,
-            ];
-            let b = match check_box(b, w, h, check) {
-                BoxCheck::Ok(b) => b,
-                BoxCheck::Clipped(b) => {
-                    iss.push(Issue::new(
-                        &file,
-                        line,
-                        "box slightly outside the image, clipped",
-                        Action::Fixed,
-                    ));
-                    fixed = true;
-                    b
-                }
-                BoxCheck::Far(_) => {
-                    iss.push(Issue::new(
-                        &file,
-                        line,
-                        format!("box ({x1}, {y1}, {x2}, {y2}) far outside the {w}x{h} image"),
-                        Action::Skipped,
-                    ));
-                    reject = true;
-                    continue;
-                }
-                BoxCheck::TooSmall(wp, hp) => {
-                    iss.push(Issue::new(
-                        &file,
-                        line,
-                        format!("box {wp:.2} x {hp:.2} px dropped as zero-size"),
-                        Action::Fixed,
-                    ));
-                    fixed = true;
-                    continue;
-                }
-            };
-            let l = Label::from_xyxy(class, b);
-            if labels.contains(&l) {
-                iss.push(Issue::new(
-                    &file,
-                    line,
-                    "duplicate box removed",
-                    Action::Fixed,
-                ));
-                fixed = true;
-                continue;
-            }
-            labels.push(l);
-        }
-        report.issues.extend(iss);
-        if reject {
-            report.skipped += 1;
-            continue;
-        }
-        report.kept += 1;
-        report.fixed += fixed as usize;
-        report.boxes += labels.len();
-        if labels.is_empty() {
-            report.backgrounds += 1;
-        } else {
-            report.labelled += 1;
-        }
-        samples.push(Sample {
-            image,
-            width: w,
-            height: h,
-            labels,
-        });
+        tally(&mut report, &mut samples, checked);
     }
     if difficult > 0 {
         report

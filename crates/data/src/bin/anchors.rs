@@ -133,7 +133,7 @@ fn run(a: Args) -> Result<()> {
     );
     let show = |name: &str, r: &citrus_data::anchors::AnchorResult| {
         println!("{name}: mean best IoU {:.4}, BPR {:.4}", r.avg_iou, r.bpr);
-        let per = if a.n % 3 == 0 { a.n / 3 } else { a.n };
+        let per = if a.n.is_multiple_of(3) { a.n / 3 } else { a.n };
         for (lvl, chunk) in r.anchors.chunks(per).enumerate() {
             let s: Vec<String> = chunk
                 .iter()

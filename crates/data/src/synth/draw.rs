@@ -2,8 +2,8 @@
 //! leaf, branch and fruit shapes drawn into it. Split from `render` (which places the scene)
 //! so each file holds one concern; the code is unchanged, so scenes are byte for byte the same.
 
-use citrus_core::camera::Intrinsics;
 use crate::rng::splitmix64;
+use citrus_core::camera::Intrinsics;
 use citrus_core::geometry::union_box;
 
 /// Hash of (seed, x, y) to [0, 1).

@@ -9,12 +9,12 @@ pub mod v2;
 
 pub use render::{DepthMap, FruitSpec, FruitTruth, Scene, SceneConfig, render_scene};
 
-use citrus_core::camera::Intrinsics;
 use crate::config::write_data_yaml;
 use crate::imageio::save_rgb;
 use crate::label::format_labels;
 use crate::rng::derive_seed;
 use anyhow::{Context, Result, bail};
+use citrus_core::camera::Intrinsics;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};

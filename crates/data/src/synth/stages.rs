@@ -43,12 +43,12 @@ pub(super) fn blank_frame(w: usize, h: usize) -> Frame {
 
 /// The sun of the scene: a direction from above and in front, intensity, ambient and tint.
 pub(super) fn random_light(cfg: &SceneConfig, rng: &mut ChaCha8Rng) -> Light {
-    let d = [
+    let d: [f64; 3] = [
         rng.random_range(-0.6..0.6),
         rng.random_range(-0.9..-0.2),
         rng.random_range(-1.0..-0.3),
     ];
-    let n = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2] as f64).sqrt();
+    let n = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
     let warm = rng.random_range(-0.06f32..0.06);
     Light {
         dir: [d[0] / n, d[1] / n, d[2] / n],
@@ -204,7 +204,7 @@ pub(super) fn draw_canopy_leaves(
             rng.random_range(-20.0..w as f64 + 20.0),
             rng.random_range(-20.0..h as f64 + 20.0),
         );
-        let z = rng.random_range(600.0..wall_z.min(2000.0).max(700.0));
+        let z = rng.random_range(600.0..wall_z.clamp(700.0, 2000.0));
         let leaf = make_leaf(&cfg.intrinsics, rng, u, v, z, light);
         draw_leaf(f, &leaf);
     }

@@ -217,12 +217,38 @@ pub(super) fn draw_tree(
         ..*t
     };
     draw_interior(fr, cam, &inner, sun, base_hue);
-    // Trunk and scaffold branches.
-    let bark = linear_hsv(
-        range(&mut rng, (20.0, 35.0)),
-        0.3,
-        range(&mut rng, (0.25, 0.4)),
-    );
+    let bark_lit = draw_wood(fr, cam, t, sun, &mut rng);
+    // Leaf clusters over the shell facing the camera.
+    let leaf_len = range(&mut rng, (0.07, 0.11));
+    let leaf_px = cam.f * leaf_len / zc.max(0.3);
+    // Far trees: fewer, bigger leaves (the same cover at a fraction of the work).
+    let lod = (4.0 / leaf_px).max(1.0);
+    let n_leaves = leaf_count(t, cfg, leaf_len, lod, &mut rng);
+    let crown = Crown {
+        cam,
+        t,
+        sun,
+        cfg,
+        sun_c,
+        view_up: cam.dir_to_cam([0.0, 1.0, 0.0]),
+        light_seed: light_seed ^ tree_index as u64,
+        base_hue,
+        bark_lit,
+        leaf_len,
+        lod,
+    };
+    let mut drawn = 0;
+    while drawn < n_leaves {
+        // Each cluster draws from its own stream, so culling a cluster outside the window
+        // leaves the others unchanged: a crop is exactly a window of its panorama.
+        let cluster_seed: u64 = rng.random();
+        drawn += crown.draw_cluster(fr, cluster_seed);
+    }
+}
+
+/// Trunk and scaffold branches; returns the lit bark colour (twigs share it).
+fn draw_wood(fr: &mut Frame, cam: &Camera, t: &Tree, sun: &Sun, rng: &mut ChaCha8Rng) -> [f32; 3] {
+    let bark = linear_hsv(range(rng, (20.0, 35.0)), 0.3, range(rng, (0.25, 0.4)));
     let amb = sun.ambient + sun.intensity * 0.25;
     let bark_lit = [bark[0] * amb, bark[1] * amb, bark[2] * amb];
     let foot = [t.center[0], 0.0, t.center[2]];
@@ -236,8 +262,8 @@ pub(super) fn draw_tree(
         t.trunk_r * 0.8,
         bark_lit,
     );
-    for _ in 0..count(&mut rng, (4, 8)) {
-        let mut w = super::canopy::unit(&mut rng);
+    for _ in 0..count(rng, (4, 8)) {
+        let mut w = unit(rng);
         w[1] = w[1].abs() * 0.8 + 0.2;
         let end = shell_point(t, norm(w), t.radii[1] * 0.35);
         draw_capsule(
@@ -250,22 +276,58 @@ pub(super) fn draw_tree(
             bark_lit,
         );
     }
-    // Leaf clusters over the shell facing the camera.
-    let leaf_len = range(&mut rng, (0.07, 0.11));
-    let leaf_px = cam.f * leaf_len / zc.max(0.3);
-    // Far trees: fewer, bigger leaves (the same cover at a fraction of the work).
-    let lod = (4.0 / leaf_px).max(1.0);
+    bark_lit
+}
+
+/// How many leaves cover the crown's camera-facing half `layers` deep (drawn from `rng`),
+/// leaves `leaf_len` long scaled by `lod`, at most the configured cap.
+fn leaf_count(
+    t: &Tree,
+    cfg: &SceneV2Config,
+    leaf_len: f32,
+    lod: f32,
+    rng: &mut ChaCha8Rng,
+) -> usize {
     let [rx, ry, rz] = t.radii;
     let half_area = std::f32::consts::PI * (rx * ry + rx * rz + ry * rz) / 1.5;
     let leaf_area = 0.55 * leaf_len * leaf_len * 0.42 * lod * lod;
-    let layers = range(&mut rng, cfg.leaf_layers);
-    let n_leaves = (half_area * layers / leaf_area).min(cfg.max_leaves_per_tree as f32) as usize;
-    let mut drawn = 0;
-    let view_up = cam.dir_to_cam([0.0, 1.0, 0.0]);
-    while drawn < n_leaves {
-        // Each cluster draws from its own stream, so culling a cluster outside the window
-        // leaves the others unchanged: a crop is exactly a window of its panorama.
-        let cluster_seed: u64 = rng.random();
+    let layers = range(rng, cfg.leaf_layers);
+    (half_area * layers / leaf_area).min(cfg.max_leaves_per_tree as f32) as usize
+}
+
+/// What every leaf cluster of one tree shares.
+struct Crown<'a> {
+    cam: &'a Camera,
+    t: &'a Tree,
+    sun: &'a Sun,
+    cfg: &'a SceneV2Config,
+    /// The sun's direction, camera frame.
+    sun_c: [f32; 3],
+    /// World up, camera frame.
+    view_up: [f32; 3],
+    /// Seed of the tree's sunflecks.
+    light_seed: u64,
+    base_hue: f32,
+    bark_lit: [f32; 3],
+    /// Leaf length, metres, and the level-of-detail factor of far trees.
+    leaf_len: f32,
+    lod: f32,
+}
+
+/// One cluster's spray: where its leaves start and point, and its ambient occlusion.
+struct Spray {
+    /// Outward direction of the cluster from the tree centre.
+    w: [f32; 3],
+    base: [f32; 3],
+    spray: [f32; 3],
+    ao: f32,
+}
+
+impl Crown<'_> {
+    /// Draws the cluster of `cluster_seed` (a twig and its leaves) unless it is culled;
+    /// returns the leaves it counts for either way.
+    fn draw_cluster(&self, fr: &mut Frame, cluster_seed: u64) -> usize {
+        let (cam, t, cfg) = (self.cam, self.t, self.cfg);
         let mut rng = ChaCha8Rng::seed_from_u64(cluster_seed);
         // A pale cluster colours its leaves from a stream of its own (none drawn when off).
         let mut pale = None;
@@ -279,19 +341,18 @@ pub(super) fn draw_tree(
         let depth = cfg.shell_depth_m as f32 * rng.random::<f32>().powf(1.6);
         let base = shell_point(t, w, depth);
         let per = count(&mut rng, (4, 10));
-        drawn += per;
         let base_c = cam.to_cam(base);
         if base_c[2] < 0.15 {
-            continue;
+            return per;
         }
         let Some(bp) = cam.project_cam(base_c) else {
-            continue;
+            return per;
         };
         // Leaves reach 1.7 leaf lengths from the base, and may be nearer than it.
-        let span = leaf_len * lod * 1.7;
+        let span = self.leaf_len * self.lod * 1.7;
         let reach = cam.f * span / (base_c[2] - span).max(0.1) + 2.0;
         if !cam.circle_in_window(bp, reach) {
-            continue;
+            return per;
         }
         // Twig from the cluster towards the tree centre.
         let inward = norm([
@@ -301,106 +362,128 @@ pub(super) fn draw_tree(
         ]);
         let twig_end = add(base, inward, range(&mut rng, (0.06, 0.15)));
         if rng.random::<f32>() < 0.3 {
-            draw_capsule(
-                fr,
-                cam,
-                base_c,
-                cam.to_cam(twig_end),
-                0.003,
-                0.005,
-                bark_lit,
-            );
+            let bark = self.bark_lit;
+            draw_capsule(fr, cam, base_c, cam.to_cam(twig_end), 0.003, 0.005, bark);
         }
-        let ao = (-depth / 0.25).exp() * 0.7 + 0.3;
-        let spray = norm(add(w, unit(&mut rng), 0.7));
+        let spray = Spray {
+            w,
+            base,
+            ao: (-depth / 0.25).exp() * 0.7 + 0.3,
+            spray: norm(add(w, unit(&mut rng), 0.7)),
+        };
         for _ in 0..per {
-            let dir = norm(add(add(spray, unit(&mut rng), 0.8), [0.0, -1.0, 0.0], 0.25));
-            let len = leaf_len * lod * range(&mut rng, (0.75, 1.2));
-            let centre = add(add(base, dir, len * 0.6), unit(&mut rng), len * 0.25);
-            let tip = add(centre, dir, len * 0.5);
-            let (cc, tc) = (cam.to_cam(centre), cam.to_cam(tip));
-            if cc[2] < 0.12 || tc[2] < 0.12 {
-                continue;
-            }
-            let (Some(cp), Some(tp)) = (cam.project_cam(cc), cam.project_cam(tc)) else {
-                continue;
-            };
-            let full = cam.f * len * 0.5 / cc[2];
-            let (ddx, ddy) = (tp[0] - cp[0], tp[1] - cp[1]);
-            let half_len = (ddx * ddx + ddy * ddy).sqrt().max(full * 0.35);
-            let half_width = full * range(&mut rng, (0.3, 0.45)) * range(&mut rng, (0.5, 1.0));
-            if half_width < 0.4 {
-                continue;
-            }
-            // Leaf normal: mostly outward and up, each leaf its own tilt.
-            let n = norm(add(add(w, [0.0, 1.0, 0.0], 0.6), unit(&mut rng), 0.9));
-            let nc = cam.dir_to_cam(n);
-            let lit = sunlit(t, centre, sun, light_seed ^ tree_index as u64);
-            let nl = dot(nc, sun_c);
-            // Backlit leaves glow through (translucent, yellower).
-            let (direct, glow) = if nl >= 0.0 {
-                (nl, 0.0)
-            } else {
-                (0.0, -nl * 0.35)
-            };
-            let underside = rng.random::<f32>() < 0.22;
-            let (hue, sat, val) = if underside {
-                (
-                    range(&mut rng, (62.0, 82.0)),
-                    range(&mut rng, (0.4, 0.6)),
-                    range(&mut rng, (0.5, 0.68)),
-                )
-            } else {
-                (
-                    base_hue + range(&mut rng, (-10.0, 10.0)),
-                    range(&mut rng, (0.45, 0.75)),
-                    range(&mut rng, (0.34, 0.54)),
-                )
-            };
-            // Drawn after the plain colour, so the cluster's own stream (and all it places) is
-            // the same with pale leaves on.
-            let (hue, sat, val) = match pale.as_mut() {
-                Some(p) if !underside => (
-                    range(p, (50.0, 72.0)),
-                    range(p, (0.45, 0.8)),
-                    range(p, (0.55, 0.8)),
-                ),
-                _ => (hue, sat, val),
-            };
-            let alb = linear_hsv(hue, sat, val);
-            let up = (dot(nc, view_up) * 0.5 + 0.5).clamp(0.0, 1.0);
-            let amb = sun.ambient * ao * (0.6 + 0.4 * up);
-            let e = sun.intensity * lit;
-            let colour = [
-                alb[0] * (amb + e * (direct + glow * 0.8) * sun.tint[0]),
-                alb[1] * (amb + e * (direct + glow) * sun.tint[1]),
-                alb[2] * (amb + e * (direct + glow * 0.5) * sun.tint[2]),
-            ];
-            // Waxy sheen: Blinn-Phong on the leaf normal, towards the camera.
-            let view = norm([-cc[0], -cc[1], -cc[2]]);
-            let h = norm(add(sun_c, view, 1.0));
-            let spec = dot(nc, h).max(0.0).powi(12);
-            let gloss = if underside {
-                0.0
-            } else {
-                e * spec * range(&mut rng, (0.1, 0.45))
-            };
-            draw_leaf(
-                fr,
-                &LeafPx {
-                    u: cp[0],
-                    v: cp[1],
-                    z: cc[2],
-                    half_len,
-                    half_width,
-                    angle: ddy.atan2(ddx),
-                    colour,
-                    gloss,
-                    gloss_at: range(&mut rng, (-0.5, 0.5)),
-                    side_shade: range(&mut rng, (-0.3, 0.3)),
-                },
-            );
+            self.draw_spray_leaf(fr, &spray, &mut rng, pale.as_mut());
         }
+        per
+    }
+
+    /// Places, shades and draws one leaf of a spray (unless it is behind the camera or
+    /// too thin to see).
+    fn draw_spray_leaf(
+        &self,
+        fr: &mut Frame,
+        sp: &Spray,
+        rng: &mut ChaCha8Rng,
+        pale: Option<&mut ChaCha8Rng>,
+    ) {
+        let (cam, sun) = (self.cam, self.sun);
+        let dir = norm(add(add(sp.spray, unit(rng), 0.8), [0.0, -1.0, 0.0], 0.25));
+        let len = self.leaf_len * self.lod * range(rng, (0.75, 1.2));
+        let centre = add(add(sp.base, dir, len * 0.6), unit(rng), len * 0.25);
+        let tip = add(centre, dir, len * 0.5);
+        let (cc, tc) = (cam.to_cam(centre), cam.to_cam(tip));
+        if cc[2] < 0.12 || tc[2] < 0.12 {
+            return;
+        }
+        let (Some(cp), Some(tp)) = (cam.project_cam(cc), cam.project_cam(tc)) else {
+            return;
+        };
+        let full = cam.f * len * 0.5 / cc[2];
+        let (ddx, ddy) = (tp[0] - cp[0], tp[1] - cp[1]);
+        let half_len = (ddx * ddx + ddy * ddy).sqrt().max(full * 0.35);
+        let half_width = full * range(rng, (0.3, 0.45)) * range(rng, (0.5, 1.0));
+        if half_width < 0.4 {
+            return;
+        }
+        // Leaf normal: mostly outward and up, each leaf its own tilt.
+        let n = norm(add(add(sp.w, [0.0, 1.0, 0.0], 0.6), unit(rng), 0.9));
+        let nc = cam.dir_to_cam(n);
+        let lit = sunlit(self.t, centre, sun, self.light_seed);
+        let nl = dot(nc, self.sun_c);
+        // Backlit leaves glow through (translucent, yellower).
+        let (direct, glow) = if nl >= 0.0 {
+            (nl, 0.0)
+        } else {
+            (0.0, -nl * 0.35)
+        };
+        let underside = rng.random::<f32>() < 0.22;
+        let alb = self.leaf_albedo(rng, pale, underside);
+        let up = (dot(nc, self.view_up) * 0.5 + 0.5).clamp(0.0, 1.0);
+        let amb = sun.ambient * sp.ao * (0.6 + 0.4 * up);
+        let e = sun.intensity * lit;
+        let colour = [
+            alb[0] * (amb + e * (direct + glow * 0.8) * sun.tint[0]),
+            alb[1] * (amb + e * (direct + glow) * sun.tint[1]),
+            alb[2] * (amb + e * (direct + glow * 0.5) * sun.tint[2]),
+        ];
+        // Waxy sheen: Blinn-Phong on the leaf normal, towards the camera.
+        let view = norm([-cc[0], -cc[1], -cc[2]]);
+        let h = norm(add(self.sun_c, view, 1.0));
+        let spec = dot(nc, h).max(0.0).powi(12);
+        let gloss = if underside {
+            0.0
+        } else {
+            e * spec * range(rng, (0.1, 0.45))
+        };
+        draw_leaf(
+            fr,
+            &LeafPx {
+                u: cp[0],
+                v: cp[1],
+                z: cc[2],
+                half_len,
+                half_width,
+                angle: ddy.atan2(ddx),
+                colour,
+                gloss,
+                gloss_at: range(rng, (-0.5, 0.5)),
+                side_shade: range(rng, (-0.3, 0.3)),
+            },
+        );
+    }
+
+    /// A leaf's linear albedo: an underside, a leaf of the tree's hue, or (drawn after the
+    /// plain colour, from the cluster's `pale` stream) a pale one.
+    fn leaf_albedo(
+        &self,
+        rng: &mut ChaCha8Rng,
+        pale: Option<&mut ChaCha8Rng>,
+        underside: bool,
+    ) -> [f32; 3] {
+        let (hue, sat, val) = if underside {
+            (
+                range(rng, (62.0, 82.0)),
+                range(rng, (0.4, 0.6)),
+                range(rng, (0.5, 0.68)),
+            )
+        } else {
+            (
+                self.base_hue + range(rng, (-10.0, 10.0)),
+                range(rng, (0.45, 0.75)),
+                range(rng, (0.34, 0.54)),
+            )
+        };
+        // Drawn after the plain colour, so the cluster's own stream (and all it places) is
+        // the same with pale leaves on.
+        let (hue, sat, val) = match pale {
+            Some(p) if !underside => (
+                range(p, (50.0, 72.0)),
+                range(p, (0.45, 0.8)),
+                range(p, (0.55, 0.8)),
+            ),
+            _ => (hue, sat, val),
+        };
+        linear_hsv(hue, sat, val)
     }
 }
 

@@ -7,12 +7,12 @@ use super::fruit::{FruitPlaced, place_fruit};
 use super::render::{FruitTruthV2, View};
 use super::scene::{Camera, Layout, ViewKind};
 use super::{BoxExtent, SynthV2Options, render, scene_layout};
-use citrus_core::camera::Intrinsics;
 use crate::config::write_data_yaml;
 use crate::imageio::save_rgb;
 use crate::label::{Label, format_labels};
 use crate::rng::{derive_seed, rng_for};
 use anyhow::{Context, Result};
+use citrus_core::camera::Intrinsics;
 use image::{ImageBuffer, Luma};
 use rand::Rng;
 use rayon::prelude::*;
@@ -217,84 +217,28 @@ enum Job {
     Crops(usize),
 }
 
+/// What a job wrote: its image names (relative to the dataset), fruit and labelled fruit.
+type Written = (Vec<String>, usize, usize);
+
 /// Writes the dataset of `opts` under `out` (see the module docs for the layout). Scenes
 /// render in parallel, each from a seed of its own, so the output depends only on `opts`.
 pub fn generate(out: &Path, opts: &SynthV2Options) -> Result<SynthV2Summary> {
     opts.validate().context("synth v2 settings")?;
-    let mut dirs = vec!["images", "labels", "truth"];
-    if opts.write_depth {
-        dirs.push("depth");
-    }
-    for d in dirs {
-        std::fs::create_dir_all(out.join(d))
-            .with_context(|| format!("cannot create {}", out.join(d).display()))?;
-    }
+    create_dirs(out, opts)?;
     let k = opts.crops_per_scene;
     let crop_scenes = opts.crops.div_ceil(k);
     let jobs: Vec<Job> = (0..opts.panoramas)
         .map(Job::Panorama)
         .chain((0..crop_scenes).map(Job::Crops))
         .collect();
-    let done: Vec<(Vec<String>, usize, usize)> = jobs
+    let done: Vec<Written> = jobs
         .par_iter()
-        .map(|job| -> Result<(Vec<String>, usize, usize)> {
-            let (mut names, mut nf, mut nl) = (Vec::new(), 0, 0);
-            match *job {
-                Job::Panorama(i) => {
-                    let seed = derive_seed(opts.seed, &[PANO, i as u64]);
-                    let lay = scene_layout(opts, seed);
-                    let view = render(opts, &lay, &lay.camera, seed);
-                    let name = format!("pano_{i:06}");
-                    let (f, l) = write_image(out, &name, opts, &lay, &lay.camera, seed, &view)?;
-                    names.push(format!("images/{name}.jpg"));
-                    (nf, nl) = (f, l);
-                }
-                Job::Crops(s) => {
-                    let seed = derive_seed(opts.seed, &[CROP, s as u64]);
-                    let lay = scene_layout(opts, seed);
-                    let n = k.min(opts.crops - s * k);
-                    for (j, win) in crop_windows(&lay, opts, seed, n).into_iter().enumerate() {
-                        let cam = lay.camera.with_window(win);
-                        let view = render(opts, &lay, &cam, derive_seed(seed, &[j as u64]));
-                        let name = format!("crop_{:06}", s * k + j);
-                        let (f, l) = write_image(out, &name, opts, &lay, &cam, seed, &view)?;
-                        names.push(format!("images/{name}.jpg"));
-                        nf += f;
-                        nl += l;
-                    }
-                }
-            }
-            Ok((names, nf, nl))
-        })
+        .map(|job| run_job(out, opts, job))
         .collect::<Result<_>>()?;
     let (panos, crops) = done.split_at(opts.panoramas);
     // Splits by scene, so crops of one scene never straddle train and val.
     let units = if crops.is_empty() { panos } else { crops };
-    let n = units.len();
-    let n_val = (n as f64 * opts.val_fraction).round() as usize;
-    let n_test = ((n as f64 * opts.test_fraction).round() as usize).min(n - n_val);
-    let n_train = n - n_val - n_test;
-    let list = |r: std::ops::Range<usize>| -> (String, usize) {
-        let names: Vec<&String> = units[r].iter().flat_map(|u| u.0.iter()).collect();
-        (
-            names.iter().map(|s| format!("{s}\n")).collect(),
-            names.len(),
-        )
-    };
-    let mut counts = [0usize; 3];
-    for (c, (file, r)) in [
-        ("train.txt", 0..n_train),
-        ("val.txt", n_train..n_train + n_val),
-        ("test.txt", n_train + n_val..n),
-    ]
-    .into_iter()
-    .enumerate()
-    {
-        let (text, len) = list(r);
-        counts[c] = len;
-        std::fs::write(out.join(file), text)
-            .with_context(|| format!("cannot write {}", out.join(file).display()))?;
-    }
+    let counts = write_split_lists(out, opts, units)?;
     let names = ["orange".to_string()];
     let what = format!(
         "{} panoramas, {} crops of {2}x{2}, seed {3}",
@@ -322,23 +266,7 @@ pub fn generate(out: &Path, opts: &SynthV2Options) -> Result<SynthV2Summary> {
     let panorama_yaml = if panos.is_empty() {
         None
     } else {
-        let text: String = panos
-            .iter()
-            .flat_map(|u| u.0.iter())
-            .map(|s| format!("{s}\n"))
-            .collect();
-        std::fs::write(out.join("panoramas.txt"), text)
-            .with_context(|| format!("cannot write {}", out.join("panoramas.txt").display()))?;
-        let p = out.join("panoramas.yaml");
-        write_data_yaml(
-            &p,
-            &[("test", "panoramas.txt")],
-            &names,
-            &format!(
-                "The whole-sensor panoramas of the v2 synthetic orchard ({what}), for tiled evaluation."
-            ),
-        )?;
-        Some(p)
+        Some(write_panorama_yaml(out, panos, &names, &what)?)
     };
     Ok(SynthV2Summary {
         yaml,
@@ -351,4 +279,108 @@ pub fn generate(out: &Path, opts: &SynthV2Options) -> Result<SynthV2Summary> {
         fruits: done.iter().map(|d| d.1).sum(),
         labelled: done.iter().map(|d| d.2).sum(),
     })
+}
+
+/// The folders of the dataset: images, labels, truth and (when written) depth.
+fn create_dirs(out: &Path, opts: &SynthV2Options) -> Result<()> {
+    let mut dirs = vec!["images", "labels", "truth"];
+    if opts.write_depth {
+        dirs.push("depth");
+    }
+    for d in dirs {
+        std::fs::create_dir_all(out.join(d))
+            .with_context(|| format!("cannot create {}", out.join(d).display()))?;
+    }
+    Ok(())
+}
+
+/// Renders and writes one job: panorama `i` of the whole sensor, or the crops of crop
+/// scene `s` (each crop a window of the scene's sensor, with a seed of its own).
+fn run_job(out: &Path, opts: &SynthV2Options, job: &Job) -> Result<Written> {
+    let (mut names, mut nf, mut nl) = (Vec::new(), 0, 0);
+    match *job {
+        Job::Panorama(i) => {
+            let seed = derive_seed(opts.seed, &[PANO, i as u64]);
+            let lay = scene_layout(opts, seed);
+            let view = render(opts, &lay, &lay.camera, seed);
+            let name = format!("pano_{i:06}");
+            let (f, l) = write_image(out, &name, opts, &lay, &lay.camera, seed, &view)?;
+            names.push(format!("images/{name}.jpg"));
+            (nf, nl) = (f, l);
+        }
+        Job::Crops(s) => {
+            let k = opts.crops_per_scene;
+            let seed = derive_seed(opts.seed, &[CROP, s as u64]);
+            let lay = scene_layout(opts, seed);
+            let n = k.min(opts.crops - s * k);
+            for (j, win) in crop_windows(&lay, opts, seed, n).into_iter().enumerate() {
+                let cam = lay.camera.with_window(win);
+                let view = render(opts, &lay, &cam, derive_seed(seed, &[j as u64]));
+                let name = format!("crop_{:06}", s * k + j);
+                let (f, l) = write_image(out, &name, opts, &lay, &cam, seed, &view)?;
+                names.push(format!("images/{name}.jpg"));
+                nf += f;
+                nl += l;
+            }
+        }
+    }
+    Ok((names, nf, nl))
+}
+
+/// Splits `units` (whole scenes) into train, val and test by the options' fractions and
+/// writes `train.txt`, `val.txt`, `test.txt`; returns the images in each.
+fn write_split_lists(out: &Path, opts: &SynthV2Options, units: &[Written]) -> Result<[usize; 3]> {
+    let n = units.len();
+    let n_val = (n as f64 * opts.val_fraction).round() as usize;
+    let n_test = ((n as f64 * opts.test_fraction).round() as usize).min(n - n_val);
+    let n_train = n - n_val - n_test;
+    let list = |r: std::ops::Range<usize>| -> (String, usize) {
+        let names: Vec<&String> = units[r].iter().flat_map(|u| u.0.iter()).collect();
+        (
+            names.iter().map(|s| format!("{s}\n")).collect(),
+            names.len(),
+        )
+    };
+    let mut counts = [0usize; 3];
+    for (c, (file, r)) in [
+        ("train.txt", 0..n_train),
+        ("val.txt", n_train..n_train + n_val),
+        ("test.txt", n_train + n_val..n),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let (text, len) = list(r);
+        counts[c] = len;
+        std::fs::write(out.join(file), text)
+            .with_context(|| format!("cannot write {}", out.join(file).display()))?;
+    }
+    Ok(counts)
+}
+
+/// `panoramas.txt` (every panorama) and `panoramas.yaml` (its one split, `test`), for
+/// tiled evaluation; returns the yaml's path.
+fn write_panorama_yaml(
+    out: &Path,
+    panos: &[Written],
+    names: &[String],
+    what: &str,
+) -> Result<PathBuf> {
+    let text: String = panos
+        .iter()
+        .flat_map(|u| u.0.iter())
+        .map(|s| format!("{s}\n"))
+        .collect();
+    std::fs::write(out.join("panoramas.txt"), text)
+        .with_context(|| format!("cannot write {}", out.join("panoramas.txt").display()))?;
+    let p = out.join("panoramas.yaml");
+    write_data_yaml(
+        &p,
+        &[("test", "panoramas.txt")],
+        names,
+        &format!(
+            "The whole-sensor panoramas of the v2 synthetic orchard ({what}), for tiled evaluation."
+        ),
+    )?;
+    Ok(p)
 }
