@@ -8,6 +8,8 @@
 //!   [`coco_files`] is the whole files-to-table job of `coco_eval` and `eval --coco-gt`.
 //! - [`ap`]: ultralytics-style P/R/F1 curves over confidence and the best-F1 point.
 //! - [`confusion`]: ultralytics-style confusion matrix.
+//! - [`explain`]: the numbers that explain a low mAP50 ([`Explain`]: mAP at IoU 0.3 and
+//!   0.4, label/prediction size ratios, confident predictions matching no label).
 //! - [`Evaluator`]: per-image accumulator for the training loop, giving a [`Summary`].
 //! - [`report`]: `metrics.json`, `metrics.txt` and PNG plots; [`plots`]: the plots.
 //! - [`MetricsError`]: why a job failed, naming the file.
@@ -24,6 +26,7 @@ pub mod coco_files;
 pub mod coco_json;
 pub mod confusion;
 mod error;
+pub mod explain;
 pub mod plots;
 pub mod report;
 
@@ -34,6 +37,7 @@ pub use coco_files::evaluate_coco_files;
 pub use coco_json::CocoJsonError;
 pub use confusion::ConfusionMatrix;
 pub use error::MetricsError;
+pub use explain::Explain;
 pub use report::write_report;
 
 /// A predicted box, `[x1, y1, x2, y2]` in original-image pixels: the workspace's one
@@ -137,6 +141,10 @@ pub struct Summary {
     pub map75: f64,
     /// COCO AP@[.5:.95], 0 when there is no gt.
     pub map50_95: f64,
+    /// What explains the figure: `map30`, `map40`, the box ratios, `unmatched_confident`
+    /// and `matched30`, at the top level of `metrics.json`.
+    #[serde(flatten)]
+    pub explain: Explain,
     /// The 12 numbers of pycocotools' `summarize()`.
     pub coco: CocoStats,
     /// One entry per class, index = class.
@@ -320,6 +328,7 @@ impl Evaluator {
             map50: nonneg(ev.stats.ap50),
             map75: nonneg(ev.stats.ap75),
             map50_95: nonneg(ev.stats.ap),
+            explain: Explain::compute(&self.images, nc, &self.config.coco),
             coco: ev.stats,
             per_class,
             invalid_detections: self.invalid_detections,

@@ -16,7 +16,8 @@ use crate::{MetricsError, Summary};
 const MAX_LEGEND_CLASSES: usize = 20;
 
 /// The readable table written to `metrics.txt` (and printed by validators):
-/// ultralytics' per-class table, then pycocotools' summary.
+/// ultralytics' per-class table, the block of [`crate::Explain::text`] (why the figure is
+/// what it is), then pycocotools' summary.
 pub fn format_table(summary: &Summary) -> String {
     let mut s = String::new();
     let _ = writeln!(
@@ -56,7 +57,8 @@ pub fn format_table(summary: &Summary) -> String {
             summary.invalid_detections
         );
     }
-    let _ = writeln!(s, "\nCOCO (pycocotools summarize):");
+    let _ = writeln!(s, "\n{}", summary.explain.text(summary.map50));
+    let _ = writeln!(s, "COCO (pycocotools summarize):");
     s.push_str(&summary.coco.table(&CocoParams::default()));
     s
 }

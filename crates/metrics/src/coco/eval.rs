@@ -23,14 +23,18 @@ struct ImgEval {
     dt_matched: Vec<bool>,
     /// `[t * D + d]`: detection ignored at threshold t.
     dt_ignore: Vec<bool>,
+    /// `[t * D + d]`: index in its image's `gts` of the gt the detection matched at
+    /// threshold t (`Some` exactly where `dt_matched` is set).
+    dt_gt: Vec<Option<usize>>,
     /// Number of gt that are not ignored (crowd or outside the area range).
     num_gt: usize,
 }
 
 /// Evaluate one (image, category) for every area range; `None` when it has
-/// neither gt nor detections (pycocotools stores `None` and skips it).
+/// neither gt nor detections (pycocotools stores `None` and skips it). Both come
+/// with their index in the image's `gts` / `dts`.
 fn evaluate_img_cat(
-    gts: &[&CocoGt],
+    gts: &[(usize, &CocoGt)],
     dts: &[(usize, &CocoDt)],
     params: &CocoParams,
 ) -> Option<Vec<ImgEval>> {
@@ -46,7 +50,7 @@ fn evaluate_img_cat(
     // ious[d * ng + g] with gt in their original order.
     let mut ious = vec![0.0; nd * ng];
     for (d, (_, dt)) in dts.iter().enumerate() {
-        for (g, gt) in gts.iter().enumerate() {
+        for (g, (_, gt)) in gts.iter().enumerate() {
             ious[d * ng + g] = bbox_iou(&dt.bbox, &gt.bbox, gt.iscrowd);
         }
     }
@@ -58,15 +62,16 @@ fn evaluate_img_cat(
             let out_of_range = |a: f64| a < rng[0] || a > rng[1];
             let ignore_orig: Vec<bool> = gts
                 .iter()
-                .map(|g| g.iscrowd || out_of_range(g.area))
+                .map(|(_, g)| g.iscrowd || out_of_range(g.area))
                 .collect();
             // Stable "not ignored first" order, as np.argsort(kind='mergesort').
             let mut order: Vec<usize> = (0..ng).collect();
             order.sort_by_key(|&g| ignore_orig[g]);
             let gt_ig: Vec<bool> = order.iter().map(|&g| ignore_orig[g]).collect();
-            let crowd: Vec<bool> = order.iter().map(|&g| gts[g].iscrowd).collect();
+            let crowd: Vec<bool> = order.iter().map(|&g| gts[g].1.iscrowd).collect();
             let mut dt_matched = vec![false; nt * nd];
             let mut dt_ignore = vec![false; nt * nd];
+            let mut dt_gt = vec![None; nt * nd];
             if nd > 0 && ng > 0 {
                 for (t, &thr) in params.iou_thrs.iter().enumerate() {
                     let mut gt_matched = vec![false; ng];
@@ -93,6 +98,7 @@ fn evaluate_img_cat(
                         if let Some(mj) = m {
                             dt_ignore[t * nd + d] = gt_ig[mj];
                             dt_matched[t * nd + d] = true;
+                            dt_gt[t * nd + d] = Some(gts[order[mj]].0);
                             gt_matched[mj] = true;
                         }
                     }
@@ -112,6 +118,7 @@ fn evaluate_img_cat(
                 dt_src: dts.iter().map(|(i, _)| *i).collect(),
                 dt_matched,
                 dt_ignore,
+                dt_gt,
                 num_gt: gt_ig.iter().filter(|&&ig| !ig).count(),
             }
         })
@@ -136,6 +143,22 @@ pub struct DetOutcome {
     pub tp: bool,
 }
 
+/// A detection and the gt it matched at one IoU threshold: area "all", up to
+/// `max(max_dets)` detections per image and category, greedy by score (each detection,
+/// highest score first, takes the unmatched gt of its category with the highest IoU at
+/// or above the threshold), as `evaluateImg` matches. Matches to crowd gt are left out.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GtMatch {
+    /// Index of the image in the evaluated slice.
+    pub image: usize,
+    /// Index of the detection in that image's `dts`.
+    pub det: usize,
+    /// Index of the gt in that image's `gts`.
+    pub gt: usize,
+    /// Category index (of both).
+    pub category: usize,
+}
+
 /// Accumulated COCO evaluation: pycocotools' `eval['precision']` / `eval['recall']`
 /// plus the summary and per-detection outcomes at IoU 0.5.
 #[derive(Clone, Debug)]
@@ -154,6 +177,9 @@ pub struct CocoEval {
     pub num_gt: Vec<usize>,
     /// Non-ignored detections at IoU 0.5, area "all", in image order.
     pub outcomes50: Vec<DetOutcome>,
+    /// `[t]`: the matches at `params.iou_thrs[t]`, in image, then category, then
+    /// descending score order.
+    pub matches: Vec<Vec<GtMatch>>,
 }
 
 impl CocoEval {
@@ -200,6 +226,12 @@ impl CocoEval {
         )
     }
 
+    /// The matches at IoU threshold `iou` (compared exactly, as [`Self::iou_index`]);
+    /// `None` when it is not one of `params.iou_thrs`.
+    pub fn matches_at(&self, iou: f64) -> Option<&[GtMatch]> {
+        Some(self.matches[self.iou_index(iou)?].as_slice())
+    }
+
     /// Interpolated precision at each recall threshold for category `k` at IoU
     /// `iou` (area "all", largest max-dets); `None` if undefined.
     pub fn pr_curve(&self, k: usize, iou: f64) -> Option<Vec<f64>> {
@@ -237,6 +269,7 @@ pub fn evaluate(images: &[CocoImage], num_categories: usize, params: &CocoParams
         .collect();
     let (precision, recall) = accumulate(&per_image, nk, params);
     let (num_gt, outcomes50) = outcomes_at_50(&per_image, nk, params);
+    let matches = matches_area_all(&per_image, params.iou_thrs.len());
     let mut ev = CocoEval {
         params: params.clone(),
         num_categories: nk,
@@ -245,6 +278,7 @@ pub fn evaluate(images: &[CocoImage], num_categories: usize, params: &CocoParams
         stats: CocoStats::from_array([-1.0; 12]),
         num_gt,
         outcomes50,
+        matches,
     };
     ev.stats = ev.summarize();
     ev
@@ -253,11 +287,11 @@ pub fn evaluate(images: &[CocoImage], num_categories: usize, params: &CocoParams
 /// `evaluateImg` for every category of one image: its gt and detections split by
 /// category (keeping their order), each category evaluated on its own.
 fn evaluate_image(img: &CocoImage, nk: usize, params: &CocoParams) -> ImageEvals {
-    let mut gts: Vec<Vec<&CocoGt>> = vec![Vec::new(); nk];
+    let mut gts: Vec<Vec<(usize, &CocoGt)>> = vec![Vec::new(); nk];
     let mut dts: Vec<Vec<(usize, &CocoDt)>> = vec![Vec::new(); nk];
-    for g in &img.gts {
+    for (i, g) in img.gts.iter().enumerate() {
         assert!(g.category < nk, "gt category {} >= {nk}", g.category);
-        gts[g.category].push(g);
+        gts[g.category].push((i, g));
     }
     for (i, d) in img.dts.iter().enumerate() {
         assert!(d.category < nk, "detection category {} >= {nk}", d.category);
@@ -401,4 +435,33 @@ fn outcomes_at_50(
         }
     }
     (num_gt, outcomes50)
+}
+
+/// The non-ignored matches at area "all" at each of the `nt` IoU thresholds (see
+/// [`CocoEval::matches`]).
+fn matches_area_all(per_image: &[ImageEvals], nt: usize) -> Vec<Vec<GtMatch>> {
+    let mut matches = vec![Vec::new(); nt];
+    for (i, cats) in per_image.iter().enumerate() {
+        for (k, areas) in cats.iter().enumerate() {
+            let Some(areas) = areas else { continue };
+            let e = &areas[0];
+            let n = e.dt_scores.len();
+            for (t, at) in matches.iter_mut().enumerate() {
+                for d in 0..n {
+                    if e.dt_ignore[t * n + d] {
+                        continue;
+                    }
+                    if let Some(gt) = e.dt_gt[t * n + d] {
+                        at.push(GtMatch {
+                            image: i,
+                            det: e.dt_src[d],
+                            gt,
+                            category: k,
+                        });
+                    }
+                }
+            }
+        }
+    }
+    matches
 }

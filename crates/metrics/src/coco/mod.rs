@@ -32,7 +32,7 @@ mod summary;
 #[cfg(test)]
 mod tests;
 
-pub use eval::{CocoEval, DetOutcome, evaluate};
+pub use eval::{CocoEval, DetOutcome, GtMatch, evaluate};
 pub use summary::{CocoStats, STAT_KEYS};
 
 /// Area-range labels in pycocotools' order.

@@ -128,29 +128,46 @@ impl CocoStats {
 }
 
 impl CocoEval {
-    pub(super) fn summarize(&self) -> CocoStats {
-        let (nt, nr, nk, _, _) = self.dims();
-        let area = |label: &str| AREA_LABELS.iter().position(|&l| l == label).unwrap();
-        let ts = |iou: Option<f64>| -> Vec<usize> {
-            match iou {
-                Some(thr) => self.iou_index(thr).into_iter().collect(),
-                None => (0..nt).collect(),
-            }
-        };
-        let ap = |iou: Option<f64>, a: usize, m: usize| {
-            let mut vals = Vec::new();
-            for t in ts(iou) {
-                for r in 0..nr {
-                    for k in 0..nk {
-                        vals.push(self.precision(t, r, k, a, m));
-                    }
+    /// The IoU threshold indices `summarize()` averages over: `iou`'s (none if it is
+    /// not one of `params.iou_thrs`), or all of them.
+    fn thr_indices(&self, iou: Option<f64>) -> Vec<usize> {
+        match iou {
+            Some(thr) => self.iou_index(thr).into_iter().collect(),
+            None => (0..self.params.iou_thrs.len()).collect(),
+        }
+    }
+
+    /// `summarize()`'s `_summarize(ap=1, ...)`: the mean of the defined interpolated
+    /// precisions over the thresholds of `iou` (see [`Self::thr_indices`]), the recall
+    /// thresholds and the categories, at area index `a` and max-dets index `m`; -1 if none.
+    fn mean_ap(&self, iou: Option<f64>, a: usize, m: usize) -> f64 {
+        let (_, nr, nk, _, _) = self.dims();
+        let mut vals = Vec::new();
+        for t in self.thr_indices(iou) {
+            for r in 0..nr {
+                for k in 0..nk {
+                    vals.push(self.precision(t, r, k, a, m));
                 }
             }
-            mean_defined(vals.into_iter())
-        };
+        }
+        mean_defined(vals.into_iter())
+    }
+
+    /// Mean AP at IoU `iou` (area "all", the largest max-dets), computed as
+    /// `summarize()` computes AP50 (`stats.ap50` is `ap_at(0.5)`), so other thresholds
+    /// of `params.iou_thrs` (0.3, 0.4) get the same matching and interpolation. -1 when no
+    /// category has gt, or when `iou` is not one of `params.iou_thrs` (compared exactly).
+    pub fn ap_at(&self, iou: f64) -> f64 {
+        self.mean_ap(Some(iou), 0, 2)
+    }
+
+    pub(super) fn summarize(&self) -> CocoStats {
+        let (_, _, nk, _, _) = self.dims();
+        let area = |label: &str| AREA_LABELS.iter().position(|&l| l == label).unwrap();
+        let ap = |iou: Option<f64>, a: usize, m: usize| self.mean_ap(iou, a, m);
         let ar = |a: usize, m: usize| {
             let mut vals = Vec::new();
-            for t in ts(None) {
+            for t in self.thr_indices(None) {
                 for k in 0..nk {
                     vals.push(self.recall(t, k, a, m));
                 }

@@ -196,3 +196,69 @@ fn table_format_matches_pycocotools() {
         " Average Precision  (AP) @[ IoU=0.50      | area=   all | maxDets=100 ] = 0.361"
     );
 }
+
+/// Matches name the gt by its index in the image's `gts` (across categories and the
+/// "not ignored first" reordering), are greedy by score, and leave crowd matches out.
+#[test]
+fn matches_name_image_gt_indices() {
+    let mut crowd = gt(0.0, 0.0, 300.0, 300.0);
+    crowd.iscrowd = true;
+    let mut other = gt(400.0, 0.0, 50.0, 50.0);
+    other.category = 1;
+    let img = CocoImage {
+        // 0: crowd, 1: class 1, 2: class 0 (IoU 1 with dts[1], 0.36 with dts[0]).
+        gts: vec![crowd, other, gt(500.0, 0.0, 100.0, 100.0)],
+        dts: vec![
+            // Inside the crowd region only.
+            dt(10.0, 10.0, 40.0, 40.0, 0.95),
+            // The lower score takes nothing: the 0.9 one took the gt first.
+            dt(500.0, 0.0, 100.0, 100.0, 0.5),
+            dt(520.0, 20.0, 60.0, 60.0, 0.9),
+        ],
+    };
+    let params = CocoParams {
+        iou_thrs: vec![0.3, 0.4],
+        ..CocoParams::default()
+    };
+    let ev = evaluate(&[img], 2, &params);
+    let at30 = ev.matches_at(0.3).unwrap();
+    assert_eq!(
+        at30,
+        &[GtMatch {
+            image: 0,
+            det: 2,
+            gt: 2,
+            category: 0,
+        }]
+    );
+    // At 0.4 the 0.9 detection (IoU 0.36) matches nothing, so the 0.5 one takes the gt.
+    let at40 = ev.matches_at(0.4).unwrap();
+    assert_eq!(at40.len(), 1);
+    assert_eq!((at40[0].det, at40[0].gt), (1, 2));
+    assert!(ev.matches_at(0.5).is_none());
+    // ap_at is summarize()'s AP at that threshold: at 0.3 ranks TP(.9) FP(.5) -> AP 1
+    // (class 1 has gt but no detections: 0 at every recall, so the mean is 1/2).
+    assert!(close(ev.ap_at(0.3), 0.5));
+    assert_eq!(ev.ap_at(0.5), -1.0);
+}
+
+/// `ap_at(0.5)` is `stats.ap50`, whatever the other thresholds.
+#[test]
+fn ap_at_is_summarize_ap50() {
+    let img = CocoImage {
+        gts: vec![gt(0.0, 0.0, 100.0, 100.0), gt(200.0, 0.0, 50.0, 50.0)],
+        dts: vec![
+            dt(25.0, 0.0, 100.0, 100.0, 0.5),
+            dt(200.0, 10.0, 50.0, 50.0, 0.7),
+            dt(400.0, 0.0, 50.0, 50.0, 0.6),
+        ],
+    };
+    let ev = evaluate(std::slice::from_ref(&img), 1, &CocoParams::default());
+    assert_eq!(ev.ap_at(0.5), ev.stats.ap50);
+    assert_eq!(ev.ap_at(0.75), ev.stats.ap75);
+    let three = CocoParams {
+        iou_thrs: vec![0.3, 0.4, 0.5],
+        ..CocoParams::default()
+    };
+    assert_eq!(evaluate(&[img], 1, &three).ap_at(0.5), ev.stats.ap50);
+}
