@@ -270,7 +270,7 @@ pub fn write_data_yaml(
     text.push_str(
         &serde_norway::to_string(&Value::Mapping(m)).map_err(|e| DatasetError::write(path, e))?,
     );
-    std::fs::write(path, text).map_err(|e| DatasetError::write(path, e))
+    citrus_core::fs::write_atomic(path, text.as_bytes()).map_err(|e| DatasetError::output(path, e))
 }
 
 #[cfg(test)]

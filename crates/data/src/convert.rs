@@ -1,11 +1,16 @@
-//! Conversion between YOLO (data.yaml + labels), COCO JSON and Pascal VOC XML. Every read
-//! goes through the format's checks (reported like `dataset check`); images are hard-linked
-//! into the output when possible, else copied, so the output stands alone.
+//! Conversion between YOLO (data.yaml + labels), COCO JSON, Pascal VOC XML, labelme JSON
+//! and CVAT for images 1.1 XML. Every read goes through the format's checks (reported like
+//! `dataset check`); images are hard-linked into the output when possible, else copied, so
+//! the output stands alone.
 
 use crate::coco::{read_coco, write_coco};
 use crate::config::{DataConfig, write_data_yaml};
+use crate::cvat::{default_images_dir, read_cvat};
 use crate::error::DatasetError;
 use crate::label::{LabelCheck, format_labels};
+use crate::labelme::read_labelme;
+use crate::prelabels::write::{cvat_text, labelme_text};
+use crate::prelabels::{Checked, check_names, put};
 use crate::report::CheckReport;
 use crate::sample::Dataset;
 use crate::voc::{read_voc, write_voc_xml};
@@ -23,19 +28,39 @@ pub enum Format {
     Coco,
     /// Pascal VOC XML (`Annotations/`, `JPEGImages/`).
     Voc,
+    /// labelme JSON, one file per image (`imagePath` relative to it).
+    Labelme,
+    /// CVAT for images 1.1 XML (`annotations.xml`, images in `images/` or beside it).
+    Cvat,
 }
 
 impl Format {
     /// Every format, in the order they are listed to users.
-    pub const ALL: [Format; 3] = [Format::Yolo, Format::Coco, Format::Voc];
+    pub const ALL: [Format; 5] = [
+        Format::Yolo,
+        Format::Coco,
+        Format::Voc,
+        Format::Labelme,
+        Format::Cvat,
+    ];
 
-    /// The lower-case name (`yolo`, `coco`, `voc`), as parsed by [`FromStr`].
+    /// The lower-case name (`yolo`, `coco`, `voc`, `labelme`, `cvat`), as parsed by
+    /// [`FromStr`].
     pub fn name(self) -> &'static str {
         match self {
             Format::Yolo => "yolo",
             Format::Coco => "coco",
             Format::Voc => "voc",
+            Format::Labelme => "labelme",
+            Format::Cvat => "cvat",
         }
+    }
+
+    /// Whether the class names can be given when reading (`ConvertOptions::names`): the
+    /// formats that name a box's class by name without a class list of their own (VOC,
+    /// labelme), and CVAT, whose `<meta>` list they replace.
+    pub fn takes_names(self) -> bool {
+        matches!(self, Format::Voc | Format::Labelme | Format::Cvat)
     }
 }
 
@@ -48,12 +73,14 @@ impl fmt::Display for Format {
 impl FromStr for Format {
     type Err = String;
 
-    /// `yolo`, `coco` or `voc`, any case.
+    /// `yolo`, `coco`, `voc`, `labelme` or `cvat`, any case.
     fn from_str(s: &str) -> Result<Self, String> {
         Format::ALL
             .into_iter()
             .find(|f| f.name().eq_ignore_ascii_case(s.trim()))
-            .ok_or_else(|| format!("unknown format {s:?} (expected yolo, coco or voc)"))
+            .ok_or_else(|| {
+                format!("unknown format {s:?} (expected yolo, coco, voc, labelme or cvat)")
+            })
     }
 }
 
@@ -61,12 +88,15 @@ impl FromStr for Format {
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct ConvertOptions {
     /// The split to read from a YOLO dataset (default: all), or the name of the split
-    /// written for COCO and VOC input (default `train`).
+    /// written for the other formats' input (default `train`).
     pub split: Option<String>,
-    /// Image folder for COCO (default: beside the JSON) or VOC (default: `INPUT/JPEGImages`).
+    /// Image folder for COCO (default: beside the JSON), VOC (default: `INPUT/JPEGImages`)
+    /// or CVAT (default: `images/` beside the XML, else the XML's folder). labelme files
+    /// name their images themselves.
     pub images: Option<PathBuf>,
-    /// VOC class names in class-id order. Without them the classes are the names found,
-    /// sorted by name; with them, any other name skips its sample.
+    /// Class names in class-id order, for VOC, labelme and CVAT. Without them the classes
+    /// are the names found, sorted by name (CVAT: its `<meta>` labels); with them, any
+    /// other name skips its sample.
     pub names: Option<Vec<String>>,
 }
 
@@ -86,7 +116,8 @@ pub struct Converted {
 /// Reads `input` as `from`: splits with their datasets and check reports.
 /// yolo: `input` is a data.yaml (all splits, or `opts.split`); coco: the JSON file, images in
 /// `opts.images` or beside it; voc: a folder with `Annotations/`, images in `opts.images` or
-/// `INPUT/JPEGImages`.
+/// `INPUT/JPEGImages`; labelme: the folder of the JSON files; cvat: the XML file (or a
+/// folder holding `annotations.xml`), images in `opts.images` or [`default_images_dir`].
 pub fn read_any(
     from: Format,
     input: &Path,
@@ -118,7 +149,30 @@ pub fn read_any(
             let (ds, r) = read_voc(&ann, &dir, opts.names.as_deref(), &check)?;
             vec![(name, ds, r)]
         }
+        Format::Labelme => {
+            let (ds, r) = read_labelme(input, opts.names.as_deref(), &check)?;
+            vec![(name, ds, r)]
+        }
+        Format::Cvat => {
+            let (xml, dir) = cvat_paths(input, opts);
+            let (ds, r) = read_cvat(&xml, &dir, opts.names.as_deref(), &check)?;
+            vec![(name, ds, r)]
+        }
     })
+}
+
+/// CVAT's XML file and image folder.
+fn cvat_paths(input: &Path, opts: &ConvertOptions) -> (PathBuf, PathBuf) {
+    let xml = if input.is_dir() {
+        input.join("annotations.xml")
+    } else {
+        input.to_path_buf()
+    };
+    let dir = opts
+        .images
+        .clone()
+        .unwrap_or_else(|| default_images_dir(&xml));
+    (xml, dir)
 }
 
 fn parent_of(p: &Path) -> PathBuf {
@@ -165,6 +219,8 @@ fn input_dirs(from: Format, input: &Path, opts: &ConvertOptions) -> Vec<PathBuf>
         }
         Format::Coco => dirs.extend(opts.images.clone()),
         Format::Voc => dirs.push(voc_dirs(input, opts).1),
+        Format::Labelme => {}
+        Format::Cvat => dirs.push(cvat_paths(input, opts).1),
     }
     dirs
 }
@@ -258,6 +314,8 @@ pub fn convert(
         Format::Yolo => out.write_yolo(&splits, &mut used, &mut summary)?,
         Format::Coco => out.write_coco(&splits, &mut used, &mut summary)?,
         Format::Voc => out.write_voc(&splits, &mut used, &mut summary)?,
+        Format::Labelme => out.write_labelme(&splits, &mut used, &mut summary)?,
+        Format::Cvat => out.write_cvat(&splits, &mut used, &mut summary)?,
     }
     let skipped = splits.iter().map(|(_, _, r)| r.skipped).sum();
     let written = splits.iter().map(|(_, ds, _)| ds.len()).sum();
@@ -311,19 +369,22 @@ fn read_splits(from: Format, input: &Path, opts: &ConvertOptions) -> Result<Spli
     Ok(splits)
 }
 
-/// The start of the summary: each split's issues and counts, then the classes.
+/// The start of the summary: each split's issues, notes and counts, then the classes.
 fn read_summary(from: Format, opts: &ConvertOptions, splits: &Splits, names: &[String]) -> String {
     let mut summary = String::new();
     for (_, _, r) in splits {
         for i in &r.issues {
             summary.push_str(&format!("{i}\n"));
         }
+        for n in &r.notes {
+            summary.push_str(&format!("note: {n}\n"));
+        }
         summary.push_str(&format!("read {}\n", r.summary()));
     }
-    let order = if from == Format::Voc && opts.names.is_none() {
-        " (the object names found, sorted by name)"
-    } else {
-        ""
+    let order = match from {
+        Format::Voc if opts.names.is_none() => " (the object names found, sorted by name)",
+        Format::Labelme if opts.names.is_none() => " (the labels found, sorted by name)",
+        _ => "",
     };
     let listed: Vec<String> = names
         .iter()
@@ -448,6 +509,75 @@ impl Output<'_> {
         }
         Ok(())
     }
+
+    /// labelme: `images/` and one `STEM.json` per image (`imagePath` `images/NAME`), every
+    /// split in the one folder.
+    fn write_labelme(
+        &self,
+        splits: &Splits,
+        used: &mut HashSet<String>,
+        summary: &mut String,
+    ) -> Result<(), DatasetError> {
+        check_names(self.names, self.output)?;
+        let mut stems = HashSet::new();
+        let dir = self.output.join("images");
+        for (s, ds, _) in splits {
+            let files = place_images(ds, &dir, used)?;
+            for (smp, f) in ds.samples.iter().zip(&files) {
+                let mut c = Checked::from_sample(smp);
+                c.image = dir.join(f);
+                let stem = c.stem()?.to_string();
+                if !stems.insert(stem.clone()) {
+                    return Err(DatasetError::invalid(
+                        &c.image,
+                        format!(
+                            "a second image of stem {stem:?}: its labelme file would be the other's"
+                        ),
+                    ));
+                }
+                let json = self.output.join(format!("{stem}.json"));
+                put(&json, &labelme_text(self.output, &c, self.names)?, &[])?;
+            }
+            summary.push_str(&format!(
+                "wrote {} labelme files ({s} images) in {}\n",
+                ds.len(),
+                self.output.display()
+            ));
+        }
+        Ok(())
+    }
+
+    /// CVAT: `images/` and one CVAT for images 1.1 XML per split.
+    fn write_cvat(
+        &self,
+        splits: &Splits,
+        used: &mut HashSet<String>,
+        summary: &mut String,
+    ) -> Result<(), DatasetError> {
+        check_names(self.names, self.output)?;
+        let dir = self.output.join("images");
+        for (s, ds, _) in splits {
+            let files = place_images(ds, &dir, used)?;
+            let set: Vec<Checked> = ds
+                .samples
+                .iter()
+                .zip(&files)
+                .map(|(smp, f)| Checked {
+                    image: dir.join(f),
+                    ..Checked::from_sample(smp)
+                })
+                .collect();
+            let xml = self.output.join(format!("{s}.xml"));
+            put(&xml, &cvat_text(&set, self.names)?, &[])?;
+            summary.push_str(&format!(
+                "wrote {} ({} images, {} boxes)\n",
+                xml.display(),
+                ds.len(),
+                ds.num_boxes()
+            ));
+        }
+        Ok(())
+    }
 }
 
 #[cfg(test)]
@@ -526,11 +656,13 @@ mod tests {
     fn formats_parse_by_name() {
         assert_eq!("VOC".parse::<Format>(), Ok(Format::Voc));
         assert_eq!(Format::Coco.to_string(), "coco");
+        assert_eq!("LabelMe".parse::<Format>(), Ok(Format::Labelme));
+        assert_eq!(Format::Cvat.to_string(), "cvat");
         assert!(
             "xml"
                 .parse::<Format>()
                 .unwrap_err()
-                .contains("yolo, coco or voc")
+                .contains("yolo, coco, voc, labelme or cvat")
         );
     }
 }

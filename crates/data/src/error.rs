@@ -123,6 +123,15 @@ impl DatasetError {
         }
     }
 
+    /// A refusal or failure of `citrus_core::fs`'s output guard or atomic write as a write
+    /// error of `path` (an OS error in its own words, a refusal in the guard's).
+    pub(crate) fn output(path: impl Into<PathBuf>, e: citrus_core::fs::FsError) -> Self {
+        match e {
+            citrus_core::fs::FsError::Io { source, .. } => Self::write(path, source),
+            other => Self::write(path, other),
+        }
+    }
+
     pub(crate) fn invalid(path: impl Into<PathBuf>, message: impl Into<String>) -> Self {
         Self::Invalid {
             path: path.into(),

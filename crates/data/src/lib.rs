@@ -7,6 +7,8 @@
 //!   check and its options ([`LoadOptions`], [`CacheMode`]); [`cache`]: the label cache;
 //!   [`label`]: YOLO label files; [`coco`], [`voc`]: the other formats; [`convert`]: between
 //!   them; [`report`]: what a check found ([`CheckReport`], [`Issue`]).
+//!   [`labelme`], [`cvat`]: annotation tools' formats, read too; [`prelabels`]: a detector's
+//!   boxes written in all five formats for correction in such a tool ([`write_prelabels`]).
 //! - [`imageio`]: the one guarded image decode of the workspace ([`open_rgb`]: regular files
 //!   only, byte and pixel limits before any pixel is allocated, truncation refused);
 //!   [`textfile`]: the same rule for the text files.
@@ -30,13 +32,17 @@ pub mod check;
 pub mod coco;
 pub mod config;
 pub mod convert;
+mod corners;
+pub mod cvat;
 pub mod dataset;
 pub mod error;
 pub mod imageio;
 pub mod imgops;
 pub mod label;
+pub mod labelme;
 pub mod letterbox;
 pub mod loader;
+pub mod prelabels;
 pub mod report;
 pub mod rng;
 pub mod sample;
@@ -58,6 +64,7 @@ pub use imageio::{DecodeError, ImageLimits, open_rgb};
 pub use label::Label;
 pub use letterbox::{Letterbox, letterbox};
 pub use loader::{Batch, Loader, Target};
+pub use prelabels::{LabelFormat, PreLabel, write_prelabels};
 pub use report::{Action, CheckReport, Issue};
 pub use sample::{Dataset, Sample};
 pub use synth::{FruitSpec, FruitTruth, Scene, SceneConfig, render_scene};

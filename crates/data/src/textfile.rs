@@ -23,7 +23,7 @@ pub fn read_bytes_within(path: &Path, max_bytes: u64) -> Result<Vec<u8>, Dataset
 /// A refusal of the guard as a [`DatasetError`]: an OS error stays [`DatasetError::Read`] (a
 /// missing label file is a background image, told by its `NotFound`), a refusal becomes
 /// [`DatasetError::Invalid`] whose message leaves the path to the error (issues name it).
-fn from_fs(path: &Path, e: FsError) -> DatasetError {
+pub(crate) fn from_fs(path: &Path, e: FsError) -> DatasetError {
     match e {
         FsError::Io { source, .. } => DatasetError::read(path, source),
         FsError::NotAFile { kind, .. } => {

@@ -498,7 +498,10 @@ fn voc_convert_reports_garbage_and_unknown_classes() {
         &[],
     );
     assert_eq!(code, 2, "{err}");
-    assert!(err.contains("--names applies to --from voc only"), "{err}");
+    assert!(
+        err.contains("--names applies to --from voc, labelme or cvat only"),
+        "{err}"
+    );
     let _ = std::fs::remove_dir_all(&d);
 }
 
@@ -567,4 +570,65 @@ fn default_limits_are_documented_values() {
     let l = ImageLimits::default();
     assert_eq!(l.max_pixels, 2 * 89_478_485, "twice PIL's bomb threshold");
     assert_eq!(l.max_bytes, 512 << 20);
+}
+
+#[test]
+fn labelme_and_cvat_convert_report_and_exit_like_voc() {
+    let root = tmpdir("lmcvat");
+    let d = root.join("in");
+    std::fs::create_dir_all(d.join("ann")).unwrap();
+    save_rgb(&RgbImage::new(100, 80), &d.join("a.jpg"), 90).unwrap();
+    let shape = |label: &str| {
+        format!(
+            r#"{{"imagePath": "../a.jpg", "shapes": [{{"label": "{label}", "shape_type": "rectangle", "points": [[10, 10], [40, 30]]}}]}}"#
+        )
+    };
+    std::fs::write(d.join("ann/a.json"), shape("orange")).unwrap();
+    std::fs::write(d.join("ann/b.json"), shape("oragne")).unwrap();
+    let run = |from: &str, input: &Path, out: &str, extra: &[&str]| {
+        let (i, o) = (input.to_str().unwrap(), root.join(out));
+        let mut args = vec!["convert", "--from", from, "--to", "yolo", "--input", i];
+        args.extend(["--output", o.to_str().unwrap()]);
+        args.extend_from_slice(extra);
+        dataset(&args, &[])
+    };
+    let (code, out, err) = run("labelme", &d.join("ann"), "y1", &["--names", "orange"]);
+    assert_eq!(code, 1, "{out}{err}");
+    assert!(
+        out.contains("b.json: shapes[0]: label \"oragne\" not in [\"orange\"] (sample skipped)"),
+        "{out}"
+    );
+    assert!(
+        err.contains("1 samples skipped") && err.contains("1 written"),
+        "{err}"
+    );
+    let (code, _, err) = run("labelme", &d.join("ann"), "y2", &["--images", "x"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("--images does not apply to --from labelme"),
+        "{err}"
+    );
+    std::fs::write(
+        d.join("annotations.xml"),
+        "<annotations>\n<image id=\"0\" name=\"a.jpg\" width=\"100\" height=\"80\">\n\
+         <box label=\"orange\" xtl=\"10\" ytl=\"10\" xbr=\"40\" ybr=\"30\"/>\n</image>\n</annotations>\n",
+    )
+    .unwrap();
+    let (code, out, err) = run("cvat", &d, "y3", &[]);
+    assert_eq!(code, 0, "{out}{err}");
+    assert!(
+        out.contains("note: no labels in <meta>: the classes are the box labels found")
+            && out.contains("classes: 0 orange"),
+        "{out}"
+    );
+    let labels = std::fs::read_to_string(root.join("y3/labels/a.txt")).unwrap();
+    assert_eq!(labels, "0 0.250000 0.250000 0.300000 0.250000\n");
+    std::fs::write(d.join("annotations.xml"), "<annotations>\n<image>\n").unwrap();
+    let (code, _, err) = run("cvat", &d.join("annotations.xml"), "y4", &[]);
+    assert_eq!(code, 1, "{err}");
+    assert!(
+        err.contains("annotations.xml:3: invalid XML: the file ends inside <image>"),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&root);
 }

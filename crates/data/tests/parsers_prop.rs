@@ -1,9 +1,12 @@
-//! Property tests of the label, data.yaml, COCO JSON and VOC XML parsers: arbitrary bytes,
+//! Property tests of the label, data.yaml, COCO JSON, VOC XML, labelme JSON and CVAT XML
+//! parsers: arbitrary bytes,
 //! and valid files with random byte edits, never panic, and every error names its file.
 //! Case counts are small so the whole file runs in a few seconds in CI.
 
 use citrus_data::coco::read_coco;
+use citrus_data::cvat::read_cvat;
 use citrus_data::label::{LabelCheck, parse_labels};
+use citrus_data::labelme::read_labelme;
 use citrus_data::voc::read_voc;
 use citrus_data::{DataConfig, Label};
 use proptest::prelude::*;
@@ -53,6 +56,11 @@ const COCO: &str = r#"{"images": [{"id": 1, "file_name": "a.png", "width": 40, "
  "categories": [{"id": 1, "name": "orange"}],
  "annotations": [{"id": 1, "image_id": 1, "category_id": 1, "bbox": [2, 3, 10, 8], "iscrowd": 0}]}"#;
 const VOC: &str = "<annotation>\n<filename>a.png</filename>\n<size><width>40</width><height>30</height></size>\n<object><name>orange</name><difficult>0</difficult><bndbox><xmin>3</xmin><ymin>4</ymin><xmax>12</xmax><ymax>11</ymax></bndbox></object>\n</annotation>\n";
+
+const LABELME: &str = r#"{"imagePath": "a.png", "imageWidth": 40, "imageHeight": 30,
+ "shapes": [{"label": "orange", "points": [[2, 3], [12, 11]], "shape_type": "rectangle"},
+            {"label": "orange", "points": [[20, 3], [30, 3], [25, 9]]}]}"#;
+const CVAT: &str = "<annotations>\n<meta><task><labels><label><name>orange</name></label></labels></task></meta>\n<image id=\"0\" name=\"a.png\" width=\"40\" height=\"30\">\n<box label=\"orange\" xtl=\"2\" ytl=\"3\" xbr=\"12\" ybr=\"11\"/>\n</image>\n</annotations>\n";
 
 fn labels_of(text: &str) -> (Vec<Label>, usize, bool) {
     let mut issues = Vec::new();
@@ -152,6 +160,40 @@ proptest! {
     }
 }
 
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 96, ..config() })]
+
+    #[test]
+    fn labelme_reader_never_panics(e in edits(), junk in prop::collection::vec(any::<u8>(), 0..200)) {
+        let d = tmpdir("labelme");
+        image::RgbImage::new(40, 30).save(d.join("a.png")).unwrap();
+        let json = d.join("a.json");
+        for text in [mutate(LABELME, &e), String::from_utf8_lossy(&junk).into_owned()] {
+            std::fs::write(&json, &text).unwrap();
+            // One file per image: whatever is wrong is an issue of it, never an error.
+            let (_, r) = read_labelme(&d, None, &LabelCheck::default()).unwrap();
+            prop_assert_eq!(r.images, 1);
+            prop_assert!(r.issues.iter().all(|i| i.file.starts_with(&d)), "{}", r);
+        }
+    }
+
+    #[test]
+    fn cvat_reader_never_panics(e in edits(), junk in prop::collection::vec(any::<u8>(), 0..200)) {
+        let d = tmpdir("cvat");
+        image::RgbImage::new(40, 30).save(d.join("a.png")).unwrap();
+        let xml = d.join("annotations.xml");
+        for text in [mutate(CVAT, &e), String::from_utf8_lossy(&junk).into_owned()] {
+            std::fs::write(&xml, &text).unwrap();
+            match read_cvat(&xml, &d, None, &LabelCheck::default()) {
+                Ok((_, r)) => prop_assert!(
+                    r.issues.iter().all(|i| i.file.starts_with(&d)), "{}", r
+                ),
+                Err(err) => prop_assert!(err.to_string().contains("annotations.xml"), "{}", err),
+            }
+        }
+    }
+}
+
 #[test]
 fn the_seeds_are_valid() {
     let (labels, issues, reject) = labels_of(LABELS);
@@ -164,6 +206,14 @@ fn the_seeds_are_valid() {
     assert!(r.issues.is_empty() && ds.num_boxes() == 1, "{r}");
     std::fs::write(d.join("a.xml"), VOC).unwrap();
     let (ds, r) = read_voc(&d, &d, None, &LabelCheck::default()).unwrap();
+    assert!(r.issues.is_empty() && ds.num_boxes() == 1, "{r}");
+    let lm = d.join("labelme");
+    std::fs::create_dir_all(&lm).unwrap();
+    std::fs::write(lm.join("a.json"), LABELME.replace("a.png", "../a.png")).unwrap();
+    let (ds, r) = read_labelme(&lm, None, &LabelCheck::default()).unwrap();
+    assert!(r.issues.is_empty() && ds.num_boxes() == 2, "{r}");
+    std::fs::write(d.join("annotations.xml"), CVAT).unwrap();
+    let (ds, r) = read_cvat(&d.join("annotations.xml"), &d, None, &LabelCheck::default()).unwrap();
     assert!(r.issues.is_empty() && ds.num_boxes() == 1, "{r}");
     let _ = std::fs::remove_dir_all(&d);
 }

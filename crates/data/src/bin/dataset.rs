@@ -1,10 +1,11 @@
-//! Dataset tool: check a dataset, convert between YOLO, COCO and VOC, generate the synthetic
-//! orchard.
+//! Dataset tool: check a dataset, convert between YOLO, COCO, VOC, labelme and CVAT, generate
+//! the synthetic orchard.
 //!
 //! - `dataset check DATA_YAML [--split S] [--full-decode]`: exit 1 when samples were skipped.
-//! - `dataset convert --from yolo|coco|voc --to yolo|coco|voc --input PATH --output DIR ...`:
-//!   exit 1 when samples were skipped (the output holds the others), 2 when the output folder
-//!   is inside the input.
+//! - `dataset convert --from FORMAT --to FORMAT --input PATH --output DIR ...` (FORMAT:
+//!   yolo|coco|voc|labelme|cvat): exit 1 when samples were skipped (the output holds the
+//!   others), 2 when the output folder is inside the input. Checking labelme or CVAT files
+//!   (pre-labels corrected in a tool) is `convert --from labelme|cvat --to yolo`.
 //! - `dataset turn --data DIR --out OUT --photos PREFIX,...`: a copy with those photos turned
 //!   90 degrees clockwise, labels untouched.
 //! - `dataset synth --out DIR --images N --seed S [--val-fraction 0.2]`
@@ -72,6 +73,8 @@ enum FormatArg {
     Yolo,
     Coco,
     Voc,
+    Labelme,
+    Cvat,
 }
 
 impl From<FormatArg> for Format {
@@ -80,6 +83,8 @@ impl From<FormatArg> for Format {
             FormatArg::Yolo => Format::Yolo,
             FormatArg::Coco => Format::Coco,
             FormatArg::Voc => Format::Voc,
+            FormatArg::Labelme => Format::Labelme,
+            FormatArg::Cvat => Format::Cvat,
         }
     }
 }
@@ -91,7 +96,9 @@ struct ConvertArgs {
     from: FormatArg,
     #[arg(long, value_enum)]
     to: FormatArg,
-    /// yolo: data.yaml; coco: the JSON file; voc: folder with Annotations/ (and JPEGImages/).
+    /// yolo: data.yaml; coco: the JSON file; voc: folder with Annotations/ (and JPEGImages/);
+    /// labelme: the folder of its JSON files; cvat: the XML file (or its folder, holding
+    /// annotations.xml).
     #[arg(long)]
     input: PathBuf,
     /// Output folder (not the input's folder nor inside it).
@@ -100,11 +107,13 @@ struct ConvertArgs {
     /// Split to read from a YOLO dataset (default: all), or name of the split written.
     #[arg(long)]
     split: Option<String>,
-    /// Image folder for COCO (default: beside the JSON) or VOC (default: INPUT/JPEGImages).
+    /// Image folder for COCO (default: beside the JSON), VOC (default: INPUT/JPEGImages) or
+    /// CVAT (default: images/ beside the XML, else the XML's folder).
     #[arg(long)]
     images: Option<PathBuf>,
-    /// VOC only: class names in class-id order, comma-separated (default: the object
-    /// names found, sorted). Objects with any other name skip their image.
+    /// VOC, labelme and CVAT: class names in class-id order, comma-separated (default: the
+    /// names found, sorted; CVAT: the labels of its <meta>). Boxes of any other name skip
+    /// their image.
     #[arg(long, value_delimiter = ',', value_parser = class_name)]
     names: Option<Vec<String>>,
 }
@@ -313,10 +322,15 @@ fn check(a: CheckArgs) -> Result<()> {
 /// output folder is inside the input.
 fn convert_cmd(a: ConvertArgs) -> Result<()> {
     let (from, to) = (Format::from(a.from), Format::from(a.to));
-    if a.names.is_some() && from != Format::Voc {
+    if a.names.is_some() && !from.takes_names() {
         return Err(cli::usage(format!(
-            "--names applies to --from voc only (a {from} dataset names its classes)"
+            "--names applies to --from voc, labelme or cvat only (a {from} dataset names its classes)"
         )));
+    }
+    if a.images.is_some() && from == Format::Labelme {
+        return Err(cli::usage(
+            "--images does not apply to --from labelme (each file names its image in imagePath)",
+        ));
     }
     let opts = ConvertOptions {
         split: a.split,
