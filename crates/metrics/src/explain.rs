@@ -58,11 +58,7 @@ impl Explain {
     /// but for the IoU thresholds, which are [`MATCH_IOU`] and [`MAP40_IOU`]: a second
     /// [`coco::evaluate`] beside the one at 0.50:0.95.
     pub fn compute(images: &[CocoImage], num_categories: usize, params: &CocoParams) -> Self {
-        let params = CocoParams {
-            iou_thrs: vec![MATCH_IOU, MAP40_IOU],
-            ..params.clone()
-        };
-        let ev = coco::evaluate(images, num_categories, &params);
+        let ev = loose_evaluate(images, num_categories, params);
         let matches = ev.matches_at(MATCH_IOU).unwrap_or(&[]);
         let side = |b: &[f64; 4]| (b[2] * b[3]).sqrt();
         let mut ratios: Vec<f64> = matches
@@ -122,6 +118,21 @@ impl Explain {
         ));
         s
     }
+}
+
+/// The second [`coco::evaluate`] of [`Explain`]: `params` with the IoU thresholds
+/// [`MATCH_IOU`] and [`MAP40_IOU`]. Its `matches_at(MATCH_IOU)` are the loose matches that
+/// [`Explain`] counts and [`crate::sheet::worst`] shows, so the two always agree.
+pub(crate) fn loose_evaluate(
+    images: &[CocoImage],
+    num_categories: usize,
+    params: &CocoParams,
+) -> coco::CocoEval {
+    let params = CocoParams {
+        iou_thrs: vec![MATCH_IOU, MAP40_IOU],
+        ..params.clone()
+    };
+    coco::evaluate(images, num_categories, &params)
 }
 
 /// The `q`-quantile (`0 <= q <= 1`) of ascending `sorted`, interpolated linearly between

@@ -12,6 +12,8 @@
 //!   0.4, label/prediction size ratios, confident predictions matching no label).
 //! - [`Evaluator`]: per-image accumulator for the training loop, giving a [`Summary`].
 //! - [`report`]: `metrics.json`, `metrics.txt` and PNG plots; [`plots`]: the plots.
+//! - [`sheet`]: the contact sheet, crops of the confident predictions no label matches and
+//!   of the labels no prediction matches ([`Evaluator::worst`], [`write_contact_sheet`]).
 //! - [`MetricsError`]: why a job failed, naming the file.
 //!
 //! Boxes here are plain `[f32; 4]` xyxy in pixels of the original image, so
@@ -29,6 +31,7 @@ mod error;
 pub mod explain;
 pub mod plots;
 pub mod report;
+pub mod sheet;
 
 use serde::{Deserialize, Serialize};
 
@@ -39,6 +42,7 @@ pub use confusion::ConfusionMatrix;
 pub use error::MetricsError;
 pub use explain::Explain;
 pub use report::write_report;
+pub use sheet::{Worst, write_contact_sheet};
 
 /// A predicted box, `[x1, y1, x2, y2]` in original-image pixels: the workspace's one
 /// detection type, from `citrus_core`.
@@ -261,6 +265,14 @@ impl Evaluator {
                 .collect(),
         };
         self.images.push(image);
+    }
+
+    /// The boxes of the contact sheet over the images added so far: the top `n` confident
+    /// predictions no label matches and the top `n` labels no prediction matches, at the
+    /// loose matching of [`Summary::explain`] (see [`sheet::worst`]). Image indices are the
+    /// order of the [`Evaluator::add_image`] calls; draw it with [`write_contact_sheet`].
+    pub fn worst(&self, n: usize) -> Worst {
+        sheet::worst(&self.images, self.names.len(), &self.config.coco, n)
     }
 
     /// Compute all metrics over the images added so far.
