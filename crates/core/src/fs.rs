@@ -85,6 +85,15 @@ impl FsError {
         }
     }
 
+    /// A plain OS error through `io` (a reader's own wording, "cannot read checkpoint X:
+    /// ..."), every refusal of the guard as it is.
+    pub fn or_io<E: From<FsError>>(self, io: impl FnOnce(io::Error) -> E) -> E {
+        match self {
+            FsError::Io { source, .. } => io(source),
+            other => other.into(),
+        }
+    }
+
     /// The path the error is about.
     pub fn path(&self) -> &Path {
         match self {
@@ -178,42 +187,47 @@ fn same_file(a: &Metadata, b: &Metadata) -> bool {
     }
     #[cfg(not(unix))]
     {
-        let _ = (a, b);
-        false
+        // No inode to compare: equal lengths and times is the best cheap guess.
+        a.len() == b.len() && a.modified().ok() == b.modified().ok()
     }
 }
 
-/// Checks an output path before any work: refuses a target that exists and is not a regular
-/// file, and one that is the same file as any of `inputs` (through any path or hard link).
-/// A missing target is fine; a missing input is skipped (its own read reports it).
-pub fn check_output(path: &Path, inputs: &[&Path]) -> Result<(), FsError> {
-    let meta = match std::fs::metadata(path) {
-        Ok(m) => m,
-        Err(e) if e.kind() == io::ErrorKind::NotFound => return Ok(()),
-        Err(e) => return Err(FsError::io("check", path)(e)),
-    };
-    if !meta.is_file() {
-        return Err(FsError::OutputNotAFile {
-            path: path.to_path_buf(),
-            kind: kind_of(&meta),
-        });
+/// `path` with its folder resolved (the file itself may not exist yet), for comparing two
+/// names of a file that is still to be written.
+fn resolved(path: &Path) -> Option<PathBuf> {
+    let dir = std::fs::canonicalize(parent_dir(path)).ok()?;
+    Some(dir.join(path.file_name()?))
+}
+
+/// Whether `a` and `b` name the same file: the same device and inode when both exist,
+/// else the same resolved path.
+pub fn same_target(a: &Path, b: &Path) -> bool {
+    if let (Ok(ma), Ok(mb)) = (std::fs::metadata(a), std::fs::metadata(b)) {
+        return same_file(&ma, &mb);
     }
-    #[cfg(not(unix))]
-    let canon = std::fs::canonicalize(path).ok();
-    for input in inputs {
-        let Ok(im) = std::fs::metadata(input) else {
-            continue;
-        };
-        #[cfg(not(unix))]
-        let same = canon.is_some() && std::fs::canonicalize(input).ok() == canon;
-        #[cfg(unix)]
-        let same = same_file(&meta, &im);
-        if same {
-            return Err(FsError::OutputIsInput {
+    resolved(a).is_some_and(|ra| resolved(b) == Some(ra))
+}
+
+/// Checks an output path before any work: refuses a target that exists and is not a regular
+/// file, and one that is the same file as any of `others` (the command's inputs and its
+/// other outputs: through any path or hard link, existing or not).
+pub fn check_output(path: &Path, others: &[&Path]) -> Result<(), FsError> {
+    match std::fs::metadata(path) {
+        Ok(meta) if !meta.is_file() => {
+            return Err(FsError::OutputNotAFile {
                 path: path.to_path_buf(),
-                input: input.to_path_buf(),
+                kind: kind_of(&meta),
             });
         }
+        Ok(_) => {}
+        Err(e) if e.kind() == io::ErrorKind::NotFound => {}
+        Err(e) => return Err(FsError::io("check", path)(e)),
+    }
+    if let Some(other) = others.iter().find(|o| same_target(path, o)) {
+        return Err(FsError::OutputIsInput {
+            path: path.to_path_buf(),
+            input: other.to_path_buf(),
+        });
     }
     Ok(())
 }
@@ -349,6 +363,8 @@ mod tests {
         let other = d.join("other");
         check_output(&a, &[&other]).unwrap();
         check_output(&d.join("new"), &[&a]).unwrap();
+        // Two outputs that are still to be written, named two ways.
+        assert!(check_output(&d.join("new"), &[&d.join(".").join("new")]).is_err());
         let via = d.join(".").join("w.safetensors");
         let e = check_output(&via, &[&a]).unwrap_err();
         assert!(matches!(e, FsError::OutputIsInput { .. }), "{e}");

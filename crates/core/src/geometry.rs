@@ -2,7 +2,7 @@
 //! Generic over `f32` (the detector) and `f64` (the robot, the metrics).
 //!
 //! COCO's crowd IoU (intersection over the detection's area for `iscrowd` ground truth) stays
-//! in `citrus_train::metrics::coco`, beside the rest of pycocotools' semantics.
+//! in `citrus_metrics::coco`, beside the rest of pycocotools' semantics.
 
 use std::ops::{Add, Div, Mul, Sub};
 

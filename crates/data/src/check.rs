@@ -1,5 +1,5 @@
 //! How one sample is checked and how a split's report is put together: the options of a
-//! load ([`LoadOptions`], [`CacheMode`]) and the per-sample verdict ([`Verified`]) that the
+//! load ([`LoadOptions`], [`CacheMode`]) and the per-sample verdict (`Verified`) that the
 //! label cache stores. Shared by `dataset` (which runs the checks) and `cache` (which stores
 //! their results), so neither depends on the other's internals.
 

@@ -5,7 +5,7 @@
 //! - [`config`]: `data.yaml` ([`DataConfig`]); [`dataset`]: loading and checking a YOLO
 //!   split; [`sample`]: the in-memory [`Dataset`] and [`Sample`]; [`check`]: the per-sample
 //!   check and its options ([`LoadOptions`], [`CacheMode`]); [`cache`]: the label cache;
-//!   [`label`]: YOLO label files; [`coco`], [`voc`]: the other formats; [`convert`]: between
+//!   [`label`]: YOLO label files; [`coco`], [`voc`]: the other formats; [`convert`](mod@convert): between
 //!   them; [`report`]: what a check found ([`CheckReport`], [`Issue`]).
 //!   [`labelme`], [`cvat`]: annotation tools' formats, read too; [`prelabels`]: a detector's
 //!   boxes written in all five formats for correction in such a tool ([`write_prelabels`]).
@@ -16,7 +16,7 @@
 //!   are [`Issue`]s of the report, not errors).
 //!
 //! Training input: [`augment`] (composable transforms carrying image and boxes, and the
-//! [`Augmenter`] pipeline), [`letterbox`], [`imgops`], [`loader`] ([`Loader`] makes
+//! [`Augmenter`] pipeline), [`letterbox`](mod@letterbox), [`imgops`], [`loader`] ([`Loader`] makes
 //! deterministic [`Batch`]es), [`rng`] (per-sample seeds), [`anchors`] (k-means++).
 //!
 //! Synthetic data: [`synth`] (the orchard renderer and dataset writer) (its camera is

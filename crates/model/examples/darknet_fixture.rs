@@ -78,7 +78,30 @@ fn main() -> anyhow::Result<()> {
 
     let mut model = Detector::new(&cfg, &Default::default());
     let mut rng = Rng(seed);
-    let tensors: Vec<NamedTensor> = weights::shapes(&model)
+    let tensors = random_weights(&model, &mut rng);
+    weights::apply(&mut model, tensors, OnMismatch::Fail)?;
+    darknet::write(&model, &dir.join("model.weights"))?;
+    write_opencv_eps_variant(&cfg, &model, &dir)?;
+
+    let x: Vec<f32> = (0..3 * imgsz * imgsz)
+        .map(|_| rng.uniform(0.0, 1.0))
+        .collect();
+    write_npy(&dir.join("input.npy"), &[1, 3, imgsz, imgsz], &x)?;
+    let (decoded, no) = forward_and_decode(&model, &cfg, x, imgsz, &dir)?;
+    write_npy(
+        &dir.join("decoded.npy"),
+        &[decoded.len() / no, no],
+        &decoded,
+    )?;
+    write_meta(&cfg, &model, imgsz, seed, &dir)?;
+    println!("wrote {}", dir.display());
+    Ok(())
+}
+
+/// Every tensor of `model` drawn uniformly: BN scales and variances in 0.5..1.5, conv
+/// weights in +-sqrt(3 / fan_in), the rest in +-0.2.
+fn random_weights(model: &Detector, rng: &mut Rng) -> Vec<NamedTensor> {
+    weights::shapes(model)
         .into_iter()
         .map(|(name, shape)| {
             let fan_in: usize = shape.iter().skip(1).product::<usize>().max(1);
@@ -99,17 +122,20 @@ fn main() -> anyhow::Result<()> {
                 values,
             }
         })
-        .collect();
-    weights::apply(&mut model, tensors, OnMismatch::Fail)?;
-    darknet::write(&model, &dir.join("model.weights"))?;
+        .collect()
+}
+
+/// `model-opencv-eps.weights`: `model` with every BN variance raised by darknet's epsilon
+/// minus OpenCV's.
+fn write_opencv_eps_variant(cfg: &ModelConfig, model: &Detector, dir: &Path) -> anyhow::Result<()> {
     // OpenCV's darknet importer normalizes with epsilon 1e-6, darknet with 1e-5: a second
     // file with every variance raised by the difference makes OpenCV compute darknet's
     // normalization, so the check can tell that gap from arithmetic noise.
     // (A fresh net: `apply` on a clone would also change `model`, whose parameters the
     // clone shares.)
-    let mut shifted = Detector::new(&cfg, &Default::default());
+    let mut shifted = Detector::new(cfg, &Default::default());
     let gap = (darknet::DARKNET_BN_EPS - OPENCV_BN_EPS) as f32;
-    let raised: Vec<NamedTensor> = weights::tensors_of(&model)?
+    let raised: Vec<NamedTensor> = weights::tensors_of(model)?
         .into_iter()
         .map(|mut t| {
             if t.name.ends_with("running_var") {
@@ -120,18 +146,26 @@ fn main() -> anyhow::Result<()> {
         .collect();
     weights::apply(&mut shifted, raised, OnMismatch::Fail)?;
     darknet::write(&shifted, &dir.join("model-opencv-eps.weights"))?;
+    Ok(())
+}
 
-    let x: Vec<f32> = (0..3 * imgsz * imgsz)
-        .map(|_| rng.uniform(0.0, 1.0))
-        .collect();
-    write_npy(&dir.join("input.npy"), &[1, 3, imgsz, imgsz], &x)?;
+/// The forward pass on `x`: each level's raw map as `out{i}.npy`, and every anchor of
+/// every cell decoded (cx, cy, w, h in pixels, objectness, classes). Returns the decoded
+/// rows and their width.
+fn forward_and_decode(
+    model: &Detector,
+    cfg: &ModelConfig,
+    x: Vec<f32>,
+    imgsz: usize,
+    dir: &Path,
+) -> anyhow::Result<(Vec<f32>, usize)> {
     let input = Tensor::<4>::from_data(
         TensorData::new(x, [1, 3, imgsz, imgsz]),
         &Default::default(),
     );
     let maps = model.forward(input);
     let spec = model.spec();
-    let how = LevelDecode::per_level(&cfg);
+    let how = LevelDecode::per_level(cfg);
     let no = spec.outputs_per_anchor();
     // decoded: rows level, anchor, row, column: cx, cy, w, h (pixels), objectness, classes.
     let mut decoded = Vec::new();
@@ -161,19 +195,26 @@ fn main() -> anyhow::Result<()> {
             }
         }
     }
-    write_npy(
-        &dir.join("decoded.npy"),
-        &[decoded.len() / no, no],
-        &decoded,
-    )?;
-    let convs = layers::convs(&cfg);
+    Ok((decoded, no))
+}
+
+/// `meta.json`: what the checking script needs to find the outputs in darknet's layer list.
+fn write_meta(
+    cfg: &ModelConfig,
+    model: &Detector,
+    imgsz: usize,
+    seed: u64,
+    dir: &Path,
+) -> anyhow::Result<()> {
+    let spec = model.spec();
+    let convs = layers::convs(cfg);
     let outs: Vec<usize> = (0..cfg.levels.len())
         .map(|i| {
             let p = format!("head.outs.{i}");
             convs.iter().find(|c| c.path == p).map_or(0, |c| c.index)
         })
         .collect();
-    let yolo: Vec<usize> = layers::layers(&cfg)
+    let yolo: Vec<usize> = layers::layers(cfg)
         .iter()
         .enumerate()
         .filter(|(_, l)| matches!(l, layers::Layer::Yolo(_)))
@@ -184,6 +225,5 @@ fn main() -> anyhow::Result<()> {
         "strides": spec.strides, "out_layers": outs, "yolo_layers": yolo,
     });
     std::fs::write(dir.join("meta.json"), serde_json::to_string_pretty(&meta)?)?;
-    println!("wrote {}", dir.display());
     Ok(())
 }

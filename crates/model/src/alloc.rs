@@ -67,84 +67,112 @@ impl CachingAlloc {
         self.free.lock().unwrap_or_else(|e| e.into_inner())
     }
 
+    /// A cached block of class `class` (all `size` bytes), if one is kept. Nothing here
+    /// panics: this runs inside the global allocator, which must not unwind.
     fn pop(&self, class: usize, size: usize) -> Option<*mut u8> {
         let mut f = self.lock();
-        let n = f.len[class];
-        if n == 0 {
-            return None;
-        }
-        f.len[class] = n - 1;
-        f.bytes -= size;
-        Some(f.blocks[class][n - 1] as *mut u8)
+        let Free { blocks, len, bytes } = &mut *f;
+        let n = len.get_mut(class)?;
+        let top = n.checked_sub(1)?;
+        let ptr = *blocks.get(class)?.get(top)?;
+        *n = top;
+        *bytes = bytes.saturating_sub(size);
+        Some(ptr as *mut u8)
     }
 
-    /// Keeps the block when there is room; false when the caller must free it.
+    /// Keeps the block when there is room; false when the caller must free it. Panic-free as
+    /// [`Self::pop`].
     fn push(&self, class: usize, size: usize, ptr: *mut u8) -> bool {
         let mut f = self.lock();
-        let n = f.len[class];
-        if n == SLOTS || f.bytes + size > self.max_cached.load(Ordering::Relaxed) {
+        let Free { blocks, len, bytes } = &mut *f;
+        let max = self.max_cached.load(Ordering::Relaxed);
+        let Some(total) = bytes.checked_add(size).filter(|&t| t <= max) else {
             return false;
-        }
-        f.blocks[class][n] = ptr as usize;
-        f.len[class] = n + 1;
-        f.bytes += size;
+        };
+        let (Some(n), Some(slots)) = (len.get_mut(class), blocks.get_mut(class)) else {
+            return false;
+        };
+        let Some(slot) = slots.get_mut(*n) else {
+            return false; // the class's slots are full
+        };
+        *slot = ptr as usize;
+        *n += 1;
+        *bytes = total;
         true
     }
 }
 
-/// The class of a request, and the size every block of that class has.
-fn class(layout: Layout) -> Option<(usize, usize)> {
+/// The class of a request, the size every block of that class has and the layout its
+/// blocks are allocated with; `None` for a request served by the system allocator as it is.
+/// A pure function of the layout, so a block is freed with the layout it was allocated with.
+/// Checked arithmetic, no panics: it runs inside the global allocator.
+fn class(layout: Layout) -> Option<(usize, usize, Layout)> {
     let size = layout.size();
     if size < 1 << MIN_LOG2 || layout.align() > PAGE {
         return None;
     }
+    // size >= 2^20, so p >= 20 and the shifts below are in range.
     let p = usize::BITS - 1 - size.leading_zeros();
     let step = 1usize << (p - SUB.trailing_zeros());
-    let rounded = size.div_ceil(step) * step;
+    let rounded = size.div_ceil(step).checked_mul(step)?;
     let p = usize::BITS - 1 - rounded.leading_zeros();
     if p > MAX_LOG2 {
         return None;
     }
-    let sub = (rounded >> (p - SUB.trailing_zeros())) - SUB;
-    Some(((p - MIN_LOG2) as usize * SUB + sub, rounded))
+    let sub = (rounded >> (p - SUB.trailing_zeros())).checked_sub(SUB)?;
+    let index = ((p - MIN_LOG2) as usize * SUB).checked_add(sub)?;
+    let block = Layout::from_size_align(rounded, PAGE).ok()?;
+    (index < CLASSES).then_some((index, rounded, block))
 }
 
-fn block_layout(size: usize) -> Layout {
-    // `size` is a multiple of a power of two >= 2^17, so this cannot fail.
-    Layout::from_size_align(size, PAGE).expect("page-aligned class size")
-}
-
+// SAFETY: every block handed out is one the system allocator gave for at least the request's
+// size at page alignment (a class block, `size >= layout.size()`, `PAGE >= layout.align()`) or
+// for the request's layout itself; a block is freed, or cached, under the class its layout
+// gives, the same at allocation and at free ([`class`] is a pure function of the layout), so
+// the system allocator gets back each block with the layout it was allocated with. A cached
+// block is in no one's hands: freed by its owner, it is given to one new owner by `pop`, under
+// the lock.
 unsafe impl GlobalAlloc for CachingAlloc {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
         match class(layout) {
-            Some((c, size)) => self
-                .pop(c, size)
-                .unwrap_or_else(|| unsafe { System.alloc(block_layout(size)) }),
+            Some((c, size, block)) => self.pop(c, size).unwrap_or_else(|| {
+                // SAFETY: `block` has a non-zero size (at least 2^20).
+                unsafe { System.alloc(block) }
+            }),
+            // SAFETY: the caller's layout, with GlobalAlloc::alloc's own contract.
             None => unsafe { System.alloc(layout) },
         }
     }
 
     unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
         match class(layout) {
-            Some((c, size)) => match self.pop(c, size) {
+            Some((c, size, block)) => match self.pop(c, size) {
                 // Zeroing mapped memory is a fraction of faulting in fresh zero pages.
+                // SAFETY: a cached block of its class holds `size >= layout.size()` bytes, and
+                // is this caller's alone now.
                 Some(p) => unsafe {
                     p.write_bytes(0, layout.size());
                     p
                 },
-                None => unsafe { System.alloc_zeroed(block_layout(size)) },
+                // SAFETY: `block` has a non-zero size (at least 2^20).
+                None => unsafe { System.alloc_zeroed(block) },
             },
+            // SAFETY: the caller's layout, with GlobalAlloc::alloc_zeroed's own contract.
             None => unsafe { System.alloc_zeroed(layout) },
         }
     }
 
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
         match class(layout) {
-            Some((c, size)) => {
+            Some((c, size, block)) => {
                 if !self.push(c, size, ptr) {
-                    unsafe { System.dealloc(ptr, block_layout(size)) }
+                    // SAFETY: `ptr` came from this allocator with `layout` (the caller's
+                    // promise), so from the system allocator with `block` (class is a pure
+                    // function of the layout).
+                    unsafe { System.dealloc(ptr, block) }
                 }
             }
+            // SAFETY: `ptr` came from the system allocator with this `layout` (as above).
             None => unsafe { System.dealloc(ptr, layout) },
         }
     }
@@ -154,30 +182,54 @@ unsafe impl GlobalAlloc for CachingAlloc {
 mod tests {
     use super::*;
 
+    /// [`class`] without the block layout.
+    fn sized(layout: Layout) -> Option<(usize, usize)> {
+        class(layout).map(|(c, size, _)| (c, size))
+    }
+
     #[test]
     fn classes_round_up_by_at_most_an_eighth() {
         let l = |s| Layout::from_size_align(s, 64).unwrap();
-        assert_eq!(class(l((1 << 20) - 1)), None);
-        assert_eq!(class(l(1 << 20)), Some((0, 1 << 20)));
-        assert_eq!(class(l((1 << 20) + 1)), Some((1, (1 << 20) + (1 << 17))));
+        assert_eq!(sized(l((1 << 20) - 1)), None);
+        assert_eq!(sized(l(1 << 20)), Some((0, 1 << 20)));
+        assert_eq!(sized(l((1 << 20) + 1)), Some((1, (1 << 20) + (1 << 17))));
         // Just below the next power of two rounds up into its first class.
-        assert_eq!(class(l((1 << 21) - 1)), Some((SUB, 1 << 21)));
+        assert_eq!(sized(l((1 << 21) - 1)), Some((SUB, 1 << 21)));
         for s in [3 << 20, 5_000_000, 123_456_789] {
-            let (_, r) = class(l(s)).unwrap();
+            let (_, r) = sized(l(s)).unwrap();
             assert!(r >= s && r - s <= s / 8, "{s} -> {r}");
         }
-        assert_eq!(class(Layout::from_size_align(1 << 22, 8192).unwrap()), None);
+        assert_eq!(sized(Layout::from_size_align(1 << 22, 8192).unwrap()), None);
+    }
+
+    /// Sizes up to the largest a layout allows: no overflow, no panic (this runs inside the
+    /// global allocator), the system allocator for what no class holds.
+    #[test]
+    fn huge_sizes_fall_through_to_the_system() {
+        let max = isize::MAX as usize - (PAGE - 1);
+        for size in [1 << 41, (1 << 41) - 1, max, max / 2 + 1, usize::MAX >> 2] {
+            let l = Layout::from_size_align(size, 64).unwrap();
+            assert_eq!(sized(l), None, "{size}");
+        }
+        // The largest class: 2^40, its block page-aligned and of the class's size.
+        let (c, size, block) = class(Layout::from_size_align(1 << 40, 64).unwrap()).unwrap();
+        assert_eq!((c, size), (CLASSES - SUB, 1 << 40));
+        assert_eq!((block.size(), block.align()), (1 << 40, PAGE));
+        let (c, _, _) = class(Layout::from_size_align((1 << 40) + (7 << 37), 8).unwrap()).unwrap();
+        assert_eq!(c, CLASSES - 1, "the last class is the last index");
     }
 
     #[test]
     fn freed_blocks_are_reused_zeroed_and_bounded() {
         let a = CachingAlloc::new(8 << 20);
         let l = Layout::from_size_align(3 << 20, 64).unwrap();
+        // SAFETY: every block is freed once, with the layout it was allocated with, and
+        // written or read only within its size while allocated.
         unsafe {
             let p = a.alloc(l);
             p.write_bytes(7, l.size());
             a.dealloc(p, l);
-            assert_eq!(a.cached_bytes(), class(l).unwrap().1);
+            assert_eq!(a.cached_bytes(), sized(l).unwrap().1);
             let q = a.alloc_zeroed(l);
             assert_eq!(p, q, "the cached block is reused");
             assert!(
@@ -191,12 +243,12 @@ mod tests {
             for p in ps {
                 a.dealloc(p, l);
             }
-            assert_eq!(a.cached_bytes(), 2 * class(l).unwrap().1);
+            assert_eq!(a.cached_bytes(), 2 * sized(l).unwrap().1);
             // Small blocks are not cached.
             let s = Layout::from_size_align(100, 8).unwrap();
             let p = a.alloc(s);
             a.dealloc(p, s);
-            assert_eq!(a.cached_bytes(), 2 * class(l).unwrap().1);
+            assert_eq!(a.cached_bytes(), 2 * sized(l).unwrap().1);
             a.set_max_cached(0);
             let p = a.alloc(s);
             a.dealloc(p, s);

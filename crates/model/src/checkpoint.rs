@@ -26,6 +26,10 @@ const MAX_HEADER: u64 = 100 << 20;
 /// Why a checkpoint could not be written or read. Every variant names the file.
 #[derive(Debug, Error)]
 pub enum CheckpointError {
+    /// The path is not a readable regular file, or an output would overwrite an input or a
+    /// device node (the workspace's one file guard).
+    #[error(transparent)]
+    File(#[from] citrus_core::fs::FsError),
     /// The file could not be opened, read or written.
     #[error("cannot {action} checkpoint {}", path.display())]
     Io {
@@ -169,12 +173,10 @@ pub fn save(
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(io("write", dir))?;
     }
-    let tmp = path.with_extension("safetensors.tmp");
     // A config always serializes (plain fields); the fallback keeps this free of panics.
     let config = serde_json::to_string(&model.config).unwrap_or_default();
-    let mut store = SafetensorsStore::from_file(&tmp)
-        .overwrite(true)
-        .metadata(CONFIG_KEY, config);
+    // Serialized in memory, then written by the workspace's one durable write.
+    let mut store = SafetensorsStore::from_bytes(None).metadata(CONFIG_KEY, config);
     for (k, v) in extra {
         store = store.metadata(*k, v.clone());
     }
@@ -182,10 +184,15 @@ pub fn save(
         .save_into(&mut store)
         .map_err(|e| CheckpointError::Store {
             action: "write",
-            path: tmp.clone(),
+            path: path.to_path_buf(),
             message: e.to_string(),
         })?;
-    std::fs::rename(&tmp, path).map_err(io("write", path))?;
+    let bytes = store.get_bytes().map_err(|e| CheckpointError::Store {
+        action: "write",
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })?;
+    citrus_core::fs::write_atomic(path, &bytes)?;
     Ok(())
 }
 
@@ -207,7 +214,9 @@ fn read_header(path: &Path) -> Result<serde_json::Map<String, serde_json::Value>
         path: path.to_path_buf(),
         reason,
     };
-    let mut f = std::fs::File::open(path).map_err(io("read", path))?;
+    // Regular files only, checked before opening: opening a FIFO blocks.
+    let mut f =
+        citrus_core::fs::open_input(path, u64::MAX).map_err(|e| e.or_io(io("read", path)))?;
     let file_len = f.metadata().map_err(io("read", path))?.len();
     let mut len = [0u8; 8];
     if file_len < 8 {

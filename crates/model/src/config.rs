@@ -149,6 +149,9 @@ pub enum ModelConfigError {
         #[source]
         source: std::io::Error,
     },
+    /// Not a regular file, too large, or not UTF-8.
+    #[error(transparent)]
+    File(#[from] citrus_core::fs::FsError),
     /// The TOML does not parse or does not match the schema (unknown field, wrong type).
     #[error("{0}")]
     Parse(String),
@@ -176,6 +179,16 @@ impl ModelConfigError {
             _ => false,
         }
     }
+
+    /// As a binary reports it: a refused value is a usage error (exit 2), the rest are
+    /// runtime errors (exit 1); the message is the whole chain on one line.
+    pub fn into_cli(self) -> anyhow::Error {
+        if self.is_refused_value() {
+            citrus_core::cli::usage(format!("{:#}", anyhow::Error::new(self)))
+        } else {
+            self.into()
+        }
+    }
 }
 
 /// A TOML error as one line: `line L, column C: message` (toml's own `Display` spans several
@@ -199,25 +212,26 @@ struct ConfigFile {
 }
 
 impl ModelConfig {
-    /// Reads the `[model]` table of a TOML file (other tables are left to their readers).
-    /// The error is a [`ModelConfigError`] (`anyhow` so callers' `?` and tail returns stay
-    /// as they are; downcast to branch).
-    pub fn from_file(path: impl AsRef<Path>) -> anyhow::Result<Self> {
+    /// Reads the `[model]` table of a TOML file (other tables are left to their readers):
+    /// a regular file of at most `citrus_core::fs::MAX_CONFIG_BYTES`.
+    pub fn from_file(path: impl AsRef<Path>) -> Result<Self, ModelConfigError> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|source| ModelConfigError::Read {
-            path: path.to_path_buf(),
-            source,
-        })?;
-        Ok(Self::parse(&text).map_err(|e| ModelConfigError::InFile {
+        let text = citrus_core::fs::read_input_string(path, citrus_core::fs::MAX_CONFIG_BYTES)
+            .map_err(|e| {
+                e.or_io(|source| ModelConfigError::Read {
+                    path: path.to_path_buf(),
+                    source,
+                })
+            })?;
+        Self::parse(&text).map_err(|e| ModelConfigError::InFile {
             path: path.to_path_buf(),
             source: Box::new(e),
-        })?)
+        })
     }
 
-    /// Parses the `[model]` table of a TOML text and validates it (the error is a
-    /// [`ModelConfigError`]).
-    pub fn from_toml(text: &str) -> anyhow::Result<Self> {
-        Ok(Self::parse(text)?)
+    /// Parses the `[model]` table of a TOML text and validates it.
+    pub fn from_toml(text: &str) -> Result<Self, ModelConfigError> {
+        Self::parse(text)
     }
 
     fn parse(text: &str) -> Result<Self, ModelConfigError> {

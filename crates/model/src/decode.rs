@@ -209,7 +209,7 @@ mod tests {
         let (h, w, no) = (2, 2, 6);
         let mut v = vec![-20.0f32; 3 * no * h * w]; // every objectness ~0
         let hw = h * w;
-        let cell = 1 * w + 0; // gy = 1, gx = 0
+        let cell = w; // gy = 1, gx = 0
         let a = 1; // second anchor
         let set = |v: &mut Vec<f32>, k: usize, val: f32| v[(a * no + k) * hw + cell] = val;
         set(&mut v, 0, logit(0.75)); // 2*0.75 - 0.5 = 1.0 -> cx = (1 + 0) * 8

@@ -3,12 +3,10 @@
 
 use burn::prelude::*;
 
-use crate::ac_yolo::AcYolo;
-use crate::ac_yolo::panet::Panet;
+use crate::ac_yolo::{AcYolo, AcYoloConfig};
 use crate::config::{Family, ModelConfig};
-use crate::nn::head::{ANCHORS_PER_LEVEL, DetectHead};
-use crate::yolov7::Yolov7;
-use crate::yolov7::neck::Yolov7Neck;
+use crate::nn::head::{ANCHORS_PER_LEVEL, DetectHead, DetectHeadConfig};
+use crate::yolov7::{Yolov7, Yolov7Config};
 
 /// The family's body (backbone + neck).
 #[derive(Module, Debug)]
@@ -67,24 +65,32 @@ pub struct Detector {
 }
 
 impl Detector {
-    /// A freshly initialised detector for `cfg`.
+    /// A freshly initialised detector for `cfg`: the family's body, then the head.
+    ///
+    /// The one constructor that takes a [`ModelConfig`] rather than a block's own config:
+    /// the model config is the detector's config (it is saved inside checkpoints).
     pub fn new(cfg: &ModelConfig, device: &Device) -> Self {
         let strides = cfg.strides();
         let (net, head_in, implicit) = match cfg.family {
-            Family::AcYolo => (
-                Net::AcYolo(AcYolo::new(cfg, device)),
-                Panet::out_channels(cfg),
-                false,
-            ),
-            Family::Yolov7 => (
-                Net::Yolov7(Yolov7::new(cfg, device)),
-                Yolov7Neck::out_channels(cfg),
-                cfg.implicit,
-            ),
+            Family::AcYolo => {
+                let c = AcYoloConfig::from_model(cfg);
+                (Net::AcYolo(c.init(device)), c.neck.out_channels(), false)
+            }
+            Family::Yolov7 => {
+                let c = Yolov7Config::from_model(cfg);
+                (
+                    Net::Yolov7(c.init(device)),
+                    c.neck.out_channels(),
+                    cfg.implicit,
+                )
+            }
         };
         Self {
             net,
-            head: DetectHead::new(&head_in, &strides, cfg.num_classes, implicit, device),
+            head: DetectHeadConfig::new(head_in, strides)
+                .with_num_classes(cfg.num_classes)
+                .with_implicit(implicit)
+                .init(device),
             config: cfg.clone(),
         }
     }

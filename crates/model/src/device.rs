@@ -7,6 +7,35 @@
 
 use burn::prelude::*;
 
+/// A device that cannot be had: unknown, not compiled in, or failing its probe.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum DeviceError {
+    /// A name `device` does not know.
+    #[error("unknown device '{name}' (devices: {known}; this build has: {built})")]
+    Unknown {
+        /// The name given.
+        name: String,
+        /// Every device name.
+        known: String,
+        /// The devices of this build.
+        built: String,
+    },
+    /// A backend this binary was built without.
+    #[error(
+        "device '{name}' is not compiled into this binary (built with: {built}); rebuild with \
+         `cargo build --release --features citrus-model/{name}`"
+    )]
+    NotCompiled {
+        /// The device.
+        name: &'static str,
+        /// The devices of this build.
+        built: String,
+    },
+    /// The backend is compiled in but its device did not come up (the message says why).
+    #[error("{0}")]
+    Unavailable(String),
+}
+
 /// The devices `device` knows, whether or not this build has them.
 pub const DEVICES: &[&str] = &["flex", "ndarray", "wgpu", "cuda"];
 
@@ -30,7 +59,7 @@ pub fn compiled() -> Vec<&'static str> {
 ///
 /// A GPU device is initialised and probed with one small tensor operation here; a missing
 /// adapter or driver is an error naming the device.
-pub fn device(name: Option<&str>) -> anyhow::Result<Device> {
+pub fn device(name: Option<&str>) -> Result<Device, DeviceError> {
     let name = name.unwrap_or("flex");
     match name {
         "flex" | "cpu" => Ok(Device::flex()),
@@ -39,11 +68,11 @@ pub fn device(name: Option<&str>) -> anyhow::Result<Device> {
         "cuda" => cuda(),
         "gpu" if cfg!(feature = "cuda") => cuda(),
         "gpu" => wgpu(),
-        other => anyhow::bail!(
-            "unknown device '{other}' (devices: {}; this build has: {})",
-            DEVICES.join(", "),
-            compiled().join(", ")
-        ),
+        other => Err(DeviceError::Unknown {
+            name: other.to_string(),
+            known: DEVICES.join(", "),
+            built: compiled().join(", "),
+        }),
     }
 }
 
@@ -55,27 +84,27 @@ pub fn is_gpu(device: &Device) -> bool {
 }
 
 /// The error for a backend this binary was built without.
-fn not_compiled(name: &str) -> anyhow::Error {
-    anyhow::anyhow!(
-        "device '{name}' is not compiled into this binary (built with: {}); rebuild with \
-         `cargo build --release --features citrus-model/{name}`",
-        compiled().join(", ")
-    )
+#[allow(dead_code)] // unused when every backend is compiled in
+fn not_compiled(name: &'static str) -> DeviceError {
+    DeviceError::NotCompiled {
+        name,
+        built: compiled().join(", "),
+    }
 }
 
 #[cfg(feature = "ndarray")]
-fn ndarray() -> anyhow::Result<Device> {
+fn ndarray() -> Result<Device, DeviceError> {
     #[allow(deprecated)] // kept only to compare against Flex
     Ok(Device::ndarray())
 }
 
 #[cfg(not(feature = "ndarray"))]
-fn ndarray() -> anyhow::Result<Device> {
+fn ndarray() -> Result<Device, DeviceError> {
     Err(not_compiled("ndarray"))
 }
 
 #[cfg(feature = "wgpu")]
-fn wgpu() -> anyhow::Result<Device> {
+fn wgpu() -> Result<Device, DeviceError> {
     use std::sync::OnceLock;
     // burn registers one runtime per adapter selector and refuses a second `init`, while the
     // binaries ask for the device more than once (training and validation, say).
@@ -91,16 +120,16 @@ fn wgpu() -> anyhow::Result<Device> {
         Ok(dev)
     })
     .clone()
-    .map_err(anyhow::Error::msg)
+    .map_err(DeviceError::Unavailable)
 }
 
 #[cfg(not(feature = "wgpu"))]
-fn wgpu() -> anyhow::Result<Device> {
+fn wgpu() -> Result<Device, DeviceError> {
     Err(not_compiled("wgpu"))
 }
 
 #[cfg(feature = "cuda")]
-fn cuda() -> anyhow::Result<Device> {
+fn cuda() -> Result<Device, DeviceError> {
     use std::sync::OnceLock;
     static CUDA: OnceLock<Result<Device, String>> = OnceLock::new();
     CUDA.get_or_init(|| {
@@ -111,11 +140,11 @@ fn cuda() -> anyhow::Result<Device> {
         Ok(dev)
     })
     .clone()
-    .map_err(anyhow::Error::msg)
+    .map_err(DeviceError::Unavailable)
 }
 
 #[cfg(not(feature = "cuda"))]
-fn cuda() -> anyhow::Result<Device> {
+fn cuda() -> Result<Device, DeviceError> {
     Err(not_compiled("cuda"))
 }
 

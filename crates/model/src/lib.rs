@@ -14,6 +14,9 @@
 //! [`HeadSpec`], [`Detection`].
 
 #![warn(missing_docs)]
+// Every unsafe block and impl says why it holds (issue 39): the kernels' soundness is argued
+// where it is used.
+#![deny(clippy::undocumented_unsafe_blocks)]
 
 pub mod ac_yolo;
 pub mod alloc;

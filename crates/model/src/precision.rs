@@ -53,6 +53,17 @@ impl std::fmt::Display for Precision {
     }
 }
 
+/// A precision this device cannot run.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum PrecisionError {
+    /// bf16 asked for on a backend other than Flex.
+    #[error(
+        "--precision bf16 runs on the flex (CPU) backend only (its convolutions round their \
+         operands); this device is {0}"
+    )]
+    NotOnThisDevice(String),
+}
+
 static PRECISION: AtomicU8 = AtomicU8::new(0);
 
 /// Sets the process's precision.
@@ -62,12 +73,9 @@ pub fn set(p: Precision) {
 
 /// Sets the process's precision for work on `device`: bf16 is emulated by the CPU fast path
 /// only, so asking for it on another backend is an error rather than a silent fp32 run.
-pub fn set_for(p: Precision, device: &burn::prelude::Device) -> anyhow::Result<()> {
+pub fn set_for(p: Precision, device: &burn::prelude::Device) -> Result<(), PrecisionError> {
     if p == Precision::Bf16 && *device != burn::prelude::Device::flex() {
-        anyhow::bail!(
-            "--precision bf16 runs on the flex (CPU) backend only (its convolutions round their \
-             operands); this device is {device:?}"
-        );
+        return Err(PrecisionError::NotOnThisDevice(format!("{device:?}")));
     }
     set(p);
     Ok(())

@@ -37,11 +37,28 @@ pub struct ModelSummary {
     pub outputs: Vec<OutputShape>,
 }
 
+/// A size the network cannot be summarised at.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum SummaryError {
+    /// Not a positive multiple of the model's stride.
+    #[error("imgsz {imgsz} must be a positive multiple of the model's stride {stride}")]
+    ImageSize {
+        /// The size asked for.
+        imgsz: usize,
+        /// The model's largest stride.
+        stride: usize,
+    },
+}
+
 /// Runs one forward pass at `imgsz x imgsz` (batch 1) to measure shapes and FLOPs.
-pub fn summarize(model: &Detector, imgsz: usize, device: &Device) -> anyhow::Result<ModelSummary> {
-    let s = model.max_stride();
-    if imgsz == 0 || imgsz % s != 0 {
-        anyhow::bail!("imgsz {imgsz} must be a positive multiple of the model's stride {s}");
+pub fn summarize(
+    model: &Detector,
+    imgsz: usize,
+    device: &Device,
+) -> Result<ModelSummary, SummaryError> {
+    let stride = model.max_stride();
+    if imgsz == 0 || !imgsz.is_multiple_of(stride) {
+        return Err(SummaryError::ImageSize { imgsz, stride });
     }
     let x = Tensor::<4>::zeros([1, 3, imgsz, imgsz], device);
     let (maps, f) = flops::count(|| model.forward(x));

@@ -157,11 +157,11 @@ fn yolov4_leaky_with_darknet_decode_matches_forward_under_tract() {
 #[test]
 fn fused_repconv_equals_its_branches() {
     use citrus_model::nn::act::ActKind;
-    use citrus_model::nn::repconv::RepConv;
+    use citrus_model::nn::repconv::RepConvConfig;
     let dev = Device::flex();
     dev.seed(3);
     for (i, o) in [(8, 8), (8, 16)] {
-        let m = RepConv::new(i, o, ActKind::Silu, &dev);
+        let m = RepConvConfig::new(i, o).with_act(ActKind::Silu).init(&dev);
         // Non-trivial BN statistics in all three branches.
         let m = {
             use burn::module::{Param, RunningState};

@@ -55,9 +55,7 @@ fn random_net(cfg: &ModelConfig, seed: u64) -> Detector {
         .map(|(name, shape)| {
             let n: usize = shape.iter().product();
             let fan_in: usize = shape.iter().skip(1).product::<usize>().max(1);
-            let (lo, hi) = if name.ends_with("running_var") {
-                (0.5, 1.5)
-            } else if name.ends_with("gamma") {
+            let (lo, hi) = if name.ends_with("running_var") || name.ends_with("gamma") {
                 (0.5, 1.5)
             } else if name.ends_with("weight") {
                 let s = (3.0 / fan_in as f32).sqrt();

@@ -5,6 +5,10 @@
 //!
 //!     coco_eval --coco-gt instances_val.json --coco-dt results.json --json metrics.json
 
+// The flags' doc comments are clap's help text, where JSON shapes such as `[x,y,w,h]` read
+// as written; rustdoc would take them for links.
+#![allow(rustdoc::broken_intra_doc_links)]
+
 use std::path::PathBuf;
 use std::process::ExitCode;
 

@@ -3,6 +3,7 @@
 use burn::prelude::*;
 
 use crate::config::ModelConfig;
+use crate::nn::act::ActKind;
 use crate::nn::conv::{ConvBnAct, ConvBnActConfig};
 use crate::nn::csp::{CspStage, CspStageConfig};
 
@@ -12,6 +13,24 @@ pub const WIDTHS: [usize; 5] = [64, 128, 256, 512, 1024];
 pub const BLOCKS: [usize; 5] = [1, 2, 8, 8, 4];
 /// Width of the 3x3 stem conv (before width scaling).
 pub const STEM: usize = 32;
+
+/// Configuration of a [`CspDarknet`]; the defaults are CSPDarknet53 with all five stages.
+#[derive(Config, Debug)]
+pub struct CspDarknetConfig {
+    /// Width of the 3x3 stem conv.
+    #[config(default = "STEM")]
+    pub stem: usize,
+    /// Output width of each CSP stage, level 1 first; one stage per entry of both `widths`
+    /// and `blocks`.
+    #[config(default = "WIDTHS.to_vec()")]
+    pub widths: Vec<usize>,
+    /// Residual units of each stage, level 1 first.
+    #[config(default = "BLOCKS.to_vec()")]
+    pub blocks: Vec<usize>,
+    /// Activation of every conv.
+    #[config(default = "ActKind::Mish")]
+    pub act: ActKind,
+}
 
 /// CSPDarknet53 cut at the deepest detection level.
 ///
@@ -26,20 +45,33 @@ pub struct CspDarknet {
     pub stages: Vec<CspStage>,
 }
 
-impl CspDarknet {
-    /// The backbone for `cfg` (its width, depth, backbone activation and levels).
-    pub fn new(cfg: &ModelConfig, device: &Device) -> Self {
+impl CspDarknetConfig {
+    /// The backbone for `cfg` (its width, depth, backbone activation and levels): the stages
+    /// up to the deepest detection level.
+    pub fn from_model(cfg: &ModelConfig) -> Self {
         let deepest = *cfg.levels.last().unwrap();
-        let act = cfg.backbone_act;
-        let stem = ConvBnActConfig::new(3, cfg.ch(STEM))
+        Self::new()
+            .with_stem(cfg.ch(STEM))
+            .with_widths(WIDTHS[..deepest].iter().map(|&c| cfg.ch(c)).collect())
+            .with_blocks(BLOCKS[..deepest].iter().map(|&n| cfg.n(n)).collect())
+            .with_act(cfg.backbone_act)
+    }
+
+    /// Builds the backbone with Burn's default initialisation.
+    pub fn init(&self, device: &Device) -> CspDarknet {
+        let act = self.act;
+        let stem = ConvBnActConfig::new(3, self.stem)
             .with_kernel(3)
             .with_act(act)
             .init(device);
-        let mut c_in = cfg.ch(STEM);
-        let stages = (0..deepest)
-            .map(|i| {
-                let c = cfg.ch(WIDTHS[i]);
-                let s = CspStageConfig::new(c_in, c, cfg.n(BLOCKS[i]))
+        let mut c_in = self.stem;
+        let stages = self
+            .widths
+            .iter()
+            .zip(&self.blocks)
+            .enumerate()
+            .map(|(i, (&c, &blocks))| {
+                let s = CspStageConfig::new(c_in, c, blocks)
                     .with_first(i == 0)
                     .with_act(act)
                     .init(device);
@@ -47,9 +79,11 @@ impl CspDarknet {
                 s
             })
             .collect();
-        Self { stem, stages }
+        CspDarknet { stem, stages }
     }
+}
 
+impl CspDarknet {
     /// Channels of pyramid level `l` (1-based).
     pub fn channels(cfg: &ModelConfig, level: usize) -> usize {
         cfg.ch(WIDTHS[level - 1])

@@ -7,8 +7,35 @@ pub mod panet;
 use burn::prelude::*;
 
 use crate::config::ModelConfig;
-use cspdarknet::CspDarknet;
-use panet::Panet;
+use cspdarknet::{CspDarknet, CspDarknetConfig};
+use panet::{Panet, PanetConfig};
+
+/// Configuration of an [`AcYolo`] body.
+#[derive(Config, Debug)]
+pub struct AcYoloConfig {
+    /// The CSPDarknet backbone.
+    pub backbone: CspDarknetConfig,
+    /// The SPP + PANet neck over the backbone's maps.
+    pub neck: PanetConfig,
+}
+
+impl AcYoloConfig {
+    /// The body for `cfg`.
+    pub fn from_model(cfg: &ModelConfig) -> Self {
+        Self::new(
+            CspDarknetConfig::from_model(cfg),
+            PanetConfig::from_model(cfg),
+        )
+    }
+
+    /// Builds the body with Burn's default initialisation, backbone first.
+    pub fn init(&self, device: &Device) -> AcYolo {
+        AcYolo {
+            backbone: self.backbone.init(device),
+            neck: self.neck.init(device),
+        }
+    }
+}
 
 /// AC-YOLO's (or YOLOv4's, with AC and CBAM off) body without the head.
 ///
@@ -22,14 +49,6 @@ pub struct AcYolo {
 }
 
 impl AcYolo {
-    /// The body for `cfg`.
-    pub fn new(cfg: &ModelConfig, device: &Device) -> Self {
-        Self {
-            backbone: CspDarknet::new(cfg, device),
-            neck: Panet::new(cfg, device),
-        }
-    }
-
     /// One map per detection level, lowest first, ready for the head.
     pub fn forward(&self, x: Tensor<4>) -> Vec<Tensor<4>> {
         self.neck.forward(self.backbone.forward(x))

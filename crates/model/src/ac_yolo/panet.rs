@@ -12,7 +12,22 @@ use crate::nn::ac_fusion::{AcFusion, AcFusionConfig};
 use crate::nn::act::ActKind;
 use crate::nn::cbam::{Cbam, CbamConfig};
 use crate::nn::conv::{ConvBnAct, ConvBnActConfig};
-use crate::nn::spp::SppBlock;
+use crate::nn::spp::{SppBlock, SppBlockConfig};
+
+/// Configuration of a [`ConvStack`].
+#[derive(Config, Debug)]
+pub struct ConvStackConfig {
+    /// Channels of the input.
+    pub in_channels: usize,
+    /// Channels of the 1x1 convs and of the output (the 3x3 convs have twice this).
+    pub channels: usize,
+    /// Number of convs, odd (AC-YOLO: 3, YOLOv4: 5).
+    #[config(default = 3)]
+    pub convs: usize,
+    /// Activation of every conv.
+    #[config(default = "ActKind::Mish")]
+    pub act: ActKind,
+}
 
 /// Alternating 1x1 (to `c`) and 3x3 (to `2c`) convs, odd count, ending at `c` channels.
 /// Shapes: `[B, in, H, W]` -> `[B, c, H, W]`.
@@ -22,11 +37,12 @@ pub struct ConvStack {
     pub convs: Vec<ConvBnAct>,
 }
 
-impl ConvStack {
-    /// `n` convs from `in_channels`, alternating 1x1 to `c` and 3x3 to `2c`.
-    pub fn new(in_channels: usize, c: usize, n: usize, act: ActKind, device: &Device) -> Self {
-        let mut c_in = in_channels;
-        let convs = (0..n)
+impl ConvStackConfig {
+    /// `convs` convs from `in_channels`, alternating 1x1 to `c` and 3x3 to `2c`.
+    pub fn init(&self, device: &Device) -> ConvStack {
+        let (c, act) = (self.channels, self.act);
+        let mut c_in = self.in_channels;
+        let convs = (0..self.convs)
             .map(|i| {
                 let (k, o) = if i % 2 == 0 { (1, c) } else { (3, 2 * c) };
                 let m = ConvBnActConfig::new(c_in, o)
@@ -37,9 +53,11 @@ impl ConvStack {
                 m
             })
             .collect();
-        Self { convs }
+        ConvStack { convs }
     }
+}
 
+impl ConvStack {
     /// `[B, in, H, W]` -> `[B, c, H, W]`.
     pub fn forward(&self, mut x: Tensor<4>) -> Tensor<4> {
         for c in &self.convs {
@@ -55,6 +73,28 @@ pub fn upsample2(x: Tensor<4>) -> Tensor<4> {
     let mut o = InterpolateOptions::new(InterpolateMode::Nearest);
     o.output_size = Some([2 * h, 2 * w]);
     interpolate(x, o)
+}
+
+/// Configuration of a [`Panet`].
+#[derive(Config, Debug)]
+pub struct PanetConfig {
+    /// Detection levels (1-based pyramid levels, lowest first, consecutive).
+    pub levels: Vec<usize>,
+    /// Channels of the backbone's map at each pyramid level, level 1 first, up to the
+    /// deepest detection level ([`super::cspdarknet::CspDarknetConfig::widths`]).
+    pub backbone_channels: Vec<usize>,
+    /// Convs per PANet block (YOLOv4: 5; AC-YOLO: 3).
+    #[config(default = 3)]
+    pub head_convs: usize,
+    /// The AC network at each detection level.
+    #[config(default = false)]
+    pub ac: bool,
+    /// CBAM on the lowest level's backbone map.
+    #[config(default = false)]
+    pub cbam: bool,
+    /// Activation of every conv (YOLOv4: Leaky; AC-YOLO: Mish).
+    #[config(default = "ActKind::Mish")]
+    pub act: ActKind,
 }
 
 /// YOLOv4's SPP + PANet neck with AC-YOLO's CBAM and AC network as switches.
@@ -89,22 +129,48 @@ pub struct Panet {
     pub levels: Vec<usize>,
 }
 
-impl Panet {
-    /// Neck width of level `l`: half the backbone's channels there (YOLOv4: 128/256/512).
-    pub fn width(cfg: &ModelConfig, level: usize) -> usize {
-        CspDarknet::channels(cfg, level) / 2
+impl PanetConfig {
+    /// The neck for `cfg` (its levels, width, activation, `head_convs`, `ac` and `cbam`).
+    pub fn from_model(cfg: &ModelConfig) -> Self {
+        let deepest = *cfg.levels.last().unwrap();
+        Self::new(
+            cfg.levels.clone(),
+            (1..=deepest)
+                .map(|l| CspDarknet::channels(cfg, l))
+                .collect(),
+        )
+        .with_head_convs(cfg.head_convs)
+        .with_ac(cfg.ac)
+        .with_cbam(cfg.cbam)
+        .with_act(cfg.act)
     }
 
-    /// The neck for `cfg` (its levels, width, activation, `head_convs`, `ac` and `cbam`).
-    pub fn new(cfg: &ModelConfig, device: &Device) -> Self {
-        let lv = cfg.levels.clone();
-        let act = cfg.act;
-        let w = |l| Self::width(cfg, l);
-        let bc = |l| CspDarknet::channels(cfg, l);
+    /// Neck width of level `l`: half the backbone's channels there (YOLOv4: 128/256/512).
+    pub fn width(&self, level: usize) -> usize {
+        self.backbone_channels[level - 1] / 2
+    }
+
+    /// Channels of each output (the head's input), lowest level first.
+    pub fn out_channels(&self) -> Vec<usize> {
+        self.levels.iter().map(|&l| 2 * self.width(l)).collect()
+    }
+
+    /// Builds the neck with Burn's default initialisation.
+    pub fn init(&self, device: &Device) -> Panet {
+        let lv = self.levels.clone();
+        let act = self.act;
+        let w = |l| self.width(l);
+        let bc = |l| self.backbone_channels[l - 1];
         let cba = |i, o, k, s| {
             ConvBnActConfig::new(i, o)
                 .with_kernel(k)
                 .with_stride(s)
+                .with_act(act)
+                .init(device)
+        };
+        let stack = |i, c| {
+            ConvStackConfig::new(i, c)
+                .with_convs(self.head_convs)
                 .with_act(act)
                 .init(device)
         };
@@ -113,18 +179,18 @@ impl Panet {
         for &l in lv.iter().rev().skip(1) {
             td_reduce.push(cba(w(l + 1), w(l), 1, 1));
             td_lateral.push(cba(bc(l), w(l), 1, 1));
-            td_block.push(ConvStack::new(2 * w(l), w(l), cfg.head_convs, act, device));
+            td_block.push(stack(2 * w(l), w(l)));
         }
         let (mut bu_down, mut bu_block) = (vec![], vec![]);
         for &l in lv.iter().skip(1) {
             bu_down.push(cba(w(l - 1), w(l), 3, 2));
-            bu_block.push(ConvStack::new(2 * w(l), w(l), cfg.head_convs, act, device));
+            bu_block.push(stack(2 * w(l), w(l)));
         }
         let mut ac = vec![];
         let mut head_conv = vec![];
         for (i, &l) in lv.iter().enumerate() {
             let mut head_in = w(l);
-            if cfg.ac {
+            if self.ac {
                 let f = AcFusionConfig::new(w(l))
                     .with_below((i > 0).then(|| w(l - 1)))
                     .with_above((i + 1 < lv.len()).then(|| w(l + 1)))
@@ -134,9 +200,11 @@ impl Panet {
             }
             head_conv.push(cba(head_in, 2 * w(l), 3, 1));
         }
-        Self {
-            cbam: cfg.cbam.then(|| CbamConfig::new(bc(lv[0])).init(device)),
-            spp: SppBlock::new(bc(top), w(top), act, device),
+        Panet {
+            cbam: self.cbam.then(|| CbamConfig::new(bc(lv[0])).init(device)),
+            spp: SppBlockConfig::new(bc(top), w(top))
+                .with_act(act)
+                .init(device),
             td_reduce,
             td_lateral,
             td_block,
@@ -146,6 +214,13 @@ impl Panet {
             head_conv,
             levels: lv,
         }
+    }
+}
+
+impl Panet {
+    /// Neck width of level `l`: half the backbone's channels there (YOLOv4: 128/256/512).
+    pub fn width(cfg: &ModelConfig, level: usize) -> usize {
+        CspDarknet::channels(cfg, level) / 2
     }
 
     /// `feats` are all the backbone's stage outputs, level 1 first; one map per detection
@@ -191,9 +266,6 @@ impl Panet {
 
     /// Channels of each output (the head's input), lowest level first.
     pub fn out_channels(cfg: &ModelConfig) -> Vec<usize> {
-        cfg.levels
-            .iter()
-            .map(|&l| 2 * Self::width(cfg, l))
-            .collect()
+        PanetConfig::from_model(cfg).out_channels()
     }
 }

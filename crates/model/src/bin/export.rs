@@ -7,7 +7,7 @@
 //! it as a checkpoint so `forward` can run the same network: the deployment path checked
 //! end to end on any architecture.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Instant;
 
@@ -63,16 +63,7 @@ fn model(a: &Args, dev: &Device) -> anyhow::Result<Detector> {
             .ok_or_else(|| cli::usage("--weights or --config"))?;
         return Ok(checkpoint::load(w, dev)?);
     };
-    let cfg = ModelConfig::from_file(cfg_path).map_err(|e| {
-        let refused = e
-            .downcast_ref::<ModelConfigError>()
-            .is_some_and(ModelConfigError::is_refused_value);
-        if refused {
-            cli::usage(format!("{e:#}"))
-        } else {
-            e
-        }
-    })?;
+    let cfg = ModelConfig::from_file(cfg_path).map_err(ModelConfigError::into_cli)?;
     dev.seed(a.seed);
     let m = onnx::random::randomize_statistics(Detector::new(&cfg, dev), a.seed);
     if let Some(w) = &a.save_weights {
@@ -84,10 +75,20 @@ fn model(a: &Args, dev: &Device) -> anyhow::Result<Detector> {
 fn run(a: Args) -> anyhow::Result<()> {
     let Format::Onnx = a.format;
     bounds::in_range("--imgsz", a.imgsz as u64, 1, MAX_IMGSZ).map_err(cli::usage)?;
+    // Before any work: neither output over an input, the other output or a device node.
+    let inputs: Vec<&Path> = [a.weights.as_deref(), a.config.as_deref()]
+        .into_iter()
+        .flatten()
+        .collect();
+    citrus_core::fs::check_output(&a.out, &inputs).map_err(cli::usage)?;
+    if let Some(w) = &a.save_weights {
+        let others: Vec<&Path> = inputs.iter().copied().chain([a.out.as_path()]).collect();
+        citrus_core::fs::check_output(w, &others).map_err(cli::usage)?;
+    }
     let dev = Device::flex();
     let model = model(&a, &dev)?;
     let stride = model.max_stride();
-    if a.imgsz % stride != 0 {
+    if !a.imgsz.is_multiple_of(stride) {
         return Err(cli::usage(format!(
             "--imgsz {} must be a multiple of the model's stride {stride}",
             a.imgsz

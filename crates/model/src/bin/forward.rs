@@ -58,11 +58,39 @@ fn check_input(path: &Path, shape: &[usize], stride: usize) -> anyhow::Result<[u
     Ok([b, c, h, w])
 }
 
+/// Working memory of a forward pass as a multiple of its input's bytes (the activations a
+/// pass holds at once): an upper estimate, so a batch the machine cannot hold is refused
+/// before the pass instead of aborting inside it.
+const ACTIVATIONS_PER_INPUT_BYTE: usize = 64;
+
+/// The files `forward` writes for a model of `levels` levels.
+fn outputs(dir: &Path, levels: usize) -> Vec<PathBuf> {
+    (0..levels)
+        .map(|i| dir.join(format!("out{i}.npy")))
+        .chain([dir.join("decoded.npy")])
+        .collect()
+}
+
 fn run(a: Args) -> anyhow::Result<()> {
     let dev = device::device(a.backend.as_deref())?;
     let model = checkpoint::load(&a.weights, &dev)?;
+    let outs = outputs(&a.out_dir, model.spec().strides.len());
+    for o in &outs {
+        citrus_core::fs::check_output(o, &[&a.weights, &a.input]).map_err(cli::usage)?;
+    }
     let input = npy::read(&a.input)?;
     let dims = check_input(&a.input, &input.shape, model.max_stride())?;
+    citrus_core::memory::check_tensor(
+        &format!("the forward pass over {}", a.input.display()),
+        &[
+            dims[0],
+            dims[1],
+            dims[2],
+            dims[3],
+            ACTIVATIONS_PER_INPUT_BYTE,
+        ],
+        4,
+    )?;
     if let Some(i) = input.data.iter().position(|v| !v.is_finite()) {
         anyhow::bail!(
             "input {}: value {} at flat index {i} is not finite",
@@ -80,16 +108,23 @@ fn run(a: Args) -> anyhow::Result<()> {
     let raw = raw_levels(&maps, &spec)?;
     let how = LevelDecode::per_level(&model.config);
     let decoded = decode_dense(&maps, &spec, &how)?;
+    // Finite inputs can still overflow f32 inside the network (values near 3e38): an
+    // all-NaN output is an error, not a result.
+    let bad = decoded.data.iter().filter(|v| !v.is_finite()).count();
+    if bad > 0 {
+        let peak = input_peak(&a.input)?;
+        anyhow::bail!(
+            "input {}: {bad} of the {} decoded values are not finite (the input's largest              magnitude is {peak:e}; the networks expect pixels scaled to 0..1)",
+            a.input.display(),
+            decoded.data.len()
+        );
+    }
     std::fs::create_dir_all(&a.out_dir)
         .with_context(|| format!("cannot create {}", a.out_dir.display()))?;
-    for (i, r) in raw.iter().enumerate() {
-        npy::write(&a.out_dir.join(format!("out{i}.npy")), &r.shape, &r.data)?;
+    for (r, path) in raw.iter().zip(&outs) {
+        npy::write(path, &r.shape, &r.data)?;
     }
-    npy::write(
-        &a.out_dir.join("decoded.npy"),
-        &decoded.shape,
-        &decoded.data,
-    )?;
+    npy::write(&outs[raw.len()], &decoded.shape, &decoded.data)?;
     println!(
         "{}: {} levels {:?}, decoded {:?} -> {}",
         model.config.name,
@@ -99,6 +134,15 @@ fn run(a: Args) -> anyhow::Result<()> {
         a.out_dir.display()
     );
     Ok(())
+}
+
+/// The largest magnitude in the input, for the overflow message (read again: the data moved
+/// into the tensor).
+fn input_peak(path: &Path) -> anyhow::Result<f32> {
+    Ok(npy::read(path)?
+        .data
+        .iter()
+        .fold(0.0f32, |m, v| m.max(v.abs())))
 }
 
 fn main() -> ExitCode {

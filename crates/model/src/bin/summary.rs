@@ -24,20 +24,10 @@ struct Args {
 }
 
 fn run(a: Args) -> anyhow::Result<()> {
-    let cfg = ModelConfig::from_file(&a.config).map_err(|e| {
-        // A config that parses but holds a refused value is the user's to fix (exit 2).
-        let refused = e
-            .downcast_ref::<ModelConfigError>()
-            .is_some_and(ModelConfigError::is_refused_value);
-        if refused {
-            cli::usage(format!("{e:#}"))
-        } else {
-            e
-        }
-    })?;
+    let cfg = ModelConfig::from_file(&a.config).map_err(ModelConfigError::into_cli)?;
     let stride = cfg.max_stride();
     bounds::in_range("--imgsz", a.imgsz as u64, stride as u64, MAX_IMGSZ).map_err(cli::usage)?;
-    if a.imgsz % stride != 0 {
+    if !a.imgsz.is_multiple_of(stride) {
         return Err(cli::usage(format!(
             "--imgsz {} must be a multiple of the model's stride {stride}",
             a.imgsz

@@ -55,17 +55,7 @@ enum Cmd {
 }
 
 fn load_config(path: &Path) -> anyhow::Result<ModelConfig> {
-    ModelConfig::from_file(path).map_err(|e| {
-        // A config that parses but holds a refused value is the user's to fix (exit 2).
-        let refused = e
-            .downcast_ref::<ModelConfigError>()
-            .is_some_and(ModelConfigError::is_refused_value);
-        if refused {
-            cli::usage(format!("{e:#}"))
-        } else {
-            e
-        }
-    })
+    ModelConfig::from_file(path).map_err(ModelConfigError::into_cli)
 }
 
 fn import(
@@ -82,6 +72,8 @@ fn import(
             out.display()
         )));
     }
+    // Before the import's work: never over the file being imported or the config.
+    citrus_core::fs::check_output(out, &[input, config]).map_err(cli::usage)?;
     let tensors = match format {
         Format::Pytorch => weights::pytorch::read(input, &cfg)?,
         Format::Darknet => weights::darknet::read(input, &cfg)?,

@@ -10,6 +10,18 @@ use super::act::ActKind;
 use super::conv::{ConvBnAct, ConvBnActConfig, bn_act};
 use crate::flops;
 
+/// Configuration of a [`DeconvBnAct`].
+#[derive(Config, Debug)]
+pub struct DeconvBnActConfig {
+    /// Channels of the input.
+    pub in_channels: usize,
+    /// Channels of the output.
+    pub out_channels: usize,
+    /// Activation after BN.
+    #[config(default = "ActKind::Mish")]
+    pub act: ActKind,
+}
+
 /// Transposed conv (k2, s2) + BN + activation: an exact 2x learned upsampling.
 /// Shapes: `[B, in, H, W]` -> `[B, out, 2H, 2W]`.
 #[derive(Module, Debug)]
@@ -23,22 +35,24 @@ pub struct DeconvBnAct {
     pub act: ActKind,
 }
 
-impl DeconvBnAct {
+impl DeconvBnActConfig {
     /// Builds the block with Burn's default initialisation.
-    pub fn new(in_channels: usize, out_channels: usize, act: ActKind, device: &Device) -> Self {
-        Self {
-            deconv: ConvTranspose2dConfig::new([in_channels, out_channels], [2, 2])
+    pub fn init(&self, device: &Device) -> DeconvBnAct {
+        DeconvBnAct {
+            deconv: ConvTranspose2dConfig::new([self.in_channels, self.out_channels], [2, 2])
                 .with_stride([2, 2])
                 .with_bias(false)
                 .init(device),
-            bn: BatchNormConfig::new(out_channels)
+            bn: BatchNormConfig::new(self.out_channels)
                 .with_epsilon(1e-3)
                 .with_momentum(0.03)
                 .init(device),
-            act,
+            act: self.act,
         }
     }
+}
 
+impl DeconvBnAct {
     /// `[B, in, H, W]` -> `[B, out, 2H, 2W]`.
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         flops::record_conv_transpose(&self.deconv.weight.dims(), &x.dims());
@@ -85,9 +99,11 @@ impl AcFusionConfig {
                     .with_act(self.act)
                     .init(device)
             }),
-            from_above: self
-                .above
-                .map(|c| DeconvBnAct::new(c, half, self.act, device)),
+            from_above: self.above.map(|c| {
+                DeconvBnActConfig::new(c, half)
+                    .with_act(self.act)
+                    .init(device)
+            }),
         }
     }
 

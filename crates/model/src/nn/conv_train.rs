@@ -83,7 +83,7 @@ fn bias_or_zeros(conv: &Conv2d, device: &Device) -> Tensor<1> {
 /// `act(bn(conv(x)))` at inference (Flex, no autodiff) in one op: BN (running statistics)
 /// and the activation are applied to each band of the conv's output right after its
 /// product, while it is in cache, instead of in a pass of their own. Callers check
-/// [`applies`] and that `x` has no autodiff ([`fused::applies`](super::fused::applies)).
+/// [`applies`] and that `x` has no autodiff ([`fused::applies`]).
 ///
 /// Shapes: as [`conv2d`].
 pub fn conv_bn_act(

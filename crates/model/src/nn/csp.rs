@@ -5,6 +5,18 @@ use burn::prelude::*;
 use super::act::ActKind;
 use super::conv::{ConvBnAct, ConvBnActConfig};
 
+/// Configuration of a [`ResUnit`].
+#[derive(Config, Debug)]
+pub struct ResUnitConfig {
+    /// Channels of the input and output.
+    pub channels: usize,
+    /// Width of the 1x1 bottleneck.
+    pub hidden: usize,
+    /// Activation of both convs.
+    #[config(default = "ActKind::Mish")]
+    pub act: ActKind,
+}
+
 /// Darknet residual unit: `x + conv3x3(conv1x1(x))`. Shapes: `[B, C, H, W]` -> same.
 #[derive(Module, Debug)]
 pub struct ResUnit {
@@ -14,20 +26,22 @@ pub struct ResUnit {
     pub cv2: ConvBnAct,
 }
 
-impl ResUnit {
-    /// A unit `channels` wide with a `hidden`-wide bottleneck.
-    pub fn new(channels: usize, hidden: usize, act: ActKind, device: &Device) -> Self {
-        Self {
-            cv1: ConvBnActConfig::new(channels, hidden)
-                .with_act(act)
+impl ResUnitConfig {
+    /// A unit `channels` wide with a `hidden`-wide bottleneck, Burn's default initialisation.
+    pub fn init(&self, device: &Device) -> ResUnit {
+        ResUnit {
+            cv1: ConvBnActConfig::new(self.channels, self.hidden)
+                .with_act(self.act)
                 .init(device),
-            cv2: ConvBnActConfig::new(hidden, channels)
+            cv2: ConvBnActConfig::new(self.hidden, self.channels)
                 .with_kernel(3)
-                .with_act(act)
+                .with_act(self.act)
                 .init(device),
         }
     }
+}
 
+impl ResUnit {
     /// `[B, C, H, W]` -> same.
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         x.clone() + self.cv2.forward(self.cv1.forward(x))
@@ -88,7 +102,7 @@ impl CspStageConfig {
             split_main: cba(c, part),
             split_short: cba(c, part),
             blocks: (0..self.blocks)
-                .map(|_| ResUnit::new(part, hidden, act, device))
+                .map(|_| ResUnitConfig::new(part, hidden).with_act(act).init(device))
                 .collect(),
             post: cba(part, part),
             fuse: cba(2 * part, c),

@@ -61,7 +61,7 @@ impl ElanConfig {
             })
             .collect();
         let kept = (0..self.depth)
-            .filter(|i| (self.depth - 1 - i) % keep_every == 0)
+            .filter(|i| (self.depth - 1 - i).is_multiple_of(keep_every))
             .count();
         let cat = 2 * h + kept * w;
         Elan {
@@ -90,7 +90,7 @@ impl Elan {
         let mut y = b.clone();
         for (i, c) in self.chain.iter().enumerate() {
             y = c.forward(y);
-            if (n - 1 - i) % self.keep_every == 0 {
+            if (n - 1 - i).is_multiple_of(self.keep_every) {
                 parts.push(y.clone());
             }
         }

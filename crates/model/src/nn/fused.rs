@@ -96,12 +96,20 @@ pub(super) fn apply_wide(act: ActKind, v: &mut [f32], scale: f32, shift: f32) {
     apply(act, v, |x| x * scale + shift)
 }
 
+/// [`apply`] compiled for AVX-512.
+///
+/// # Safety
+/// The CPU must have AVX-512F.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 unsafe fn apply_avx512(act: ActKind, v: &mut [f32], scale: f32, shift: f32) {
     apply(act, v, |x| x * scale + shift)
 }
 
+/// [`apply`] compiled for AVX2, SiLU and Mish in intrinsics.
+///
+/// # Safety
+/// The CPU must have AVX2 and FMA.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn apply_avx2(act: ActKind, v: &mut [f32], scale: f32, shift: f32) {

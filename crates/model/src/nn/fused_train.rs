@@ -259,7 +259,8 @@ pub(super) fn uninit(n: usize) -> Vec<MaybeUninit<f32>> {
 
 /// [`uninit`]'s buffer once every value is written.
 ///
-/// SAFETY: the caller has written all `v.len()` values.
+/// # Safety
+/// The caller has written all `v.len()` values.
 pub(super) unsafe fn assume_init(v: Vec<MaybeUninit<f32>>) -> Vec<f32> {
     let mut v = std::mem::ManuallyDrop::new(v);
     // SAFETY: same allocation, length and capacity; MaybeUninit<f32> has f32's layout and

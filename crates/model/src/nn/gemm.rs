@@ -117,6 +117,7 @@ struct Product {
 }
 // SAFETY: the jobs only read lhs and rhs, and each writes a tile of dst no other job touches.
 unsafe impl Send for Product {}
+// SAFETY: as for Send: shared jobs read lhs and rhs only and write disjoint tiles of dst.
 unsafe impl Sync for Product {}
 
 impl Product {

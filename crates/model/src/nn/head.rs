@@ -18,6 +18,21 @@ pub struct Implicit {
     pub mul: Param<Tensor<4>>,
 }
 
+/// Configuration of a [`DetectHead`].
+#[derive(Config, Debug)]
+pub struct DetectHeadConfig {
+    /// Channels of each input level, lowest first.
+    pub in_channels: Vec<usize>,
+    /// Stride of each input level, lowest first (sets the objectness prior).
+    pub strides: Vec<usize>,
+    /// Classes the head predicts.
+    #[config(default = 1)]
+    pub num_classes: usize,
+    /// IDetect's ImplicitA/M (YOLOv7).
+    #[config(default = false)]
+    pub implicit: bool,
+}
+
 /// The detection head: one 1x1 output conv per level.
 ///
 /// Shapes: level `i` `[B, in_i, H_i, W_i]` -> `[B, 3 * (5 + nc), H_i, W_i]`, channel
@@ -33,16 +48,11 @@ pub struct DetectHead {
 /// Anchors per level in both papers (so channels per level are `3 * (5 + nc)`).
 pub const ANCHORS_PER_LEVEL: usize = 3;
 
-impl DetectHead {
-    /// A head over levels with `in_channels` and `strides` (lowest first); `implicit` adds
-    /// IDetect's ImplicitA/M.
-    pub fn new(
-        in_channels: &[usize],
-        strides: &[usize],
-        num_classes: usize,
-        implicit: bool,
-        device: &Device,
-    ) -> Self {
+impl DetectHeadConfig {
+    /// The head with Burn's default initialisation and YOLOv5's bias prior.
+    pub fn init(&self, device: &Device) -> DetectHead {
+        let (in_channels, strides) = (&self.in_channels, &self.strides);
+        let num_classes = self.num_classes;
         let no = 5 + num_classes;
         let c_out = ANCHORS_PER_LEVEL * no;
         let outs = in_channels
@@ -69,7 +79,7 @@ impl DetectHead {
                 conv
             })
             .collect();
-        let implicit = if implicit {
+        let implicit = if self.implicit {
             in_channels
                 .iter()
                 .map(|&c| Implicit {
@@ -80,9 +90,11 @@ impl DetectHead {
         } else {
             vec![]
         };
-        Self { outs, implicit }
+        DetectHead { outs, implicit }
     }
+}
 
+impl DetectHead {
     /// One map per level, in the order given:
     /// `[B, in_i, H_i, W_i]` -> `[B, 3 * (5 + nc), H_i, W_i]`.
     pub fn forward(&self, xs: Vec<Tensor<4>>) -> Vec<Tensor<4>> {

@@ -7,6 +7,18 @@ use burn::prelude::*;
 use super::act::ActKind;
 use super::conv::{ConvBnAct, ConvBnActConfig, bn_act};
 
+/// Configuration of a [`RepConv`].
+#[derive(Config, Debug)]
+pub struct RepConvConfig {
+    /// Channels of the input.
+    pub in_channels: usize,
+    /// Channels of the output; the identity branch exists only when equal to the input's.
+    pub out_channels: usize,
+    /// Activation applied once to the sum of the branches.
+    #[config(default = "ActKind::Silu")]
+    pub act: ActKind,
+}
+
 /// YOLOv7's RepConv. The branches stay apart at inference too: no re-parameterisation into
 /// one 3x3 conv, so checkpoints keep the training layout.
 ///
@@ -24,25 +36,27 @@ pub struct RepConv {
     pub act: ActKind,
 }
 
-impl RepConv {
+impl RepConvConfig {
     /// Builds the branches with Burn's default initialisation.
-    pub fn new(in_channels: usize, out_channels: usize, act: ActKind, device: &Device) -> Self {
+    pub fn init(&self, device: &Device) -> RepConv {
+        let (i, o) = (self.in_channels, self.out_channels);
         // Branches are linear: the activation is applied once, after the sum.
         let branch = |k| {
-            ConvBnActConfig::new(in_channels, out_channels)
+            ConvBnActConfig::new(i, o)
                 .with_kernel(k)
                 .with_act(ActKind::Identity)
                 .init(device)
         };
-        Self {
+        RepConv {
             dense: branch(3),
             point: branch(1),
-            identity: (in_channels == out_channels)
-                .then(|| BatchNormConfig::new(in_channels).init(device)),
-            act,
+            identity: (i == o).then(|| BatchNormConfig::new(i).init(device)),
+            act: self.act,
         }
     }
+}
 
+impl RepConv {
     /// `[B, in, H, W]` -> `[B, out, H, W]`.
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         let mut y = self.dense.forward(x.clone()) + self.point.forward(x.clone());
@@ -62,12 +76,16 @@ mod tests {
         let device = Device::default();
         let x = Tensor::<4>::zeros([1, 8, 6, 6], &device);
         assert_eq!(
-            RepConv::new(8, 16, ActKind::Silu, &device)
+            RepConvConfig::new(8, 16)
+                .with_act(ActKind::Silu)
+                .init(&device)
                 .forward(x.clone())
                 .dims(),
             [1, 16, 6, 6]
         );
-        let r = RepConv::new(8, 8, ActKind::Silu, &device);
+        let r = RepConvConfig::new(8, 8)
+            .with_act(ActKind::Silu)
+            .init(&device);
         assert!(r.identity.is_some());
         assert_eq!(r.forward(x).dims(), [1, 8, 6, 6]);
     }

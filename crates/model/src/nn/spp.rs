@@ -38,6 +38,18 @@ fn pyramid(pools: &[MaxPool2d], x: Tensor<4>) -> Tensor<4> {
     Tensor::cat(vec![x, a, b, c], 1)
 }
 
+/// Configuration of an [`SppBlock`].
+#[derive(Config, Debug)]
+pub struct SppBlockConfig {
+    /// Channels of the input.
+    pub in_channels: usize,
+    /// Channels of the output (the 3x3 convs run at twice this).
+    pub out_channels: usize,
+    /// Activation of every conv in the block (YOLOv4's neck: Leaky; AC-YOLO: Mish).
+    #[config(default = "ActKind::Leaky")]
+    pub act: ActKind,
+}
+
 /// YOLOv4's SPP block on the deepest level: three convs (1x1, 3x3, 1x1), the pyramid, three
 /// convs again. Shapes: `[B, in, H, W]` -> `[B, out, H, W]`.
 #[derive(Module, Debug)]
@@ -50,23 +62,29 @@ pub struct SppBlock {
     pub post: Vec<ConvBnAct>,
 }
 
-impl SppBlock {
+impl SppBlockConfig {
     /// Builds the block with Burn's default initialisation.
-    pub fn new(in_channels: usize, out_channels: usize, act: ActKind, device: &Device) -> Self {
-        let c = out_channels;
+    pub fn init(&self, device: &Device) -> SppBlock {
+        let (c, act) = (self.out_channels, self.act);
         let cba = |i, o, k| {
             ConvBnActConfig::new(i, o)
                 .with_kernel(k)
                 .with_act(act)
                 .init(device)
         };
-        Self {
-            pre: vec![cba(in_channels, c, 1), cba(c, 2 * c, 3), cba(2 * c, c, 1)],
+        SppBlock {
+            pre: vec![
+                cba(self.in_channels, c, 1),
+                cba(c, 2 * c, 3),
+                cba(2 * c, c, 1),
+            ],
             pools: pools(),
             post: vec![cba(4 * c, c, 1), cba(c, 2 * c, 3), cba(2 * c, c, 1)],
         }
     }
+}
 
+impl SppBlock {
     /// `[B, in, H, W]` -> `[B, out, H, W]`.
     pub fn forward(&self, mut x: Tensor<4>) -> Tensor<4> {
         for c in &self.pre {
@@ -78,6 +96,18 @@ impl SppBlock {
         }
         x
     }
+}
+
+/// Configuration of an [`Sppcspc`].
+#[derive(Config, Debug)]
+pub struct SppcspcConfig {
+    /// Channels of the input.
+    pub in_channels: usize,
+    /// Channels of the output and of both paths.
+    pub out_channels: usize,
+    /// Activation of every conv in the block.
+    #[config(default = "ActKind::Silu")]
+    pub act: ActKind,
 }
 
 /// YOLOv7's SPPCSPC: an SPP path (1x1, 3x3, 1x1, pyramid, 1x1, 3x3) beside a 1x1 shortcut,
@@ -102,19 +132,19 @@ pub struct Sppcspc {
     pub cv7: ConvBnAct,
 }
 
-impl Sppcspc {
+impl SppcspcConfig {
     /// Builds the block with Burn's default initialisation.
-    pub fn new(in_channels: usize, out_channels: usize, act: ActKind, device: &Device) -> Self {
-        let c = out_channels;
+    pub fn init(&self, device: &Device) -> Sppcspc {
+        let (c, act) = (self.out_channels, self.act);
         let cba = |i, o, k| {
             ConvBnActConfig::new(i, o)
                 .with_kernel(k)
                 .with_act(act)
                 .init(device)
         };
-        Self {
-            cv1: cba(in_channels, c, 1),
-            cv2: cba(in_channels, c, 1),
+        Sppcspc {
+            cv1: cba(self.in_channels, c, 1),
+            cv2: cba(self.in_channels, c, 1),
             cv3: cba(c, c, 3),
             cv4: cba(c, c, 1),
             pools: pools(),
@@ -123,7 +153,9 @@ impl Sppcspc {
             cv7: cba(2 * c, c, 1),
         }
     }
+}
 
+impl Sppcspc {
     /// `[B, in, H, W]` -> `[B, out, H, W]`.
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         let x1 = self
@@ -144,13 +176,17 @@ mod tests {
         let device = Device::default();
         let x = Tensor::<4>::zeros([1, 32, 10, 10], &device);
         assert_eq!(
-            SppBlock::new(32, 16, ActKind::Leaky, &device)
+            SppBlockConfig::new(32, 16)
+                .with_act(ActKind::Leaky)
+                .init(&device)
                 .forward(x.clone())
                 .dims(),
             [1, 16, 10, 10]
         );
         assert_eq!(
-            Sppcspc::new(32, 16, ActKind::Silu, &device)
+            SppcspcConfig::new(32, 16)
+                .with_act(ActKind::Silu)
+                .init(&device)
                 .forward(x)
                 .dims(),
             [1, 16, 10, 10]

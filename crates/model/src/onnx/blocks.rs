@@ -393,7 +393,7 @@ pub fn elan(g: &mut Graph, m: &Elan, x: &str) -> Result<String, ExportError> {
     let mut y = b.clone();
     for (i, c) in m.chain.iter().enumerate() {
         y = cba(g, &format!("chain.{i}"), c, &y)?;
-        if (n - 1 - i) % m.keep_every.max(1) == 0 {
+        if (n - 1 - i).is_multiple_of(m.keep_every.max(1)) {
             parts.push(y.clone());
         }
     }

@@ -34,6 +34,10 @@ pub const OUTPUT: &str = "decoded";
 /// Why a model could not be exported.
 #[derive(Debug, Error)]
 pub enum ExportError {
+    /// The path is not a readable regular file, or an output would overwrite an input or a
+    /// device node (the workspace's one file guard).
+    #[error(transparent)]
+    File(#[from] citrus_core::fs::FsError),
     /// The input size is not a positive multiple of the model's largest stride.
     #[error(
         "image size {height}x{width} must be a positive multiple of the model's stride {stride}"
@@ -164,7 +168,7 @@ pub fn to_onnx(
     Ok((bytes, summary))
 }
 
-/// Exports `model` to `path` atomically (temp file + rename).
+/// Exports `model` to `path` atomically and durably (`citrus_core::fs::write_atomic`).
 pub fn export(
     model: &Detector,
     opts: &ExportOptions,
@@ -177,9 +181,6 @@ pub fn export(
             source,
         })?;
     }
-    crate::npy::write_atomic(path, &bytes).map_err(|source| ExportError::Io {
-        path: path.to_path_buf(),
-        source,
-    })?;
+    citrus_core::fs::write_atomic(path, &bytes)?;
     Ok(summary)
 }

@@ -168,7 +168,7 @@ fn classes_from_size(cfg: &ModelConfig, floats: usize) -> Option<usize> {
     let (a1, a2) = (at(1), at(2));
     let per_class = a2 - a1;
     let base = a1 - per_class;
-    if floats <= base || (floats - base) % per_class != 0 {
+    if floats <= base || !(floats - base).is_multiple_of(per_class) {
         return None;
     }
     let nc = (floats - base) / per_class;
@@ -255,11 +255,9 @@ pub fn read(path: &Path, cfg: &ModelConfig) -> Result<Vec<NamedTensor>, WeightsE
         path: path.to_path_buf(),
         source,
     };
-    let file = std::fs::File::open(path).map_err(io)?;
+    // Regular files only, checked before opening: opening a FIFO blocks.
+    let file = citrus_core::fs::open_input(path, u64::MAX).map_err(|e| e.or_io(io))?;
     let meta = file.metadata().map_err(io)?;
-    if !meta.is_file() {
-        return Err(format_err(path, "not a regular file".into()));
-    }
     // Bounded read: a file (or a file that grows) larger than the largest layout is refused
     // before it is held in memory.
     let limit = file_sizes(&with_classes(cfg, MAX_CLASSES as usize)).full as u64;
@@ -284,7 +282,7 @@ pub fn parse(
     let payload = bytes.len() - header.len;
     let sizes = file_sizes(cfg);
     let floats = payload / 4;
-    let (file_cfg, partial) = if payload % 4 != 0 {
+    let (file_cfg, partial) = if !payload.is_multiple_of(4) {
         return Err(format_err(path, where_it_ends(cfg, header.len, payload)));
     } else if floats == (sizes.full - 20) / 4 {
         (cfg.clone(), false)
@@ -334,19 +332,19 @@ pub fn parse(
                     ),
                 ));
             }
-            if what == "rolling_variance" {
-                if let Some(i) = v.iter().position(|&x| x < 0.0) {
-                    return Err(format_err(
-                        path,
-                        format!(
-                            "byte {}: negative variance {} in darknet layer {} ({})",
-                            at + 4 * i,
-                            v[i],
-                            c.index,
-                            c.path
-                        ),
-                    ));
-                }
+            if what == "rolling_variance"
+                && let Some(i) = v.iter().position(|&x| x < 0.0)
+            {
+                return Err(format_err(
+                    path,
+                    format!(
+                        "byte {}: negative variance {} in darknet layer {} ({})",
+                        at + 4 * i,
+                        v[i],
+                        c.index,
+                        c.path
+                    ),
+                ));
             }
             at += 4 * count;
             let Some(name) = names[slot].clone().filter(|_| shared) else {

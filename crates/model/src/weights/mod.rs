@@ -101,6 +101,10 @@ impl ImportReport {
 /// Why weights could not be read or applied. Every variant names the file or the tensor.
 #[derive(Debug, Error)]
 pub enum WeightsError {
+    /// The path is not a readable regular file, or an output would overwrite an input or a
+    /// device node (the workspace's one file guard).
+    #[error(transparent)]
+    File(#[from] citrus_core::fs::FsError),
     /// The file could not be opened or read.
     #[error("cannot read weights {}", path.display())]
     Io {
@@ -295,12 +299,17 @@ pub fn apply(
     Ok(report)
 }
 
+/// Largest weights file read whole (YOLOv7-E6E's training checkpoint is under 1 GB).
+pub const MAX_WEIGHTS_BYTES: u64 = 4 << 30;
+
 /// Reads `path` as what its extension says (`.safetensors`: our names or PyTorch's;
 /// `.pt`/`.pth`: a PyTorch pickle; `.weights`: darknet) is the importers' business; this is the
 /// shared helper that maps an I/O error onto [`WeightsError::Io`] naming the file.
 pub fn read_file(path: &Path) -> Result<Vec<u8>, WeightsError> {
-    std::fs::read(path).map_err(|source| WeightsError::Io {
-        path: path.to_path_buf(),
-        source,
+    citrus_core::fs::read_input(path, MAX_WEIGHTS_BYTES).map_err(|e| {
+        e.or_io(|source| WeightsError::Io {
+            path: path.to_path_buf(),
+            source,
+        })
     })
 }

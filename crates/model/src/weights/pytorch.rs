@@ -4,7 +4,7 @@
 //! state_dict), and `.safetensors` files with PyTorch key names.
 //!
 //! Only the YOLOv7 family with the E-ELAN backbone has an official naming
-//! ([`yolov7_keys`]); docs/weights.md has the table. Every tensor is widened to f32
+//! (`yolov7_keys`); docs/weights.md has the table. Every tensor is widened to f32
 //! (fp16, bf16, f64; integers too, for the report).
 
 mod yolov7_keys;
@@ -104,11 +104,10 @@ pub fn read_state_dict(path: &Path) -> Result<BTreeMap<String, SourceTensor>, We
         path: path.to_path_buf(),
         source,
     };
-    let mut f = std::fs::File::open(path).map_err(io)?;
+    // Regular files only, checked before opening: opening a FIFO blocks.
+    let mut f =
+        citrus_core::fs::open_input(path, super::MAX_WEIGHTS_BYTES).map_err(|e| e.or_io(io))?;
     let meta = f.metadata().map_err(io)?;
-    if !meta.is_file() {
-        return Err(format("not a regular file".into()));
-    }
     let mut head = [0u8; 512];
     let mut n = 0;
     while n < head.len() {

@@ -5,11 +5,32 @@ use burn::prelude::*;
 
 use crate::ac_yolo::panet::upsample2;
 use crate::config::ModelConfig;
+use crate::nn::act::ActKind;
 use crate::nn::conv::{ConvBnAct, ConvBnActConfig};
 use crate::nn::elan::{Elan, ElanConfig};
 use crate::nn::mp::{Mp, MpConfig};
-use crate::nn::repconv::RepConv;
-use crate::nn::spp::Sppcspc;
+use crate::nn::repconv::{RepConv, RepConvConfig};
+use crate::nn::spp::{Sppcspc, SppcspcConfig};
+
+/// Configuration of a [`Yolov7Neck`].
+#[derive(Config, Debug)]
+pub struct Yolov7NeckConfig {
+    /// Channels of the backbone maps at strides 8, 16, 32.
+    pub in_channels: [usize; 3],
+    /// Neck widths at strides 8, 16, 32; each must be twice the one before, as the
+    /// bottom-up path concatenates an MP block's output with the level above.
+    #[config(default = "WIDTHS")]
+    pub widths: [usize; 3],
+    /// 3x3 convs in each ELAN-H's chain.
+    #[config(default = 4)]
+    pub depth: usize,
+    /// CA-YOLOv7's MP-2-CA: Coordinate Attention in the bottom-up MP-2 modules.
+    #[config(default = false)]
+    pub coord_attention: bool,
+    /// Activation of every conv.
+    #[config(default = "ActKind::Silu")]
+    pub act: ActKind,
+}
 
 /// YOLOv7's PAN neck; CA-YOLOv7 differs only in MP-2-CA on the bottom-up path.
 ///
@@ -36,12 +57,25 @@ pub struct Yolov7Neck {
 /// Neck widths at strides 8, 16, 32 (yolov7.yaml: 128, 256, 512).
 pub const WIDTHS: [usize; 3] = [128, 256, 512];
 
-impl Yolov7Neck {
+impl Yolov7NeckConfig {
     /// The neck for `cfg` over backbone maps of `in_channels` (strides 8, 16, 32).
-    pub fn new(cfg: &ModelConfig, in_channels: [usize; 3], device: &Device) -> Self {
-        let act = cfg.act;
-        let w = widths(cfg);
-        let depth = 2 * cfg.n(2);
+    pub fn from_model(cfg: &ModelConfig, in_channels: [usize; 3]) -> Self {
+        Self::new(in_channels)
+            .with_widths(widths(cfg))
+            .with_depth(2 * cfg.n(2))
+            .with_coord_attention(cfg.coord_attention)
+            .with_act(cfg.act)
+    }
+
+    /// Channels of each output (the head's input), stride 8 first.
+    pub fn out_channels(&self) -> Vec<usize> {
+        self.widths.iter().map(|&c| 2 * c).collect()
+    }
+
+    /// Builds the neck with Burn's default initialisation.
+    pub fn init(&self, device: &Device) -> Yolov7Neck {
+        let (act, w, depth) = (self.act, self.widths, self.depth);
+        let in_channels = self.in_channels;
         let cba = |i, o| ConvBnActConfig::new(i, o).with_act(act).init(device);
         let elan_h = |i, h, o| {
             ElanConfig::new(i, h, o)
@@ -61,25 +95,33 @@ impl Yolov7Neck {
         for i in [1usize, 2] {
             bu_mp.push(
                 MpConfig::new(w[i - 1], w[i - 1])
-                    .with_coord_attention(cfg.coord_attention)
+                    .with_coord_attention(self.coord_attention)
                     .with_act(act)
                     .init(device),
             );
             bu_elan.push(elan_h(2 * w[i], w[i], w[i]));
         }
-        Self {
-            sppcspc: Sppcspc::new(in_channels[2], w[2], act, device),
+        Yolov7Neck {
+            sppcspc: SppcspcConfig::new(in_channels[2], w[2])
+                .with_act(act)
+                .init(device),
             td_reduce,
             td_lateral,
             td_elan,
             bu_mp,
             bu_elan,
             rep: (0..3)
-                .map(|i| RepConv::new(w[i], 2 * w[i], act, device))
+                .map(|i| {
+                    RepConvConfig::new(w[i], 2 * w[i])
+                        .with_act(act)
+                        .init(device)
+                })
                 .collect(),
         }
     }
+}
 
+impl Yolov7Neck {
     /// The backbone's three maps, stride 8 first -> the three head inputs, stride 8 first.
     pub fn forward(&self, feats: Vec<Tensor<4>>) -> Vec<Tensor<4>> {
         let top = self.sppcspc.forward(feats[2].clone());

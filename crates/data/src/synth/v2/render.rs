@@ -78,7 +78,7 @@ pub(super) fn gap(p: [f32; 3], sun: &Sun, seed: u64, prob: f32) -> f32 {
 /// Truth of one fruit in one rendered image.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FruitTruthV2 {
-    /// Centre in the camera frame, mm ([`crate::camera`] convention).
+    /// Centre in the camera frame, mm ([`citrus_core::camera`] convention).
     pub center_mm: [f64; 3],
     /// Equatorial radius, mm.
     pub radius_mm: f64,

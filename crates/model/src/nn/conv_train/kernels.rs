@@ -403,6 +403,7 @@ pub(super) fn forward_then(
 struct SendPtr(*mut f32);
 // SAFETY: used only where each job writes elements no other job touches.
 unsafe impl Send for SendPtr {}
+// SAFETY: as for Send: shared between jobs that write disjoint elements and read none.
 unsafe impl Sync for SendPtr {}
 
 impl SendPtr {

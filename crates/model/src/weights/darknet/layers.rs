@@ -7,7 +7,7 @@
 //! (the end of `yolov4.conv.137`), then per level the head conv, the output conv and `[yolo]`,
 //! with the bottom-up path between them. Other widths and depths give the same structure with
 //! their channel and block counts (so a tiny net of our own can round-trip through darknet's
-//! format); [`cfg_text`] writes the matching darknet `.cfg`.
+//! format); [`cfg_text`](crate::weights::darknet::layers::cfg_text) writes the matching darknet `.cfg`.
 
 use crate::ac_yolo::cspdarknet::{BLOCKS, CspDarknet, STEM, WIDTHS};
 use crate::ac_yolo::panet::Panet;

@@ -6,12 +6,15 @@
 //! literal numpy writes (exactly the keys `descr`, `fortran_order`, `shape`), and the shape's
 //! element count times the item size must equal the bytes after the header, with overflow
 //! checked. A garbled, truncated or hostile file is a [`NpyError`] naming it, never a panic.
-//! Writes are atomic (temp file + rename).
+//! Writes go through `citrus_core::fs::write_atomic` (unique temp file, fsync, rename).
 
-use std::io::{Read, Write};
+use std::io::Read;
 use std::path::{Path, PathBuf};
 
 use thiserror::Error;
+
+mod header;
+use header::{parse_header, preamble};
 
 /// The magic string that opens every `.npy` file.
 const MAGIC: &[u8; 6] = b"\x93NUMPY";
@@ -24,6 +27,18 @@ pub const MAX_DIMS: usize = 64;
 /// Why a `.npy` file could not be read or written. Every variant names the file.
 #[derive(Debug, Error)]
 pub enum NpyError {
+    /// The array the header describes does not fit in the memory budget.
+    #[error("{}: {source}", path.display())]
+    TooLarge {
+        /// The file.
+        path: PathBuf,
+        /// The budget check that refused it.
+        source: citrus_core::memory::MemoryError,
+    },
+    /// The path is not a readable regular file, or an output would overwrite an input or a
+    /// device node (the workspace's one file guard).
+    #[error(transparent)]
+    File(#[from] citrus_core::fs::FsError),
     /// The file could not be opened, read or written.
     #[error("cannot {action} {}", path.display())]
     Io {
@@ -44,7 +59,7 @@ pub enum NpyError {
         reason: String,
     },
     /// A dtype other than little-endian f32, f64 or f16.
-    #[error("{}: unsupported dtype '{descr}' (expected '<f4', '<f8' or '<f2')", path.display())]
+    #[error("{}: unsupported dtype '{}' (expected '<f4', '<f8' or '<f2')", path.display(), descr.escape_debug())]
     Dtype {
         /// The file.
         path: PathBuf,
@@ -105,13 +120,6 @@ impl Dtype {
     }
 }
 
-/// The parsed header: dtype, order and shape.
-struct Header {
-    descr: String,
-    fortran: bool,
-    shape: Vec<usize>,
-}
-
 /// Reads a `.npy` file into f32 (f64 and f16 are converted).
 pub fn read(path: &Path) -> Result<Array, NpyError> {
     let io = |source| NpyError::Io {
@@ -123,12 +131,9 @@ pub fn read(path: &Path) -> Result<Array, NpyError> {
         path: path.to_path_buf(),
         reason,
     };
-    let mut f = std::fs::File::open(path).map_err(io)?;
-    let meta = f.metadata().map_err(io)?;
-    if !meta.is_file() {
-        return Err(format("not a regular file".into()));
-    }
-    let file_len = meta.len();
+    // Regular files only, checked before opening: opening a FIFO blocks.
+    let mut f = citrus_core::fs::open_input(path, u64::MAX).map_err(|e| e.or_io(io))?;
+    let file_len = f.metadata().map_err(io)?.len();
     let mut pre = [0u8; 12];
     let n = read_up_to(&mut f, &mut pre).map_err(io)?;
     let (header_start, header_len) = preamble(&pre[..n]).map_err(format)?;
@@ -150,6 +155,18 @@ pub fn read(path: &Path) -> Result<Array, NpyError> {
     if expected != Some(actual) {
         return Err(size_error(path, expected, actual));
     }
+    // The file's bytes and their f32 copy, checked before either is allocated.
+    let held: Vec<usize> = shape
+        .iter()
+        .copied()
+        .chain([4 + dtype.size() as usize])
+        .collect();
+    citrus_core::memory::check_tensor("the array", &held, 1).map_err(|source| {
+        NpyError::TooLarge {
+            path: path.to_path_buf(),
+            source,
+        }
+    })?;
     let mut bytes = Vec::with_capacity(actual as usize);
     f.read_to_end(&mut bytes).map_err(io)?;
     if bytes.len() as u64 != actual {
@@ -205,26 +222,6 @@ fn read_up_to(f: &mut impl Read, buf: &mut [u8]) -> std::io::Result<usize> {
         }
     }
     Ok(n)
-}
-
-/// Magic, version and header length: returns (offset of the header, its length).
-fn preamble(pre: &[u8]) -> Result<(usize, usize), String> {
-    if pre.len() < 10 || &pre[..6] != MAGIC {
-        return Err("no NUMPY magic string at the start".into());
-    }
-    let (start, len) = match pre[6] {
-        1 => (10, u16::from_le_bytes([pre[8], pre[9]]) as usize),
-        2 | 3 if pre.len() >= 12 => (
-            12,
-            u32::from_le_bytes([pre[8], pre[9], pre[10], pre[11]]) as usize,
-        ),
-        2 | 3 => return Err("file ends inside the preamble".into()),
-        v => return Err(format!("unknown format version {v}.{}", pre[7])),
-    };
-    if len > MAX_HEADER {
-        return Err(format!("header length {len} is over {MAX_HEADER}"));
-    }
-    Ok((start, len))
 }
 
 fn check_header(path: &Path, header: &[u8]) -> Result<(Dtype, Vec<usize>), NpyError> {
@@ -291,142 +288,6 @@ pub fn f16_to_f32(h: u16) -> f32 {
     }
 }
 
-/// A tiny parser of the dict literal numpy writes, e.g.
-/// `{'descr': '<f4', 'fortran_order': False, 'shape': (2, 3), }`.
-struct Cursor<'a> {
-    s: &'a [u8],
-    i: usize,
-}
-
-impl Cursor<'_> {
-    fn ws(&mut self) {
-        while self.i < self.s.len() && self.s[self.i].is_ascii_whitespace() {
-            self.i += 1;
-        }
-    }
-
-    fn eat(&mut self, c: u8) -> bool {
-        self.ws();
-        if self.s.get(self.i) == Some(&c) {
-            self.i += 1;
-            true
-        } else {
-            false
-        }
-    }
-
-    fn expect(&mut self, c: u8) -> Result<(), String> {
-        if self.eat(c) {
-            Ok(())
-        } else {
-            Err(format!("expected '{}' at byte {}", c as char, self.i))
-        }
-    }
-
-    fn string(&mut self) -> Result<String, String> {
-        self.ws();
-        let q = match self.s.get(self.i) {
-            Some(&q @ (b'\'' | b'"')) => q,
-            _ => return Err(format!("expected a quoted string at byte {}", self.i)),
-        };
-        let start = self.i + 1;
-        let end = self.s[start..]
-            .iter()
-            .position(|&c| c == q)
-            .ok_or("unterminated string")?
-            + start;
-        self.i = end + 1;
-        Ok(String::from_utf8_lossy(&self.s[start..end]).into_owned())
-    }
-
-    fn word(&mut self) -> &[u8] {
-        self.ws();
-        let start = self.i;
-        while self.i < self.s.len() && self.s[self.i].is_ascii_alphanumeric() {
-            self.i += 1;
-        }
-        &self.s[start..self.i]
-    }
-
-    fn shape(&mut self) -> Result<Vec<usize>, String> {
-        self.expect(b'(')?;
-        let mut dims = Vec::new();
-        loop {
-            if self.eat(b')') {
-                return Ok(dims);
-            }
-            let w = self.word();
-            // Python 2 era files may write long integers as `3L`.
-            let digits = w.strip_suffix(b"L").unwrap_or(w);
-            if digits.is_empty() || !digits.iter().all(u8::is_ascii_digit) {
-                return Err(format!(
-                    "shape entry '{}' is not a non-negative integer",
-                    String::from_utf8_lossy(w)
-                ));
-            }
-            let d: usize = std::str::from_utf8(digits)
-                .ok()
-                .and_then(|t| t.parse().ok())
-                .ok_or("shape entry does not fit in an integer")?;
-            dims.push(d);
-            if dims.len() > MAX_DIMS {
-                return Err(format!("more than {MAX_DIMS} dimensions"));
-            }
-            if !self.eat(b',') {
-                self.expect(b')')?;
-                return Ok(dims);
-            }
-        }
-    }
-}
-
-fn parse_header(text: &str) -> Result<Header, String> {
-    let mut c = Cursor {
-        s: text.as_bytes(),
-        i: 0,
-    };
-    c.expect(b'{')?;
-    let (mut descr, mut fortran, mut shape) = (None, None, None);
-    loop {
-        if c.eat(b'}') {
-            break;
-        }
-        let key = c.string()?;
-        c.expect(b':')?;
-        match key.as_str() {
-            "descr" if descr.is_none() => descr = Some(c.string()?),
-            "fortran_order" if fortran.is_none() => {
-                fortran = Some(match c.word() {
-                    b"True" => true,
-                    b"False" => false,
-                    w => {
-                        return Err(format!(
-                            "fortran_order is '{}', not True or False",
-                            String::from_utf8_lossy(w)
-                        ));
-                    }
-                })
-            }
-            "shape" if shape.is_none() => shape = Some(c.shape()?),
-            k @ ("descr" | "fortran_order" | "shape") => return Err(format!("key '{k}' twice")),
-            k => return Err(format!("unexpected header key '{k}'")),
-        }
-        if !c.eat(b',') {
-            c.expect(b'}')?;
-            break;
-        }
-    }
-    c.ws();
-    if c.i != c.s.len() {
-        return Err("text after the header dict".into());
-    }
-    Ok(Header {
-        descr: descr.ok_or("the header has no 'descr'")?,
-        fortran: fortran.ok_or("the header has no 'fortran_order'")?,
-        shape: shape.ok_or("the header has no 'shape'")?,
-    })
-}
-
 /// The bytes of a `<f4` C-order `.npy` file (version 1, or 2 when the header needs it).
 pub fn to_bytes(shape: &[usize], data: &[f32]) -> Vec<u8> {
     let dims: Vec<String> = shape.iter().map(|d| d.to_string()).collect();
@@ -468,30 +329,7 @@ pub fn write(path: &Path, shape: &[usize], data: &[f32]) -> Result<(), NpyError>
         });
     }
     let bytes = to_bytes(shape, data);
-    write_atomic(path, &bytes).map_err(|source| NpyError::Io {
-        action: "write",
-        path: path.to_path_buf(),
-        source,
-    })
-}
-
-/// Writes `bytes` to a temp file beside `path`, then renames it over `path`: an interrupted
-/// write never leaves a truncated file under the final name.
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    let name = path
-        .file_name()
-        .map_or_else(|| "out".into(), |n| n.to_string_lossy().into_owned());
-    let tmp = path.with_file_name(format!(".{name}.{}.tmp", std::process::id()));
-    let res = (|| {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
-        std::fs::rename(&tmp, path)
-    })();
-    if res.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    res
+    Ok(citrus_core::fs::write_atomic(path, &bytes)?)
 }
 
 #[cfg(test)]
@@ -699,7 +537,11 @@ mod tests {
         assert!(matches!(e, NpyError::Size { actual: 397, .. }), "{e}");
         assert!(e.to_string().contains("cut.npy"), "{e}");
         // A directory is not a regular file; a missing file is an I/O error naming it.
-        assert!(matches!(read(&dir).unwrap_err(), NpyError::Format { .. }));
+        let e = read(&dir).unwrap_err();
+        assert!(
+            matches!(e, NpyError::File(citrus_core::fs::FsError::NotAFile { .. })),
+            "{e}"
+        );
         let e = read(&dir.join("missing.npy")).unwrap_err();
         assert!(matches!(e, NpyError::Io { .. }) && e.to_string().contains("missing.npy"));
         // A 10-byte v1 file whose header length is 0 (the preamble read covers it all).
@@ -707,5 +549,18 @@ mod tests {
         std::fs::write(&tiny, b"\x93NUMPY\x01\x00\x00\x00").unwrap();
         assert!(matches!(read(&tiny).unwrap_err(), NpyError::Format { .. }));
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn header_text_is_escaped_in_errors() {
+        // A NUL and an escape sequence in a key must not reach the terminal raw.
+        let h = "{'de\0scr\x1b[2J': '<f4', 'fortran_order': False, 'shape': (1,), }\n";
+        let mut b = b"\x93NUMPY\x01\x00".to_vec();
+        b.extend_from_slice(&(h.len() as u16).to_le_bytes());
+        b.extend_from_slice(h.as_bytes());
+        b.extend_from_slice(&[0; 4]);
+        let e = from_bytes(&b, Path::new("x.npy")).unwrap_err().to_string();
+        assert!(e.contains("de\\0scr\\u{1b}[2J"), "{e}");
+        assert!(!e.contains('\0') && !e.contains('\x1b'), "{e:?}");
     }
 }
