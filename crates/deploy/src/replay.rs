@@ -49,7 +49,8 @@ pub struct TruthFruit {
 /// Loads a truth sidecar and checks it against the recording: one entry per colour frame,
 /// finite centres in front of the camera, radii in (0, 1000] mm, boxes inside the image.
 pub fn load_truth(path: &Path, rec: &Recording) -> Result<RecordingTruth> {
-    let text = std::fs::read_to_string(path)
+    // The core's input guard: a FIFO given as the truth is refused, not waited on.
+    let text = citrus_core::fs::read_input_string(path, citrus_core::fs::MAX_CONFIG_BYTES)
         .with_context(|| format!("cannot read truth {}", path.display()))?;
     let t: RecordingTruth = serde_json::from_str(&text)
         .with_context(|| format!("cannot parse truth {}", path.display()))?;

@@ -302,3 +302,80 @@ fn kinematics_flags_must_be_finite() {
     assert_eq!(r.code, Some(1));
     assert!(r.stderr.contains("not reachable"), "{}", r.stderr);
 }
+
+/// Paths that are not regular files are refused before they are opened (a FIFO would block
+/// an open), and `--json` never lands on an input: each case exits at once, naming the path.
+#[test]
+fn fifos_folders_and_outputs_over_inputs_are_refused() {
+    let dir = std::env::temp_dir().join(format!("citrus-hostile-paths-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let fifo = dir.join("rec.db3");
+    let _ = std::fs::remove_file(&fifo);
+    if !Command::new("mkfifo")
+        .arg(&fifo)
+        .status()
+        .is_ok_and(|s| s.success())
+    {
+        citrus_core::skip_test("fifo paths", "mkfifo is not available");
+        return;
+    }
+    let fifo_s = fifo.to_str().unwrap();
+    let fifo_words = format!("{fifo_s} is a device, FIFO or socket, not a regular file");
+    let rec = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/realsense/orchard.db3");
+    let cfg = config("plain", "");
+    let cfg_s = cfg.to_str().unwrap();
+    let cases: Vec<(Vec<&str>, i32, String)> = vec![
+        (vec!["camera", "--camera", fifo_s], 1, fifo_words.clone()),
+        (
+            vec!["run", "--camera", fifo_s, "--dry-run"],
+            1,
+            fifo_words.clone(),
+        ),
+        (
+            vec![
+                "run",
+                "--camera",
+                rec,
+                "--camera-truth",
+                fifo_s,
+                "--dry-run",
+            ],
+            1,
+            fifo_words.clone(),
+        ),
+        (
+            vec!["--robot-config", fifo_s, "simulate", "--fruits", "5"],
+            1,
+            fifo_words.clone(),
+        ),
+        (
+            vec!["camera", "--camera", rec, "--json", rec],
+            2,
+            "refusing to overwrite it".to_string(),
+        ),
+        (
+            vec![
+                "--robot-config",
+                cfg_s,
+                "simulate",
+                "--fruits",
+                "5",
+                "--json",
+                cfg_s,
+            ],
+            2,
+            "refusing to overwrite it".to_string(),
+        ),
+        (
+            vec!["camera", "--camera", rec, "--json", "/dev/null"],
+            2,
+            "refusing to replace it with a file".to_string(),
+        ),
+    ];
+    for (args, code, words) in &cases {
+        let r = deploy(args);
+        assert_eq!(r.code, Some(*code), "{args:?}: {}", r.stderr);
+        assert!(r.stderr.contains(words.as_str()), "{args:?}: {}", r.stderr);
+        assert!(!r.stderr.contains("panicked"), "{args:?}: {}", r.stderr);
+    }
+}

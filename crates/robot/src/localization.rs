@@ -229,7 +229,7 @@ pub fn parse_intrinsics(path: &Path, text: &str) -> Result<Intrinsics, String> {
 /// Loads and validates intrinsics from a TOML or JSON file.
 pub fn load_intrinsics(path: &Path) -> anyhow::Result<Intrinsics> {
     use anyhow::Context;
-    let text = std::fs::read_to_string(path)
+    let text = citrus_core::fs::read_input_string(path, citrus_core::fs::MAX_CONFIG_BYTES)
         .with_context(|| format!("cannot read intrinsics {}", path.display()))?;
     let k = parse_intrinsics(path, &text)
         .map_err(anyhow::Error::msg)

@@ -365,6 +365,7 @@ mod tests {
     }
 
     #[test]
+    #[allow(clippy::approx_constant)] // 3.14 rad/s is the AUBO i5's joint speed limit, not pi
     fn trapezoid_closed_form_single_joint() {
         // One joint, 2 rad with v = 3.14, a = 6: cruise reached (v^2/a = 1.64 < 2),
         // T = d/v + v/a.

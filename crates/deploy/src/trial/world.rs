@@ -114,14 +114,14 @@ impl World {
     /// doomed fruit leaves the fingers then.
     fn arm_moved(&mut self, flange: Isometry3<f64>) {
         self.flange = flange;
-        if let Some(i) = self.held {
-            if let FruitState::Held { doomed, .. } = self.fruits[i].state {
-                if doomed {
-                    self.fruits[i].state = FruitState::OnGround;
-                    self.held = None;
-                } else {
-                    self.fruits[i].state = FruitState::Held { cut: true, doomed };
-                }
+        if let Some(i) = self.held
+            && let FruitState::Held { doomed, .. } = self.fruits[i].state
+        {
+            if doomed {
+                self.fruits[i].state = FruitState::OnGround;
+                self.held = None;
+            } else {
+                self.fruits[i].state = FruitState::Held { cut: true, doomed };
             }
         }
     }

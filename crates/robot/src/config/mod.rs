@@ -259,6 +259,9 @@ pub enum ConfigError {
         /// The I/O error.
         source: std::io::Error,
     },
+    /// Not a file that can be read as a config: a FIFO, a folder, too large, not UTF-8.
+    #[error("robot config: {0}")]
+    File(#[from] citrus_core::fs::FsError),
     /// The file is not a robot config (TOML syntax, unknown key, wrong type).
     #[error("cannot parse robot config {}: {source}", path.display())]
     Parse {
@@ -307,7 +310,7 @@ impl ConfigError {
     /// True when the config (not the file system) is at fault.
     pub fn is_config_fault(&self) -> bool {
         match self {
-            ConfigError::Read { .. } => false,
+            ConfigError::Read { .. } | ConfigError::File(_) => false,
             ConfigError::Intrinsics { content, .. } => *content,
             _ => true,
         }
@@ -317,10 +320,14 @@ impl ConfigError {
 impl RobotConfig {
     /// Loads and validates a TOML file (see [`RobotConfig::validate`]).
     pub fn load(path: &Path) -> Result<RobotConfig, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
-            path: path.to_path_buf(),
-            source,
-        })?;
+        // The core's input guard: a FIFO or a huge file is refused before it is read.
+        let text = citrus_core::fs::read_input_string(path, citrus_core::fs::MAX_CONFIG_BYTES)
+            .map_err(|e| {
+                e.or_io(|source| ConfigError::Read {
+                    path: path.to_path_buf(),
+                    source,
+                })
+            })?;
         let mut cfg: RobotConfig = toml::from_str(&text).map_err(|source| ConfigError::Parse {
             path: path.to_path_buf(),
             source,
@@ -352,7 +359,11 @@ impl RobotConfig {
             message,
             content,
         };
-        let text = std::fs::read_to_string(&p).map_err(|e| err(e.to_string(), false))?;
+        let text = citrus_core::fs::read_input_string(&p, citrus_core::fs::MAX_CONFIG_BYTES)
+            .map_err(|e| match e {
+                citrus_core::fs::FsError::Io { source, .. } => err(source.to_string(), false),
+                other => err(other.to_string(), false),
+            })?;
         let k = parse_intrinsics(&p, &text).map_err(|e| err(e, true))?;
         validate_intrinsics(&k, "").map_err(|e| err(e.to_string(), true))?;
         Ok(k)
@@ -447,6 +458,7 @@ mod tests {
     }
 
     #[test]
+    #[allow(clippy::approx_constant)] // 3.14 rad/s is the AUBO i5's joint speed limit, not pi
     fn partial_files_and_bad_values() {
         let cfg: RobotConfig = toml::from_str("[arm]\nvelocity_scale = 0.3\n").unwrap();
         assert_eq!(cfg.arm.velocity_scale, 0.3);

@@ -52,10 +52,10 @@ fn ordered_pair<T: PartialOrd + std::fmt::Display + Copy>(
 impl RobotConfig {
     /// Checks every field against its bounds; see the module docs.
     pub fn validate(&self) -> Result<(), BoundsError> {
-        if self.camera.intrinsics_file.is_none() {
-            if let Some(k) = &self.camera.intrinsics {
-                validate_intrinsics(k, "camera.intrinsics.")?;
-            }
+        if self.camera.intrinsics_file.is_none()
+            && let Some(k) = &self.camera.intrinsics
+        {
+            validate_intrinsics(k, "camera.intrinsics.")?;
         }
 
         let h = &self.hand_eye;

@@ -78,7 +78,7 @@ impl<'a> Ros1<'a> {
     /// `n` f64s (a fixed array, or a variable one after its count).
     pub fn f64s(&mut self, n: usize, what: &'static str) -> Result<Vec<f64>, CdrError> {
         // The length is checked against the bytes left before anything is allocated.
-        let b = self.take(n.checked_mul(8).unwrap_or(usize::MAX), what)?;
+        let b = self.take(n.saturating_mul(8), what)?;
         Ok(b.chunks_exact(8)
             .map(|c| {
                 let mut a = [0u8; 8];

@@ -11,8 +11,12 @@
 //! - `run --camera FILE --arm sim|aubo://HOST:PORT --claw sim|serial:PATH [--weights W]
 //!   [--dry-run]`: the field loop over a recording, a JSON line per fruit on stdout.
 
+// The flags' doc comments are clap's help text, where JSON shapes such as `[x,y,w,h]` read
+// as written; rustdoc would take them for links.
+#![allow(rustdoc::broken_intra_doc_links)]
+
 use anyhow::{Context, Result};
-use clap::{Args, Parser, Subcommand, ValueEnum};
+use clap::Parser;
 use nalgebra::Isometry3;
 use serde_json::json;
 use std::path::{Path, PathBuf};
@@ -20,6 +24,7 @@ use std::process::ExitCode;
 
 use citrus_core::bounds::{float_in, in_range};
 use citrus_core::cli;
+use citrus_core::fs::{check_output, write_atomic};
 use citrus_deploy::replay;
 use citrus_deploy::trial::{MAX_TRIAL_FRUITS, MAX_TRIAL_SCENES, TrialOptions, run_trial};
 use citrus_robot::arm::{AuboI5, pose_error, pose_from_xyz_rpy, rotation_rows};
@@ -30,6 +35,9 @@ use citrus_robot::handeye::{
 };
 use citrus_robot::perception::{FruitDetector, GroundTruthDetector};
 use citrus_robot::realsense::Recording;
+
+mod args;
+use args::*;
 
 #[derive(Parser)]
 #[command(
@@ -48,235 +56,12 @@ struct Cli {
     cmd: Cmd,
 }
 
-#[derive(Clone, Copy, ValueEnum)]
-enum Mode {
-    EyeToHand,
-    EyeInHand,
-}
-
-#[derive(Clone, Copy, ValueEnum)]
-enum Method {
-    TsaiLenz,
-    ParkMartin,
-    Both,
-}
-
-#[derive(Subcommand)]
-enum Cmd {
-    /// Forward kinematics: flange pose in the base frame.
-    Fk(FkArgs),
-    /// Inverse kinematics: the in-limits solution closest to the seed joints.
-    Ik(IkArgs),
-    /// Hand-eye calibration (AX = XB).
-    Handeye(HandeyeArgs),
-    /// Simulated field trial over synthetic orchard scenes.
-    Simulate(SimulateArgs),
-    /// AUBO controller simulator: serves the simulated Aubo i5 over the AUBO RPC protocol
-    /// (JSON-RPC 2.0 in SOF frames) until killed. Prints `listening on ADDR` first.
-    AuboSim(AuboSimArgs),
-    /// The field loop: perceive, localize, order, pick, record per fruit, over a RealSense
-    /// recording, with the simulated arm or an AUBO controller and the simulated or the
-    /// serial claw. A JSON line per fruit on stdout, the summary on stderr.
-    Run(RunArgs),
-    /// A RealSense recording (librealsense's rosbag2 `.db3`): frame counts, both streams'
-    /// intrinsics, depth units, extrinsics, timestamps and the first depth frame's median.
-    Camera(CameraArgs),
-}
-
-// `deploy fk`.
-#[derive(Args)]
-struct FkArgs {
-    /// Six joint angles, rad.
-    #[arg(long, num_args = 6, allow_negative_numbers = true, required = true)]
-    joints: Vec<f64>,
-}
-
-// `deploy ik`.
-#[derive(Args)]
-struct IkArgs {
-    /// x y z (m) roll pitch yaw (rad) of the flange in the base frame.
-    #[arg(long, num_args = 6, allow_negative_numbers = true, required = true)]
-    pose: Vec<f64>,
-    /// Current joints, rad (default all zero).
-    #[arg(long, num_args = 6, allow_negative_numbers = true)]
-    seed_joints: Option<Vec<f64>>,
-    /// Also list every solution (in limits or not).
-    #[arg(long)]
-    all: bool,
-}
-
-// `deploy handeye`.
-#[derive(Args)]
-struct HandeyeArgs {
-    #[arg(long, value_enum, default_value = "eye-to-hand")]
-    mode: Mode,
-    #[arg(long, value_enum, default_value = "both")]
-    method: Method,
-    /// JSON file {"robot": [[x,y,z,roll,pitch,yaw], ...], "camera": [[...], ...]}: flange
-    /// in base and target in camera, m and rad. Without it, a synthetic session.
-    #[arg(long)]
-    input: Option<PathBuf>,
-    /// Synthetic session: number of poses, noise on the observed target poses.
-    #[arg(long, default_value_t = 20)]
-    poses: usize,
-    #[arg(long, default_value_t = 0.1)]
-    rot_noise_deg: f64,
-    #[arg(long, default_value_t = 1.0)]
-    trans_noise_mm: f64,
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
-}
-
-// `deploy simulate`.
-#[derive(Args)]
-struct SimulateArgs {
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
-    /// Target fruit to attempt in total.
-    #[arg(long, default_value_t = 100)]
-    fruits: usize,
-    /// Detect with these trained weights on the rendered RGB frames (default: the
-    /// renderer's true boxes with the configured misses and jitter).
-    #[arg(long)]
-    weights: Option<PathBuf>,
-    /// With --weights: minimum box score.
-    #[arg(long, default_value_t = 0.25, requires = "weights")]
-    conf: f32,
-    /// With --weights: model input side (default: the size the weights were trained at,
-    /// else 640).
-    #[arg(long, requires = "weights")]
-    imgsz: Option<u32>,
-    /// Write the JSON report here.
-    #[arg(long)]
-    json: Option<PathBuf>,
-    /// Stop after this many scenes.
-    #[arg(long, default_value_t = 1000)]
-    max_scenes: usize,
-    /// Scenes from this RealSense recording (rosbag2 `.db3`) instead of the synthetic
-    /// orchard: its colour frames with depth aligned to them, its colour intrinsics.
-    #[arg(long, requires = "camera_truth")]
-    camera: Option<PathBuf>,
-    /// With --camera: the recording's fruit truth (JSON, see
-    /// `citrus_deploy::replay`), which the trial scores against.
-    #[arg(long, requires = "camera")]
-    camera_truth: Option<PathBuf>,
-}
-
-// `deploy aubo-sim`.
-#[derive(Args)]
-struct AuboSimArgs {
-    /// Address to listen on (port 0 picks a free port, printed at start).
-    #[arg(long, default_value = "127.0.0.1:30004")]
-    listen: String,
-    /// User the login must name.
-    #[arg(long, default_value = "aubo")]
-    user: String,
-    /// Password the login must carry.
-    #[arg(long, default_value = "123456")]
-    password: String,
-    /// Name of the served robot.
-    #[arg(long, default_value = "rob1")]
-    robot_name: String,
-    /// Simulated seconds per wall-clock second (10: a 2 s move arrives in 0.2 s).
-    #[arg(long, default_value_t = 1.0)]
-    time_scale: f64,
-    /// Append every received frame to this file as a JSON line.
-    #[arg(long)]
-    log_frames: Option<PathBuf>,
-}
-
-// `deploy run`.
-#[derive(Args)]
-struct RunArgs {
-    /// The recording (rosbag2 `.db3`).
-    #[arg(long)]
-    camera: PathBuf,
-    /// The recording's fruit truth: without --weights, its boxes (with the configured
-    /// detector errors) are the detections.
-    #[arg(long)]
-    camera_truth: Option<PathBuf>,
-    /// `sim` (the simulated Aubo i5) or `aubo://HOST:PORT` (an AUBO controller).
-    #[arg(long, default_value = "sim", value_parser = ArmSpec::parse)]
-    arm: ArmSpec,
-    /// `sim` (a simulated claw, with no fruit between its fingers) or `serial:PATH`.
-    #[arg(long, default_value = "sim", value_parser = ClawSpec::parse)]
-    claw: ClawSpec,
-    /// Detect with these trained weights.
-    #[arg(long)]
-    weights: Option<PathBuf>,
-    /// With --weights: minimum box score.
-    #[arg(long, default_value_t = 0.25, requires = "weights")]
-    conf: f32,
-    /// With --weights: model input side.
-    #[arg(long, requires = "weights")]
-    imgsz: Option<u32>,
-    /// Plan and print every pick without moving the arm or the claw.
-    #[arg(long)]
-    dry_run: bool,
-    /// AUBO controller login.
-    #[arg(long, default_value = "aubo")]
-    aubo_user: String,
-    /// AUBO controller password.
-    #[arg(long, default_value = "123456")]
-    aubo_password: String,
-    /// Serial claw baud rate.
-    #[arg(long, default_value_t = 115_200)]
-    baud: u32,
-    /// Seed of the simulated parts (detector errors, claw noise).
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
-    /// Also write the summary JSON here.
-    #[arg(long)]
-    json: Option<PathBuf>,
-}
-
-// `deploy camera`.
-#[derive(Args)]
-struct CameraArgs {
-    /// The recording.
-    #[arg(long)]
-    camera: PathBuf,
-    /// Also write the JSON here.
-    #[arg(long)]
-    json: Option<PathBuf>,
-}
-
-/// `--arm`: the arm `deploy run` drives.
-#[derive(Clone, Debug, PartialEq)]
-enum ArmSpec {
-    /// `sim`: the simulated Aubo i5.
-    Sim,
-    /// `aubo://HOST:PORT`: an AUBO controller.
-    Aubo(String),
-}
-
-impl ArmSpec {
-    fn parse(s: &str) -> Result<ArmSpec, String> {
-        match s.strip_prefix("aubo://") {
-            _ if s == "sim" => Ok(ArmSpec::Sim),
-            Some(addr) if !addr.is_empty() => Ok(ArmSpec::Aubo(addr.to_string())),
-            _ => Err("expected sim or aubo://HOST:PORT".to_string()),
-        }
-    }
-}
-
-/// `--claw`: the claw `deploy run` drives.
-#[derive(Clone, Debug, PartialEq)]
-enum ClawSpec {
-    /// `sim`: a simulated claw (no fruit between its fingers).
-    Sim,
-    /// `serial:PATH`: the claw on this serial port.
-    Serial(String),
-}
-
-impl ClawSpec {
-    fn parse(s: &str) -> Result<ClawSpec, String> {
-        match s.strip_prefix("serial:") {
-            _ if s == "sim" => Ok(ClawSpec::Sim),
-            Some(path) if !path.is_empty() => Ok(ClawSpec::Serial(path.to_string())),
-            _ => Err("expected sim or serial:PATH".to_string()),
-        }
-    }
+/// `--json PATH` checked before any work: never one of the command's inputs, never a device
+/// node or a folder (exit 2, as a flag refused).
+fn check_json_out(json: Option<&Path>, inputs: &[Option<&Path>]) -> Result<()> {
+    let Some(out) = json else { return Ok(()) };
+    let inputs: Vec<&Path> = inputs.iter().flatten().copied().collect();
+    check_output(out, &inputs).map_err(|e| cli::usage(format!("--json: {e}")))
 }
 
 /// Six finite values from a `num_args = 6` flag (clap already counted them).
@@ -549,8 +334,7 @@ fn handeye_file(path: &Path, mode: HandEyeMode, methods: &[HandEyeMethod]) -> Re
         robot: Vec<[f64; 6]>,
         camera: Vec<[f64; 6]>,
     }
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let text = citrus_core::fs::read_input_string(path, citrus_core::fs::MAX_CONFIG_BYTES)?;
     let p: Poses =
         serde_json::from_str(&text).with_context(|| format!("cannot parse {}", path.display()))?;
     let to = |v: &[[f64; 6]]| -> Vec<Isometry3<f64>> {
@@ -608,6 +392,13 @@ fn handeye_synthetic(a: &HandeyeArgs, mode: HandEyeMode, methods: &[HandEyeMetho
 
 /// `deploy simulate`: the simulated field trial over synthetic scenes or a recording.
 fn simulate(a: SimulateArgs, config: &Path, device: Option<&str>) -> Result<()> {
+    let inputs = [
+        Some(config),
+        a.camera.as_deref(),
+        a.camera_truth.as_deref(),
+        a.weights.as_deref(),
+    ];
+    check_json_out(a.json.as_deref(), &inputs)?;
     let (fruits, mut max_scenes) = (a.fruits, a.max_scenes);
     in_range("--fruits", fruits, 1, MAX_TRIAL_FRUITS).map_err(cli::usage)?;
     in_range("--max-scenes", max_scenes, 1, MAX_TRIAL_SCENES).map_err(cli::usage)?;
@@ -638,8 +429,7 @@ fn simulate(a: SimulateArgs, config: &Path, device: Option<&str>) -> Result<()> 
     let report = run_trial(&robot, &opts, detector.as_mut(), &mut render)?;
     print!("{}", report.summary());
     if let Some(path) = &a.json {
-        std::fs::write(path, serde_json::to_string_pretty(&report)?)
-            .with_context(|| format!("cannot write {}", path.display()))?;
+        write_atomic(path, serde_json::to_string_pretty(&report)?.as_bytes())?;
         eprintln!("report written to {}", path.display());
     }
     if report.n_fruits == 0 {
@@ -693,6 +483,13 @@ fn aubo_sim(a: AuboSimArgs, config: &Path) -> Result<()> {
 
 /// `deploy run`: the field loop over a recording, stopped by SIGINT.
 fn field_run(a: RunArgs, config: &Path, device: Option<&str>) -> Result<()> {
+    let inputs = [
+        Some(config),
+        Some(a.camera.as_path()),
+        a.camera_truth.as_deref(),
+        a.weights.as_deref(),
+    ];
+    check_json_out(a.json.as_deref(), &inputs)?;
     let mut robot = load_robot(config)?;
     let detector = match &a.weights {
         Some(w) => Some(model_detector(w, a.conf, a.imgsz, device)?),
@@ -728,54 +525,20 @@ fn field_run(a: RunArgs, config: &Path, device: Option<&str>) -> Result<()> {
     let text = serde_json::to_string(&summary)?;
     eprintln!("{text}");
     if let Some(path) = &a.json {
-        std::fs::write(path, text + "\n")
-            .with_context(|| format!("cannot write {}", path.display()))?;
+        write_atomic(path, (text + "\n").as_bytes())?;
     }
     Ok(())
 }
 
 /// `deploy camera`: a recording at a glance.
 fn camera(a: CameraArgs) -> Result<()> {
+    check_json_out(a.json.as_deref(), &[Some(a.camera.as_path())])?;
     let rec = Recording::open(&a.camera).context("--camera")?;
     let summary = rec.summary().context("--camera")?;
     let text = serde_json::to_string_pretty(&summary)?;
     println!("{text}");
     if let Some(path) = &a.json {
-        std::fs::write(path, text + "\n")
-            .with_context(|| format!("cannot write {}", path.display()))?;
+        write_atomic(path, (text + "\n").as_bytes())?;
     }
     Ok(())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn arm_and_claw_specs_parse_or_say_what_they_expect() {
-        assert_eq!(ArmSpec::parse("sim"), Ok(ArmSpec::Sim));
-        assert_eq!(
-            ArmSpec::parse("aubo://10.0.0.2:30004"),
-            Ok(ArmSpec::Aubo("10.0.0.2:30004".into()))
-        );
-        for bad in ["", "aubo://", "ur5://x", "SIM"] {
-            assert_eq!(
-                ArmSpec::parse(bad),
-                Err("expected sim or aubo://HOST:PORT".into()),
-                "{bad}"
-            );
-        }
-        assert_eq!(ClawSpec::parse("sim"), Ok(ClawSpec::Sim));
-        assert_eq!(
-            ClawSpec::parse("serial:/dev/ttyUSB0"),
-            Ok(ClawSpec::Serial("/dev/ttyUSB0".into()))
-        );
-        for bad in ["", "serial:", "usb:/dev/x"] {
-            assert_eq!(
-                ClawSpec::parse(bad),
-                Err("expected sim or serial:PATH".into()),
-                "{bad}"
-            );
-        }
-    }
 }
