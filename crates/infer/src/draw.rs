@@ -20,9 +20,11 @@ const PALETTE: [[u8; 3]; 8] = [
 /// Draws `dets` (xyxy in `img` pixels) with labels from `names`.
 pub fn draw_detections(img: &mut RgbImage, dets: &[Detection], names: &[String]) {
     let (w, h) = (img.width() as f32, img.height() as f32);
-    // Line and text scale with the image so a 4032 px photo is as readable as a 640 px one.
+    // Line and text scale with the image (ultralytics' rule: a 4032 px photo is as readable
+    // as a 640 px one), but a label is at most half its box tall: on a drone photo whose
+    // fruit are 70 px, image-sized labels would hide the neighbouring fruit.
     let thick = ((w + h) / 2.0 * 0.003).round().max(1.0) as i32;
-    let scale = PxScale::from(((w + h) / 2.0 * 0.02).max(11.0));
+    let image_scale = ((w + h) / 2.0 * 0.02).max(MIN_TEXT_PX);
     let font = FontRef::try_from_slice(dejavu::sans::regular()).ok();
     for d in dets {
         let colour = Rgb(PALETTE[d.class % PALETTE.len()]);
@@ -37,6 +39,7 @@ pub fn draw_detections(img: &mut RgbImage, dets: &[Detection], names: &[String])
         let Some(font) = &font else { continue };
         let name = names.get(d.class).map_or("?", String::as_str);
         let label = format!("{name} {:.2}", d.score);
+        let scale = PxScale::from(label_px(image_scale, y2 - y1));
         let (tw, th) = text_size(font, scale, &label);
         let pad = (th / 4).max(1);
         let strip_h = th + 2 * pad;
@@ -52,6 +55,15 @@ pub fn draw_detections(img: &mut RgbImage, dets: &[Detection], names: &[String])
             &label,
         );
     }
+}
+
+/// Smallest label text, in pixels: below this DejaVu Sans stops being legible.
+const MIN_TEXT_PX: f32 = 11.0;
+
+/// Text height of one box's label: the image's scale, capped at half the box's height, never
+/// under [`MIN_TEXT_PX`].
+fn label_px(image_scale: f32, box_h: i32) -> f32 {
+    image_scale.min(box_h as f32 * 0.5).max(MIN_TEXT_PX)
 }
 
 /// Sets the pixel if it lies inside the image.
@@ -177,5 +189,27 @@ mod tests {
         let px: Vec<[u8; 3]> = strip.map(|(x, y)| img.get_pixel(x, y).0).collect();
         assert!(px.contains(&PALETTE[0]), "no label strip");
         assert!(px.iter().any(|p| p[1] > 200 && p[2] > 200), "no white text");
+    }
+
+    #[test]
+    fn labels_follow_the_photo_but_never_dwarf_their_fruit() {
+        // A 3968 x 2976 drone photo: 69 px text by the image, 34 px over a 68 px fruit.
+        let image = (3968.0f32 + 2976.0) / 2.0 * 0.02;
+        assert_eq!(label_px(image, 68), 34.0);
+        assert_eq!(label_px(image, 400), image);
+        assert_eq!(label_px(image, 4), MIN_TEXT_PX);
+        // Drawn: the strip above a 68 px box (text, padding) stays under its height; by the
+        // image alone it would be over 100 px.
+        let mut img = RgbImage::new(3968, 2976);
+        let d = Detection {
+            bbox: [500.0, 500.0, 568.0, 568.0],
+            score: 0.9,
+            class: 0,
+        };
+        draw_detections(&mut img, &[d], &["orange".into()]);
+        let coloured = (400..500)
+            .filter(|&y| img.get_pixel(502, y).0 == PALETTE[0])
+            .count();
+        assert!((20..=60).contains(&coloured), "strip {coloured} px tall");
     }
 }

@@ -4,7 +4,7 @@
 //! - [`predictor`]: [`PredictConfig`] (the one set of thresholds), [`Predictor`] (letterbox,
 //!   forward, decode, class-aware NMS, boxes back in original pixels), [`predict_tensor`] (the
 //!   same on an already letterboxed batch, as validation has it) and the one [`Timings`].
-//! - [`tiling`] and [`merge`]: the AC-YOLO paper's panorama mode (tiles with overlap, boxes
+//! - [`tiling`] and [`merge`](mod@merge): the AC-YOLO paper's panorama mode (tiles with overlap, boxes
 //!   matched across tiles and merged, with SAHI's postprocesses).
 //! - [`draw`]: boxes and labels on the image; [`sources`]: what `predict` reads.
 //! - [`error`]: [`InferError`], the one error type of all of these.

@@ -1,7 +1,7 @@
 //! Panorama mode (AC-YOLO paper, as SAHI's sliced prediction): a large image is cut into
 //! tiles of the model's input size that overlap by a fraction, each tile is detected at full
 //! resolution, the boxes are shifted back into the whole image, an optional full-image pass
-//! at the model size adds the fruit larger than a tile, and [`merge`] joins the boxes of one
+//! at the model size adds the fruit larger than a tile, and [`merge`](mod@crate::merge) joins the boxes of one
 //! fruit cut by tile borders.
 //!
 //! With `scales` > 1 the image is also cut at half the tile side (and half again ...), every

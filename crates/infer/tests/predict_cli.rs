@@ -266,3 +266,136 @@ fn tile_auto_reads_the_checkpoints_tiling() {
     );
     let _ = std::fs::remove_dir_all(&d);
 }
+
+/// `--save-labels` in every format reads back through `dataset convert`'s readers with the
+/// boxes of the JSON `predict` writes beside them.
+#[test]
+fn save_labels_round_trips_through_every_format() {
+    use citrus_data::convert::{ConvertOptions, Format, read_any};
+    let d = tmpdir("prelabels");
+    let w = save_tiny_checkpoint(&d);
+    let imgs = d.join("imgs");
+    std::fs::create_dir_all(&imgs).unwrap();
+    for (name, k) in [("a.png", 2), ("b.png", 5)] {
+        let img = RgbImage::from_fn(120, 90, |x, y| Rgb([(x * k) as u8, (y * 3) as u8, 80]));
+        citrus_data::imageio::save_rgb(&img, &imgs.join(name), 90).unwrap();
+    }
+    let json = d.join("json");
+    let base = |out: &Path, format: &str| {
+        let o = Command::new(env!("CARGO_BIN_EXE_predict"))
+            .arg("--weights")
+            .arg(&w)
+            .arg("--source")
+            .arg(&imgs)
+            .args(["--imgsz", "64", "--conf", "0.00001", "--max-det", "20"])
+            .args(["--names", "orange", "--format", format])
+            .arg("--save-dir")
+            .arg(&json)
+            .arg("--save-labels")
+            .arg(out)
+            .output()
+            .unwrap();
+        let stdout = String::from_utf8_lossy(&o.stdout).into_owned();
+        assert!(
+            o.status.success(),
+            "{format}: {stdout}\n{}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        assert!(stdout.contains("pre-labels"), "{stdout}");
+    };
+    // The detections as predict's own JSON has them, per image name.
+    let predicted = |stem: &str| -> Vec<[f32; 4]> {
+        let v: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(json.join(format!("{stem}.json"))).unwrap(),
+        )
+        .unwrap();
+        v["detections"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|b| {
+                let a: Vec<f32> = b["bbox"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|x| x.as_f64().unwrap() as f32)
+                    .collect();
+                [a[0], a[1], a[2], a[3]]
+            })
+            .collect()
+    };
+    let names = Some(vec!["orange".to_string()]);
+    let mut total = 0;
+    for format in Format::ALL {
+        let out = d.join(format!("labels-{format}"));
+        base(&out, format.name());
+        let (input, opts) = match format {
+            Format::Yolo => (out.join("data.yaml"), ConvertOptions::default()),
+            Format::Coco => (
+                out.join("annotations.json"),
+                ConvertOptions {
+                    images: Some(imgs.clone()),
+                    ..Default::default()
+                },
+            ),
+            Format::Voc => (
+                out.clone(),
+                ConvertOptions {
+                    images: Some(imgs.clone()),
+                    names: names.clone(),
+                    ..Default::default()
+                },
+            ),
+            Format::Labelme => (
+                out.clone(),
+                ConvertOptions {
+                    names: names.clone(),
+                    ..Default::default()
+                },
+            ),
+            Format::Cvat => (
+                out.join("annotations.xml"),
+                ConvertOptions {
+                    images: Some(imgs.clone()),
+                    ..Default::default()
+                },
+            ),
+        };
+        let splits = read_any(format, &input, &opts).unwrap();
+        let (_, ds, report) = &splits[0];
+        assert!(report.issues.is_empty(), "{format}: {report}");
+        assert_eq!(ds.samples.len(), 2, "{format}");
+        for s in &ds.samples {
+            let stem = s.image.file_stem().unwrap().to_string_lossy();
+            let want = predicted(&stem);
+            assert_eq!(s.labels.len(), want.len(), "{format} {stem}");
+            total += want.len();
+            for (l, b) in s.labels.iter().zip(&want) {
+                let got = l.xyxy();
+                let scale = [120.0, 90.0, 120.0, 90.0];
+                for i in 0..4 {
+                    let err = (got[i] * scale[i] - b[i]).abs();
+                    assert!(err <= 2e-3, "{format} {stem}: {got:?} vs {b:?}");
+                }
+            }
+        }
+    }
+    assert!(total > 0, "the random model found nothing to write");
+    // labelme files would land on predict's own JSON: refused before any work.
+    let (code, err) = predict(
+        &w,
+        &[
+            "--source",
+            imgs.to_str().unwrap(),
+            "--save-dir",
+            json.to_str().unwrap(),
+            "--save-labels",
+            json.to_str().unwrap(),
+            "--format",
+            "labelme",
+        ],
+    );
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("over the detections"), "{err}");
+    let _ = std::fs::remove_dir_all(&d);
+}

@@ -178,6 +178,42 @@ fn run(args: Args) -> Result<()> {
         );
         return Ok(());
     }
+    let models = time_models(&args, &device)?;
+    let panorama = match args.tile_runs {
+        0 => None,
+        _ => Some(time_panorama(&args, &device)?),
+    };
+    let report = Report {
+        threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
+        loadavg_before,
+        loadavg_after: loadavg(),
+        note: if args.weights.is_empty() {
+            "random-init weights, Flex CPU backend, times per image"
+        } else {
+            "trained weights, Flex CPU backend, times per image"
+        },
+        models,
+        panorama,
+    };
+    print_table(&report);
+    if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
+    citrus_core::fs::write_atomic(
+        &args.out,
+        (serde_json::to_string_pretty(&report)? + "\n").as_bytes(),
+    )?;
+    println!(
+        "load average before: {}, after: {}",
+        report.loadavg_before, report.loadavg_after
+    );
+    println!("written to {}", args.out.display());
+    Ok(())
+}
+
+/// Each model (`--weights`, else `--config`) on a batch of the synthetic pattern: warm-up
+/// runs, then `--runs` timed ones.
+fn time_models(args: &Args, device: &Device) -> Result<Vec<ModelResult>> {
     let imgs = vec![pattern(args.imgsz, args.imgsz); args.batch];
     let mut models = Vec::new();
     let timed: Vec<(&PathBuf, bool)> = if args.weights.is_empty() {
@@ -189,7 +225,7 @@ fn run(args: Args) -> Result<()> {
         let mut p = if trained {
             Predictor::load(path, predict_config(args.imgsz), device.clone())?
         } else {
-            load_model(path, args.imgsz, &device)?
+            load_model(path, args.imgsz, device)?
         };
         for _ in 0..args.warmup {
             p.predict_batch(&imgs)?;
@@ -219,56 +255,50 @@ fn run(args: Args) -> Result<()> {
         eprintln!("{}: median {:.1} ms", r.name, r.median_ms);
         models.push(r);
     }
-    let panorama = if args.tile_runs > 0 {
-        let path = &args.configs[0];
-        let mut p = load_model(path, args.tile, &device)?;
-        let (photo, label) = match &args.photo {
-            Some(f) => (open_rgb(f)?, f.display().to_string()),
-            None => (pattern(4032, 3024), "synthetic 4032x3024".to_string()),
-        };
-        let cfg = TileConfig {
-            batch: args.tile_batch,
-            ..TileConfig::new(args.tile, args.overlap)
-        };
-        detect_tiled(&mut p, &photo, &cfg).context("panorama warm-up")?;
-        p.reset_timings();
-        let mut times = Vec::new();
-        let mut tiles = 0;
-        for _ in 0..args.tile_runs {
-            let t0 = Instant::now();
-            tiles = detect_tiled(&mut p, &photo, &cfg)?.tiles;
-            times.push(t0.elapsed().as_secs_f64());
-        }
-        let r = PanoramaResult {
-            config: path.display().to_string(),
-            photo: label,
-            width: photo.width(),
-            height: photo.height(),
-            tile: args.tile,
-            overlap: args.overlap,
-            tile_batch: args.tile_batch,
-            tiles,
-            runs: args.tile_runs,
-            median_s: median(&mut times),
-            ms_per_tile: p.timings().total_ms() / p.timings().images.max(1) as f64,
-        };
-        eprintln!("panorama: median {:.2} s", r.median_s);
-        Some(r)
-    } else {
-        None
+    Ok(models)
+}
+
+/// The first config's whole-photo tiled detection (`--photo`, else a synthetic 4032x3024),
+/// one warm-up then `--tile-runs` timed passes.
+fn time_panorama(args: &Args, device: &Device) -> Result<PanoramaResult> {
+    let path = &args.configs[0];
+    let mut p = load_model(path, args.tile, device)?;
+    let (photo, label) = match &args.photo {
+        Some(f) => (open_rgb(f)?, f.display().to_string()),
+        None => (pattern(4032, 3024), "synthetic 4032x3024".to_string()),
     };
-    let report = Report {
-        threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
-        loadavg_before,
-        loadavg_after: loadavg(),
-        note: if args.weights.is_empty() {
-            "random-init weights, Flex CPU backend, times per image"
-        } else {
-            "trained weights, Flex CPU backend, times per image"
-        },
-        models,
-        panorama,
+    let cfg = TileConfig {
+        batch: args.tile_batch,
+        ..TileConfig::new(args.tile, args.overlap)
     };
+    detect_tiled(&mut p, &photo, &cfg).context("panorama warm-up")?;
+    p.reset_timings();
+    let mut times = Vec::new();
+    let mut tiles = 0;
+    for _ in 0..args.tile_runs {
+        let t0 = Instant::now();
+        tiles = detect_tiled(&mut p, &photo, &cfg)?.tiles;
+        times.push(t0.elapsed().as_secs_f64());
+    }
+    let r = PanoramaResult {
+        config: path.display().to_string(),
+        photo: label,
+        width: photo.width(),
+        height: photo.height(),
+        tile: args.tile,
+        overlap: args.overlap,
+        tile_batch: args.tile_batch,
+        tiles,
+        runs: args.tile_runs,
+        median_s: median(&mut times),
+        ms_per_tile: p.timings().total_ms() / p.timings().images.max(1) as f64,
+    };
+    eprintln!("panorama: median {:.2} s", r.median_s);
+    Ok(r)
+}
+
+/// The report as the table on stdout.
+fn print_table(report: &Report) {
     println!(
         "{:>14} {:>10} {:>8} {:>10} {:>10} {:>10} {:>10}",
         "model", "params", "imgsz", "median ms", "pre ms", "model ms", "nms ms"
@@ -299,19 +329,6 @@ fn run(args: Args) -> Result<()> {
             pr.ms_per_tile
         );
     }
-    if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    }
-    citrus_core::fs::write_atomic(
-        &args.out,
-        (serde_json::to_string_pretty(&report)? + "\n").as_bytes(),
-    )?;
-    println!(
-        "load average before: {}, after: {}",
-        report.loadavg_before, report.loadavg_after
-    );
-    println!("written to {}", args.out.display());
-    Ok(())
 }
 
 fn main() -> ExitCode {

@@ -3,6 +3,12 @@
 //!
 //!     predict --weights runs/x/weights/best.safetensors --source photos/ --draw
 //!     predict --weights W --source big.jpg --tile 640 --overlap 0.2 --merge nmm --match ios
+//!     predict --weights W --source photos/ --save-labels prelabels/ --format cvat
+//!
+//! `--save-labels` writes the boxes as pre-labels an annotation tool imports (YOLO, COCO
+//! with scores, Pascal VOC, labelme, CVAT for images 1.1; `citrus_data::prelabels`), so a
+//! grower corrects boxes instead of drawing every fruit; `dataset convert` and `dataset
+//! check` read them back with the same boxes.
 //!
 //! Boxes are xyxy in the original image's pixels. An unreadable image is reported and
 //! skipped; the run fails only if no image could be processed.
@@ -19,6 +25,7 @@ use serde::Serialize;
 use citrus_core::cli;
 use citrus_data::DataConfig;
 use citrus_data::imageio::{open_rgb, save_rgb};
+use citrus_data::prelabels::{LabelFormat, PreLabel, write_prelabels};
 use citrus_infer::cli::TileArgs;
 use citrus_infer::draw::draw_detections;
 use citrus_infer::sources::image_paths;
@@ -70,6 +77,13 @@ struct Args {
     /// accumulation; CPU only).
     #[arg(long, default_value = "fp32")]
     precision: citrus_model::precision::Precision,
+    /// Also write the detections as pre-labels for an annotation tool into this folder
+    /// (written once every image is done; the images' file stems must be distinct).
+    #[arg(long)]
+    save_labels: Option<PathBuf>,
+    /// Format of `--save-labels`: yolo, coco, voc, labelme or cvat.
+    #[arg(long, default_value = "yolo", requires = "save_labels")]
+    format: LabelFormat,
     #[command(flatten)]
     tiles: TileArgs,
 }
@@ -117,7 +131,9 @@ fn unique_stem(path: &Path, used: &mut HashSet<String>) -> String {
     name
 }
 
-fn run(args: Args) -> Result<()> {
+/// The predictor the flags ask for, the tiling (`--tile`, or the checkpoint's with `auto`)
+/// and the input side (`--imgsz`, else the side the weights were trained at, else 640).
+fn load_predictor(args: &Args) -> Result<(Predictor, Option<TileConfig>, u32)> {
     let imgsz = args
         .imgsz
         .or_else(|| citrus_model::checkpoint::trained_imgsz(&args.weights))
@@ -143,101 +159,74 @@ fn run(args: Args) -> Result<()> {
             .with_names(names)
             .with_context(|| yaml.display().to_string())?;
     }
+    Ok((p, tile, imgsz))
+}
+
+/// With `--save-labels`, refuses before any work a source whose images share a file stem
+/// (pre-label files are named by stem; a clash found after detecting would waste the run),
+/// and labelme files in `--save-dir`, where they would replace the per-image JSON.
+fn check_save_labels(args: &Args, paths: &[PathBuf]) -> Result<()> {
+    let Some(dir) = &args.save_labels else {
+        return Ok(());
+    };
+    let same = |a: &Path, b: &Path| match (a.canonicalize(), b.canonicalize()) {
+        (Ok(a), Ok(b)) => a == b,
+        _ => a == b,
+    };
+    if args.format == LabelFormat::Labelme && same(dir, &args.save_dir) {
+        return Err(cli::usage(format!(
+            "--save-labels {} --format labelme would write STEM.json over the detections \
+             --save-dir writes there; give another folder",
+            dir.display()
+        )));
+    }
+    let mut seen = std::collections::HashMap::new();
+    for p in paths {
+        let stem = p.file_stem().map(|s| s.to_string_lossy().into_owned());
+        if let Some(first) = seen.insert(stem, p) {
+            return Err(cli::usage(format!(
+                "--save-labels names label files by image stem, and {} and {} share one; \
+                 rename one or predict them separately",
+                first.display(),
+                p.display()
+            )));
+        }
+    }
+    Ok(())
+}
+
+fn run(args: Args) -> Result<()> {
+    let (mut p, tile, imgsz) = load_predictor(&args)?;
     let paths = image_paths(&args.source)?;
+    check_save_labels(&args, &paths)?;
     std::fs::create_dir_all(&args.save_dir)
         .with_context(|| format!("cannot create {}", args.save_dir.display()))?;
-    let model_name = p.model().config.name.clone();
     let mut used = HashSet::new();
     let (mut done, mut failed, mut boxes) = (0usize, Vec::new(), 0usize);
+    let mut prelabels = Vec::new();
     let t_run = Instant::now();
     for path in &paths {
-        let t0 = Instant::now();
-        let img = match open_rgb(path) {
-            Ok(img) if img.width() > 0 && img.height() > 0 => img,
-            Ok(_) => {
-                eprintln!("skipped {}: empty image", path.display());
-                failed.push(path.clone());
-                continue;
+        match predict_one(&args, &mut p, tile, imgsz, path, &mut used)? {
+            Some(label) => {
+                done += 1;
+                boxes += label.boxes.len();
+                if args.save_labels.is_some() {
+                    prelabels.push(label);
+                }
             }
-            Err(e) => {
-                eprintln!("skipped: {e:#}");
-                failed.push(path.clone());
-                continue;
-            }
-        };
-        let before = p.timings();
-        let (dets, tiles, raw) = match &tile {
-            Some(t) => {
-                let r = detect_tiled(&mut p, &img, t)?;
-                (r.detections, r.tiles, Some(r.raw.len()))
-            }
-            None => (p.predict(&img)?, 1, None),
-        };
-        let t = Timings {
-            images: 1,
-            ..p.timings().since(&before)
-        };
-        let stem = unique_stem(path, &mut used);
-        if args.draw {
-            let mut canvas = img.clone();
-            draw_detections(&mut canvas, &dets, p.names());
-            // PNG stays PNG (lossless sources, e.g. the synthetic orchard), the rest JPEG.
-            let png = path
-                .extension()
-                .is_some_and(|e| e.eq_ignore_ascii_case("png"));
-            let out = args
-                .save_dir
-                .join(format!("{stem}.{}", if png { "png" } else { "jpg" }));
-            save_rgb(&canvas, &out, 90)?;
+            None => failed.push(path.clone()),
         }
-        let out = ImageOut {
-            image: path.display().to_string(),
-            width: img.width(),
-            height: img.height(),
-            model: &model_name,
-            weights: args.weights.display().to_string(),
-            imgsz,
-            conf: args.conf,
-            iou: args.iou,
-            tiling: tile,
-            tiles,
-            raw_boxes: raw,
-            detections: dets
-                .iter()
-                .map(|d| BoxOut {
-                    bbox: d.bbox,
-                    score: d.score,
-                    class: d.class,
-                    name: p.name(d.class),
-                })
-                .collect(),
-            timings_ms: t,
-            total_ms: t0.elapsed().as_secs_f64() * 1e3,
-        };
-        let json_path = args.save_dir.join(format!("{stem}.json"));
-        // Atomic: an interrupted run leaves no truncated JSON beside the finished ones.
-        citrus_core::fs::write_atomic(
-            &json_path,
-            (serde_json::to_string_pretty(&out)? + "\n").as_bytes(),
-        )?;
+    }
+    if let Some(dir) = &args.save_labels
+        && done > 0
+    {
+        let files = write_prelabels(dir, args.format, &prelabels, p.names())?;
         println!(
-            "{}: {}x{}, {} boxes{}, {:.1} ms (pre {:.1}, model {:.1}, nms {:.1})",
-            path.display(),
-            img.width(),
-            img.height(),
-            dets.len(),
-            if tiles > 1 {
-                format!(" from {tiles} tiles")
-            } else {
-                String::new()
-            },
-            out.total_ms,
-            t.preprocess_ms,
-            t.inference_ms,
-            t.nms_ms
+            "pre-labels ({}): {} files in {}",
+            args.format,
+            files.len(),
+            dir.display()
         );
-        done += 1;
-        boxes += dets.len();
     }
     println!(
         "{done} images, {boxes} boxes, {:.2} s; results in {}{}",
@@ -253,6 +242,108 @@ fn run(args: Args) -> Result<()> {
         bail!("no image of {} could be read", args.source.display());
     }
     Ok(())
+}
+
+/// One image: detected (whole or in tiles), drawn with `--draw`, its JSON written, one
+/// line printed. Returns the image with its boxes, or `None` when it could not be read
+/// (reported and skipped).
+fn predict_one(
+    args: &Args,
+    p: &mut Predictor,
+    tile: Option<TileConfig>,
+    imgsz: u32,
+    path: &Path,
+    used: &mut HashSet<String>,
+) -> Result<Option<PreLabel>> {
+    let t0 = Instant::now();
+    let img = match open_rgb(path) {
+        Ok(img) if img.width() > 0 && img.height() > 0 => img,
+        Ok(_) => {
+            eprintln!("skipped {}: empty image", path.display());
+            return Ok(None);
+        }
+        Err(e) => {
+            eprintln!("skipped: {e:#}");
+            return Ok(None);
+        }
+    };
+    let before = p.timings();
+    let (dets, tiles, raw) = match &tile {
+        Some(t) => {
+            let r = detect_tiled(p, &img, t)?;
+            (r.detections, r.tiles, Some(r.raw.len()))
+        }
+        None => (p.predict(&img)?, 1, None),
+    };
+    let t = Timings {
+        images: 1,
+        ..p.timings().since(&before)
+    };
+    let stem = unique_stem(path, used);
+    if args.draw {
+        let mut canvas = img.clone();
+        draw_detections(&mut canvas, &dets, p.names());
+        // PNG stays PNG (lossless sources, e.g. the synthetic orchard), the rest JPEG.
+        let png = path
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("png"));
+        let out = args
+            .save_dir
+            .join(format!("{stem}.{}", if png { "png" } else { "jpg" }));
+        save_rgb(&canvas, &out, 90)?;
+    }
+    let out = ImageOut {
+        image: path.display().to_string(),
+        width: img.width(),
+        height: img.height(),
+        model: &p.model().config.name,
+        weights: args.weights.display().to_string(),
+        imgsz,
+        conf: args.conf,
+        iou: args.iou,
+        tiling: tile,
+        tiles,
+        raw_boxes: raw,
+        detections: dets
+            .iter()
+            .map(|d| BoxOut {
+                bbox: d.bbox,
+                score: d.score,
+                class: d.class,
+                name: p.name(d.class),
+            })
+            .collect(),
+        timings_ms: t,
+        total_ms: t0.elapsed().as_secs_f64() * 1e3,
+    };
+    let json_path = args.save_dir.join(format!("{stem}.json"));
+    // Atomic: an interrupted run leaves no truncated JSON beside the finished ones.
+    citrus_core::fs::write_atomic(
+        &json_path,
+        (serde_json::to_string_pretty(&out)? + "\n").as_bytes(),
+    )?;
+    println!(
+        "{}: {}x{}, {} boxes{}, {:.1} ms (pre {:.1}, model {:.1}, nms {:.1})",
+        path.display(),
+        img.width(),
+        img.height(),
+        dets.len(),
+        if tiles > 1 {
+            format!(" from {tiles} tiles")
+        } else {
+            String::new()
+        },
+        out.total_ms,
+        t.preprocess_ms,
+        t.inference_ms,
+        t.nms_ms
+    );
+    Ok(Some(PreLabel {
+        image: path.to_path_buf(),
+        width: img.width(),
+        height: img.height(),
+        boxes: dets,
+    }))
 }
 
 fn main() -> ExitCode {
