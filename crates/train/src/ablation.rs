@@ -10,7 +10,7 @@
 //! (another budget, data or base config) is refused rather than mixed into the table.
 //!
 //! The test figures are the trainer's final report on the best weights (`test/metrics.json`:
-//! [`crate::validate`] on the test split, the function `eval` runs, into [`crate::metrics`]),
+//! [`crate::validate`] on the test split, the function `eval` runs, into `citrus_metrics`),
 //! so no metric is computed here. Params and GFLOPs come from
 //! [`citrus_model::summary::summarize`] at the table's image size; train images/s is the
 //! mean of the run's `results.csv` column (training only, validation left out).

@@ -211,6 +211,10 @@ pub struct RunConfig {
     /// Loss hyper-parameters (`[loss]`).
     #[serde(default)]
     pub loss: LossConfig,
+    /// How `fewshot` cuts the photos and what it trains beside them (`[fewshot]`); training
+    /// itself ignores it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fewshot: Option<crate::fewshot::FewShotConfig>,
 }
 
 /// Why a run's settings are refused. Every one of these is the user's input being wrong.
@@ -248,9 +252,23 @@ pub enum RunConfigError {
         /// The dataset.
         yaml: PathBuf,
     },
+    /// Not a readable config: not a regular file (a FIFO, a folder), too large, not UTF-8.
+    #[error(transparent)]
+    File(#[from] citrus_core::fs::FsError),
     /// A `--set KEY=VALUE` override that cannot be applied.
     #[error("--set {0}")]
     Set(String),
+    /// A training step of this batch and image size would not fit the memory budget.
+    #[error("train.batch = {batch} with train.imgsz = {imgsz} is too large: {source}")]
+    Memory {
+        /// `train.batch`.
+        batch: usize,
+        /// `train.imgsz`.
+        imgsz: usize,
+        /// The budget's refusal (names the bytes, the budget and its env var).
+        #[source]
+        source: citrus_core::memory::MemoryError,
+    },
     /// One of the above, in this file.
     #[error("invalid config {}", path.display())]
     InFile {
@@ -376,10 +394,14 @@ impl RunConfig {
             path: path.to_path_buf(),
             source: Box::new(e),
         };
-        let text = std::fs::read_to_string(path).map_err(|source| RunConfigError::Read {
-            path: path.to_path_buf(),
-            source,
-        })?;
+        // The core's input guard: a FIFO or a huge file is refused before it is read.
+        let text = citrus_core::fs::read_input_string(path, citrus_core::fs::MAX_CONFIG_BYTES)
+            .map_err(|e| {
+                e.or_io(|source| RunConfigError::Read {
+                    path: path.to_path_buf(),
+                    source,
+                })
+            })?;
         let cfg: RunConfig = if sets.is_empty() {
             toml::from_str(&text)
                 .map_err(|e| in_file(RunConfigError::Parse(toml_error_line(&text, &e))))?

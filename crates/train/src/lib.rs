@@ -8,8 +8,8 @@
 //!   folder: results.csv, state, atomic checkpoints, resume).
 //! - [`fewshot`]: leave-one-photo-out fine-tuning on a few real photos (tiles, pooled eval).
 //! - [`validator`]: a model over a validation loader through the inference layer
-//!   (`citrus_infer`), into the metrics.
-//! - [`metrics`]: COCOeval-exact AP, P/R/F1, confusion matrix, reports and plots.
+//!   (`citrus_infer`), into `citrus_metrics` (its own crate, without Burn: COCOeval-exact
+//!   AP, P/R/F1, confusion matrix, reports and plots).
 //! - [`ablation`]: the papers' ablation tables, every row trained and tested at one budget.
 
 #![warn(missing_docs)]
@@ -18,12 +18,10 @@ pub mod ablation;
 pub mod config;
 pub mod fewshot;
 pub mod loss;
-pub mod metrics;
 pub mod optim;
 pub mod trainer;
 pub mod validator;
 
 pub use config::{RunConfig, RunConfigError};
-pub use metrics::{Evaluator, GroundTruth, Summary};
 pub use trainer::{RunDir, TrainOptions, TrainOutcome, Trainer, train};
 pub use validator::validate;

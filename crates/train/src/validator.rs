@@ -3,15 +3,15 @@
 //! the metrics (ultralytics' validator); or detect whole photos in tiles merged back
 //! ([`validate_tiled`], the panorama mode).
 
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use burn::prelude::*;
 use citrus_data::imageio::open_rgb;
 use citrus_data::{Dataset, Loader};
 use citrus_infer::{PredictConfig, Predictor, TileConfig, Timings, detect_tiled, predict_tensor};
+use citrus_metrics::{EvalConfig, Evaluator, GroundTruth, Summary};
 use citrus_model::Detector;
-
-use crate::metrics::{EvalConfig, Evaluator, GroundTruth, Summary};
 
 /// Ground truth of a sample in original-image pixels.
 pub fn ground_truth(ds: &Dataset, index: usize) -> Vec<GroundTruth> {
@@ -37,8 +37,21 @@ pub fn validate(
     cfg: PredictConfig,
     device: &Device,
 ) -> (Summary, Timings) {
+    let (ev, _, t) = validate_with(model, loader, cfg, device);
+    (ev.summary(), t)
+}
+
+/// [`validate`], returning the evaluator itself and the dataset index of each image it
+/// holds (in the order it holds them), for a report's [`write_contact_sheet`].
+pub fn validate_with(
+    model: &Detector,
+    loader: &Loader,
+    cfg: PredictConfig,
+    device: &Device,
+) -> (Evaluator, Vec<usize>, Timings) {
     let ds = loader.dataset();
     let mut ev = Evaluator::with_config(ds.class_names.clone(), EvalConfig::default());
+    let mut order = Vec::with_capacity(ds.len());
     let mut t = Timings::default();
     let mut t_pre = Instant::now();
     for batch in loader.epoch(0) {
@@ -53,10 +66,35 @@ pub fn validate(
         let dets = predict_tensor(model, x, &batch.letterboxes, &cfg, &mut t);
         for (k, d) in dets.iter().enumerate() {
             ev.add_image(d, &ground_truth(ds, batch.indices[k]));
+            order.push(batch.indices[k]);
         }
         t_pre = Instant::now();
     }
-    (ev.summary(), t.per_image())
+    (ev, order, t.per_image())
+}
+
+/// Crops per section of a report's contact sheet.
+const SHEET_CROPS: usize = 24;
+
+/// `dir/contact_sheet.png`: the most confident predictions no label matches and the
+/// largest labels no prediction matches (IoU 0.3), cut from their images, so a person sees at
+/// a glance whether the model misses fruit, draws them another size, or finds fruit nobody
+/// labelled. `samples[i]` is the index in `ds` of the evaluator's image `i`. An image that no
+/// longer decodes is drawn as unavailable, not an error.
+pub fn write_contact_sheet(
+    dir: &Path,
+    ev: &Evaluator,
+    samples: &[usize],
+    ds: &Dataset,
+) -> anyhow::Result<PathBuf> {
+    let worst = ev.worst(SHEET_CROPS);
+    let path = dir.join("contact_sheet.png");
+    let mut load = |i: usize| {
+        let s = ds.samples.get(*samples.get(i)?)?;
+        open_rgb(&s.image).ok()
+    };
+    citrus_metrics::write_contact_sheet(&path, &worst, &mut load, &ds.class_names)?;
+    Ok(path)
 }
 
 /// What [`validate_tiled`] measured besides the metrics.
@@ -69,6 +107,9 @@ pub struct TiledRun {
     pub tiling: serde_json::Value,
     /// Images evaluated.
     pub images: usize,
+    /// The dataset index of each image added to the evaluator, in its order (an unreadable
+    /// image is left out).
+    pub evaluated: Vec<usize>,
 }
 
 /// Detects the images `indices` of `ds` in tiles merged back into whole images
@@ -87,6 +128,7 @@ pub fn validate_tiled(
     p.reset_timings();
     let (mut decode_ms, mut whole_ms, mut tiles, mut raw, mut skipped) =
         (0.0, 0.0, 0usize, 0usize, 0usize);
+    let mut evaluated = Vec::with_capacity(indices.len());
     for (k, &i) in indices.iter().enumerate() {
         let path = &ds.samples[i].image;
         let t0 = Instant::now();
@@ -108,6 +150,7 @@ pub fn validate_tiled(
         raw += r.raw.len();
         let dets = &r.detections[..r.detections.len().min(max_det)];
         ev.add_image(dets, &ground_truth(ds, i));
+        evaluated.push(i);
         eprintln!(
             "{}/{}: {} tiles, {} boxes merged into {}",
             k + 1,
@@ -143,5 +186,6 @@ pub fn validate_tiled(
         timings,
         tiling,
         images: n,
+        evaluated,
     })
 }

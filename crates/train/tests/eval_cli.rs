@@ -3,11 +3,12 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use citrus_train::metrics::CocoStats;
+use citrus_metrics::CocoStats;
 
+/// The pycocotools fixtures live with the metrics crate (crates/metrics/tests/fixtures/coco).
 fn fixture(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/fixtures/coco")
+        .join("../metrics/tests/fixtures/coco")
         .join(name)
 }
 

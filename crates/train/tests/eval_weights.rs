@@ -130,9 +130,13 @@ fn weights_mode_writes_the_report_whole_and_tiled() {
             "PR_curve.png",
             "F1_curve.png",
             "confusion_matrix.png",
+            "contact_sheet.png",
         ] {
             assert!(dir.join(f).exists(), "{f}");
         }
+        // The sheet is a real PNG (a random model gives both kinds of misses to show).
+        let sheet = citrus_data::imageio::load_rgb(&dir.join("contact_sheet.png")).unwrap();
+        assert!(sheet.width() >= 640 && sheet.height() >= 80);
     }
     // A folder of images/ and labels/ without a data.yaml.
     std::fs::remove_file(&yaml).unwrap();
@@ -179,7 +183,7 @@ fn weights_mode_writes_the_report_whole_and_tiled() {
 #[test]
 fn merged_tile_boxes_score_full_map_and_raw_tile_boxes_do_not() {
     use citrus_infer::{TileConfig, detect_tiled};
-    use citrus_train::metrics::{Evaluator, GroundTruth};
+    use citrus_metrics::{Evaluator, GroundTruth};
 
     let fruits: [[u32; 4]; 4] = [
         [100, 100, 160, 170],

@@ -8,7 +8,7 @@ mod common;
 use citrus_data::DataConfig;
 use citrus_data::tile_cut::TileCut;
 use citrus_train::config::RunConfig;
-use citrus_train::fewshot::{FewShot, Mix};
+use citrus_train::fewshot::{FewShot, Mix, Shots};
 
 #[test]
 fn every_photo_is_held_out_once_and_never_trained_on() {
@@ -65,6 +65,7 @@ mosaic = 0.0
         },
         work: root.join("work"),
         only: vec![],
+        shots: None,
         device: None,
         mix: None,
         augment: false,
@@ -121,5 +122,98 @@ mosaic = 0.0
         ..fs.clone()
     };
     assert!(bad.run().unwrap_err().to_string().contains("only 3"));
+
+    // K-shot: K = 1 and 2, one draw each. Every draw trains on its K photos only and is
+    // scored on all the others; the curve has one point per K.
+    let shots = Shots {
+        ks: vec![1, 2],
+        repeats: 1,
+        seed: 3,
+    };
+    let kshot = FewShot {
+        work: root.join("work-kshot"),
+        shots: Some(shots.clone()),
+        ..fs.clone()
+    };
+    let splits = kshot.splits().unwrap();
+    assert_eq!(splits.len(), 2);
+    for s in &splits {
+        assert_eq!(s.train.len(), s.shots);
+        assert_eq!(s.train.len() + s.held.len(), 3);
+        assert!(s.held.iter().all(|h| !s.train.contains(h)));
+    }
+    let r = kshot.run().unwrap();
+    assert_eq!(r.protocol, "k-shot");
+    assert_eq!(r.curve.len(), 2);
+    assert_eq!((r.curve[0].shots, r.curve[0].draws), (1, 1));
+    assert_eq!(
+        r.curve[0].pooled.images, 2,
+        "K = 1 scores the other 2 photos"
+    );
+    assert_eq!(r.curve[1].pooled.images, 1);
+    assert_eq!(
+        r.pooled.images, 3,
+        "pooled over every held-out photo of every draw"
+    );
+    assert_eq!(r.curve[0].map50.mean, r.folds[0].summary.map50);
+    assert_eq!(r.curve[0].map50.std, 0.0, "one draw has no spread");
+    for (f, s) in r.folds.iter().zip(&splits) {
+        let list =
+            std::fs::read_to_string(root.join(format!("work-kshot/{}/tiles/train.txt", s.name)))
+                .unwrap();
+        for held in &f.held_out {
+            let stem = held.rsplit_once('.').map_or(held.as_str(), |(a, _)| a);
+            assert!(
+                !list.contains(&format!("{stem}_s")),
+                "{} trained on {held}",
+                s.name
+            );
+        }
+        assert_eq!(f.trained_on.len(), f.shots);
+    }
+    assert!(r.markdown().contains("Learning curve"), "{}", r.markdown());
+    // Draws are a function of (seed, K, draw) alone; K out of 1..photos is refused.
+    assert_eq!(shots.draw(3, 2, 0), shots.draw(3, 2, 0));
+    for ks in [vec![0], vec![3]] {
+        let bad = FewShot {
+            shots: Some(Shots {
+                ks,
+                ..shots.clone()
+            }),
+            ..fs.clone()
+        };
+        assert!(
+            bad.splits()
+                .unwrap_err()
+                .to_string()
+                .contains("K must be 1..2")
+        );
+    }
     let _ = std::fs::remove_dir_all(&root);
+}
+
+/// The draws cover the photos: over many draws of K of n, every photo is drawn, each draw
+/// has K distinct sorted photos, and another seed gives another sequence.
+#[test]
+fn kshot_draws_are_seeded_distinct_and_cover_the_photos() {
+    let s = Shots {
+        ks: vec![3],
+        repeats: 1,
+        seed: 0,
+    };
+    let mut seen = [0usize; 10];
+    for r in 0..50 {
+        let d = s.draw(10, 3, r);
+        assert_eq!(d.len(), 3);
+        assert!(d.windows(2).all(|w| w[0] < w[1]), "{d:?}");
+        for i in d {
+            seen[i] += 1;
+        }
+    }
+    assert!(seen.iter().all(|&c| c > 0), "{seen:?}");
+    let other = Shots {
+        seed: 1,
+        ..s.clone()
+    };
+    assert!((0..10).any(|r| other.draw(10, 3, r) != s.draw(10, 3, r)));
 }

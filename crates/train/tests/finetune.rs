@@ -71,7 +71,7 @@ fn get<'a>(ts: &'a [NamedTensor], name: &str) -> &'a NamedTensor {
 /// the weights it follows do not, from its initial copy toward them).
 fn epoch_weights(run: &Path, n: usize) -> Vec<(String, Vec<f32>)> {
     let reader =
-        burn::store::burn_pack::Reader::from_file(&run.join(format!("ckpt/epoch-{n}/model.bpk")))
+        burn::store::burn_pack::Reader::from_file(run.join(format!("ckpt/epoch-{n}/model.bpk")))
             .unwrap();
     reader
         .into_tensors()

@@ -485,3 +485,52 @@ fn damaged_checkpoints_are_short_typed_errors() {
     assert!(!p.exists() && !p.with_extension("safetensors.tmp").exists());
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// A FIFO as `--config` is refused before it is opened (an open would wait for a writer),
+/// naming the path; a folder likewise. Both are the invocation's fault: exit 2.
+#[test]
+fn a_fifo_or_folder_as_config_is_refused_without_blocking() {
+    let dir = tmp_dir("fifo-config");
+    let fifo = dir.join("c.toml");
+    if !Command::new("mkfifo")
+        .arg(&fifo)
+        .status()
+        .is_ok_and(|s| s.success())
+    {
+        citrus_core::skip_test("fifo config", "mkfifo is not available");
+        return;
+    }
+    let cases = [
+        ("c.toml", "is a device, FIFO or socket, not a regular file"),
+        (".", "is a folder, not a regular file"),
+    ];
+    for (path, words) in cases {
+        // A watchdog: the binary must answer, not block on the FIFO.
+        let mut child = Command::new(env!("CARGO_BIN_EXE_train"))
+            .current_dir(&dir)
+            .args(["--config", path, "--runs", "runs"])
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        let t0 = std::time::Instant::now();
+        let status = loop {
+            if let Some(s) = child.try_wait().unwrap() {
+                break s;
+            }
+            if t0.elapsed() > std::time::Duration::from_secs(60) {
+                child.kill().unwrap();
+                panic!("train --config {path} blocked");
+            }
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        };
+        let mut stderr = String::new();
+        std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut stderr).unwrap();
+        assert_eq!(status.code(), Some(2), "{path}: {stderr}");
+        assert!(stderr.contains(words), "{path}: {stderr}");
+        assert_eq!(
+            entries(&dir.join("runs")),
+            0,
+            "{path}: a run folder was made"
+        );
+    }
+}

@@ -10,6 +10,10 @@
 //! Exit codes: 0 written, 1 a runtime error, 2 a usage error (a flag, or a row config refused
 //! at this size).
 
+// The flags' doc comments are clap's help text, where `[train]` and `<table>` read as
+// written; rustdoc would take them for links and HTML.
+#![allow(rustdoc::broken_intra_doc_links, rustdoc::invalid_html_tags)]
+
 use std::path::PathBuf;
 use std::process::ExitCode;
 

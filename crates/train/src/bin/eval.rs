@@ -11,9 +11,14 @@
 //!
 //! COCO mode compares a COCO results file with COCO ground truth exactly as
 //! pycocotools' `COCOeval` (bbox) does, prints its summary table and writes the
-//! 12 numbers as JSON:
+//! 12 numbers as JSON; it is citrus-metrics' `coco_eval` (the same library function),
+//! which builds without Burn:
 //!
 //!     eval --coco-gt instances_val.json --coco-dt results.json --json metrics.json
+
+// The flags' doc comments are clap's help text, where JSON shapes such as `[x,y,w,h]` read
+// as written; rustdoc would take them for links.
+#![allow(rustdoc::broken_intra_doc_links)]
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -28,11 +33,10 @@ use citrus_core::cli;
 use citrus_data::{DataConfig, Loader};
 use citrus_infer::cli::TileArgs;
 use citrus_infer::{PredictConfig, Predictor};
+use citrus_metrics::report::format_table;
+use citrus_metrics::{EvalConfig, Evaluator, Summary, evaluate_coco_files, write_report};
 use citrus_model::checkpoint;
-use citrus_train::metrics::coco_json::load_dataset;
-use citrus_train::metrics::report::format_table;
-use citrus_train::metrics::{CocoParams, EvalConfig, Evaluator, write_report};
-use citrus_train::validator::{validate, validate_tiled};
+use citrus_train::validator::{validate_tiled, validate_with, write_contact_sheet};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -109,27 +113,13 @@ fn run(args: Args) -> Result<()> {
              or --coco-gt GT.json --coco-dt DT.json",
         ));
     };
-    let ds = load_dataset(gt, dt)?;
-    for w in &ds.warnings {
-        eprintln!("warning: {w}");
-    }
-    let n_gt: usize = ds.images.iter().map(|i| i.gts.len()).sum();
-    let n_dt: usize = ds.images.iter().map(|i| i.dts.len()).sum();
-    eprintln!(
-        "{} images, {} categories, {n_gt} annotations, {n_dt} detections",
-        ds.images.len(),
-        ds.category_ids.len()
-    );
-    let params = CocoParams::default();
-    let ev = ds.evaluate(&params);
-    print!("{}", ev.stats.table(&params));
-    if let Some(out) = &args.json {
-        if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-        }
-        let text = serde_json::to_string_pretty(&ev.stats)? + "\n";
-        std::fs::write(out, text).with_context(|| format!("writing {}", out.display()))?;
-    }
+    evaluate_coco_files(
+        gt,
+        dt,
+        args.json.as_deref(),
+        &mut std::io::stdout().lock(),
+        &mut std::io::stderr().lock(),
+    )?;
     Ok(())
 }
 
@@ -198,26 +188,7 @@ fn run_weights(args: &Args, weights: &Path, yaml: &Path) -> Result<()> {
             args.split
         );
     }
-    let cfg = PredictConfig {
-        imgsz,
-        conf: args.conf,
-        iou: args.iou,
-        max_det: args.max_det,
-        augment: args.augment,
-    };
-    let stride = checkpoint::read_config(weights)?.max_stride() as u32;
-    cfg.validate(stride).map_err(cli::usage)?;
-    let mut p = Predictor::load(weights, cfg, device.clone())?;
-    if p.model().config.num_classes != ds.class_names.len() {
-        bail!(
-            "{} has {} classes but {} names {} ({})",
-            weights.display(),
-            p.model().config.num_classes,
-            yaml.display(),
-            ds.class_names.len(),
-            ds.class_names.join(", ")
-        );
-    }
+    let mut p = eval_predictor(args, weights, imgsz, &device, (yaml, &ds.class_names))?;
     let params = p.model().num_params();
     let file_bytes = std::fs::metadata(weights).map(|m| m.len()).unwrap_or(0);
     let model_name = p.model().config.name.clone();
@@ -236,26 +207,27 @@ fn run_weights(args: &Args, weights: &Path, yaml: &Path) -> Result<()> {
         ))
     );
     let t_run = Instant::now();
-    let (summary, timings, extra_tiling) = match &tile {
+    let (ev, order, timings, extra_tiling) = match &tile {
         None => {
             let settings = *p.config();
-            let loader = Loader::validation(ds, imgsz, args.batch)?;
-            let (summary, t) = validate(p.model(), &loader, settings, &device);
+            let loader = Loader::validation(ds.clone(), imgsz, args.batch)?;
+            let (ev, order, t) = validate_with(p.model(), &loader, settings, &device);
             let timings = json!({
                 "preprocess_ms": t.preprocess_ms,
                 "inference_ms": t.inference_ms,
                 "nms_ms": t.nms_ms,
                 "total_ms": t.preprocess_ms + t.inference_ms + t.nms_ms,
             });
-            (summary, timings, serde_json::Value::Null)
+            (ev, order, timings, serde_json::Value::Null)
         }
         Some(t) => {
             let mut ev = Evaluator::with_config(ds.class_names.clone(), EvalConfig::default());
             let all: Vec<usize> = (0..ds.len()).collect();
             let r = validate_tiled(&mut p, &ds, &all, t, args.max_det, &mut ev)?;
-            (ev.summary(), r.timings, r.tiling)
+            (ev, r.evaluated, r.timings, r.tiling)
         }
     };
+    let summary = ev.summary();
     let wall_s = t_run.elapsed().as_secs_f64();
     let dir = report_dir(args, &model_name);
     let extra = json!({
@@ -277,7 +249,59 @@ fn run_weights(args: &Args, weights: &Path, yaml: &Path) -> Result<()> {
         "wall_s": wall_s,
     });
     write_report(&dir, &summary, &extra)?;
-    print!("{}", format_table(&summary));
+    write_contact_sheet(&dir, &ev, &order, &ds)?;
+    print_results(
+        &summary,
+        (&model_name, params, file_bytes),
+        &timings,
+        tile.is_some(),
+        wall_s,
+    );
+    println!("report written to {}", dir.display());
+    Ok(())
+}
+
+/// The predictor of `weights` at the flags' settings, checked against the data's classes
+/// (`names`: the data.yaml and its class names).
+fn eval_predictor(
+    args: &Args,
+    weights: &Path,
+    imgsz: u32,
+    device: &Device,
+    (yaml, names): (&Path, &[String]),
+) -> Result<Predictor> {
+    let cfg = PredictConfig {
+        imgsz,
+        conf: args.conf,
+        iou: args.iou,
+        max_det: args.max_det,
+        augment: args.augment,
+    };
+    let stride = checkpoint::read_config(weights)?.max_stride() as u32;
+    cfg.validate(stride).map_err(cli::usage)?;
+    let p = Predictor::load(weights, cfg, device.clone())?;
+    if p.model().config.num_classes != names.len() {
+        bail!(
+            "{} has {} classes but {} names {} ({})",
+            weights.display(),
+            p.model().config.num_classes,
+            yaml.display(),
+            names.len(),
+            names.join(", ")
+        );
+    }
+    Ok(p)
+}
+
+/// The metrics table, the model's size and the time per image, on stdout.
+fn print_results(
+    summary: &Summary,
+    (model_name, params, file_bytes): (&str, usize, u64),
+    timings: &serde_json::Value,
+    tiled: bool,
+    wall_s: f64,
+) {
+    print!("{}", format_table(summary));
     println!(
         "\n{model_name}: {params} parameters ({:.2} MB f32, file {:.2} MB)",
         params as f64 * 4.0 / 1e6,
@@ -289,7 +313,7 @@ fn run_weights(args: &Args, weights: &Path, yaml: &Path) -> Result<()> {
         tm("preprocess_ms"),
         tm("inference_ms"),
         tm("nms_ms"),
-        if tile.is_some() {
+        if tiled {
             format!(
                 ", {:.1} ms merge, {:.1} ms whole image",
                 tm("merge_ms"),
@@ -300,8 +324,6 @@ fn run_weights(args: &Args, weights: &Path, yaml: &Path) -> Result<()> {
         },
         wall_s
     );
-    println!("report written to {}", dir.display());
-    Ok(())
 }
 
 fn main() -> ExitCode {

@@ -1,8 +1,14 @@
 //! `train --config configs/X.toml [--resume runs/NAME]`: trains a detector and writes
 //! `runs/<name>/` (results.csv, plots, weights/best.safetensors, the val report).
 //!
-//! Exit codes: 0 trained, 1 a runtime error (data, I/O, a diverged run), 2 a usage error
-//! (a flag or a config value out of bounds, a config that disagrees with its dataset).
+//! Exit codes: 0 trained, 1 a runtime error (data, I/O, a diverged run, a run folder whose
+//! files disagree), 2 a usage error (a flag or a config value out of bounds, a config that
+//! disagrees with its dataset or does not fit the memory budget), 130 interrupted by Ctrl-C
+//! or SIGTERM (the run stops at the next safe point and `--resume` continues it).
+
+// The flags' doc comments are clap's help text, where `[train]` reads as written; rustdoc
+// would take it for a link.
+#![allow(rustdoc::broken_intra_doc_links)]
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -23,11 +29,12 @@ static ALLOC: CachingAlloc = CachingAlloc::new(4 << 30);
 #[derive(Parser)]
 #[command(about = "Train an AC-YOLO / CA-YOLOv7 detector")]
 struct Args {
-    /// Run config (model, train, augment, loss tables).
+    /// Run config (model, train, augment, loss tables). Not with --resume (a run keeps its
+    /// config).
     #[arg(
         long,
         default_value = "configs/default.toml",
-        required_unless_present = "resume"
+        conflicts_with = "resume"
     )]
     config: PathBuf,
     /// Continue an interrupted run from its last finished epoch.
@@ -58,7 +65,15 @@ struct Args {
 }
 
 fn main() -> ExitCode {
-    cli::run(|| run(Args::parse()))
+    let code = cli::run(|| {
+        trainer::interrupt::install()?;
+        run(Args::parse())
+    });
+    // A run that finished despite a late signal (in its final report) keeps its code.
+    match trainer::interrupt::requested() && code != ExitCode::SUCCESS {
+        true => ExitCode::from(trainer::interrupt::EXIT_CODE),
+        false => code,
+    }
 }
 
 /// A run's settings being wrong is the user's invocation being wrong: exit 2.

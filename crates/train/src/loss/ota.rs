@@ -9,8 +9,8 @@
 //!    only those box `g` generated, as YOLOv7 does).
 //! 3. `k[g] = max(1, floor(sum of the 10 largest iou[g][..]))` (fewer if there are fewer
 //!    candidates).
-//! 4. `cost[g][j] = sum_c BCE(sqrt(sigmoid(cls_jc) * sigmoid(obj_j)), onehot(class_g)_c)
-//!    + 3 * -ln(iou[g][j] + 1e-8)`: every box takes its `k[g]` cheapest candidates (ties to
+//! 4. `cost[g][j] = sum_c BCE(sqrt(sigmoid(cls_jc) * sigmoid(obj_j)), onehot(class_g)_c) +
+//!    3 * -ln(iou[g][j] + 1e-8)`: every box takes its `k[g]` cheapest candidates (ties to
 //!    the earlier candidate: Rust's stable sort; torch's topk leaves them unspecified).
 //! 5. A candidate taken by more than one box goes to the box of lowest cost among all the
 //!    image's boxes (YOLOv7 takes the argmin over every box, not only over those that took

@@ -6,8 +6,8 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, bail};
 use citrus_data::{DataConfig, Dataset};
 
-use super::run_dir::write_atomic;
 use crate::config::RunConfig;
+use citrus_core::fs::write_atomic;
 
 /// The dataset of a run: the built-in synthetic orchard (generated on first use) or a yaml.
 pub fn resolve_data(cfg: &RunConfig) -> anyhow::Result<PathBuf> {

@@ -3,18 +3,20 @@
 
 use std::time::Instant;
 
-use anyhow::bail;
+use anyhow::{Context, bail};
 use burn::optim::{GradientsAccumulator, GradientsParams};
 use burn::prelude::*;
 use burn::store::{BurnpackStore, ModuleSnapshot};
+use citrus_core::fs as cfs;
 use citrus_data::Loader;
 use citrus_infer::Timings;
+use citrus_metrics::{Summary, write_report};
 use citrus_model::{Detector, checkpoint};
 use indicatif::{ProgressBar, ProgressStyle};
 
+use super::interrupt::{self, Interrupted};
 use super::{EpochRow, EpochStats, MAX_SKIPPED_IN_A_ROW, TrainOutcome, Trainer, data, multi_scale};
-use crate::metrics::{self, Summary};
-use crate::validator::validate;
+use crate::validator::{validate, validate_with, write_contact_sheet};
 
 /// Why the epoch loop ended.
 enum Next {
@@ -40,7 +42,9 @@ impl Trainer {
     /// run folder and fails before its first epoch is saved, the folder is removed.
     pub fn fit(mut self, model: Detector) -> anyhow::Result<TrainOutcome> {
         let result = self.fit_epochs(model);
-        if result.is_err() && self.created && self.state.epochs_done == 0 {
+        // An interrupted run stays: its state.json resumes it, even before its first epoch.
+        let interrupted = result.as_ref().is_err_and(|e| e.is::<Interrupted>());
+        if result.is_err() && !interrupted && self.created && self.state.epochs_done == 0 {
             self.run.clone().discard();
         }
         result
@@ -69,6 +73,7 @@ impl Trainer {
                 val.seconds
             );
             self.save(&model, epoch, &stats, &summary, val)?;
+            self.stop_if_interrupted()?;
             if let Next::Stop = self.next(epoch) {
                 break;
             }
@@ -126,6 +131,10 @@ impl Trainer {
         let mut pending = 0usize;
         let mut stats = EpochStats::default();
         for (i, batch) in self.loader.epoch(epoch).enumerate() {
+            if interrupt::requested() {
+                bar.abandon();
+            }
+            self.stop_if_interrupted()?;
             let x = Tensor::<4>::from_data(
                 TensorData::new(
                     batch.images,
@@ -249,30 +258,70 @@ impl Trainer {
         if let Some(h) = &t.tiling {
             meta.push((checkpoint::TILING_KEY, serde_json::to_string(h)?));
         }
-        // New epoch folder first, then the state pointing at it, then cleanup.
+        // The epoch's checkpoint is written under a name no state points at and renamed
+        // into place whole; then `last`/`best`, then `state.json` (the commit), then the
+        // previous checkpoint's removal. An interruption before the commit leaves the
+        // previous state, which a resume continues (re-running this epoch the same way).
         let (rel, ck) = self.run.checkpoint(epoch + 1);
-        std::fs::create_dir_all(&ck)?;
-        let bpk = ck.join("model.bpk");
+        let partial = self.run.partial_checkpoint(epoch + 1);
+        for stale in [&partial, &ck] {
+            if stale.exists() {
+                std::fs::remove_dir_all(stale)
+                    .with_context(|| format!("cannot remove {}", stale.display()))?;
+            }
+        }
+        std::fs::create_dir_all(&partial)
+            .with_context(|| format!("cannot create {}", partial.display()))?;
+        let bpk = partial.join("model.bpk");
         model
             .save_into(&mut BurnpackStore::from_file(&bpk).overwrite(true))
             .map_err(|e| anyhow::anyhow!("cannot save {}: {e}", bpk.display()))?;
-        let opt = ck.join("optim.bpk");
+        let opt = partial.join("optim.bpk");
         self.optim
             .save(&opt)
             .map_err(|e| anyhow::anyhow!("cannot save {}: {e}", opt.display()))?;
-        checkpoint::save(&self.ema.model, &ck.join("ema.safetensors"), &meta)?;
-        checkpoint::save(&self.ema.model, &self.run.last(), &meta)?;
-        if fitness > self.state.best_fitness {
-            self.state.best_fitness = fitness;
-            self.state.best_epoch = epoch + 1;
-            checkpoint::save(&self.ema.model, &self.run.best(), &meta)?;
+        let ema = partial.join("ema.safetensors");
+        checkpoint::save(&self.ema.model, &ema, &meta)?;
+        for f in [&bpk, &opt, &ema] {
+            sync_file(f)?;
         }
-        let previous = std::mem::replace(&mut self.state.checkpoint, rel);
-        self.state.epochs_done = epoch + 1;
-        self.state.ema_updates = self.ema.updates;
-        self.run.write_state(&self.state)?;
+        cfs::sync_dir(&partial)?;
+        std::fs::rename(&partial, &ck)
+            .with_context(|| format!("cannot move {} into place", ck.display()))?;
+        if let Some(dir) = ck.parent() {
+            cfs::sync_dir(dir)?;
+        }
+        checkpoint::save(&self.ema.model, &self.run.last(), &meta)?;
+        sync_file(&self.run.last())?;
+        let mut state = self.state.clone();
+        if fitness > state.best_fitness {
+            state.best_fitness = fitness;
+            state.best_epoch = epoch + 1;
+            checkpoint::save(&self.ema.model, &self.run.best(), &meta)?;
+            sync_file(&self.run.best())?;
+        }
+        if let Some(pause) = interrupt::save_pause() {
+            std::thread::sleep(pause);
+        }
+        let previous = std::mem::replace(&mut state.checkpoint, rel);
+        state.epochs_done = epoch + 1;
+        state.ema_updates = self.ema.updates;
+        self.run.write_state(&state)?;
+        self.state = state;
         if !previous.is_empty() && previous != self.state.checkpoint {
             self.run.remove_checkpoint(&previous);
+        }
+        Ok(())
+    }
+
+    /// An [`Interrupted`] error when a signal asked the run to stop.
+    fn stop_if_interrupted(&self) -> anyhow::Result<()> {
+        if interrupt::requested() {
+            return Err(Interrupted {
+                run: self.run.path().to_path_buf(),
+                epochs_done: self.state.epochs_done,
+            }
+            .into());
         }
         Ok(())
     }
@@ -308,7 +357,9 @@ impl Trainer {
     fn report(&self, train_seconds: f64) -> anyhow::Result<Summary> {
         let best = self.run.best();
         let best_model = checkpoint::load(&best, &self.device)?;
-        let (summary, timings) = validate(&best_model, &self.val_loader, self.val, &self.device);
+        let (ev, order, timings) =
+            validate_with(&best_model, &self.val_loader, self.val, &self.device);
+        let summary = ev.summary();
         let extra = serde_json::json!({
             "weights": best.display().to_string(),
             "split": "val",
@@ -319,16 +370,20 @@ impl Trainer {
             "params": best_model.num_params(),
         });
         let run_dir = self.run.path();
-        metrics::write_report(run_dir.join("val"), &summary, &extra)?;
+        write_report(run_dir.join("val"), &summary, &extra)?;
+        write_contact_sheet(&run_dir.join("val"), &ev, &order, self.val_loader.dataset())?;
         if let Some(test_ds) = data::test_split(&self.yaml)? {
             let t = &self.cfg.train;
             let test_loader =
                 Loader::validation(test_ds, t.imgsz as u32, t.batch.max(8))?.with_ram_cache(false);
-            let (test, timings) = validate(&best_model, &test_loader, self.val, &self.device);
+            let (ev, order, timings) =
+                validate_with(&best_model, &test_loader, self.val, &self.device);
+            let test = ev.summary();
             let mut extra = extra.clone();
             extra["split"] = "test".into();
             extra["timing_ms_per_image"] = serde_json::to_value(timings)?;
-            metrics::write_report(run_dir.join("test"), &test, &extra)?;
+            write_report(run_dir.join("test"), &test, &extra)?;
+            write_contact_sheet(&run_dir.join("test"), &ev, &order, test_loader.dataset())?;
             eprintln!(
                 "test: P {:.3}  R {:.3}  F1 {:.3}  mAP50 {:.3}  mAP50-95 {:.3}  ({} images; report {})",
                 test.precision,
@@ -342,6 +397,13 @@ impl Trainer {
         }
         Ok(summary)
     }
+}
+
+/// Flushes a written file to the disk (the checkpoint writers do not).
+fn sync_file(path: &std::path::Path) -> anyhow::Result<()> {
+    std::fs::File::open(path)
+        .and_then(|f| f.sync_all())
+        .with_context(|| format!("cannot sync {}", path.display()))
 }
 
 /// Wall time of one epoch's validation and the images it covered.

@@ -4,19 +4,23 @@
 //!
 //! A run directory `runs/<name>/` ([`RunDir`]) holds:
 //! - `config.toml`: the config the run started with (resume reads it back);
-//! - `state.json`: the last finished epoch and the path of its checkpoint (written last, by
-//!   rename, so an interruption at any point leaves the previous epoch resumable);
+//! - `state.json`: the last finished epoch, the path of its checkpoint and the hash of
+//!   `config.toml` (written when the run starts, then last in each save, by rename, so an
+//!   interruption at any point leaves the previous epoch, or the start, resumable);
 //! - `ckpt/epoch-N/`: training weights (burnpack, keeps parameter ids for the optimizer state),
 //!   optimizer state, EMA weights;
 //! - `weights/last.safetensors`, `weights/best.safetensors`: EMA weights for eval/predict;
 //! - `results.csv`, `results.png`, and the final `val/` (and `test/`) report.
 //!
 //! A start that fails (bad data, a class count that disagrees with the dataset, a first
-//! epoch that cannot finish) leaves no run folder behind.
+//! epoch that cannot finish) leaves no run folder behind; a start interrupted by a signal
+//! ([`interrupt`]) leaves one that `--resume` continues.
 
 mod data;
 mod epoch;
 pub mod freeze;
+pub mod interrupt;
+mod memory;
 mod multi_scale;
 mod run_dir;
 
@@ -30,15 +34,18 @@ use burn::store::{BurnpackStore, ModuleSnapshot};
 use citrus_core::bounds;
 use citrus_data::Loader;
 use citrus_infer::PredictConfig;
+use citrus_metrics::Summary;
 use citrus_model::{Detector, checkpoint};
 
 use crate::config::{RunConfig, RunConfigError};
 use crate::loss::YoloLoss;
-use crate::metrics::Summary;
 use crate::optim::{Ema, build_optimizer, build_scheduler};
 
+pub use citrus_core::fs::write_atomic;
 pub use data::resolve_data;
-pub use run_dir::{CSV_HEADER, EpochRow, RunDir, TrainState, write_atomic};
+pub use interrupt::Interrupted;
+pub use memory::{ACTIVATION_FACTOR, check_memory};
+pub use run_dir::{CSV_HEADER, EpochRow, ResumeError, RunDir, TrainState, content_hash};
 
 /// Batches in a row with a non-finite loss after which training stops with an error: a few
 /// are an unlucky batch, more mean the run diverged or its settings are wrong.
@@ -117,6 +124,16 @@ impl EpochStats {
     }
 }
 
+/// What [`Trainer::open_run`] gives back: the run folder, its state, whether this session
+/// created the folder, and the model and optimizer (restored on resume).
+struct OpenedRun {
+    run: RunDir,
+    state: TrainState,
+    created: bool,
+    model: Detector,
+    optim: ModuleOptimizer,
+}
+
 /// A training session: everything but the model being trained, which [`Trainer::fit`] and
 /// [`Trainer::train_epoch`] take and give back by value (burn's optimizer step consumes it,
 /// and a clone would keep burn from updating its tensors in place).
@@ -156,54 +173,23 @@ impl Trainer {
             bounds::rule("stop_after", n >= 1, "0 would stop before the first epoch")
                 .map_err(RunConfigError::from)?;
         }
+        // Everything that can be checked without data is checked before any data is
+        // generated or loaded: the run folder's agreement on resume, the memory a step needs.
         let (mut cfg, resumed) = match resume {
             Some(dir) => {
-                let (run, state) = RunDir::open(dir)?;
-                (RunConfig::from_file(run.config_path())?, Some((run, state)))
+                let (run, state, cfg) = RunDir::open_with_config(dir)?;
+                (cfg, Some((run, state)))
             }
             None => {
                 cfg.validate()?;
                 (cfg, None)
             }
         };
+        check_memory(&cfg)?;
         let as_given = cfg.clone();
-        let yaml = data::resolve_data(&cfg)?;
-        let mut train_ds = data::load_split(&yaml, "train")?;
-        let val_ds = data::load_split(&yaml, "val")?;
-        if cfg.train.max_train_images > 0 && train_ds.len() > cfg.train.max_train_images {
-            let idx: Vec<usize> = (0..cfg.train.max_train_images).collect();
-            train_ds = train_ds.subset(&idx);
-        }
-        match &resumed {
-            Some((_, s)) => {
-                cfg.model.anchors = s.anchors.clone();
-                cfg.model.num_classes = s.num_classes;
-            }
-            None => {
-                if cfg.model.num_classes != train_ds.num_classes() {
-                    return Err(RunConfigError::ClassCount {
-                        config: cfg.model.num_classes,
-                        data: train_ds.num_classes(),
-                        yaml,
-                    }
-                    .into());
-                }
-                data::autoanchor(&mut cfg, &train_ds);
-            }
-        }
+        let (yaml, loader, val_loader) = Self::load_data(&mut cfg, resumed.as_ref().map(|r| &r.1))?;
         let t = cfg.train.clone();
         let imgsz = t.imgsz as u32;
-        let loader = Loader::new(
-            train_ds.clone(),
-            cfg.augment.clone(),
-            imgsz,
-            t.batch,
-            t.seed,
-            true,
-        )?
-        .with_ram_cache(t.cache_images);
-        let val_loader =
-            Loader::validation(val_ds, imgsz, t.batch.max(8))?.with_ram_cache(t.cache_images);
         let nb = loader.len();
 
         let device = citrus_model::device::device(opts.device.as_deref())?;
@@ -211,7 +197,11 @@ impl Trainer {
         device.seed(t.seed);
         let ad = device.clone().autodiff();
         let mut model = Detector::new(&cfg.model, &ad);
-        if let (None, Some(p)) = (&resumed, &t.pretrained) {
+        // A run resumed before its first save starts from the same weights as a fresh one.
+        let from_checkpoint = resumed
+            .as_ref()
+            .is_some_and(|(_, s)| !s.checkpoint.is_empty());
+        if let (false, Some(p)) = (from_checkpoint, &t.pretrained) {
             let report = citrus_model::weights::load_pretrained(&mut model, p)
                 .with_context(|| format!("train.pretrained = {}", p.display()))?;
             eprintln!("pretrained weights {}:", p.display());
@@ -219,46 +209,17 @@ impl Trainer {
                 eprintln!("  {line}");
             }
         }
-        let mut optim = build_optimizer(&cfg)?;
-        let (run, state, created) = match resumed {
-            Some((run, s)) => {
-                let ck = run.path().join(&s.checkpoint);
-                let bpk = ck.join("model.bpk");
-                model
-                    .load_from(&mut BurnpackStore::from_file(&bpk))
-                    .map_err(|e| anyhow::anyhow!("cannot load {}: {e}", bpk.display()))?;
-                if let Some(tensor) = checkpoint::first_non_finite(&model) {
-                    bail!(
-                        "{}: tensor {tensor} holds NaN or infinite values",
-                        bpk.display()
-                    );
-                }
-                let opt = ck.join("optim.bpk");
-                optim = optim
-                    .load(&opt)
-                    .map_err(|e| anyhow::anyhow!("cannot load {}: {e}", opt.display()))?;
-                eprintln!(
-                    "Resuming {} after epoch {}",
-                    run.path().display(),
-                    s.epochs_done
-                );
-                (run, s, false)
-            }
-            None => {
-                let state = TrainState {
-                    epochs_done: 0,
-                    steps: 0,
-                    ema_updates: 0,
-                    best_fitness: f64::NEG_INFINITY,
-                    best_epoch: 0,
-                    checkpoint: String::new(),
-                    anchors: cfg.model.anchors.clone(),
-                    num_classes: cfg.model.num_classes,
-                };
-                (RunDir::create(&opts.runs_root, &t.name)?, state, true)
-            }
-        };
-        let rest = Self::finish_setup(&cfg, &as_given, &run, created, &state, &model, &device, nb);
+        let optim = build_optimizer(&cfg)?;
+        let OpenedRun {
+            run,
+            mut state,
+            created,
+            model,
+            optim,
+        } = Self::open_run(&cfg, resumed, model, optim, &opts.runs_root)?;
+        let rest = Self::finish_setup(
+            &cfg, &as_given, &run, created, &mut state, &model, &device, nb,
+        );
         let (ema, sched) = match rest {
             Ok(v) => v,
             Err(e) => {
@@ -315,7 +276,119 @@ impl Trainer {
         Ok((trainer, model))
     }
 
-    /// The parts of setup that touch the run folder: the config copy, the weights folder,
+    /// The run's data: its dataset resolved (the synthetic orchard generated on first use),
+    /// the train split capped at `train.max_train_images`, and, for a new run, the class
+    /// count checked against the config's and the anchors fitted (a resumed run keeps its
+    /// state's). Returns the data.yaml and the train and val loaders.
+    fn load_data(
+        cfg: &mut RunConfig,
+        resumed: Option<&TrainState>,
+    ) -> anyhow::Result<(PathBuf, Loader, Loader)> {
+        let yaml = data::resolve_data(cfg)?;
+        let mut train_ds = data::load_split(&yaml, "train")?;
+        let val_ds = data::load_split(&yaml, "val")?;
+        if cfg.train.max_train_images > 0 && train_ds.len() > cfg.train.max_train_images {
+            let idx: Vec<usize> = (0..cfg.train.max_train_images).collect();
+            train_ds = train_ds.subset(&idx);
+        }
+        match resumed {
+            Some(s) => {
+                cfg.model.anchors = s.anchors.clone();
+                cfg.model.num_classes = s.num_classes;
+            }
+            None => {
+                if cfg.model.num_classes != train_ds.num_classes() {
+                    return Err(RunConfigError::ClassCount {
+                        config: cfg.model.num_classes,
+                        data: train_ds.num_classes(),
+                        yaml,
+                    }
+                    .into());
+                }
+                data::autoanchor(cfg, &train_ds);
+            }
+        }
+        let t = &cfg.train;
+        let imgsz = t.imgsz as u32;
+        let loader = Loader::new(
+            train_ds.clone(),
+            cfg.augment.clone(),
+            imgsz,
+            t.batch,
+            t.seed,
+            true,
+        )?
+        .with_ram_cache(t.cache_images);
+        let val_loader =
+            Loader::validation(val_ds, imgsz, t.batch.max(8))?.with_ram_cache(t.cache_images);
+        Ok((yaml, loader, val_loader))
+    }
+
+    /// The run folder and its state: a resumed run's, with the model and optimizer restored
+    /// from its checkpoint (none yet when it stopped before its first save), or a new folder
+    /// under `runs_root` with a fresh state.
+    fn open_run(
+        cfg: &RunConfig,
+        resumed: Option<(RunDir, TrainState)>,
+        mut model: Detector,
+        mut optim: ModuleOptimizer,
+        runs_root: &Path,
+    ) -> anyhow::Result<OpenedRun> {
+        let opened = |run, state, created, model, optim| OpenedRun {
+            run,
+            state,
+            created,
+            model,
+            optim,
+        };
+        match resumed {
+            Some((run, s)) if s.checkpoint.is_empty() => {
+                eprintln!("Resuming {} before its first epoch", run.path().display());
+                Ok(opened(run, s, false, model, optim))
+            }
+            Some((run, s)) => {
+                let ck = run.path().join(&s.checkpoint);
+                let bpk = ck.join("model.bpk");
+                model
+                    .load_from(&mut BurnpackStore::from_file(&bpk))
+                    .map_err(|e| anyhow::anyhow!("cannot load {}: {e}", bpk.display()))?;
+                if let Some(tensor) = checkpoint::first_non_finite(&model) {
+                    bail!(
+                        "{}: tensor {tensor} holds NaN or infinite values",
+                        bpk.display()
+                    );
+                }
+                let opt = ck.join("optim.bpk");
+                optim = optim
+                    .load(&opt)
+                    .map_err(|e| anyhow::anyhow!("cannot load {}: {e}", opt.display()))?;
+                eprintln!(
+                    "Resuming {} after epoch {}",
+                    run.path().display(),
+                    s.epochs_done
+                );
+                Ok(opened(run, s, false, model, optim))
+            }
+            None => {
+                let state = TrainState {
+                    epochs_done: 0,
+                    steps: 0,
+                    ema_updates: 0,
+                    best_fitness: f64::NEG_INFINITY,
+                    best_epoch: 0,
+                    checkpoint: String::new(),
+                    anchors: cfg.model.anchors.clone(),
+                    num_classes: cfg.model.num_classes,
+                    config_hash: None,
+                };
+                let run = RunDir::create(runs_root, &cfg.train.name)?;
+                Ok(opened(run, state, true, model, optim))
+            }
+        }
+    }
+
+    /// The parts of setup that touch the run folder: the config copy and the start's
+    /// state (for a new run), the weights folder,
     /// the EMA (restored from the checkpoint on resume) and the schedule.
     #[allow(clippy::too_many_arguments)]
     fn finish_setup(
@@ -323,13 +396,15 @@ impl Trainer {
         as_given: &RunConfig,
         run: &RunDir,
         created: bool,
-        state: &TrainState,
+        state: &mut TrainState,
         model: &Detector,
         device: &Device,
         batches_per_epoch: usize,
     ) -> anyhow::Result<(Ema, ModuleLrScheduler)> {
         if created {
-            run.write_config(as_given)?;
+            // The start's state: a run interrupted before its first save resumes from it.
+            state.config_hash = Some(run.write_config(as_given)?);
+            run.write_state(state)?;
         }
         let t = &cfg.train;
         let mut ema = Ema::new(model, t.ema_decay, t.ema_tau, state.ema_updates);

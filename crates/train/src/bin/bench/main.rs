@@ -16,6 +16,9 @@
 //! allocator's reserved memory beside the process's RSS. Besides the listed rows, `infer/NAME`
 //! and `train/NAME` take any `configs/NAME.toml` (`train/ca-yolov7` at batch 16 on a GPU).
 
+// Every unsafe block says why it holds (issue 39), as in citrus-model.
+#![deny(clippy::undocumented_unsafe_blocks)]
+
 mod measure;
 mod peak;
 mod rows;

@@ -97,6 +97,9 @@ mod x86 {
     const CHAINS: usize = 12;
 
     /// `trips` x CHAINS FMAs of 8 lanes; returns the FLOPs done.
+    ///
+    /// # Safety
+    /// The CPU must have AVX2 and FMA.
     #[target_feature(enable = "avx2,fma")]
     pub unsafe fn fma_avx2(trips: u64) -> f64 {
         let a = _mm256_set1_ps(black_box(0.999_999));
@@ -112,6 +115,9 @@ mod x86 {
     }
 
     /// `trips` x CHAINS FMAs of 16 lanes.
+    ///
+    /// # Safety
+    /// The CPU must have AVX-512F.
     #[target_feature(enable = "avx512f")]
     pub unsafe fn fma_avx512(trips: u64) -> f64 {
         let a = _mm512_set1_ps(black_box(0.999_999));
@@ -127,6 +133,9 @@ mod x86 {
     }
 
     /// `trips` x CHAINS `vdpbf16ps`: 16 lanes, each two bf16 products summed into f32.
+    ///
+    /// # Safety
+    /// The CPU must have AVX-512F and AVX512-BF16.
     #[target_feature(enable = "avx512f,avx512bf16")]
     pub unsafe fn dp_bf16(trips: u64) -> f64 {
         let a = _mm512_cvtne2ps_pbh(

@@ -76,7 +76,9 @@ pub struct Prepared {
 
 impl Setup {
     fn config(&self, name: &str) -> anyhow::Result<ModelConfig> {
-        ModelConfig::from_file(self.configs.join(format!("{name}.toml")))
+        Ok(ModelConfig::from_file(
+            self.configs.join(format!("{name}.toml")),
+        )?)
     }
 
     fn random(&self, shape: [usize; 4]) -> Tensor<4> {

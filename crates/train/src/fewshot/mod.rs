@@ -1,0 +1,413 @@
+//! Few-shot fine-tuning on a handful of real photos, measured honestly: every run trains on
+//! tiles cut from some photos and is evaluated on the other photos whole (tiled detection,
+//! boxes merged), so no figure ever comes from a photo that was trained on. The held-out
+//! photos' detections of every run are also pooled into one evaluation: the protocol's
+//! headline mAP.
+//!
+//! Two protocols ([`FewShot::shots`]): leave-one-photo-out (the default: one run per photo, trained
+//! on all the others), and K-shot ([`Shots`]): for each K, R seeded draws of K photos, each
+//! run trained on its K and evaluated on all the rest, giving a learning curve
+//! ([`CurvePoint`]: the figures against K, mean and spread over the draws), the answer to "how
+//! many photos must a grower label".
+//!
+//! Each run lives in its own folder, `<work>/fold-<k>/` (leave-one-out) or
+//! `<work>/k<K>-draw<r>/` (K-shot): its tiles (`tiles/`, a YOLO dataset) and its run (`run/`,
+//! resumable: a finished run is not retrained, an interrupted one resumes).
+
+
+mod recipe;
+mod report;
+
+pub use recipe::{FewShotConfig, Mix, MixSource};
+pub use report::{CurvePoint, FewShotReport, Fold, Spread};
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, bail};
+use citrus_data::Dataset;
+use citrus_data::config::write_data_yaml;
+use citrus_data::tile_cut::{TileCut, cut_tiles};
+use citrus_infer::{PredictConfig, Predictor, TileConfig};
+use citrus_metrics::{EvalConfig, Evaluator};
+use rand::SeedableRng;
+
+use crate::config::RunConfig;
+use crate::trainer::{RunDir, TrainOptions, train};
+use crate::validator::validate_tiled;
+use report::curve_point;
+
+/// Tiles of the training photos kept as the runs' validation split: validation only steers
+/// `best.safetensors`, which this protocol does not use (the fold's `last` is evaluated), so a
+/// few tiles keep each epoch's validation cheap.
+const VAL_TILES: usize = 8;
+
+/// One leave-one-photo-out protocol.
+#[derive(Debug, Clone)]
+pub struct FewShot {
+    /// The run every fold trains (its `[train] tiling` is how the held-out photo is cut;
+    /// `pretrained` is where fine-tuning starts).
+    pub run: RunConfig,
+    /// The photos, every one held out once.
+    pub photos: Dataset,
+    /// How training photos are cut into tiles (`out_size` is the run's `imgsz`).
+    pub cut: TileCut,
+    /// Folder of the folds.
+    pub work: PathBuf,
+    /// Leave-one-out: hold out only these photos (indices into `photos`; empty: all). Not
+    /// used by a K-shot protocol.
+    pub only: Vec<usize>,
+    /// Leave-one-out (`None`) or K-shot draws.
+    pub shots: Option<Shots>,
+    /// Backend name (`flex` by default).
+    pub device: Option<String>,
+    /// Source-domain images trained beside every fold's tiles, so fine-tuning does not forget
+    /// what the pretrained model knew (none: the tiles alone).
+    pub mix: Option<Mix>,
+    /// Detect the held-out photo's tiles mirrored too (test-time augmentation); finished folds
+    /// are only re-evaluated.
+    pub augment: bool,
+}
+
+/// The K-shot protocol: for each K of `ks`, `repeats` draws of K distinct photos (seeded:
+/// the same seed, K and draw always pick the same photos), each trained on and scored on every
+/// other photo.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Shots {
+    /// Photos labelled per run, each in `1..photos` (one photo at least stays held out).
+    pub ks: Vec<usize>,
+    /// Draws per K (>= 1).
+    pub repeats: usize,
+    /// Seed of the draws.
+    pub seed: u64,
+}
+
+impl Shots {
+    /// The photos draw `r` of K trains on, sorted: a seeded random K of `n`, from a generator
+    /// seeded by (seed, K, r) alone, so adding a K or a draw leaves the others' photos as
+    /// they were (and their finished runs reusable).
+    pub fn draw(&self, n: usize, k: usize, r: usize) -> Vec<usize> {
+        let key = self.seed ^ ((k as u64) << 40) ^ ((r as u64) << 20) ^ 0x006b_7368_6f74; // "kshot"
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(key);
+        let mut picked = rand::seq::index::sample(&mut rng, n, k.min(n)).into_vec();
+        picked.sort_unstable();
+        picked
+    }
+}
+
+/// Which runs a protocol trains: the photos each trains on and is scored on.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Split {
+    /// Folder name under `work` (`fold-3`, `k2-draw0`).
+    pub name: String,
+    /// Photos trained on (indices into `photos`).
+    pub train: Vec<usize>,
+    /// Photos evaluated (every other one for K-shot; one for leave-one-out).
+    pub held: Vec<usize>,
+    /// Photos trained on, as the curve counts them (K).
+    pub shots: usize,
+    /// Draw number within its K (leave-one-out: the held-out photo's index).
+    pub draw: usize,
+}
+
+impl FewShot {
+    /// The runs of the protocol, in order: checked against the photo count.
+    pub fn splits(&self) -> anyhow::Result<Vec<Split>> {
+        let n = self.photos.len();
+        if n < 2 {
+            bail!(
+                "a few-shot protocol needs at least 2 photos (one to train, one to score), {} \
+                 has {n}",
+                self.photos.root.display()
+            );
+        }
+        let Some(shots) = &self.shots else {
+            let held: Vec<usize> = if self.only.is_empty() {
+                (0..n).collect()
+            } else {
+                self.only.clone()
+            };
+            if let Some(&bad) = held.iter().find(|&&k| k >= n) {
+                bail!(
+                    "photo {bad} held out, but there are only {n} (0..{})",
+                    n - 1
+                );
+            }
+            return Ok(held
+                .into_iter()
+                .map(|k| Split {
+                    name: format!("fold-{k}"),
+                    train: (0..n).filter(|&i| i != k).collect(),
+                    held: vec![k],
+                    shots: n - 1,
+                    draw: k,
+                })
+                .collect());
+        };
+        if shots.repeats == 0 {
+            bail!("--repeats 0: at least one draw per K");
+        }
+        if shots.ks.is_empty() {
+            bail!("--shots lists no K");
+        }
+        let mut out = Vec::new();
+        for &k in &shots.ks {
+            if k == 0 || k >= n {
+                bail!(
+                    "--shots {k}: with {n} photos, K must be 1..{} (one photo at least is \
+                     held out)",
+                    n - 1
+                );
+            }
+            for r in 0..shots.repeats {
+                let train = shots.draw(n, k, r);
+                let held = (0..n).filter(|i| !train.contains(i)).collect();
+                out.push(Split {
+                    name: format!("k{k}-draw{r}"),
+                    train,
+                    held,
+                    shots: k,
+                    draw: r,
+                });
+            }
+        }
+        Ok(out)
+    }
+
+    /// Runs (or resumes) every fold and evaluates it; the pooled evaluation and the
+    /// learning curve at the end.
+    pub fn run(&self) -> anyhow::Result<FewShotReport> {
+        let t0 = Instant::now();
+        let splits = self.splits()?;
+        let Some(hint) = self.run.train.tiling else {
+            bail!("the run config has no [train.tiling]: how to cut a held-out photo");
+        };
+        let tiling = TileConfig::from_hint(&hint);
+        tiling.validate()?;
+        let names = self.photos.class_names.clone();
+        let mut pooled = Evaluator::with_config(names.clone(), EvalConfig::default());
+        // One pooled evaluator per K, in the order the Ks first appear.
+        let mut per_k: Vec<(usize, Evaluator)> = Vec::new();
+        let mut folds = Vec::new();
+        for (i, split) in splits.iter().enumerate() {
+            let at = match per_k.iter().position(|(k, _)| *k == split.shots) {
+                Some(at) => at,
+                None => {
+                    per_k.push((
+                        split.shots,
+                        Evaluator::with_config(names.clone(), EvalConfig::default()),
+                    ));
+                    per_k.len() - 1
+                }
+            };
+            let fold = self.fold(split, &tiling, &mut [&mut pooled, &mut per_k[at].1])?;
+            eprintln!(
+                "run {}/{} {} (K = {}, held out {}): mAP50 {:.4}, mAP50-95 {:.4} on {} boxes",
+                i + 1,
+                splits.len(),
+                split.name,
+                split.shots,
+                fold.photo,
+                fold.summary.map50,
+                fold.summary.map50_95,
+                fold.boxes
+            );
+            folds.push(fold);
+        }
+        let curve = per_k
+            .into_iter()
+            .map(|(k, ev)| curve_point(k, &folds, ev.summary()))
+            .collect();
+        Ok(FewShotReport {
+            protocol: if self.shots.is_some() {
+                "k-shot"
+            } else {
+                "leave-one-out"
+            }
+            .to_string(),
+            folds,
+            pooled: pooled.summary(),
+            curve,
+            tiling,
+            augment: self.augment,
+            seconds: t0.elapsed().as_secs_f64(),
+        })
+    }
+
+    /// Cuts the fold's tiles (once), trains or resumes its run, evaluates the held-out photos
+    /// into a fold evaluator and into each of `pooled`.
+    fn fold(
+        &self,
+        split: &Split,
+        tiling: &TileConfig,
+        pooled: &mut [&mut Evaluator],
+    ) -> anyhow::Result<Fold> {
+        let dir = self.work.join(&split.name);
+        let yaml = self.tiles(Some(split), &dir)?;
+        // Tiles are listed relative to the folder (maybe repeated), mixed-in images absolute.
+        let train_tiles = std::fs::read_to_string(dir.join("tiles/train.txt"))
+            .map(|s| {
+                let tiles: std::collections::HashSet<&str> =
+                    s.lines().filter(|l| !Path::new(l).is_absolute()).collect();
+                tiles.len()
+            })
+            .unwrap_or(0);
+        let (last, train_seconds) = self.train_on(&yaml, &dir)?;
+        let cfg = &self.run;
+        let device = citrus_model::device::device(self.device.as_deref())?;
+        let pc = PredictConfig {
+            augment: self.augment,
+            ..PredictConfig::val(cfg.train.imgsz as u32)
+        };
+        let mut p = Predictor::load(&last, pc, device)?;
+        let mut ev = Evaluator::with_config(self.photos.class_names.clone(), EvalConfig::default());
+        validate_tiled(&mut p, &self.photos, &split.held, tiling, 300, &mut ev)?;
+        for pool in pooled.iter_mut() {
+            validate_tiled(&mut p, &self.photos, &split.held, tiling, 300, pool)?;
+        }
+        let names = |ix: &[usize]| -> Vec<String> {
+            ix.iter().map(|&i| photo_name(&self.photos, i)).collect()
+        };
+        let held_out = names(&split.held);
+        Ok(Fold {
+            photo: held_out.join(", "),
+            shots: split.shots,
+            draw: split.draw,
+            trained_on: names(&split.train),
+            held_out,
+            boxes: split
+                .held
+                .iter()
+                .map(|&i| self.photos.samples[i].labels.len())
+                .sum(),
+            train_tiles,
+            weights: last,
+            summary: ev.summary(),
+            train_seconds,
+        })
+    }
+
+    /// The release run: the same training on tiles of every photo (nothing held out, so it
+    /// has no figure of its own: the protocol's pooled figure is its estimate). Returns its
+    /// last weights.
+    pub fn train_all(&self) -> anyhow::Result<PathBuf> {
+        let dir = self.work.join("all");
+        let yaml = self.tiles(None, &dir)?;
+        Ok(self.train_on(&yaml, &dir)?.0)
+    }
+
+    /// Trains (or resumes, or reuses when finished) the run `<dir>/run` on `yaml`; its last
+    /// weights and the seconds this session trained.
+    fn train_on(&self, yaml: &Path, dir: &Path) -> anyhow::Result<(PathBuf, f64)> {
+        let mut cfg = self.run.clone();
+        // The cut and mix are this protocol's, already in the tiles: a run records only
+        // what it trains with.
+        cfg.fewshot = None;
+        cfg.train.data = yaml.display().to_string();
+        cfg.train.name = "run".into();
+        let opts = TrainOptions {
+            runs_root: dir.to_path_buf(),
+            stop_after: None,
+            device: self.device.clone(),
+        };
+        let run_dir = dir.join("run");
+        let t_train = Instant::now();
+        if run_dir.join("state.json").exists() {
+            let (run, state) = RunDir::open(&run_dir)?;
+            if state.epochs_done >= cfg.train.epochs {
+                return Ok((run.last(), 0.0));
+            }
+            let last = train(cfg, Some(&run_dir), &opts)?.last;
+            return Ok((last, t_train.elapsed().as_secs_f64()));
+        }
+        let last = train(cfg, None, &opts)?.last;
+        Ok((last, t_train.elapsed().as_secs_f64()))
+    }
+
+    /// A training set of tiles of the split's training photos (every photo without a split),
+    /// with a data.yaml (train: all tiles; val: the first [`VAL_TILES`]). Cut once; a folder
+    /// that has them reuses them.
+    fn tiles(&self, split: Option<&Split>, dir: &Path) -> anyhow::Result<PathBuf> {
+        let out = dir.join("tiles");
+        let yaml = out.join("data.yaml");
+        if yaml.exists() {
+            return Ok(yaml);
+        }
+        let others: Vec<usize> = match split {
+            Some(s) => s.train.clone(),
+            None => (0..self.photos.len()).collect(),
+        };
+        let mut cut = self.cut.clone();
+        cut.out_size = self.run.train.imgsz as u32;
+        let written = cut_tiles(&self.photos, &others, &cut, &out)
+            .with_context(|| format!("cutting the tiles into {}", out.display()))?;
+        if written.is_empty() {
+            bail!("{}: the photos gave no tile with a box", out.display());
+        }
+        let rel = |p: &PathBuf| p.strip_prefix(&out).unwrap_or(p).display().to_string();
+        let tiles: String = written.iter().map(|p| rel(p) + "\n").collect();
+        let list = match &self.mix {
+            None => tiles,
+            Some(m) => {
+                let source: String = m
+                    .images
+                    .iter()
+                    .map(|p| p.display().to_string() + "\n")
+                    .collect();
+                tiles.repeat(m.tile_repeat) + &source
+            }
+        };
+        let val: String = written
+            .iter()
+            .take(VAL_TILES)
+            .map(|p| rel(p) + "\n")
+            .collect();
+        for (name, text) in [("train.txt", &list), ("val.txt", &val)] {
+            citrus_core::fs::write_atomic(&out.join(name), text.as_bytes())?;
+        }
+        let mixed = match &self.mix {
+            None => String::new(),
+            Some(m) => format!(
+                " Each tile listed {}x, then {} source images.",
+                m.tile_repeat,
+                m.images.len()
+            ),
+        };
+        let comment = match split {
+            Some(s) if self.shots.is_none() => format!(
+                "{} of a leave-one-photo-out protocol: tiles of every photo of {} but {}.",
+                s.name,
+                self.photos.root.display(),
+                photo_name(&self.photos, s.draw)
+            ),
+            Some(s) => format!(
+                "{} of a K-shot protocol: tiles of {} photos of {}: {}.",
+                s.name,
+                s.shots,
+                self.photos.root.display(),
+                s.train
+                    .iter()
+                    .map(|&i| photo_name(&self.photos, i))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
+            None => format!("Tiles of every photo of {}.", self.photos.root.display()),
+        } + &mixed;
+        // Written last: its presence marks the tiles complete.
+        write_data_yaml(
+            &yaml,
+            &[("train", "train.txt"), ("val", "val.txt")],
+            &self.photos.class_names,
+            &comment,
+        )?;
+        Ok(yaml)
+    }
+}
+
+/// The file name of photo `k`.
+fn photo_name(ds: &Dataset, k: usize) -> String {
+    ds.samples[k]
+        .image
+        .file_name()
+        .map_or_else(|| format!("photo {k}"), |s| s.to_string_lossy().to_string())
+}

@@ -1,0 +1,114 @@
+//! The recipe's side of a few-shot study: the `[fewshot]` table of a run config and the
+//! source-domain images trained beside the tiles.
+
+use std::path::PathBuf;
+
+use citrus_data::Dataset;
+use serde::{Deserialize, Serialize};
+
+/// `[fewshot]` of a run config: the recipe's cut and mix, so that the README's command
+/// (`fewshot --config C --data DIR --shots 3`) needs no other flag. A flag given on the
+/// command line replaces the field.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FewShotConfig {
+    /// Tile sides the training photos are cut at (photo pixels).
+    pub sides: Vec<u32>,
+    /// Overlap of the training tiles.
+    pub overlap: f32,
+    /// Keep a box cut by a tile border when this fraction of it is inside.
+    pub min_visible: f32,
+    /// Also train on tiles without fruit.
+    pub keep_empty: bool,
+    /// With a mix: each tile listed this many times.
+    pub tile_repeat: usize,
+    /// Source-domain datasets trained beside the tiles (`[[fewshot.mix]]`).
+    pub mix: Vec<MixSource>,
+}
+
+impl Default for FewShotConfig {
+    fn default() -> Self {
+        Self {
+            sides: vec![1344, 2016, 3024],
+            overlap: 0.5,
+            min_visible: 0.4,
+            keep_empty: false,
+            tile_repeat: 2,
+            mix: Vec::new(),
+        }
+    }
+}
+
+/// One `[[fewshot.mix]]` source.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MixSource {
+    /// Its data.yaml (relative to the working directory: the repository root in the
+    /// README's commands).
+    pub data: PathBuf,
+    /// Its split trained beside the tiles.
+    #[serde(default = "default_mix_split")]
+    pub split: String,
+    /// Images taken, spread evenly over the split (0: all).
+    #[serde(default = "default_mix_images")]
+    pub images: usize,
+    /// When the data.yaml is absent, train without it (said on stderr and in the report)
+    /// instead of failing: for sources a grower's machine may lack.
+    #[serde(default)]
+    pub optional: bool,
+}
+
+fn default_mix_split() -> String {
+    "train".into()
+}
+
+fn default_mix_images() -> usize {
+    300
+}
+
+/// Images of another dataset added to each fold's training list, and how the tiles are
+/// weighted against them.
+#[derive(Debug, Clone)]
+pub struct Mix {
+    /// The source images (with labels beside them in the dataset's layout), absolute paths.
+    pub images: Vec<PathBuf>,
+    /// Each tile is listed this many times, so a few dozen tiles are not drowned by hundreds
+    /// of source images (>= 1).
+    pub tile_repeat: usize,
+    /// How many of `images` each source gave, in order (one entry for a single source).
+    pub per_source: Vec<usize>,
+}
+
+impl Mix {
+    /// `count` images spread evenly over `ds` (every `len/count`-th, so the pick is
+    /// deterministic and covers the whole split); all of them when `count` is 0 or larger.
+    pub fn evenly(ds: &Dataset, count: usize, tile_repeat: usize) -> Self {
+        let n = ds.samples.len();
+        let count = if count == 0 { n } else { count.min(n) };
+        let images: Vec<PathBuf> = (0..count)
+            .map(|i| ds.samples[i * n / count].image.clone())
+            .map(|p| std::path::absolute(&p).unwrap_or(p))
+            .collect();
+        Self {
+            per_source: vec![images.len()],
+            images,
+            tile_repeat: tile_repeat.max(1),
+        }
+    }
+
+    /// Several sources as one mix, their images listed in order; none when `sources` is
+    /// empty. The first source's `tile_repeat` is kept (every source was built with the same).
+    pub fn join(sources: Vec<Mix>) -> Option<Mix> {
+        let tile_repeat = sources.first()?.tile_repeat;
+        let mut out = Mix {
+            images: Vec::new(),
+            tile_repeat,
+            per_source: Vec::new(),
+        };
+        for m in sources {
+            out.per_source.extend(m.per_source);
+            out.images.extend(m.images);
+        }
+        Some(out)
+    }
+}
