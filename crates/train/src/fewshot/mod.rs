@@ -14,7 +14,6 @@
 //! `<work>/k<K>-draw<r>/` (K-shot): its tiles (`tiles/`, a YOLO dataset) and its run (`run/`,
 //! resumable: a finished run is not retrained, an interrupted one resumes).
 
-
 mod recipe;
 mod report;
 
