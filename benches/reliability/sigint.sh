@@ -40,10 +40,13 @@ sys.exit(0 if same_data and parts[0][0] == parts[1][0] else 1)
 PY
 }
 
+# The first run also generates the synthetic dataset; the instants are drawn over a second,
+# warm run's length (what every interrupted run takes), so none falls after the end.
+"$TRAIN" "${ARGS[@]}" --runs "$W/cold" >/dev/null 2>"$W/cold.log"
 t0=$(date +%s.%N)
 "$TRAIN" "${ARGS[@]}" --runs "$W/straight" >/dev/null 2>"$W/straight.log"
 T=$(echo "$(date +%s.%N) - $t0" | bc)
-echo "uninterrupted run: $T s" >&2
+echo "uninterrupted (warm) run: $T s" >&2
 
 echo "instant_s,exit,epochs_saved,resume_exit,same_last,same_best" >"$CSV"
 ok=0
