@@ -303,7 +303,9 @@ fn save_labels_round_trips_through_every_format() {
         );
         assert!(stdout.contains("pre-labels"), "{stdout}");
     };
-    // The detections as predict's own JSON has them, per image name.
+    // The detections as predict's own JSON has them, per image name, less the boxes that
+    // clipping made the same as an earlier one (within citrus_data::prelabels::SAME_BOX_PX;
+    // pre-labels keep the first).
     let predicted = |stem: &str| -> Vec<[f32; 4]> {
         let v: serde_json::Value = serde_json::from_str(
             &std::fs::read_to_string(json.join(format!("{stem}.json"))).unwrap(),
@@ -322,7 +324,13 @@ fn save_labels_round_trips_through_every_format() {
                     .collect();
                 [a[0], a[1], a[2], a[3]]
             })
-            .collect()
+            .fold(Vec::new(), |mut kept: Vec<[f32; 4]>, b| {
+                let near = |k: &[f32; 4]| k.iter().zip(&b).all(|(u, v)| (u - v).abs() < 0.5);
+                if !kept.iter().any(near) {
+                    kept.push(b);
+                }
+                kept
+            })
     };
     let names = Some(vec!["orange".to_string()]);
     let mut total = 0;

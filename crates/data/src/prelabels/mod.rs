@@ -9,7 +9,10 @@
 //! Everything is checked before the first file is written: class ids must have a name, the
 //! names must be distinct and printable, coordinates finite, and the image stems distinct.
 //! Boxes are clipped to the image; a box with nothing left inside it is an error (the
-//! predictor never returns one).
+//! predictor never returns one). A box that clipping makes the same as an earlier one of its
+//! class, every corner within [`SAME_BOX_PX`] (NMS runs before the clip, so two boxes past
+//! the same corner can meet there), is dropped, the earlier (higher-scored) kept: an annotator
+//! has nothing to correct in it, and YOLO readers drop duplicate rows anyway.
 
 pub mod write;
 
@@ -43,6 +46,9 @@ pub struct PreLabel {
     /// names, `score` written where the format has a place for it (COCO, labelme).
     pub boxes: Vec<Detection>,
 }
+
+/// Corners closer than this (pixels) make two boxes of a class one box.
+pub const SAME_BOX_PX: f32 = 0.5;
 
 /// One box as written: class, corners in pixels clipped to the image, score if known.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -144,6 +150,16 @@ pub(crate) fn check_prelabel(p: &PreLabel, names: &[String]) -> Result<Checked, 
                 "box {k}: {:?} has nothing inside the {}x{} image (inverted or wholly outside)",
                 d.bbox, p.width, p.height
             )));
+        }
+        let same = |b: &PxBox| {
+            b.class == d.class
+                && b.xyxy
+                    .iter()
+                    .zip(&c)
+                    .all(|(u, v)| (u - v).abs() < SAME_BOX_PX)
+        };
+        if boxes.iter().any(same) {
+            continue;
         }
         boxes.push(PxBox {
             class: d.class,
@@ -433,6 +449,23 @@ mod tests {
         };
         let c = check_prelabel(&p, &names).unwrap();
         assert_eq!(c.boxes[0].xyxy, [0.0, 10.0, 100.0, 50.0]);
+        // Two boxes past the same corner meet there: one is kept, the first; another class
+        // on the same corners is its own box.
+        let two = vec!["orange".to_string(), "leaf".to_string()];
+        p.boxes = vec![
+            det(0, [90.0, 40.0, 130.0, 60.0]),
+            det(0, [90.0, 40.0, 110.0, 55.0]),
+            det(1, [90.0, 40.0, 120.0, 70.0]),
+        ];
+        let c = check_prelabel(&p, &two).unwrap();
+        let kept: Vec<(usize, [f32; 4])> = c.boxes.iter().map(|b| (b.class, b.xyxy)).collect();
+        assert_eq!(
+            kept,
+            [
+                (0, [90.0, 40.0, 100.0, 50.0]),
+                (1, [90.0, 40.0, 100.0, 50.0])
+            ]
+        );
         for (b, want) in [
             (
                 det(1, [1.0, 1.0, 5.0, 5.0]),
