@@ -442,6 +442,9 @@ impl RunConfig {
             "training needs decode = \"yolov5\" (the loss trains that box parameterization; \
              \"darknet\" is for running imported darknet weights)",
         )?;
+        if let Some(px) = self.fewshot.as_ref().and_then(|f| f.fruit_px) {
+            bounds::float_in("fewshot.fruit_px", f64::from(px), 2.0, 1024.0)?;
+        }
         let stride = self.model.max_stride();
         bounds::rule(
             "train.imgsz",

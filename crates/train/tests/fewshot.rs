@@ -8,7 +8,7 @@ mod common;
 use citrus_data::DataConfig;
 use citrus_data::tile_cut::TileCut;
 use citrus_train::config::RunConfig;
-use citrus_train::fewshot::{FewShot, Mix, Shots};
+use citrus_train::fewshot::{FewShot, FewShotConfig, Mix, Shots};
 
 #[test]
 fn every_photo_is_held_out_once_and_never_trained_on() {
@@ -172,6 +172,39 @@ mosaic = 0.0
         assert_eq!(f.trained_on.len(), f.shots);
     }
     assert!(r.markdown().contains("Learning curve"), "{}", r.markdown());
+    // fruit_px: a run's tiles follow its own photos' median fruit.
+    let hint = fs.run.train.tiling.unwrap();
+    let (cut, same, median) = fs.split_tiling(&[0, 1], &hint);
+    assert_eq!(
+        (cut.sides.clone(), same, median),
+        (fs.cut.sides.clone(), hint, None)
+    );
+    let mut sized = fs.clone();
+    sized.run.fewshot = Some(FewShotConfig {
+        fruit_px: Some(4.0),
+        ..Default::default()
+    });
+    let mut sides: Vec<f64> = [0usize, 1]
+        .iter()
+        .flat_map(|&i| {
+            let s = &photos.samples[i];
+            s.labels.iter().map(move |l| {
+                ((l.w * s.width as f32) as f64 * (l.h * s.height as f32) as f64).sqrt()
+            })
+        })
+        .collect();
+    sides.sort_by(f64::total_cmp);
+    let m = sides[sides.len() / 2];
+    let (cut, h, median) = sized.split_tiling(&[0, 1], &hint);
+    assert!((median.unwrap() - m).abs() < 1e-3 * m, "{median:?} vs {m}");
+    let tile = (((m * 64.0 / 4.0) / 32.0).round() * 32.0).max(64.0);
+    assert_eq!(h.tile as f64, tile);
+    assert_eq!(
+        (h.overlap, h.full_pass, h.scales),
+        (hint.overlap, hint.full_pass, hint.scales)
+    );
+    assert_eq!(*cut.sides.last().unwrap() as f64, tile);
+    assert_eq!(cut.out_size, 64);
     // Draws are a function of (seed, K, draw) alone; K out of 1..photos is refused.
     assert_eq!(shots.draw(3, 2, 0), shots.draw(3, 2, 0));
     for ks in [vec![0], vec![3]] {

@@ -29,6 +29,7 @@ use citrus_data::config::write_data_yaml;
 use citrus_data::tile_cut::{TileCut, cut_tiles};
 use citrus_infer::{PredictConfig, Predictor, TileConfig};
 use citrus_metrics::{EvalConfig, Evaluator};
+use citrus_model::checkpoint::TilingHint;
 use rand::SeedableRng;
 
 use crate::config::RunConfig;
@@ -183,6 +184,7 @@ impl FewShot {
         };
         let tiling = TileConfig::from_hint(&hint);
         tiling.validate()?;
+
         let names = self.photos.class_names.clone();
         let mut pooled = Evaluator::with_config(names.clone(), EvalConfig::default());
         // One pooled evaluator per K, in the order the Ks first appear.
@@ -199,7 +201,7 @@ impl FewShot {
                     per_k.len() - 1
                 }
             };
-            let fold = self.fold(split, &tiling, &mut [&mut pooled, &mut per_k[at].1])?;
+            let fold = self.fold(split, &hint, &mut [&mut pooled, &mut per_k[at].1])?;
             eprintln!(
                 "run {}/{} {} (K = {}, held out {}): mAP50 {:.4}, mAP50-95 {:.4} on {} boxes",
                 i + 1,
@@ -233,16 +235,67 @@ impl FewShot {
         })
     }
 
+    /// The tile sides a run trains on and the tiling its held-out photos are detected with,
+    /// for a run trained on the photos `train`: the config's, or, with `[fewshot] fruit_px`,
+    /// scaled so that the median labelled fruit of those photos (side `sqrt(w h)` in photo
+    /// pixels) is `fruit_px` pixels at the model input: tile = median x imgsz / fruit_px
+    /// (a multiple of 32, at least imgsz), training sides tile/2, 3 tile/4 and tile. The
+    /// tiling goes into the run's checkpoints, so `predict --tile auto` cuts the grower's next
+    /// photos the same way. Returns the cut, the tiling and the median (None without
+    /// `fruit_px` or boxes).
+    pub fn split_tiling(
+        &self,
+        train: &[usize],
+        base: &TilingHint,
+    ) -> (TileCut, TilingHint, Option<f64>) {
+        let imgsz = self.run.train.imgsz as f64;
+        let mut cut = self.cut.clone();
+        cut.out_size = self.run.train.imgsz as u32;
+        let fruit_px = self.run.fewshot.as_ref().and_then(|f| f.fruit_px);
+        let mut sides: Vec<f64> = train
+            .iter()
+            .flat_map(|&i| {
+                let s = &self.photos.samples[i];
+                let (w, h) = (f64::from(s.width), f64::from(s.height));
+                s.labels
+                    .iter()
+                    .map(move |l| (f64::from(l.w) * w * f64::from(l.h) * h).sqrt())
+            })
+            .filter(|v| v.is_finite() && *v > 0.0)
+            .collect();
+        sides.sort_by(f64::total_cmp);
+        let (Some(px), Some(&median)) = (fruit_px, sides.get(sides.len() / 2)) else {
+            return (cut, *base, None);
+        };
+        let max = citrus_core::bounds::MAX_IMGSZ as f64;
+        let round = |v: f64, to: f64| ((v / to).round() * to).clamp(to, max);
+        let tile = round(median * imgsz / f64::from(px), 32.0).max(imgsz);
+        let mut train_sides: Vec<u32> = [0.5, 0.75, 1.0]
+            .iter()
+            .map(|f| round(tile * f, 16.0) as u32)
+            .collect();
+        train_sides.dedup();
+        cut.sides = train_sides;
+        let hint = TilingHint {
+            tile: tile as u32,
+            ..*base
+        };
+        (cut, hint, Some(median))
+    }
+
     /// Cuts the fold's tiles (once), trains or resumes its run, evaluates the held-out photos
     /// into a fold evaluator and into each of `pooled`.
     fn fold(
         &self,
         split: &Split,
-        tiling: &TileConfig,
+        base: &TilingHint,
         pooled: &mut [&mut Evaluator],
     ) -> anyhow::Result<Fold> {
         let dir = self.work.join(&split.name);
-        let yaml = self.tiles(Some(split), &dir)?;
+        let (cut, hint, median_fruit_px) = self.split_tiling(&split.train, base);
+        let tiling = &TileConfig::from_hint(&hint);
+        tiling.validate()?;
+        let yaml = self.tiles(Some(split), &cut, &dir)?;
         // Tiles are listed relative to the folder (maybe repeated), mixed-in images absolute.
         let train_tiles = std::fs::read_to_string(dir.join("tiles/train.txt"))
             .map(|s| {
@@ -251,7 +304,7 @@ impl FewShot {
                 tiles.len()
             })
             .unwrap_or(0);
-        let (last, train_seconds) = self.train_on(&yaml, &dir)?;
+        let (last, train_seconds) = self.train_on(&yaml, &dir, hint)?;
         let cfg = &self.run;
         let device = citrus_model::device::device(self.device.as_deref())?;
         let pc = PredictConfig {
@@ -280,6 +333,9 @@ impl FewShot {
                 .map(|&i| self.photos.samples[i].labels.len())
                 .sum(),
             train_tiles,
+            train_sides: cut.sides.clone(),
+            tiling: *tiling,
+            median_fruit_px,
             weights: last,
             summary: ev.summary(),
             train_seconds,
@@ -290,15 +346,26 @@ impl FewShot {
     /// has no figure of its own: the protocol's pooled figure is its estimate). Returns its
     /// last weights.
     pub fn train_all(&self) -> anyhow::Result<PathBuf> {
+        let Some(base) = self.run.train.tiling else {
+            bail!("the run config has no [train.tiling]: how to cut a photo");
+        };
         let dir = self.work.join("all");
-        let yaml = self.tiles(None, &dir)?;
-        Ok(self.train_on(&yaml, &dir)?.0)
+        let all: Vec<usize> = (0..self.photos.len()).collect();
+        let (cut, hint, _) = self.split_tiling(&all, &base);
+        let yaml = self.tiles(None, &cut, &dir)?;
+        Ok(self.train_on(&yaml, &dir, hint)?.0)
     }
 
-    /// Trains (or resumes, or reuses when finished) the run `<dir>/run` on `yaml`; its last
-    /// weights and the seconds this session trained.
-    fn train_on(&self, yaml: &Path, dir: &Path) -> anyhow::Result<(PathBuf, f64)> {
+    /// Trains (or resumes, or reuses when finished) the run `<dir>/run` on `yaml`, recording
+    /// `tiling` in its checkpoints; its last weights and the seconds this session trained.
+    fn train_on(
+        &self,
+        yaml: &Path,
+        dir: &Path,
+        tiling: TilingHint,
+    ) -> anyhow::Result<(PathBuf, f64)> {
         let mut cfg = self.run.clone();
+        cfg.train.tiling = Some(tiling);
         // The cut and mix are this protocol's, already in the tiles: a run records only
         // what it trains with.
         cfg.fewshot = None;
@@ -326,7 +393,7 @@ impl FewShot {
     /// A training set of tiles of the split's training photos (every photo without a split),
     /// with a data.yaml (train: all tiles; val: the first [`VAL_TILES`]). Cut once; a folder
     /// that has them reuses them.
-    fn tiles(&self, split: Option<&Split>, dir: &Path) -> anyhow::Result<PathBuf> {
+    fn tiles(&self, split: Option<&Split>, cut: &TileCut, dir: &Path) -> anyhow::Result<PathBuf> {
         let out = dir.join("tiles");
         let yaml = out.join("data.yaml");
         if yaml.exists() {
@@ -336,9 +403,7 @@ impl FewShot {
             Some(s) => s.train.clone(),
             None => (0..self.photos.len()).collect(),
         };
-        let mut cut = self.cut.clone();
-        cut.out_size = self.run.train.imgsz as u32;
-        let written = cut_tiles(&self.photos, &others, &cut, &out)
+        let written = cut_tiles(&self.photos, &others, cut, &out)
             .with_context(|| format!("cutting the tiles into {}", out.display()))?;
         if written.is_empty() {
             bail!("{}: the photos gave no tile with a box", out.display());

@@ -24,6 +24,11 @@ pub struct FewShotConfig {
     pub tile_repeat: usize,
     /// Source-domain datasets trained beside the tiles (`[[fewshot.mix]]`).
     pub mix: Vec<MixSource>,
+    /// Size the median labelled fruit should have at the model input, in pixels: each run's
+    /// training tile sides and held-out tiling are derived from its own labelled photos
+    /// ([`super::FewShot::split_tiling`]), replacing `sides` and `[train.tiling] tile`.
+    /// None: the configured sides and tile as they are.
+    pub fruit_px: Option<f32>,
 }
 
 impl Default for FewShotConfig {
@@ -35,6 +40,7 @@ impl Default for FewShotConfig {
             keep_empty: false,
             tile_repeat: 2,
             mix: Vec::new(),
+            fruit_px: None,
         }
     }
 }

@@ -30,6 +30,13 @@ pub struct Fold {
     pub summary: Summary,
     /// Seconds this session trained the fold (0 when it was already done).
     pub train_seconds: f64,
+    /// Tile sides its training photos were cut at (photo pixels).
+    pub train_sides: Vec<u32>,
+    /// How its held-out photos were detected (recorded in its checkpoints).
+    pub tiling: TileConfig,
+    /// With `[fewshot] fruit_px`: the median labelled fruit side of its training photos, in
+    /// photo pixels, that set `train_sides` and `tiling`.
+    pub median_fruit_px: Option<f64>,
 }
 
 /// Mean and spread of one figure over the draws of one K.

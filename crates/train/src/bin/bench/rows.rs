@@ -117,8 +117,7 @@ fn gemm(s: &Setup, via_burn: bool) -> anyhow::Result<Prepared> {
             let mut c = Vec::with_capacity(n * n);
             gemm::matmul(
                 (n, n, n),
-                &mut c.spare_capacity_mut()[..n * n],
-                false,
+                gemm::Dst::Write(&mut c.spare_capacity_mut()[..n * n]),
                 &a,
                 (n, 1),
                 &b,
