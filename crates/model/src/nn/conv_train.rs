@@ -118,6 +118,10 @@ pub fn conv_bn_act(
 pub trait ConvInferOps: Backend {
     /// [`ConvTrainOps::conv2d_train`], then `act((y - mean) / sqrt(var + eps) gamma + beta)`
     /// per output channel (`gamma`, `beta`, `mean`, `var`: `[Cout]`).
+    ///
+    /// # Panics
+    /// As [`ConvTrainOps::conv2d_train`], and where `gamma`, `beta`, `mean` or `var` is not
+    /// `[Cout]`.
     #[allow(clippy::too_many_arguments)]
     fn conv2d_bn_act(
         x: FloatTensor<Self>,
@@ -149,6 +153,15 @@ impl ConvInferOps for Flex {
         padding: usize,
     ) -> FlexTensor {
         let g = Geom::of(&x, &weight, stride, padding);
+        for (what, v) in [
+            ("the bias", &bias),
+            ("BN's gamma", &gamma),
+            ("BN's beta", &beta),
+            ("BN's running mean", &mean),
+            ("BN's running variance", &var),
+        ] {
+            g.check_per_channel(what, v.layout().shape());
+        }
         let [gamma, beta, mean, var] = [&gamma, &beta, &mean, &var].map(values);
         let (scale, shift) = fused::affine(&gamma, &beta, &mean, &var, epsilon);
         let post = |co: usize, v: &mut [f32]| fused::apply_wide(act, v, scale[co], shift[co]);
@@ -168,6 +181,11 @@ impl ConvInferOps for Flex {
 pub trait ConvTrainOps: Backend {
     /// `x: [B, Cin, H, W]` convolved with `weight: [Cout, Cin, k, k]`, stride and padding `p`,
     /// plus `bias: [Cout]`.
+    ///
+    /// # Panics
+    /// Before any work, where the shapes do not make that convolution: ranks, a kernel that is
+    /// not square, the weight's input channels not `x`'s, a bias not `[Cout]`, an empty
+    /// dimension, stride 0, a kernel larger than the padded input, or sizes that overflow.
     fn conv2d_train(
         x: FloatTensor<Self>,
         weight: FloatTensor<Self>,
@@ -186,6 +204,7 @@ impl ConvTrainOps for Flex {
         padding: usize,
     ) -> FlexTensor {
         let g = Geom::of(&x, &weight, stride, padding);
+        g.check_per_channel("the bias", bias.layout().shape());
         let (x, w) = (values(&x), values(&weight));
         forward(
             &g,
@@ -249,6 +268,7 @@ impl<C: CheckpointStrategy> ConvTrainOps for Autodiff<Flex, C> {
             bias.into_primitive(),
         );
         let g = Geom::of(&x, &w, stride, padding);
+        g.check_per_channel("the bias", b.layout().shape());
         let (xs, ws) = (values(&x), values(&w));
         let y = forward(
             &g,
@@ -394,6 +414,124 @@ mod tests {
                 }
             }
         });
+    }
+
+    /// The training op on zero tensors of these shapes (`bias`: its length).
+    fn train_op(
+        device: &Device,
+        x: [usize; 4],
+        w: [usize; 4],
+        bias: usize,
+        (s, p): (usize, usize),
+    ) -> Tensor<4> {
+        let t4 = |shape: [usize; 4]| Tensor::<4>::zeros(shape, device).into_dispatch();
+        let b = Tensor::<1>::zeros([bias], device).into_dispatch();
+        Tensor::from_dispatch(<Dispatch as ConvTrainOps>::conv2d_train(
+            t4(x),
+            t4(w),
+            b,
+            s,
+            p,
+        ))
+    }
+
+    // Shapes that do not make the convolution are refused before any kernel reads them (the
+    // kernels read the weight as Cout x Cin k k with Cin from x and k from one dimension).
+
+    #[test]
+    #[should_panic(expected = "takes 2 input channels, the input [1, 3, 8, 8] has 3")]
+    fn weight_of_other_input_channels_is_refused() {
+        train_op(&Device::flex(), [1, 3, 8, 8], [4, 2, 3, 3], 4, (1, 1));
+    }
+
+    #[test]
+    #[should_panic(expected = "takes 4 input channels, the input [1, 3, 8, 8] has 3")]
+    fn weight_of_other_input_channels_is_refused_under_autodiff() {
+        train_op(
+            &Device::flex().autodiff(),
+            [1, 3, 8, 8],
+            [4, 4, 3, 3],
+            4,
+            (1, 1),
+        );
+    }
+
+    #[test]
+    #[should_panic(expected = "the kernel must be square")]
+    fn non_square_kernel_is_refused() {
+        train_op(&Device::flex(), [1, 3, 8, 8], [4, 3, 3, 1], 4, (1, 1));
+    }
+
+    #[test]
+    #[should_panic(expected = "the bias must be [4] (one value per output channel), got shape [3]")]
+    fn bias_of_other_length_is_refused() {
+        train_op(&Device::flex(), [1, 3, 8, 8], [4, 3, 3, 3], 3, (1, 1));
+    }
+
+    #[test]
+    #[should_panic(expected = "the bias must be [4]")]
+    fn bias_of_other_length_is_refused_under_autodiff() {
+        train_op(
+            &Device::flex().autodiff(),
+            [1, 3, 8, 8],
+            [4, 3, 3, 3],
+            9,
+            (1, 1),
+        );
+    }
+
+    #[test]
+    #[should_panic(expected = "kernel 5 larger than the padded input (2 + 2 x 1)")]
+    fn kernel_larger_than_the_padded_input_is_refused() {
+        train_op(&Device::flex(), [1, 3, 2, 8], [4, 3, 5, 5], 4, (1, 1));
+    }
+
+    #[test]
+    #[should_panic(expected = "the stride must be positive")]
+    fn stride_zero_is_refused() {
+        train_op(&Device::flex(), [1, 3, 8, 8], [4, 3, 3, 3], 4, (0, 1));
+    }
+
+    #[test]
+    #[should_panic(expected = "BN's gamma must be [4]")]
+    fn bn_parameters_of_other_length_are_refused() {
+        let device = Device::flex();
+        let v = |n: usize| Tensor::<1>::ones([n], &device).into_dispatch();
+        let t4 = |shape: [usize; 4]| Tensor::<4>::zeros(shape, &device).into_dispatch();
+        <Dispatch as ConvInferOps>::conv2d_bn_act(
+            t4([1, 3, 8, 8]),
+            t4([4, 3, 3, 3]),
+            v(4),
+            v(2),
+            v(4),
+            v(4),
+            v(4),
+            1e-3,
+            ActKind::Silu,
+            1,
+            1,
+        );
+    }
+
+    #[test]
+    #[should_panic(expected = "takes 2 input channels")]
+    fn fused_inference_refuses_mismatched_weights() {
+        let device = Device::flex();
+        let v = |n: usize| Tensor::<1>::ones([n], &device).into_dispatch();
+        let t4 = |shape: [usize; 4]| Tensor::<4>::zeros(shape, &device).into_dispatch();
+        <Dispatch as ConvInferOps>::conv2d_bn_act(
+            t4([1, 3, 8, 8]),
+            t4([4, 2, 3, 3]),
+            v(4),
+            v(4),
+            v(4),
+            v(4),
+            v(4),
+            1e-3,
+            ActKind::Silu,
+            1,
+            1,
+        );
     }
 
     /// Output and the gradients of input and weight equal burn's conv for the kernels,

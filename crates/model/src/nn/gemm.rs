@@ -30,28 +30,96 @@ const MIN_TILE_ROWS: usize = 32;
 /// Products smaller than this (multiply-adds) run on one thread: forking costs more.
 const MIN_THREADED: usize = 1 << 21;
 
+/// Where [`matmul`] puts its `m x n` result (row-major, rows `n` apart): the variant says
+/// whether the destination is read, so no safe call reads a value that was never written.
+#[derive(Debug)]
+pub enum Dst<'a> {
+    /// Overwritten and never read: a fresh buffer, possibly never written before. Every
+    /// element of the result is written.
+    Write(&'a mut [MaybeUninit<f32>]),
+    /// Written values, overwritten and never read (a reused scratch buffer).
+    Overwrite(&'a mut [f32]),
+    /// Written values the product is added to: `dst = dst + lhs rhs`.
+    Add(&'a mut [f32]),
+}
+
+impl Dst<'_> {
+    /// The destination's first element, its length and whether the product adds to it.
+    fn parts(&mut self) -> (*mut f32, usize, bool) {
+        match self {
+            Dst::Write(v) => (v.as_mut_ptr().cast::<f32>(), v.len(), false),
+            Dst::Overwrite(v) => (v.as_mut_ptr(), v.len(), false),
+            Dst::Add(v) => (v.as_mut_ptr(), v.len(), true),
+        }
+    }
+}
+
+/// The number of elements from an operand's first one to one past the last one a
+/// `rows x cols` operand with strides `(rs, cs)` reaches (0 where it has no elements), computed
+/// with checked arithmetic.
+///
+/// # Panics
+/// Where a stride exceeds `isize::MAX` (the `gemm` crate's strides are `isize`) or the last
+/// index overflows `usize`; `what` names the operand in the message.
+pub(crate) fn extent(what: &str, rows: usize, cols: usize, (rs, cs): (usize, usize)) -> usize {
+    assert!(
+        rs <= isize::MAX as usize && cs <= isize::MAX as usize,
+        "gemm: {what}'s strides ({rs}, {cs}) exceed isize::MAX"
+    );
+    if rows == 0 || cols == 0 {
+        return 0;
+    }
+    (rows - 1)
+        .checked_mul(rs)
+        .and_then(|r| (cols - 1).checked_mul(cs).and_then(|c| r.checked_add(c)))
+        .and_then(|last| last.checked_add(1))
+        .unwrap_or_else(|| {
+            panic!("gemm: {what} ({rows} x {cols}, strides ({rs}, {cs})) overflows usize")
+        })
+}
+
 /// `dst (m x n) = [dst +] lhs (m x k) rhs (k x n)`, row-major `dst`, on `threads` threads
-/// (1: the calling thread alone). `dst` may be unwritten unless `accumulate` (then it is
-/// added to).
-#[allow(clippy::too_many_arguments)]
+/// (1: the calling thread alone). Every element of `dst`'s first `m n` is written; only
+/// [`Dst::Add`] is read (added to).
+///
+/// # Panics
+/// Where an operand's slice is shorter than its sizes and strides reach, `dst` is shorter than
+/// `m n`, or a stride or index overflows (checked in release builds as well).
 pub fn matmul(
     (m, n, k): (usize, usize, usize),
-    dst: &mut [MaybeUninit<f32>],
-    accumulate: bool,
+    mut dst: Dst<'_>,
     lhs: &[f32],
     (lhs_rs, lhs_cs): (usize, usize),
     rhs: &[f32],
     (rhs_rs, rhs_cs): (usize, usize),
     threads: usize,
 ) {
-    assert!(dst.len() >= m * n);
-    assert!(m == 0 || k == 0 || lhs.len() > (m - 1) * lhs_rs + (k - 1) * lhs_cs);
-    assert!(k == 0 || n == 0 || rhs.len() > (k - 1) * rhs_rs + (n - 1) * rhs_cs);
-    // SAFETY: the asserts above keep every element the strides reach inside the slices.
+    let (dst_ptr, dst_len, accumulate) = dst.parts();
+    let want = extent("dst", m, n, (n, 1));
+    assert!(
+        dst_len >= want,
+        "gemm: dst holds {dst_len} values, the {m} x {n} result needs {want}"
+    );
+    let want = extent("lhs", m, k, (lhs_rs, lhs_cs));
+    assert!(
+        lhs.len() >= want,
+        "gemm: lhs holds {} values, {m} x {k} with strides ({lhs_rs}, {lhs_cs}) reaches {want}",
+        lhs.len()
+    );
+    let want = extent("rhs", k, n, (rhs_rs, rhs_cs));
+    assert!(
+        rhs.len() >= want,
+        "gemm: rhs holds {} values, {k} x {n} with strides ({rhs_rs}, {rhs_cs}) reaches {want}",
+        rhs.len()
+    );
+    // SAFETY: the asserts above keep every element the sizes and strides reach inside the
+    // slices, and the strides within isize ([`extent`]); `dst` is borrowed mutably and the
+    // operands shared for the call, so nothing else touches `dst` or writes them; the product
+    // reads `dst` only for [`Dst::Add`], whose values are initialised `f32`s.
     unsafe {
         matmul_raw(
             (m, n, k),
-            dst.as_mut_ptr().cast::<f32>(),
+            dst_ptr,
             n,
             accumulate,
             lhs.as_ptr(),
@@ -63,12 +131,14 @@ pub fn matmul(
     }
 }
 
-/// [`matmul`] on raw pointers, `dst` rows `dst_rs` apart (a band of a wider matrix).
+/// [`matmul`] on raw pointers, `dst` rows `dst_rs` apart (a band of a wider matrix): every
+/// element of the `m x n` block is written, and read (added to) only if `accumulate`.
 ///
 /// # Safety
-/// Every element the sizes and strides reach must be inside its allocation, and nothing else
-/// may access `dst`'s elements meanwhile.
-#[allow(clippy::too_many_arguments)]
+/// Every element the sizes and strides reach (`dst`'s `m x n` block with row stride `dst_rs`,
+/// `lhs` and `rhs` with theirs) must be inside its allocation, and every stride at most
+/// `isize::MAX`; where `accumulate`, every element of `dst`'s block must be initialised.
+/// Nothing else may access `dst`'s elements, nor write those of `lhs` and `rhs`, meanwhile.
 pub unsafe fn matmul_raw(
     (m, n, k): (usize, usize, usize),
     dst: *mut f32,
@@ -90,8 +160,10 @@ pub unsafe fn matmul_raw(
         rhs,
         rhs_strides: (rhs_rs, rhs_cs),
     };
-    if threads <= 1 || m * n * k < MIN_THREADED {
-        // SAFETY: the caller's promise.
+    // Saturating: a product too large to count is threaded (the same choice as without
+    // overflow), and never wraps round to a small one.
+    if threads <= 1 || m.saturating_mul(n).saturating_mul(k) < MIN_THREADED {
+        // SAFETY: the whole product is the tile; the caller's promise covers it.
         return unsafe { p.tile((0, 0), (m, n)) };
     }
     let (rows, cols) = tiles(m, n, threads);
@@ -99,7 +171,8 @@ pub unsafe fn matmul_raw(
     (0..tm * tn).into_par_iter().for_each(|t| {
         // Down a column of tiles first: consecutive tiles read the same columns of rhs.
         let (r0, c0) = ((t % tm) * rows, (t / tm) * cols);
-        // SAFETY: the tiles lie inside the product and do not overlap.
+        // SAFETY: the tiles lie inside the product (r0 < m, c0 < n, clipped at its edges) and
+        // do not overlap, so each job alone touches its tile's elements.
         unsafe { p.tile((r0, c0), (rows.min(m - r0), cols.min(n - c0))) };
     });
 }
@@ -115,7 +188,8 @@ struct Product {
     rhs: *const f32,
     rhs_strides: (usize, usize),
 }
-// SAFETY: the jobs only read lhs and rhs, and each writes a tile of dst no other job touches.
+// SAFETY: the jobs only read lhs and rhs, and each reads and writes a tile of dst no other
+// job touches ([`matmul_raw`]'s callers promise nothing else does meanwhile).
 unsafe impl Send for Product {}
 // SAFETY: as for Send: shared jobs read lhs and rhs only and write disjoint tiles of dst.
 unsafe impl Sync for Product {}
@@ -128,7 +202,9 @@ impl Product {
     unsafe fn tile(&self, (r0, c0): (usize, usize), (rows, cols): (usize, usize)) {
         let ((lrs, lcs), (rrs, rcs)) = (self.lhs_strides, self.rhs_strides);
         // SAFETY: the tile's rows r0.. and columns c0.. lie inside the product, so every
-        // element it reaches is one the whole product reaches ([`matmul_raw`]'s promise).
+        // element it reaches is one the whole product reaches, inside its allocation, and the
+        // strides fit isize ([`matmul_raw`]'s promise); dst is read only when accumulating,
+        // where it is initialised (the same promise).
         unsafe {
             gemm::gemm(
                 rows,
@@ -160,7 +236,7 @@ impl Product {
 /// across down to [`MIN_TILE_COLS`] columns, then (a result too narrow for that) down to
 /// [`MIN_TILE_ROWS`] rows. Cuts fall on multiples of 16, the kernels' register width.
 fn tiles(m: usize, n: usize, threads: usize) -> (usize, usize) {
-    let want = threads * TILES_PER_THREAD;
+    let want = threads.saturating_mul(TILES_PER_THREAD);
     let mut rows = if m <= TILE_ROWS * 3 / 2 { m } else { TILE_ROWS };
     let cols = n
         .div_ceil(want.div_ceil(m.div_ceil(rows)))
@@ -218,11 +294,12 @@ mod tests {
                 let bt: Vec<f32> = (0..n * k).map(|jp| b[(jp % k) * n + jp / k]).collect();
                 for (rhs, strides) in [(&b, (n, 1)), (&bt, (1, k))] {
                     let mut c = c0.clone();
-                    // SAFETY: same layout; every value is written (or accumulated onto).
-                    let dst = unsafe {
-                        &mut *(c.as_mut_slice() as *mut [f32] as *mut [MaybeUninit<f32>])
+                    let dst = if accumulate {
+                        Dst::Add(&mut c)
+                    } else {
+                        Dst::Overwrite(&mut c)
                     };
-                    matmul((m, n, k), dst, accumulate, &a, (k, 1), rhs, strides, 2);
+                    matmul((m, n, k), dst, &a, (k, 1), rhs, strides, 2);
                     for (ij, (&got, &w)) in c.iter().zip(&want).enumerate() {
                         assert!(
                             (got as f64 - w).abs() <= 1e-4 * (1.0 + w.abs()),
@@ -235,6 +312,121 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// A fresh (never written) destination is written whole, on one thread and on the tiles.
+    #[test]
+    fn a_fresh_destination_is_written_whole() {
+        for &(m, n, k) in &[(5, 7, 3), (600, 700, 70)] {
+            let (a, b) = (values(m * k, 4), values(k * n, 5));
+            let want = reference(m, n, k, &a, &b, &vec![0.0; m * n]);
+            for threads in [1, 2] {
+                let mut c: Vec<f32> = Vec::with_capacity(m * n);
+                matmul(
+                    (m, n, k),
+                    Dst::Write(&mut c.spare_capacity_mut()[..m * n]),
+                    &a,
+                    (k, 1),
+                    &b,
+                    (n, 1),
+                    threads,
+                );
+                // SAFETY: matmul wrote all m x n values of the Write destination.
+                unsafe { c.set_len(m * n) };
+                for (&got, &w) in c.iter().zip(&want) {
+                    assert!((got as f64 - w).abs() <= 1e-4 * (1.0 + w.abs()));
+                }
+            }
+        }
+    }
+
+    #[test]
+    #[should_panic(expected = "gemm: dst holds 5 values")]
+    fn a_short_destination_is_refused() {
+        let mut c = vec![0.0; 5];
+        matmul(
+            (2, 3, 1),
+            Dst::Add(&mut c),
+            &[1.0; 2],
+            (1, 1),
+            &[1.0; 3],
+            (3, 1),
+            1,
+        );
+    }
+
+    #[test]
+    #[should_panic(expected = "gemm: lhs holds 5 values")]
+    fn a_short_operand_is_refused() {
+        let mut c = vec![0.0; 6];
+        matmul(
+            (2, 3, 3),
+            Dst::Add(&mut c),
+            &[1.0; 5],
+            (3, 1),
+            &[1.0; 9],
+            (3, 1),
+            1,
+        );
+    }
+
+    #[test]
+    #[should_panic(expected = "gemm: rhs holds 9 values")]
+    fn strides_past_the_operand_are_refused() {
+        let mut c = vec![0.0; 6];
+        // rhs as the transpose of a 3 x 3 matrix with rows 4 apart: reaches 2 + 2 x 4 + 1.
+        matmul(
+            (2, 3, 3),
+            Dst::Overwrite(&mut c),
+            &[1.0; 6],
+            (3, 1),
+            &[1.0; 9],
+            (1, 4),
+            1,
+        );
+    }
+
+    #[test]
+    #[should_panic(expected = "overflows usize")]
+    fn strides_that_overflow_are_refused() {
+        let mut c = vec![0.0; 6];
+        let huge = isize::MAX as usize;
+        // (3 - 1) isize::MAX wraps round to a small index without checked arithmetic.
+        matmul(
+            (2, 3, 3),
+            Dst::Overwrite(&mut c),
+            &[1.0; 6],
+            (3, 1),
+            &[1.0; 9],
+            (huge, 1),
+            1,
+        );
+    }
+
+    #[test]
+    #[should_panic(expected = "exceed isize::MAX")]
+    fn strides_past_isize_are_refused() {
+        let mut c = vec![0.0; 3];
+        // One row of lhs: its row stride reaches nothing, but the gemm crate takes it as isize.
+        matmul(
+            (1, 3, 3),
+            Dst::Overwrite(&mut c),
+            &[1.0; 3],
+            (usize::MAX, 1),
+            &[1.0; 9],
+            (3, 1),
+            1,
+        );
+    }
+
+    #[test]
+    fn extent_counts_the_elements_reached() {
+        assert_eq!(extent("a", 0, 5, (7, 1)), 0);
+        assert_eq!(extent("a", 5, 0, (7, 1)), 0);
+        assert_eq!(extent("a", 1, 1, (usize::MAX >> 1, 0)), 1);
+        assert_eq!(extent("a", 3, 4, (4, 1)), 12);
+        assert_eq!(extent("a", 3, 4, (1, 3)), 12);
+        assert_eq!(extent("a", 3, 4, (5, 1)), 14);
     }
 
     #[test]

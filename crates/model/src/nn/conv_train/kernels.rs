@@ -12,9 +12,11 @@ use std::mem::MaybeUninit;
 use std::ops::Range;
 
 use super::super::fused_train::{assume_init, tensor, uninit};
-use super::super::gemm::{matmul, matmul_raw};
+use super::super::gemm::{Dst, extent, matmul, matmul_raw};
 
-/// Sizes of one convolution.
+/// Sizes of one convolution, checked once by [`Geom::new`] and trusted by the kernels: every
+/// dimension is positive, and every buffer size (so every index into one) the kernels compute
+/// fits `usize`. The fields are private to this module, so no other `Geom` exists.
 #[derive(Debug, Clone, Copy)]
 pub(super) struct Geom {
     b: usize,
@@ -30,22 +32,99 @@ pub(super) struct Geom {
 }
 
 impl Geom {
+    /// [`Geom::new`] of the tensors' shapes.
     pub(super) fn of(x: &FlexTensor, weight: &FlexTensor, s: usize, p: usize) -> Self {
-        let d = x.layout().shape().to_vec();
-        let wd = weight.layout().shape().to_vec();
-        let (h, w, k) = (d[2], d[3], wd[2]);
+        Geom::new(x.layout().shape(), weight.layout().shape(), s, p)
+    }
+
+    /// The geometry of `x: [B, Cin, H, W]` convolved with `weight: [Cout, Cin, k, k]`, stride
+    /// `s` and padding `p` on every side.
+    ///
+    /// # Panics
+    /// Where the shapes do not make that convolution (ranks other than 4, a kernel that is not
+    /// square, the weight's input channels not `x`'s), a dimension is 0, `s` is 0, the kernel
+    /// is larger than the padded input, or a size the kernels use (input, weight, output, the
+    /// im2col matrix in bytes, the padded input) overflows.
+    pub(super) fn new(x: &[usize], weight: &[usize], s: usize, p: usize) -> Self {
+        let &[b, cin, h, w] = x else {
+            panic!("conv2d: the input must be [B, Cin, H, W], got shape {x:?}")
+        };
+        let &[cout, wcin, k, kw] = weight else {
+            panic!("conv2d: the weight must be [Cout, Cin, k, k], got shape {weight:?}")
+        };
+        assert!(
+            k == kw,
+            "conv2d: the kernel must be square, got weight shape {weight:?}"
+        );
+        assert!(
+            wcin == cin,
+            "conv2d: the weight {weight:?} takes {wcin} input channels, the input {x:?} has {cin}"
+        );
+        assert!(
+            x.iter().chain(weight).all(|&d| d > 0),
+            "conv2d: empty input {x:?} or weight {weight:?}"
+        );
+        assert!(s > 0, "conv2d: the stride must be positive");
+        let out = |len: usize| {
+            let padded = p
+                .checked_mul(2)
+                .and_then(|pp| len.checked_add(pp))
+                .filter(|&v| v <= isize::MAX as usize)
+                .unwrap_or_else(|| panic!("conv2d: input side {len} with padding {p} overflows"));
+            assert!(
+                padded >= k,
+                "conv2d: kernel {k} larger than the padded input ({len} + 2 x {p})"
+            );
+            (padded - k) / s + 1
+        };
+        let (ho, wo) = (out(h), out(w));
+        let sizes: [(&str, &[usize]); 4] = [
+            ("the input", &[b, cin, h, w]),
+            ("the weight", &[cout, cin, k, k]),
+            ("the output", &[b, cout, ho, wo]),
+            (
+                "the im2col matrix",
+                &[cin, k, k, ho, wo, std::mem::size_of::<f32>()],
+            ),
+        ];
+        for (what, dims) in sizes {
+            let fits = dims.iter().try_fold(1usize, |a, &d| a.checked_mul(d));
+            assert!(
+                fits.is_some(),
+                "conv2d: {what} ({dims:?}) overflows usize (input {x:?}, weight {weight:?}, \
+                 stride {s}, padding {p})"
+            );
+        }
         Geom {
-            b: d[0],
-            cin: d[1],
+            b,
+            cin,
             h,
             w,
-            cout: wd[0],
+            cout,
             k,
             s,
             p,
-            ho: (h + 2 * p - k) / s + 1,
-            wo: (w + 2 * p - k) / s + 1,
+            ho,
+            wo,
         }
+    }
+
+    /// Checks that `shape` is `[Cout]`: one value per output channel (the bias, BN's
+    /// parameters).
+    ///
+    /// # Panics
+    /// Where it is not, naming `what`.
+    pub(super) fn check_per_channel(&self, what: &str, shape: &[usize]) {
+        assert!(
+            shape == [self.cout],
+            "conv2d: {what} must be [{}] (one value per output channel), got shape {shape:?}",
+            self.cout
+        );
+    }
+
+    /// Values of one input image, `Cin H W`.
+    fn image(&self) -> usize {
+        self.cin * self.h * self.w
     }
 
     /// Rows of the im2col matrix, `Cin k k`.
@@ -263,12 +342,6 @@ mod strided2 {
     }
 }
 
-/// A written buffer as [`matmul`]'s destination.
-fn init(v: &mut [f32]) -> &mut [MaybeUninit<f32>] {
-    // SAFETY: same layout; what is stored through the view is always a written f32.
-    unsafe { &mut *(v as *mut [f32] as *mut [MaybeUninit<f32>]) }
-}
-
 thread_local! {
     /// Each thread's im2col buffer, kept from conv to conv and step to step.
     static SCRATCH: Cell<Vec<f32>> = const { Cell::new(Vec::new()) };
@@ -310,6 +383,10 @@ fn inner_threads(images: usize) -> usize {
 pub(super) type Post<'a> = &'a (dyn Fn(usize, &mut [f32]) + Sync);
 
 /// `y[b] = W im2col(x[b]) + bias`.
+///
+/// # Panics
+/// Where the slices' lengths are not `g`'s (`x`: `B Cin H W`, `w`: `Cout Cin k k`, `bias`:
+/// `Cout`).
 pub(super) fn forward(g: &Geom, x: &[f32], w: &[f32], bias: &[f32]) -> FlexTensor {
     forward_then(g, x, w, bias, None)
 }
@@ -331,50 +408,64 @@ pub(super) fn forward_then(
     bias: &[f32],
     post: Option<Post>,
 ) -> FlexTensor {
+    let (rows, pos) = (g.rows(), g.positions());
+    let image = g.image();
+    // What the product below reads unchecked: W as Cout x rows, each image's Cin H W values,
+    // one bias value per output channel.
+    assert_eq!(x.len(), g.b * image, "conv2d: input values for {g:?}");
+    assert_eq!(w.len(), g.cout * rows, "conv2d: weight values for {g:?}");
+    assert_eq!(bias.len(), g.cout, "conv2d: bias values for {g:?}");
     // A zero bias (every conv before a BN) is not written first: the product alone writes
     // every value, a pass over the output saved.
     let bias = bias.iter().any(|&b| b != 0.0).then_some(bias);
-    let (rows, pos) = (g.rows(), g.positions());
     let for_threads = rayon::current_num_threads().div_ceil(g.b);
     let for_cache = if g.pointwise() {
         1
     } else {
         (rows * pos * std::mem::size_of::<f32>()).div_ceil(BAND_BYTES)
     };
-    let bands = for_threads.max(for_cache).clamp(1, g.ho.max(1));
-    let image = g.cin * g.h * g.w;
+    let bands = for_threads.max(for_cache).clamp(1, g.ho);
     let mut y = uninit(g.b * g.cout * pos);
-    let out = SendPtr(y.as_mut_ptr().cast::<f32>());
+    let out = SendPtr(y.as_mut_ptr());
     (0..g.b * bands).into_par_iter().for_each(|job| {
         let (b, band) = (job / bands, job % bands);
-        let ohs = band * g.ho / bands..(band + 1) * g.ho / bands;
+        let ohs = band_rows(band, bands, g.ho);
         let (p0, n) = (ohs.start * g.wo, ohs.len() * g.wo);
         if n == 0 {
             return;
         }
         let xb = &x[b * image..][..image];
-        // SAFETY: the band's values y[b, co, p0..p0 + n] (every co) lie inside y and are
-        // written by this job alone: bands and images do not overlap.
+        // SAFETY: b < B and p0 + n <= Ho Wo, so the band's values y[b, co, p0..p0 + n]
+        // (every co) lie inside y; they are touched by this job alone: bands and images do
+        // not overlap.
         let yb = unsafe { out.get().add(b * g.cout * pos + p0) };
         for (co, &v) in bias.unwrap_or_default().iter().enumerate() {
-            // SAFETY: as above; the product accumulates onto these bias values.
-            unsafe { std::slice::from_raw_parts_mut(yb.add(co * pos), n) }.fill(v);
+            // SAFETY: co < Cout (bias has Cout values, asserted), so the band's row of channel
+            // co lies inside y and is this job's alone (above); a MaybeUninit view, written
+            // here before the product accumulates onto it.
+            unsafe { std::slice::from_raw_parts_mut(yb.add(co * pos), n) }
+                .fill(MaybeUninit::new(v));
         }
-        // SAFETY: W is cout x rows; col is rows x n (its rows `col_rs` apart) inside its
-        // slice; yb's rows are `pos` apart inside y (above).
-        let product = |col: &[f32], col_rs: usize| unsafe {
-            assert!(col.len() >= (rows - 1) * col_rs + n);
-            matmul_raw(
-                (g.cout, n, rows),
-                yb,
-                pos,
-                bias.is_some(),
-                w.as_ptr(),
-                (rows, 1),
-                col.as_ptr(),
-                (col_rs, 1),
-                1,
-            )
+        let product = |col: &[f32], col_rs: usize| {
+            // The rows x n im2col band, its rows col_rs apart, inside its slice.
+            assert!(col.len() >= extent("im2col", rows, n, (col_rs, 1)));
+            // SAFETY: W is Cout x rows inside w (asserted above), col's band inside col
+            // (asserted just now); yb's Cout x n block, rows Ho Wo apart, is inside y and this
+            // job's alone (above); the strides are lengths of allocations, within isize; the
+            // product reads the block only with a bias, whose values were written just above.
+            unsafe {
+                matmul_raw(
+                    (g.cout, n, rows),
+                    yb.cast::<f32>(),
+                    pos,
+                    bias.is_some(),
+                    w.as_ptr(),
+                    (rows, 1),
+                    col.as_ptr(),
+                    (col_rs, 1),
+                    1,
+                )
+            }
         };
         if g.pointwise() {
             product(&xb[p0..], pos);
@@ -386,29 +477,38 @@ pub(super) fn forward_then(
         }
         if let Some(post) = post {
             for co in 0..g.cout {
-                // SAFETY: the band's row of channel co, written above and this job's alone.
+                // SAFETY: the band's row of channel co: inside y, this job's alone (above),
+                // and every value written by the product.
                 post(co, unsafe {
-                    std::slice::from_raw_parts_mut(yb.add(co * pos), n)
+                    std::slice::from_raw_parts_mut(yb.add(co * pos).cast::<f32>(), n)
                 });
             }
         }
     });
-    // SAFETY: the bands cover every output row of every image, and each band's product
-    // wrote its values (onto its bias values, when there is a bias).
+    // SAFETY: the bands cover every output row of every image ([`band_rows`]), and each
+    // band's product wrote its Cout x n values (onto its bias values, when there is a bias).
     tensor(unsafe { assume_init(y) }, vec![g.b, g.cout, g.ho, g.wo])
 }
 
-/// A pointer the banded jobs share, each writing its own elements.
+/// Output rows `band Ho / bands..(band + 1) Ho / bands` of band `band < bands`: the bands
+/// cover `0..Ho` in order. In u128, so the products never wrap (where they could, a band
+/// would come out empty and its rows unwritten).
+fn band_rows(band: usize, bands: usize, ho: usize) -> Range<usize> {
+    let at = |band: usize| (band as u128 * ho as u128 / bands as u128) as usize;
+    at(band)..at(band + 1)
+}
+
+/// A pointer to the output the banded jobs share, each touching its own elements.
 #[derive(Clone, Copy)]
-struct SendPtr(*mut f32);
-// SAFETY: used only where each job writes elements no other job touches.
+struct SendPtr(*mut MaybeUninit<f32>);
+// SAFETY: used only where each job reads and writes elements no other job touches.
 unsafe impl Send for SendPtr {}
-// SAFETY: as for Send: shared between jobs that write disjoint elements and read none.
+// SAFETY: as for Send: shared between jobs that each read and write only their own elements.
 unsafe impl Sync for SendPtr {}
 
 impl SendPtr {
     /// The pointer (a method, so closures capture the whole `Sync` wrapper).
-    fn get(self) -> *mut f32 {
+    fn get(self) -> *mut MaybeUninit<f32> {
         self.0
     }
 }
@@ -416,6 +516,11 @@ impl SendPtr {
 /// `dbias[co] = sum over images and positions of dy[b, co]`.
 pub(super) fn bias_grad(g: &Geom, dy: &[f32]) -> FlexTensor {
     let pos = g.positions();
+    assert_eq!(
+        dy.len(),
+        g.b * g.cout * pos,
+        "conv2d: output gradient for {g:?}"
+    );
     let db: Vec<f32> = (0..g.cout)
         .into_par_iter()
         .map(|co| {
@@ -435,9 +540,15 @@ pub(super) fn bias_grad(g: &Geom, dy: &[f32]) -> FlexTensor {
 /// `dW = sum_b dy[b] im2col(x[b])ᵀ`: per-thread partial sums, then their total.
 pub(super) fn weight_grad(g: &Geom, x: &[f32], dy: &[f32]) -> FlexTensor {
     let (rows, pos) = (g.rows(), g.positions());
+    assert_eq!(x.len(), g.b * g.image(), "conv2d: input values for {g:?}");
+    assert_eq!(
+        dy.len(),
+        g.b * g.cout * pos,
+        "conv2d: output gradient for {g:?}"
+    );
     let threads = inner_threads(g.b);
     let dw = x
-        .par_chunks(g.cin * g.h * g.w)
+        .par_chunks(g.image())
         .zip(dy.par_chunks(g.cout * pos))
         .fold(
             || vec![0.0f32; g.cout * rows],
@@ -445,8 +556,7 @@ pub(super) fn weight_grad(g: &Geom, x: &[f32], dy: &[f32]) -> FlexTensor {
                 with_col(g, xb, |col| {
                     matmul(
                         (g.cout, rows, pos),
-                        init(&mut dw),
-                        true,
+                        Dst::Add(&mut dw),
                         dyb,
                         (pos, 1),
                         col,
@@ -468,13 +578,19 @@ pub(super) fn weight_grad(g: &Geom, x: &[f32], dy: &[f32]) -> FlexTensor {
 /// `dx[b] = col2im(Wᵀ dy[b])`, images in parallel.
 pub(super) fn input_grad(g: &Geom, w: &[f32], dy: &[f32]) -> FlexTensor {
     let (rows, pos) = (g.rows(), g.positions());
+    // Each image's product writes its whole dx below only if dy has every image's values.
+    assert_eq!(w.len(), g.cout * rows, "conv2d: weight values for {g:?}");
+    assert_eq!(
+        dy.len(),
+        g.b * g.cout * pos,
+        "conv2d: output gradient for {g:?}"
+    );
     let threads = inner_threads(g.b);
-    let n = g.b * g.cin * g.h * g.w;
-    let product = |dst: &mut [MaybeUninit<f32>], dyb: &[f32]| {
+    let n = g.b * g.image();
+    let product = |dst: Dst<'_>, dyb: &[f32]| {
         matmul(
             (rows, pos, g.cout),
             dst,
-            false,
             w,
             (1, rows),
             dyb,
@@ -485,19 +601,21 @@ pub(super) fn input_grad(g: &Geom, w: &[f32], dy: &[f32]) -> FlexTensor {
     if g.pointwise() {
         // dx is the product itself, every value written.
         let mut dx = uninit(n);
-        dx.par_chunks_mut(g.cin * g.h * g.w)
+        dx.par_chunks_mut(g.image())
             .zip(dy.par_chunks(g.cout * pos))
-            .for_each(|(dxb, dyb)| product(dxb, dyb));
-        // SAFETY: each image's product wrote its rows x positions = Cin H W values.
+            .for_each(|(dxb, dyb)| product(Dst::Write(dxb), dyb));
+        // SAFETY: dx and dy hold B images each (dy's length asserted), so every chunk of dx
+        // meets one of dy; each image's product wrote its rows x positions = Cin H W values
+        // (a 1x1 stride-1 conv: rows Cin, positions H W), the whole chunk.
         return tensor(unsafe { assume_init(dx) }, vec![g.b, g.cin, g.h, g.w]);
     }
     // col2im adds overlapping windows (and skips the padding): dx starts at zero.
     let mut dx = vec![0.0f32; n];
-    dx.par_chunks_mut(g.cin * g.h * g.w)
+    dx.par_chunks_mut(g.image())
         .zip(dy.par_chunks(g.cout * pos))
         .for_each(|(dxb, dyb)| {
             with_scratch(rows * pos, |dcol| {
-                product(init(dcol), dyb);
+                product(Dst::Overwrite(dcol), dyb);
                 col2im(g, dcol, dxb);
             })
         });
@@ -507,6 +625,63 @@ pub(super) fn input_grad(g: &Geom, w: &[f32], dy: &[f32]) -> FlexTensor {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    #[should_panic(expected = "the weight must be [Cout, Cin, k, k], got shape [4, 3, 3]")]
+    fn geom_refuses_other_ranks() {
+        Geom::new(&[1, 3, 8, 8], &[4, 3, 3], 1, 1);
+    }
+
+    #[test]
+    #[should_panic(expected = "empty input [0, 3, 8, 8]")]
+    fn geom_refuses_empty_dimensions() {
+        Geom::new(&[0, 3, 8, 8], &[4, 3, 3, 3], 1, 1);
+    }
+
+    #[test]
+    #[should_panic(expected = "the input ([8589934592, 8589934592, 1, 1]) overflows usize")]
+    fn geom_refuses_sizes_that_overflow() {
+        Geom::new(&[1 << 33, 1 << 33, 1, 1], &[1, 1 << 33, 1, 1], 1, 0);
+    }
+
+    #[test]
+    #[should_panic(expected = "with padding 4611686018427387904 overflows")]
+    fn geom_refuses_padding_that_overflows() {
+        Geom::new(&[1, 1, 1, 1], &[1, 1, 1, 1], 1, 1 << 62);
+    }
+
+    #[test]
+    #[should_panic(expected = "the output ([1, 1, 4294967297, 4294967297]) overflows usize")]
+    fn geom_refuses_outputs_that_overflow() {
+        // A 1x1 input padded to 2^32 + 1 on each side: the output's 2^64 positions overflow.
+        Geom::new(&[1, 1, 1, 1], &[1, 1, 1, 1], 1, 1 << 31);
+    }
+
+    #[test]
+    fn geom_of_a_plain_conv() {
+        let g = Geom::new(&[2, 3, 13, 12], &[4, 3, 3, 3], 2, 1);
+        assert_eq!((g.ho, g.wo, g.rows(), g.positions()), (7, 6, 27, 42));
+        g.check_per_channel("bias", &[4]);
+    }
+
+    /// The bands cover every output row in order, as `band Ho / bands` did in usize.
+    #[test]
+    fn bands_cover_the_output_rows() {
+        for ho in 1..40 {
+            for bands in 1..=ho {
+                let mut next = 0;
+                for band in 0..bands {
+                    let r = band_rows(band, bands, ho);
+                    assert_eq!(r, band * ho / bands..(band + 1) * ho / bands);
+                    assert_eq!(r.start, next);
+                    next = r.end;
+                }
+                assert_eq!(next, ho);
+            }
+        }
+        let big = usize::MAX / 2;
+        assert_eq!(band_rows(big - 1, big, big), big - 1..big);
+    }
 
     /// The AVX2 stride-2 paths against the plain loops, at every length around their blocks
     /// of 8 and with source rows a little longer than needed (as im2col passes them).

@@ -39,8 +39,8 @@ macro_rules! silu_or_mish {
 #[inline]
 #[target_feature(enable = "avx2,fma")]
 fn load(v: &[f32], i: usize) -> __m256 {
-    assert!(i + 8 <= v.len());
-    // SAFETY: v[i..i + 8] is inside the slice (asserted).
+    assert!(v.len() >= 8 && i <= v.len() - 8);
+    // SAFETY: v[i..i + 8] is inside the slice (asserted, without an `i + 8` that could wrap).
     unsafe { _mm256_loadu_ps(v.as_ptr().add(i)) }
 }
 
@@ -48,9 +48,21 @@ fn load(v: &[f32], i: usize) -> __m256 {
 #[inline]
 #[target_feature(enable = "avx2,fma")]
 fn store(v: &mut [f32], i: usize, x: __m256) {
-    assert!(i + 8 <= v.len());
-    // SAFETY: v[i..i + 8] is inside the slice (asserted).
+    assert!(v.len() >= 8 && i <= v.len() - 8);
+    // SAFETY: v[i..i + 8] is inside the slice (asserted, without an `i + 8` that could wrap).
     unsafe { _mm256_storeu_ps(v.as_mut_ptr().add(i), x) }
+}
+
+/// Writes 8 values at `v[i..]` of a buffer that may be unwritten: through a raw pointer, with
+/// no `&mut [f32]` over values that are not yet initialised.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn store_uninit(v: &mut [MaybeUninit<f32>], i: usize, x: __m256) {
+    assert!(v.len() >= 8 && i <= v.len() - 8);
+    // SAFETY: v[i..i + 8] is inside the slice (asserted, as in `store`); `MaybeUninit<f32>`
+    // has f32's layout, so the unaligned store writes 8 whole f32 values into its slots and
+    // reads nothing.
+    unsafe { _mm256_storeu_ps(v.as_mut_ptr().add(i).cast::<f32>(), x) }
 }
 
 /// The sum of the 8 lanes, in f64.
@@ -63,8 +75,8 @@ fn lanes_sum(x: __m256) -> f64 {
     a.iter().map(|&v| v as f64).sum()
 }
 
-/// `out = act(x * scale + shift)`; returns how many values were written (0 for another
-/// activation).
+/// `out = act(x * scale + shift)`; returns how many values were written, the leading ones (0
+/// for another activation).
 #[target_feature(enable = "avx2,fma")]
 pub fn act_affine(
     act: ActKind,
@@ -74,13 +86,11 @@ pub fn act_affine(
     shift: f32,
 ) -> usize {
     assert_eq!(x.len(), out.len());
-    // SAFETY: writing f32 values through the view only ever stores initialised values.
-    let out = unsafe { &mut *(out as *mut [MaybeUninit<f32>] as *mut [f32]) };
     let done = x.len() / 8 * 8;
     let (s, t) = (_mm256_set1_ps(scale), _mm256_set1_ps(shift));
     silu_or_mish!(act, 0, |f, _df| {
         for i in (0..done).step_by(8) {
-            store(out, i, f(_mm256_fmadd_ps(load(x, i), s, t)));
+            store_uninit(out, i, f(_mm256_fmadd_ps(load(x, i), s, t)));
         }
         done
     })
