@@ -111,6 +111,9 @@ fn every_model_backward_reaches_every_parameter() {
 /// yolov7 neck once panicked on a channel mismatch.
 #[test]
 fn odd_widths_build_and_run() {
+    // Its inits draw from burn's global generator too: without the lock they interleave with
+    // the seeded backward test's draws and make its init depend on thread timing.
+    let _rng = rng_lock();
     let device = Device::flex();
     for name in ["ca-yolov7-n", "ca-yolov7-mobilenet", "ac-yolo-n"] {
         for width in [0.1, 0.35, 0.45, 0.6] {
