@@ -113,18 +113,19 @@ pub struct TiledRun {
 }
 
 /// Detects the images `indices` of `ds` in tiles merged back into whole images
-/// (`citrus_infer::detect_tiled`) and adds them to `ev`, so several calls (the folds of a
-/// leave-one-out protocol) can pool their images into one evaluation. An image that cannot be
-/// decoded is left out and said; none readable at all is an error.
+/// (`citrus_infer::detect_tiled`) and adds them to every evaluator of `evs` (detected once:
+/// a few-shot fold scores its photos alone and into the pooled evaluations at the same time),
+/// so several calls (the folds of a leave-one-out protocol) can pool their images into one
+/// evaluation. An image that cannot be decoded is left out and said; none readable at all is
+/// an error.
 pub fn validate_tiled(
     p: &mut Predictor,
     ds: &Dataset,
     indices: &[usize],
     t: &TileConfig,
     max_det: usize,
-    ev: &mut Evaluator,
+    evs: &mut [&mut Evaluator],
 ) -> anyhow::Result<TiledRun> {
-    let before = ev.num_images();
     p.reset_timings();
     let (mut decode_ms, mut whole_ms, mut tiles, mut raw, mut skipped) =
         (0.0, 0.0, 0usize, 0usize, 0usize);
@@ -149,7 +150,10 @@ pub fn validate_tiled(
         tiles += r.tiles;
         raw += r.raw.len();
         let dets = &r.detections[..r.detections.len().min(max_det)];
-        ev.add_image(dets, &ground_truth(ds, i));
+        let gt = ground_truth(ds, i);
+        for ev in evs.iter_mut() {
+            ev.add_image(dets, &gt);
+        }
         evaluated.push(i);
         eprintln!(
             "{}/{}: {} tiles, {} boxes merged into {}",
@@ -160,7 +164,7 @@ pub fn validate_tiled(
             r.detections.len()
         );
     }
-    let n = ev.num_images() - before;
+    let n = evaluated.len();
     if n == 0 {
         anyhow::bail!("no image of split `{}` could be read", ds.split);
     }

@@ -223,7 +223,7 @@ fn run_weights(args: &Args, weights: &Path, yaml: &Path) -> Result<()> {
         Some(t) => {
             let mut ev = Evaluator::with_config(ds.class_names.clone(), EvalConfig::default());
             let all: Vec<usize> = (0..ds.len()).collect();
-            let r = validate_tiled(&mut p, &ds, &all, t, args.max_det, &mut ev)?;
+            let r = validate_tiled(&mut p, &ds, &all, t, args.max_det, &mut [&mut ev])?;
             (ev, r.evaluated, r.timings, r.tiling)
         }
     };

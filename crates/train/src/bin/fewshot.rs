@@ -345,16 +345,25 @@ fn write_study_report(
             s.seed
         ),
     };
+    // With fruit_px each run has its own sides and tile (in OUT.json's folds).
+    let (sides, tile) = match fs.run.fewshot.as_ref().and_then(|f| f.fruit_px) {
+        Some(px) => (
+            format!("sized per run so its photos' median fruit is {px} px at the model input"),
+            "of the run's side".to_string(),
+        ),
+        None => (
+            format!("of {:?} px", fs.cut.sides),
+            format!("of {} px", report.tiling.tile),
+        ),
+    };
     let text = format!(
-        "{protocol} on `{}` ({} photos), run config `{}`{}; training tiles of {:?} px; held-out \
-         photos detected in tiles of {} px at {} scale(s) (overlap {}, full pass {}{}), \
+        "{protocol} on `{}` ({} photos), run config `{}`{}; training tiles {sides}; held-out \
+         photos detected in tiles {tile} at {} scale(s) (overlap {}, full pass {}{}), \
          merged.\n\n{}",
         yaml.display(),
         fs.photos.len(),
         a.config.display(),
         recipe,
-        fs.cut.sides,
-        report.tiling.tile,
         report.tiling.scales,
         report.tiling.overlap,
         report.tiling.full_pass,

@@ -313,10 +313,10 @@ impl FewShot {
         };
         let mut p = Predictor::load(&last, pc, device)?;
         let mut ev = Evaluator::with_config(self.photos.class_names.clone(), EvalConfig::default());
-        validate_tiled(&mut p, &self.photos, &split.held, tiling, 300, &mut ev)?;
-        for pool in pooled.iter_mut() {
-            validate_tiled(&mut p, &self.photos, &split.held, tiling, 300, pool)?;
-        }
+        // Detected once, scored into the fold's own evaluation and every pooled one.
+        let mut evs: Vec<&mut Evaluator> = vec![&mut ev];
+        evs.extend(pooled.iter_mut().map(|e| &mut **e));
+        validate_tiled(&mut p, &self.photos, &split.held, tiling, 300, &mut evs)?;
         let names = |ix: &[usize]| -> Vec<String> {
             ix.iter().map(|&i| photo_name(&self.photos, i)).collect()
         };

@@ -167,16 +167,17 @@ impl FewShotReport {
     /// The K-shot tables: the draws, then the curve (mean +- std over draws).
     fn kshot_markdown(&self) -> String {
         let mut s = String::from(
-            "| K | draw | trained on | held-out photos | boxes | P | R | mAP50 | mAP50-95 |\n\
-             | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n",
+            "| K | draw | trained on | tile | held-out photos | boxes | P | R | mAP50 | mAP50-95 |\n\
+             | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n",
         );
         for f in &self.folds {
             let m = &f.summary;
             s += &format!(
-                "| {} | {} | {} | {} | {} | {:.3} | {:.3} | {:.3} | {:.3} |\n",
+                "| {} | {} | {} | {} | {} | {} | {:.3} | {:.3} | {:.3} | {:.3} |\n",
                 f.shots,
                 f.draw,
                 f.trained_on.join(", "),
+                f.tiling.tile,
                 f.held_out.len(),
                 f.boxes,
                 m.precision,
@@ -187,7 +188,7 @@ impl FewShotReport {
         }
         let p = &self.pooled;
         s += &format!(
-            "| **pooled ({} held-out photos)** | | | | {} | {:.3} | {:.3} | **{:.3}** | **{:.3}** |\n",
+            "| **pooled ({} held-out photos)** | | | | | {} | {:.3} | {:.3} | **{:.3}** | **{:.3}** |\n",
             p.images, p.instances, p.precision, p.recall, p.map50, p.map50_95
         );
         s += "\nLearning curve (mean +- sample std over draws; pooled: every held-out photo of \
