@@ -189,7 +189,7 @@ pub struct RunResult {
     pub metrics: BTreeMap<String, f64>,
 }
 
-/// Mean and spread of one figure over a row's seeds.
+/// Mean and spread of one figure over a row's seeds (or a few-shot K's draws).
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Stat {
     /// Mean over seeds.
@@ -203,7 +203,8 @@ pub struct Stat {
 }
 
 impl Stat {
-    fn of(values: &[f64]) -> Self {
+    /// The statistics of `values` (a row's seeds, a few-shot K's draws).
+    pub fn of(values: &[f64]) -> Self {
         let n = values.len().max(1) as f64;
         let mean = values.iter().sum::<f64>() / n;
         let var = match values.len() {

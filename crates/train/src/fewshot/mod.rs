@@ -18,7 +18,7 @@ mod recipe;
 mod report;
 
 pub use recipe::{FewShotConfig, Mix, MixSource};
-pub use report::{CurvePoint, FewShotReport, Fold, Spread};
+pub use report::{CurvePoint, FewShotReport, Fold};
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;

@@ -5,6 +5,8 @@ use std::path::PathBuf;
 
 use citrus_infer::TileConfig;
 use citrus_metrics::Summary;
+
+use crate::ablation::Stat;
 use serde::Serialize;
 
 /// The result of one fold (one run of the protocol).
@@ -39,46 +41,6 @@ pub struct Fold {
     pub median_fruit_px: Option<f64>,
 }
 
-/// Mean and spread of one figure over the draws of one K.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct Spread {
-    /// Mean over the draws.
-    pub mean: f64,
-    /// Sample standard deviation (n - 1), 0 for a single draw.
-    pub std: f64,
-    /// Lowest draw.
-    pub min: f64,
-    /// Highest draw.
-    pub max: f64,
-}
-
-impl Spread {
-    /// The spread of `values` (none: all NaN).
-    pub fn of(values: &[f64]) -> Self {
-        let n = values.len();
-        if n == 0 {
-            return Self {
-                mean: f64::NAN,
-                std: f64::NAN,
-                min: f64::NAN,
-                max: f64::NAN,
-            };
-        }
-        let mean = values.iter().sum::<f64>() / n as f64;
-        let var = if n > 1 {
-            values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1) as f64
-        } else {
-            0.0
-        };
-        Self {
-            mean,
-            std: var.sqrt(),
-            min: values.iter().copied().fold(f64::INFINITY, f64::min),
-            max: values.iter().copied().fold(f64::NEG_INFINITY, f64::max),
-        }
-    }
-}
-
 /// One point of the learning curve: every draw with K labelled photos.
 #[derive(Debug, Clone, Serialize)]
 pub struct CurvePoint {
@@ -87,13 +49,13 @@ pub struct CurvePoint {
     /// Runs (draws) behind this point.
     pub draws: usize,
     /// mAP50 of each draw's held-out photos, over the draws.
-    pub map50: Spread,
+    pub map50: Stat,
     /// mAP50-95, over the draws.
-    pub map50_95: Spread,
+    pub map50_95: Stat,
     /// Precision, over the draws.
-    pub precision: Spread,
+    pub precision: Stat,
     /// Recall, over the draws.
-    pub recall: Spread,
+    pub recall: Stat,
     /// Every held-out photo of every draw of this K in one evaluation.
     pub pooled: Summary,
     /// Mean seconds a draw trained in this session (0 for reused runs).
@@ -123,9 +85,8 @@ pub struct FewShotReport {
 /// The curve point of K from its folds and its pooled summary.
 pub(super) fn curve_point(k: usize, folds: &[Fold], pooled: Summary) -> CurvePoint {
     let of_k: Vec<&Fold> = folds.iter().filter(|f| f.shots == k).collect();
-    let spread = |f: fn(&Summary) -> f64| {
-        Spread::of(&of_k.iter().map(|x| f(&x.summary)).collect::<Vec<_>>())
-    };
+    let spread =
+        |f: fn(&Summary) -> f64| Stat::of(&of_k.iter().map(|x| f(&x.summary)).collect::<Vec<_>>());
     CurvePoint {
         shots: k,
         draws: of_k.len(),
@@ -195,7 +156,7 @@ impl FewShotReport {
               every draw of that K in one evaluation):\n\n\
               | K | draws | mAP50 | mAP50-95 | P | R | pooled mAP50 | pooled mAP50-95 | train s |\n\
               | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n";
-        let pm = |x: &Spread| format!("{:.3} +- {:.3}", x.mean, x.std);
+        let pm = |x: &Stat| format!("{:.3} +- {:.3}", x.mean, x.std);
         for c in &self.curve {
             s += &format!(
                 "| {} | {} | {} | {} | {} | {} | {:.3} | {:.3} | {:.0} |\n",
