@@ -6,8 +6,9 @@ use std::path::PathBuf;
 
 use citrus_core::BoundsError;
 use citrus_core::fs::FsError;
-use citrus_data::imageio::IMAGE_EXTENSIONS;
+use citrus_data::imageio::{DecodeError, IMAGE_EXTENSIONS};
 use citrus_model::checkpoint::{CheckpointError, NAMES_KEY, TILING_KEY};
+use citrus_track::TrackError;
 
 /// Why a prediction, a tiling, a merge setting or a source could not be used.
 #[derive(Debug, thiserror::Error)]
@@ -148,5 +149,56 @@ pub enum InferError {
     EmptyList {
         /// The list file.
         path: PathBuf,
+    },
+    /// Tracker settings out of range.
+    #[error(transparent)]
+    Tracker(#[from] TrackError),
+    /// A tracker config file that is not TOML of [`citrus_track::TrackerConfig`]'s fields.
+    #[error("{}: {source}", path.display())]
+    TrackConfigParse {
+        /// The file.
+        path: PathBuf,
+        /// The TOML error (line, column, the field it does not know).
+        #[source]
+        source: toml::de::Error,
+    },
+    /// A tracker config file with a value out of its range.
+    #[error("{}: {source}", path.display())]
+    TrackConfigValue {
+        /// The file.
+        path: PathBuf,
+        /// The field and its range.
+        #[source]
+        source: TrackError,
+    },
+    /// A frame of a tracked sequence that could not be read (the error names the file): a
+    /// sequence cannot skip a frame.
+    #[error("frame {frame}: {source}")]
+    FrameRead {
+        /// The frame (from 1).
+        frame: u64,
+        /// Why.
+        #[source]
+        source: DecodeError,
+    },
+    /// A frame of a tracked sequence with no pixels.
+    #[error("frame {frame}: {} is an empty image", path.display())]
+    EmptyFrame {
+        /// The frame (from 1).
+        frame: u64,
+        /// Its image file.
+        path: PathBuf,
+    },
+    /// The error of the frame callback of [`crate::track::track_sequence`] (a drawing that
+    /// could not be written, ...).
+    #[error("frame {frame} ({}): {source}", path.display())]
+    FrameCallback {
+        /// The frame (from 1).
+        frame: u64,
+        /// Its image file.
+        path: PathBuf,
+        /// The callback's error.
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
     },
 }

@@ -7,6 +7,8 @@
 //! - [`tiling`] and [`merge`](mod@merge): the AC-YOLO paper's panorama mode (tiles with overlap, boxes
 //!   matched across tiles and merged, with SAHI's postprocesses).
 //! - [`draw`]: boxes and labels on the image; [`sources`]: what `predict` reads.
+//! - [`track`]: an image sequence tracked (`predict --track`): frames detected in order,
+//!   their boxes given to a `citrus_track::Tracker`, MOT rows, summaries and the count.
 //! - [`error`]: [`InferError`], the one error type of all of these.
 //! - `cli` (feature `cli`, default): the panorama-mode flags shared by the binaries, which
 //!   are here too (`predict`, `bench_predict`).
@@ -25,6 +27,7 @@ pub mod merge;
 pub mod predictor;
 pub mod sources;
 pub mod tiling;
+pub mod track;
 
 pub use citrus_core::Detection;
 pub use error::InferError;

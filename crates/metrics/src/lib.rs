@@ -14,6 +14,8 @@
 //! - [`report`]: `metrics.json`, `metrics.txt` and PNG plots; [`plots`]: the plots.
 //! - [`sheet`]: the contact sheet, crops of the confident predictions no label matches and
 //!   of the labels no prediction matches ([`Evaluator::worst`], [`write_contact_sheet`]).
+//! - [`mot`]: tracking metrics on MOT Challenge files: CLEAR MOT as motmetrics, IDF1, HOTA as
+//!   TrackEval ([`mot::evaluate_files`] is `eval --mot-gt`'s job).
 //! - [`MetricsError`]: why a job failed, naming the file.
 //!
 //! Boxes here are plain `[f32; 4]` xyxy in pixels of the original image, so
@@ -29,6 +31,7 @@ pub mod coco_json;
 pub mod confusion;
 mod error;
 pub mod explain;
+pub mod mot;
 pub mod plots;
 pub mod report;
 pub mod sheet;

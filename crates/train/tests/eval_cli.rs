@@ -7,8 +7,15 @@ use citrus_metrics::CocoStats;
 
 /// The pycocotools fixtures live with the metrics crate (crates/metrics/tests/fixtures/coco).
 fn fixture(name: &str) -> PathBuf {
+    fixture_in("coco", name)
+}
+
+/// A fixture of the metrics crate's `tests/fixtures/<kind>` (coco: pycocotools; mot:
+/// motmetrics and TrackEval).
+fn fixture_in(kind: &str, name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../metrics/tests/fixtures/coco")
+        .join("../metrics/tests/fixtures")
+        .join(kind)
         .join(name)
 }
 
@@ -111,4 +118,60 @@ fn coco_mode_errors_name_the_file() {
         String::from_utf8_lossy(&o.stderr)
     );
     assert!(String::from_utf8_lossy(&o.stderr).contains("--coco-dt"));
+}
+
+/// MOT mode: `eval --mot-gt --mot-dt --json` writes the keys with motmetrics' and
+/// TrackEval's values (the metrics crate's committed fixture, reference to 1e-9), and an
+/// output equal to an input is refused.
+#[test]
+fn mot_mode_writes_the_reference_tracking_metrics() {
+    let mot = |name: &str| fixture_in("mot", name);
+    // The crowded fixture scored by the binary, its JSON written to `json`.
+    let eval_crowded = |json: &Path| {
+        Command::new(env!("CARGO_BIN_EXE_eval"))
+            .arg("--mot-gt")
+            .arg(mot("crowded_gt.txt"))
+            .arg("--mot-dt")
+            .arg(mot("crowded_dt.txt"))
+            .arg("--json")
+            .arg(json)
+            .output()
+            .unwrap()
+    };
+    let out = tmp_dir().join("mot/crowded.json");
+    let o = eval_crowded(&out);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(String::from_utf8_lossy(&o.stdout).starts_with("MOTA "));
+    let ours: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    let theirs: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(mot("crowded_expected.json")).unwrap())
+            .unwrap();
+    for key in [
+        "mota",
+        "motp",
+        "idf1",
+        "hota",
+        "id_switches",
+        "num_gt_ids",
+        "num_pred_ids",
+    ] {
+        let (a, b) = (ours[key].as_f64().unwrap(), theirs[key].as_f64().unwrap());
+        assert!((a - b).abs() <= 1e-9, "{key}: {a} vs {b}");
+    }
+    // The output may not be one of the inputs.
+    let o = eval_crowded(&mot("crowded_gt.txt"));
+    assert_eq!(
+        o.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    // --mot-gt without --mot-dt is a usage error.
+    let o = Command::new(env!("CARGO_BIN_EXE_eval"))
+        .arg("--mot-gt")
+        .arg(mot("crowded_gt.txt"))
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
 }

@@ -3,17 +3,18 @@
 //! built-in default training data).
 
 mod draw;
+mod error;
 pub mod render;
 mod stages;
 pub mod v2;
 
+pub use error::SynthError;
 pub use render::{DepthMap, FruitSpec, FruitTruth, Scene, SceneConfig, render_scene};
 
 use crate::config::write_data_yaml;
 use crate::imageio::save_rgb;
 use crate::label::format_labels;
 use crate::rng::derive_seed;
-use anyhow::{Context, Result, bail};
 use citrus_core::camera::Intrinsics;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -90,32 +91,35 @@ pub fn scene_seed(seed: u64, index: usize) -> u64 {
 /// each labelled fruit, class 0), `depth/*.png` (16-bit mm), `truth/*.json` (3D centres and
 /// radii), `train.txt`/`val.txt`/`test.txt` and `data.yaml` (`names: {0: citrus}`).
 /// Scenes render in parallel; the output depends only on the options.
-pub fn write_dataset(out: &Path, opts: &SynthOptions) -> Result<SynthSummary> {
+pub fn write_dataset(out: &Path, opts: &SynthOptions) -> Result<SynthSummary, SynthError> {
     let n = opts.images;
-    opts.scene.validate().context("scene settings")?;
+    opts.scene
+        .validate()
+        .map_err(|source| SynthError::Settings {
+            what: "scene settings",
+            source,
+        })?;
     if n == 0 {
-        bail!("images = 0: a dataset needs at least one image");
+        return Err(SynthError::NoImages);
     }
     if !(0.0..=1.0).contains(&opts.val_fraction)
         || !(0.0..=1.0).contains(&opts.test_fraction)
         || opts.val_fraction + opts.test_fraction > 1.0
     {
-        bail!(
-            "val fraction {} and test fraction {} must be in [0, 1] and sum to at most 1",
-            opts.val_fraction,
-            opts.test_fraction
-        );
+        return Err(SynthError::Fractions {
+            val: opts.val_fraction,
+            test: opts.test_fraction,
+        });
     }
     for d in ["images", "labels", "depth", "truth"] {
-        std::fs::create_dir_all(out.join(d))
-            .with_context(|| format!("cannot create {}", out.join(d).display()))?;
+        std::fs::create_dir_all(out.join(d)).map_err(SynthError::create_dir(out.join(d)))?;
     }
     let n_val = (n as f64 * opts.val_fraction).round() as usize;
     let n_test = ((n as f64 * opts.test_fraction).round() as usize).min(n - n_val);
     let n_train = n - n_val - n_test;
     let counts: Vec<(usize, usize)> = (0..n)
         .into_par_iter()
-        .map(|i| -> Result<(usize, usize)> {
+        .map(|i| -> Result<(usize, usize), SynthError> {
             let name = format!("synth_{i:06}");
             let seed = scene_seed(opts.seed, i);
             let scene = render_scene(&opts.scene, seed);
@@ -128,11 +132,13 @@ pub fn write_dataset(out: &Path, opts: &SynthOptions) -> Result<SynthSummary> {
             scene
                 .depth
                 .save(&depth_path)
-                .with_context(|| format!("cannot write {}", depth_path.display()))?;
+                .map_err(|source| SynthError::Depth {
+                    path: depth_path.clone(),
+                    source,
+                })?;
             let labels = scene.labels();
             let lp = out.join(format!("labels/{name}.txt"));
-            std::fs::write(&lp, format_labels(&labels))
-                .with_context(|| format!("cannot write {}", lp.display()))?;
+            std::fs::write(&lp, format_labels(&labels)).map_err(SynthError::write(lp.clone()))?;
             let truth = TruthFile {
                 image: format!("images/{name}.jpg"),
                 depth: format!("depth/{name}.png"),
@@ -142,10 +148,10 @@ pub fn write_dataset(out: &Path, opts: &SynthOptions) -> Result<SynthSummary> {
             };
             let tp = out.join(format!("truth/{name}.json"));
             std::fs::write(&tp, serde_json::to_string_pretty(&truth)?)
-                .with_context(|| format!("cannot write {}", tp.display()))?;
+                .map_err(SynthError::write(tp.clone()))?;
             Ok((scene.fruits.len(), labels.len()))
         })
-        .collect::<Result<_>>()?;
+        .collect::<Result<_, SynthError>>()?;
     let list = |r: std::ops::Range<usize>| {
         r.map(|i| format!("images/synth_{i:06}.jpg\n"))
             .collect::<String>()
@@ -155,8 +161,7 @@ pub fn write_dataset(out: &Path, opts: &SynthOptions) -> Result<SynthSummary> {
         ("val.txt", n_train..n_train + n_val),
         ("test.txt", n_train + n_val..n),
     ] {
-        std::fs::write(out.join(file), list(r))
-            .with_context(|| format!("cannot write {}", out.join(file).display()))?;
+        std::fs::write(out.join(file), list(r)).map_err(SynthError::write(out.join(file)))?;
     }
     let yaml = out.join("data.yaml");
     let comment = format!(
@@ -248,6 +253,42 @@ mod tests {
                 "{f}"
             );
         }
+        let _ = std::fs::remove_dir_all(&d);
+    }
+
+    #[test]
+    fn refusals_name_the_settings_and_keep_the_cause() {
+        let d = crate::testutil::tmpdir("synth-refused");
+        let mut opts = SynthOptions {
+            images: 0,
+            ..Default::default()
+        };
+        let e = write_dataset(&d, &opts).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "images = 0: a dataset needs at least one image"
+        );
+        opts.images = 1;
+        opts.val_fraction = 0.8;
+        opts.test_fraction = 0.3;
+        let e = write_dataset(&d, &opts).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "val fraction 0.8 and test fraction 0.3 must be in [0, 1] and sum to at most 1"
+        );
+        opts.scene.fruit_count = (5, 2);
+        let e = write_dataset(&d, &opts).unwrap_err();
+        assert_eq!(e.to_string(), "scene settings");
+        let cause = std::error::Error::source(&e).expect("the bound that failed");
+        assert!(cause.is::<citrus_core::BoundsError>(), "{cause}");
+        // A file where a folder must go: the OS error follows the path.
+        std::fs::write(d.join("images"), b"").unwrap();
+        let e = write_dataset(&d, &SynthOptions::default()).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            format!("cannot create {}", d.join("images").display())
+        );
+        assert!(std::error::Error::source(&e).is_some());
         let _ = std::fs::remove_dir_all(&d);
     }
 }

@@ -4,14 +4,23 @@
 //!     predict --weights runs/x/weights/best.safetensors --source photos/ --draw
 //!     predict --weights W --source big.jpg --tile 640 --overlap 0.2 --merge nmm --match ios
 //!     predict --weights W --source photos/ --save-labels prelabels/ --format cvat
+//!     predict --track --source seq/images --weights W --save-dir D [--min-hits 3]
 //!
 //! `--save-labels` writes the boxes as pre-labels an annotation tool imports (YOLO, COCO
 //! with scores, Pascal VOC, labelme, CVAT for images 1.1; `citrus_data::prelabels`), so a
 //! grower corrects boxes instead of drawing every fruit; `dataset convert` and `dataset
 //! check` read them back with the same boxes.
 //!
+//! `--track` takes the images as the frames of one sequence (a folder in file-name order,
+//! a list in its order), tracks the fruit through them (`citrus_track`'s ByteTrack,
+//! `citrus_infer::track`) and writes, instead of one JSON per image, `D/tracks.txt` (MOT
+//! Challenge rows `frame,id,x,y,w,h,score,-1,-1,-1`, pixels, top-left corner and size),
+//! `D/count.json` (`tracks`, `counted`: tracks seen in `--min-hits` frames or more, `frames`,
+//! `min_hits`, ...) and `D/tracks.json` (each track's first and last frame, best box, ...);
+//! with `--draw` each frame with its tracks' ids. A frame that cannot be read stops it.
+//!
 //! Boxes are xyxy in the original image's pixels. An unreadable image is reported and
-//! skipped; the run fails only if no image could be processed.
+//! skipped (but with `--track`); the run fails only if no image could be processed.
 
 use std::collections::HashSet;
 use std::path::{Path, PathBuf};
@@ -22,14 +31,19 @@ use anyhow::{Context, Result, bail};
 use clap::Parser;
 use serde::Serialize;
 
-use citrus_core::cli;
+use citrus_core::fs::{check_output, write_atomic};
+use citrus_core::{Detection, cli};
 use citrus_data::DataConfig;
 use citrus_data::imageio::{open_rgb, save_rgb};
-use citrus_data::prelabels::{LabelFormat, PreLabel, write_prelabels};
+use citrus_data::prelabels::{
+    LabelFormat, PreLabel, check_prelabels_dir, write_prelabels_with_inputs,
+};
 use citrus_infer::cli::TileArgs;
 use citrus_infer::draw::draw_detections;
 use citrus_infer::sources::image_paths;
+use citrus_infer::track::{FrameCallbackError, TrackedFrame, read_tracker_config, track_sequence};
 use citrus_infer::{PredictConfig, Predictor, TileConfig, Timings, detect_tiled};
+use citrus_track::TrackerConfig;
 
 #[derive(Parser, Debug)]
 #[command(
@@ -84,6 +98,19 @@ struct Args {
     /// Format of `--save-labels`: yolo, coco, voc, labelme or cvat.
     #[arg(long, default_value = "yolo", requires = "save_labels")]
     format: LabelFormat,
+    /// Track the fruit through the images as the frames of one sequence (a folder in
+    /// file-name order): `tracks.txt` (MOT rows), `count.json` and `tracks.json` in
+    /// `--save-dir` instead of one JSON per image.
+    #[arg(long, conflicts_with = "save_labels")]
+    track: bool,
+    /// The tracker's settings: a TOML table of the `citrus_track::TrackerConfig` fields it
+    /// changes (default ByteTrack's, ultralytics' bytetrack.yaml).
+    #[arg(long, requires = "track")]
+    track_config: Option<PathBuf>,
+    /// A track counts as one fruit (`counted` in count.json) when seen in at least this
+    /// many frames.
+    #[arg(long, default_value_t = 3, requires = "track")]
+    min_hits: u32,
     #[command(flatten)]
     tiles: TileArgs,
 }
@@ -195,10 +222,36 @@ fn check_save_labels(args: &Args, paths: &[PathBuf]) -> Result<()> {
     Ok(())
 }
 
+/// The drawing of image `path` in `--save-dir`: PNG stays PNG (lossless sources, e.g. the
+/// synthetic orchard), the rest JPEG.
+fn drawn_path(save_dir: &Path, path: &Path, stem: &str) -> PathBuf {
+    let png = path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("png"));
+    save_dir.join(format!("{stem}.{}", if png { "png" } else { "jpg" }))
+}
+
 fn run(args: Args) -> Result<()> {
+    // A bad tracker config is refused before the model is loaded.
+    let track_cfg = match &args.track_config {
+        Some(path) => Some(read_tracker_config(path).map_err(cli::usage)?),
+        None => args.track.then(TrackerConfig::default),
+    };
     let (mut p, tile, imgsz) = load_predictor(&args)?;
     let paths = image_paths(&args.source)?;
+    if let Some(cfg) = track_cfg {
+        return run_track(&args, &mut p, tile, &paths, cfg);
+    }
     check_save_labels(&args, &paths)?;
+    // What the pre-labels read: never written over, and every file they would write checked
+    // against the folder before the model runs (a refusal after detecting wastes the run).
+    let inputs: Vec<&Path> = [Some(args.weights.as_path()), args.data.as_deref()]
+        .into_iter()
+        .flatten()
+        .collect();
+    if let Some(dir) = &args.save_labels {
+        check_prelabels_dir(dir, args.format, &paths, p.names(), &inputs)?;
+    }
     std::fs::create_dir_all(&args.save_dir)
         .with_context(|| format!("cannot create {}", args.save_dir.display()))?;
     let mut used = HashSet::new();
@@ -220,7 +273,7 @@ fn run(args: Args) -> Result<()> {
     if let Some(dir) = &args.save_labels
         && done > 0
     {
-        let files = write_prelabels(dir, args.format, &prelabels, p.names())?;
+        let files = write_prelabels_with_inputs(dir, args.format, &prelabels, p.names(), &inputs)?;
         println!(
             "pre-labels ({}): {} files in {}",
             args.format,
@@ -283,14 +336,7 @@ fn predict_one(
     if args.draw {
         let mut canvas = img.clone();
         draw_detections(&mut canvas, &dets, p.names());
-        // PNG stays PNG (lossless sources, e.g. the synthetic orchard), the rest JPEG.
-        let png = path
-            .extension()
-            .is_some_and(|e| e.eq_ignore_ascii_case("png"));
-        let out = args
-            .save_dir
-            .join(format!("{stem}.{}", if png { "png" } else { "jpg" }));
-        save_rgb(&canvas, &out, 90)?;
+        save_rgb(&canvas, &drawn_path(&args.save_dir, path, &stem), 90)?;
     }
     let out = ImageOut {
         image: path.display().to_string(),
@@ -344,6 +390,95 @@ fn predict_one(
         height: img.height(),
         boxes: dets,
     }))
+}
+
+/// `--track`: the images tracked as one sequence, the three files written (atomically)
+/// once every frame is done.
+fn run_track(
+    args: &Args,
+    p: &mut Predictor,
+    tile: Option<TileConfig>,
+    paths: &[PathBuf],
+    cfg: TrackerConfig,
+) -> Result<()> {
+    std::fs::create_dir_all(&args.save_dir)
+        .with_context(|| format!("cannot create {}", args.save_dir.display()))?;
+    let outs = ["tracks.txt", "count.json", "tracks.json"].map(|n| args.save_dir.join(n));
+    let inputs: Vec<&Path> = paths.iter().map(PathBuf::as_path).collect();
+    for out in &outs {
+        check_output(out, &inputs)?;
+    }
+    let names = p.names().to_vec();
+    let name = |c: usize| names.get(c).cloned().unwrap_or_else(|| format!("class{c}"));
+    let (n, t_run, mut used) = (paths.len(), Instant::now(), HashSet::new());
+    let run = track_sequence(p, tile.as_ref(), paths, cfg.clone(), |f| {
+        println!(
+            "frame {}/{n} {}: {} boxes, {} tracked",
+            f.frame,
+            f.path.display(),
+            f.detections.len(),
+            f.tracks.len()
+        );
+        if args.draw {
+            draw_tracks(&args.save_dir, &names, f, &mut used)?;
+        }
+        Ok(())
+    })?;
+    let counts = run.count_report(args.min_hits);
+    write_atomic(&outs[0], run.mot_text().as_bytes())?;
+    write_atomic(&outs[1], json_text(&counts)?.as_bytes())?;
+    write_atomic(
+        &outs[2],
+        json_text(&run.tracks_report(&cfg, name))?.as_bytes(),
+    )?;
+    println!(
+        "{} frames, {} boxes, {} tracks, {} counted (seen in {}+ frames), {:.2} s; results in {}",
+        run.frames,
+        run.detections,
+        counts.tracks,
+        counts.counted,
+        args.min_hits,
+        t_run.elapsed().as_secs_f64(),
+        args.save_dir.display()
+    );
+    Ok(())
+}
+
+/// Pretty JSON with a final newline (f32 fields as f32: `0.1`, not `0.10000000149011612`).
+fn json_text(v: &impl Serialize) -> serde_json::Result<String> {
+    serde_json::to_string_pretty(v).map(|s| s + "\n")
+}
+
+/// `--track --draw`: frame `f` with its tracks' boxes, each labelled `name #id score` and
+/// coloured by id.
+fn draw_tracks(
+    save_dir: &Path,
+    names: &[String],
+    f: &TrackedFrame<'_>,
+    used: &mut HashSet<String>,
+) -> Result<(), FrameCallbackError> {
+    // `draw_detections` colours a box by `class % 8` (its palette) and labels it
+    // `labels[class]`: track k of the frame takes class `8 k + id % 8`, so its colour
+    // follows its id and its label is its own.
+    const COLOURS: usize = 8;
+    let mut labels = vec![String::new(); f.tracks.len() * COLOURS];
+    let mut boxes = Vec::with_capacity(f.tracks.len());
+    for (k, t) in f.tracks.iter().enumerate() {
+        let class = k * COLOURS + (t.id % COLOURS as u64) as usize;
+        let name = names.get(t.class).map_or("?", String::as_str);
+        labels[class] = format!("{name} #{}", t.id);
+        boxes.push(Detection {
+            bbox: t.bbox,
+            score: t.score,
+            class,
+        });
+    }
+    let mut canvas = f.image.clone();
+    draw_detections(&mut canvas, &boxes, &labels);
+    let out = drawn_path(save_dir, f.path, &unique_stem(f.path, used));
+    check_output(&out, &[f.path])?;
+    save_rgb(&canvas, &out, 90)?;
+    Ok(())
 }
 
 fn main() -> ExitCode {

@@ -15,6 +15,12 @@
 //! which builds without Burn:
 //!
 //!     eval --coco-gt instances_val.json --coco-dt results.json --json metrics.json
+//!
+//! MOT mode scores tracks against ground truth, both MOT Challenge text files
+//! (`frame,id,x,y,w,h,...`): CLEAR MOT and IDF1 as motmetrics computes them (IoU 0.5), HOTA as
+//! TrackEval (citrus-metrics' `mot`, checked against both to 1e-9):
+//!
+//!     eval --mot-gt seq/gt/gt.txt --mot-dt tracks.txt --json mot.json
 
 // The flags' doc comments are clap's help text, where JSON shapes such as `[x,y,w,h]` read
 // as written; rustdoc would take them for links.
@@ -55,9 +61,22 @@ struct Args {
     /// COCO results: a list of {image_id, category_id, bbox [x,y,w,h], score}.
     #[arg(long, value_name = "DT.json", requires = "coco_gt")]
     coco_dt: Option<PathBuf>,
-    /// Write the 12 summary numbers (AP AP50 AP75 APs APm APl AR1 AR10 AR100 ARs ARm ARl) here.
+    /// Write the 12 summary numbers (AP AP50 AP75 APs APm APl AR1 AR10 AR100 ARs ARm ARl) here;
+    /// with `--mot-gt`, the tracking metrics.
     #[arg(long, value_name = "OUT.json")]
     json: Option<PathBuf>,
+    /// MOT Challenge ground truth (`frame,id,x,y,w,h,conf,class,visibility`; conf 0 rows
+    /// ignored).
+    #[arg(
+        long,
+        value_name = "GT.txt",
+        requires = "mot_dt",
+        conflicts_with_all = ["weights", "coco_gt"]
+    )]
+    mot_gt: Option<PathBuf>,
+    /// MOT Challenge tracks (`frame,id,x,y,w,h,score,...`), e.g. `predict --track`'s tracks.txt.
+    #[arg(long, value_name = "TRACKS.txt", requires = "mot_gt")]
+    mot_dt: Option<PathBuf>,
 
     /// Weights to evaluate (SafeTensors written by `train`).
     #[arg(long, requires = "data")]
@@ -107,10 +126,13 @@ fn run(args: Args) -> Result<()> {
     if let (Some(w), Some(d)) = (&args.weights, &args.data) {
         return run_weights(&args, w, d);
     }
+    if let (Some(gt), Some(dt)) = (&args.mot_gt, &args.mot_dt) {
+        return run_mot(gt, dt, args.json.as_deref());
+    }
     let (Some(gt), Some(dt)) = (&args.coco_gt, &args.coco_dt) else {
         return Err(cli::usage(
             "nothing to evaluate: give --weights W --data DATA_YAML [--split test], \
-             or --coco-gt GT.json --coco-dt DT.json",
+             or --coco-gt GT.json --coco-dt DT.json, or --mot-gt GT.txt --mot-dt TRACKS.txt",
         ));
     };
     evaluate_coco_files(
@@ -120,6 +142,40 @@ fn run(args: Args) -> Result<()> {
         &mut std::io::stdout().lock(),
         &mut std::io::stderr().lock(),
     )?;
+    Ok(())
+}
+
+/// MOT mode: the tracking metrics printed, and written to `json` when given (every field of
+/// [`citrus_metrics::mot::MotSummary`]).
+fn run_mot(gt: &Path, dt: &Path, json: Option<&Path>) -> Result<()> {
+    if let Some(out) = json {
+        citrus_core::fs::check_output(out, &[gt, dt]).map_err(cli::usage)?;
+    }
+    let m = citrus_metrics::mot::evaluate_files(gt, dt)?;
+    println!(
+        "MOTA {:.4}  MOTP {:.4}  IDF1 {:.4}  HOTA {:.4} (DetA {:.4}, AssA {:.4})",
+        m.mota, m.motp, m.idf1, m.hota, m.deta, m.assa
+    );
+    println!(
+        "{} frames, {} ground-truth ids, {} predicted ids, {} id switches, {} false positives, \
+         {} misses, {} fragmentations",
+        m.num_frames,
+        m.num_gt_ids,
+        m.num_pred_ids,
+        m.id_switches,
+        m.num_false_positives,
+        m.num_misses,
+        m.num_fragmentations
+    );
+    if let Some(out) = json {
+        if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir)
+                .with_context(|| format!("cannot create {}", dir.display()))?;
+        }
+        let text = serde_json::to_string_pretty(&m)? + "\n";
+        citrus_core::fs::write_atomic(out, text.as_bytes())?;
+        eprintln!("written {}", out.display());
+    }
     Ok(())
 }
 

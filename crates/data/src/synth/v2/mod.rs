@@ -10,6 +10,8 @@
 //! (class 0 `orange`), `truth/*.json` (3D centre in the camera frame, radius, ripeness,
 //! visible fraction and box of every fruit reaching the image), optional `depth/*.png`
 //! (16-bit mm), list files and `data.yaml` (+ `panoramas.yaml` for tiled evaluation).
+//! [`generate_sequence`] writes a camera moving along a row instead: frames, aligned depth,
+//! camera poses and MOT Challenge ground truth with each fruit's identity.
 //! v1 ([`super::write_dataset`]) is untouched.
 
 mod camera;
@@ -18,6 +20,7 @@ mod fruit;
 mod noise;
 mod render;
 mod scene;
+mod sequence;
 mod sky;
 mod write;
 
@@ -27,6 +30,10 @@ mod tests;
 pub use camera::Effects;
 pub use render::{FruitTruthV2, View};
 pub use scene::{Camera, Layout, Sun, Tree, ViewKind};
+pub use sequence::{
+    FramePose, GtRow, MAX_SEQUENCE_FRAMES, SequenceOptions, SequencePoses, SequenceSummary,
+    generate_sequence,
+};
 pub use write::{SynthV2Summary, TruthV2, generate, view_labels};
 
 use crate::rng::rng_for;

@@ -82,7 +82,8 @@ fn options_refuse_out_of_range_values_naming_the_field() {
     let mut o = small();
     o.crop_size = 1000;
     let err = generate(&d.join("x"), &o).unwrap_err();
-    assert!(format!("{err:#}").contains("crop_size"), "{err:#}");
+    let text = crate::error::chain_text(&err);
+    assert!(text.contains("crop_size"), "{text}");
     assert!(!d.join("x").exists());
     let _ = std::fs::remove_dir_all(&d);
 }

@@ -11,7 +11,7 @@ use crate::config::write_data_yaml;
 use crate::imageio::save_rgb;
 use crate::label::{Label, format_labels};
 use crate::rng::{derive_seed, rng_for};
-use anyhow::{Context, Result};
+use crate::synth::SynthError;
 use citrus_core::camera::Intrinsics;
 use image::{ImageBuffer, Luma};
 use rand::Rng;
@@ -156,13 +156,12 @@ fn write_image(
     cam: &Camera,
     scene_seed: u64,
     view: &View,
-) -> Result<(usize, usize)> {
+) -> Result<(usize, usize), SynthError> {
     let img = format!("images/{name}.jpg");
     save_rgb(&view.rgb, &out.join(&img), opts.jpeg_quality)?;
     let labels = view_labels(view, opts.labels.extent);
     let lp = out.join(format!("labels/{name}.txt"));
-    std::fs::write(&lp, format_labels(&labels))
-        .with_context(|| format!("cannot write {}", lp.display()))?;
+    std::fs::write(&lp, format_labels(&labels)).map_err(SynthError::write(lp.clone()))?;
     let depth = if opts.write_depth {
         let rel = format!("depth/{name}.png");
         let mm: Vec<u16> = view
@@ -177,10 +176,14 @@ fn write_image(
             })
             .collect();
         let (w, h) = cam.size();
-        let d: ImageBuffer<Luma<u16>, Vec<u16>> =
-            ImageBuffer::from_raw(w as u32, h as u32, mm).context("depth buffer size")?;
-        d.save(out.join(&rel))
-            .with_context(|| format!("cannot write {}", out.join(&rel).display()))?;
+        let path = out.join(&rel);
+        let d: ImageBuffer<Luma<u16>, Vec<u16>> = ImageBuffer::from_raw(w as u32, h as u32, mm)
+            .ok_or_else(|| SynthError::DepthSize {
+                path: path.clone(),
+                size: [w, h],
+            })?;
+        d.save(&path)
+            .map_err(|source| SynthError::Depth { path, source })?;
         Some(rel)
     } else {
         None
@@ -207,7 +210,7 @@ fn write_image(
     };
     let tp = out.join(format!("truth/{name}.json"));
     std::fs::write(&tp, serde_json::to_string_pretty(&truth)?)
-        .with_context(|| format!("cannot write {}", tp.display()))?;
+        .map_err(SynthError::write(tp.clone()))?;
     Ok((view.fruits.len(), labels.len()))
 }
 
@@ -222,8 +225,11 @@ type Written = (Vec<String>, usize, usize);
 
 /// Writes the dataset of `opts` under `out` (see the module docs for the layout). Scenes
 /// render in parallel, each from a seed of its own, so the output depends only on `opts`.
-pub fn generate(out: &Path, opts: &SynthV2Options) -> Result<SynthV2Summary> {
-    opts.validate().context("synth v2 settings")?;
+pub fn generate(out: &Path, opts: &SynthV2Options) -> Result<SynthV2Summary, SynthError> {
+    opts.validate().map_err(|source| SynthError::Settings {
+        what: "synth v2 settings",
+        source,
+    })?;
     create_dirs(out, opts)?;
     let k = opts.crops_per_scene;
     let crop_scenes = opts.crops.div_ceil(k);
@@ -234,7 +240,7 @@ pub fn generate(out: &Path, opts: &SynthV2Options) -> Result<SynthV2Summary> {
     let done: Vec<Written> = jobs
         .par_iter()
         .map(|job| run_job(out, opts, job))
-        .collect::<Result<_>>()?;
+        .collect::<Result<_, SynthError>>()?;
     let (panos, crops) = done.split_at(opts.panoramas);
     // Splits by scene, so crops of one scene never straddle train and val.
     let units = if crops.is_empty() { panos } else { crops };
@@ -282,21 +288,20 @@ pub fn generate(out: &Path, opts: &SynthV2Options) -> Result<SynthV2Summary> {
 }
 
 /// The folders of the dataset: images, labels, truth and (when written) depth.
-fn create_dirs(out: &Path, opts: &SynthV2Options) -> Result<()> {
+fn create_dirs(out: &Path, opts: &SynthV2Options) -> Result<(), SynthError> {
     let mut dirs = vec!["images", "labels", "truth"];
     if opts.write_depth {
         dirs.push("depth");
     }
     for d in dirs {
-        std::fs::create_dir_all(out.join(d))
-            .with_context(|| format!("cannot create {}", out.join(d).display()))?;
+        std::fs::create_dir_all(out.join(d)).map_err(SynthError::create_dir(out.join(d)))?;
     }
     Ok(())
 }
 
 /// Renders and writes one job: panorama `i` of the whole sensor, or the crops of crop
 /// scene `s` (each crop a window of the scene's sensor, with a seed of its own).
-fn run_job(out: &Path, opts: &SynthV2Options, job: &Job) -> Result<Written> {
+fn run_job(out: &Path, opts: &SynthV2Options, job: &Job) -> Result<Written, SynthError> {
     let (mut names, mut nf, mut nl) = (Vec::new(), 0, 0);
     match *job {
         Job::Panorama(i) => {
@@ -329,7 +334,11 @@ fn run_job(out: &Path, opts: &SynthV2Options, job: &Job) -> Result<Written> {
 
 /// Splits `units` (whole scenes) into train, val and test by the options' fractions and
 /// writes `train.txt`, `val.txt`, `test.txt`; returns the images in each.
-fn write_split_lists(out: &Path, opts: &SynthV2Options, units: &[Written]) -> Result<[usize; 3]> {
+fn write_split_lists(
+    out: &Path,
+    opts: &SynthV2Options,
+    units: &[Written],
+) -> Result<[usize; 3], SynthError> {
     let n = units.len();
     let n_val = (n as f64 * opts.val_fraction).round() as usize;
     let n_test = ((n as f64 * opts.test_fraction).round() as usize).min(n - n_val);
@@ -352,8 +361,7 @@ fn write_split_lists(out: &Path, opts: &SynthV2Options, units: &[Written]) -> Re
     {
         let (text, len) = list(r);
         counts[c] = len;
-        std::fs::write(out.join(file), text)
-            .with_context(|| format!("cannot write {}", out.join(file).display()))?;
+        std::fs::write(out.join(file), text).map_err(SynthError::write(out.join(file)))?;
     }
     Ok(counts)
 }
@@ -365,14 +373,14 @@ fn write_panorama_yaml(
     panos: &[Written],
     names: &[String],
     what: &str,
-) -> Result<PathBuf> {
+) -> Result<PathBuf, SynthError> {
     let text: String = panos
         .iter()
         .flat_map(|u| u.0.iter())
         .map(|s| format!("{s}\n"))
         .collect();
-    std::fs::write(out.join("panoramas.txt"), text)
-        .with_context(|| format!("cannot write {}", out.join("panoramas.txt").display()))?;
+    let list = out.join("panoramas.txt");
+    std::fs::write(&list, text).map_err(SynthError::write(list.clone()))?;
     let p = out.join("panoramas.yaml");
     write_data_yaml(
         &p,
