@@ -517,7 +517,7 @@ mod tests {
         assert_ne!(c, base);
         // Overrides are validated like the file's own values, under their field's name.
         // The whole chain, as the binaries print it.
-        let err = |s: &[&str]| format!("{:#}", anyhow::Error::from(set(s).unwrap_err()));
+        let err = |s: &[&str]| crate::error::chain_text(&set(s).unwrap_err());
         let e = err(&["train.lr0=-1"]);
         assert!(e.contains("train.lr0"), "{e}");
         let e = err(&["loss.assigne=yolov5"]);

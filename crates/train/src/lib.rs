@@ -11,17 +11,23 @@
 //!   (`citrus_infer`), into `citrus_metrics` (its own crate, without Burn: COCOeval-exact
 //!   AP, P/R/F1, confusion matrix, reports and plots).
 //! - [`ablation`]: the papers' ablation tables, every row trained and tested at one budget.
+//! - [`error`]: the trainer's [`Error`] (the few-shot protocol and the ablation tables have
+//!   theirs, [`FewShotError`] and [`AblationError`]); the binaries print them.
 
 #![warn(missing_docs)]
 
 pub mod ablation;
 pub mod config;
+pub mod error;
 pub mod fewshot;
 pub mod loss;
 pub mod optim;
 pub mod trainer;
 pub mod validator;
 
+pub use ablation::AblationError;
 pub use config::{RunConfig, RunConfigError};
+pub use error::Error;
+pub use fewshot::FewShotError;
 pub use trainer::{RunDir, TrainOptions, TrainOutcome, Trainer, train};
 pub use validator::validate;

@@ -16,6 +16,7 @@ use burn::prelude::*;
 use citrus_model::Detector;
 
 use crate::config::{OptimizerKind, RunConfig, Schedule};
+use crate::error::Error;
 
 /// Parameters that take weight decay: conv (and transposed conv) kernels.
 pub const DECAY_PATTERN: &str = r"\.weight$";
@@ -24,10 +25,11 @@ pub const BIAS_PATTERN: &str = r"\.bias$";
 
 /// Builds the optimizer with its two parameter groups. `weight_decay` is already scaled to
 /// the nominal batch (YOLOv5: `wd * batch * accumulate / nbs`).
-pub fn build_optimizer(cfg: &RunConfig) -> anyhow::Result<ModuleOptimizer> {
+pub fn build_optimizer(cfg: &RunConfig) -> Result<ModuleOptimizer, Error> {
     let t = &cfg.train;
     let wd = t.weight_decay * (t.batch * cfg.accumulate()) as f64 / t.nbs as f64;
-    let decay = ParamGroup::from_regex(DECAY_PATTERN).map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let decay =
+        ParamGroup::from_regex(DECAY_PATTERN).map_err(|e| Error::ParamGroup(format!("{e:?}")))?;
     Ok(match t.optimizer {
         OptimizerKind::Sgd => {
             let momentum = MomentumConfig::new()
@@ -141,8 +143,9 @@ pub fn build_scheduler(
     cfg: &RunConfig,
     batches_per_epoch: usize,
     step: usize,
-) -> anyhow::Result<ModuleLrScheduler> {
-    let bias = ParamGroup::from_regex(BIAS_PATTERN).map_err(|e| anyhow::anyhow!("{e:?}"))?;
+) -> Result<ModuleLrScheduler, Error> {
+    let bias =
+        ParamGroup::from_regex(BIAS_PATTERN).map_err(|e| Error::ParamGroup(format!("{e:?}")))?;
     Ok(
         ModuleLrScheduler::new(YoloLr::new(cfg, batches_per_epoch, false, step))
             .with_group(bias, YoloLr::new(cfg, batches_per_epoch, true, step)),

@@ -13,6 +13,8 @@ use citrus_infer::{PredictConfig, Predictor, TileConfig, Timings, detect_tiled, 
 use citrus_metrics::{EvalConfig, Evaluator, GroundTruth, Summary};
 use citrus_model::Detector;
 
+use crate::error::Error;
+
 /// Ground truth of a sample in original-image pixels.
 pub fn ground_truth(ds: &Dataset, index: usize) -> Vec<GroundTruth> {
     let s = &ds.samples[index];
@@ -86,7 +88,7 @@ pub fn write_contact_sheet(
     ev: &Evaluator,
     samples: &[usize],
     ds: &Dataset,
-) -> anyhow::Result<PathBuf> {
+) -> Result<PathBuf, Error> {
     let worst = ev.worst(SHEET_CROPS);
     let path = dir.join("contact_sheet.png");
     let mut load = |i: usize| {
@@ -125,7 +127,7 @@ pub fn validate_tiled(
     t: &TileConfig,
     max_det: usize,
     evs: &mut [&mut Evaluator],
-) -> anyhow::Result<TiledRun> {
+) -> Result<TiledRun, Error> {
     p.reset_timings();
     let (mut decode_ms, mut whole_ms, mut tiles, mut raw, mut skipped) =
         (0.0, 0.0, 0usize, 0usize, 0usize);
@@ -166,7 +168,9 @@ pub fn validate_tiled(
     }
     let n = evaluated.len();
     if n == 0 {
-        anyhow::bail!("no image of split `{}` could be read", ds.split);
+        return Err(Error::NoImageRead {
+            split: ds.split.clone(),
+        });
     }
     let per = |v: f64| v / n as f64;
     let model = p.timings();

@@ -8,7 +8,7 @@ mod common;
 use citrus_data::DataConfig;
 use citrus_data::tile_cut::TileCut;
 use citrus_train::config::RunConfig;
-use citrus_train::fewshot::{FewShot, FewShotConfig, Mix, Shots};
+use citrus_train::fewshot::{FewShot, FewShotConfig, Mix, Shots, Unit};
 
 #[test]
 fn every_photo_is_held_out_once_and_never_trained_on() {
@@ -69,6 +69,7 @@ mosaic = 0.0
         device: None,
         mix: None,
         augment: false,
+        unit: Unit::Image,
     };
     let report = fs.run().unwrap();
     assert_eq!(report.folds.len(), 3);
@@ -205,6 +206,44 @@ mosaic = 0.0
     );
     assert_eq!(*cut.sides.last().unwrap() as f64, tile);
     assert_eq!(cut.out_size, 64);
+    // Crops of one parent photo (`a_0`, `a_1`) are one unit: held out and trained together.
+    let mut crops = fs.clone();
+    crops.unit = Unit::Parent;
+    for (s, name) in crops
+        .photos
+        .samples
+        .iter_mut()
+        .zip(["a_0.jpg", "b_0.jpg", "a_1.jpg"])
+    {
+        s.image = s.image.with_file_name(name);
+    }
+    let units = crops.units();
+    assert_eq!(
+        units,
+        [("a".to_string(), vec![0, 2]), ("b".to_string(), vec![1])]
+    );
+    let loo = crops.splits().unwrap();
+    assert_eq!(loo.len(), 2);
+    assert_eq!(
+        (loo[0].held.clone(), loo[0].train.clone()),
+        (vec![0, 2], vec![1])
+    );
+    assert_eq!(
+        (loo[0].held_units.clone(), loo[0].shots),
+        (vec!["a".to_string()], 1)
+    );
+    let k1 = FewShot {
+        shots: Some(Shots {
+            ks: vec![1],
+            ..shots.clone()
+        }),
+        ..crops.clone()
+    };
+    for s in k1.splits().unwrap() {
+        assert_eq!(s.train.len() + s.held.len(), 3);
+        assert_eq!(s.train_units.len(), 1);
+    }
+
     // Draws are a function of (seed, K, draw) alone; K out of 1..photos is refused.
     assert_eq!(shots.draw(3, 2, 0), shots.draw(3, 2, 0));
     for ks in [vec![0], vec![3]] {

@@ -253,11 +253,11 @@ fn names_and_flags_that_escape_or_do_nothing_are_usage_errors() {
     };
     let cfg: RunConfig = toml::from_str(&good).unwrap();
     let e = citrus_train::trainer::train(cfg, None, &opts).unwrap_err();
-    assert!(e.is::<RunConfigError>(), "{e:#}");
     assert!(
-        e.to_string().starts_with("stop_after: 0 would stop"),
-        "{e:#}"
+        matches!(e, citrus_train::Error::Config(RunConfigError::Value(_))),
+        "{e:?}"
     );
+    assert!(e.to_string().starts_with("stop_after: 0 would stop"), "{e}");
     assert_eq!(entries(&root.join("runs")), 0);
     std::fs::remove_dir_all(&root).unwrap();
 }

@@ -20,7 +20,7 @@ use std::process::ExitCode;
 use citrus_core::{bounds, cli};
 use citrus_model::alloc::CachingAlloc;
 use citrus_train::ablation::{AblationOptions, Table, markdown, run_table};
-use citrus_train::config::{MAX_EPOCHS, RunConfigError};
+use citrus_train::config::MAX_EPOCHS;
 use clap::Parser;
 
 // As in `train`: reuse the training step's large freed blocks (at most 4 GiB cached).
@@ -111,10 +111,9 @@ fn run(a: Args) -> anyhow::Result<()> {
         .map_err(|e| cli::usage(format!("--rows: {e}")))?;
     let report = run_table(&opts).map_err(|e| {
         // A row or base config refused at these settings is the invocation's to fix.
-        if e.chain().any(|c| c.is::<RunConfigError>()) {
-            cli::usage(cli::format_error(&e))
-        } else {
-            e
+        match e.run_config() {
+            Some(_) => cli::usage(cli::format_error(&e.into())),
+            None => anyhow::Error::from(e),
         }
     })?;
     print!("{}", markdown(&report));

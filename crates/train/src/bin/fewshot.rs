@@ -26,8 +26,8 @@ use citrus_core::cli;
 use citrus_data::DataConfig;
 use citrus_data::tile_cut::TileCut;
 use citrus_model::alloc::CachingAlloc;
-use citrus_train::config::{RunConfig, RunConfigError, set_flags};
-use citrus_train::fewshot::{FewShot, FewShotConfig, FewShotReport, Mix, MixSource, Shots};
+use citrus_train::config::{RunConfig, set_flags};
+use citrus_train::fewshot::{FewShot, FewShotConfig, FewShotReport, Mix, MixSource, Shots, Unit};
 use clap::Parser;
 
 // As `train`: reuse the step's large blocks instead of faulting them in again.
@@ -51,6 +51,10 @@ struct Args {
     /// Split of the data.yaml holding the photos.
     #[arg(long, default_value = "test")]
     split: String,
+    /// What one photo is: `image` (each image), or `parent`: images named `<photo>_<N>` are
+    /// crops of one photo (as applebbch81's), drawn, trained and held out together.
+    #[arg(long, default_value = "image", value_parser = parse_unit)]
+    unit: Unit,
     /// K-shot: train on K photos and evaluate on all the others, for each K listed
     /// (comma-separated), instead of leave-one-out.
     #[arg(long, value_delimiter = ',', conflicts_with = "only")]
@@ -167,10 +171,20 @@ fn study(a: &Args) -> anyhow::Result<(FewShot, PathBuf, Vec<UsedSource>)> {
         device: a.device.clone(),
         mix,
         augment: a.augment,
+        unit: a.unit,
     };
     // K outside 1..photos and the like are the user's flags: exit 2 before any work.
-    fs.splits().map_err(|e| cli::usage(format!("{e:#}")))?;
+    fs.splits()
+        .map_err(|e| cli::usage(cli::format_error(&e.into())))?;
     Ok((fs, yaml, used))
+}
+
+fn parse_unit(s: &str) -> Result<Unit, String> {
+    match s {
+        "image" => Ok(Unit::Image),
+        "parent" => Ok(Unit::Parent),
+        _ => Err(format!("`{s}`: one of image, parent")),
+    }
 }
 
 /// A mixed-in source as the study used it.
@@ -257,12 +271,9 @@ fn run(a: Args) -> anyhow::Result<()> {
         );
         return Ok(());
     }
-    let report = fs.run().map_err(|e| {
-        if e.chain().any(|c| c.is::<RunConfigError>()) {
-            cli::usage(cli::format_error(&e))
-        } else {
-            e
-        }
+    let report = fs.run().map_err(|e| match e.run_config() {
+        Some(_) => cli::usage(cli::format_error(&e.into())),
+        None => anyhow::Error::from(e),
     })?;
     write_study_report(&a, &fs, &yaml, &used, &report)
 }
@@ -287,6 +298,7 @@ fn write_study_report(
         "config": a.config.display().to_string(),
         "set": a.sets,
         "data": yaml.display().to_string(),
+        "unit": match fs.unit { Unit::Image => "image", Unit::Parent => "parent" },
         "shots": fs.shots.as_ref().map(|s| &s.ks),
         "repeats": fs.shots.as_ref().map(|s| s.repeats),
         "seed": fs.shots.as_ref().map(|s| s.seed),
@@ -303,6 +315,74 @@ fn write_study_report(
         &json,
         (serde_json::to_string_pretty(&doc)? + "\n").as_bytes(),
     )?;
+    let recipe = recipe_text(a, fs, used);
+    let protocol = match &fs.shots {
+        None => "Leave-one-photo-out".to_string(),
+        Some(s) => format!(
+            "K-shot (K = {}; {} seeded draw(s) per K, seed {}; each draw scored on every photo \
+             it did not train on)",
+            s.ks.iter()
+                .map(|k| k.to_string())
+                .collect::<Vec<_>>()
+                .join(", "),
+            s.repeats,
+            s.seed
+        ),
+    };
+    // With fruit_px each run has its own sides and tile (in OUT.json's folds).
+    let (sides, tile) = match fs.run.fewshot.as_ref().and_then(|f| f.fruit_px) {
+        Some(px) => (
+            format!("sized per run so its photos' median fruit is {px} px at the model input"),
+            "of the run's side".to_string(),
+        ),
+        None => (
+            format!("of {:?} px", fs.cut.sides),
+            format!("of {} px", report.tiling.tile),
+        ),
+    };
+    let photos = match fs.unit {
+        Unit::Image => format!("{} photos", fs.photos.len()),
+        Unit::Parent => format!(
+            "{} photos as {} crops, the crops of one photo drawn and held out together",
+            fs.units().len(),
+            fs.photos.len()
+        ),
+    };
+    let text = format!(
+        "{protocol} on `{}` ({photos}), run config `{}`{}; training tiles {sides}; held-out \
+         photos detected in tiles {tile} at {} scale(s) (overlap {}, full pass {}{}), \
+         merged.\n\n{}",
+        yaml.display(),
+        a.config.display(),
+        recipe,
+        report.tiling.scales,
+        report.tiling.overlap,
+        report.tiling.full_pass,
+        if a.augment {
+            ", each tile also mirrored"
+        } else {
+            ""
+        },
+        report.markdown()
+    );
+    citrus_core::fs::write_atomic(&md, text.as_bytes())?;
+    if fs.shots.is_some() {
+        let png = a.out.with_extension("png");
+        plot_curve(&png, report)?;
+        eprintln!("learning curve: {}", png.display());
+    }
+    print!("{text}");
+    println!(
+        "\n{:.0} s; written {} and {}",
+        report.seconds,
+        json.display(),
+        md.display()
+    );
+    Ok(())
+}
+
+/// The run config's overrides and the mixed-in sources, as the report's sentence names them.
+fn recipe_text(a: &Args, fs: &FewShot, used: &[UsedSource]) -> String {
     let mut recipe = String::new();
     if !a.sets.is_empty() {
         recipe += &format!(" with `{}`", set_flags(&a.sets));
@@ -332,62 +412,7 @@ fn write_study_report(
             u.data.display()
         );
     }
-    let protocol = match &fs.shots {
-        None => "Leave-one-photo-out".to_string(),
-        Some(s) => format!(
-            "K-shot (K = {}; {} seeded draw(s) per K, seed {}; each draw scored on every photo \
-             it did not train on)",
-            s.ks.iter()
-                .map(|k| k.to_string())
-                .collect::<Vec<_>>()
-                .join(", "),
-            s.repeats,
-            s.seed
-        ),
-    };
-    // With fruit_px each run has its own sides and tile (in OUT.json's folds).
-    let (sides, tile) = match fs.run.fewshot.as_ref().and_then(|f| f.fruit_px) {
-        Some(px) => (
-            format!("sized per run so its photos' median fruit is {px} px at the model input"),
-            "of the run's side".to_string(),
-        ),
-        None => (
-            format!("of {:?} px", fs.cut.sides),
-            format!("of {} px", report.tiling.tile),
-        ),
-    };
-    let text = format!(
-        "{protocol} on `{}` ({} photos), run config `{}`{}; training tiles {sides}; held-out \
-         photos detected in tiles {tile} at {} scale(s) (overlap {}, full pass {}{}), \
-         merged.\n\n{}",
-        yaml.display(),
-        fs.photos.len(),
-        a.config.display(),
-        recipe,
-        report.tiling.scales,
-        report.tiling.overlap,
-        report.tiling.full_pass,
-        if a.augment {
-            ", each tile also mirrored"
-        } else {
-            ""
-        },
-        report.markdown()
-    );
-    citrus_core::fs::write_atomic(&md, text.as_bytes())?;
-    if fs.shots.is_some() {
-        let png = a.out.with_extension("png");
-        plot_curve(&png, report)?;
-        eprintln!("learning curve: {}", png.display());
-    }
-    print!("{text}");
-    println!(
-        "\n{:.0} s; written {} and {}",
-        report.seconds,
-        json.display(),
-        md.display()
-    );
-    Ok(())
+    recipe
 }
 
 /// The learning curve as a PNG: mean mAP50, mAP50-95, P and R against K, with thin lines at

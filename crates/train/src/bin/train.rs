@@ -77,17 +77,22 @@ fn main() -> ExitCode {
 }
 
 /// A run's settings being wrong is the user's invocation being wrong: exit 2.
-fn config_errors_are_usage(e: anyhow::Error) -> anyhow::Error {
-    if e.chain().any(|c| c.is::<RunConfigError>()) {
-        cli::usage(cli::format_error(&e))
-    } else {
-        e
+fn config_usage(e: RunConfigError) -> anyhow::Error {
+    cli::usage(cli::format_error(&e.into()))
+}
+
+/// A training error: a refused setting is a usage error (exit 2), anything else a runtime
+/// error (exit 1).
+fn train_error(e: citrus_train::Error) -> anyhow::Error {
+    match e.run_config() {
+        Some(_) => cli::usage(cli::format_error(&e.into())),
+        None => e.into(),
     }
 }
 
 /// The config with the command line's overrides, each checked under its flag's name.
 fn config(a: &Args) -> anyhow::Result<RunConfig> {
-    let mut cfg = RunConfig::from_file_with(&a.config, &a.sets)?;
+    let mut cfg = RunConfig::from_file_with(&a.config, &a.sets).map_err(config_usage)?;
     if let Some(e) = a.epochs {
         bounds::in_range("--epochs", e as u64, 1, MAX_EPOCHS).map_err(cli::usage)?;
         cfg.train.epochs = e;
@@ -105,7 +110,7 @@ fn config(a: &Args) -> anyhow::Result<RunConfig> {
         .map_err(cli::usage)?;
         cfg.train.data = d.clone();
     }
-    cfg.validate()?;
+    cfg.validate().map_err(config_usage)?;
     Ok(cfg)
 }
 
@@ -124,13 +129,12 @@ fn run(a: Args) -> anyhow::Result<()> {
                     dir.join("config.toml").display()
                 );
             }
-            let cfg = RunConfig::from_file(dir.join("config.toml"))
-                .map_err(|e| config_errors_are_usage(e.into()))?;
-            trainer::train(cfg, Some(dir), &opts).map_err(config_errors_are_usage)?
+            let cfg = RunConfig::from_file(dir.join("config.toml")).map_err(config_usage)?;
+            trainer::train(cfg, Some(dir), &opts).map_err(train_error)?
         }
         None => {
-            let cfg = config(&a).map_err(config_errors_are_usage)?;
-            trainer::train(cfg, None, &opts).map_err(config_errors_are_usage)?
+            let cfg = config(&a)?;
+            trainer::train(cfg, None, &opts).map_err(train_error)?
         }
     };
     let m = &outcome.final_metrics;

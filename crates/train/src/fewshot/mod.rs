@@ -14,16 +14,17 @@
 //! `<work>/k<K>-draw<r>/` (K-shot): its tiles (`tiles/`, a YOLO dataset) and its run (`run/`,
 //! resumable: a finished run is not retrained, an interrupted one resumes).
 
+mod error;
 mod recipe;
 mod report;
 
+pub use error::FewShotError;
 pub use recipe::{FewShotConfig, Mix, MixSource};
 pub use report::{CurvePoint, FewShotReport, Fold};
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use anyhow::{Context, bail};
 use citrus_data::Dataset;
 use citrus_data::config::write_data_yaml;
 use citrus_data::tile_cut::{TileCut, cut_tiles};
@@ -67,6 +68,34 @@ pub struct FewShot {
     /// Detect the held-out photo's tiles mirrored too (test-time augmentation); finished folds
     /// are only re-evaluated.
     pub augment: bool,
+    /// What one drawn photo is: an image, or every crop of one parent photo.
+    pub unit: Unit,
+}
+
+/// What the protocol draws, trains on and holds out as one "photo".
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Unit {
+    /// Each image is a photo.
+    #[default]
+    Image,
+    /// Images named `<parent>_<N>` (crops cut from one photo, as applebbch81's are) are one
+    /// photo: drawn, trained and held out together, so that no crop of a held-out photo, which
+    /// overlaps its neighbours, is ever trained on.
+    Parent,
+}
+
+/// The parent photo of a crop named `<parent>_<N>.<ext>` (`N` digits): `<parent>`; a name
+/// without such a suffix is its own parent (its stem).
+pub fn parent_stem(name: &str) -> &str {
+    let stem = name.rsplit_once('.').map_or(name, |(s, _)| s);
+    match stem.rsplit_once('_') {
+        Some((parent, n))
+            if !parent.is_empty() && !n.is_empty() && n.bytes().all(|b| b.is_ascii_digit()) =>
+        {
+            parent
+        }
+        _ => stem,
+    }
 }
 
 /// The K-shot protocol: for each K of `ks`, `repeats` draws of K distinct photos (seeded:
@@ -100,10 +129,14 @@ impl Shots {
 pub struct Split {
     /// Folder name under `work` (`fold-3`, `k2-draw0`).
     pub name: String,
-    /// Photos trained on (indices into `photos`).
+    /// Images trained on (indices into `photos`: every image of the drawn units).
     pub train: Vec<usize>,
-    /// Photos evaluated (every other one for K-shot; one for leave-one-out).
+    /// Images evaluated (every other one for K-shot; one unit's for leave-one-out).
     pub held: Vec<usize>,
+    /// The units trained on, by name (K of them).
+    pub train_units: Vec<String>,
+    /// The units evaluated, by name.
+    pub held_units: Vec<String>,
     /// Photos trained on, as the curve counts them (K).
     pub shots: usize,
     /// Draw number within its K (leave-one-out: the held-out photo's index).
@@ -111,16 +144,56 @@ pub struct Split {
 }
 
 impl FewShot {
-    /// The runs of the protocol, in order: checked against the photo count.
-    pub fn splits(&self) -> anyhow::Result<Vec<Split>> {
-        let n = self.photos.len();
-        if n < 2 {
-            bail!(
-                "a few-shot protocol needs at least 2 photos (one to train, one to score), {} \
-                 has {n}",
-                self.photos.root.display()
-            );
+    /// The units the protocol draws ([`Unit`]): each one's name and images (indices into
+    /// `photos`, in order), in the order their first image appears.
+    pub fn units(&self) -> Vec<(String, Vec<usize>)> {
+        let names = (0..self.photos.len()).map(|i| (i, photo_name(&self.photos, i)));
+        if self.unit == Unit::Image {
+            return names.map(|(i, name)| (name, vec![i])).collect();
         }
+        let mut units: Vec<(String, Vec<usize>)> = Vec::new();
+        for (i, name) in names {
+            let parent = parent_stem(&name);
+            match units.iter_mut().find(|(k, _)| k == parent) {
+                Some((_, ix)) => ix.push(i),
+                None => units.push((parent.to_string(), vec![i])),
+            }
+        }
+        units
+    }
+
+    /// The runs of the protocol, in order: checked against the photo (unit) count.
+    pub fn splits(&self) -> Result<Vec<Split>, FewShotError> {
+        let units = self.units();
+        let n = units.len();
+        if n < 2 {
+            return Err(FewShotError::TooFewPhotos {
+                root: self.photos.root.clone(),
+                n,
+            });
+        }
+        // A split of units as images and names.
+        let split = |name: String, train: &[usize], shots: usize, draw: usize| {
+            let (mut t, mut h, mut tn, mut hn) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+            for (u, (unit, ix)) in units.iter().enumerate() {
+                if train.contains(&u) {
+                    t.extend_from_slice(ix);
+                    tn.push(unit.clone());
+                } else {
+                    h.extend_from_slice(ix);
+                    hn.push(unit.clone());
+                }
+            }
+            Split {
+                name,
+                train: t,
+                held: h,
+                train_units: tn,
+                held_units: hn,
+                shots,
+                draw,
+            }
+        };
         let Some(shots) = &self.shots else {
             let held: Vec<usize> = if self.only.is_empty() {
                 (0..n).collect()
@@ -128,47 +201,29 @@ impl FewShot {
                 self.only.clone()
             };
             if let Some(&bad) = held.iter().find(|&&k| k >= n) {
-                bail!(
-                    "photo {bad} held out, but there are only {n} (0..{})",
-                    n - 1
-                );
+                return Err(FewShotError::NoSuchPhoto { photo: bad, n });
             }
             return Ok(held
                 .into_iter()
-                .map(|k| Split {
-                    name: format!("fold-{k}"),
-                    train: (0..n).filter(|&i| i != k).collect(),
-                    held: vec![k],
-                    shots: n - 1,
-                    draw: k,
+                .map(|k| {
+                    let train: Vec<usize> = (0..n).filter(|&i| i != k).collect();
+                    split(format!("fold-{k}"), &train, n - 1, k)
                 })
                 .collect());
         };
         if shots.repeats == 0 {
-            bail!("--repeats 0: at least one draw per K");
+            return Err(FewShotError::NoDraws);
         }
         if shots.ks.is_empty() {
-            bail!("--shots lists no K");
+            return Err(FewShotError::NoShots);
         }
         let mut out = Vec::new();
         for &k in &shots.ks {
             if k == 0 || k >= n {
-                bail!(
-                    "--shots {k}: with {n} photos, K must be 1..{} (one photo at least is \
-                     held out)",
-                    n - 1
-                );
+                return Err(FewShotError::BadK { k, n });
             }
             for r in 0..shots.repeats {
-                let train = shots.draw(n, k, r);
-                let held = (0..n).filter(|i| !train.contains(i)).collect();
-                out.push(Split {
-                    name: format!("k{k}-draw{r}"),
-                    train,
-                    held,
-                    shots: k,
-                    draw: r,
-                });
+                out.push(split(format!("k{k}-draw{r}"), &shots.draw(n, k, r), k, r));
             }
         }
         Ok(out)
@@ -176,11 +231,11 @@ impl FewShot {
 
     /// Runs (or resumes) every fold and evaluates it; the pooled evaluation and the
     /// learning curve at the end.
-    pub fn run(&self) -> anyhow::Result<FewShotReport> {
+    pub fn run(&self) -> Result<FewShotReport, FewShotError> {
         let t0 = Instant::now();
         let splits = self.splits()?;
         let Some(hint) = self.run.train.tiling else {
-            bail!("the run config has no [train.tiling]: how to cut a held-out photo");
+            return Err(FewShotError::NoTiling);
         };
         let tiling = TileConfig::from_hint(&hint);
         tiling.validate()?;
@@ -290,7 +345,7 @@ impl FewShot {
         split: &Split,
         base: &TilingHint,
         pooled: &mut [&mut Evaluator],
-    ) -> anyhow::Result<Fold> {
+    ) -> Result<Fold, FewShotError> {
         let dir = self.work.join(&split.name);
         let (cut, hint, median_fruit_px) = self.split_tiling(&split.train, base);
         let tiling = &TileConfig::from_hint(&hint);
@@ -317,16 +372,12 @@ impl FewShot {
         let mut evs: Vec<&mut Evaluator> = vec![&mut ev];
         evs.extend(pooled.iter_mut().map(|e| &mut **e));
         validate_tiled(&mut p, &self.photos, &split.held, tiling, 300, &mut evs)?;
-        let names = |ix: &[usize]| -> Vec<String> {
-            ix.iter().map(|&i| photo_name(&self.photos, i)).collect()
-        };
-        let held_out = names(&split.held);
         Ok(Fold {
-            photo: held_out.join(", "),
+            photo: split.held_units.join(", "),
             shots: split.shots,
             draw: split.draw,
-            trained_on: names(&split.train),
-            held_out,
+            trained_on: split.train_units.clone(),
+            held_out: split.held_units.clone(),
             boxes: split
                 .held
                 .iter()
@@ -345,9 +396,9 @@ impl FewShot {
     /// The release run: the same training on tiles of every photo (nothing held out, so it
     /// has no figure of its own: the protocol's pooled figure is its estimate). Returns its
     /// last weights.
-    pub fn train_all(&self) -> anyhow::Result<PathBuf> {
+    pub fn train_all(&self) -> Result<PathBuf, FewShotError> {
         let Some(base) = self.run.train.tiling else {
-            bail!("the run config has no [train.tiling]: how to cut a photo");
+            return Err(FewShotError::NoReleaseTiling);
         };
         let dir = self.work.join("all");
         let all: Vec<usize> = (0..self.photos.len()).collect();
@@ -363,7 +414,7 @@ impl FewShot {
         yaml: &Path,
         dir: &Path,
         tiling: TilingHint,
-    ) -> anyhow::Result<(PathBuf, f64)> {
+    ) -> Result<(PathBuf, f64), FewShotError> {
         let mut cfg = self.run.clone();
         cfg.train.tiling = Some(tiling);
         // The cut and mix are this protocol's, already in the tiles: a run records only
@@ -393,7 +444,12 @@ impl FewShot {
     /// A training set of tiles of the split's training photos (every photo without a split),
     /// with a data.yaml (train: all tiles; val: the first [`VAL_TILES`]). Cut once; a folder
     /// that has them reuses them.
-    fn tiles(&self, split: Option<&Split>, cut: &TileCut, dir: &Path) -> anyhow::Result<PathBuf> {
+    fn tiles(
+        &self,
+        split: Option<&Split>,
+        cut: &TileCut,
+        dir: &Path,
+    ) -> Result<PathBuf, FewShotError> {
         let out = dir.join("tiles");
         let yaml = out.join("data.yaml");
         if yaml.exists() {
@@ -403,10 +459,14 @@ impl FewShot {
             Some(s) => s.train.clone(),
             None => (0..self.photos.len()).collect(),
         };
-        let written = cut_tiles(&self.photos, &others, cut, &out)
-            .with_context(|| format!("cutting the tiles into {}", out.display()))?;
+        let written = cut_tiles(&self.photos, &others, cut, &out).map_err(|source| {
+            FewShotError::CutTiles {
+                out: out.clone(),
+                source,
+            }
+        })?;
         if written.is_empty() {
-            bail!("{}: the photos gave no tile with a box", out.display());
+            return Err(FewShotError::NoTiles { out });
         }
         let rel = |p: &PathBuf| p.strip_prefix(&out).unwrap_or(p).display().to_string();
         let tiles: String = written.iter().map(|p| rel(p) + "\n").collect();
@@ -442,18 +502,14 @@ impl FewShot {
                 "{} of a leave-one-photo-out protocol: tiles of every photo of {} but {}.",
                 s.name,
                 self.photos.root.display(),
-                photo_name(&self.photos, s.draw)
+                s.held_units.join(", ")
             ),
             Some(s) => format!(
                 "{} of a K-shot protocol: tiles of {} photos of {}: {}.",
                 s.name,
                 s.shots,
                 self.photos.root.display(),
-                s.train
-                    .iter()
-                    .map(|&i| photo_name(&self.photos, i))
-                    .collect::<Vec<_>>()
-                    .join(", ")
+                s.train_units.join(", ")
             ),
             None => format!("Tiles of every photo of {}.", self.photos.root.display()),
         } + &mixed;
@@ -474,4 +530,23 @@ fn photo_name(ds: &Dataset, k: usize) -> String {
         .image
         .file_name()
         .map_or_else(|| format!("photo {k}"), |s| s.to_string_lossy().to_string())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::parent_stem;
+
+    #[test]
+    fn a_crop_name_gives_its_parent_photo() {
+        assert_eq!(
+            parent_stem("DSC_1048_17kv1r22k_10.jpg"),
+            "DSC_1048_17kv1r22k"
+        );
+        assert_eq!(parent_stem("DSC_1048_17kv1r22k_0"), "DSC_1048_17kv1r22k");
+        // No digit suffix: the stem is its own parent.
+        assert_eq!(parent_stem("IMG_orange.jpg"), "IMG_orange");
+        assert_eq!(parent_stem("tree.png"), "tree");
+        assert_eq!(parent_stem("_7.jpg"), "_7");
+        assert_eq!(parent_stem("a_.jpg"), "a_");
+    }
 }

@@ -3,14 +3,14 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, bail};
 use citrus_data::{DataConfig, Dataset};
 
 use crate::config::RunConfig;
+use crate::error::Error;
 use citrus_core::fs::write_atomic;
 
 /// The dataset of a run: the built-in synthetic orchard (generated on first use) or a yaml.
-pub fn resolve_data(cfg: &RunConfig) -> anyhow::Result<PathBuf> {
+pub fn resolve_data(cfg: &RunConfig) -> Result<PathBuf, Error> {
     let t = &cfg.train;
     if t.data != "synthetic" {
         return Ok(PathBuf::from(&t.data));
@@ -29,8 +29,10 @@ pub fn resolve_data(cfg: &RunConfig) -> anyhow::Result<PathBuf> {
         s.dir.display()
     );
     if s.dir.exists() {
-        std::fs::remove_dir_all(&s.dir)
-            .with_context(|| format!("cannot clear {}", s.dir.display()))?;
+        std::fs::remove_dir_all(&s.dir).map_err(|source| Error::Clear {
+            path: s.dir.clone(),
+            source,
+        })?;
     }
     let summary = citrus_data::synth::write_dataset(
         &s.dir,
@@ -50,22 +52,40 @@ pub fn resolve_data(cfg: &RunConfig) -> anyhow::Result<PathBuf> {
     Ok(yaml)
 }
 
+/// Skipped samples named when a split loads; the rest are counted.
+const SKIPPED_SHOWN: usize = 10;
+
 /// One split of the dataset, refusing an empty one.
-pub fn load_split(yaml: &Path, split: &str) -> anyhow::Result<Dataset> {
+pub fn load_split(yaml: &Path, split: &str) -> Result<Dataset, Error> {
     let dc = DataConfig::from_yaml(yaml)?;
     let (ds, report) = dc.split(split)?;
+    // A sample left out is named with its reason (the first few), not only counted.
+    let skipped: Vec<_> = report
+        .issues
+        .iter()
+        .filter(|i| i.action == citrus_data::report::Action::Skipped)
+        .collect();
+    for issue in skipped.iter().take(SKIPPED_SHOWN) {
+        eprintln!("  {issue}");
+    }
+    if skipped.len() > SKIPPED_SHOWN {
+        eprintln!(
+            "  ... and {} more skipped (`dataset check` lists them all)",
+            skipped.len() - SKIPPED_SHOWN
+        );
+    }
     eprintln!("{split}: {}", report.summary());
     if ds.is_empty() {
-        bail!(
-            "split `{split}` of {} has no usable samples",
-            yaml.display()
-        );
+        return Err(Error::EmptySplit {
+            split: split.to_string(),
+            yaml: yaml.to_path_buf(),
+        });
     }
     Ok(ds)
 }
 
 /// The held-out test split, when the dataset has a non-empty one.
-pub fn test_split(yaml: &Path) -> anyhow::Result<Option<Dataset>> {
+pub fn test_split(yaml: &Path) -> Result<Option<Dataset>, Error> {
     let dc = DataConfig::from_yaml(yaml)?;
     Ok(match dc.split_names().contains(&"test") {
         true => Some(dc.split("test")?.0).filter(|ds| !ds.is_empty()),

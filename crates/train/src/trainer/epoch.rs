@@ -3,7 +3,6 @@
 
 use std::time::Instant;
 
-use anyhow::{Context, bail};
 use burn::optim::{GradientsAccumulator, GradientsParams};
 use burn::prelude::*;
 use burn::store::{BurnpackStore, ModuleSnapshot};
@@ -16,6 +15,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 use super::interrupt::{self, Interrupted};
 use super::{EpochRow, EpochStats, MAX_SKIPPED_IN_A_ROW, TrainOutcome, Trainer, data, multi_scale};
+use crate::error::Error;
 use crate::validator::{validate, validate_with, write_contact_sheet};
 
 /// Why the epoch loop ended.
@@ -40,17 +40,17 @@ impl Trainer {
     /// [`Trainer::save`]), stopping early per `stop_after` and `patience`, then writes the
     /// final `val/` (and `test/`) report with the best weights. If this session created the
     /// run folder and fails before its first epoch is saved, the folder is removed.
-    pub fn fit(mut self, model: Detector) -> anyhow::Result<TrainOutcome> {
+    pub fn fit(mut self, model: Detector) -> Result<TrainOutcome, Error> {
         let result = self.fit_epochs(model);
         // An interrupted run stays: its state.json resumes it, even before its first epoch.
-        let interrupted = result.as_ref().is_err_and(|e| e.is::<Interrupted>());
+        let interrupted = matches!(result, Err(Error::Interrupted(_)));
         if result.is_err() && !interrupted && self.created && self.state.epochs_done == 0 {
             self.run.clone().discard();
         }
         result
     }
 
-    fn fit_epochs(&mut self, mut model: Detector) -> anyhow::Result<TrainOutcome> {
+    fn fit_epochs(&mut self, mut model: Detector) -> Result<TrainOutcome, Error> {
         let started = Instant::now();
         let epochs = self.cfg.train.epochs;
         for epoch in self.first_epoch..epochs {
@@ -98,7 +98,7 @@ impl Trainer {
         &mut self,
         mut model: Detector,
         epoch: usize,
-    ) -> anyhow::Result<(Detector, EpochStats)> {
+    ) -> Result<(Detector, EpochStats), Error> {
         let t = self.cfg.train.clone();
         if t.close_mosaic > 0 && epoch + t.close_mosaic >= t.epochs && self.cfg.augment.mosaic > 0.0
         {
@@ -163,12 +163,10 @@ impl Trainer {
                 });
                 if self.skipped_in_a_row > MAX_SKIPPED_IN_A_ROW {
                     bar.abandon();
-                    bail!(
-                        "epoch {}: {} batches in a row had a non-finite loss: training diverged \
-                         (check lr0, the [loss] gains and the labels)",
-                        epoch + 1,
-                        self.skipped_in_a_row
-                    );
+                    return Err(Error::Diverged {
+                        epoch: epoch + 1,
+                        in_a_row: self.skipped_in_a_row,
+                    });
                 }
                 continue;
             }
@@ -218,15 +216,15 @@ impl Trainer {
         stats: &EpochStats,
         summary: &Summary,
         val: ValTime,
-    ) -> anyhow::Result<()> {
+    ) -> Result<(), Error> {
         for (what, m) in [("training", model), ("EMA", &self.ema.model)] {
             if let Some(tensor) = checkpoint::first_non_finite(m) {
-                bail!(
-                    "epoch {}: the {what} weights hold NaN or infinite values (first: {tensor}); \
-                     not saved, the last saved epoch is {}",
-                    epoch + 1,
-                    self.state.epochs_done
-                );
+                return Err(Error::NonFiniteWeights {
+                    epoch: epoch + 1,
+                    what,
+                    tensor,
+                    saved: self.state.epochs_done,
+                });
             }
         }
         let t = &self.cfg.train;
@@ -266,28 +264,38 @@ impl Trainer {
         let partial = self.run.partial_checkpoint(epoch + 1);
         for stale in [&partial, &ck] {
             if stale.exists() {
-                std::fs::remove_dir_all(stale)
-                    .with_context(|| format!("cannot remove {}", stale.display()))?;
+                std::fs::remove_dir_all(stale).map_err(|source| Error::Remove {
+                    path: stale.clone(),
+                    source,
+                })?;
             }
         }
-        std::fs::create_dir_all(&partial)
-            .with_context(|| format!("cannot create {}", partial.display()))?;
+        std::fs::create_dir_all(&partial).map_err(|source| Error::CreateDir {
+            path: partial.clone(),
+            source,
+        })?;
         let bpk = partial.join("model.bpk");
         model
             .save_into(&mut BurnpackStore::from_file(&bpk).overwrite(true))
-            .map_err(|e| anyhow::anyhow!("cannot save {}: {e}", bpk.display()))?;
+            .map_err(|e| Error::Save {
+                path: bpk.clone(),
+                msg: e.to_string(),
+            })?;
         let opt = partial.join("optim.bpk");
-        self.optim
-            .save(&opt)
-            .map_err(|e| anyhow::anyhow!("cannot save {}: {e}", opt.display()))?;
+        self.optim.save(&opt).map_err(|e| Error::Save {
+            path: opt.clone(),
+            msg: e.to_string(),
+        })?;
         let ema = partial.join("ema.safetensors");
         checkpoint::save(&self.ema.model, &ema, &meta)?;
         for f in [&bpk, &opt, &ema] {
             sync_file(f)?;
         }
         cfs::sync_dir(&partial)?;
-        std::fs::rename(&partial, &ck)
-            .with_context(|| format!("cannot move {} into place", ck.display()))?;
+        std::fs::rename(&partial, &ck).map_err(|source| Error::Rename {
+            path: ck.clone(),
+            source,
+        })?;
         if let Some(dir) = ck.parent() {
             cfs::sync_dir(dir)?;
         }
@@ -315,7 +323,7 @@ impl Trainer {
     }
 
     /// An [`Interrupted`] error when a signal asked the run to stop.
-    fn stop_if_interrupted(&self) -> anyhow::Result<()> {
+    fn stop_if_interrupted(&self) -> Result<(), Error> {
         if interrupt::requested() {
             return Err(Interrupted {
                 run: self.run.path().to_path_buf(),
@@ -354,7 +362,7 @@ impl Trainer {
     /// The final report of the best weights on val (`val/`) and, when the dataset has one,
     /// on the held-out test split (`test/`): val chose the best epoch. Returns the val
     /// metrics.
-    fn report(&self, train_seconds: f64) -> anyhow::Result<Summary> {
+    fn report(&self, train_seconds: f64) -> Result<Summary, Error> {
         let best = self.run.best();
         let best_model = checkpoint::load(&best, &self.device)?;
         let (ev, order, timings) =
@@ -400,10 +408,13 @@ impl Trainer {
 }
 
 /// Flushes a written file to the disk (the checkpoint writers do not).
-fn sync_file(path: &std::path::Path) -> anyhow::Result<()> {
+fn sync_file(path: &std::path::Path) -> Result<(), Error> {
     std::fs::File::open(path)
         .and_then(|f| f.sync_all())
-        .with_context(|| format!("cannot sync {}", path.display()))
+        .map_err(|source| Error::Sync {
+            path: path.to_path_buf(),
+            source,
+        })
 }
 
 /// Wall time of one epoch's validation and the images it covered.

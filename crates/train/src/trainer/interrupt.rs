@@ -7,6 +7,8 @@
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 
+use crate::error::Error;
+
 /// Exit code of a run stopped by a signal (128 + SIGINT, the shell's convention).
 pub const EXIT_CODE: u8 = 130;
 
@@ -17,7 +19,7 @@ pub const SAVE_PAUSE_ENV: &str = "CITRUS_TRAIN_SAVE_PAUSE_MS";
 static REQUESTED: AtomicBool = AtomicBool::new(false);
 
 /// Installs the handler for SIGINT and SIGTERM (once per process).
-pub fn install() -> anyhow::Result<()> {
+pub fn install() -> Result<(), Error> {
     ctrlc::set_handler(|| {
         if REQUESTED.swap(true, Ordering::SeqCst) {
             eprintln!("\nSecond interrupt: stopping now");
@@ -25,7 +27,7 @@ pub fn install() -> anyhow::Result<()> {
         }
         eprintln!("\nInterrupt: stopping at the next safe point (again to stop now)");
     })
-    .map_err(|e| anyhow::anyhow!("cannot install the interrupt handler: {e}"))
+    .map_err(|error| Error::InterruptHandler { error })
 }
 
 /// Whether a signal asked the run to stop.

@@ -26,7 +26,6 @@ mod run_dir;
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, bail};
 use burn::lr_scheduler::module_lr_scheduler::ModuleLrScheduler;
 use burn::optim::ModuleOptimizer;
 use burn::prelude::*;
@@ -38,6 +37,7 @@ use citrus_metrics::Summary;
 use citrus_model::{Detector, checkpoint};
 
 use crate::config::{RunConfig, RunConfigError};
+use crate::error::Error;
 use crate::loss::YoloLoss;
 use crate::optim::{Ema, build_optimizer, build_scheduler};
 
@@ -98,7 +98,7 @@ pub fn train(
     cfg: RunConfig,
     resume: Option<&Path>,
     opts: &TrainOptions,
-) -> anyhow::Result<TrainOutcome> {
+) -> Result<TrainOutcome, Error> {
     let (trainer, model) = Trainer::setup(cfg, resume, opts)?;
     trainer.fit(model)
 }
@@ -168,7 +168,7 @@ impl Trainer {
         cfg: RunConfig,
         resume: Option<&Path>,
         opts: &TrainOptions,
-    ) -> anyhow::Result<(Self, Detector)> {
+    ) -> Result<(Self, Detector), Error> {
         if let Some(n) = opts.stop_after {
             bounds::rule("stop_after", n >= 1, "0 would stop before the first epoch")
                 .map_err(RunConfigError::from)?;
@@ -193,7 +193,7 @@ impl Trainer {
         let nb = loader.len();
 
         let device = citrus_model::device::device(opts.device.as_deref())?;
-        citrus_model::precision::set_for(t.precision, &device).context("train.precision")?;
+        citrus_model::precision::set_for(t.precision, &device).map_err(Error::Precision)?;
         device.seed(t.seed);
         let ad = device.clone().autodiff();
         let mut model = Detector::new(&cfg.model, &ad);
@@ -202,8 +202,13 @@ impl Trainer {
             .as_ref()
             .is_some_and(|(_, s)| !s.checkpoint.is_empty());
         if let (false, Some(p)) = (from_checkpoint, &t.pretrained) {
-            let report = citrus_model::weights::load_pretrained(&mut model, p)
-                .with_context(|| format!("train.pretrained = {}", p.display()))?;
+            let report =
+                citrus_model::weights::load_pretrained(&mut model, p).map_err(|source| {
+                    Error::Pretrained {
+                        path: p.clone(),
+                        source,
+                    }
+                })?;
             eprintln!("pretrained weights {}:", p.display());
             for line in report.lines() {
                 eprintln!("  {line}");
@@ -283,7 +288,7 @@ impl Trainer {
     fn load_data(
         cfg: &mut RunConfig,
         resumed: Option<&TrainState>,
-    ) -> anyhow::Result<(PathBuf, Loader, Loader)> {
+    ) -> Result<(PathBuf, Loader, Loader), Error> {
         let yaml = data::resolve_data(cfg)?;
         let mut train_ds = data::load_split(&yaml, "train")?;
         let val_ds = data::load_split(&yaml, "val")?;
@@ -333,7 +338,7 @@ impl Trainer {
         mut model: Detector,
         mut optim: ModuleOptimizer,
         runs_root: &Path,
-    ) -> anyhow::Result<OpenedRun> {
+    ) -> Result<OpenedRun, Error> {
         let opened = |run, state, created, model, optim| OpenedRun {
             run,
             state,
@@ -351,17 +356,18 @@ impl Trainer {
                 let bpk = ck.join("model.bpk");
                 model
                     .load_from(&mut BurnpackStore::from_file(&bpk))
-                    .map_err(|e| anyhow::anyhow!("cannot load {}: {e}", bpk.display()))?;
+                    .map_err(|e| Error::Load {
+                        path: bpk.clone(),
+                        msg: e.to_string(),
+                    })?;
                 if let Some(tensor) = checkpoint::first_non_finite(&model) {
-                    bail!(
-                        "{}: tensor {tensor} holds NaN or infinite values",
-                        bpk.display()
-                    );
+                    return Err(Error::NonFiniteCheckpoint { path: bpk, tensor });
                 }
                 let opt = ck.join("optim.bpk");
-                optim = optim
-                    .load(&opt)
-                    .map_err(|e| anyhow::anyhow!("cannot load {}: {e}", opt.display()))?;
+                optim = optim.load(&opt).map_err(|e| Error::Load {
+                    path: opt.clone(),
+                    msg: e.to_string(),
+                })?;
                 eprintln!(
                     "Resuming {} after epoch {}",
                     run.path().display(),
@@ -400,7 +406,7 @@ impl Trainer {
         model: &Detector,
         device: &Device,
         batches_per_epoch: usize,
-    ) -> anyhow::Result<(Ema, ModuleLrScheduler)> {
+    ) -> Result<(Ema, ModuleLrScheduler), Error> {
         if created {
             // The start's state: a run interrupted before its first save resumes from it.
             state.config_hash = Some(run.write_config(as_given)?);
@@ -416,8 +422,10 @@ impl Trainer {
         }
         let sched = build_scheduler(cfg, batches_per_epoch, state.steps)?;
         let weights = run.path().join("weights");
-        std::fs::create_dir_all(&weights)
-            .with_context(|| format!("cannot create {}", weights.display()))?;
+        std::fs::create_dir_all(&weights).map_err(|source| Error::CreateDir {
+            path: weights,
+            source,
+        })?;
         Ok((ema, sched))
     }
 }

@@ -170,7 +170,7 @@ mod tests {
     }
 
     /// The CPU clock resolves a 2 ms spin (a 10 ms tick clock reads 0 or 10 ms for it), never
-    /// counts more than the wall time of one busy thread, and does not count sleep.
+    /// counts more than the wall time times the cores, and does not count sleep.
     #[test]
     fn cpu_time_resolves_milliseconds_and_skips_sleep() {
         let _one = CPU_CLOCK.lock().unwrap_or_else(|e| e.into_inner());
@@ -179,9 +179,15 @@ mod tests {
         spin(0.002);
         let (used, wall) = (cpu_seconds().unwrap() - a, wall.elapsed().as_secs_f64());
         assert!(used > 0.0, "no CPU time counted for a 2 ms spin");
-        // One thread busy: its CPU time cannot exceed the wall time (0.5 ms slack for the
-        // test harness's other threads).
-        assert!(used <= wall + 5e-4, "{used} s of CPU in {wall} s of wall");
+        // The process clock counts every thread, and the harness runs this file's other
+        // tests beside this one: at most one core's worth per core, plus 0.5 ms slack. A
+        // 10 ms tick clock (10 ms for a 2 ms spin) still fails this on any machine with
+        // fewer than 5 cores, and the 2 ms resolution is what the `used > 0` check above is for.
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get()) as f64;
+        assert!(
+            used <= wall * cores + 5e-4,
+            "{used} s of CPU in {wall} s of wall on {cores} cores"
+        );
         let b = cpu_seconds().unwrap();
         std::thread::sleep(std::time::Duration::from_millis(30));
         let slept = cpu_seconds().unwrap() - b;

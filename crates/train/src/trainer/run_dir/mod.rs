@@ -11,13 +11,13 @@
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-use anyhow::Context;
 use citrus_core::fs::{self as cfs, write_atomic};
 use citrus_metrics::plots;
 use citrus_model::checkpoint;
 use serde::{Deserialize, Serialize};
 
 use crate::config::{RunConfig, check_run_name};
+use crate::error::Error;
 
 /// Largest `state.json` read (a real one is under 2 KiB).
 const MAX_STATE_BYTES: u64 = 1 << 20;
@@ -32,7 +32,7 @@ pub struct ResumeError {
     pub problem: String,
 }
 
-fn disagree(path: &Path, problem: impl Into<String>) -> anyhow::Error {
+fn disagree(path: &Path, problem: impl Into<String>) -> Error {
     ResumeError {
         path: path.to_path_buf(),
         problem: problem.into(),
@@ -145,10 +145,12 @@ pub struct RunDir {
 impl RunDir {
     /// Creates `root/name` (or `name2`, `name3`, ... when taken). `name` must be one folder
     /// name, so a run never writes outside `root`.
-    pub fn create(root: &Path, name: &str) -> anyhow::Result<Self> {
+    pub fn create(root: &Path, name: &str) -> Result<Self, Error> {
         check_run_name("train.name", name)?;
-        std::fs::create_dir_all(root)
-            .with_context(|| format!("cannot create {}", root.display()))?;
+        std::fs::create_dir_all(root).map_err(|source| Error::CreateDir {
+            path: root.to_path_buf(),
+            source,
+        })?;
         for k in 1..=MAX_RUNS_PER_NAME {
             let dir = match k {
                 1 => root.join(name),
@@ -159,35 +161,34 @@ impl RunDir {
             match std::fs::create_dir(&dir) {
                 Ok(()) => return Ok(Self { dir }),
                 Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
-                Err(e) => {
-                    return Err(e).with_context(|| format!("cannot create {}", dir.display()));
-                }
+                Err(source) => return Err(Error::CreateDir { path: dir, source }),
             }
         }
-        anyhow::bail!(
-            "{} to {}{MAX_RUNS_PER_NAME} all exist: choose another train.name",
-            root.join(name).display(),
-            root.join(name).display()
-        )
+        Err(Error::NamesTaken {
+            path: root.join(name),
+            max: MAX_RUNS_PER_NAME,
+        })
     }
 
     /// Opens an existing run to resume it: reads `state.json` and `config.toml`, checks
     /// that they, the checkpoint and `results.csv` agree ([`ResumeError`] naming the file
     /// otherwise), then removes what an interruption may have left (temp files, checkpoint
     /// folders other than the state's, `results.csv` rows after its last finished epoch).
-    pub fn open(dir: &Path) -> anyhow::Result<(Self, TrainState)> {
+    pub fn open(dir: &Path) -> Result<(Self, TrainState), Error> {
         let (run, state, _) = Self::open_with_config(dir)?;
         Ok((run, state))
     }
 
     /// [`RunDir::open`], also returning the run's config.
-    pub fn open_with_config(dir: &Path) -> anyhow::Result<(Self, TrainState, RunConfig)> {
+    pub fn open_with_config(dir: &Path) -> Result<(Self, TrainState, RunConfig), Error> {
         let run = Self {
             dir: dir.to_path_buf(),
         };
         let path = dir.join("state.json");
         if !path.exists() {
-            anyhow::bail!("{} has no state.json to resume from", dir.display());
+            return Err(Error::NoState {
+                dir: dir.to_path_buf(),
+            });
         }
         let text = cfs::read_input_string(&path, MAX_STATE_BYTES)?;
         let state: TrainState = serde_json::from_str(&text)
@@ -213,7 +214,7 @@ impl RunDir {
     }
 
     /// `state.json`'s fields against themselves and the config.
-    fn check_state(&self, s: &TrainState, cfg: &RunConfig) -> anyhow::Result<()> {
+    fn check_state(&self, s: &TrainState, cfg: &RunConfig) -> Result<(), Error> {
         let path = self.dir.join("state.json");
         let epochs = cfg.train.epochs;
         let fail = |p: String| Err(disagree(&path, p));
@@ -272,7 +273,7 @@ impl RunDir {
 
     /// The state's checkpoint folder holds its three files, and its weights are of the
     /// config's model (read from the EMA file's metadata: no tensor is loaded).
-    fn check_checkpoint(&self, s: &TrainState, cfg: &RunConfig) -> anyhow::Result<()> {
+    fn check_checkpoint(&self, s: &TrainState, cfg: &RunConfig) -> Result<(), Error> {
         if s.epochs_done == 0 {
             return Ok(());
         }
@@ -324,7 +325,7 @@ impl RunDir {
 
     /// `results.csv` has a row for every finished epoch, 1 to `epochs_done` in order (rows
     /// after it are an interrupted epoch's and are dropped later).
-    fn check_results(&self, epochs_done: usize) -> anyhow::Result<()> {
+    fn check_results(&self, epochs_done: usize) -> Result<(), Error> {
         let path = self.results_csv();
         if epochs_done == 0 && !path.exists() {
             return Ok(());
@@ -337,8 +338,11 @@ impl RunDir {
         let rows: Vec<Option<usize>> = lines
             .map(|l| l.split(',').next().and_then(|e| e.parse().ok()))
             .collect();
-        let done: Vec<usize> = rows.iter().take(epochs_done).flatten().copied().collect();
-        if done != (1..=epochs_done).collect::<Vec<_>>() {
+        // Rows are epochs 1, 2, ... in order, each once: at least the finished ones, plus at
+        // most the rows of epochs a signal cut before state.json recorded them (dropped by
+        // the resume). A repeated or garbled file is refused, not resumed with its rows.
+        let consecutive = rows.iter().enumerate().all(|(i, e)| *e == Some(i + 1));
+        if !consecutive || rows.len() < epochs_done {
             return Err(disagree(
                 &path,
                 format!(
@@ -361,14 +365,14 @@ impl RunDir {
     }
 
     /// Writes `config.toml`; returns its [`content_hash`].
-    pub fn write_config(&self, cfg: &RunConfig) -> anyhow::Result<String> {
-        let text = toml::to_string(cfg).context("cannot serialize the run config")?;
+    pub fn write_config(&self, cfg: &RunConfig) -> Result<String, Error> {
+        let text = toml::to_string(cfg).map_err(Error::SerializeConfig)?;
         write_atomic(&self.config_path(), text.as_bytes())?;
         Ok(content_hash(text.as_bytes()))
     }
 
     /// Writes `state.json`: the commit point of an epoch.
-    pub fn write_state(&self, state: &TrainState) -> anyhow::Result<()> {
+    pub fn write_state(&self, state: &TrainState) -> Result<(), Error> {
         write_atomic(
             &self.dir.join("state.json"),
             serde_json::to_string_pretty(state)?.as_bytes(),
@@ -383,20 +387,29 @@ impl RunDir {
 
     /// Appends a row to `results.csv` (with the header when the file is new) and redraws
     /// `results.png`; a plot failure is a warning, not an error.
-    pub fn append_results(&self, row: &EpochRow) -> anyhow::Result<()> {
+    pub fn append_results(&self, row: &EpochRow) -> Result<(), Error> {
         let path = self.results_csv();
         let new = !path.exists();
         let mut f = std::fs::OpenOptions::new()
             .create(true)
             .append(true)
             .open(&path)
-            .with_context(|| format!("cannot open {}", path.display()))?;
+            .map_err(|source| Error::Open {
+                path: path.clone(),
+                source,
+            })?;
+        let append = |source: std::io::Error| Error::Append {
+            path: path.clone(),
+            source,
+        };
         if new {
-            writeln!(f, "{CSV_HEADER}")?;
+            writeln!(f, "{CSV_HEADER}").map_err(append)?;
         }
-        writeln!(f, "{}", row.to_csv())?;
-        f.sync_all()
-            .with_context(|| format!("cannot sync {}", path.display()))?;
+        writeln!(f, "{}", row.to_csv()).map_err(append)?;
+        f.sync_all().map_err(|source| Error::Sync {
+            path: path.clone(),
+            source,
+        })?;
         drop(f);
         if let Err(e) = plots::results_grid(&path, self.dir.join("results.png")) {
             eprintln!("warning: cannot plot results: {e:#}");
@@ -405,7 +418,7 @@ impl RunDir {
     }
 
     /// Drops rows of epochs after `epochs_done` (an interrupted epoch may have written one).
-    pub fn truncate_results(&self, epochs_done: usize) -> anyhow::Result<()> {
+    pub fn truncate_results(&self, epochs_done: usize) -> Result<(), Error> {
         let path = self.results_csv();
         let Ok(text) = std::fs::read_to_string(&path) else {
             return Ok(());
@@ -460,7 +473,7 @@ impl RunDir {
     /// Removes `*.tmp` files (a write an interruption cut short) from the run folder,
     /// `weights/` and every checkpoint folder, and checkpoint folders other than the one
     /// `state` points at (an epoch that was being saved).
-    fn clean_after_interruption(&self, state: &TrainState) -> anyhow::Result<()> {
+    fn clean_after_interruption(&self, state: &TrainState) -> Result<(), Error> {
         let mut dirs = vec![self.dir.clone(), self.dir.join("weights")];
         let ckpt = self.dir.join("ckpt");
         if let Ok(entries) = std::fs::read_dir(&ckpt) {
@@ -473,9 +486,8 @@ impl RunDir {
                 if rel == state.checkpoint {
                     dirs.push(p);
                 } else {
-                    std::fs::remove_dir_all(&p).with_context(|| {
-                        format!("cannot remove the unfinished checkpoint {}", p.display())
-                    })?;
+                    std::fs::remove_dir_all(&p)
+                        .map_err(|source| Error::RemoveUnfinished { path: p, source })?;
                 }
             }
         }
@@ -486,8 +498,7 @@ impl RunDir {
             for e in entries.flatten() {
                 let p = e.path();
                 if p.is_file() && p.extension().is_some_and(|x| x == "tmp") {
-                    std::fs::remove_file(&p)
-                        .with_context(|| format!("cannot remove {}", p.display()))?;
+                    std::fs::remove_file(&p).map_err(|source| Error::Remove { path: p, source })?;
                 }
             }
         }

@@ -131,9 +131,9 @@ fn open_refuses_files_that_disagree() {
         edit(&mut s);
         run.write_state(&s).unwrap();
         let e = RunDir::open(run.path()).unwrap_err();
-        let r = e
-            .downcast_ref::<ResumeError>()
-            .unwrap_or_else(|| panic!("{e:#}"));
+        let Error::Resume(r) = &e else {
+            panic!("{e:?}")
+        };
         assert!(r.path.ends_with(file), "{e}");
         assert!(e.to_string().contains(words), "{e}");
     };
@@ -172,6 +172,15 @@ fn open_refuses_files_that_disagree() {
         "results.csv",
         "holds 1 rows where state.json says epochs 1 to 2 are done",
     );
+    // The file repeated three times (header and row each time): refused, not resumed with
+    // three rows of epoch 1.
+    std::fs::write(run.results_csv(), csv.repeat(3)).unwrap();
+    refuse(
+        &|_| {},
+        "results.csv",
+        "holds 5 rows where state.json says epochs 1 to 1 are done",
+    );
+    std::fs::write(run.results_csv(), &csv).unwrap();
     let mut wide = crate::config::RunConfig::from_file(run.config_path()).unwrap();
     wide.model.width = 0.25;
     let device = citrus_model::device::device(None).unwrap();

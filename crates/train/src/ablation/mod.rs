@@ -15,10 +15,13 @@
 //! [`citrus_model::summary::summarize`] at the table's image size; train images/s is the
 //! mean of the run's `results.csv` column (training only, validation left out).
 
+mod error;
+
+pub use error::AblationError;
+
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, bail};
 use citrus_data::DataConfig;
 use citrus_model::ModelConfig;
 use serde::{Deserialize, Serialize};
@@ -153,19 +156,18 @@ impl AblationOptions {
 
     /// The rows to run: the table's, filtered by [`Self::only`]. An unknown key is an error
     /// naming the table's keys.
-    pub fn rows(&self) -> anyhow::Result<Vec<&'static Row>> {
+    pub fn rows(&self) -> Result<Vec<&'static Row>, AblationError> {
         let all = self.table.rows();
         if let Some(bad) = self
             .only
             .iter()
             .find(|k| !all.iter().any(|r| r.key == k.as_str()))
         {
-            let keys: Vec<&str> = all.iter().map(|r| r.key).collect();
-            bail!(
-                "row {bad:?} is not in table {}: its rows are {}",
-                self.table.name(),
-                keys.join(", ")
-            );
+            return Err(AblationError::UnknownRow {
+                row: bad.clone(),
+                table: self.table.name(),
+                keys: all.iter().map(|r| r.key).collect(),
+            });
         }
         Ok(all
             .iter()
@@ -271,7 +273,11 @@ pub const FIGURES: [(&str, &str); 10] = [
 /// The run config of a row at one seed: the base config with the row's `[model]` and the
 /// table's data, size, epochs, seed and run name. Validated (the size must suit every row's
 /// stride).
-pub fn row_config(opts: &AblationOptions, row: &Row, seed: u64) -> anyhow::Result<RunConfig> {
+pub fn row_config(
+    opts: &AblationOptions,
+    row: &Row,
+    seed: u64,
+) -> Result<RunConfig, AblationError> {
     let mut cfg = opts.base_config()?;
     cfg.model = ModelConfig::from_file(opts.configs.join(row.config))?;
     cfg.train.name = run_name(row, seed);
@@ -279,8 +285,11 @@ pub fn row_config(opts: &AblationOptions, row: &Row, seed: u64) -> anyhow::Resul
     cfg.train.imgsz = opts.imgsz;
     cfg.train.epochs = opts.epochs;
     cfg.train.seed = seed;
-    cfg.validate()
-        .with_context(|| format!("row {} ({})", row.key, row.config))?;
+    cfg.validate().map_err(|source| AblationError::RowConfig {
+        key: row.key,
+        config: row.config,
+        source,
+    })?;
     Ok(cfg)
 }
 
@@ -299,7 +308,7 @@ fn run_name(row: &Row, seed: u64) -> String {
 }
 
 /// The seeds of a table: the base config's seed and the next ones.
-pub fn seeds(opts: &AblationOptions) -> anyhow::Result<Vec<u64>> {
+pub fn seeds(opts: &AblationOptions) -> Result<Vec<u64>, AblationError> {
     let base = opts.base_config()?.train.seed;
     Ok((0..opts.seeds as u64).map(|k| base + k).collect())
 }
@@ -310,7 +319,7 @@ pub fn table_runs(opts: &AblationOptions) -> PathBuf {
 }
 
 /// Trains (or resumes, or reads back) and evaluates one row at one seed.
-pub fn run_row(opts: &AblationOptions, row: &Row, seed: u64) -> anyhow::Result<RunResult> {
+pub fn run_row(opts: &AblationOptions, row: &Row, seed: u64) -> Result<RunResult, AblationError> {
     let cfg = row_config(opts, row, seed)?;
     let root = table_runs(opts);
     let dir = root.join(run_name(row, seed));
@@ -319,7 +328,10 @@ pub fn run_row(opts: &AblationOptions, row: &Row, seed: u64) -> anyhow::Result<R
         check_same_settings(&dir, &cfg)?;
         if let Ok(text) = std::fs::read_to_string(&marker) {
             let done: RunResult =
-                serde_json::from_str(&text).with_context(|| format!("bad {}", marker.display()))?;
+                serde_json::from_str(&text).map_err(|source| AblationError::BadJson {
+                    path: marker.clone(),
+                    source,
+                })?;
             eprintln!("{}: finished earlier, not retrained", dir.display());
             return Ok(done);
         }
@@ -328,8 +340,10 @@ pub fn run_row(opts: &AblationOptions, row: &Row, seed: u64) -> anyhow::Result<R
         } else {
             // Interrupted before its first epoch was saved: nothing to resume.
             eprintln!("{}: no finished epoch, starting it over", dir.display());
-            std::fs::remove_dir_all(&dir)
-                .with_context(|| format!("cannot remove {}", dir.display()))?;
+            std::fs::remove_dir_all(&dir).map_err(|source| AblationError::Remove {
+                path: dir.clone(),
+                source,
+            })?;
             false
         }
     } else {
@@ -348,11 +362,10 @@ pub fn run_row(opts: &AblationOptions, row: &Row, seed: u64) -> anyhow::Result<R
     );
     let outcome = trainer::train(cfg.clone(), resume.then_some(dir.as_path()), &train_opts)?;
     if outcome.run_dir != dir {
-        bail!(
-            "the trainer wrote {} instead of {}",
-            outcome.run_dir.display(),
-            dir.display()
-        );
+        return Err(AblationError::WrongRunDir {
+            got: outcome.run_dir,
+            want: dir,
+        });
     }
     let result = measure(opts, row, seed, &dir, outcome.epochs_run)?;
     write_atomic(&marker, serde_json::to_string_pretty(&result)?.as_bytes())?;
@@ -360,22 +373,21 @@ pub fn run_row(opts: &AblationOptions, row: &Row, seed: u64) -> anyhow::Result<R
 }
 
 /// A run folder left by an earlier call must hold the same settings.
-fn check_same_settings(dir: &Path, cfg: &RunConfig) -> anyhow::Result<()> {
+fn check_same_settings(dir: &Path, cfg: &RunConfig) -> Result<(), AblationError> {
     let path = dir.join("config.toml");
     let Ok(text) = std::fs::read_to_string(&path) else {
         if dir.join("state.json").exists() || dir.join("ablation.json").exists() {
-            bail!("{} is missing from a finished run", path.display());
+            return Err(AblationError::MissingConfig { path });
         }
         return Ok(());
     };
     let stored: RunConfig =
-        toml::from_str(&text).with_context(|| format!("bad {}", path.display()))?;
-    if toml::to_string(&stored)? != toml::to_string(cfg)? {
-        bail!(
-            "{} was trained with other settings than this table's (data, size, epochs, base \
-             config or the row's model); remove it or give another runs folder",
-            dir.display()
-        );
+        toml::from_str(&text).map_err(|source| AblationError::BadConfig { path, source })?;
+    let ser = |c: &RunConfig| toml::to_string(c).map_err(AblationError::SerializeConfig);
+    if ser(&stored)? != ser(cfg)? {
+        return Err(AblationError::OtherSettings {
+            dir: dir.to_path_buf(),
+        });
     }
     Ok(())
 }
@@ -387,19 +399,22 @@ fn measure(
     seed: u64,
     dir: &Path,
     epochs: usize,
-) -> anyhow::Result<RunResult> {
+) -> Result<RunResult, AblationError> {
     let report = dir.join("test").join("metrics.json");
-    let text = std::fs::read_to_string(&report).with_context(|| {
-        format!(
-            "{} is missing: the dataset needs a test split",
-            report.display()
-        )
+    let text = std::fs::read_to_string(&report).map_err(|source| AblationError::MissingReport {
+        path: report.clone(),
+        source,
     })?;
     let m: serde_json::Value =
-        serde_json::from_str(&text).with_context(|| format!("bad {}", report.display()))?;
-    let num = |v: &serde_json::Value, what: &str| {
-        v.as_f64()
-            .with_context(|| format!("{}: no number `{what}`", report.display()))
+        serde_json::from_str(&text).map_err(|source| AblationError::BadJson {
+            path: report.clone(),
+            source,
+        })?;
+    let num = |v: &serde_json::Value, what: &'static str| {
+        v.as_f64().ok_or_else(|| AblationError::NoNumber {
+            path: report.clone(),
+            what,
+        })
     };
     let mut metrics = BTreeMap::new();
     for k in ["precision", "recall", "map50", "map50_95"] {
@@ -426,32 +441,42 @@ fn measure(
 }
 
 /// Mean training images/s and total training seconds over the epochs of `results.csv`.
-fn training_speed(csv: &Path) -> anyhow::Result<(f64, f64)> {
-    let text =
-        std::fs::read_to_string(csv).with_context(|| format!("cannot read {}", csv.display()))?;
+fn training_speed(csv: &Path) -> Result<(f64, f64), AblationError> {
+    let text = std::fs::read_to_string(csv).map_err(|source| AblationError::ReadCsv {
+        path: csv.to_path_buf(),
+        source,
+    })?;
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
-    let col = |name: &str| {
+    let col = |name: &'static str| {
         header
             .iter()
             .position(|h| *h == name)
-            .with_context(|| format!("{}: no column {name}", csv.display()))
+            .ok_or_else(|| AblationError::NoColumn {
+                path: csv.to_path_buf(),
+                name,
+            })
     };
     let (ips, secs) = (col("images_per_s")?, col("epoch_s")?);
     let (mut sum_ips, mut sum_s, mut n) = (0.0, 0.0, 0usize);
     for (i, line) in lines.enumerate() {
         let f: Vec<&str> = line.split(',').collect();
-        let get = |c: usize| -> anyhow::Result<f64> {
+        let get = |c: usize| -> Result<f64, AblationError> {
             f.get(c)
                 .and_then(|v| v.parse().ok())
-                .with_context(|| format!("{}:{}: bad row", csv.display(), i + 2))
+                .ok_or_else(|| AblationError::BadRow {
+                    path: csv.to_path_buf(),
+                    line: i + 2,
+                })
         };
         sum_ips += get(ips)?;
         sum_s += get(secs)?;
         n += 1;
     }
     if n == 0 {
-        bail!("{} has no epoch rows", csv.display());
+        return Err(AblationError::NoEpochRows {
+            path: csv.to_path_buf(),
+        });
     }
     Ok((sum_ips / n as f64, sum_s))
 }
@@ -459,7 +484,7 @@ fn training_speed(csv: &Path) -> anyhow::Result<(f64, f64)> {
 /// Runs the whole table (every row, every seed; finished runs are read back) and writes
 /// `<out>/<table>.md` and `<table>.json`. Every row's config is checked before the first
 /// run starts.
-pub fn run_table(opts: &AblationOptions) -> anyhow::Result<TableReport> {
+pub fn run_table(opts: &AblationOptions) -> Result<TableReport, AblationError> {
     let seeds = seeds(opts)?;
     let table_rows = opts.rows()?;
     for row in &table_rows {
@@ -500,8 +525,10 @@ pub fn run_table(opts: &AblationOptions) -> anyhow::Result<TableReport> {
         seeds,
         rows,
     };
-    std::fs::create_dir_all(&opts.out)
-        .with_context(|| format!("cannot create {}", opts.out.display()))?;
+    std::fs::create_dir_all(&opts.out).map_err(|source| AblationError::CreateDir {
+        path: opts.out.clone(),
+        source,
+    })?;
     let stem = opts.out.join(opts.table.name());
     write_atomic(
         &stem.with_extension("json"),
@@ -512,21 +539,21 @@ pub fn run_table(opts: &AblationOptions) -> anyhow::Result<TableReport> {
 }
 
 /// A table needs a test split: checked before any training.
-fn check_test_split(opts: &AblationOptions) -> anyhow::Result<()> {
+fn check_test_split(opts: &AblationOptions) -> Result<(), AblationError> {
     if opts.data == "synthetic" {
         let s = opts.base_config()?.train.synth;
         if s.test_fraction <= 0.0 {
-            bail!(
-                "{}: [train.synth] test_fraction is 0: the synthetic orchard would have no \
-                 test split",
-                opts.base.display()
-            );
+            return Err(AblationError::SyntheticNoTest {
+                base: opts.base.clone(),
+            });
         }
         return Ok(());
     }
     let dc = DataConfig::from_yaml(&opts.data)?;
     if !dc.split_names().contains(&"test") {
-        bail!("{} has no test split to evaluate on", opts.data);
+        return Err(AblationError::NoTestSplit {
+            data: opts.data.clone(),
+        });
     }
     Ok(())
 }
