@@ -18,6 +18,13 @@ pub enum BoundsError {
         /// The value, as text.
         value: String,
     },
+    /// Infinite in a field held as f32: the text may have been a finite number beyond f32's
+    /// range (1e308 reads as inf), so the message says both.
+    #[error("{name} is infinite or beyond the range of an f32 (+-3.4e38), which this field is")]
+    BeyondF32 {
+        /// The field or flag, as the user wrote it.
+        name: String,
+    },
     /// Outside `[lo, hi]`.
     #[error("{name} = {value} is outside {lo}..={hi}")]
     OutOfRange {
@@ -50,6 +57,15 @@ pub fn finite(name: &str, value: f64) -> Result<f64, BoundsError> {
             value: value.to_string(),
         })
     }
+}
+
+/// An f32 `value` must be finite and in `lo..=hi`; an infinite one is
+/// [`BoundsError::BeyondF32`] (the input may have been a finite number too large for f32).
+pub fn float32_in(name: &str, value: f32, lo: f64, hi: f64) -> Result<f64, BoundsError> {
+    if value.is_infinite() {
+        return Err(BoundsError::BeyondF32 { name: name.into() });
+    }
+    float_in(name, f64::from(value), lo, hi)
 }
 
 /// `value` must be finite and in `lo..=hi`.
@@ -112,6 +128,19 @@ mod tests {
         );
         let e = finite("momentum", f64::NAN).unwrap_err();
         assert_eq!(e.to_string(), "momentum = NaN is not a finite number");
+        // 1e308 parsed into an f32 is inf: the message does not call it "not a number".
+        let big: f32 = "1e308".parse().unwrap();
+        assert_eq!(
+            float32_in("model.anchors", big, 0.0, 8192.0)
+                .unwrap_err()
+                .to_string(),
+            "model.anchors is infinite or beyond the range of an f32 (+-3.4e38), which this field is"
+        );
+        assert!(matches!(
+            float32_in("x", f32::NAN, 0.0, 1.0),
+            Err(BoundsError::NotFinite { .. })
+        ));
+        assert_eq!(float32_in("x", 0.5, 0.0, 1.0), Ok(0.5));
         assert_eq!(in_range("batch", 4usize, 1, 1024), Ok(4));
         let e = in_range("imgsz", 4294967280u64, 32, MAX_IMGSZ).unwrap_err();
         assert!(e.to_string().contains("32..=8192"), "{e}");

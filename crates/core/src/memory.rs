@@ -3,7 +3,10 @@
 //! size the machine cannot hold is a clear error naming the value, not an abort.
 //!
 //! The budget is `CITRUS_MAX_TENSOR_BYTES` when set (bytes, an integer), else half of the
-//! physical memory (`/proc/meminfo`'s `MemTotal`), else 8 GiB where that cannot be read.
+//! smallest of: the physical memory (`/proc/meminfo`'s `MemTotal`), the process's
+//! address-space limit (`ulimit -v`, from `/proc/self/limits`) and its cgroup's memory limit
+//! (v2 `memory.max` or v1 `memory.limit_in_bytes`), so a container or a `ulimit` below the
+//! machine's memory is respected; 8 GiB where none can be read.
 
 /// The environment variable that sets the budget, in bytes.
 pub const ENV: &str = "CITRUS_MAX_TENSOR_BYTES";
@@ -44,10 +47,22 @@ pub fn budget() -> Result<(u64, String), MemoryError> {
             _ => Err(MemoryError::BadEnv { value: v }),
         };
     }
-    Ok(match physical_memory_bytes() {
-        Some(total) => (
+    let limits = [
+        (physical_memory_bytes(), "this machine's"),
+        (
+            address_space_limit(),
+            "the address-space limit (ulimit -v) of",
+        ),
+        (cgroup_memory_limit(), "the cgroup memory limit of"),
+    ];
+    let smallest = limits
+        .iter()
+        .filter_map(|&(v, what)| Some((v?, what)))
+        .min_by_key(|&(v, _)| v);
+    Ok(match smallest {
+        Some((total, what)) => (
             total / 2,
-            format!("half of this machine's {total} bytes; set {ENV} to change it"),
+            format!("half of {what} {total} bytes; set {ENV} to change it"),
         ),
         None => (
             FALLBACK_BYTES,
@@ -92,6 +107,47 @@ fn physical_memory_bytes() -> Option<u64> {
     kb.checked_mul(1024)
 }
 
+/// The soft `Max address space` of `/proc/self/limits`, bytes; None when unlimited.
+fn address_space_limit() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/self/limits").ok()?;
+    parse_address_space(&text)
+}
+
+fn parse_address_space(limits: &str) -> Option<u64> {
+    let line = limits
+        .lines()
+        .find(|l| l.starts_with("Max address space"))?;
+    line["Max address space".len()..]
+        .split_whitespace()
+        .next()?
+        .parse()
+        .ok()
+}
+
+/// This process's cgroup memory limit, bytes: v2's `memory.max` (`max`: none) or v1's
+/// `memory.limit_in_bytes` (a value near `i64::MAX`: none).
+fn cgroup_memory_limit() -> Option<u64> {
+    let cgroups = std::fs::read_to_string("/proc/self/cgroup").ok()?;
+    let read = |p: String| std::fs::read_to_string(p).ok();
+    cgroups.lines().find_map(|line| {
+        let mut f = line.splitn(3, ':');
+        let (_, controllers, path) = (f.next()?, f.next()?, f.next()?);
+        let value = if controllers.is_empty() {
+            read(format!("/sys/fs/cgroup{path}/memory.max"))?
+        } else if controllers.split(',').any(|c| c == "memory") {
+            read(format!("/sys/fs/cgroup/memory{path}/memory.limit_in_bytes"))?
+        } else {
+            return None;
+        };
+        parse_cgroup_limit(&value)
+    })
+}
+
+/// A cgroup limit file's value; None for "max" or v1's "unlimited" (at least 2^62).
+fn parse_cgroup_limit(value: &str) -> Option<u64> {
+    value.trim().parse::<u64>().ok().filter(|&v| v < 1 << 62)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -128,6 +184,24 @@ mod tests {
             e.to_string(),
             "input [10, 26] needs 1040 bytes, over the memory budget of 1000 bytes (set by CITRUS_MAX_TENSOR_BYTES)"
         );
+    }
+
+    #[test]
+    fn address_space_and_cgroup_limits_are_read() {
+        let limits = "Limit                     Soft Limit           Hard Limit           Units     \n\
+                      Max resident set          unlimited            unlimited            bytes     \n\
+                      Max address space         6442450944           unlimited            bytes     \n";
+        assert_eq!(parse_address_space(limits), Some(6 << 30));
+        let unlimited = limits.replace("6442450944", "unlimited");
+        assert_eq!(parse_address_space(&unlimited), None);
+        assert_eq!(parse_cgroup_limit("max\n"), None);
+        assert_eq!(parse_cgroup_limit("9223372036854771712\n"), None);
+        assert_eq!(parse_cgroup_limit("2147483648\n"), Some(2 << 30));
+        // Without the env var the budget is never above half the physical memory.
+        let (b, _) = budget().unwrap();
+        if let (Err(_), Some(total)) = (std::env::var(ENV), physical_memory_bytes()) {
+            assert!(b <= total / 2);
+        }
     }
 
     #[test]

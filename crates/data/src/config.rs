@@ -8,7 +8,8 @@ use crate::dataset::load_yolo_split;
 use crate::error::DatasetError;
 use crate::report::CheckReport;
 use crate::sample::Dataset;
-use crate::textfile::read_text;
+use crate::textfile::read_text_within;
+use citrus_core::fs::MAX_CONFIG_BYTES;
 use serde_norway::Value;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -29,16 +30,19 @@ pub struct DataConfig {
 }
 
 impl DataConfig {
-    /// Reads and resolves a `data.yaml`. Errors name the file (and the line for yaml syntax).
+    /// Reads and resolves a `data.yaml` (at most `citrus_core::fs::MAX_CONFIG_BYTES`).
+    /// Errors name the file (and the line for yaml syntax).
     pub fn from_yaml(path: impl AsRef<Path>) -> Result<Self, DatasetError> {
         let path = path.as_ref();
-        let text = read_text(path)?;
+        let text = read_text_within(path, MAX_CONFIG_BYTES)?;
         Self::from_yaml_str(&text, path)
     }
 
-    /// Parses yaml `text` as if read from `yaml_path` (which anchors relative paths).
+    /// Parses yaml `text` as if read from `yaml_path` (which anchors relative paths). Text
+    /// nested deeper than [`MAX_YAML_DEPTH`] is refused before it is parsed.
     pub fn from_yaml_str(text: &str, yaml_path: &Path) -> Result<Self, DatasetError> {
         let bad = |m: String| DatasetError::invalid(yaml_path, m);
+        check_depth(text, yaml_path)?;
         let doc: Value =
             serde_norway::from_str(text).map_err(|e| DatasetError::yaml(yaml_path, &e))?;
         let map = match &doc {
@@ -163,6 +167,126 @@ impl DataConfig {
     }
 }
 
+/// Deepest nesting a data.yaml may have: flow brackets (`[`, `{`) and block levels
+/// (indentation, `- ` entries) together. A data.yaml needs 3; the YAML parser's time grows
+/// with the square of the depth (a 300 kB `path: [[[[...` ran for minutes), so deeper text
+/// is refused by a linear scan before it is parsed.
+pub const MAX_YAML_DEPTH: usize = 64;
+
+/// Whether `c`, followed by `next`, is an indicator after which a node begins (so a quote,
+/// bracket or block-scalar sign there starts one), rather than a character of a plain scalar
+/// (`it's`, `foo[1]`, `a,b`); `flow`: inside brackets.
+fn opens_node(c: char, next: Option<char>, flow: bool) -> bool {
+    let spaced = next.is_none_or(char::is_whitespace);
+    match c {
+        '[' | '{' => true,
+        ',' => flow,
+        ':' => spaced || flow,
+        '-' | '?' => spaced,
+        _ => false,
+    }
+}
+
+/// Refuses `text` nested deeper than [`MAX_YAML_DEPTH`], naming the line and column where
+/// the limit is passed. A cheap scan, not a parser: quotes, comments and block scalars are
+/// skipped so that brackets inside them do not count; it errs toward counting.
+fn check_depth(text: &str, path: &Path) -> Result<(), DatasetError> {
+    let too_deep = |line: usize, column: usize, what: &str| DatasetError::Syntax {
+        path: path.to_path_buf(),
+        line: Some(line),
+        column: Some(column),
+        format: "YAML",
+        message: format!(
+            "nested more than {MAX_YAML_DEPTH} levels deep ({what}); a data.yaml needs 3, \
+             and deeper nesting is refused before parsing"
+        ),
+    };
+    let mut flow = 0usize;
+    let mut blocks: Vec<usize> = Vec::new();
+    let mut base = 0usize;
+    let mut quote: Option<char> = None;
+    // The indentation of the line that opened a `|` or `>` block scalar.
+    let mut block_scalar: Option<usize> = None;
+    for (n, line) in text.lines().enumerate() {
+        let indent = line.len() - line.trim_start_matches(' ').len();
+        let rest = &line[indent..];
+        if let Some(owner) = block_scalar {
+            if rest.trim().is_empty() || indent > owner {
+                continue;
+            }
+            block_scalar = None;
+        }
+        if quote.is_none() && flow == 0 && !rest.trim().is_empty() && !rest.starts_with('#') {
+            while blocks.last().is_some_and(|&b| b > indent) {
+                blocks.pop();
+            }
+            if blocks.last().is_none_or(|&b| b < indent) {
+                blocks.push(indent);
+            }
+            // `- - - x`: each dash opens a sequence one level deeper on the same line.
+            let mut dashes = 0;
+            let mut r = rest;
+            while let Some(t) = r.strip_prefix("- ").or_else(|| (r == "-").then_some("")) {
+                dashes += 1;
+                r = t.trim_start_matches(' ');
+            }
+            base = blocks.len() + dashes;
+            if base > MAX_YAML_DEPTH {
+                return Err(too_deep(n + 1, indent + 1, "indentation and `- ` entries"));
+            }
+        }
+        // Whether a node may begin here: at the line's start, after an indicator.
+        let mut at_node = true;
+        let mut chars = line
+            .char_indices()
+            .skip_while(|(i, _)| *i < indent)
+            .peekable();
+        while let Some((i, c)) = chars.next() {
+            if let Some(q) = quote {
+                match c {
+                    '\\' if q == '"' => {
+                        chars.next();
+                    }
+                    '\'' if q == '\'' && chars.peek().is_some_and(|&(_, d)| d == '\'') => {
+                        chars.next();
+                    }
+                    c if c == q => quote = None,
+                    _ => {}
+                }
+                at_node = false;
+                continue;
+            }
+            if c.is_whitespace() {
+                continue;
+            }
+            let node = at_node;
+            at_node = opens_node(c, chars.peek().map(|&(_, d)| d), flow > 0);
+            match c {
+                '#' if i == indent || line[..i].ends_with([' ', '\t']) => break,
+                '\'' | '"' if node => quote = Some(c),
+                '[' | '{' if flow > 0 || node => {
+                    flow += 1;
+                    if base + flow > MAX_YAML_DEPTH {
+                        return Err(too_deep(
+                            n + 1,
+                            line[..i].chars().count() + 1,
+                            "brackets `[` and `{`",
+                        ));
+                    }
+                }
+                '[' | '{' => at_node = false,
+                ']' | '}' if flow > 0 => flow -= 1,
+                '|' | '>' if flow == 0 && node => {
+                    block_scalar = Some(indent);
+                    break;
+                }
+                _ => {}
+            }
+        }
+    }
+    Ok(())
+}
+
 fn kind(v: &Value) -> &'static str {
     match v {
         Value::Null => "nothing",
@@ -253,6 +377,17 @@ pub fn write_data_yaml(
     class_names: &[String],
     comment: &str,
 ) -> Result<(), DatasetError> {
+    let text = data_yaml_text(path, splits, class_names, comment)?;
+    citrus_core::fs::write_atomic(path, text.as_bytes()).map_err(|e| DatasetError::output(path, e))
+}
+
+/// The text [`write_data_yaml`] writes to `path`.
+pub(crate) fn data_yaml_text(
+    path: &Path,
+    splits: &[(&str, &str)],
+    class_names: &[String],
+    comment: &str,
+) -> Result<String, DatasetError> {
     let mut m = serde_norway::Mapping::new();
     m.insert("path".into(), ".".into());
     for (k, v) in splits {
@@ -270,7 +405,7 @@ pub fn write_data_yaml(
     text.push_str(
         &serde_norway::to_string(&Value::Mapping(m)).map_err(|e| DatasetError::write(path, e))?,
     );
-    citrus_core::fs::write_atomic(path, text.as_bytes()).map_err(|e| DatasetError::output(path, e))
+    Ok(text)
 }
 
 #[cfg(test)]
@@ -344,6 +479,57 @@ mod tests {
             "{e}"
         );
         assert!(e.to_string().starts_with("/d/data.yaml:"), "{e}");
+    }
+
+    #[test]
+    fn nesting_past_the_limit_is_refused_before_parsing() {
+        let p = Path::new("/d/data.yaml");
+        let deep = |n: usize| format!("train: a\nnames: [a]\npath: {}\n", "[".repeat(n));
+        // 300 000 unclosed brackets: refused at the 64th (the top mapping is a level), at once.
+        let t = std::time::Instant::now();
+        let e = DataConfig::from_yaml_str(&deep(300_000), p).unwrap_err();
+        assert!(t.elapsed().as_secs_f64() < 1.0, "{:?}", t.elapsed());
+        assert_eq!(
+            e.to_string(),
+            "/d/data.yaml:3:70: invalid YAML: nested more than 64 levels deep (brackets `[` and \
+             `{`); a data.yaml needs 3, and deeper nesting is refused before parsing"
+        );
+        // 63 levels under the top mapping parse (and fail for what they are).
+        let ok = format!(
+            "path: {}x{}\ntrain: a\nnames: [a]\n",
+            "[".repeat(63),
+            "]".repeat(63)
+        );
+        let e = DataConfig::from_yaml_str(&ok, p).unwrap_err().to_string();
+        assert!(e.contains("`path` must be a string"), "{e}");
+        // Indentation and `- ` entries count too.
+        let mut block = String::from("train: a\nnames: [a]\nx:\n");
+        for k in 1..=70 {
+            block.push_str(&format!("{}k{k}:\n", " ".repeat(k)));
+        }
+        let e = DataConfig::from_yaml_str(&block, p)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("data.yaml:67:") && e.contains("indentation"),
+            "{e}"
+        );
+        let dashes = format!("train: a\nnames: [a]\nx: \n{}y\n", "- ".repeat(80));
+        let e = DataConfig::from_yaml_str(&dashes, p)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("data.yaml:4:1:") && e.contains("`- ` entries"),
+            "{e}"
+        );
+        // Brackets in quotes, comments, block scalars and plain scalars do not count.
+        let many = "[".repeat(100);
+        let text = format!(
+            "# {many}\ntrain: 'a{many}'\nval: \"b{many}\"  # {many}\ntest: c{many}\n\
+             note: |\n  {many}\n  {many}\nnames: ['it''s [', \"x\\\"[\"]\n"
+        );
+        let c = DataConfig::from_yaml_str(&text, p).unwrap();
+        assert_eq!(c.class_names, ["it's [", "x\"["]);
     }
 
     #[test]

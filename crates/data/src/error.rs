@@ -95,9 +95,36 @@ pub enum DatasetError {
         /// The input folder (or the folder of the input file).
         input: PathBuf,
     },
+    /// Pre-labels would replace a file of their folder that no earlier pre-label run into
+    /// it wrote (or that changed since).
+    #[error(
+        "{} exists and was not written by an earlier pre-label run into {} (or was changed \
+         since): pre-labels never replace it; write them into an empty or new folder",
+        path.display(),
+        dir.display()
+    )]
+    WouldReplace {
+        /// The existing file.
+        path: PathBuf,
+        /// The pre-label folder.
+        dir: PathBuf,
+    },
     /// An image failed the decode guard where a whole operation needs it.
     #[error("{0}")]
     Image(#[from] DecodeError),
+}
+
+/// An error and its causes on one line, `error: cause: root cause` (what anyhow's `{:#}`
+/// printed), for a message that quotes a typed error whole.
+pub(crate) fn chain_text(e: &(dyn std::error::Error + 'static)) -> String {
+    let mut s = e.to_string();
+    let mut next = e.source();
+    while let Some(c) = next {
+        s.push_str(": ");
+        s.push_str(&c.to_string());
+        next = c.source();
+    }
+    s
 }
 
 fn at(line: Option<usize>, column: Option<usize>) -> String {

@@ -18,7 +18,6 @@
 //! up with the pixels.
 
 use crate::report::{Action, Issue};
-use anyhow::{Context, Result, bail};
 use citrus_core::fs::{FsError, open_input};
 use image::{DynamicImage, ImageDecoder, ImageFormat, ImageReader, Limits, RgbImage};
 use std::fmt;
@@ -453,30 +452,67 @@ pub fn check_image_with(
     Some((w, h))
 }
 
+/// Why [`save_rgb`] wrote no image; every message names the file, the cause follows it in
+/// the source chain.
+#[derive(Debug, thiserror::Error)]
+pub enum SaveError {
+    /// The file could not be created.
+    #[error("cannot create {}", path.display())]
+    Create {
+        /// The file.
+        path: PathBuf,
+        /// The OS error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The encoder failed, or writing its bytes did.
+    #[error("cannot write {}", path.display())]
+    Encode {
+        /// The file.
+        path: PathBuf,
+        /// The encoder's (or the OS's) error.
+        #[source]
+        source: image::ImageError,
+    },
+    /// Neither `.jpg`/`.jpeg` nor `.png`.
+    #[error("{}: unsupported image extension (use .jpg or .png)", path.display())]
+    Extension {
+        /// The file.
+        path: PathBuf,
+    },
+}
+
 /// Writes `img` as JPEG (quality 0..100) or PNG by the extension of `path`.
-pub fn save_rgb(img: &RgbImage, path: &Path, jpeg_quality: u8) -> Result<()> {
+pub fn save_rgb(img: &RgbImage, path: &Path, jpeg_quality: u8) -> Result<(), SaveError> {
     let ext = path
         .extension()
         .and_then(|e| e.to_str())
         .unwrap_or("")
         .to_ascii_lowercase();
-    let file = std::io::BufWriter::new(
-        std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?,
-    );
+    let encode = |source| SaveError::Encode {
+        path: path.to_path_buf(),
+        source,
+    };
+    let file = std::io::BufWriter::new(std::fs::File::create(path).map_err(|source| {
+        SaveError::Create {
+            path: path.to_path_buf(),
+            source,
+        }
+    })?);
     match ext.as_str() {
         "jpg" | "jpeg" => {
             let mut enc = image::codecs::jpeg::JpegEncoder::new_with_quality(file, jpeg_quality);
-            enc.encode_image(img)
-                .with_context(|| format!("cannot write {}", path.display()))?;
+            enc.encode_image(img).map_err(encode)?;
         }
         "png" => {
             img.write_with_encoder(image::codecs::png::PngEncoder::new(file))
-                .with_context(|| format!("cannot write {}", path.display()))?;
+                .map_err(encode)?;
         }
-        _ => bail!(
-            "{}: unsupported image extension (use .jpg or .png)",
-            path.display()
-        ),
+        _ => {
+            return Err(SaveError::Extension {
+                path: path.to_path_buf(),
+            });
+        }
     }
     Ok(())
 }
@@ -490,6 +526,25 @@ mod tests {
         let _ = std::fs::remove_dir_all(&d);
         std::fs::create_dir_all(&d).unwrap();
         d
+    }
+
+    #[test]
+    fn save_errors_name_the_file() {
+        let d = tmpdir("save");
+        let img = RgbImage::new(4, 4);
+        let e = save_rgb(&img, &d.join("a.bmp"), 90).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            format!(
+                "{}: unsupported image extension (use .jpg or .png)",
+                d.join("a.bmp").display()
+            )
+        );
+        let p = d.join("missing/a.png");
+        let e = save_rgb(&img, &p, 90).unwrap_err();
+        assert_eq!(e.to_string(), format!("cannot create {}", p.display()));
+        assert!(std::error::Error::source(&e).is_some_and(|c| c.is::<std::io::Error>()));
+        let _ = std::fs::remove_dir_all(&d);
     }
 
     #[test]

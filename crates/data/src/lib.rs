@@ -13,7 +13,10 @@
 //!   only, byte and pixel limits before any pixel is allocated, truncation refused);
 //!   [`textfile`]: the same rule for the text files.
 //! - [`error`]: [`DatasetError`], for failures of a dataset as a whole (per-sample problems
-//!   are [`Issue`]s of the report, not errors).
+//!   are [`Issue`]s of the report, not errors); the loader, the augmentation settings, the
+//!   image writer and the synthetic writers have their own ([`LoaderError`],
+//!   [`AugmentError`], [`imageio::SaveError`], [`synth::SynthError`]). No module returns
+//!   `anyhow`: the binaries (feature `cli`) print these through `citrus_core::cli`.
 //!
 //! Training input: [`augment`] (composable transforms carrying image and boxes, and the
 //! [`Augmenter`] pipeline), [`letterbox`](mod@letterbox), [`imgops`], [`loader`] ([`Loader`] makes
@@ -55,7 +58,7 @@ pub mod turn;
 pub mod voc;
 
 pub use anchors::{AnchorResult, KMeansOptions, kmeans_anchors};
-pub use augment::{AugmentConfig, Augmenter};
+pub use augment::{AugmentConfig, AugmentError, Augmenter};
 pub use check::{CacheMode, LoadOptions};
 pub use config::DataConfig;
 pub use convert::{ConvertOptions, Converted, Format, convert};
@@ -63,8 +66,10 @@ pub use error::DatasetError;
 pub use imageio::{DecodeError, ImageLimits, open_rgb};
 pub use label::Label;
 pub use letterbox::{Letterbox, letterbox};
-pub use loader::{Batch, Loader, Target};
-pub use prelabels::{LabelFormat, PreLabel, write_prelabels};
+pub use loader::{Batch, Loader, LoaderError, Target};
+pub use prelabels::{
+    LabelFormat, PreLabel, check_prelabels_dir, write_prelabels, write_prelabels_with_inputs,
+};
 pub use report::{Action, CheckReport, Issue};
 pub use sample::{Dataset, Sample};
 pub use synth::{FruitSpec, FruitTruth, Scene, SceneConfig, render_scene};

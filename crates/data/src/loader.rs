@@ -3,14 +3,13 @@
 //! thread. Deterministic: each sample's RNG comes from (seed, epoch, dataset index), the
 //! shuffle from (seed, epoch), so threads and timing never change a batch.
 
-use crate::augment::{AugSample, AugmentConfig, Augmenter, PixBox};
+use crate::augment::{AugSample, AugmentConfig, AugmentError, Augmenter, PixBox};
 use crate::dataset::Dataset;
 use crate::imageio::open_rgb;
 use crate::imgops::resize_long_side;
 use crate::letterbox::Letterbox;
 use crate::rng::{rng_for, shuffle};
-use anyhow::{Result, bail};
-use citrus_core::bounds::{MAX_IMGSZ, in_range};
+use citrus_core::bounds::{BoundsError, MAX_IMGSZ, in_range};
 use image::{Rgb, RgbImage};
 use rayon::prelude::*;
 use std::path::PathBuf;
@@ -21,6 +20,23 @@ use std::thread::JoinHandle;
 
 /// Largest batch a loader makes (4096 images of 640 px are 20 GB of floats).
 pub const MAX_BATCH: usize = 4096;
+
+/// Why a [`Loader`] was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum LoaderError {
+    /// An augmentation setting out of range.
+    #[error(transparent)]
+    Augment(#[from] AugmentError),
+    /// `imgsz` or the batch size out of bounds.
+    #[error(transparent)]
+    Bounds(#[from] BoundsError),
+    /// The split has no sample to batch.
+    #[error("dataset split `{split}` has no samples")]
+    Empty {
+        /// The split's name.
+        split: String,
+    },
+}
 
 /// One box of a batch: which image, class, centre and size normalised to the batch image size.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -96,7 +112,7 @@ impl Loader {
         batch_size: usize,
         seed: u64,
         shuffle: bool,
-    ) -> Result<Self> {
+    ) -> Result<Self, LoaderError> {
         augment.validate()?;
         Self::build(
             dataset,
@@ -111,7 +127,11 @@ impl Loader {
 
     /// A validation loader: no augmentation, letterbox only, dataset order, and each batch
     /// keeps the letterbox of its images.
-    pub fn validation(dataset: Dataset, imgsz: u32, batch_size: usize) -> Result<Self> {
+    pub fn validation(
+        dataset: Dataset,
+        imgsz: u32,
+        batch_size: usize,
+    ) -> Result<Self, LoaderError> {
         Self::build(
             dataset,
             AugmentConfig::none(),
@@ -131,12 +151,14 @@ impl Loader {
         seed: u64,
         shuffle: bool,
         mode: Mode,
-    ) -> Result<Self> {
+    ) -> Result<Self, LoaderError> {
         // A batch is batch_size * 3 * imgsz^2 floats: both bounded so it cannot overflow.
         in_range("imgsz", imgsz as u64, 32, MAX_IMGSZ)?;
         in_range("batch", batch_size, 1, MAX_BATCH)?;
         if dataset.is_empty() {
-            bail!("dataset split `{}` has no samples", dataset.split);
+            return Err(LoaderError::Empty {
+                split: dataset.split.clone(),
+            });
         }
         let augmenter = Augmenter::new(augment, imgsz);
         let inner = Inner {
@@ -196,7 +218,7 @@ impl Loader {
     }
 
     /// New augmentation settings (e.g. mosaic off for the last epochs, ultralytics' close_mosaic).
-    pub fn set_augment(&mut self, augment: AugmentConfig) -> Result<()> {
+    pub fn set_augment(&mut self, augment: AugmentConfig) -> Result<(), LoaderError> {
         augment.validate()?;
         let imgsz = self.inner.imgsz;
         self.inner_mut().augmenter = Augmenter::new(augment, imgsz);

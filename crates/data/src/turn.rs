@@ -58,7 +58,7 @@ pub fn turned_copy(src: &Path, out: &Path, photos: &[String]) -> Result<Turned, 
             let turned = image::imageops::rotate90(&img);
             imageio::save_rgb(&turned, &to, JPEG_QUALITY).map_err(|e| DatasetError::Write {
                 path: to.clone(),
-                err: format!("{e:#}"),
+                err: crate::error::chain_text(&e),
             })?;
             done.turned.push(name.clone());
         } else {

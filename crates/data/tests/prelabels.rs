@@ -1,12 +1,17 @@
 //! Pre-labels for correction: a detector's boxes written in each of the five formats read
 //! back through the conversion's reader with the same boxes and class names (YOLO within
 //! its 6 decimals, the others within 1e-3 px), scores where the format carries them, and
-//! `convert` into labelme and CVAT and back.
+//! `convert` into labelme and CVAT and back; a folder's existing files are never replaced
+//! unless an earlier pre-label run into it wrote them (hostile input II: `predict
+//! --save-labels ds` replaced a dataset's ground truth).
 
 use citrus_core::geometry::Detection;
 use citrus_data::convert::{ConvertOptions, Format, convert, read_any};
 use citrus_data::imageio::save_rgb;
-use citrus_data::prelabels::{LabelFormat, PreLabel, write_labelme, write_prelabels, write_yolo};
+use citrus_data::prelabels::{
+    LabelFormat, MARKER, PreLabel, check_prelabels_dir, write_labelme, write_prelabels,
+    write_prelabels_with_inputs, write_yolo,
+};
 use citrus_data::sample::Dataset;
 use image::RgbImage;
 use std::path::{Path, PathBuf};
@@ -395,6 +400,190 @@ fn convert_writes_labelme_and_cvat_that_read_back() {
         ),
         "{}",
         c.summary
+    );
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// Every file under `d` (relative path) with its bytes.
+fn snapshot(d: &Path) -> Vec<(PathBuf, Vec<u8>)> {
+    let mut out = Vec::new();
+    let mut stack = vec![d.to_path_buf()];
+    while let Some(dir) = stack.pop() {
+        for e in std::fs::read_dir(&dir).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                out.push((
+                    p.strip_prefix(d).unwrap().to_path_buf(),
+                    std::fs::read(&p).unwrap(),
+                ));
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+/// A YOLO dataset in `ds/`: the photos in `images/`, ground truth in `labels/`, `train.txt`
+/// and `data.yaml`; returns the pre-labels of its images.
+fn dataset(ds: &Path) -> Vec<PreLabel> {
+    let mut set = photo_set(ds);
+    std::fs::rename(ds.join("photos"), ds.join("images")).unwrap();
+    std::fs::create_dir_all(ds.join("labels")).unwrap();
+    for p in &mut set {
+        p.image = ds.join("images").join(p.image.file_name().unwrap());
+        let stem = p.image.file_stem().unwrap().to_string_lossy().into_owned();
+        std::fs::write(ds.join(format!("labels/{stem}.txt")), "0 0.5 0.5 0.2 0.2\n").unwrap();
+    }
+    std::fs::write(
+        ds.join("train.txt"),
+        "images/a.jpg\nimages/b.png\nimages/c.jpg\n",
+    )
+    .unwrap();
+    std::fs::write(
+        ds.join("data.yaml"),
+        "train: train.txt\nnames: [orange, leaf, green]\n",
+    )
+    .unwrap();
+    set
+}
+
+#[test]
+fn a_dataset_root_is_refused_before_anything_is_written() {
+    let d = tmpdir("clobber");
+    let ds = d.join("ds");
+    let set = dataset(&ds);
+    let names = names();
+    let before = snapshot(&ds);
+    let words = |e: &str, file: &str| {
+        assert!(
+            e.contains(&ds.join(file).display().to_string())
+                && e.contains("exists and was not written by an earlier pre-label run into")
+                && e.contains(
+                    "pre-labels never replace it; write them into an empty or new folder"
+                ),
+            "{file}: {e}"
+        );
+    };
+    // predict --source ds/images --save-labels ds: the first label file is named.
+    let e = write_prelabels(&ds, LabelFormat::Yolo, &set, &names)
+        .unwrap_err()
+        .to_string();
+    words(&e, "labels/a.txt");
+    // The same refusal before any detection, for a caller to run first.
+    let images: Vec<PathBuf> = set.iter().map(|p| p.image.clone()).collect();
+    let e = check_prelabels_dir(&ds, LabelFormat::Yolo, &images, &names, &[])
+        .unwrap_err()
+        .to_string();
+    words(&e, "labels/a.txt");
+    check_prelabels_dir(&d.join("new"), LabelFormat::Yolo, &images, &names, &[]).unwrap();
+    assert!(!d.join("new").exists());
+    // Without labels/, train.txt is in the way, then data.yaml; given as an input (--data)
+    // the yaml is the input.
+    std::fs::remove_dir_all(ds.join("labels")).unwrap();
+    let before_no_labels = snapshot(&ds);
+    let e = write_prelabels(&ds, LabelFormat::Yolo, &set, &names)
+        .unwrap_err()
+        .to_string();
+    words(&e, "train.txt");
+    std::fs::remove_file(ds.join("train.txt")).unwrap();
+    let e = write_prelabels(&ds, LabelFormat::Yolo, &set, &names)
+        .unwrap_err()
+        .to_string();
+    words(&e, "data.yaml");
+    let yaml = ds.join("data.yaml");
+    let e = write_prelabels_with_inputs(&ds, LabelFormat::Yolo, &set, &names, &[&yaml])
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("data.yaml") && e.contains("refusing to overwrite"),
+        "{e}"
+    );
+    // Each format's own files: COCO's annotations.json, labelme's per-image JSON beside the
+    // images (labelme's own annotations), VOC's Annotations/, CVAT's annotations.xml.
+    std::fs::write(ds.join("annotations.json"), "{}").unwrap();
+    std::fs::write(ds.join("images/b.json"), "{}").unwrap();
+    std::fs::create_dir_all(ds.join("Annotations")).unwrap();
+    std::fs::write(ds.join("Annotations/c.xml"), "<annotation/>").unwrap();
+    std::fs::write(ds.join("annotations.xml"), "<annotations/>").unwrap();
+    let before_formats = snapshot(&ds);
+    for (format, out, file) in [
+        (LabelFormat::Coco, ds.clone(), "annotations.json"),
+        (LabelFormat::Labelme, ds.join("images"), "images/b.json"),
+        (LabelFormat::Voc, ds.clone(), "Annotations/c.xml"),
+        (LabelFormat::Cvat, ds.clone(), "annotations.xml"),
+    ] {
+        let e = write_prelabels(&out, format, &set, &names)
+            .unwrap_err()
+            .to_string();
+        words(&e, file);
+    }
+    assert_eq!(
+        snapshot(&ds),
+        before_formats,
+        "nothing written, no record left"
+    );
+    assert!(before_no_labels.len() < before.len());
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
+fn a_rerun_replaces_its_own_files_but_not_a_corrected_one() {
+    let d = tmpdir("rerun");
+    let set = photo_set(&d);
+    let names = names();
+    let out = d.join("pre");
+    let files = write_prelabels(&out, LabelFormat::Yolo, &set, &names).unwrap();
+    assert!(out.join(MARKER).is_file());
+    assert!(
+        !files.contains(&out.join(MARKER)),
+        "the record is not a label file"
+    );
+    // Into the image folder: a tree of its own beside the photos, which stay as they were.
+    let photos = snapshot(&d.join("photos"));
+    write_prelabels(&d.join("photos"), LabelFormat::Yolo, &set, &names).unwrap();
+    let after = snapshot(&d.join("photos"));
+    for f in &photos {
+        assert!(after.contains(f), "{:?} changed", f.0);
+    }
+    // An annotator corrects a.txt; the rerun is refused and the correction kept.
+    let a = out.join("labels/a.txt");
+    std::fs::write(&a, "0 0.4 0.4 0.1 0.1\n").unwrap();
+    let e = write_prelabels(&out, LabelFormat::Yolo, &set, &names)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("labels/a.txt") && e.contains("or was changed since"),
+        "{e}"
+    );
+    assert_eq!(std::fs::read_to_string(&a).unwrap(), "0 0.4 0.4 0.1 0.1\n");
+    // Another format into the same folder adds its files, and the first run's stay its own.
+    std::fs::remove_file(&a).unwrap();
+    write_prelabels(&out, LabelFormat::Coco, &set, &names).unwrap();
+    write_prelabels(&out, LabelFormat::Yolo, &set, &names).unwrap();
+    write_prelabels(&out, LabelFormat::Coco, &set, &names).unwrap();
+    // An image of another source under images/ is not replaced either.
+    let other = d.join("other");
+    std::fs::create_dir_all(other.join("images")).unwrap();
+    save_rgb(&RgbImage::new(8, 8), &other.join("images/a.jpg"), 90).unwrap();
+    let e = write_prelabels(&other, LabelFormat::Yolo, &set, &names)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("images/a.jpg") && e.contains("empty or new folder"),
+        "{e}"
+    );
+    assert!(!other.join("labels").exists());
+    // A folder, FIFO or device in the way is refused by the output guard, without blocking.
+    std::fs::remove_file(out.join("labels/b.txt")).unwrap();
+    std::fs::create_dir_all(out.join("labels/b.txt")).unwrap();
+    let e = write_prelabels(&out, LabelFormat::Yolo, &set, &names)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("labels/b.txt") && e.contains("is a folder"),
+        "{e}"
     );
     let _ = std::fs::remove_dir_all(&d);
 }

@@ -1,12 +1,11 @@
 //! The trained model as the simulated field trial's detector: it sees only the rendered RGB
 //! frame, like the robot's camera, not the renderer's true boxes.
 
-use anyhow::{Result, ensure};
 use image::RgbImage;
 
 use citrus_infer::{Predictor, TileConfig, detect_image};
 
-use citrus_robot::perception::{Frame, FruitBox, FruitDetector};
+use citrus_robot::perception::{DetectError, Frame, FruitBox, FruitDetector};
 
 /// A [`Predictor`] (optionally tiled) behind the trial's [`FruitDetector`] trait. All classes
 /// are fruit.
@@ -34,17 +33,19 @@ impl FruitDetector for ModelDetector {
         )
     }
 
-    fn detect(&mut self, frame: &Frame) -> Result<Vec<FruitBox>> {
-        ensure!(
-            frame.rgb.len() == frame.width as usize * frame.height as usize * 3,
-            "frame is {}x{} but holds {} RGB bytes (a neural detector needs the rendered image)",
-            frame.width,
-            frame.height,
-            frame.rgb.len()
-        );
+    fn detect(&mut self, frame: &Frame) -> Result<Vec<FruitBox>, DetectError> {
+        if frame.rgb.len() != frame.width as usize * frame.height as usize * 3 {
+            return Err(DetectError::NoImage {
+                width: frame.width,
+                height: frame.height,
+                bytes: frame.rgb.len(),
+            });
+        }
         let img = RgbImage::from_raw(frame.width, frame.height, frame.rgb.clone())
             .expect("length checked above");
-        let dets = detect_image(&mut self.predictor, &img, self.tile.as_ref())?;
+        // citrus-infer's `InferError`, kept whole (message and causes) in the box.
+        let dets = detect_image(&mut self.predictor, &img, self.tile.as_ref())
+            .map_err(DetectError::other)?;
         Ok(dets
             .into_iter()
             .map(|d| FruitBox {

@@ -10,6 +10,10 @@
 //!
 //! The binaries: `deploy` (kinematics, hand-eye, simulate, aubo-sim, camera, run), `predict`
 //! and `bench_predict` (the latter two need the `detector` feature).
+//!
+//! Errors are typed ([`scenes::FrameError`], [`replay::TruthError`], [`trial::TrialError`],
+//! and the robot's `DetectError` from the detector); only the `deploy` binary uses `anyhow`,
+//! to print them.
 
 #![warn(missing_docs)]
 

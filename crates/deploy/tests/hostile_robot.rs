@@ -379,3 +379,70 @@ fn fifos_folders_and_outputs_over_inputs_are_refused() {
         assert!(!r.stderr.contains("panicked"), "{args:?}: {}", r.stderr);
     }
 }
+
+/// Hostile input II: `aubo-sim --log-frames` equal to `--robot-config` appended every frame
+/// (the login token too) to the config, a FIFO blocked before the server listened, and
+/// `/dev/full` dropped every frame without a word. Each is now a usage error at once.
+#[test]
+fn the_frame_log_is_guarded_before_the_simulator_listens() {
+    let cfg = config("log_frames", "");
+    let cfg_s = cfg.to_str().unwrap();
+    let sim = |log: &str| {
+        let args = [
+            "--robot-config",
+            cfg_s,
+            "aubo-sim",
+            "--listen",
+            "127.0.0.1:0",
+        ];
+        let mut a = args.to_vec();
+        a.extend(["--log-frames", log]);
+        deploy(&a)
+    };
+    let r = sim(cfg_s);
+    assert_eq!(r.code, Some(2), "{}", r.stderr);
+    assert_eq!(
+        r.stderr,
+        format!(
+            "error: --log-frames: cannot log frames to {cfg_s}: it is the input {cfg_s}: \
+             refusing to append frames to it\n"
+        )
+    );
+    assert_eq!(std::fs::read_to_string(&cfg).unwrap(), "");
+    let dir = cfg.with_file_name("logdir");
+    std::fs::create_dir_all(&dir).unwrap();
+    let r = sim(dir.to_str().unwrap());
+    assert_eq!(r.code, Some(2), "{}", r.stderr);
+    assert!(
+        r.stderr
+            .ends_with("logdir: it is a folder, not a regular file\n"),
+        "{}",
+        r.stderr
+    );
+    #[cfg(target_os = "linux")]
+    {
+        let r = sim("/dev/full");
+        assert_eq!(r.code, Some(2), "{}", r.stderr);
+        assert!(
+            r.stderr
+                .contains("/dev/full: it is a device, FIFO or socket, not a regular file"),
+            "{}",
+            r.stderr
+        );
+        let fifo = cfg.with_file_name("frames.fifo");
+        let _ = std::fs::remove_file(&fifo);
+        if Command::new("mkfifo")
+            .arg(&fifo)
+            .status()
+            .is_ok_and(|s| s.success())
+        {
+            let r = sim(fifo.to_str().unwrap());
+            assert_eq!(r.code, Some(2), "{}", r.stderr);
+            assert!(
+                r.stderr.contains("frames.fifo: it is a device, FIFO"),
+                "{}",
+                r.stderr
+            );
+        }
+    }
+}

@@ -394,3 +394,104 @@ fn partial_and_damaged_recordings_are_typed_errors() {
     assert_eq!(o.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&o.stderr).contains("bad_png.db3"));
 }
+
+/// The truth sidecar's and the frame reader's refusals, as `deploy` prints them: each names
+/// the file, the cause follows.
+#[test]
+fn truth_and_frame_errors_name_the_file_and_keep_their_cause() {
+    use citrus_deploy::replay::{self, TruthError};
+    use citrus_deploy::scenes::FrameError;
+    let printed = |e: anyhow::Error| citrus_core::cli::format_error(&e);
+    let rec = Recording::open(&fixture("orchard.db3")).unwrap();
+    let p = scratch("bad_truth.json");
+    std::fs::write(&p, "{\"frames\": [").unwrap();
+    let e = replay::load_truth(&p, &rec).unwrap_err();
+    let serde_says = serde_json::from_str::<Value>("{\"frames\": [")
+        .unwrap_err()
+        .to_string();
+    assert!(matches!(e, TruthError::Parse { .. }), "{e:?}");
+    assert_eq!(
+        printed(e.into()),
+        format!("cannot parse truth {}: {serde_says}", p.display())
+    );
+    let fruit = r#"{"center_mm": [0, 0, -5], "radius_mm": 40, "bbox": [1, 2, 3, 4]}"#;
+    let empty = r#"{"fruits": []}"#;
+    std::fs::write(
+        &p,
+        format!(r#"{{"frames": [{empty}, {{"fruits": [{fruit}]}}, {empty}]}}"#),
+    )
+    .unwrap();
+    let e = replay::load_truth(&p, &rec).unwrap_err();
+    assert_eq!(
+        printed(e.into()),
+        format!(
+            "truth {}: frames[1].fruits[0].center_mm[2] = -5: must be in (0, 100000] mm (in \
+             front of the camera)",
+            p.display(),
+        )
+    );
+    // Each check names its field, its value (1e308 as such, not inf) and its rule.
+    let (w, h) = (rec.color.width, rec.color.height);
+    for (fruit, want) in [
+        (
+            r#"{"center_mm": [0, 0, 700], "radius_mm": 40, "bbox": [1e308, 0, 1e308, 10]}"#,
+            format!(
+                "fruits[0].bbox[0] = 1e308: must be in [0, {w}] px (inside the {w}x{h} colour \
+                 image's width)"
+            ),
+        ),
+        (
+            r#"{"center_mm": [0, 0, 700], "radius_mm": -40}"#,
+            "fruits[0].radius_mm = -40: must be in (0, 1000] mm".to_string(),
+        ),
+        (
+            r#"{"center_mm": [1e308, 0, 700], "radius_mm": 40}"#,
+            "fruits[0].center_mm[0] = 1e308: must be in [-100000, 100000] mm".to_string(),
+        ),
+        (
+            r#"{"center_mm": [0, 0, 700], "radius_mm": 40, "bbox": [5, 2, 3, 4]}"#,
+            "fruits[0].bbox = [5, 2, 3, 4]: must have x1 < x2 and y1 < y2".to_string(),
+        ),
+    ] {
+        std::fs::write(
+            &p,
+            format!(r#"{{"frames": [{empty}, {{"fruits": [{fruit}]}}, {empty}]}}"#),
+        )
+        .unwrap();
+        let e = printed(replay::load_truth(&p, &rec).unwrap_err().into());
+        assert_eq!(e, format!("truth {}: frames[1].{want}", p.display()));
+    }
+    // Hostile input II: 100 000 fruits in a frame ran the pick order for hours; over the
+    // bound the file is refused at load.
+    let one = r#"{"center_mm": [0, 0, 700], "radius_mm": 40}"#;
+    let many = vec![one; replay::MAX_TRUTH_FRUITS + 1].join(", ");
+    std::fs::write(
+        &p,
+        format!(r#"{{"frames": [{empty}, {empty}, {{"fruits": [{many}]}}]}}"#),
+    )
+    .unwrap();
+    let e = printed(replay::load_truth(&p, &rec).unwrap_err().into());
+    assert_eq!(
+        e,
+        format!(
+            "truth {}: frames[2] has 1001 fruits, over the limit of 1000 a frame",
+            p.display()
+        )
+    );
+    let missing = scratch("missing_truth.json");
+    let e = replay::load_truth(&missing, &rec).unwrap_err();
+    assert!(printed(e.into()).starts_with(&format!("cannot read truth {}: ", missing.display())),);
+    let truth = replay::load_truth(&fixture("orchard_truth.json"), &rec).unwrap();
+    let e = replay::frame(&rec, 3, &truth).unwrap_err();
+    assert!(
+        matches!(e, FrameError::NoSuchFrame { pair: 3, .. }),
+        "{e:?}"
+    );
+    assert_eq!(
+        e.to_string(),
+        format!(
+            "recording {} has 3 frames, frame 3 asked for",
+            fixture("orchard.db3").display()
+        )
+    );
+}

@@ -251,6 +251,15 @@ fn read_header(path: &Path) -> Result<serde_json::Map<String, serde_json::Value>
             .and_then(|d| d.as_str())
             .ok_or_else(|| bad("no dtype"))?;
         let size = dtype_size(dtype).ok_or_else(|| bad(&format!("unknown dtype {dtype}")))?;
+        // Every tensor of a citrus checkpoint is F32 (the model's kernels read f32 slices); a
+        // half-precision or f64 file is refused here rather than loaded into tensors that
+        // the kernels cannot read.
+        if dtype != "F32" {
+            return Err(bad(&format!(
+                "dtype {dtype}, but citrus weights are F32 (as `train`, `weights import` and \
+                 `export --save-weights` write them)"
+            )));
+        }
         let shape = t
             .get("shape")
             .and_then(|s| s.as_array())
@@ -521,5 +530,45 @@ mod tests {
         );
 
         std::fs::remove_dir_all(path.parent().unwrap()).unwrap();
+    }
+
+    /// A file whose tensors are all F16, BF16 or F64 (offsets consistent, as a half-precision
+    /// export writes them) is a one-line error naming the dtype, not tensors the kernels
+    /// cannot read.
+    #[test]
+    fn tensors_other_than_f32_are_refused() {
+        // Its own folder: the other test removes the shared one when it ends.
+        let dir = std::env::temp_dir().join(format!("citrus-ckpt-dtype-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("f32.safetensors");
+        save(&tiny(), &path, &[]).unwrap();
+        let bytes = std::fs::read(&path).unwrap();
+        let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+        for (dtype, size) in [("F16", 2), ("BF16", 2), ("F64", 8)] {
+            let mut header: serde_json::Map<String, serde_json::Value> =
+                serde_json::from_slice(&bytes[8..8 + n]).unwrap();
+            // The F32 layout's offsets, rescaled to the element size.
+            let mut end = 0u64;
+            for (_, t) in header.iter_mut().filter(|(k, _)| *k != "__metadata__") {
+                let o = t["data_offsets"].as_array().unwrap();
+                let (a, b) = (o[0].as_u64().unwrap() / 4, o[1].as_u64().unwrap() / 4);
+                t["dtype"] = dtype.into();
+                t["data_offsets"] = serde_json::json!([a * size, b * size]);
+                end = end.max(b * size);
+            }
+            let text = serde_json::to_vec(&header).unwrap();
+            let mut file = (text.len() as u64).to_le_bytes().to_vec();
+            file.extend_from_slice(&text);
+            file.resize(file.len() + end as usize, 0);
+            let other = dir.join(format!("{dtype}.safetensors"));
+            std::fs::write(&other, &file).unwrap();
+            let e = load(&other, &Device::flex()).unwrap_err().to_string();
+            assert!(
+                e.contains(&format!("dtype {dtype}, but citrus weights are F32"))
+                    && !e.contains('\n'),
+                "{e}"
+            );
+        }
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -283,7 +283,7 @@ impl ModelConfig {
             ),
         )?;
         for &v in self.anchors.iter().flatten().flatten() {
-            bounds::float_in("model.anchors", v as f64, 0.0, MAX_IMGSZ as f64)?;
+            bounds::float32_in("model.anchors", v, 0.0, MAX_IMGSZ as f64)?;
             bounds::rule(
                 "model.anchors",
                 v > 0.0,
@@ -318,7 +318,7 @@ impl ModelConfig {
                     ),
                 )?;
                 for &s in &self.scale_x_y {
-                    bounds::float_in("model.scale_x_y", s as f64, 1.0, MAX_SCALE_X_Y)?;
+                    bounds::float32_in("model.scale_x_y", s, 1.0, MAX_SCALE_X_Y)?;
                 }
             }
         }
@@ -470,7 +470,10 @@ mod tests {
         let e = err("width = 1.0", "width = nan");
         assert_eq!(e, "model.width = NaN is not a finite number");
         let e = err("[[6.0, 8.0]", "[[inf, 8.0]");
-        assert!(e.contains("model.anchors = inf"), "{e}");
+        assert!(e.contains("model.anchors is infinite"), "{e}");
+        // 1e308 is finite but beyond f32: said so, not "not a finite number".
+        let e = err("[[6.0, 8.0]", "[[1e308, 8.0]");
+        assert!(e.contains("beyond the range of an f32"), "{e}");
         let e = err(
             "head_convs = 3",
             "head_convs = 3\nscale_x_y = [1.2, 1.1, 1.05]",

@@ -11,7 +11,7 @@ use citrus_core::BoundsError;
 use citrus_core::camera::Intrinsics;
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// Why a fruit could not be localized (the trial records it as unlocalizable).
 #[derive(Debug, thiserror::Error, PartialEq)]
@@ -219,22 +219,70 @@ pub const MAX_IMAGE_SIDE: u32 = 4096;
 /// Parses intrinsics from TOML or JSON text (by the file's extension; fields as
 /// `Intrinsics`, `depth_scale` defaults to 0.001). Not validated.
 pub fn parse_intrinsics(path: &Path, text: &str) -> Result<Intrinsics, String> {
+    parse_intrinsics_text(path, text).map_err(|e| e.to_string())
+}
+
+/// [`parse_intrinsics`] with the parser's own error.
+fn parse_intrinsics_text(path: &Path, text: &str) -> Result<Intrinsics, IntrinsicsSyntax> {
     if path.extension().is_some_and(|e| e == "json") {
-        serde_json::from_str(text).map_err(|e| e.to_string())
+        Ok(serde_json::from_str(text)?)
     } else {
-        toml::from_str(text).map_err(|e| e.to_string())
+        Ok(toml::from_str(text)?)
     }
 }
 
+/// The parser's error for an intrinsics file, in its own words.
+#[derive(Debug, thiserror::Error)]
+pub enum IntrinsicsSyntax {
+    /// A `.json` file.
+    #[error(transparent)]
+    Json(#[from] serde_json::Error),
+    /// Any other extension: TOML.
+    #[error(transparent)]
+    Toml(#[from] toml::de::Error),
+}
+
+/// Why [`load_intrinsics`] failed; every message names the file, the cause follows it in
+/// the source chain.
+#[derive(Debug, thiserror::Error)]
+pub enum IntrinsicsError {
+    /// The file could not be read (or is not a regular file, or too large).
+    #[error("cannot read intrinsics {}", path.display())]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// The input guard's error.
+        #[source]
+        source: citrus_core::fs::FsError,
+    },
+    /// The file is not valid TOML or JSON, or lacks a field.
+    #[error("cannot parse intrinsics {}", path.display())]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// The parser's error.
+        #[source]
+        source: IntrinsicsSyntax,
+    },
+    /// A value out of bounds (see [`validate_intrinsics`]).
+    #[error("intrinsics {}", path.display())]
+    Invalid {
+        /// The file.
+        path: PathBuf,
+        /// The field and its bound.
+        #[source]
+        source: BoundsError,
+    },
+}
+
 /// Loads and validates intrinsics from a TOML or JSON file.
-pub fn load_intrinsics(path: &Path) -> anyhow::Result<Intrinsics> {
-    use anyhow::Context;
+pub fn load_intrinsics(path: &Path) -> Result<Intrinsics, IntrinsicsError> {
+    let p = || path.to_path_buf();
     let text = citrus_core::fs::read_input_string(path, citrus_core::fs::MAX_CONFIG_BYTES)
-        .with_context(|| format!("cannot read intrinsics {}", path.display()))?;
-    let k = parse_intrinsics(path, &text)
-        .map_err(anyhow::Error::msg)
-        .with_context(|| format!("cannot parse intrinsics {}", path.display()))?;
-    validate_intrinsics(&k, "").with_context(|| format!("intrinsics {}", path.display()))?;
+        .map_err(|source| IntrinsicsError::Read { path: p(), source })?;
+    let k = parse_intrinsics_text(path, &text)
+        .map_err(|source| IntrinsicsError::Parse { path: p(), source })?;
+    validate_intrinsics(&k, "").map_err(|source| IntrinsicsError::Invalid { path: p(), source })?;
     Ok(k)
 }
 
@@ -550,8 +598,45 @@ mod tests {
             "width = 640\nheight = 480\nfx = -1.0\nfy = 1.0\ncx = 1.0\ncy = 1.0\n",
         )
         .unwrap();
-        assert!(load_intrinsics(&t).is_err());
-        assert!(load_intrinsics(&dir.join("missing.toml")).is_err());
+        // Each error names the file; its cause follows in the source chain, as
+        // `citrus_core::cli` prints it.
+        let causes = |e: &IntrinsicsError| {
+            let mut v = vec![e.to_string()];
+            let mut c = std::error::Error::source(e);
+            while let Some(x) = c {
+                v.push(x.to_string());
+                c = x.source();
+            }
+            v
+        };
+        let e = load_intrinsics(&t).unwrap_err();
+        assert!(matches!(e, IntrinsicsError::Invalid { .. }), "{e:?}");
+        assert_eq!(
+            causes(&e),
+            [
+                format!("intrinsics {}", t.display()),
+                "fx = -1 is outside 1..=1000000".to_string()
+            ]
+        );
+        std::fs::write(&t, "width = 640\nheight = \n").unwrap();
+        let e = load_intrinsics(&t).unwrap_err();
+        let toml_says = toml::from_str::<Intrinsics>("width = 640\nheight = \n")
+            .unwrap_err()
+            .to_string();
+        assert_eq!(
+            causes(&e),
+            [
+                format!("cannot parse intrinsics {}", t.display()),
+                toml_says
+            ]
+        );
+        let missing = dir.join("missing.toml");
+        let e = load_intrinsics(&missing).unwrap_err();
+        assert!(matches!(e, IntrinsicsError::Read { .. }), "{e:?}");
+        assert_eq!(
+            causes(&e)[0],
+            format!("cannot read intrinsics {}", missing.display())
+        );
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -5,12 +5,25 @@
 //! 2-opt. The tour is an open path over the grasp configurations; it is what matters when
 //! fruit is dropped into a catching tube or bin next to the claw, and it is the visiting
 //! order when the arm returns to a basket between picks.
+//!
+//! The tour's cost is bounded for any input: 2-opt stops after [`MAX_TWO_OPT_PAIRS`] tries,
+//! and over [`MAX_TOUR_FRUITS`] reachable fruit (the nearest-neighbour start is quadratic)
+//! the order is nearest-first.
 
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
 use super::joints::{JointLimits, Joints};
 use super::trajectory::travel_time;
+
+/// Most (i, k) pairs 2-opt tries, over all its passes (four travel times each, well under
+/// a second): a frame's few dozen fruit converge in a few thousand, and no input (a truth
+/// file of 100 000 fruit once ran for hours) runs past it.
+pub const MAX_TWO_OPT_PAIRS: u64 = 2_000_000;
+
+/// Most reachable fruit ordered as a short tour; more are ordered nearest-first (the tour's
+/// nearest-neighbour start is quadratic: 2000 fruit are 4 million travel times).
+pub const MAX_TOUR_FRUITS: usize = 2000;
 
 /// How the localized fruit are ordered (`order` in the robot config).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -74,6 +87,10 @@ pub fn order(
         .filter_map(|c| c.grasp_joints.map(|q| (c, q)))
         .unzip();
     let mut idx: Vec<usize> = (0..reach.len()).collect();
+    let strategy = match strategy {
+        OrderStrategy::ShortTour if reach.len() > MAX_TOUR_FRUITS => OrderStrategy::NearestFirst,
+        s => s,
+    };
     match strategy {
         OrderStrategy::NearestFirst => {
             idx.sort_by(|&a, &b| {
@@ -88,7 +105,7 @@ pub fn order(
         }
         OrderStrategy::ShortTour => {
             idx = nearest_neighbour(current, &q, limits);
-            two_opt(current, &mut idx, &q, limits);
+            two_opt(current, &mut idx, &q, limits, MAX_TWO_OPT_PAIRS);
         }
     }
     let travel_time_s = path_cost(current, &idx, &q, limits);
@@ -119,15 +136,21 @@ fn nearest_neighbour(start: &Joints, q: &[Joints], lim: &JointLimits) -> Vec<usi
     seq
 }
 
-/// 2-opt on an open path with a fixed start: reverse seq[i..=k] while that shortens it.
-fn two_opt(start: &Joints, seq: &mut [usize], q: &[Joints], lim: &JointLimits) {
+/// 2-opt on an open path with a fixed start: reverse seq[i..=k] while that shortens it, at
+/// most `budget` (i, k) pairs tried in all; returns the pairs tried.
+fn two_opt(start: &Joints, seq: &mut [usize], q: &[Joints], lim: &JointLimits, budget: u64) -> u64 {
     let n = seq.len();
     let node = |s: &[usize], i: isize| if i < 0 { *start } else { q[s[i as usize]] };
+    let mut tried = 0u64;
     let mut improved = true;
     while improved {
         improved = false;
         for i in 0..n {
             for k in i + 1..n {
+                if tried >= budget {
+                    return tried;
+                }
+                tried += 1;
                 // Edges (i-1, i) and (k, k+1) become (i-1, k) and (i, k+1).
                 let a = node(seq, i as isize - 1);
                 let b = node(seq, i as isize);
@@ -151,6 +174,7 @@ fn two_opt(start: &Joints, seq: &mut [usize], q: &[Joints], lim: &JointLimits) {
             }
         }
     }
+    tried
 }
 
 #[cfg(test)]
@@ -256,6 +280,44 @@ mod tests {
         }
         let mean = ratio_sum / 30.0;
         assert!(mean < 1.05, "NN + 2-opt is {mean:.3} x optimal on average");
+    }
+
+    /// Random reachable candidates.
+    fn random(n: usize, seed: u64) -> Vec<Candidate> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        (0..n)
+            .map(|i| {
+                let q: Joints = std::array::from_fn(|_| rng.random_range(-1.5..1.5));
+                cand(i, [0.5, 0.0, rng.random_range(0.2..1.0)], Some(q))
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_tour_is_bounded_for_any_number_of_fruit() {
+        // 2-opt stops at its budget, with a permutation still.
+        let c = random(300, 9);
+        let q: Vec<Joints> = c.iter().map(|c| c.grasp_joints.unwrap()).collect();
+        let mut seq = nearest_neighbour(&[0.0; 6], &q, &L);
+        let nn = path_cost(&[0.0; 6], &seq, &q, &L);
+        assert_eq!(two_opt(&[0.0; 6], &mut seq, &q, &L, 5000), 5000);
+        assert!(path_cost(&[0.0; 6], &seq, &q, &L) <= nn + 1e-9);
+        let mut s = seq.clone();
+        s.sort();
+        assert_eq!(s, (0..300).collect::<Vec<_>>());
+        // A few fruit converge far inside the budget.
+        let c = random(20, 3);
+        let q: Vec<Joints> = c.iter().map(|c| c.grasp_joints.unwrap()).collect();
+        let mut seq = nearest_neighbour(&[0.0; 6], &q, &L);
+        assert!(two_opt(&[0.0; 6], &mut seq, &q, &L, MAX_TWO_OPT_PAIRS) < 20_000);
+        // Past MAX_TOUR_FRUITS the order is nearest-first, at once (a truth file of 100 000
+        // fruit once ran the tour for hours).
+        let c = random(MAX_TOUR_FRUITS + 1, 4);
+        let t = std::time::Instant::now();
+        let tour = order(&c, &[0.0; 6], OrderStrategy::ShortTour, &L);
+        let nearest = order(&c, &[0.0; 6], OrderStrategy::NearestFirst, &L);
+        assert!(t.elapsed().as_secs_f64() < 5.0, "{:?}", t.elapsed());
+        assert_eq!(tour, nearest);
     }
 
     #[test]

@@ -2,7 +2,6 @@
 //! (a trained model, or [`GroundTruthDetector`] from the renderer's true boxes), and the
 //! matching of detections to the true fruit that the report scores against.
 
-use anyhow::Result;
 use citrus_core::camera::FruitTruth;
 use citrus_core::geometry::iou;
 use rand::{Rng, SeedableRng};
@@ -49,13 +48,45 @@ pub struct FruitBox {
     pub score: f64,
 }
 
+/// Why a [`FruitDetector`] found no boxes for a frame.
+#[derive(Debug, thiserror::Error)]
+pub enum DetectError {
+    /// The frame has no image of its size (a depth-only frame given to a detector that
+    /// looks at the pixels).
+    #[error(
+        "frame is {width}x{height} but holds {bytes} RGB bytes (a neural detector needs the \
+         rendered image)"
+    )]
+    NoImage {
+        /// Frame width, px.
+        width: u32,
+        /// Frame height, px.
+        height: u32,
+        /// RGB bytes the frame holds.
+        bytes: usize,
+    },
+    /// The implementation's own failure, as its own error. Detectors live in other crates
+    /// (the trained model is `citrus-deploy`'s, behind `citrus-infer`, which this crate may
+    /// not import), so their error types cannot be named here; the box keeps the error and
+    /// its causes unchanged (`{e}` and the source chain read as the implementation's).
+    #[error(transparent)]
+    Other(Box<dyn std::error::Error + Send + Sync>),
+}
+
+impl DetectError {
+    /// An implementation's error as a [`DetectError::Other`].
+    pub fn other(e: impl Into<Box<dyn std::error::Error + Send + Sync>>) -> Self {
+        DetectError::Other(e.into())
+    }
+}
+
 /// A fruit detector as the trial drives it. Neural detectors use `frame.rgb`; the
 /// ground-truth one reads `frame.truth`.
 pub trait FruitDetector {
     /// Name shown in the trial report.
     fn name(&self) -> String;
     /// The fruit boxes of one frame.
-    fn detect(&mut self, frame: &Frame) -> Result<Vec<FruitBox>>;
+    fn detect(&mut self, frame: &Frame) -> Result<Vec<FruitBox>, DetectError>;
 }
 
 /// Detections from the true visible boxes, with misses (more for occluded fruit) and jitter.
@@ -95,7 +126,7 @@ impl FruitDetector for GroundTruthDetector {
         )
     }
 
-    fn detect(&mut self, frame: &Frame) -> Result<Vec<FruitBox>> {
+    fn detect(&mut self, frame: &Frame) -> Result<Vec<FruitBox>, DetectError> {
         let mut out = Vec::new();
         for f in &frame.truth {
             let Some(b) = truth_box(f) else { continue };

@@ -124,6 +124,13 @@ fn hostile_calls_get_an_error_reply_at_once_and_the_server_still_answers() {
             -5,
             vec!["param \"v\" = 1e308 is out of the allowed range (0, 2] m/s"],
         ),
+        // A pose past the arm's reach is said so, not "the line would take inf s".
+        (
+            "moveLine",
+            json!({"a": 0.5, "blend_radius": 0.0, "duration": 0.0, "pose": [1e308, 0, 0.4, 0, 0, 0], "v": 0.1}),
+            -27,
+            vec!["param \"pose\": position (1e308, 0, 0.4) m is out of the arm's reach"],
+        ),
         (
             "stopJoint",
             json!({"acc": 1e308}),
@@ -264,4 +271,102 @@ fn stop_move_during_a_long_legal_move_is_answered_promptly() {
         q,
         "still moving after the stop"
     );
+}
+
+fn scratch(name: &str) -> std::path::PathBuf {
+    let d = std::env::temp_dir().join(format!("citrus-aubo-hostile-{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    let p = d.join(name);
+    let _ = std::fs::remove_file(&p);
+    p
+}
+
+/// `SimServer::start` with this frame log (and the robot config as the command's input);
+/// the error's text, answered within a second.
+fn start_err(log: &std::path::Path, inputs: &[std::path::PathBuf]) -> String {
+    let opts = SimOptions {
+        log_frames: Some(log.to_path_buf()),
+        log_inputs: inputs.to_vec(),
+        ..SimOptions::default()
+    };
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let r = SimServer::start("127.0.0.1:0", opts).map(|_| ());
+        let _ = tx.send(r);
+    });
+    match rx.recv_timeout(Duration::from_secs(2)) {
+        Ok(Err(e)) => e.to_string(),
+        Ok(Ok(())) => panic!("{}: the simulator started", log.display()),
+        Err(_) => panic!("{}: start blocked", log.display()),
+    }
+}
+
+/// Hostile input II: `--log-frames` equal to `--robot-config` appended every frame (the
+/// login token too) to the config, a FIFO blocked `start` before it listened, `/dev/full`
+/// dropped every frame silently.
+#[test]
+fn the_frame_log_is_never_an_input_a_fifo_or_a_device() {
+    let config = scratch("robot.toml");
+    std::fs::write(&config, "[arm]\n").unwrap();
+    let e = start_err(&config, std::slice::from_ref(&config));
+    assert_eq!(
+        e,
+        format!(
+            "cannot log frames to {0}: it is the input {0}: refusing to append frames to it",
+            config.display()
+        )
+    );
+    assert_eq!(std::fs::read_to_string(&config).unwrap(), "[arm]\n");
+    let dir = scratch("logdir");
+    std::fs::create_dir_all(&dir).unwrap();
+    let e = start_err(&dir, &[]);
+    assert!(
+        e.ends_with("logdir: it is a folder, not a regular file"),
+        "{e}"
+    );
+    #[cfg(target_os = "linux")]
+    {
+        let e = start_err(std::path::Path::new("/dev/full"), &[]);
+        assert_eq!(
+            e,
+            "cannot log frames to /dev/full: it is a device, FIFO or socket, not a regular file"
+        );
+        let fifo = scratch("log.fifo");
+        let made = std::process::Command::new("mkfifo").arg(&fifo).status();
+        if made.is_ok_and(|s| s.success()) {
+            let e = start_err(&fifo, &[]);
+            assert!(
+                e.ends_with("log.fifo: it is a device, FIFO or socket, not a regular file"),
+                "{e}"
+            );
+        }
+    }
+    // A regular file is appended to, without the login's token.
+    let log = scratch("frames.jsonl");
+    std::fs::write(&log, "earlier\n").unwrap();
+    let s = SimServer::start(
+        "127.0.0.1:0",
+        SimOptions {
+            log_frames: Some(log.clone()),
+            log_inputs: vec![config.clone()],
+            ..SimOptions::default()
+        },
+    )
+    .unwrap();
+    let mut c = client(&s);
+    c.joint_positions("rob1").unwrap();
+    drop(c);
+    assert_eq!(s.log_error(), None);
+    drop(s);
+    let text = std::fs::read_to_string(&log).unwrap();
+    assert!(
+        text.starts_with("earlier\n") && text.contains("getJointPositions"),
+        "{text}"
+    );
+    let token = citrus_robot::aubo::login_token("123456");
+    assert!(
+        !text.contains(&token) && text.contains("<token not logged>"),
+        "{text}"
+    );
+    let _ = std::fs::remove_dir_all(config.parent().unwrap());
 }

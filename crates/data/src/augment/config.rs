@@ -2,8 +2,46 @@
 //! `fliplr`, `mosaic`, ...) plus the AC-YOLO paper's four (brightness, contrast, rotation,
 //! cropping), each with its probability and magnitude.
 
-use anyhow::{Result, bail};
+use citrus_core::bounds::{BoundsError, float32_in};
 use serde::{Deserialize, Serialize};
+
+/// An augmentation setting out of its range, named as in the config (`augment.fliplr`).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum AugmentError {
+    /// A probability outside [0, 1].
+    #[error("augment.{name} = {value}: must be a probability in [0, 1]")]
+    NotProbability {
+        /// The field.
+        name: &'static str,
+        /// Its value.
+        value: f32,
+    },
+    /// A magnitude outside `[lo, hi]`.
+    #[error("augment.{name} = {value}: must be in [{lo}, {hi}]")]
+    OutOfRange {
+        /// The field.
+        name: &'static str,
+        /// Its value.
+        value: f32,
+        /// Smallest accepted value.
+        lo: f32,
+        /// Largest accepted value.
+        hi: f32,
+    },
+    /// Infinite: the config's number may have been finite but beyond f32's range (1e308
+    /// reads as inf), which the message says.
+    #[error(transparent)]
+    Bounds(#[from] BoundsError),
+}
+
+/// `augment.NAME` for a value that is infinite, through the bounds policy's f32 rule (the
+/// text may have been a finite number too large for an f32); `Ok` for any other value.
+fn not_infinite(name: &str, v: f32, lo: f32, hi: f32) -> Result<(), AugmentError> {
+    if v.is_infinite() {
+        float32_in(&format!("augment.{name}"), v, lo.into(), hi.into())?;
+    }
+    Ok(())
+}
 
 /// Augmentation settings. Any field left out of a config file takes its default.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -114,7 +152,7 @@ impl AugmentConfig {
     }
 
     /// Rejects probabilities outside [0, 1] and negative or absurd magnitudes, naming the field.
-    pub fn validate(&self) -> Result<()> {
+    pub fn validate(&self) -> Result<(), AugmentError> {
         let probs = [
             ("flipud", self.flipud),
             ("fliplr", self.fliplr),
@@ -129,8 +167,9 @@ impl AugmentConfig {
             ("copy_paste", self.copy_paste),
         ];
         for (name, v) in probs {
+            not_infinite(name, v, 0.0, 1.0)?;
             if !(0.0..=1.0).contains(&v) {
-                bail!("augment.{name} = {v}: must be a probability in [0, 1]");
+                return Err(AugmentError::NotProbability { name, value: v });
             }
         }
         let ranges = [
@@ -147,15 +186,24 @@ impl AugmentConfig {
             ("min_box_px", self.min_box_px, 64.0),
         ];
         for (name, v, max) in ranges {
+            not_infinite(name, v, 0.0, max)?;
             if !(0.0..=max).contains(&v) {
-                bail!("augment.{name} = {v}: must be in [0, {max}]");
+                return Err(AugmentError::OutOfRange {
+                    name,
+                    value: v,
+                    lo: 0.0,
+                    hi: max,
+                });
             }
         }
+        not_infinite("crop_min_scale", self.crop_min_scale, 0.05, 1.0)?;
         if !(0.05..=1.0).contains(&self.crop_min_scale) {
-            bail!(
-                "augment.crop_min_scale = {}: must be in [0.05, 1]",
-                self.crop_min_scale
-            );
+            return Err(AugmentError::OutOfRange {
+                name: "crop_min_scale",
+                value: self.crop_min_scale,
+                lo: 0.05,
+                hi: 1.0,
+            });
         }
         Ok(())
     }
@@ -193,6 +241,43 @@ mod tests {
             fliplr: 1.5,
             ..Default::default()
         };
-        assert!(bad.validate().unwrap_err().to_string().contains("fliplr"));
+        assert_eq!(
+            bad.validate().unwrap_err().to_string(),
+            "augment.fliplr = 1.5: must be a probability in [0, 1]"
+        );
+        let bad = AugmentConfig {
+            degrees: 200.0,
+            ..Default::default()
+        };
+        assert_eq!(
+            bad.validate().unwrap_err().to_string(),
+            "augment.degrees = 200: must be in [0, 180]"
+        );
+        let bad = AugmentConfig {
+            crop_min_scale: 0.01,
+            ..Default::default()
+        };
+        assert_eq!(
+            bad.validate().unwrap_err().to_string(),
+            "augment.crop_min_scale = 0.01: must be in [0.05, 1]"
+        );
+        // 1e308 in a config is inf in these f32 fields: said so, not "inf: must be in".
+        let big: AugmentConfig = serde_json::from_str(r#"{"hsv_h": 1e308}"#).unwrap();
+        assert_eq!(
+            big.validate().unwrap_err().to_string(),
+            "augment.hsv_h is infinite or beyond the range of an f32 (+-3.4e38), which this \
+             field is"
+        );
+        let big = AugmentConfig {
+            mosaic: f32::NEG_INFINITY,
+            ..Default::default()
+        };
+        assert!(
+            big.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("augment.mosaic is infinite"),
+            "probabilities too"
+        );
     }
 }

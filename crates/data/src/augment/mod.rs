@@ -6,7 +6,7 @@ pub mod fruit_colour;
 pub mod pipeline;
 pub mod transforms;
 
-pub use config::AugmentConfig;
+pub use config::{AugmentConfig, AugmentError};
 pub use pipeline::{Augmenter, mixup};
 pub use transforms::{AugSample, BoxFilter, PixBox, Transform};
 

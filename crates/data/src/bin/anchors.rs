@@ -14,6 +14,7 @@ use citrus_core::bounds::{MAX_IMGSZ, finite, in_range, rule};
 use citrus_core::cli;
 use citrus_data::DataConfig;
 use citrus_data::anchors::{KMeansOptions, dataset_whs, kmeans_anchors, kmeans_pp};
+use citrus_data::report::Action;
 use clap::Parser;
 
 #[derive(Parser, Debug)]
@@ -53,6 +54,9 @@ const MAX_ANCHORS: usize = 1000;
 const MAX_RESTARTS: usize = 1000;
 const MAX_GENERATIONS: usize = 1_000_000;
 
+/// Issues of skipped samples printed; the rest are counted.
+const MAX_ISSUES_SHOWN: usize = 20;
+
 /// The k-means settings of the flags, or a usage error naming the flag that is out of range.
 fn options(a: &Args) -> Result<KMeansOptions> {
     let check = || -> Result<(), citrus_core::BoundsError> {
@@ -83,6 +87,23 @@ fn run(a: Args) -> Result<()> {
     let opts = options(&a)?;
     let cfg = DataConfig::from_yaml(&a.data)?;
     let (ds, report) = cfg.split(&a.split)?;
+    // What was left out, and why, as `dataset check` names it (file, line, reason), on
+    // stderr so that `--json` stays one object; the count is in the summary.
+    let skipped: Vec<_> = report
+        .issues
+        .iter()
+        .filter(|i| i.action == Action::Skipped)
+        .collect();
+    for i in skipped.iter().take(MAX_ISSUES_SHOWN) {
+        eprintln!("warning: {i}");
+    }
+    if skipped.len() > MAX_ISSUES_SHOWN {
+        eprintln!(
+            "warning: ... {} more issues of skipped samples (`dataset check --data {}` lists them)",
+            skipped.len() - MAX_ISSUES_SHOWN,
+            a.data.display()
+        );
+    }
     if !a.json {
         println!("{}", report.summary());
     }

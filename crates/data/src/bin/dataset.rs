@@ -12,6 +12,10 @@
 //! - `dataset synth --generator v2 --out DIR [--panoramas N] [--crops N] [--size WxH]...
 //!   [--crop-size 640] [--depth] [--boxes visible|whole] [--options FILE.json]`: the synthetic orchard v2 (whole-tree
 //!   panoramas and crops, `names: {0: orange}`); v1 stays the default.
+//! - `dataset synth --generator v2 --sequence row --frames N --seed S --out DIR [--size WxH]
+//!   [--stop-every K] [--options FILE.json]`: a camera moving along one row (0.25 m a frame,
+//!   or stop and go), frames in `images/`, depth in `depth/`, `poses.json`, MOT ground truth
+//!   in `gt/gt.txt` and `gt/fruits.csv`, `README.txt` (`citrus_data::synth::v2::generate_sequence`).
 //! - `dataset synth --generator v3 ...`: v2 with whole-fruit boxes, windfalls on the ground
 //!   (never labelled), backlit views and lens glare (`SynthV2Options::v3`); the same flags.
 //!
@@ -22,7 +26,10 @@ use citrus_core::cli;
 use citrus_core::fs::{MAX_CONFIG_BYTES, read_input_string};
 use citrus_data::convert::{ConvertOptions, Format, convert};
 use citrus_data::dataset::{CacheMode, LoadOptions};
-use citrus_data::synth::v2::{BoxExtent, SynthV2Options, generate as generate_v2};
+use citrus_data::synth::v2::{
+    BoxExtent, MAX_SEQUENCE_FRAMES, SequenceOptions, SynthV2Options, generate as generate_v2,
+    generate_sequence,
+};
 use citrus_data::synth::{SynthOptions, write_dataset};
 use citrus_data::{DataConfig, DatasetError};
 use clap::{Parser, Subcommand, ValueEnum};
@@ -197,6 +204,27 @@ struct SynthV2Args {
     /// v2: every setting as JSON (the library's SynthV2Options; flags override it).
     #[arg(long)]
     options: Option<PathBuf>,
+    /// v2: a sequence instead of a dataset: `row`, a camera moving along one row (frames,
+    /// depth, poses.json, gt/gt.txt in MOT form; --size gives the frame, default 1280x720).
+    #[arg(long, value_enum)]
+    sequence: Option<SequenceKind>,
+    /// --sequence: frames to render (default 60).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=MAX_SEQUENCE_FRAMES))]
+    frames: Option<u64>,
+    /// --sequence: stop and go, standing still 4 frames after every K moving ones.
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=MAX_SEQUENCE_FRAMES))]
+    stop_every: Option<u64>,
+    /// --sequence: the camera's frame rate (default 4, the picking robot's loop); with the
+    /// default walking speed of 1 m/s the step per frame is 1/fps metres.
+    #[arg(long)]
+    fps: Option<f64>,
+}
+
+/// Which sequence.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum SequenceKind {
+    /// A camera moving along one row, parallel to it.
+    Row,
 }
 
 impl SynthV2Args {
@@ -209,6 +237,10 @@ impl SynthV2Args {
             || self.depth
             || self.boxes.is_some()
             || self.options.is_some()
+            || self.sequence.is_some()
+            || self.frames.is_some()
+            || self.stop_every.is_some()
+            || self.fps.is_some()
     }
 }
 
@@ -377,7 +409,7 @@ fn synth(a: SynthArgs) -> Result<()> {
         Generator::V1 => {
             if a.v2.any() {
                 return Err(cli::usage(
-                    "--panoramas, --crops, --size, --crop-size, --crops-per-scene, --depth, --boxes and --options need --generator v2 or v3",
+                    "--panoramas, --crops, --size, --crop-size, --crops-per-scene, --depth, --boxes, --options, --sequence, --frames and --stop-every need --generator v2 or v3",
                 ));
             }
             synth_v1(a)
@@ -393,7 +425,15 @@ fn synth(a: SynthArgs) -> Result<()> {
             } else {
                 SynthV2Options::default()
             };
-            synth_v2(a, base)
+            if a.v2.sequence.is_some() {
+                synth_sequence(a, base)
+            } else if a.v2.frames.is_some() || a.v2.stop_every.is_some() || a.v2.fps.is_some() {
+                Err(cli::usage(
+                    "--frames, --stop-every and --fps need --sequence row",
+                ))
+            } else {
+                synth_v2(a, base)
+            }
         }
     }
 }
@@ -428,18 +468,95 @@ fn synth_v1(a: SynthArgs) -> Result<()> {
     Ok(())
 }
 
-/// `synth --generator v2|v3`: options from `--options` (JSON) if given, else the generator's
-/// own (`base`), then the flags.
-fn synth_v2(a: SynthArgs, base: SynthV2Options) -> Result<()> {
-    let v2 = a.v2;
-    let mut opts = match &v2.options {
+/// The options of `--options FILE.json` (JSON), else `base`.
+fn v2_options(v2: &SynthV2Args, base: SynthV2Options) -> Result<SynthV2Options> {
+    Ok(match &v2.options {
         Some(p) => {
             let text = read_input_string(p, MAX_CONFIG_BYTES)?;
             serde_json::from_str::<SynthV2Options>(&text)
                 .map_err(|e| cli::usage(format!("--options {}: {e}", p.display())))?
         }
         None => base,
-    };
+    })
+}
+
+/// `synth --generator v2|v3 --sequence row`: one row seen by a moving camera; the scene and
+/// camera settings from `--options` (or the generator's own), the frame from `--size`.
+fn synth_sequence(a: SynthArgs, base: SynthV2Options) -> Result<()> {
+    let v2 = &a.v2;
+    if v2.panoramas.is_some()
+        || v2.crops.is_some()
+        || v2.crop_size.is_some()
+        || v2.crops_per_scene.is_some()
+        || v2.boxes.is_some()
+        || a.val_fraction.is_some()
+        || a.test_fraction.is_some()
+    {
+        return Err(cli::usage(
+            "--sequence takes --frames, --stop-every, --size, --seed and --options; --panoramas, --crops, --crop-size, --crops-per-scene, --boxes and the split fractions are a dataset's",
+        ));
+    }
+    if v2.size.len() > 1 {
+        return Err(cli::usage("--sequence takes one --size"));
+    }
+    let mut opts = v2_options(v2, base)?;
+    opts.seed = a.seed;
+    let mut seq = SequenceOptions::default();
+    if let Some(&s) = v2.size.first() {
+        seq.size = s;
+    }
+    if let Some(n) = v2.frames {
+        seq.frames = n as usize;
+    }
+    if let Some(k) = v2.stop_every {
+        seq.stop_every = k as usize;
+    }
+    if let Some(fps) = v2.fps {
+        // Walking speed stays what the default step and rate make it (1 m/s).
+        let speed = seq.step_m * seq.fps;
+        seq.fps = fps;
+        seq.step_m = speed / fps;
+    }
+    seq.validate().map_err(|e| {
+        let m = e.to_string();
+        match m
+            .strip_prefix("size.width")
+            .or(m.strip_prefix("size.height"))
+        {
+            Some(rest) => cli::usage(format!("--size{rest}")),
+            None => cli::usage(m),
+        }
+    })?;
+    let out = &a.out;
+    let t = Instant::now();
+    let s = generate_sequence(out, &seq, &opts)
+        .with_context(|| format!("sequence into {}", out.display()))?;
+    let secs = t.elapsed().as_secs_f64();
+    println!(
+        "wrote {} frames ({}x{}) to {} in {secs:.1} s ({:.2} s/frame): {:.2} m along the row at {:.2} m from it; {} fruit ids in gt/gt.txt ({} placed), {:.1} per frame, {:.1} frames per id",
+        s.frames,
+        seq.size.0,
+        seq.size.1,
+        out.display(),
+        secs / s.frames as f64,
+        s.path_m,
+        s.distance_m,
+        s.ids,
+        s.fruits,
+        s.mean_per_frame(),
+        s.mean_track_length()
+    );
+    if s.ids == 0 {
+        bail!("no fruit visible in any frame: check the scene settings");
+    }
+    Ok(())
+}
+
+/// `synth --generator v2|v3`: options from `--options` (JSON) if given, else the generator's
+/// own (`base`), then the flags.
+fn synth_v2(a: SynthArgs, base: SynthV2Options) -> Result<()> {
+    let v2 = a.v2;
+    let mut opts = v2_options(&v2, base)?;
     opts.seed = a.seed;
     if v2.panoramas.is_some() || v2.crops.is_some() {
         opts.panoramas = v2.panoramas.unwrap_or(0);

@@ -237,6 +237,11 @@ mod tests {
             ("0 0.5 0.5 0.2\n", "expected 5 fields", true),
             ("0 0.5 abc 0.2 0.1\n", "not a finite number", true),
             ("0 0.5 nan 0.2 0.1\n", "not a finite number", true),
+            (
+                "0 1e308 0.5 0.2 0.1\n",
+                "coordinate \"1e308\" is beyond the range of an f32 (+-3.4e38), far outside [0, 1]",
+                true,
+            ),
             ("x 0.5 0.5 0.2 0.1\n", "not a non-negative integer", true),
             ("-1 0.5 0.5 0.2 0.1\n", "not a non-negative integer", true),
             ("2 0.5 0.5 0.2 0.1\n", "out of range", true),

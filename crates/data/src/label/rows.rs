@@ -288,8 +288,19 @@ impl RowCheck<'_> {
         };
         let mut nums = Vec::with_capacity(n - 1);
         for f in &fields[1..] {
-            match f.parse::<f32>() {
-                Ok(v) if v.is_finite() => nums.push(v),
+            // Read as f64, so that a finite number beyond f32's range (1e308) is told from
+            // text that is no number at all (it would read as an f32 inf).
+            match f.parse::<f64>() {
+                Ok(v) if v.is_finite() && v.abs() <= f64::from(f32::MAX) => nums.push(v as f32),
+                Ok(v) if v.is_finite() => {
+                    rep.push(Problem::Far, line, || {
+                        format!(
+                            "coordinate {f:?} is beyond the range of an f32 (+-3.4e38), far \
+                             outside [0, 1]"
+                        )
+                    });
+                    return None;
+                }
                 _ => {
                     rep.push(Problem::NotANumber, line, || {
                         format!("coordinate {f:?} is not a finite number")

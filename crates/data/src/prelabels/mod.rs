@@ -7,15 +7,21 @@
 //! [`LabelFormat`] (its doc gives each format's layout), the `write_*` functions of
 //! [`write`](mod@write) one file each. Every file goes through `citrus_core::fs::write_atomic`.
 //! Everything is checked before the first file is written: class ids must have a name, the
-//! names must be distinct and printable, coordinates finite, and the image stems distinct.
+//! names must be distinct and printable, coordinates finite, the image stems distinct, no
+//! output one of the inputs, and no existing file replaced unless an earlier pre-label run
+//! into the same folder wrote it and it is unchanged since (the folder's record, [`MARKER`]):
+//! pre-labels written into a dataset's own root never replace its ground truth
+//! ([`check_prelabels_dir`] runs these checks before any detection).
 //! Boxes are clipped to the image; a box with nothing left inside it is an error (the
 //! predictor never returns one). A box that clipping makes the same as an earlier one of its
 //! class, every corner within [`SAME_BOX_PX`] (NMS runs before the clip, so two boxes past
 //! the same corner can meet there), is dropped, the earlier (higher-scored) kept: an annotator
 //! has nothing to correct in it, and YOLO readers drop duplicate rows anyway.
 
+mod guard;
 pub mod write;
 
+pub use guard::MARKER;
 pub use write::{write_coco, write_cvat, write_labelme, write_voc, write_yolo};
 
 use crate::error::DatasetError;
@@ -25,6 +31,7 @@ use citrus_core::fs::{
     check_output, input_metadata, open_input, sync_dir, write_atomic, write_atomic_with,
 };
 use citrus_core::geometry::Detection;
+use guard::Plan;
 use std::collections::HashMap;
 use std::path::{Component, Path, PathBuf};
 
@@ -262,83 +269,149 @@ pub(crate) fn check_set(
 /// - cvat: `annotations.xml`: one CVAT for images 1.1 file for the set, the task's labels in
 ///   `<meta>` (class order), `<image name=NAME>` with `<box source="auto">`. No score. Read
 ///   with `convert --from cvat --input DIR/annotations.xml --images FOLDER`.
+///
+/// `dir` also gets [`MARKER`], the record of what pre-label runs wrote there. An existing
+/// file in the way that no earlier run into `dir` wrote, or that changed since (a corrected
+/// label, a dataset's own `labels/`, `data.yaml` or `train.txt`), is refused before anything
+/// is written ([`DatasetError::WouldReplace`], naming the first one): write into an empty or
+/// new folder. Rerunning into a folder of one's own output replaces its files.
 pub fn write_prelabels(
     dir: &Path,
     format: LabelFormat,
     set: &[PreLabel],
     names: &[String],
 ) -> Result<Vec<PathBuf>, DatasetError> {
+    write_prelabels_with_inputs(dir, format, set, names, &[])
+}
+
+/// [`write_prelabels`] for a command with other inputs besides the images (the `--data`
+/// yaml the class names came from): no file written may be one of `inputs`.
+pub fn write_prelabels_with_inputs(
+    dir: &Path,
+    format: LabelFormat,
+    set: &[PreLabel],
+    names: &[String],
+    inputs: &[&Path],
+) -> Result<Vec<PathBuf>, DatasetError> {
     let checked = check_set(dir, set, names, Unique::Stem)?;
-    mkdir(dir)?;
-    let images: Vec<&Path> = set.iter().map(|p| p.image.as_path()).collect();
-    let mut out = Vec::new();
+    let plan = plan(dir, format, &checked, names)?;
+    let mut all: Vec<&Path> = set.iter().map(|p| p.image.as_path()).collect();
+    all.extend_from_slice(inputs);
+    // Nothing is written before every output is checked.
+    let marker = guard::check(dir, &plan, &all)?;
+    for d in &plan.dirs {
+        mkdir(d)?;
+    }
+    let mut written = Vec::new();
+    let mut write_all = || -> Result<(), DatasetError> {
+        for (src, dst) in &plan.images {
+            if link_image(src, dst, &all)? {
+                written.push(dst.clone());
+            }
+        }
+        for (path, text) in &plan.texts {
+            put(path, text, &all)?;
+            written.push(path.clone());
+        }
+        Ok(())
+    };
+    let done = write_all();
+    // What was written is recorded even when a later write failed, so that a rerun may
+    // replace it.
+    let recorded = guard::record(dir, marker, &written);
+    done?;
+    recorded?;
+    Ok(plan.texts.into_iter().map(|(p, _)| p).collect())
+}
+
+/// The checks of [`write_prelabels_with_inputs`] that need no detections, for a caller to
+/// run before detecting (a refusal after the model ran would waste the run): the class
+/// names, the image stems, and every file the set of `images` would write into `dir`
+/// against the inputs and what `dir` holds. Writes nothing.
+pub fn check_prelabels_dir(
+    dir: &Path,
+    format: LabelFormat,
+    images: &[PathBuf],
+    names: &[String],
+    inputs: &[&Path],
+) -> Result<(), DatasetError> {
+    let set: Vec<PreLabel> = images
+        .iter()
+        .map(|image| PreLabel {
+            image: image.clone(),
+            width: 1,
+            height: 1,
+            boxes: Vec::new(),
+        })
+        .collect();
+    let checked = check_set(dir, &set, names, Unique::Stem)?;
+    let plan = plan(dir, format, &checked, names)?;
+    let mut all: Vec<&Path> = images.iter().map(PathBuf::as_path).collect();
+    all.extend_from_slice(inputs);
+    guard::check(dir, &plan, &all).map(|_| ())
+}
+
+/// The folders, images and files `format` writes for `checked` into `dir` (the layouts of
+/// [`write_prelabels`]).
+fn plan(
+    dir: &Path,
+    format: LabelFormat,
+    checked: &[Checked],
+    names: &[String],
+) -> Result<Plan, DatasetError> {
+    let mut plan = Plan {
+        dirs: vec![dir.to_path_buf()],
+        ..Plan::default()
+    };
     match format {
-        LabelFormat::Yolo => write_yolo_set(dir, &checked, names, &images, &mut out)?,
+        LabelFormat::Yolo => {
+            let (img_dir, lbl_dir) = (dir.join("images"), dir.join("labels"));
+            plan.dirs.extend([img_dir.clone(), lbl_dir.clone()]);
+            let mut list = String::new();
+            for c in checked {
+                let name = c.file_name()?;
+                plan.images.push((c.image.clone(), img_dir.join(name)));
+                let txt = lbl_dir.join(format!("{}.txt", c.stem()?));
+                plan.texts.push((txt, write::yolo_text(c)));
+                list.push_str(&format!("images/{name}\n"));
+            }
+            let text: String = names.iter().map(|n| format!("{n}\n")).collect();
+            plan.texts.push((dir.join("classes.txt"), text));
+            plan.texts.push((dir.join("train.txt"), list));
+            let yaml = dir.join("data.yaml");
+            let text = crate::config::data_yaml_text(
+                &yaml,
+                &[("train", "train.txt")],
+                names,
+                "Pre-labels written by citrus for correction",
+            )?;
+            plan.texts.push((yaml, text));
+        }
         LabelFormat::Coco => {
             let json = dir.join("annotations.json");
-            put(&json, &write::coco_text(&checked, names, &json)?, &images)?;
-            out.push(json);
+            let text = write::coco_text(checked, names, &json)?;
+            plan.texts.push((json, text));
         }
         LabelFormat::Voc => {
             let ann = dir.join("Annotations");
-            mkdir(&ann)?;
-            for c in &checked {
+            plan.dirs.push(ann.clone());
+            for c in checked {
                 let xml = ann.join(format!("{}.xml", c.stem()?));
-                put(&xml, &write::voc_text(c, names)?, &images)?;
-                out.push(xml);
+                plan.texts.push((xml, write::voc_text(c, names)?));
             }
         }
         LabelFormat::Labelme => {
-            for c in &checked {
+            for c in checked {
                 let json = dir.join(format!("{}.json", c.stem()?));
-                put(&json, &write::labelme_text(dir, c, names)?, &images)?;
-                out.push(json);
+                plan.texts.push((json, write::labelme_text(dir, c, names)?));
             }
         }
         LabelFormat::Cvat => {
             let xml = dir.join("annotations.xml");
-            put(&xml, &write::cvat_text(&checked, names)?, &images)?;
-            out.push(xml);
+            plan.texts.push((xml, write::cvat_text(checked, names)?));
         }
     }
-    Ok(out)
-}
-
-/// The YOLO layout of [`write_prelabels`].
-fn write_yolo_set(
-    dir: &Path,
-    checked: &[Checked],
-    names: &[String],
-    images: &[&Path],
-    out: &mut Vec<PathBuf>,
-) -> Result<(), DatasetError> {
-    let (img_dir, lbl_dir) = (dir.join("images"), dir.join("labels"));
-    mkdir(&img_dir)?;
-    mkdir(&lbl_dir)?;
-    let mut list = String::new();
-    for c in checked {
-        let name = c.file_name()?;
-        link_image(&c.image, &img_dir.join(name), images)?;
-        let txt = lbl_dir.join(format!("{}.txt", c.stem()?));
-        put(&txt, &write::yolo_text(c), images)?;
-        out.push(txt);
-        list.push_str(&format!("images/{name}\n"));
-    }
-    let classes = dir.join("classes.txt");
-    let text: String = names.iter().map(|n| format!("{n}\n")).collect();
-    put(&classes, &text, images)?;
-    let train = dir.join("train.txt");
-    put(&train, &list, images)?;
-    let yaml = dir.join("data.yaml");
-    check_output(&yaml, images).map_err(|e| DatasetError::output(&yaml, e))?;
-    crate::config::write_data_yaml(
-        &yaml,
-        &[("train", "train.txt")],
-        names,
-        "Pre-labels written by citrus for correction",
-    )?;
-    out.extend([classes, train, yaml]);
-    Ok(())
+    Ok(plan)
 }
 
 pub(crate) fn mkdir(d: &Path) -> Result<(), DatasetError> {
@@ -353,7 +426,7 @@ pub(crate) fn put(path: &Path, text: &str, inputs: &[&Path]) -> Result<(), Datas
 
 /// Whether the existing paths `a` and `b` are one file (a hard link of it, from an earlier
 /// run, counts).
-fn same_file(a: &Path, b: &Path) -> bool {
+pub(crate) fn same_file(a: &Path, b: &Path) -> bool {
     #[cfg(unix)]
     {
         use std::os::unix::fs::MetadataExt;
@@ -369,13 +442,13 @@ fn same_file(a: &Path, b: &Path) -> bool {
     }
 }
 
-/// Places the image `src` at `dst`: nothing when `dst` is that file already, else a hard
-/// link moved into place, else an atomic copy. `src` must be a regular file (the input
-/// guard: a FIFO would block the copy).
-fn link_image(src: &Path, dst: &Path, inputs: &[&Path]) -> Result<(), DatasetError> {
+/// Places the image `src` at `dst`: nothing when `dst` is that file already (`false`), else
+/// a hard link moved into place, else an atomic copy (`true`). `src` must be a regular file
+/// (the input guard: a FIFO would block the copy).
+fn link_image(src: &Path, dst: &Path, inputs: &[&Path]) -> Result<bool, DatasetError> {
     input_metadata(src).map_err(|e| from_fs(src, e))?;
     if same_file(src, dst) {
-        return Ok(());
+        return Ok(false);
     }
     check_output(dst, inputs).map_err(|e| DatasetError::output(dst, e))?;
     let name = dst
@@ -390,10 +463,13 @@ fn link_image(src: &Path, dst: &Path, inputs: &[&Path]) -> Result<(), DatasetErr
             return Err(DatasetError::write(dst, e));
         }
         let dir = dst.parent().unwrap_or(Path::new("."));
-        return sync_dir(dir).map_err(|e| DatasetError::output(dst, e));
+        return sync_dir(dir)
+            .map(|()| true)
+            .map_err(|e| DatasetError::output(dst, e));
     }
     let mut file = open_input(src, u64::MAX).map_err(|e| from_fs(src, e))?;
     write_atomic_with(dst, |w| std::io::copy(&mut file, w).map(|_| ()))
+        .map(|()| true)
         .map_err(|e| DatasetError::output(dst, e))
 }
 

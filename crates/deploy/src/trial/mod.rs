@@ -17,7 +17,6 @@
 //! - here: the loop, one scene at a time in named steps: perceive (detect and match),
 //!   localize, order, pick, record.
 
-use anyhow::Result;
 use citrus_core::bounds::{self, BoundsError};
 use nalgebra::{Isometry3, Point3};
 use rand::SeedableRng;
@@ -31,6 +30,7 @@ use citrus_robot::localization::{FruitLocation, localize};
 use citrus_robot::order::{Candidate, PickOrder, order};
 use citrus_robot::pick::{PickOutcome, execute_pick, move_to, plan_pick};
 
+mod error;
 pub mod report;
 mod world;
 
@@ -39,7 +39,9 @@ pub(crate) mod test_scene;
 #[cfg(test)]
 mod tests;
 
+use crate::scenes::FrameError;
 use citrus_robot::perception::{Frame, FruitBox, FruitDetector, match_detections};
+pub use error::TrialError;
 pub use report::{
     Axes, FruitOutcome, FruitRecord, LocalizationStats, PAPER, PaperFigures, TrialReport,
     localization_stats,
@@ -102,7 +104,7 @@ impl Scene<'_> {
     fn perceive(
         &self,
         detector: &mut dyn FruitDetector,
-    ) -> Result<(Vec<FruitBox>, Vec<Option<usize>>)> {
+    ) -> Result<(Vec<FruitBox>, Vec<Option<usize>>), TrialError> {
         let dets = detector.detect(&self.frame)?;
         let matched = match_detections(&dets, &self.frame.truth, &self.targets, 0.5);
         Ok((dets, matched))
@@ -162,7 +164,7 @@ impl Scene<'_> {
         &self,
         rig: &mut Rig,
         p: &Perception,
-    ) -> Result<(BTreeMap<usize, (FruitOutcome, Option<String>)>, usize)> {
+    ) -> Result<(BTreeMap<usize, (FruitOutcome, Option<String>)>, usize), TrialError> {
         let r = self.robot;
         let mut attempts = 0;
         let mut attempt = BTreeMap::new();
@@ -289,8 +291,8 @@ pub fn run_trial(
     robot: &Robot,
     opts: &TrialOptions,
     detector: &mut dyn FruitDetector,
-    render: &mut dyn FnMut(usize, u64) -> Result<Frame>,
-) -> Result<TrialReport> {
+    render: &mut dyn FnMut(usize, u64) -> Result<Frame, FrameError>,
+) -> Result<TrialReport, TrialError> {
     opts.validate()?;
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
     let mut rig = Rig::new(robot, &mut rng)?;
@@ -309,15 +311,16 @@ pub fn run_trial(
         )?;
         render_s += t0.elapsed().as_secs_f64();
         frames += 1;
-        anyhow::ensure!(
-            frame.depth.width() == robot.intrinsics.width
-                && frame.depth.height() == robot.intrinsics.height,
-            "scene is {}x{} but the camera is {}x{}",
-            frame.depth.width(),
-            frame.depth.height(),
-            robot.intrinsics.width,
-            robot.intrinsics.height
-        );
+        if frame.depth.width() != robot.intrinsics.width
+            || frame.depth.height() != robot.intrinsics.height
+        {
+            return Err(TrialError::SceneSize {
+                width: frame.depth.width(),
+                height: frame.depth.height(),
+                camera_width: robot.intrinsics.width,
+                camera_height: robot.intrinsics.height,
+            });
+        }
         let targets = choose_targets(
             &frame,
             robot.cfg.simulation.min_visible_fraction,

@@ -2,7 +2,6 @@
 //! and the rig (arm, claw, camera mount) with this trial's calibration errors. The arm and
 //! the claw are the ordinary simulated hardware wrapped so that each move tells the world.
 
-use anyhow::Result;
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -19,6 +18,8 @@ use citrus_robot::joints::Joints;
 use citrus_robot::noise::gaussian;
 use citrus_robot::pick::tcp_position;
 use citrus_robot::trajectory::JointMove;
+
+use super::error::TrialError;
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(super) enum FruitState {
@@ -190,7 +191,7 @@ pub(super) struct Rig {
 impl Rig {
     /// Draws this robot's calibration errors from `rng` (hand-eye rotation and translation,
     /// then joint offsets) and builds the arm, the claw and the world, in that order.
-    pub(super) fn new(robot: &Robot, rng: &mut ChaCha8Rng) -> Result<Rig> {
+    pub(super) fn new(robot: &Robot, rng: &mut ChaCha8Rng) -> Result<Rig, TrialError> {
         let sim = &robot.cfg.simulation;
         let rot_err = UnitQuaternion::from_scaled_axis(
             Vector3::new(gaussian(rng), gaussian(rng), gaussian(rng))

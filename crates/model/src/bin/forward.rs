@@ -63,6 +63,10 @@ fn check_input(path: &Path, shape: &[usize], stride: usize) -> anyhow::Result<[u
 /// before the pass instead of aborting inside it.
 const ACTIVATIONS_PER_INPUT_BYTE: usize = 64;
 
+/// The largest input magnitude a pixel can plausibly have (0..255 images, with margin):
+/// above it a non-finite output is blamed on the input, at or below it on the weights.
+const PLAUSIBLE_PIXEL: f32 = 1e4;
+
 /// The files `forward` writes for a model of `levels` levels.
 fn outputs(dir: &Path, levels: usize) -> Vec<PathBuf> {
     (0..levels)
@@ -78,8 +82,8 @@ fn run(a: Args) -> anyhow::Result<()> {
     for o in &outs {
         citrus_core::fs::check_output(o, &[&a.weights, &a.input]).map_err(cli::usage)?;
     }
-    let input = npy::read(&a.input)?;
-    let dims = check_input(&a.input, &input.shape, model.max_stride())?;
+    // Shape and memory are checked from the header, before the array is read.
+    let dims = check_input(&a.input, &npy::read_shape(&a.input)?, model.max_stride())?;
     citrus_core::memory::check_tensor(
         &format!("the forward pass over {}", a.input.display()),
         &[
@@ -91,9 +95,11 @@ fn run(a: Args) -> anyhow::Result<()> {
         ],
         4,
     )?;
+    let input = npy::read(&a.input)?;
     if let Some(i) = input.data.iter().position(|v| !v.is_finite()) {
         anyhow::bail!(
-            "input {}: value {} at flat index {i} is not finite",
+            "input {}: value {} at flat index {i} is not finite (NaN, infinite, or an f64 \
+             beyond f32's +-3.4e38)",
             a.input.display(),
             input.data[i]
         );
@@ -113,8 +119,21 @@ fn run(a: Args) -> anyhow::Result<()> {
     let bad = decoded.data.iter().filter(|v| !v.is_finite()).count();
     if bad > 0 {
         let peak = input_peak(&a.input)?;
+        // Pixels scaled to 0..1 (or 0..255) cannot overflow a sane network: then the
+        // weights are what overflows.
+        let culprit = if peak <= PLAUSIBLE_PIXEL {
+            format!(
+                "the input's largest magnitude is only {peak:e}, so the weights {} overflow f32",
+                a.weights.display()
+            )
+        } else {
+            format!(
+                "the input's largest magnitude is {peak:e}; the networks expect pixels scaled \
+                 to 0..1"
+            )
+        };
         anyhow::bail!(
-            "input {}: {bad} of the {} decoded values are not finite (the input's largest              magnitude is {peak:e}; the networks expect pixels scaled to 0..1)",
+            "input {}: {bad} of the {} decoded values are not finite ({culprit})",
             a.input.display(),
             decoded.data.len()
         );

@@ -120,8 +120,23 @@ impl Dtype {
     }
 }
 
-/// Reads a `.npy` file into f32 (f64 and f16 are converted).
-pub fn read(path: &Path) -> Result<Array, NpyError> {
+/// The shape a `.npy` file declares, read from its header alone (the header checked as
+/// [`read`] checks it, the data's size against the shape too): so a caller can refuse an
+/// array before reading it.
+pub fn read_shape(path: &Path) -> Result<Vec<usize>, NpyError> {
+    Ok(open(path)?.shape)
+}
+
+/// An open `.npy` file positioned at its data, its header checked.
+struct Opened {
+    file: std::fs::File,
+    dtype: Dtype,
+    shape: Vec<usize>,
+    /// Bytes of data (checked equal to the shape's).
+    data_len: u64,
+}
+
+fn open(path: &Path) -> Result<Opened, NpyError> {
     let io = |source| NpyError::Io {
         action: "read",
         path: path.to_path_buf(),
@@ -149,12 +164,33 @@ pub fn read(path: &Path) -> Result<Array, NpyError> {
     f.read_exact(&mut header[have..]).map_err(io)?;
     let data_start = (header_start + header_len) as u64;
     let (dtype, shape) = check_header(path, &header)?;
-    let numel = numel(&shape);
     let actual = file_len - data_start;
-    let expected = numel.and_then(|n| n.checked_mul(dtype.size()));
+    let expected = numel(&shape).and_then(|n| n.checked_mul(dtype.size()));
     if expected != Some(actual) {
         return Err(size_error(path, expected, actual));
     }
+    Ok(Opened {
+        file: f,
+        dtype,
+        shape,
+        data_len: actual,
+    })
+}
+
+/// Reads a `.npy` file into f32 (f64 and f16 are converted).
+pub fn read(path: &Path) -> Result<Array, NpyError> {
+    let io = |source| NpyError::Io {
+        action: "read",
+        path: path.to_path_buf(),
+        source,
+    };
+    let Opened {
+        file: mut f,
+        dtype,
+        shape,
+        data_len: actual,
+    } = open(path)?;
+    let expected = Some(actual);
     // The file's bytes and their f32 copy, checked before either is allocated.
     let held: Vec<usize> = shape
         .iter()

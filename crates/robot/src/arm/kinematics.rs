@@ -106,6 +106,13 @@ impl AuboI5 {
         }
     }
 
+    /// An upper bound on the flange's distance from the base origin, m, whatever the joints:
+    /// the sum of the links' lengths and offsets (1.224 m for the Aubo i5; its datasheet
+    /// reach is 0.886 m from the shoulder). A pose farther away has no IK solution.
+    pub fn max_reach(&self) -> f64 {
+        self.links.iter().map(|l| l.a_prev.abs() + l.d.abs()).sum()
+    }
+
     /// Flange pose in the base frame.
     pub fn fk(&self, q: &Joints) -> Isometry3<f64> {
         self.links
@@ -388,6 +395,17 @@ mod tests {
         let (dp, dr) = pose_error(&arm.fk(&best), &t);
         assert!(dp < 1e-9 && dr < 1e-9);
         assert!((best[5] - q[5]).abs() < 1e-9);
+    }
+
+    #[test]
+    fn no_joints_take_the_flange_past_max_reach() {
+        let arm = AuboI5::default();
+        assert!((arm.max_reach() - 1.224).abs() < 1e-12);
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        for _ in 0..2000 {
+            let q: Joints = std::array::from_fn(|_| rng.random_range(-3.1..3.1));
+            assert!(arm.fk(&q).translation.vector.norm() <= arm.max_reach());
+        }
     }
 
     #[test]

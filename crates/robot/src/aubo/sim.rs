@@ -26,13 +26,12 @@
 //! JSON-RPC -32603 on that connection: every call gets a reply, and no call takes down
 //! another connection or the server.
 
+mod log;
 mod motion;
 mod params;
 
 use serde_json::{Value, json};
 use std::collections::VecDeque;
-use std::fs::File;
-use std::io::{BufWriter, Write};
 use std::net::{Shutdown, SocketAddr, TcpListener, TcpStream};
 use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
@@ -46,6 +45,7 @@ use crate::arm::AuboI5;
 use crate::joints::Joints;
 #[cfg(doc)]
 use crate::trajectory::plan_move;
+use log::FrameLog;
 use motion::{ArmState, plan_joint, plan_line};
 use params::Call;
 
@@ -62,8 +62,13 @@ pub struct SimOptions {
     pub time_scale: f64,
     /// Joints at start-up, rad (within the limits).
     pub start: Joints,
-    /// Where to append every received frame as a JSON line (header hex and body).
+    /// Where to append every received frame as a JSON line (header hex and body; a login's
+    /// token is left out). A regular file or a new one; a folder, FIFO, device or one of
+    /// `log_inputs` is refused by [`SimServer::start`]. A write that fails is said once on
+    /// stderr and ends the logging ([`SimServer::log_error`]); serving goes on.
     pub log_frames: Option<std::path::PathBuf>,
+    /// The command's input files (the robot config), which the frame log must not be.
+    pub log_inputs: Vec<std::path::PathBuf>,
     /// Lowest flange height a move may pass, m (as the simulated arm's floor limit).
     pub min_flange_z: f64,
     /// The served arm's kinematics and limits (the robot config's `kin`).
@@ -80,6 +85,7 @@ impl Default for SimOptions {
             // A raised, bent pose: away from the floor and the wrist singularity.
             start: [0.0, -0.26, 1.74, 0.43, 1.57, 0.0],
             log_frames: None,
+            log_inputs: Vec::new(),
             min_flange_z: 0.05,
             kin: AuboI5::default(),
         }
@@ -97,13 +103,21 @@ pub enum SimError {
         /// Why.
         why: String,
     },
-    /// The listening socket or the frame log could not be opened.
+    /// The listening socket could not be opened.
     #[error("{what}: {source}")]
     Io {
         /// What was being opened.
         what: String,
         /// The error.
         source: std::io::Error,
+    },
+    /// The frame log was refused by the output guard, or could not be opened.
+    #[error("cannot log frames to {}: {reason}", path.display())]
+    Log {
+        /// The frame log.
+        path: std::path::PathBuf,
+        /// Why.
+        reason: String,
     },
 }
 
@@ -122,7 +136,7 @@ struct Shared {
     planner: Mutex<()>,
     /// Open connections by number (clones, to shut them down from outside).
     conns: Mutex<Vec<(usize, TcpStream)>>,
-    log: Mutex<Option<BufWriter<File>>>,
+    log: Mutex<Option<FrameLog>>,
     stop: AtomicBool,
     conn_count: AtomicUsize,
 }
@@ -165,16 +179,7 @@ impl SimServer {
                 why: e.to_string(),
             })?;
         let log = match &opts.log_frames {
-            Some(p) => Some(BufWriter::new(
-                File::options()
-                    .create(true)
-                    .append(true)
-                    .open(p)
-                    .map_err(|source| SimError::Io {
-                        what: format!("cannot open the frame log {}", p.display()),
-                        source,
-                    })?,
-            )),
+            Some(p) => Some(FrameLog::open(p, &opts.log_inputs)?),
             None => None,
         };
         let listener = TcpListener::bind(listen).map_err(|source| SimError::Io {
@@ -243,6 +248,13 @@ impl SimServer {
         lock(&self.shared.arm).joints(self.shared.opts.time_scale)
     }
 
+    /// Why the frame log stopped, when a write to it failed (also said once on stderr).
+    pub fn log_error(&self) -> Option<String> {
+        lock(&self.shared.log)
+            .as_ref()
+            .and_then(|l| l.error().map(str::to_string))
+    }
+
     /// Blocks the calling thread while the server runs (the CLI's foreground mode).
     pub fn wait(mut self) {
         if let Some(h) = self.accept.take() {
@@ -276,10 +288,9 @@ fn log_frame(sh: &Shared, conn: usize, body: &[u8]) {
         let line = json!({
             "conn": conn,
             "header": header,
-            "body": String::from_utf8_lossy(body),
+            "body": log::loggable(body),
         });
-        let _ = writeln!(w, "{line}");
-        let _ = w.flush();
+        w.write(&line.to_string());
     }
 }
 
@@ -414,7 +425,7 @@ fn dispatch(sh: &Shared, method: &str, p: &Value) -> Result<Value, RpcFail> {
         .iter()
         .copied()
         .fold(f64::INFINITY, f64::min);
-    Ok(match params::parse(call, method, p, &kin.limits)? {
+    Ok(match params::parse(call, method, p, kin)? {
         Call::MoveJoint { q, v, a } => {
             return queue_move(sh, |from| {
                 plan_joint(kin, from, &q, v, a, sh.opts.min_flange_z)

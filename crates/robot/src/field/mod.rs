@@ -25,7 +25,7 @@ use super::config::Robot;
 use super::joints::Joints;
 use super::localization::{FruitLocation, LocalizationError, localize};
 use super::order::{Candidate, order};
-use super::perception::{Frame, FruitBox, FruitDetector};
+use super::perception::{DetectError, Frame, FruitBox, FruitDetector};
 use super::pick::{PickError, PickOutcome, PickPlan, execute_pick, move_to, plan_pick};
 
 /// Milliseconds spent in each stage.
@@ -99,24 +99,30 @@ pub struct RunSummary {
     pub totals: StageTimes,
 }
 
+/// An error of the caller's frame source (a recording reader, a test's frames): its own
+/// type, boxed, because the sources live in other crates (`citrus-deploy` reads recordings
+/// and renders scenes) whose error types this crate cannot name. The box keeps the error and
+/// its causes as they were.
+pub type FrameSourceError = Box<dyn std::error::Error + Send + Sync>;
+
 /// Why a run stopped early.
 #[derive(Debug, thiserror::Error)]
 pub enum RunError {
     /// A frame could not be read.
-    #[error("frame {frame}: {source:#}")]
+    #[error("frame {frame}: {}", chain(source.as_ref()))]
     Frame {
         /// Frame index.
         frame: usize,
-        /// The reason.
-        source: anyhow::Error,
+        /// The frame source's error.
+        source: FrameSourceError,
     },
     /// The detector failed.
-    #[error("frame {frame}: detector: {source:#}")]
+    #[error("frame {frame}: detector: {}", chain(source))]
     Detect {
         /// Frame index.
         frame: usize,
-        /// The reason.
-        source: anyhow::Error,
+        /// The detector's error.
+        source: DetectError,
     },
     /// The arm or claw link failed: the loop stopped, nothing commanded after.
     #[error(
@@ -137,8 +143,21 @@ pub enum RunError {
         frame: usize,
     },
     /// Writing a line failed.
-    #[error("cannot write the run log: {0:#}")]
-    Log(anyhow::Error),
+    #[error("cannot write the run log: {0}")]
+    Log(#[source] std::io::Error),
+}
+
+/// An error and its causes on one line, `error: cause: root cause`: the message of a
+/// [`RunError`] quotes its cause whole.
+fn chain(e: &(dyn std::error::Error + 'static)) -> String {
+    let mut s = e.to_string();
+    let mut cause = e.source();
+    while let Some(c) = cause {
+        s.push_str(": ");
+        s.push_str(&c.to_string());
+        cause = c.source();
+    }
+    s
 }
 
 /// A failure of a link rather than of a move or a grasp.
@@ -236,16 +255,17 @@ fn attempt<A: Arm, H: ClawHardware>(
     }
 }
 
-/// Runs the loop over `frames(i)` (`None`: no more frames), writing each fruit's line
-/// through `emit` as soon as it is known.
-pub fn run<A: Arm, H: ClawHardware>(
+/// Runs the loop over `frames(i)` (`None`: no more frames; a frame source's error is any
+/// error type, kept boxed in [`RunError::Frame`]), writing each fruit's line through `emit`
+/// as soon as it is known.
+pub fn run<A: Arm, H: ClawHardware, E: Into<FrameSourceError>>(
     robot: &Robot,
-    frames: &mut dyn FnMut(usize) -> Option<anyhow::Result<Frame>>,
+    frames: &mut dyn FnMut(usize) -> Option<Result<Frame, E>>,
     detector: &mut dyn FruitDetector,
     arm: &mut A,
     claw: &mut ClawController<H>,
     opts: RunOptions,
-    emit: &mut dyn FnMut(&FruitLine) -> anyhow::Result<()>,
+    emit: &mut dyn FnMut(&FruitLine) -> std::io::Result<()>,
 ) -> Result<RunSummary, RunError> {
     let mut sum = RunSummary::default();
     let mut emit_line = |sum: &mut RunSummary, l: FruitLine| {
@@ -262,9 +282,9 @@ pub fn run<A: Arm, H: ClawHardware>(
             return Err(interrupted(index));
         }
         let Some(frame) = frames(index) else { break };
-        let frame = frame.map_err(|source| RunError::Frame {
+        let frame = frame.map_err(|e| RunError::Frame {
             frame: index,
-            source,
+            source: e.into(),
         })?;
         let t = Instant::now();
         let dets = detector.detect(&frame).map_err(|source| RunError::Detect {
@@ -378,5 +398,56 @@ impl Stepper for Box<dyn ClawHardware> {
 impl ClawHardware for Box<dyn ClawHardware> {
     fn contact_force(&mut self) -> Result<f64, ClawError> {
         (**self).contact_force()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// An error with a cause, as a detector or a frame source in another crate has.
+    #[derive(Debug, thiserror::Error)]
+    #[error("cannot decode frame.png")]
+    struct Outer(#[source] std::io::Error);
+
+    fn outer() -> Outer {
+        Outer(std::io::Error::other("unexpected end of file"))
+    }
+
+    #[test]
+    fn run_errors_quote_their_cause_whole_and_keep_it_as_source() {
+        let e = RunError::Frame {
+            frame: 2,
+            source: outer().into(),
+        };
+        assert_eq!(
+            e.to_string(),
+            "frame 2: cannot decode frame.png: unexpected end of file"
+        );
+        let src = std::error::Error::source(&e).unwrap();
+        assert_eq!(src.to_string(), "cannot decode frame.png");
+        let e = RunError::Detect {
+            frame: 0,
+            source: DetectError::other(outer()),
+        };
+        assert_eq!(
+            e.to_string(),
+            "frame 0: detector: cannot decode frame.png: unexpected end of file"
+        );
+        let e = RunError::Detect {
+            frame: 1,
+            source: DetectError::NoImage {
+                width: 4,
+                height: 2,
+                bytes: 0,
+            },
+        };
+        assert_eq!(
+            e.to_string(),
+            "frame 1: detector: frame is 4x2 but holds 0 RGB bytes (a neural detector needs the \
+             rendered image)"
+        );
+        let e = RunError::Log(std::io::Error::from(std::io::ErrorKind::BrokenPipe));
+        assert_eq!(e.to_string(), "cannot write the run log: broken pipe");
     }
 }

@@ -137,7 +137,9 @@ pub(crate) struct AuboSimArgs {
     /// Simulated seconds per wall-clock second (10: a 2 s move arrives in 0.2 s).
     #[arg(long, default_value_t = 1.0)]
     pub(crate) time_scale: f64,
-    /// Append every received frame to this file as a JSON line.
+    /// Append every received frame to this file as a JSON line (a regular file or a new one,
+    /// not the robot config; a login's token is left out; a failed write is said once and
+    /// ends the logging).
     #[arg(long)]
     pub(crate) log_frames: Option<PathBuf>,
 }

@@ -227,11 +227,11 @@ fn run_field(
     };
     let mut claw = ClawController::new(hw, robot.cfg.claw)?;
     let mut frames = |i: usize| (i < rec.pairs().len()).then(|| replay::frame(&rec, i, &truth));
-    let mut emit = |l: &citrus_robot::field::FruitLine| -> Result<()> {
+    let mut emit = |l: &citrus_robot::field::FruitLine| -> std::io::Result<()> {
         use std::io::Write;
         let mut out = std::io::stdout().lock();
         writeln!(out, "{}", serde_json::to_string(l)?)?;
-        Ok(out.flush()?)
+        out.flush()
     };
     let (robot, d) = (&*robot, detector.as_mut());
     let res = match &mut arm {
@@ -450,7 +450,7 @@ fn simulate(a: SimulateArgs, config: &Path, device: Option<&str>) -> Result<()> 
 
 /// `deploy aubo-sim`: serves the configured arm over the AUBO RPC protocol until killed.
 fn aubo_sim(a: AuboSimArgs, config: &Path) -> Result<()> {
-    use citrus_robot::aubo::sim::{SimOptions, SimServer};
+    use citrus_robot::aubo::sim::{SimError, SimOptions, SimServer};
     float_in("--time-scale", a.time_scale, 0.0, 1000.0).map_err(cli::usage)?;
     if a.time_scale <= 0.0 {
         return Err(cli::usage(format!(
@@ -469,8 +469,13 @@ fn aubo_sim(a: AuboSimArgs, config: &Path) -> Result<()> {
         robot_name: a.robot_name,
         time_scale: a.time_scale,
         log_frames: a.log_frames,
+        // The frame log must not be the robot config (every frame would be appended to it).
+        log_inputs: vec![config.to_path_buf()],
     };
-    let server = SimServer::start(&a.listen, opts).with_context(|| "aubo-sim --listen")?;
+    let server = SimServer::start(&a.listen, opts).map_err(|e| match e {
+        SimError::Log { .. } => cli::usage(format!("--log-frames: {e}")),
+        e => anyhow::Error::new(e).context("aubo-sim --listen"),
+    })?;
     {
         use std::io::Write;
         let mut out = std::io::stdout().lock();

@@ -8,8 +8,9 @@
 use serde_json::Value;
 
 use super::{MAX_MOVE_S, RpcFail, fail};
+use crate::arm::AuboI5;
 use crate::aubo::{MAX_LINE_ACCELERATION, MAX_LINE_SPEED, MAX_STOP_ACCELERATION, codes};
-use crate::joints::{JointLimits, Joints};
+use crate::joints::Joints;
 
 /// Largest blend radius accepted, m: more than the Aubo i5's reach (moves do not blend in
 /// the simulator, but the parameter is still checked).
@@ -56,13 +57,9 @@ pub(super) fn show(x: f64) -> String {
 }
 
 /// Parses and checks the call `call` (the method without its robot prefix; `method` is the
-/// full name, for the messages) against `limits`.
-pub(super) fn parse(
-    call: &str,
-    method: &str,
-    p: &Value,
-    limits: &JointLimits,
-) -> Result<Call, RpcFail> {
+/// full name, for the messages) against the arm `kin`: its joint limits and its reach.
+pub(super) fn parse(call: &str, method: &str, p: &Value, kin: &AuboI5) -> Result<Call, RpcFail> {
+    let limits = &kin.limits;
     let top = |l: &Joints| l.iter().copied().fold(0.0, f64::max);
     let (max_v, max_a) = (top(&limits.max_velocity), top(&limits.max_acceleration));
     Ok(match call {
@@ -95,6 +92,7 @@ pub(super) fn parse(
         }
         "MotionControl.moveLine" => {
             let pose = six(p, "pose")?;
+            check_pose(&pose, kin.max_reach())?;
             let (v, a) = (
                 ranged(p, "v", MAX_LINE_SPEED, "m/s")?,
                 ranged(p, "a", MAX_LINE_ACCELERATION, "m/s^2")?,
@@ -139,6 +137,51 @@ fn out_of_range(key: &str, x: f64, low: &str, max: f64, unit: &str) -> RpcFail {
             show(max)
         ),
     )
+}
+
+/// A line's target `pose` (x, y, z m; roll, pitch, yaw rad): its position within `reach` m
+/// of the base (farther, no joints reach it: -AUBO_IK_NO_SOLU, before its duration is
+/// worked out, which for 1e308 m is inf), its angles in [-2 pi, 2 pi].
+fn check_pose(pose: &Joints, reach: f64) -> Result<(), RpcFail> {
+    let [x, y, z, ..] = *pose;
+    // Scaled by the largest component first: |(1e308, 1e308, 0)| must not overflow.
+    let big = x.abs().max(y.abs()).max(z.abs());
+    let dist = if big > 0.0 {
+        big * ((x / big).powi(2) + (y / big).powi(2) + (z / big).powi(2)).sqrt()
+    } else {
+        0.0
+    };
+    if !(dist <= reach) {
+        return Err(fail(
+            -codes::IK_NO_SOLU,
+            format!(
+                "param \"pose\": position ({}, {}, {}) m is out of the arm's reach: {} m from \
+                 its base, over the {} m any joints reach",
+                show(x),
+                show(y),
+                show(z),
+                if dist.is_finite() {
+                    show(dist)
+                } else {
+                    "over 1.7e308".into()
+                },
+                show(reach)
+            ),
+        ));
+    }
+    let tau = std::f64::consts::TAU;
+    for (name, a) in ["roll", "pitch", "yaw"].iter().zip(&pose[3..]) {
+        if !(a.abs() <= tau) {
+            return Err(fail(
+                -codes::INVL_ARGUMENT,
+                format!(
+                    "param \"pose\": {name} = {} rad is outside [-2 pi, 2 pi]",
+                    show(*a)
+                ),
+            ));
+        }
+    }
+    Ok(())
 }
 
 /// A move's `blend_radius` and `duration`: optional, in `[0, max]` (moves neither blend nor
@@ -195,10 +238,8 @@ mod tests {
     use super::*;
     use serde_json::json;
 
-    const L: JointLimits = JointLimits::AUBO_I5;
-
     fn err(call: &str, p: Value) -> (i64, String) {
-        match parse(call, call, &p, &L) {
+        match parse(call, call, &p, &AuboI5::default()) {
             Err(RpcFail(code, message)) => (code, message),
             Ok(c) => panic!("{call} {p}: accepted as {c:?}"),
         }
@@ -207,7 +248,8 @@ mod tests {
     #[test]
     fn every_number_is_checked_against_its_range() {
         let mv = |v: f64, a: f64| json!({"q": [0.5, 0, 0, 0, 0, 0], "v": v, "a": a});
-        let ok = parse("MotionControl.moveJoint", "m", &mv(0.8, 1.2), &L).unwrap();
+        let kin = AuboI5::default();
+        let ok = parse("MotionControl.moveJoint", "m", &mv(0.8, 1.2), &kin).unwrap();
         assert_eq!(
             ok,
             Call::MoveJoint {
@@ -268,13 +310,48 @@ mod tests {
         assert_eq!(code, -32602);
         assert_eq!(m, "param \"quick\" = \"yes\" is not true or false");
         assert_eq!(
-            parse("MotionControl.stopMove", "m", &Value::Null, &L).unwrap(),
+            parse("MotionControl.stopMove", "m", &Value::Null, &kin).unwrap(),
             Call::StopMove { quick: true }
         );
         let (code, m) = err("MotionControl.teleport", Value::Null);
         assert_eq!(
             (code, m.as_str()),
             (-32601, "method not found: MotionControl.teleport")
+        );
+        // A line's pose out of reach is said so, before any duration is worked out.
+        let line = |pose: [f64; 6]| json!({"pose": pose, "v": 0.1, "a": 0.5});
+        let (code, m) = err(
+            "MotionControl.moveLine",
+            line([1e308, 0.0, 0.4, 0.0, 0.0, 0.0]),
+        );
+        assert_eq!(code, -27);
+        assert_eq!(
+            m,
+            "param \"pose\": position (1e308, 0, 0.4) m is out of the arm's reach: 1e308 m from \
+             its base, over the 1.224 m any joints reach"
+        );
+        let (_, m) = err(
+            "MotionControl.moveLine",
+            line([1e308, 1e308, 1e308, 0.0, 0.0, 0.0]),
+        );
+        assert!(m.contains("1.7320508075688772e308 m from its base"), "{m}");
+        let (code, m) = err(
+            "MotionControl.moveLine",
+            line([0.3, 0.0, 0.4, 0.0, 1e308, 0.0]),
+        );
+        assert_eq!(code, -5);
+        assert_eq!(
+            m,
+            "param \"pose\": pitch = 1e308 rad is outside [-2 pi, 2 pi]"
+        );
+        assert!(
+            parse(
+                "MotionControl.moveLine",
+                "m",
+                &line([0.3, 0.0, 0.4, 0.0, 3.1, 0.0]),
+                &kin
+            )
+            .is_ok()
         );
         assert_eq!(show(5e-324), "5e-324");
         assert_eq!(show(0.8), "0.8");
