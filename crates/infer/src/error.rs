@@ -189,6 +189,25 @@ pub enum InferError {
         /// Its image file.
         path: PathBuf,
     },
+    /// A sequence's `poses.json` that cannot be used (unreadable JSON, a pose that is not
+    /// a rigid transform, frames that are not the source's images).
+    #[error("{}: {why}", path.display())]
+    Poses {
+        /// The poses file.
+        path: PathBuf,
+        /// What is wrong.
+        why: String,
+    },
+    /// A frame's depth map that cannot be used.
+    #[error("frame {frame}: depth map {}: {why}", path.display())]
+    Depth {
+        /// The frame (from 1).
+        frame: u64,
+        /// The depth map.
+        path: PathBuf,
+        /// Why.
+        why: String,
+    },
     /// The error of the frame callback of [`crate::track::track_sequence`] (a drawing that
     /// could not be written, ...).
     #[error("frame {frame} ({}): {source}", path.display())]

@@ -157,15 +157,27 @@ fn an_unreadable_frame_stops_the_run_naming_it() {
     std::fs::write(&broken, b"not a png").unwrap();
     paths.truncate(4);
     let mut det = colour_detector;
-    let e =
-        track_sequence(&mut det, None, &paths, TrackerConfig::default(), |_| Ok(())).unwrap_err();
+    let e = track_sequence(
+        &mut det,
+        None,
+        &paths,
+        TrackerConfig::default(),
+        None,
+        |_| Ok(()),
+    )
+    .unwrap_err();
     assert!(matches!(e, InferError::FrameRead { frame: 3, .. }), "{e:?}");
     assert!(e.to_string().contains("000003.png"), "{e}");
     // A callback's error stops it too, named by frame and file.
     paths.truncate(2);
-    let e = track_sequence(&mut det, None, &paths, TrackerConfig::default(), |f| {
-        Err(format!("cannot draw frame {}", f.frame).into())
-    })
+    let e = track_sequence(
+        &mut det,
+        None,
+        &paths,
+        TrackerConfig::default(),
+        None,
+        |f| Err(format!("cannot draw frame {}", f.frame).into()),
+    )
     .unwrap_err();
     assert!(e.to_string().starts_with("frame 1 ("), "{e}");
     let _ = std::fs::remove_dir_all(&d);
@@ -293,5 +305,94 @@ fn predict_track_usage_errors_exit_2() {
         assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
         assert!(err.contains(why), "{args:?}: {err}");
     }
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// A synthetic row (4 frames/s, the camera 0.25 m a frame): fruit jump further than their
+/// own size between frames, so boxes alone cannot follow them; with the poses and depth
+/// every box is placed in the world and the tracker follows where the fruit is. The
+/// detector gives each frame's true boxes (no detector error in this comparison).
+#[test]
+fn poses_and_depth_keep_ids_that_boxes_alone_lose() {
+    use citrus_data::synth::v2::{SequenceOptions, SynthV2Options, generate_sequence};
+    use citrus_infer::track::world::SequenceWorld;
+    let d = tmpdir("world");
+    let seq = SequenceOptions {
+        frames: 10,
+        size: (640, 360),
+        min_visible_px: 20,
+        ..Default::default()
+    };
+    let v2 = SynthV2Options {
+        seed: 3,
+        ..Default::default()
+    };
+    generate_sequence(&d, &seq, &v2).unwrap();
+    let gt_path = d.join("gt/gt.txt");
+    let gt = read_mot(&gt_path, Role::Gt).unwrap();
+    let paths: Vec<PathBuf> = (1..=10)
+        .map(|f| d.join(format!("images/{f:06}.jpg")))
+        .collect();
+    let score = |world: Option<&SequenceWorld>, name: &str| {
+        let mut frame = 0usize;
+        let mut det = |_: &RgbImage| -> Result<Vec<Detection>, InferError> {
+            frame += 1;
+            let boxes = gt
+                .frames
+                .get(&(frame as u64))
+                .map_or(&[][..], |v| v.as_slice());
+            Ok(boxes
+                .iter()
+                .map(|b| Detection {
+                    bbox: b.xyxy().map(|v| v as f32),
+                    score: 0.9,
+                    class: 0,
+                })
+                .collect())
+        };
+        let run = track_sequence(
+            &mut det,
+            None,
+            &paths,
+            TrackerConfig::default(),
+            world,
+            |_| Ok(()),
+        )
+        .unwrap();
+        let dt = d.join(format!("{name}.txt"));
+        std::fs::write(&dt, run.mot_text()).unwrap();
+        (
+            evaluate_files(&gt_path, &dt).unwrap(),
+            run.located,
+            run.detections,
+        )
+    };
+    let (flat, located, _) = score(None, "2d");
+    assert_eq!(located, 0);
+    let w = SequenceWorld::open(&d.join("poses.json")).unwrap();
+    let (deep, located, dets) = score(Some(&w), "3d");
+    assert!(located * 10 >= dets * 9, "{located} of {dets} boxes placed");
+    assert!(
+        deep.idf1 > flat.idf1 + 0.3 && deep.idf1 > 0.8,
+        "IDF1 3D {} vs 2D {}",
+        deep.idf1,
+        flat.idf1
+    );
+    assert!(
+        deep.id_switches * 4 < flat.id_switches.max(1),
+        "{deep:?} vs {flat:?}"
+    );
+    // Poses of another length are refused before anything is detected.
+    let e = track_sequence(
+        &mut |_: &RgbImage| -> Result<Vec<Detection>, InferError> { unreachable!() },
+        None,
+        &paths[..3],
+        TrackerConfig::default(),
+        Some(&w),
+        |_| Ok(()),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("poses.json") && e.contains("3 images"), "{e}");
     let _ = std::fs::remove_dir_all(&d);
 }

@@ -68,14 +68,29 @@ impl Default for TrackerConfig {
 pub struct Track3dConfig {
     /// Use positions when both sides have one. true (without positions nothing changes).
     pub enabled: bool,
-    /// A pair farther apart than this (metres) is never made, whatever its boxes. 0.05: a
-    /// citrus fruit is 5-10 cm across, so two fruit are rarely closer, while a depth camera
-    /// at 1 m places a fruit within a centimetre or two.
+    /// A pair closer than this (metres) has the distance in its cost, and can be made
+    /// where the boxes do not overlap at all. 0.05: a citrus fruit is 5-10 cm across, so
+    /// two fruit are rarely closer, while a depth camera at 1 m places a visible fruit
+    /// within a centimetre or two.
     pub max_dist: f64,
-    /// Weight of the distance in the cost: `(1 - w) * box_cost + w * dist / max_dist`.
+    /// A pair farther apart than this (metres) is never made, whatever its boxes: two
+    /// fruit at different depths whose boxes cross. Between `max_dist` and this the
+    /// positions say nothing and the boxes alone decide: a fruit half hidden by a leaf is
+    /// placed at the leaf's depth (on the synthetic rows 42 % of boxes are under half
+    /// visible, and 10 % of positions are off by 12 cm or more), and such a frame must not
+    /// split its track. 0.5 (against 0.25 and no veto on the rows of seed 0 with true
+    /// boxes: the best IDF1 at 15 frames/s, within 0.002 of the best at 4 and 30).
+    pub veto_dist: f64,
+    /// Weight of the distance in the cost of a pair closer than `max_dist`:
+    /// `min(box_cost, (1 - w) * box_cost + w * dist / max_dist)`.
     /// 0.5: with the default gate 0.8 a box of no overlap still pairs under 3 cm (how a
     /// fruit that left the view is re-identified).
     pub weight: f64,
+    /// When counting, tracks within this distance (metres) that never lived at the same
+    /// time are one fruit ([`crate::join_fragments`]); 0 joins none. 0.15: chosen on the
+    /// synthetic rows of seed 0 (true boxes as detections, 4, 15 and 30 frames/s) as the
+    /// radius with the smallest worst count error of 0, 0.05, 0.1, 0.15, 0.2 and 0.3 m.
+    pub join_dist: f64,
     /// Frames a lost track with a position is kept (instead of `track_buffer`): the fruit
     /// stays where it was, so it can be re-identified much later. 300.
     pub lost_buffer: u32,
@@ -86,7 +101,9 @@ impl Default for Track3dConfig {
         Self {
             enabled: true,
             max_dist: 0.05,
+            veto_dist: 0.5,
             weight: 0.5,
+            join_dist: 0.15,
             lost_buffer: 300,
         }
     }
@@ -142,6 +159,18 @@ impl TrackerConfig {
             t.max_dist,
             t.max_dist > 0.0 && t.max_dist.is_finite(),
             "must be a positive number of metres",
+        )?;
+        check(
+            "three_d.veto_dist",
+            t.veto_dist,
+            t.veto_dist >= t.max_dist && t.veto_dist.is_finite(),
+            "must be a number of metres, at least three_d.max_dist",
+        )?;
+        check(
+            "three_d.join_dist",
+            t.join_dist,
+            t.join_dist >= 0.0 && t.join_dist.is_finite(),
+            "must be a number of metres, 0 or more",
         )?;
         check(
             "three_d.weight",

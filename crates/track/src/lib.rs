@@ -9,7 +9,10 @@
 //! - [`assign`]: the linear assignment solver (scipy's pairs, ties included) and the gated
 //!   assignment trackers use; the MOT metrics use it too.
 //! - [`TrackSummary`] and [`count`] ([`summary`]): per track first and last frame, frames
-//!   seen, best box, mean position; the fruit count as the tracks seen long enough.
+//!   seen, best box, position; the fruit count as the tracks seen long enough, and
+//!   along the row ([`count_by_segment`]).
+//! - [`View`] ([`view`]): a frame's camera, when known, so tracks with a position are
+//!   predicted where they project (camera-motion compensation from the poses).
 //! - [`TrackerConfig`] ([`config`]): ultralytics' `bytetrack.yaml` defaults, serde-ready.
 //!
 //! No tensor library and no image codec: boxes in, ids out.
@@ -23,8 +26,10 @@ pub mod config;
 mod error;
 pub mod kalman;
 pub mod summary;
+pub mod view;
 
 pub use byte::{Det, TrackOut, Tracker};
 pub use config::{Track3dConfig, TrackerConfig};
 pub use error::TrackError;
-pub use summary::{TrackSummary, count};
+pub use summary::{SegmentCount, TrackSummary, count, count_by_segment, join_fragments};
+pub use view::View;

@@ -5,6 +5,7 @@
 //!     predict --weights W --source big.jpg --tile 640 --overlap 0.2 --merge nmm --match ios
 //!     predict --weights W --source photos/ --save-labels prelabels/ --format cvat
 //!     predict --track --source seq/images --weights W --save-dir D [--min-hits 3]
+//!     predict --track --source seq/images --poses seq/poses.json --weights W --save-dir D
 //!
 //! `--save-labels` writes the boxes as pre-labels an annotation tool imports (YOLO, COCO
 //! with scores, Pascal VOC, labelme, CVAT for images 1.1; `citrus_data::prelabels`), so a
@@ -16,8 +17,12 @@
 //! `citrus_infer::track`) and writes, instead of one JSON per image, `D/tracks.txt` (MOT
 //! Challenge rows `frame,id,x,y,w,h,score,-1,-1,-1`, pixels, top-left corner and size),
 //! `D/count.json` (`tracks`, `counted`: tracks seen in `--min-hits` frames or more, `frames`,
-//! `min_hits`, ...) and `D/tracks.json` (each track's first and last frame, best box, ...);
-//! with `--draw` each frame with its tracks' ids. A frame that cannot be read stops it.
+//! `min_hits`, ...), `D/tracks.json` (each track's first and last frame, best box, ...) and
+//! `D/detections.txt` (the tracker's input, MOT detections `frame,-1,x,y,w,h,score,...`, to
+//! feed another tracker the same boxes); with `--draw` each frame with its tracks' ids. A frame that cannot be read stops it.
+//! `--poses` (a sequence's `poses.json`: per frame the camera pose and its aligned depth map)
+//! places every box in the world (median depth and the radius formula, as the robot does),
+//! so the tracker pairs a fruit by where it is as well as by its box (its 3D term).
 //!
 //! Boxes are xyxy in the original image's pixels. An unreadable image is reported and
 //! skipped (but with `--track`); the run fails only if no image could be processed.
@@ -41,6 +46,7 @@ use citrus_data::prelabels::{
 use citrus_infer::cli::TileArgs;
 use citrus_infer::draw::draw_detections;
 use citrus_infer::sources::image_paths;
+use citrus_infer::track::world::SequenceWorld;
 use citrus_infer::track::{FrameCallbackError, TrackedFrame, read_tracker_config, track_sequence};
 use citrus_infer::{PredictConfig, Predictor, TileConfig, Timings, detect_tiled};
 use citrus_track::TrackerConfig;
@@ -111,6 +117,11 @@ struct Args {
     /// many frames.
     #[arg(long, default_value_t = 3, requires = "track")]
     min_hits: u32,
+    /// The sequence's camera poses and aligned depth (`poses.json` as `dataset synth
+    /// --sequence row` writes it): each box gets its world position, used by the tracker's
+    /// 3D term (`[three_d]` of `--track-config`).
+    #[arg(long, requires = "track")]
+    poses: Option<PathBuf>,
     #[command(flatten)]
     tiles: TileArgs,
 }
@@ -237,10 +248,14 @@ fn run(args: Args) -> Result<()> {
         Some(path) => Some(read_tracker_config(path).map_err(cli::usage)?),
         None => args.track.then(TrackerConfig::default),
     };
+    let world = match &args.poses {
+        Some(path) => Some(SequenceWorld::open(path).map_err(cli::usage)?),
+        None => None,
+    };
     let (mut p, tile, imgsz) = load_predictor(&args)?;
     let paths = image_paths(&args.source)?;
     if let Some(cfg) = track_cfg {
-        return run_track(&args, &mut p, tile, &paths, cfg);
+        return run_track(&args, &mut p, tile, &paths, cfg, world.as_ref());
     }
     check_save_labels(&args, &paths)?;
     // What the pre-labels read: never written over, and every file they would write checked
@@ -400,10 +415,12 @@ fn run_track(
     tile: Option<TileConfig>,
     paths: &[PathBuf],
     cfg: TrackerConfig,
+    world: Option<&SequenceWorld>,
 ) -> Result<()> {
     std::fs::create_dir_all(&args.save_dir)
         .with_context(|| format!("cannot create {}", args.save_dir.display()))?;
-    let outs = ["tracks.txt", "count.json", "tracks.json"].map(|n| args.save_dir.join(n));
+    let outs = ["tracks.txt", "count.json", "tracks.json", "detections.txt"]
+        .map(|n| args.save_dir.join(n));
     let inputs: Vec<&Path> = paths.iter().map(PathBuf::as_path).collect();
     for out in &outs {
         check_output(out, &inputs)?;
@@ -411,7 +428,7 @@ fn run_track(
     let names = p.names().to_vec();
     let name = |c: usize| names.get(c).cloned().unwrap_or_else(|| format!("class{c}"));
     let (n, t_run, mut used) = (paths.len(), Instant::now(), HashSet::new());
-    let run = track_sequence(p, tile.as_ref(), paths, cfg.clone(), |f| {
+    let run = track_sequence(p, tile.as_ref(), paths, cfg.clone(), world, |f| {
         println!(
             "frame {}/{n} {}: {} boxes, {} tracked",
             f.frame,
@@ -431,6 +448,7 @@ fn run_track(
         &outs[2],
         json_text(&run.tracks_report(&cfg, name))?.as_bytes(),
     )?;
+    write_atomic(&outs[3], run.det_text().as_bytes())?;
     println!(
         "{} frames, {} boxes, {} tracks, {} counted (seen in {}+ frames), {:.2} s; results in {}",
         run.frames,

@@ -51,6 +51,9 @@ pub enum Role {
     Gt,
     /// Predicted tracks.
     Pred,
+    /// Per-frame detections before tracking (MOT Challenge's `det.txt`: the id column is -1
+    /// on every row, so an id may repeat within a frame).
+    Det,
 }
 
 /// One box of one frame.
@@ -151,7 +154,9 @@ pub fn parse_mot(text: &str, path: &Path, role: Role) -> Result<MotSequence, Mot
         if w < 0.0 || h < 0.0 {
             return Err(err(line, format!("negative size {w} x {h}")));
         }
-        if let Some(first) = seen.insert((frame, id), line) {
+        if role != Role::Det
+            && let Some(first) = seen.insert((frame, id), line)
+        {
             return Err(err(
                 line,
                 format!("id {id} twice in frame {frame} (first on line {first})"),
@@ -227,6 +232,10 @@ mod tests {
         );
         // A duplicate of an ignored gt row is still a duplicate.
         assert!(parse("1,4,0,0,1,1,0\n1,4,0,0,1,1,1\n", Role::Gt).is_err());
+        // Detections (det.txt) repeat id -1 in a frame; their other fields are checked.
+        let det = parse("1,-1,0,0,1,1,0.9\n1,-1,5,5,2,2,0.4\n", Role::Det).unwrap();
+        assert_eq!(det.frames[&1].len(), 2);
+        assert!(parse("1,-1,0,0,-1,1,0.9\n", Role::Det).is_err());
     }
 
     /// Whatever the bytes, parsing returns (never panics).

@@ -3,6 +3,7 @@
 //! (`key=value;key=value`, `rotation=r0,..,r8;translation=t0,t1,t2`).
 
 use super::cdr::{Cdr, CdrError, header};
+use crate::localization::DepthImage;
 
 /// Pixels of one image message, before its geometry is checked against the stream.
 #[derive(Debug, Clone, PartialEq)]
@@ -170,6 +171,19 @@ pub fn decode_compressed(buf: &[u8], max: (u32, u32)) -> Result<Pixels, ImageErr
         data = &data[DEPTH_CONFIG_HEADER..];
     }
     decode_png(data, depth, max)
+}
+
+/// A 16-bit greyscale PNG (an aligned depth map as librealsense and the synthetic
+/// orchard write them) no larger than `max` (width, height): its values, row-major.
+pub fn decode_depth_png(data: &[u8], max: (u32, u32)) -> Result<DepthImage, ImageError> {
+    match decode_png(data, true, max)? {
+        Pixels::Depth16 {
+            width,
+            height,
+            data,
+        } => DepthImage::new(width, height, data).map_err(|e| ImageError::Png(e.to_string())),
+        Pixels::Rgb8 { .. } => unreachable!("decode_png(depth = true) returns depth"),
+    }
 }
 
 fn decode_png(data: &[u8], depth: bool, max: (u32, u32)) -> Result<Pixels, ImageError> {

@@ -11,6 +11,7 @@ use crate::kalman::xyxy_to_xyah;
 
 use super::track::{Fate, State, Track, Valid, dist3};
 use super::{Det, Tracker};
+use crate::View;
 
 /// The tracks by their role in this frame, taken before anything in it changes them.
 pub(super) struct Roles {
@@ -89,6 +90,18 @@ impl Tracker {
             }
             self.kf.predict(&mut track.kf);
             track.bbox = track.kf.xyxy();
+        }
+    }
+
+    /// Every track with a position gets its box centred where that position projects in
+    /// `view` (the Kalman filter's centre set there, its size and velocities kept).
+    pub(super) fn place_in_view(&mut self, view: &View) {
+        for track in &mut self.tracks {
+            if let Some(c) = track.pos().and_then(|p| view.project(p)) {
+                track.kf.mean[0] = c[0];
+                track.kf.mean[1] = c[1];
+                track.bbox = track.kf.xyxy();
+            }
         }
     }
 
@@ -172,13 +185,17 @@ impl Tracker {
         };
         let td = &self.config.three_d;
         if td.enabled
-            && let (Some(tp), Some(dp)) = (t.mean_pos(), d.det.pos)
+            && let (Some(tp), Some(dp)) = (t.pos(), d.det.pos)
         {
             let dist = dist3(&tp, &dp);
-            if !(dist <= td.max_dist) {
+            if !(dist <= td.veto_dist) {
                 return f64::INFINITY;
             }
-            c = (1.0 - td.weight) * c + td.weight * dist / td.max_dist;
+            // Nearness only ever lowers the cost (it is 1 at max_dist, so the cost is
+            // continuous in the distance): a close pair wins over its boxes' doubt.
+            if dist <= td.max_dist {
+                c = c.min((1.0 - td.weight) * c + td.weight * dist / td.max_dist);
+            }
         }
         c
     }

@@ -48,7 +48,7 @@ impl Tracker {
 
     /// A tracked and a lost track on the same box are one fruit twice: the one seen for the
     /// shorter time goes (the tracked one on a tie, as ByteTrack). Two tracks whose
-    /// positions are farther apart than `three_d.max_dist` are two fruit, whatever the boxes,
+    /// positions are farther apart than `three_d.veto_dist` are two fruit, whatever the boxes,
     /// and so are two of different classes when the tracker is class-aware.
     pub(super) fn remove_duplicates(&mut self) {
         let td = &self.config.three_d;
@@ -68,8 +68,8 @@ impl Tracker {
                     continue;
                 }
                 if td.enabled
-                    && let (Some(pa), Some(pb)) = (a.mean_pos(), b.mean_pos())
-                    && dist3(&pa, &pb) > td.max_dist
+                    && let (Some(pa), Some(pb)) = (a.pos(), b.pos())
+                    && dist3(&pa, &pb) > td.veto_dist
                 {
                     continue;
                 }

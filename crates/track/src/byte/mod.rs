@@ -34,7 +34,7 @@ mod track;
 
 use crate::kalman::KalmanXyah;
 use crate::summary::{self, TrackSummary};
-use crate::{TrackError, TrackerConfig};
+use crate::{TrackError, TrackerConfig, View};
 
 use track::{State, Track};
 
@@ -64,7 +64,7 @@ pub struct TrackOut {
     pub class: usize,
     /// Index of this frame's detection in the slice given to `update`.
     pub det_index: usize,
-    /// The track's position: the mean of its detections' positions so far.
+    /// The track's position: the median of its recent detections' positions.
     pub pos: Option<[f64; 3]>,
 }
 
@@ -127,12 +127,22 @@ impl Tracker {
     /// One frame: associate `dets`, update the tracks, and return the confirmed tracks that
     /// took a detection in this frame. The steps are ByteTrack's (the module's list).
     pub fn update(&mut self, dets: &[Det]) -> Vec<TrackOut> {
+        self.update_in_view(dets, None)
+    }
+
+    /// [`Self::update`] with this frame's camera: before the associations, every track
+    /// with a position (confirmed or not) has its box moved to where that position
+    /// projects (its size kept), which is where the fruit is whatever the camera did.
+    pub fn update_in_view(&mut self, dets: &[Det], view: Option<&View>) -> Vec<TrackOut> {
         self.frame += 1;
         // 1. Checked, split by score; the tracks by role, the confirmed ones predicted.
         let valid = self.valid_detections(dets);
         let (high, low) = self.split_by_score(&valid);
         let roles = self.roles();
         self.predict(&roles.confirmed);
+        if let Some(v) = view.filter(|_| self.config.three_d.enabled) {
+            self.place_in_view(v);
+        }
         // 2. Confirmed tracks with the high detections.
         let (tracks_left, high_left) = self.first_association(&roles.confirmed, &high, &valid);
         // 3. The tracked ones left with the low detections; still unmatched: lost.
@@ -159,7 +169,7 @@ impl Tracker {
                 score: t.score,
                 class: t.class,
                 det_index: t.det_index,
-                pos: t.mean_pos(),
+                pos: t.pos(),
             })
             .collect()
     }

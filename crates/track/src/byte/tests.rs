@@ -145,7 +145,7 @@ fn three_d_reidentifies_a_fruit_that_left_the_view() {
         if with_pos {
             let s = &t.summaries()[0];
             assert_eq!(s.frames_seen, 12);
-            let m = s.mean_pos.unwrap();
+            let m = s.pos.unwrap();
             assert!(
                 (m[1] - 2.0).abs() < 1e-12 && (m[0] - 1.0).abs() < 0.01,
                 "{m:?}"

@@ -1,6 +1,8 @@
 //! One track's state: its Kalman filter, the box associations compare against, what it has
 //! seen (for its summary), and the detection as the stages pass it around ([`Valid`]).
 
+use std::collections::VecDeque;
+
 use crate::kalman::KalmanState;
 use crate::summary::TrackSummary;
 
@@ -39,7 +41,11 @@ pub(super) struct Track {
     pub(super) best_box: [f32; 4],
     pub(super) best_score: f32,
     pub(super) best_frame: u64,
-    pub(super) pos_sum: [f64; 3],
+    /// Its last [`POS_WINDOW`] positions, oldest first.
+    pub(super) recent: VecDeque<[f64; 3]>,
+    /// Their per-axis median: where the fruit is (`None` before a position is seen).
+    pub(super) pos: Option<[f64; 3]>,
+    /// Positions seen over its whole life.
     pub(super) pos_n: u32,
     /// Removed at the end of this frame, and why.
     pub(super) dead: Option<Fate>,
@@ -72,7 +78,8 @@ impl Track {
             best_box: d.det.bbox,
             best_score: f32::NEG_INFINITY,
             best_frame: frame,
-            pos_sum: [0.0; 3],
+            recent: VecDeque::new(),
+            pos: None,
             pos_n: 0,
             dead: None,
         };
@@ -80,8 +87,11 @@ impl Track {
         t
     }
 
-    pub(super) fn mean_pos(&self) -> Option<[f64; 3]> {
-        (self.pos_n > 0).then(|| self.pos_sum.map(|s| s / f64::from(self.pos_n)))
+    /// Where the fruit is: the per-axis median of its recent positions, so that the
+    /// positions of frames in which a leaf hid part of it (the depth under its box centre
+    /// is the leaf's) do not move it.
+    pub(super) fn pos(&self) -> Option<[f64; 3]> {
+        self.pos
     }
 
     pub(super) fn summary(&self) -> TrackSummary {
@@ -94,7 +104,7 @@ impl Track {
             best_box: self.best_box,
             best_score: self.best_score,
             best_frame: self.best_frame,
-            mean_pos: self.mean_pos(),
+            pos: self.pos,
             pos_seen: self.pos_n,
         }
     }
@@ -112,13 +122,27 @@ impl Track {
             self.best_frame = frame;
         }
         if let Some(p) = d.det.pos {
-            for k in 0..3 {
-                self.pos_sum[k] += p[k];
+            if self.recent.len() == POS_WINDOW {
+                self.recent.pop_front();
             }
+            self.recent.push_back(p);
             self.pos_n += 1;
+            self.pos = Some(std::array::from_fn(|k| {
+                let mut v: Vec<f64> = self.recent.iter().map(|p| p[k]).collect();
+                v.sort_by(f64::total_cmp);
+                let n = v.len();
+                if n % 2 == 1 {
+                    v[n / 2]
+                } else {
+                    0.5 * (v[n / 2 - 1] + v[n / 2])
+                }
+            }));
         }
     }
 }
+
+/// Positions a track's place is the median of (about two seconds at 15 frames/s).
+pub(super) const POS_WINDOW: usize = 31;
 
 pub(super) fn dist3(a: &[f64; 3], b: &[f64; 3]) -> f64 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()

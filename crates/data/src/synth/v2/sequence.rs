@@ -1,7 +1,9 @@
 //! Sequences with identities: one v2 ground scene (a row of trees) seen by a camera that
 //! moves along the row at a fixed distance, a constant step per frame (or stop and go), with
-//! small seeded jitter in position and yaw, so the same fruit appear in many frames, enter on
-//! one side and leave on the other.
+//! a small seeded sway in position and yaw, so the same fruit appear in many frames, enter on
+//! one side and leave on the other. The sway is smooth in time ([`Sway`]): a walking or
+//! driven camera shakes at a few hertz, so its shake between two frames shrinks as the frame
+//! rate grows, as a real camera's does.
 //!
 //! [`generate_sequence`] writes, under one folder:
 //! - `images/000001.jpg ...` (frames from 1) and `depth/000001.png ...` (aligned, 16-bit mm,
@@ -77,10 +79,14 @@ pub struct SequenceOptions {
     pub stop_every: usize,
     /// Frames of each stop.
     pub stop_frames: usize,
-    /// Jitter of the camera's position per frame, metres (uniform in +-this on each axis).
+    /// Sway of the camera's position, metres: within +-this on each axis.
     pub jitter_m: f64,
-    /// Jitter of the camera's yaw per frame, degrees (uniform in +-this).
+    /// Sway of the camera's yaw, degrees: within +-this.
     pub jitter_yaw_deg: f64,
+    /// Highest frequency of the sway, Hz (each axis sums three sways drawn in
+    /// 0.2..=this): between two frames the camera moves by at most
+    /// `2 pi jitter_hz jitter / fps`.
+    pub jitter_hz: f64,
     /// Distance from the path to the front of the row, metres, drawn per sequence.
     pub distance_m: (f64, f64),
     /// Least visible pixels of a fruit in a frame for a row in `gt.txt`.
@@ -98,6 +104,7 @@ impl Default for SequenceOptions {
             stop_frames: 4,
             jitter_m: 0.02,
             jitter_yaw_deg: 1.0,
+            jitter_hz: 1.0,
             distance_m: (1.5, 2.5),
             min_visible_px: 30,
         }
@@ -121,6 +128,7 @@ impl SequenceOptions {
         )?;
         float_in("jitter_m", self.jitter_m, 0.0, 0.5)?;
         float_in("jitter_yaw_deg", self.jitter_yaw_deg, 0.0, 20.0)?;
+        float_in("jitter_hz", self.jitter_hz, 0.2, 50.0)?;
         float_in("distance_m", self.distance_m.0, 0.3, 20.0)?;
         float_in("distance_m", self.distance_m.1, 0.3, 20.0)?;
         rule(
@@ -264,17 +272,18 @@ fn path(seq: &SequenceOptions, v2: &SynthV2Options) -> (Layout, SceneV2Config, V
     let pitch = range(&mut rng, (-0.08, 0.12));
     let total = seq.travelled(seq.frames - 1);
     let x0 = -total as f32 / 2.0;
-    let (j, jy) = (seq.jitter_m, seq.jitter_yaw_deg.to_radians());
-    let jit = |rng: &mut ChaCha8Rng, a: f64| range(rng, (-a, a));
+    let (j, jy) = (seq.jitter_m as f32, seq.jitter_yaw_deg.to_radians() as f32);
+    let sway: [Sway; 4] = std::array::from_fn(|_| Sway::new(&mut rng, seq.jitter_hz));
     let cams: Vec<Camera> = (0..seq.frames)
         .map(|k| {
+            let t = k as f64 / seq.fps;
             let x = x0 + seq.travelled(k) as f32;
             let pos = [
-                x + jit(&mut rng, j),
-                base.pos[1] + jit(&mut rng, j),
-                jit(&mut rng, j),
+                x + j * sway[0].at(t),
+                base.pos[1] + j * sway[1].at(t),
+                j * sway[2].at(t),
             ];
-            Camera::new(pos, jit(&mut rng, jy), pitch, base.f, sensor)
+            Camera::new(pos, jy * sway[3].at(t), pitch, base.f, sensor)
         })
         .collect();
     lay.camera = cams[0];
@@ -292,6 +301,38 @@ fn path(seq: &SequenceOptions, v2: &SynthV2Options) -> (Layout, SceneV2Config, V
         .collect();
     let dist = front.iter().sum::<f32>() as f64 / front.len().max(1) as f64;
     (lay, cfg, cams, dist)
+}
+
+/// One axis of the camera's sway: three sines of seeded frequency (0.2 Hz to the highest)
+/// and phase, with weights summing to one, so it stays within +-1 and is smooth in time.
+#[derive(Debug, Clone, Copy)]
+struct Sway {
+    hz: [f64; 3],
+    phase: [f64; 3],
+    weight: [f64; 3],
+}
+
+impl Sway {
+    fn new(rng: &mut ChaCha8Rng, max_hz: f64) -> Self {
+        let hz = std::array::from_fn(|_| range(rng, (0.2, max_hz)) as f64);
+        let phase = std::array::from_fn(|_| range(rng, (0.0, std::f64::consts::TAU)) as f64);
+        let raw: [f64; 3] = std::array::from_fn(|_| range(rng, (0.2, 1.0)) as f64);
+        let sum: f64 = raw.iter().sum();
+        Self {
+            hz,
+            phase,
+            weight: raw.map(|w| w / sum),
+        }
+    }
+
+    /// The sway at `t` seconds, in -1..=1.
+    fn at(&self, t: f64) -> f32 {
+        let mut s = 0.0;
+        for k in 0..3 {
+            s += self.weight[k] * (std::f64::consts::TAU * self.hz[k] * t + self.phase[k]).sin();
+        }
+        s as f32
+    }
 }
 
 /// True when some of tree `t` can be in `cam`'s frame: on screen by v2's culling (which
@@ -557,7 +598,7 @@ fn readme(seq: &SequenceOptions, v2: &SynthV2Options, s: &SequenceSummary) -> St
          {gen} --sequence row`).\n\
          seed: {seed}\nframes: {frames} ({w}x{h})\n\
          speed: {step} m per moving frame at {fps} frames/s = {mps:.2} m/s\nstops: {stops}\n\
-         jitter: +-{jm} m in position, +-{jy} deg in yaw, per frame\n\
+         sway: within +-{jm} m in position, +-{jy} deg in yaw, smooth, up to {jhz} Hz\n\
          path: {path:.2} m along the row, {dist:.2} m from the front of the crowns\n\
          fruit: {fruits} on the trees in view, {ids} of them in gt.txt, {boxes} boxes \
          ({per:.1} per frame, {len:.1} frames per id)\n\n\
@@ -579,6 +620,7 @@ fn readme(seq: &SequenceOptions, v2: &SynthV2Options, s: &SequenceSummary) -> St
         mps = seq.step_m * seq.fps,
         jm = seq.jitter_m,
         jy = seq.jitter_yaw_deg,
+        jhz = seq.jitter_hz,
         path = s.path_m,
         dist = s.distance_m,
         fruits = s.fruits,

@@ -38,6 +38,10 @@ pub(crate) enum Cmd {
     /// A RealSense recording (librealsense's rosbag2 `.db3`): frame counts, both streams'
     /// intrinsics, depth units, extrinsics, timestamps and the first depth frame's median.
     Camera(CameraArgs),
+    /// Counts the fruit of a row from a sequence of frames: detected (or read from a MOT
+    /// detections file), tracked, and counted per stretch of row (metres with --poses,
+    /// frames without), against the truth with --truth.
+    Count(CountArgs),
 }
 
 // `deploy fk`.
@@ -269,4 +273,54 @@ mod tests {
             );
         }
     }
+}
+
+// `deploy count`.
+#[derive(Args)]
+pub(crate) struct CountArgs {
+    /// The sequence's frames: a folder (file-name order = frames 1, 2, ...) or a .txt list.
+    #[arg(long)]
+    pub frames: PathBuf,
+    /// The sequence's `poses.json` (camera poses and aligned depth, as `dataset synth
+    /// --sequence row` writes it): every box is placed in the world, the tracker uses its 3D
+    /// term, and the row is counted per `--segment-m` metres along it.
+    #[arg(long)]
+    pub poses: Option<PathBuf>,
+    /// Trained weights: the detector.
+    #[arg(
+        long,
+        required_unless_present = "detections",
+        conflicts_with = "detections"
+    )]
+    pub weights: Option<PathBuf>,
+    /// Per-frame boxes instead of a detector: MOT detections (`frame,-1,x,y,w,h,score,...`,
+    /// as `predict --track` writes `detections.txt` and MOT Challenge its `det.txt`).
+    #[arg(long)]
+    pub detections: Option<PathBuf>,
+    /// Least score of a detection (with --weights; the tracker's own thresholds apply after).
+    #[arg(long, default_value_t = 0.1)]
+    pub conf: f32,
+    /// Network input size (default: the checkpoint's training size, else 640).
+    #[arg(long)]
+    pub imgsz: Option<u32>,
+    /// The tracker's settings: a TOML table of the `citrus_track::TrackerConfig` fields it
+    /// changes.
+    #[arg(long)]
+    pub track_config: Option<PathBuf>,
+    /// A track counts as one fruit when seen in at least this many frames.
+    #[arg(long, default_value_t = 3)]
+    pub min_hits: u32,
+    /// Stretch of row per count, metres (with --poses).
+    #[arg(long, default_value_t = 1.0)]
+    pub segment_m: f64,
+    /// Frames per count (without --poses: a track is placed at the frame it was best seen).
+    #[arg(long, default_value_t = 10)]
+    pub segment_frames: u64,
+    /// The truth of a synthetic sequence (`gt/fruits.csv`, world metres): the true count
+    /// per stretch and the count error (needs --poses).
+    #[arg(long, requires = "poses")]
+    pub truth: Option<PathBuf>,
+    /// Output folder: `counts.csv`, `counts.png`, `count.json`, `tracks.txt`.
+    #[arg(long)]
+    pub out: PathBuf,
 }

@@ -10,6 +10,8 @@
 //! - `camera --camera FILE [--json OUT]`: a RealSense recording (rosbag2 `.db3`) at a glance.
 //! - `run --camera FILE --arm sim|aubo://HOST:PORT --claw sim|serial:PATH [--weights W]
 //!   [--dry-run]`: the field loop over a recording, a JSON line per fruit on stdout.
+//! - `count --frames DIR [--poses poses.json] --weights W|--detections det.txt --out D
+//!   [--truth fruits.csv]`: the fruit of a row, tracked and counted per stretch of row.
 
 // The flags' doc comments are clap's help text, where JSON shapes such as `[x,y,w,h]` read
 // as written; rustdoc would take them for links.
@@ -37,6 +39,7 @@ use citrus_robot::perception::{FruitDetector, GroundTruthDetector};
 use citrus_robot::realsense::Recording;
 
 mod args;
+mod count;
 use args::*;
 
 #[derive(Parser)]
@@ -125,6 +128,22 @@ fn model_detector(
     device: Option<&str>,
 ) -> Result<Box<dyn FruitDetector>> {
     use citrus_deploy::detector::ModelDetector;
+    Ok(Box::new(ModelDetector {
+        predictor: predictor(weights, conf, imgsz, device)?,
+        tile: None,
+        label: weights.display().to_string(),
+    }))
+}
+
+/// The trained model at `--conf` and `--imgsz` (default: the size it was trained at, else
+/// 640), both checked first.
+#[cfg(feature = "detector")]
+fn predictor(
+    weights: &Path,
+    conf: f32,
+    imgsz: Option<u32>,
+    device: Option<&str>,
+) -> Result<citrus_deploy::infer::Predictor> {
     use citrus_deploy::infer::{PredictConfig, Predictor};
     float_in("--conf", f64::from(conf), 0.0, 1.0).map_err(cli::usage)?;
     if let Some(s) = imgsz {
@@ -139,11 +158,7 @@ fn model_detector(
         ..PredictConfig::default()
     };
     let device = citrus_model::device::device(device)?;
-    Ok(Box::new(ModelDetector {
-        predictor: Predictor::load(weights, pc, device)?,
-        tile: None,
-        label: weights.display().to_string(),
-    }))
+    Ok(Predictor::load(weights, pc, device)?)
 }
 
 /// Without the `detector` feature there is no model to load.
@@ -262,6 +277,7 @@ fn run(cli: Cli) -> Result<()> {
         Cmd::AuboSim(a) => aubo_sim(a, config),
         Cmd::Run(a) => field_run(a, config, device),
         Cmd::Camera(a) => camera(a),
+        Cmd::Count(a) => count::count(a, device),
     }
 }
 

@@ -8,19 +8,24 @@
 //! error naming it, unlike `predict` on single images.
 //!
 //! [`track_sequence`] runs a whole sequence; [`SequenceTracker`] is the same one frame at a
-//! time, for callers whose detections come from elsewhere.
+//! time, for callers whose detections come from elsewhere. With a sequence's poses and
+//! depth ([`world::SequenceWorld`]) each detection also gets its world position, and the
+//! tracker its 3D term.
+
+pub mod world;
 
 use std::path::{Path, PathBuf};
 
 use citrus_core::Detection;
 use citrus_core::fs::read_input_string;
 use citrus_data::imageio::open_rgb;
-use citrus_track::{Det, TrackOut, TrackSummary, Tracker, TrackerConfig};
+use citrus_track::{Det, TrackOut, TrackSummary, Tracker, TrackerConfig, View, join_fragments};
 use image::RgbImage;
 use serde::Serialize;
 
 use crate::error::InferError;
 use crate::tiling::{ImageDetector, TileConfig, detect_image};
+use world::SequenceWorld;
 
 /// Largest `--track-config` file read.
 pub const MAX_TRACK_CONFIG_BYTES: u64 = 1 << 20;
@@ -50,7 +55,8 @@ pub fn read_tracker_config(path: &Path) -> Result<TrackerConfig, InferError> {
 pub struct TrackRow {
     /// The frame (from 1).
     pub frame: u64,
-    /// What the tracker returned for it (the Kalman filter's box, xyxy pixels).
+    /// What the tracker returned for it, with the box of the detection it took (xyxy
+    /// pixels).
     pub track: TrackOut,
 }
 
@@ -81,10 +87,18 @@ pub struct TrackRun {
     pub paths: Vec<PathBuf>,
     /// Every tracked box, by frame, then by id within a frame.
     pub rows: Vec<TrackRow>,
+    /// Every detection given to the tracker with its frame, in order.
+    pub inputs: Vec<(u64, Detection)>,
     /// Every confirmed track, by id.
     pub summaries: Vec<TrackSummary>,
+    /// The fruit: the tracks, those of one fruit joined by position
+    /// ([`citrus_track::join_fragments`] at `three_d.join_dist`; the tracks themselves
+    /// without positions or with the 3D term off), by first frame.
+    pub fruit: Vec<TrackSummary>,
     /// Detections given to the tracker, all frames together.
     pub detections: usize,
+    /// Of these, the ones given with a world position.
+    pub located: usize,
     /// Of these, the ones the tracker ignored (a non-finite or empty box).
     pub invalid_detections: u64,
 }
@@ -94,7 +108,8 @@ pub struct TrackRun {
 pub struct CountReport {
     /// Every confirmed track.
     pub tracks: usize,
-    /// Tracks seen in at least `min_hits` frames: the fruit count.
+    /// Fruit (tracks, one fruit's joined by position) seen in at least `min_hits` frames:
+    /// the fruit count.
     pub counted: usize,
     /// Frames in the sequence.
     pub frames: u64,
@@ -102,6 +117,8 @@ pub struct CountReport {
     pub min_hits: u32,
     /// Detections over all frames.
     pub detections: usize,
+    /// Of these, the ones with a world position (0 without `--poses`).
+    pub located: usize,
     /// Tracked boxes over all frames (the rows of `tracks.txt`).
     pub tracked_boxes: usize,
 }
@@ -130,9 +147,10 @@ pub struct TracksReport {
 }
 
 impl TrackRun {
-    /// Tracks seen in at least `min_hits` frames ([`citrus_track::count`]).
+    /// Fruit seen in at least `min_hits` frames ([`citrus_track::count`] of
+    /// [`Self::fruit`]).
     pub fn count(&self, min_hits: u32) -> usize {
-        citrus_track::count(&self.summaries, min_hits)
+        citrus_track::count(&self.fruit, min_hits)
     }
 
     /// `tracks.txt`: one [`TrackRow::mot_line`] per row, each ended by a newline.
@@ -145,6 +163,21 @@ impl TrackRun {
         s
     }
 
+    /// `detections.txt`: the tracker's input as MOT Challenge detections
+    /// (`frame,-1,x,y,w,h,score,-1,-1,-1`), so another tracker can be fed the same boxes.
+    pub fn det_text(&self) -> String {
+        let mut s = String::with_capacity(self.inputs.len() * 40);
+        for (frame, d) in &self.inputs {
+            let [x1, y1, x2, y2] = d.bbox;
+            let (w, h) = (x2 - x1, y2 - y1);
+            s.push_str(&format!(
+                "{frame},-1,{x1},{y1},{w},{h},{},-1,-1,-1\n",
+                d.score
+            ));
+        }
+        s
+    }
+
     /// `count.json`'s content.
     pub fn count_report(&self, min_hits: u32) -> CountReport {
         CountReport {
@@ -153,6 +186,7 @@ impl TrackRun {
             frames: self.frames,
             min_hits,
             detections: self.detections,
+            located: self.located,
             tracked_boxes: self.rows.len(),
         }
     }
@@ -206,7 +240,8 @@ pub struct SequenceTracker {
     tracker: Tracker,
     paths: Vec<PathBuf>,
     rows: Vec<TrackRow>,
-    detections: usize,
+    inputs: Vec<(u64, Detection)>,
+    located: usize,
 }
 
 impl SequenceTracker {
@@ -216,7 +251,8 @@ impl SequenceTracker {
             tracker: Tracker::new(cfg)?,
             paths: Vec::new(),
             rows: Vec::new(),
-            detections: 0,
+            inputs: Vec::new(),
+            located: 0,
         })
     }
 
@@ -228,22 +264,45 @@ impl SequenceTracker {
     /// The next frame, from image `path` with detections `dets` (a frame with none is
     /// still a frame): the confirmed tracks that took a detection, by id.
     pub fn push(&mut self, path: &Path, dets: &[Detection]) -> Vec<TrackOut> {
+        self.push_located(path, dets, &[], None)
+    }
+
+    /// [`Self::push`] with each detection's world position, metres (`pos[i]` is
+    /// `dets[i]`'s; `None`, or a slice shorter than `dets`, leaves a detection without), and
+    /// the frame's camera when known ([`Tracker::update_in_view`]).
+    pub fn push_located(
+        &mut self,
+        path: &Path,
+        dets: &[Detection],
+        pos: &[Option<[f64; 3]>],
+        view: Option<&View>,
+    ) -> Vec<TrackOut> {
         let input: Vec<Det> = dets
             .iter()
-            .map(|d| Det {
+            .enumerate()
+            .map(|(i, d)| Det {
                 bbox: d.bbox,
                 score: d.score,
                 class: d.class,
-                pos: None,
+                pos: pos.get(i).copied().flatten(),
             })
             .collect();
-        let mut out = self.tracker.update(&input);
+        self.located += input.iter().filter(|d| d.pos.is_some()).count();
+        let mut out = self.tracker.update_in_view(&input, view);
         out.sort_by_key(|t| t.id);
+        // A row is the box the track took this frame, not the Kalman filter's: the filter
+        // lags a fruit that moves about its own size per frame, and what the row says is
+        // which fruit that detection is.
+        for t in &mut out {
+            if let Some(d) = dets.get(t.det_index) {
+                t.bbox = d.bbox;
+            }
+        }
         let frame = self.tracker.frame();
         self.rows
             .extend(out.iter().map(|&track| TrackRow { frame, track }));
         self.paths.push(path.to_path_buf());
-        self.detections += dets.len();
+        self.inputs.extend(dets.iter().map(|&d| (frame, d)));
         out
     }
 
@@ -254,13 +313,23 @@ impl SequenceTracker {
 
     /// The run so far.
     pub fn finish(self) -> TrackRun {
+        let summaries = self.tracker.summaries();
+        let td = &self.tracker.config().three_d;
+        let fruit = if td.enabled && td.join_dist > 0.0 {
+            join_fragments(&summaries, td.join_dist)
+        } else {
+            summaries.clone()
+        };
         TrackRun {
             frames: self.tracker.frame(),
-            summaries: self.tracker.summaries(),
+            summaries,
+            fruit,
             invalid_detections: self.tracker.invalid_detections(),
             paths: self.paths,
             rows: self.rows,
-            detections: self.detections,
+            detections: self.inputs.len(),
+            inputs: self.inputs,
+            located: self.located,
         }
     }
 }
@@ -279,20 +348,46 @@ pub fn read_frame(path: &Path, frame: u64) -> Result<RgbImage, InferError> {
 
 /// Tracks the images `paths` as frames 1, 2, ... in that order: each read ([`read_frame`]),
 /// detected by `det` (whole, or in tiles with `tile`), its boxes given to a tracker with
-/// `cfg`, then shown to `on_frame` (progress, drawing; its error stops the run).
+/// `cfg` (each with its world position when `world` gives the sequence's poses and depth;
+/// its frames are checked against `paths` first), then shown to `on_frame` (progress,
+/// drawing; its error stops the run).
 pub fn track_sequence(
     det: &mut dyn ImageDetector,
     tile: Option<&TileConfig>,
     paths: &[PathBuf],
     cfg: TrackerConfig,
+    world: Option<&SequenceWorld>,
     mut on_frame: impl FnMut(&TrackedFrame<'_>) -> Result<(), FrameCallbackError>,
 ) -> Result<TrackRun, InferError> {
+    if let Some(w) = world {
+        w.check_images(paths)?;
+    }
     let mut seq = SequenceTracker::new(cfg)?;
     for path in paths {
         let frame = seq.frame() + 1;
         let image = read_frame(path, frame)?;
         let detections = detect_image(det, &image, tile)?;
-        let tracks = seq.push(path, &detections);
+        let pos = match world {
+            Some(w) => {
+                let k = w.intrinsics();
+                if (image.width(), image.height()) != (k.width, k.height) {
+                    return Err(InferError::Poses {
+                        path: path.clone(),
+                        why: format!(
+                            "frame {frame} is {}x{}, the poses' camera {}x{}",
+                            image.width(),
+                            image.height(),
+                            k.width,
+                            k.height
+                        ),
+                    });
+                }
+                w.positions(frame, &detections)?
+            }
+            None => Vec::new(),
+        };
+        let view = world.and_then(|w| w.view(frame));
+        let tracks = seq.push_located(path, &detections, &pos, view.as_ref());
         let shown = TrackedFrame {
             frame,
             path,
