@@ -79,9 +79,11 @@ fn a_row_is_counted_per_metre_against_its_truth() {
         j["row"]["counted"].as_u64().unwrap(),
         j["row"]["truth"].as_u64().unwrap(),
     );
-    let err = j["row"]["count_error"].as_f64().unwrap();
+    // Against the fruit seen in 3 frames or more (what a counter at --min-hits 3 can count;
+    // a 12-frame row has many seen only at its ends).
+    let err = j["count_error_countable"].as_f64().unwrap();
     assert!(
-        want > 20 && err.abs() < 0.25,
+        want > 20 && err.abs() < 0.15,
         "{counted} counted of {want}: {j}"
     );
     assert!(j["located"].as_u64().unwrap() * 10 >= j["detections"].as_u64().unwrap() * 9);

@@ -108,6 +108,7 @@ fn steadily_moving_fruit_keep_their_ids() {
         None,
         &paths,
         TrackerConfig::default(),
+        None,
         |f: &TrackedFrame<'_>| {
             seen.push((f.frame, f.detections.len(), f.tracks.len()));
             Ok(())

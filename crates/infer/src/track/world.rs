@@ -32,6 +32,9 @@ pub const MAX_DEPTH_BYTES: u64 = 256 << 20;
 /// kilometres; a unit slip to millimetres is not).
 pub const MAX_CAMERA_OFFSET_M: f64 = 100_000.0;
 
+/// Farthest depth a box is placed at, mm (the D435i's range).
+pub const MAX_ROW_DEPTH_MM: f64 = 10_000.0;
+
 /// A sequence's camera geometry, checked: every frame's pose is a rigid transform, the
 /// intrinsics are a camera's, frames are numbered 1, 2, ...
 #[derive(Debug, Clone)]
@@ -92,7 +95,12 @@ impl SequenceWorld {
             path: path.to_path_buf(),
             dir: path.parent().map_or_else(PathBuf::new, Path::to_path_buf),
             poses,
-            localizer: LocalizerConfig::default(),
+            // The robot's lookup, out to the D435i's range: a row's far fruit count too, where
+            // the arm reaches only 3 m.
+            localizer: LocalizerConfig {
+                max_depth_mm: MAX_ROW_DEPTH_MM,
+                ..LocalizerConfig::default()
+            },
         })
     }
 

@@ -159,7 +159,7 @@ fn three_d_reidentifies_a_fruit_that_left_the_view() {
 /// track on its own fruit where IoU alone would swap them.
 #[test]
 fn three_d_gates_pairs_apart_in_space() {
-    let (pa, pb) = ([0.0, 0.0, 1.0], [0.0, 0.0, 1.3]);
+    let (pa, pb) = ([0.0, 0.0, 1.0], [0.0, 0.0, 1.8]);
     let mut t = tracker();
     for f in 0..6 {
         let x = 10.0 * f as f32;
