@@ -382,3 +382,61 @@ fn deploy_run_picks_with_the_claw_on_a_serial_line() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("\"picked\":3"), "{err}");
 }
+
+/// The same fruit in three frames (the recording's first frame, three times) with the
+/// simulated arm: with the pick memory it is picked once and then skipped as picked; without
+/// it, the loop goes for the picked fruit's place twice more (counted as double attempts).
+#[test]
+fn a_fruit_seen_in_many_frames_is_picked_once() {
+    use citrus_robot::arm::SimArm;
+    use citrus_robot::field::memory::PickMemoryConfig;
+    let rec = Recording::open(&fixture("orchard.db3")).unwrap();
+    let truth = replay::load_truth(&fixture("orchard_truth.json"), &rec).unwrap();
+    for enabled in [true, false] {
+        let mut robot = robot();
+        robot.intrinsics = replay::camera(&rec);
+        let mut arm = SimArm::new(
+            robot.kin.clone(),
+            robot.cfg.arm.home_joints,
+            [0.0; 6],
+            0.0,
+            robot.cfg.arm.min_flange_z_m,
+            1,
+        )
+        .unwrap();
+        let mut hw = SimClaw::new(robot.cfg.claw, 3);
+        hw.fruit_diameter_mm = Some(65.0);
+        let mut claw = ClawController::new(hw, robot.cfg.claw).unwrap();
+        let mut det = GroundTruthDetector::new(&robot.cfg.simulation, 7);
+        det.miss_rate = 0.0;
+        let mut frames = |i: usize| (i < 3).then(|| replay::frame(&rec, 0, &truth));
+        let opts = RunOptions {
+            pick_memory: PickMemoryConfig {
+                enabled,
+                ..Default::default()
+            },
+            ..RunOptions::default()
+        };
+        let mut lines = Vec::new();
+        let sum = run(
+            &robot,
+            &mut frames,
+            &mut det,
+            &mut arm,
+            &mut claw,
+            opts,
+            &mut |l| {
+                lines.push(l.outcome);
+                Ok(())
+            },
+        )
+        .unwrap();
+        if enabled {
+            assert_eq!(lines, ["picked", "already_picked", "already_picked"]);
+            assert_eq!((sum.picked, sum.skipped, sum.double_attempts), (1, 2, 0));
+        } else {
+            assert_eq!(lines.len(), 3, "{lines:?}");
+            assert_eq!((sum.skipped, sum.double_attempts), (0, 2), "{lines:?}");
+        }
+    }
+}

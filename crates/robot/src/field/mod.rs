@@ -11,6 +11,7 @@
 //! pick; the AUBO arm also watches it during a move and stops the arm at once.
 
 pub mod aubo_arm;
+pub mod memory;
 
 use nalgebra::Point3;
 use serde::Serialize;
@@ -27,6 +28,7 @@ use super::localization::{FruitLocation, LocalizationError, localize};
 use super::order::{Candidate, order};
 use super::perception::{DetectError, Frame, FruitBox, FruitDetector};
 use super::pick::{PickError, PickOutcome, PickPlan, execute_pick, move_to, plan_pick};
+use memory::{Decision, PickMemory, PickMemoryConfig};
 
 /// Milliseconds spent in each stage.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
@@ -76,6 +78,9 @@ pub struct RunOptions {
     pub dry_run: bool,
     /// Set (by a signal handler) to stop: checked before every frame and every pick.
     pub stop: Option<Arc<AtomicBool>>,
+    /// What the loop remembers of its attempts across frames (on by default: a picked
+    /// fruit is not targeted again, a missed one is retried a bounded number of times).
+    pub pick_memory: PickMemoryConfig,
 }
 
 impl RunOptions {
@@ -93,6 +98,12 @@ pub struct RunSummary {
     pub fruits: usize,
     /// Fruit picked.
     pub picked: usize,
+    /// Attempts at a fruit attempted before (one retry of a missed grasp is one).
+    pub repeat_attempts: usize,
+    /// Attempts at a fruit already picked (0 with the pick memory on).
+    pub double_attempts: usize,
+    /// Candidates not attempted: remembered as picked, or given up on.
+    pub skipped: usize,
     /// Perception rate: frames over the time of perceive + localize + order, per s.
     pub perception_fps: f64,
     /// Stage totals, ms.
@@ -275,6 +286,7 @@ pub fn run<A: Arm, H: ClawHardware, E: Into<FrameSourceError>>(
         emit(&l).map_err(RunError::Log)
     };
     let ms = |t: Instant| t.elapsed().as_secs_f64() * 1e3;
+    let mut memory = PickMemory::new(opts.pick_memory);
     let mut index = 0;
     let interrupted = |frame| RunError::Interrupted { frame };
     loop {
@@ -341,6 +353,21 @@ pub fn run<A: Arm, H: ClawHardware, E: Into<FrameSourceError>>(
             if opts.stopped() {
                 return Err(interrupted(index));
             }
+            let skip = match memory.decide(&c.position) {
+                _ if !memory.enabled() => None,
+                Decision::Attempt => None,
+                Decision::AlreadyPicked { frame } => {
+                    Some(("already_picked", format!("picked at frame {frame}")))
+                }
+                Decision::GaveUp { attempts } => {
+                    Some(("given_up", format!("{attempts} attempts without a pick")))
+                }
+            };
+            if let Some((outcome, reason)) = skip {
+                sum.skipped += 1;
+                emit_line(&mut sum, line(d, outcome, Some(reason)))?;
+                continue;
+            }
             let t = Instant::now();
             // Replanned from the measured joints: the last pick moved the arm.
             let plan = match plan_pick(&robot.kin, &robot.pick, &c.position, &arm.joints()) {
@@ -353,6 +380,17 @@ pub fn run<A: Arm, H: ClawHardware, E: Into<FrameSourceError>>(
                 }
             };
             let (outcome, reason, lost) = attempt(robot, arm, claw, &plan, &opts);
+            // A dry run's plan is no attempt; a lost link or a stop ends the run anyway.
+            if !matches!(outcome, "planned" | "interrupted" | "link_lost") {
+                match memory.record(&c.position, index, outcome == "picked") {
+                    Decision::Attempt if memory.attempts(&c.position) == 1 => {}
+                    Decision::AlreadyPicked { .. } => {
+                        sum.repeat_attempts += 1;
+                        sum.double_attempts += 1;
+                    }
+                    _ => sum.repeat_attempts += 1,
+                }
+            }
             let mut l = line(d, outcome, reason.clone());
             l.plan_s = Some(plan.duration_s);
             l.timings.pick_ms = ms(t);

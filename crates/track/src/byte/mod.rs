@@ -15,13 +15,16 @@
 //! 6. a lost track is removed `track_buffer` frames after it was last seen; a tracked and a
 //!    lost track over the same box (IoU cost below `duplicate_thresh`) keep only the older.
 //!
-//! The 3D term: where a track (the mean of its detections' positions) and a detection both
-//! have a world position, a pair farther apart than `three_d.max_dist` is never made, and
-//! the cost becomes `(1 - w) * box_cost + w * dist / max_dist`. A lost track then pairs with
-//! a detection whose box does not overlap its prediction at all when the two are close in
-//! space (a fruit that left the view and came back), its Kalman state restarted at the new
-//! box; and it waits `three_d.lost_buffer` frames instead of `track_buffer`, since a fruit on
-//! a tree stays where it is.
+//! The 3D term: where a track (the median of its recent detections' positions) and a
+//! detection both have a world position, a pair closer than `three_d.max_dist` costs
+//! `min(box_cost, (1 - w) * box_cost + w * dist / max_dist)`, a pair between `max_dist` and
+//! `three_d.veto_dist` its box cost alone (a half-hidden fruit is placed at the leaf's
+//! depth), and a pair farther apart is never made. A lost track then pairs with a detection
+//! whose box does not overlap its prediction at all when the two are close in space (a fruit
+//! that left the view and came back), its Kalman state restarted at the new box; and it
+//! waits `three_d.lost_buffer` frames instead of `track_buffer`, since a fruit on a tree
+//! stays where it is. Given the frame's camera ([`Tracker::update_in_view`], a [`View`]),
+//! every track with a position is first moved to where it projects.
 //!
 //! Ids are given when a track is confirmed, 1, 2, ...: a birth that no second frame confirms
 //! uses none (ByteTrack numbers every birth).

@@ -176,6 +176,14 @@ pub(crate) struct RunArgs {
     /// Plan and print every pick without moving the arm or the claw.
     #[arg(long)]
     pub(crate) dry_run: bool,
+    /// Attempts at one fruit in all across frames (a fruit is recognised by its base-frame
+    /// position, within 4 cm); a picked fruit is never targeted again.
+    #[arg(long, default_value_t = 2)]
+    pub(crate) max_attempts: u32,
+    /// Attempt every candidate of every frame, picked before or not (the repeats are
+    /// still counted in the summary).
+    #[arg(long)]
+    pub(crate) no_pick_memory: bool,
     /// AUBO controller login.
     #[arg(long, default_value = "aubo")]
     pub(crate) aubo_user: String,

@@ -526,9 +526,15 @@ fn field_run(a: RunArgs, config: &Path, device: Option<&str>) -> Result<()> {
         }
     })
     .context("cannot install the SIGINT handler")?;
+    in_range("--max-attempts", u64::from(a.max_attempts), 1, 100).map_err(cli::usage)?;
     let opts = citrus_robot::field::RunOptions {
         dry_run: a.dry_run,
         stop: Some(stop),
+        pick_memory: citrus_robot::field::memory::PickMemoryConfig {
+            enabled: !a.no_pick_memory,
+            max_attempts: a.max_attempts,
+            ..Default::default()
+        },
     };
     let login = (a.aubo_user.as_str(), a.aubo_password.as_str());
     let summary = run_field(
