@@ -26,6 +26,7 @@ use std::time::Instant;
 
 use citrus_robot::arm::Arm;
 use citrus_robot::config::Robot;
+use citrus_robot::field::memory::{Decision, PickMemory, PickMemoryConfig};
 use citrus_robot::localization::{FruitLocation, localize};
 use citrus_robot::order::{Candidate, PickOrder, order};
 use citrus_robot::pick::{PickOutcome, execute_pick, move_to, plan_pick};
@@ -72,6 +73,17 @@ impl TrialOptions {
         bounds::in_range("max_scenes", self.max_scenes, 1, MAX_TRIAL_SCENES)?;
         Ok(())
     }
+}
+
+/// The attempts of one scene's picks.
+#[derive(Debug, Clone, Copy, Default)]
+struct Tally {
+    /// Picks attempted.
+    attempts: usize,
+    /// Of these, at a fruit already picked (by the truth).
+    double_attempts: usize,
+    /// Candidates the pick memory skipped as a fruit already picked.
+    skipped: usize,
 }
 
 /// What the robot made of one frame, before it moves.
@@ -158,20 +170,29 @@ impl Scene<'_> {
         (cands, unreachable_reason, pick_order)
     }
 
-    /// Picks in order, replanning each from the measured joints; returns each attempted
-    /// detection's outcome and the number of picks attempted.
+    /// Picks in order, replanning each from the measured joints, with `deploy run`'s pick
+    /// memory (a candidate within its radius of a fruit picked in this scene is that fruit
+    /// again, a second box on it: skipped). Returns each attempted detection's outcome and
+    /// the tally of attempts.
     fn pick(
         &self,
         rig: &mut Rig,
         p: &Perception,
-    ) -> Result<(BTreeMap<usize, (FruitOutcome, Option<String>)>, usize), TrialError> {
+    ) -> Result<(BTreeMap<usize, (FruitOutcome, Option<String>)>, Tally), TrialError> {
         let r = self.robot;
-        let mut attempts = 0;
+        let mut tally = Tally::default();
         let mut attempt = BTreeMap::new();
+        let mut memory = PickMemory::new(PickMemoryConfig::default());
+        // Targets picked so far, by the truth: what a double attempt is measured against.
+        let mut picked: Vec<usize> = Vec::new();
         for &d in &p.order.sequence {
             let Some(c) = p.cands.iter().find(|c| c.id == d) else {
                 continue; // the order only holds candidates' ids
             };
+            if memory.decide(&c.position) != Decision::Attempt {
+                tally.skipped += 1;
+                continue;
+            }
             let plan = match plan_pick(&r.kin, &r.pick, &c.position, &rig.arm.joints()) {
                 Ok(p) => p,
                 Err(e) => {
@@ -179,7 +200,10 @@ impl Scene<'_> {
                     continue;
                 }
             };
-            attempts += 1;
+            tally.attempts += 1;
+            if self.is_picked_fruit(p, d, &picked) {
+                tally.double_attempts += 1;
+            }
             let res = match execute_pick(&mut rig.arm, &mut rig.claw, &r.kin, &r.pick, &plan) {
                 Ok(PickOutcome::Picked { .. }) => (FruitOutcome::Picked, None),
                 Ok(PickOutcome::GraspFailed { reason }) => {
@@ -197,6 +221,11 @@ impl Scene<'_> {
                     (FruitOutcome::GraspFailed, Some(reason))
                 }
             };
+            let got = res.0 == FruitOutcome::Picked;
+            memory.record(&c.position, self.index, got);
+            if let (true, Some(t)) = (got, p.matched[d]) {
+                picked.push(t);
+            }
             attempt.insert(d, res);
         }
         for d in &p.order.unreachable {
@@ -208,7 +237,21 @@ impl Scene<'_> {
                 ),
             );
         }
-        Ok((attempt, attempts))
+        Ok((attempt, tally))
+    }
+
+    /// Whether detection `d` is a fruit of `picked` (targets, by the truth): its match, or
+    /// for a detection matching no target, a box overlapping a picked fruit's (IoU 0.3).
+    fn is_picked_fruit(&self, p: &Perception, d: usize, picked: &[usize]) -> bool {
+        match p.matched[d] {
+            Some(t) => picked.contains(&t),
+            None => picked.iter().any(|&t| {
+                self.frame.truth[t]
+                    .bbox
+                    .map(|b| b.map(f64::from))
+                    .is_some_and(|b| citrus_core::geometry::iou(&p.dets[d].bbox, &b) >= 0.3)
+            }),
+        }
     }
 
     /// One record per target; the world has the last word on what was picked.
@@ -300,7 +343,7 @@ pub fn run_trial(
     let mut records: Vec<FruitRecord> = Vec::new();
     let (mut perception_s, mut render_s) = (0.0, 0.0);
     let mut false_positives = 0usize;
-    let mut attempts = 0usize;
+    let (mut attempts, mut double_attempts, mut skipped_as_picked) = (0usize, 0usize, 0usize);
     let mut frames = 0usize;
     let mut index = 0usize;
     while records.len() < opts.n_fruits && index < opts.max_scenes {
@@ -349,8 +392,10 @@ pub fn run_trial(
         };
         perception_s += t1.elapsed().as_secs_f64();
 
-        let (attempt, n) = scene.pick(&mut rig, &p)?;
-        attempts += n;
+        let (attempt, tally) = scene.pick(&mut rig, &p)?;
+        attempts += tally.attempts;
+        double_attempts += tally.double_attempts;
+        skipped_as_picked += tally.skipped;
         false_positives += p.matched.iter().filter(|m| m.is_none()).count();
         debug_assert_eq!(p.matched.len(), p.dets.len());
         records.extend(scene.record(&rig, &p, &attempt));
@@ -395,6 +440,8 @@ pub fn run_trial(
             0.0
         },
         attempts,
+        double_attempts,
+        skipped_as_picked,
         hand_eye_error: rig.hand_eye_error,
         paper: PAPER,
         fruits: records,

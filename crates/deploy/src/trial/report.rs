@@ -160,6 +160,11 @@ pub struct TrialReport {
     pub mean_cycle_time_s: f64,
     /// Picks attempted.
     pub attempts: usize,
+    /// Of these, at a fruit already picked (by the truth): 0 is the goal.
+    pub double_attempts: usize,
+    /// Candidates not attempted because the pick memory knew them as a fruit already
+    /// picked (a second box on it).
+    pub skipped_as_picked: usize,
     /// Hand-eye calibration error drawn for this trial: degrees and mm.
     pub hand_eye_error: [f64; 2],
     /// The paper's figures.
@@ -350,6 +355,8 @@ mod tests {
             robot_time_s: 0.0,
             mean_cycle_time_s: 0.0,
             attempts: 0,
+            double_attempts: 0,
+            skipped_as_picked: 0,
             hand_eye_error: [0.0; 2],
             paper: PAPER,
             fruits: Vec::new(),

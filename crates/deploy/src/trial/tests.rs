@@ -214,3 +214,45 @@ fn realistic_errors_lower_the_rates_and_the_report_serializes() {
     let picking = format!("{:>11.2}%", 100.0 * rep.picking_success_rate);
     assert!(rep.summary().contains(&picking), "{}", rep.summary());
 }
+
+/// A detector that boxes every fruit twice (the second box a pixel off): each fruit is
+/// picked once, its second box skipped by the pick memory as a fruit already picked, and no
+/// attempt goes to a picked fruit.
+#[test]
+fn a_second_box_on_a_picked_fruit_is_not_attempted() {
+    struct Twice(GroundTruthDetector);
+    impl FruitDetector for Twice {
+        fn name(&self) -> String {
+            "twice".into()
+        }
+        fn detect(
+            &mut self,
+            frame: &Frame,
+        ) -> Result<Vec<FruitBox>, citrus_robot::perception::DetectError> {
+            let once = self.0.detect(frame)?;
+            let again = once.iter().map(|b| FruitBox {
+                bbox: b.bbox.map(|v| v + 1.0),
+                score: b.score * 0.9,
+            });
+            Ok(once.iter().copied().chain(again).collect())
+        }
+    }
+    let r = robot(error_free(0.0));
+    let k = r.intrinsics;
+    let mut det = Twice(GroundTruthDetector::new(&r.cfg.simulation, 1));
+    let opts = TrialOptions {
+        seed: 1,
+        n_fruits: 12,
+        max_scenes: 10,
+    };
+    let rep = run_trial(&r, &opts, &mut det, &mut |i, s| {
+        Ok(test_scene(&k, &reachable_scene(i as u64 + 10), &[], s))
+    })
+    .unwrap();
+    assert_eq!(rep.outcomes["picked"], 12, "{}", rep.summary());
+    assert_eq!(
+        (rep.attempts, rep.skipped_as_picked, rep.double_attempts),
+        (12, 12, 0)
+    );
+    assert_eq!(rep.false_positives, 12);
+}
