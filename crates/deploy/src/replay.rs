@@ -239,6 +239,35 @@ pub fn camera(rec: &Recording) -> Intrinsics {
 
 /// Colour frame `pair`'s trial frame: RGB, the paired depth aligned to colour in mm, truth.
 pub fn frame(rec: &Recording, pair: usize, truth: &RecordingTruth) -> Result<Frame, FrameError> {
+    let (rgb, depth) = pixels(rec, pair)?;
+    let ci = rec.pairs()[pair].0;
+    let fruits = truth
+        .frames
+        .get(ci)
+        .ok_or(FrameError::NoTruth { frame: ci })?;
+    Ok(Frame {
+        width: depth.width(),
+        height: depth.height(),
+        rgb,
+        depth,
+        truth: fruits
+            .fruits
+            .iter()
+            .map(|f| FruitTruth {
+                center_mm: f.center_mm,
+                radius_mm: f.radius_mm,
+                visible_fraction: if f.bbox.is_some() { 1.0 } else { 0.0 },
+                // Inside the image (checked at load): exact enough in f32.
+                bbox: f.bbox.map(|b| b.map(|v| v as f32)),
+                labelled: f.bbox.is_some(),
+            })
+            .collect(),
+    })
+}
+
+/// Colour frame `pair`'s pixels: its RGB bytes (row-major) and the paired depth aligned to
+/// colour, in millimetres, of the same size.
+pub fn pixels(rec: &Recording, pair: usize) -> Result<(Vec<u8>, DepthImage), FrameError> {
     let pairs = rec.pairs();
     let Some(&(ci, di)) = pairs.get(pair) else {
         return Err(FrameError::NoSuchFrame {
@@ -260,34 +289,13 @@ pub fn frame(rec: &Recording, pair: usize, truth: &RecordingTruth) -> Result<Fra
         })
         .collect();
     let depth = DepthImage::new(aligned.width(), aligned.height(), data)?;
-    let fruits = truth
-        .frames
-        .get(ci)
-        .ok_or(FrameError::NoTruth { frame: ci })?;
     if rgb.len() != depth.data().len() * 3 {
         return Err(FrameError::SizeMismatch {
             rgb_bytes: rgb.len(),
             depth_pixels: depth.data().len(),
         });
     }
-    Ok(Frame {
-        width: depth.width(),
-        height: depth.height(),
-        rgb,
-        depth,
-        truth: fruits
-            .fruits
-            .iter()
-            .map(|f| FruitTruth {
-                center_mm: f.center_mm,
-                radius_mm: f.radius_mm,
-                visible_fraction: if f.bbox.is_some() { 1.0 } else { 0.0 },
-                // Inside the image (checked at load): exact enough in f32.
-                bbox: f.bbox.map(|b| b.map(|v| v as f32)),
-                labelled: f.bbox.is_some(),
-            })
-            .collect(),
-    })
+    Ok((rgb, depth))
 }
 
 /// A trial renderer over the recording's frames in order (scene `i` is frame pair `i`;

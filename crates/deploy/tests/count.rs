@@ -178,3 +178,65 @@ fn a_row_is_counted_per_metre_against_its_truth() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("tracks.txt"));
     let _ = std::fs::remove_dir_all(&d);
 }
+
+/// `--camera`: a RealSense recording's frames (the fixture: one fruit per frame), each box
+/// placed in the camera frame from the aligned depth; `--poses` with it is refused.
+#[test]
+fn a_recording_is_counted_from_its_aligned_depth() {
+    let d = std::env::temp_dir().join(format!("citrus-count-rec-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    let rec = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/realsense/orchard.db3");
+    // The fixture's true boxes (orchard_truth.json), as MOT detections.
+    let det = d.join("det.txt");
+    std::fs::write(
+        &det,
+        "1,-1,24,18,12,12,0.9\n2,-1,33,15,11,10,0.9\n3,-1,15,23,12,12,0.9\n",
+    )
+    .unwrap();
+    let out = d.join("out");
+    let o = deploy(&[
+        "count",
+        "--camera",
+        s(&rec),
+        "--detections",
+        s(&det),
+        "--out",
+        s(&out),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let j: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("count.json")).unwrap()).unwrap();
+    assert_eq!(
+        (j["frames"].as_u64(), j["detections"].as_u64()),
+        (Some(3), Some(3))
+    );
+    assert_eq!(j["located"].as_u64(), Some(3), "{j}");
+    assert!(out.join("counts.png").is_file() && out.join("tracks.txt").is_file());
+    let late = d.join("late.txt");
+    std::fs::write(&late, "4,-1,24,18,12,12,0.9\n").unwrap();
+    let o = deploy(&[
+        "count",
+        "--camera",
+        s(&rec),
+        "--detections",
+        s(&late),
+        "--out",
+        s(&out),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("frame 4"));
+    let o = deploy(&[
+        "count",
+        "--camera",
+        s(&rec),
+        "--poses",
+        s(&det),
+        "--detections",
+        s(&det),
+        "--out",
+        s(&out),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    let _ = std::fs::remove_dir_all(&d);
+}

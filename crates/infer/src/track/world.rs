@@ -44,7 +44,6 @@ pub struct SequenceWorld {
     /// Its folder: the frames' depth paths are relative to it.
     dir: PathBuf,
     poses: SequencePoses,
-    localizer: LocalizerConfig,
 }
 
 /// A sequence whose poses are unusable: `poses.json` and why.
@@ -95,12 +94,6 @@ impl SequenceWorld {
             path: path.to_path_buf(),
             dir: path.parent().map_or_else(PathBuf::new, Path::to_path_buf),
             poses,
-            // The robot's lookup, out to the D435i's range: a row's far fruit count too, where
-            // the arm reaches only 3 m.
-            localizer: LocalizerConfig {
-                max_depth_mm: MAX_ROW_DEPTH_MM,
-                ..LocalizerConfig::default()
-            },
         })
     }
 
@@ -210,18 +203,42 @@ impl SequenceWorld {
         let depth = self.depth(frame)?;
         let f = self.pose(frame)?;
         let k = &self.poses.intrinsics;
-        let (r, t) = (f.rotation, f.translation);
-        Ok(dets
-            .iter()
-            .map(|d| {
-                let b = d.bbox.map(f64::from);
-                let loc = localize(b, &depth, k, &self.localizer).ok()?;
-                let c = loc.centre_mm.map(|v| v / 1000.0);
-                Some(std::array::from_fn(|i| {
-                    r[i][0] * c[0] + r[i][1] * c[1] + r[i][2] * c[2] + t[i]
-                }))
+        Ok(place(dets, &depth, k, Some((&f.rotation, &f.translation))))
+    }
+}
+
+/// Each detection's fruit centre from `depth` (aligned to the colour image, in `k`'s depth
+/// units) by the robot's localization out to [`MAX_ROW_DEPTH_MM`]: in the world (metres)
+/// through `pose` (`R`, `t` of `p_world = R p_cam + t`), else in the camera frame (metres).
+/// `None` where a box has no valid depth or lies outside the image.
+pub fn place(
+    dets: &[Detection],
+    depth: &DepthImage,
+    k: &Intrinsics,
+    pose: Option<(&[[f64; 3]; 3], &[f64; 3])>,
+) -> Vec<Option<[f64; 3]>> {
+    let localizer = row_localizer();
+    dets.iter()
+        .map(|d| {
+            let b = d.bbox.map(f64::from);
+            let loc = localize(b, depth, k, &localizer).ok()?;
+            let c = loc.centre_mm.map(|v| v / 1000.0);
+            Some(match pose {
+                Some((r, t)) => {
+                    std::array::from_fn(|i| r[i][0] * c[0] + r[i][1] * c[1] + r[i][2] * c[2] + t[i])
+                }
+                None => c,
             })
-            .collect())
+        })
+        .collect()
+}
+
+/// The robot's depth lookup, out to the D435i's range: a row's far fruit count too, where
+/// the arm reaches only 3 m.
+pub fn row_localizer() -> LocalizerConfig {
+    LocalizerConfig {
+        max_depth_mm: MAX_ROW_DEPTH_MM,
+        ..LocalizerConfig::default()
     }
 }
 

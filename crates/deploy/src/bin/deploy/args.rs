@@ -287,8 +287,13 @@ mod tests {
 #[derive(Args)]
 pub(crate) struct CountArgs {
     /// The sequence's frames: a folder (file-name order = frames 1, 2, ...) or a .txt list.
-    #[arg(long)]
-    pub frames: PathBuf,
+    #[arg(long, required_unless_present = "camera", conflicts_with = "camera")]
+    pub frames: Option<PathBuf>,
+    /// A RealSense recording (rosbag2 `.db3` or ROS1 `.bag`) instead of --frames: its colour
+    /// frames, each box placed in the camera frame from the aligned depth (a camera standing
+    /// still; counted per --segment-frames).
+    #[arg(long, conflicts_with = "poses")]
+    pub camera: Option<PathBuf>,
     /// The sequence's `poses.json` (camera poses and aligned depth, as `dataset synth
     /// --sequence row` writes it): every box is placed in the world, the tracker uses its 3D
     /// term, and the row is counted per `--segment-m` metres along it.

@@ -1,6 +1,7 @@
-//! `deploy count`: the fruit of a row from a sequence of frames. Each frame is detected (or
-//! its boxes read from a MOT detections file), the boxes tracked (`citrus_infer::track`,
-//! with each box's world position when the sequence's poses are given), and the tracks
+//! `deploy count`: the fruit of a row from a sequence of frames (images, or a RealSense
+//! recording). Each frame is detected (or its boxes read from a MOT detections file), the
+//! boxes tracked (`citrus_infer::track`, with each box's world position when the sequence's
+//! poses are given; in the camera frame for a recording), and the tracks
 //! seen long enough counted per stretch of row (`citrus_deploy::count`): `counts.csv`,
 //! `counts.png` (counted, and true with `--truth`, along the row), `count.json` (totals,
 //! count error) and `tracks.txt` (MOT rows) in `--out`.
@@ -14,15 +15,15 @@ pub(crate) fn count(a: CountArgs, device: Option<&str>) -> Result<()> {
     use anyhow::Context;
     use std::path::Path;
 
-    use citrus_core::Detection;
     use citrus_core::bounds::{float_in, in_range};
     use citrus_core::cli;
     use citrus_core::fs::{check_output, write_atomic};
     use citrus_deploy::count::{read_fruits, row_count};
     use citrus_deploy::infer::sources::image_paths;
+    use citrus_deploy::infer::track::read_tracker_config;
     use citrus_deploy::infer::track::world::SequenceWorld;
-    use citrus_deploy::infer::track::{SequenceTracker, read_tracker_config, track_sequence};
     use citrus_metrics::mot::{Role, read_mot};
+    use citrus_robot::realsense::Recording;
     use citrus_track::TrackerConfig;
 
     float_in("--segment-m", a.segment_m, 1e-3, 1e4).map_err(cli::usage)?;
@@ -43,7 +44,13 @@ pub(crate) fn count(a: CountArgs, device: Option<&str>) -> Result<()> {
         .map(read_fruits)
         .transpose()
         .map_err(cli::usage)?;
-    let paths = image_paths(&a.frames)?;
+    // The frames: images (with poses, placed in the world), or a RealSense recording
+    // (placed in the camera frame from its aligned depth: a camera standing still).
+    let (paths, rec) = match (&a.frames, &a.camera) {
+        (Some(f), _) => (image_paths(f)?, None),
+        (None, Some(c)) => (Vec::new(), Some(Recording::open(c)?)),
+        (None, None) => return Err(cli::usage("give --frames or --camera")),
+    };
     if let Some(w) = &world {
         w.check_images(&paths).map_err(cli::usage)?;
     }
@@ -56,6 +63,7 @@ pub(crate) fn count(a: CountArgs, device: Option<&str>) -> Result<()> {
             &a.poses,
             &a.truth,
             &a.track_config,
+            &a.camera,
         ]
         .into_iter()
         .flatten()
@@ -67,50 +75,14 @@ pub(crate) fn count(a: CountArgs, device: Option<&str>) -> Result<()> {
     std::fs::create_dir_all(&a.out)
         .with_context(|| format!("cannot create {}", a.out.display()))?;
 
-    let n = paths.len();
-    let run = match (&a.weights, &a.detections) {
-        (Some(w), _) => {
-            let mut p = super::predictor(w, a.conf, a.imgsz, device)?;
-            track_sequence(&mut p, None, &paths, cfg, world.as_ref(), |f| {
-                eprintln!("frame {}/{n}: {} boxes", f.frame, f.detections.len());
-                Ok(())
-            })?
-        }
-        (None, Some(d)) => {
-            let dets = read_mot(d, Role::Det)?;
-            if let Some((&last, _)) = dets.frames.last_key_value()
-                && last as usize > n
-            {
-                return Err(cli::usage(format!(
-                    "{}: boxes for frame {last}, but {} has {n} frames",
-                    d.display(),
-                    a.frames.display()
-                )));
-            }
-            let mut seq = SequenceTracker::new(cfg)?;
-            for (k, path) in paths.iter().enumerate() {
-                let frame = k as u64 + 1;
-                let boxes: Vec<Detection> = dets
-                    .frames
-                    .get(&frame)
-                    .map_or(&[][..], |v| v.as_slice())
-                    .iter()
-                    .map(|b| Detection {
-                        bbox: b.xyxy().map(|v| v as f32),
-                        score: b.conf as f32,
-                        class: 0,
-                    })
-                    .collect();
-                let pos = match &world {
-                    Some(w) => w.positions(frame, &boxes)?,
-                    None => Vec::new(),
-                };
-                let view = world.as_ref().and_then(|w| w.view(frame));
-                seq.push_located(path, &boxes, &pos, view.as_ref());
-            }
-            seq.finish()
-        }
+    let mut boxes = match (&a.weights, &a.detections) {
+        (Some(w), _) => Boxes::Model(Box::new(super::predictor(w, a.conf, a.imgsz, device)?)),
+        (None, Some(d)) => Boxes::File(read_mot(d, Role::Det)?, d.clone()),
         (None, None) => return Err(cli::usage("give --weights or --detections")),
+    };
+    let run = match &rec {
+        Some(rec) => track_recording(rec, &mut boxes, cfg)?,
+        None => track_frames(&paths, world.as_ref(), &mut boxes, cfg)?,
     };
 
     // The true fruit a counter needing `min_hits` frames can count at all.
@@ -179,6 +151,113 @@ pub(crate) fn count(a: CountArgs, device: Option<&str>) -> Result<()> {
         a.out.display()
     );
     Ok(())
+}
+
+/// Where a frame's boxes come from: the trained model, or a MOT detections file.
+#[cfg(feature = "detector")]
+enum Boxes {
+    Model(Box<citrus_deploy::infer::Predictor>),
+    File(citrus_metrics::mot::MotSequence, std::path::PathBuf),
+}
+
+#[cfg(feature = "detector")]
+impl Boxes {
+    /// Frame `frame`'s boxes (from 1); `image` gives its pixels when the model needs them.
+    fn of(
+        &mut self,
+        frame: u64,
+        image: impl FnOnce() -> Result<image::RgbImage>,
+    ) -> Result<Vec<citrus_core::Detection>> {
+        Ok(match self {
+            Boxes::Model(p) => citrus_deploy::infer::detect_image(p.as_mut(), &image()?, None)?,
+            Boxes::File(m, _) => m
+                .frames
+                .get(&frame)
+                .map_or(&[][..], |v| v.as_slice())
+                .iter()
+                .map(|b| citrus_core::Detection {
+                    bbox: b.xyxy().map(|v| v as f32),
+                    score: b.conf as f32,
+                    class: 0,
+                })
+                .collect(),
+        })
+    }
+
+    /// A detections file with boxes past the last of `n` frames of `source` is refused.
+    fn check_frames(&self, n: usize, source: &str) -> Result<()> {
+        if let Boxes::File(m, path) = self
+            && let Some((&last, _)) = m.frames.last_key_value()
+            && last as usize > n
+        {
+            return Err(citrus_core::cli::usage(format!(
+                "{}: boxes for frame {last}, but {source} has {n} frames",
+                path.display()
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// The image frames tracked, each box placed in the world where `world` gives the poses.
+#[cfg(feature = "detector")]
+fn track_frames(
+    paths: &[std::path::PathBuf],
+    world: Option<&citrus_deploy::infer::track::world::SequenceWorld>,
+    boxes: &mut Boxes,
+    cfg: citrus_track::TrackerConfig,
+) -> Result<citrus_deploy::infer::track::TrackRun> {
+    use citrus_deploy::infer::track::{SequenceTracker, read_frame};
+    let n = paths.len();
+    boxes.check_frames(n, "--frames")?;
+    let mut seq = SequenceTracker::new(cfg)?;
+    for (k, path) in paths.iter().enumerate() {
+        let frame = k as u64 + 1;
+        let dets = boxes.of(frame, || Ok(read_frame(path, frame)?))?;
+        let pos = match world {
+            Some(w) => w.positions(frame, &dets)?,
+            None => Vec::new(),
+        };
+        let view = world.and_then(|w| w.view(frame));
+        seq.push_located(path, &dets, &pos, view.as_ref());
+        eprintln!("frame {frame}/{n}: {} boxes", dets.len());
+    }
+    Ok(seq.finish())
+}
+
+/// A recording's colour frames tracked, each box placed in the camera frame from the
+/// aligned depth (the camera standing still: the camera frame is the world).
+#[cfg(feature = "detector")]
+fn track_recording(
+    rec: &citrus_robot::realsense::Recording,
+    boxes: &mut Boxes,
+    cfg: citrus_track::TrackerConfig,
+) -> Result<citrus_deploy::infer::track::TrackRun> {
+    use citrus_deploy::infer::track::SequenceTracker;
+    use citrus_deploy::infer::track::world::place;
+    use citrus_deploy::replay;
+    let k = replay::camera(rec);
+    let view = citrus_track::View {
+        rotation: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+        translation: [0.0; 3],
+        intrinsics: k,
+    };
+    let n = rec.pairs().len();
+    boxes.check_frames(n, &rec.path().display().to_string())?;
+    let mut seq = SequenceTracker::new(cfg)?;
+    for pair in 0..n {
+        let frame = pair as u64 + 1;
+        let (rgb, depth) = replay::pixels(rec, pair)?;
+        let (w, h) = (depth.width(), depth.height());
+        let dets = boxes.of(frame, || {
+            image::RgbImage::from_raw(w, h, rgb.clone())
+                .ok_or_else(|| anyhow::anyhow!("frame {frame}: {w}x{h} RGB bytes do not fit"))
+        })?;
+        let pos = place(&dets, &depth, &k, None);
+        seq.push_located(rec.path(), &dets, &pos, Some(&view));
+        eprintln!("frame {frame}/{n}: {} boxes", dets.len());
+    }
+    Ok(seq.finish())
 }
 
 /// `counts.png`: the count of each stretch at its middle, and the truth beside it.

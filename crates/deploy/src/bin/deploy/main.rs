@@ -10,8 +10,9 @@
 //! - `camera --camera FILE [--json OUT]`: a RealSense recording (rosbag2 `.db3`) at a glance.
 //! - `run --camera FILE --arm sim|aubo://HOST:PORT --claw sim|serial:PATH [--weights W]
 //!   [--dry-run]`: the field loop over a recording, a JSON line per fruit on stdout.
-//! - `count --frames DIR [--poses poses.json] --weights W|--detections det.txt --out D
-//!   [--truth fruits.csv]`: the fruit of a row, tracked and counted per stretch of row.
+//! - `count --frames DIR [--poses poses.json] | --camera REC, --weights W | --detections
+//!   det.txt, --out D [--truth fruits.csv]`: the fruit of a row, tracked and counted per
+//!   stretch of row.
 
 // The flags' doc comments are clap's help text, where JSON shapes such as `[x,y,w,h]` read
 // as written; rustdoc would take them for links.
