@@ -49,7 +49,7 @@ for seq in "$@"; do
             [ "$mode" = 3d ] && extra=(--poses "$seq/poses.json" --truth "$seq/gt/fruits.csv")
             o="$d/$boxes-ours-$mode"
             "$bin/deploy" count --frames "$seq/images" --detections "$det" "${extra[@]}" \
-                --out "$o" > "$o.log"
+                --out "$o" > "$o.log" 2>&1
             score "$seq" "$fps" "$boxes" "ours-$mode" "$o/tracks.txt" "$o/count.json"
         done
         if [ -n "${PEERS_PY:-}" ]; then

@@ -12,7 +12,7 @@
 //! - `dataset synth --generator v2 --out DIR [--panoramas N] [--crops N] [--size WxH]...
 //!   [--crop-size 640] [--depth] [--boxes visible|whole] [--options FILE.json]`: the synthetic orchard v2 (whole-tree
 //!   panoramas and crops, `names: {0: orange}`); v1 stays the default.
-//! - `dataset synth --generator v2 --sequence row --frames N --seed S --out DIR [--size WxH]
+//! - `dataset synth --generator v2 --sequence row|row-and-back --frames N --seed S --out DIR [--size WxH]
 //!   [--stop-every K] [--options FILE.json]`: a camera moving along one row (0.25 m a frame,
 //!   or stop and go), frames in `images/`, depth in `depth/`, `poses.json`, MOT ground truth
 //!   in `gt/gt.txt` and `gt/fruits.csv`, `README.txt` (`citrus_data::synth::v2::generate_sequence`).
@@ -225,6 +225,8 @@ struct SynthV2Args {
 enum SequenceKind {
     /// A camera moving along one row, parallel to it.
     Row,
+    /// Along one row and back the same way: every fruit leaves the view and comes back.
+    RowAndBack,
 }
 
 impl SynthV2Args {
@@ -501,7 +503,10 @@ fn synth_sequence(a: SynthArgs, base: SynthV2Options) -> Result<()> {
     }
     let mut opts = v2_options(v2, base)?;
     opts.seed = a.seed;
-    let mut seq = SequenceOptions::default();
+    let mut seq = SequenceOptions {
+        back: v2.sequence == Some(SequenceKind::RowAndBack),
+        ..SequenceOptions::default()
+    };
     if let Some(&s) = v2.size.first() {
         seq.size = s;
     }

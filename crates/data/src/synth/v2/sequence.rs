@@ -91,6 +91,9 @@ pub struct SequenceOptions {
     pub distance_m: (f64, f64),
     /// Least visible pixels of a fruit in a frame for a row in `gt.txt`.
     pub min_visible_px: usize,
+    /// Walk the row and come back the same way (the camera still facing the row): every
+    /// fruit leaves the view and comes back into it.
+    pub back: bool,
 }
 
 impl Default for SequenceOptions {
@@ -107,6 +110,7 @@ impl Default for SequenceOptions {
             jitter_hz: 1.0,
             distance_m: (1.5, 2.5),
             min_visible_px: 30,
+            back: false,
         }
     }
 }
@@ -141,6 +145,23 @@ impl SequenceOptions {
         )?;
         in_range("min_visible_px", self.min_visible_px as u64, 1, 1 << 24)?;
         Ok(())
+    }
+
+    /// Where the camera is along the row at frame `k` (from 0), metres from the start: the
+    /// distance travelled, or with `back` out for the first half of the frames and back for
+    /// the rest.
+    pub fn along(&self, k: usize) -> f64 {
+        let turn = self.frames / 2;
+        if self.back && k > turn {
+            self.travelled((2 * turn).saturating_sub(k))
+        } else {
+            self.travelled(k)
+        }
+    }
+
+    /// The farthest the camera gets along the row, metres.
+    pub fn reach(&self) -> f64 {
+        (0..self.frames).map(|k| self.along(k)).fold(0.0, f64::max)
     }
 
     /// Metres moved before frame `k` (from 0): a step before every frame but those of a stop.
@@ -270,14 +291,14 @@ fn path(seq: &SequenceOptions, v2: &SynthV2Options) -> (Layout, SceneV2Config, V
     let base = lay.camera;
     let mut rng = rng_for(v2.seed, &[PATH]);
     let pitch = range(&mut rng, (-0.08, 0.12));
-    let total = seq.travelled(seq.frames - 1);
+    let total = seq.reach();
     let x0 = -total as f32 / 2.0;
     let (j, jy) = (seq.jitter_m as f32, seq.jitter_yaw_deg.to_radians() as f32);
     let sway: [Sway; 4] = std::array::from_fn(|_| Sway::new(&mut rng, seq.jitter_hz));
     let cams: Vec<Camera> = (0..seq.frames)
         .map(|k| {
             let t = k as f64 / seq.fps;
-            let x = x0 + seq.travelled(k) as f32;
+            let x = x0 + seq.along(k) as f32;
             let pos = [
                 x + j * sway[0].at(t),
                 base.pos[1] + j * sway[1].at(t),
@@ -576,7 +597,7 @@ pub fn generate_sequence(
         fruits: s.hanging,
         ids: frames_of.iter().filter(|&&n| n > 0).count(),
         boxes: rows.len(),
-        path_m: seq.travelled(seq.frames - 1),
+        path_m: seq.reach(),
         distance_m: (distance_m * 1000.0).round() / 1000.0,
     };
     write_text(&out.join("README.txt"), &readme(seq, v2, &summary))?;
@@ -598,6 +619,7 @@ fn readme(seq: &SequenceOptions, v2: &SynthV2Options, s: &SequenceSummary) -> St
          {gen} --sequence row`).\n\
          seed: {seed}\nframes: {frames} ({w}x{h})\n\
          speed: {step} m per moving frame at {fps} frames/s = {mps:.2} m/s\nstops: {stops}\n\
+         route: {way}\n\
          sway: within +-{jm} m in position, +-{jy} deg in yaw, smooth, up to {jhz} Hz\n\
          path: {path:.2} m along the row, {dist:.2} m from the front of the crowns\n\
          fruit: {fruits} on the trees in view, {ids} of them in gt.txt, {boxes} boxes \
@@ -618,6 +640,11 @@ fn readme(seq: &SequenceOptions, v2: &SynthV2Options, s: &SequenceSummary) -> St
         step = seq.step_m,
         fps = seq.fps,
         mps = seq.step_m * seq.fps,
+        way = if seq.back {
+            "along the row and back the same way (turning after half the frames)"
+        } else {
+            "along the row, one way"
+        },
         jm = seq.jitter_m,
         jy = seq.jitter_yaw_deg,
         jhz = seq.jitter_hz,
@@ -648,6 +675,15 @@ mod tests {
         assert_eq!(t, [0.0, 1.0, 2.0, 3.0, 3.0, 3.0, 4.0, 5.0, 6.0]);
         o.stop_every = 0;
         assert_eq!(o.travelled(7), 7.0);
+        let b = SequenceOptions {
+            frames: 8,
+            step_m: 1.0,
+            back: true,
+            ..SequenceOptions::default()
+        };
+        let a: Vec<f64> = (0..8).map(|k| b.along(k)).collect();
+        assert_eq!(a, [0.0, 1.0, 2.0, 3.0, 4.0, 3.0, 2.0, 1.0]);
+        assert_eq!(b.reach(), 4.0);
         o.frames = 0;
         assert!(o.validate().unwrap_err().to_string().starts_with("frames"));
     }
