@@ -13,7 +13,7 @@
 pub mod aubo_arm;
 pub mod memory;
 
-use nalgebra::Point3;
+use nalgebra::{Point3, Vector3};
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::sync::Arc;
@@ -69,6 +69,16 @@ pub struct FruitLine {
     pub plan_s: Option<f64>,
     /// Stage timings (the frame's stages are shared by its fruit).
     pub timings: StageTimes,
+}
+
+impl StageTimes {
+    /// Adds a frame's perceive, localize and order times (a fruit's pick time is added
+    /// with its line).
+    fn add_frame(&mut self, st: &StageTimes) {
+        self.perceive_ms += st.perceive_ms;
+        self.localize_ms += st.localize_ms;
+        self.order_ms += st.order_ms;
+    }
 }
 
 /// Options of a run.
@@ -266,6 +276,43 @@ fn attempt<A: Arm, H: ClawHardware>(
     }
 }
 
+/// Why the pick memory says not to attempt a candidate at `p` (the outcome and reason of
+/// its line), `None` to attempt it (or with the memory off).
+fn skip_reason(memory: &PickMemory, p: &Vector3<f64>) -> Option<(&'static str, String)> {
+    match memory.decide(p) {
+        _ if !memory.enabled() => None,
+        Decision::Attempt => None,
+        Decision::AlreadyPicked { frame } => {
+            Some(("already_picked", format!("picked at frame {frame}")))
+        }
+        Decision::GaveUp { attempts } => {
+            Some(("given_up", format!("{attempts} attempts without a pick")))
+        }
+    }
+}
+
+/// Records an attempt's `outcome` at `p` in `frame` and counts repeats in `sum`. A dry run's
+/// plan is no attempt; a lost link or a stop ends the run anyway.
+fn remember(
+    memory: &mut PickMemory,
+    sum: &mut RunSummary,
+    p: &Vector3<f64>,
+    frame: usize,
+    outcome: &str,
+) {
+    if matches!(outcome, "planned" | "interrupted" | "link_lost") {
+        return;
+    }
+    match memory.record(p, frame, outcome == "picked") {
+        Decision::Attempt if memory.attempts(p) == 1 => {}
+        Decision::AlreadyPicked { .. } => {
+            sum.repeat_attempts += 1;
+            sum.double_attempts += 1;
+        }
+        _ => sum.repeat_attempts += 1,
+    }
+}
+
 /// Runs the loop over `frames(i)` (`None`: no more frames; a frame source's error is any
 /// error type, kept boxed in [`RunError::Frame`]), writing each fruit's line through `emit`
 /// as soon as it is known.
@@ -288,10 +335,9 @@ pub fn run<A: Arm, H: ClawHardware, E: Into<FrameSourceError>>(
     let ms = |t: Instant| t.elapsed().as_secs_f64() * 1e3;
     let mut memory = PickMemory::new(opts.pick_memory);
     let mut index = 0;
-    let interrupted = |frame| RunError::Interrupted { frame };
     loop {
         if opts.stopped() {
-            return Err(interrupted(index));
+            return Err(RunError::Interrupted { frame: index });
         }
         let Some(frame) = frames(index) else { break };
         let frame = frame.map_err(|e| RunError::Frame {
@@ -315,9 +361,7 @@ pub fn run<A: Arm, H: ClawHardware, E: Into<FrameSourceError>>(
         let (cands, why) = candidates(robot, &locs, &here);
         let ord = order(&cands, &here, robot.cfg.order, &robot.kin.limits);
         st.order_ms = ms(t);
-        sum.totals.perceive_ms += st.perceive_ms;
-        sum.totals.localize_ms += st.localize_ms;
-        sum.totals.order_ms += st.order_ms;
+        sum.totals.add_frame(&st);
 
         let line = |d: usize, outcome, reason: Option<String>| {
             let l = locs[d].as_ref().ok();
@@ -351,19 +395,9 @@ pub fn run<A: Arm, H: ClawHardware, E: Into<FrameSourceError>>(
                 continue;
             };
             if opts.stopped() {
-                return Err(interrupted(index));
+                return Err(RunError::Interrupted { frame: index });
             }
-            let skip = match memory.decide(&c.position) {
-                _ if !memory.enabled() => None,
-                Decision::Attempt => None,
-                Decision::AlreadyPicked { frame } => {
-                    Some(("already_picked", format!("picked at frame {frame}")))
-                }
-                Decision::GaveUp { attempts } => {
-                    Some(("given_up", format!("{attempts} attempts without a pick")))
-                }
-            };
-            if let Some((outcome, reason)) = skip {
+            if let Some((outcome, reason)) = skip_reason(&memory, &c.position) {
                 sum.skipped += 1;
                 emit_line(&mut sum, line(d, outcome, Some(reason)))?;
                 continue;
@@ -380,29 +414,19 @@ pub fn run<A: Arm, H: ClawHardware, E: Into<FrameSourceError>>(
                 }
             };
             let (outcome, reason, lost) = attempt(robot, arm, claw, &plan, &opts);
-            // A dry run's plan is no attempt; a lost link or a stop ends the run anyway.
-            if !matches!(outcome, "planned" | "interrupted" | "link_lost") {
-                match memory.record(&c.position, index, outcome == "picked") {
-                    Decision::Attempt if memory.attempts(&c.position) == 1 => {}
-                    Decision::AlreadyPicked { .. } => {
-                        sum.repeat_attempts += 1;
-                        sum.double_attempts += 1;
-                    }
-                    _ => sum.repeat_attempts += 1,
-                }
-            }
+            remember(&mut memory, &mut sum, &c.position, index, outcome);
             let mut l = line(d, outcome, reason.clone());
             l.plan_s = Some(plan.duration_s);
             l.timings.pick_ms = ms(t);
             emit_line(&mut sum, l)?;
-            if lost && opts.stopped() {
-                return Err(interrupted(index));
-            }
             if lost {
-                return Err(RunError::LinkLost {
-                    frame: index,
-                    detection: d,
-                    detail: reason.unwrap_or_default(),
+                return Err(match opts.stopped() {
+                    true => RunError::Interrupted { frame: index },
+                    false => RunError::LinkLost {
+                        frame: index,
+                        detection: d,
+                        detail: reason.unwrap_or_default(),
+                    },
                 });
             }
         }

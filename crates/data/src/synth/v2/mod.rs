@@ -22,6 +22,7 @@ mod render;
 mod scene;
 mod sequence;
 mod sky;
+mod sway;
 mod write;
 
 #[cfg(test)]

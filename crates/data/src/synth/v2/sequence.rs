@@ -39,6 +39,7 @@ use super::fruit::{Footprint, FruitPlaced, draw_fruit, place_fallen, place_fruit
 use super::render::Frame;
 use super::scene::{Camera, Layout, Tree, layout, range};
 use super::sky::draw_background;
+use super::sway::Sway;
 use super::{SceneV2Config, SynthV2Options};
 use crate::imageio::save_rgb;
 use crate::rng::{derive_seed, rng_for};
@@ -48,7 +49,6 @@ use citrus_core::BoundsError;
 use citrus_core::bounds::{float_in, in_range, rule};
 use citrus_core::camera::Intrinsics;
 use image::{ImageBuffer, Luma};
-use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -322,38 +322,6 @@ fn path(seq: &SequenceOptions, v2: &SynthV2Options) -> (Layout, SceneV2Config, V
         .collect();
     let dist = front.iter().sum::<f32>() as f64 / front.len().max(1) as f64;
     (lay, cfg, cams, dist)
-}
-
-/// One axis of the camera's sway: three sines of seeded frequency (0.2 Hz to the highest)
-/// and phase, with weights summing to one, so it stays within +-1 and is smooth in time.
-#[derive(Debug, Clone, Copy)]
-struct Sway {
-    hz: [f64; 3],
-    phase: [f64; 3],
-    weight: [f64; 3],
-}
-
-impl Sway {
-    fn new(rng: &mut ChaCha8Rng, max_hz: f64) -> Self {
-        let hz = std::array::from_fn(|_| range(rng, (0.2, max_hz)) as f64);
-        let phase = std::array::from_fn(|_| range(rng, (0.0, std::f64::consts::TAU)) as f64);
-        let raw: [f64; 3] = std::array::from_fn(|_| range(rng, (0.2, 1.0)) as f64);
-        let sum: f64 = raw.iter().sum();
-        Self {
-            hz,
-            phase,
-            weight: raw.map(|w| w / sum),
-        }
-    }
-
-    /// The sway at `t` seconds, in -1..=1.
-    fn at(&self, t: f64) -> f32 {
-        let mut s = 0.0;
-        for k in 0..3 {
-            s += self.weight[k] * (std::f64::consts::TAU * self.hz[k] * t + self.phase[k]).sin();
-        }
-        s as f32
-    }
 }
 
 /// True when some of tree `t` can be in `cam`'s frame: on screen by v2's culling (which

@@ -17,8 +17,8 @@ pub(crate) fn count(a: CountArgs, device: Option<&str>) -> Result<()> {
 
     use citrus_core::bounds::{float_in, in_range};
     use citrus_core::cli;
-    use citrus_core::fs::{check_output, write_atomic};
-    use citrus_deploy::count::{read_fruits, row_count};
+    use citrus_core::fs::check_output;
+    use citrus_deploy::count::read_fruits;
     use citrus_deploy::infer::sources::image_paths;
     use citrus_deploy::infer::track::read_tracker_config;
     use citrus_deploy::infer::track::world::SequenceWorld;
@@ -85,6 +85,21 @@ pub(crate) fn count(a: CountArgs, device: Option<&str>) -> Result<()> {
         None => track_frames(&paths, world.as_ref(), &mut boxes, cfg)?,
     };
 
+    report(&a, &run, world.as_ref(), truth, &outs)
+}
+
+/// The row counted from `run` (per metre with `world`, per frames without; against `truth`
+/// when given) and written to `outs` (counts.csv, counts.png, count.json, tracks.txt).
+#[cfg(feature = "detector")]
+fn report(
+    a: &CountArgs,
+    run: &citrus_deploy::infer::track::TrackRun,
+    world: Option<&citrus_deploy::infer::track::world::SequenceWorld>,
+    truth: Option<Vec<citrus_deploy::count::TrueFruit>>,
+    outs: &[std::path::PathBuf; 4],
+) -> Result<()> {
+    use citrus_core::fs::write_atomic;
+    use citrus_deploy::count::row_count;
     // The true fruit a counter needing `min_hits` frames can count at all.
     let countable = truth.as_ref().map(|t| {
         t.iter()
