@@ -39,6 +39,11 @@ pub fn count(summaries: &[TrackSummary], min_hits: u32) -> usize {
         .count()
 }
 
+/// Euclidean distance of two positions (metres).
+pub(crate) fn dist3(a: &[f64; 3], b: &[f64; 3]) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+}
+
 /// One fruit seen by several tracks: tracks whose positions are within `max_dist` of
 /// each other (metres) and which never lived at the same time (one was last seen before
 /// the other was first seen) are joined, each joint track taking the id, first frame and
@@ -52,25 +57,15 @@ pub fn join_fragments(summaries: &[TrackSummary], max_dist: f64) -> Vec<TrackSum
     order.sort_by_key(|s| (s.first_frame, s.id));
     let mut out: Vec<TrackSummary> = Vec::with_capacity(order.len());
     for s in order {
-        let near = |j: &TrackSummary| match (j.pos, s.pos) {
-            (Some(a), Some(b)) => {
-                let d = (0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f64>().sqrt();
-                d <= max_dist && j.last_frame < s.first_frame
-            }
-            _ => false,
-        };
         // The nearest joinable fruit so far, if any.
         let best = out
             .iter()
             .enumerate()
-            .filter(|(_, j)| near(j))
-            .min_by(|(_, a), (_, b)| {
-                let d = |j: &TrackSummary| {
-                    let (p, q) = (j.pos.unwrap_or_default(), s.pos.unwrap_or_default());
-                    (0..3).map(|k| (p[k] - q[k]).powi(2)).sum::<f64>()
-                };
-                d(a).total_cmp(&d(b))
+            .filter_map(|(i, j)| {
+                let d = dist3(&j.pos?, &s.pos?);
+                (d <= max_dist && j.last_frame < s.first_frame).then_some((i, d))
             })
+            .min_by(|a, b| a.1.total_cmp(&b.1))
             .map(|(i, _)| i);
         match best {
             Some(i) => {

@@ -246,9 +246,8 @@ impl Scene<'_> {
         match p.matched[d] {
             Some(t) => picked.contains(&t),
             None => picked.iter().any(|&t| {
-                self.frame.truth[t]
-                    .bbox
-                    .map(|b| b.map(f64::from))
+                self.frame
+                    .true_box(t)
                     .is_some_and(|b| citrus_core::geometry::iou(&p.dets[d].bbox, &b) >= 0.3)
             }),
         }

@@ -144,6 +144,4 @@ impl Track {
 /// Positions a track's place is the median of (about two seconds at 15 frames/s).
 pub(super) const POS_WINDOW: usize = 31;
 
-pub(super) fn dist3(a: &[f64; 3], b: &[f64; 3]) -> f64 {
-    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
-}
+pub(super) use crate::summary::dist3;
