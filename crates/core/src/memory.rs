@@ -148,6 +148,31 @@ fn parse_cgroup_limit(value: &str) -> Option<u64> {
     value.trim().parse::<u64>().ok().filter(|&v| v < 1 << 62)
 }
 
+/// Resets the kernel's resident-set high-water mark (`VmHWM`) to the current RSS, so a peak
+/// read afterwards belongs to the work that follows, not to the set-up (Linux >= 4.0).
+pub fn reset_peak_rss() {
+    // Best effort: without the file the peak simply includes the set-up.
+    let _ = std::fs::write("/proc/self/clear_refs", "5");
+}
+
+/// `VmHWM` of this process in MiB (the resident peak), when the kernel reports it.
+pub fn peak_rss_mib() -> Option<f64> {
+    status_mib("VmHWM:")
+}
+
+/// `VmRSS` of this process in MiB (resident now), when the kernel reports it.
+pub fn rss_mib() -> Option<f64> {
+    status_mib("VmRSS:")
+}
+
+/// A `kB` line of `/proc/self/status`, in MiB.
+fn status_mib(key: &str) -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with(key))?;
+    let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib / 1024.0)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -209,5 +234,14 @@ mod tests {
         let e = check_tensor("x", &[usize::MAX, usize::MAX, usize::MAX], 4).unwrap_err();
         assert!(matches!(e, MemoryError::OverBudget { .. }), "{e}");
         check_tensor("small", &[1, 3, 8, 8], 4).unwrap();
+    }
+
+    #[test]
+    #[cfg(target_os = "linux")]
+    fn resident_set_is_read() {
+        let v = vec![1u8; 8 << 20];
+        let (now, peak) = (rss_mib().unwrap(), peak_rss_mib().unwrap());
+        assert!(now >= 8.0 && peak >= now, "rss {now} MiB, peak {peak} MiB");
+        drop(v);
     }
 }

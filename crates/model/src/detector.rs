@@ -97,6 +97,16 @@ impl Detector {
 
     /// Raw head maps, lowest level first (not sigmoid-ed: the loss and decoding do that).
     pub fn forward(&self, x: Tensor<4>) -> Vec<Tensor<4>> {
+        static ON_POOL: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+        let on_pool =
+            *ON_POOL.get_or_init(|| std::env::var("CITRUS_POOL_FORWARD").as_deref() != Ok("0"));
+        if on_pool && rayon::current_thread_index().is_none() && crate::nn::fused::applies(&x) {
+            return rayon::scope(|_| self.forward_on_pool(x));
+        }
+        self.forward_on_pool(x)
+    }
+
+    fn forward_on_pool(&self, x: Tensor<4>) -> Vec<Tensor<4>> {
         let feats = match &self.net {
             Net::AcYolo(n) => n.forward(x),
             Net::Yolov7(n) => n.forward(x),

@@ -20,7 +20,7 @@ use clap::Parser;
 use image::{Rgb, RgbImage};
 use serde::Serialize;
 
-use citrus_core::cli;
+use citrus_core::{cli, memory};
 use citrus_data::imageio::open_rgb;
 use citrus_infer::{PredictConfig, Predictor, TileConfig, Timings, detect_tiled};
 use citrus_model::{Detector, ModelConfig};
@@ -46,6 +46,9 @@ struct Args {
     runs: usize,
     #[arg(long, default_value_t = 2)]
     warmup: usize,
+    /// Stop a model's timed runs once they have taken this many seconds (at least 3 runs).
+    #[arg(long)]
+    budget_s: Option<f64>,
     /// Photo for the panorama timing (default: a synthetic 4032x3024 image).
     #[arg(long)]
     photo: Option<PathBuf>,
@@ -82,8 +85,18 @@ struct ModelResult {
     median_ms: f64,
     min_ms: f64,
     max_ms: f64,
+    /// Median over the runs of the forward pass + decode alone, per image (what ONNX
+    /// Runtime's `session.run` on our exported graph computes).
+    median_model_ms: f64,
+    /// The fastest run's forward + decode, per image (steadier than the median on a VM whose
+    /// neighbours steal time: a run can only be slowed down).
+    min_model_ms: f64,
     /// Means over the runs.
     mean_split_ms: Timings,
+    /// Resident memory (MiB) before the model is built, and the resident peak after its
+    /// runs; `None` where the kernel does not report them.
+    rss_before_model_mib: Option<f64>,
+    peak_rss_mib: Option<f64>,
 }
 
 #[derive(Serialize)]
@@ -222,6 +235,8 @@ fn time_models(args: &Args, device: &Device) -> Result<Vec<ModelResult>> {
         args.weights.iter().map(|w| (w, true)).collect()
     };
     for (path, trained) in timed {
+        memory::reset_peak_rss();
+        let rss_before_model_mib = memory::rss_mib();
         let mut p = if trained {
             Predictor::load(path, predict_config(args.imgsz), device.clone())?
         } else {
@@ -231,11 +246,18 @@ fn time_models(args: &Args, device: &Device) -> Result<Vec<ModelResult>> {
             p.predict_batch(&imgs)?;
         }
         p.reset_timings();
-        let mut times = Vec::with_capacity(args.runs);
-        for _ in 0..args.runs {
-            let t0 = Instant::now();
+        let (mut times, mut model_times) = (Vec::new(), Vec::new());
+        let started = Instant::now();
+        while times.len() < args.runs
+            && (times.len() < 3
+                || args
+                    .budget_s
+                    .is_none_or(|b| started.elapsed().as_secs_f64() < b))
+        {
+            let (before, t0) = (p.timings(), Instant::now());
             p.predict_batch(&imgs)?;
             times.push(t0.elapsed().as_secs_f64() * 1e3 / args.batch as f64);
+            model_times.push(p.timings().since(&before).per_image().inference_ms);
         }
         let (min, max) = times
             .iter()
@@ -246,13 +268,20 @@ fn time_models(args: &Args, device: &Device) -> Result<Vec<ModelResult>> {
             params: p.model().num_params(),
             imgsz: args.imgsz,
             batch: args.batch,
-            runs: args.runs,
+            runs: times.len(),
             median_ms: median(&mut times),
             min_ms: min,
             max_ms: max,
+            min_model_ms: model_times.iter().copied().fold(f64::MAX, f64::min),
+            median_model_ms: median(&mut model_times),
             mean_split_ms: p.timings().per_image(),
+            rss_before_model_mib,
+            peak_rss_mib: memory::peak_rss_mib(),
         };
-        eprintln!("{}: median {:.1} ms", r.name, r.median_ms);
+        eprintln!(
+            "{}: median {:.1} ms, model {:.1} ms",
+            r.name, r.median_ms, r.median_model_ms
+        );
         models.push(r);
     }
     Ok(models)

@@ -6,7 +6,7 @@ use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig2d};
 use burn::prelude::*;
 
 use super::act::ActKind;
-use super::{conv_train, fused, fused_train};
+use super::{conv_train, depthwise, fused, fused_train};
 use crate::flops;
 
 /// Configuration of a [`ConvBnAct`].
@@ -75,6 +75,11 @@ impl ConvBnAct {
     /// `[B, in, H, W]` -> `[B, out, ceil(H/stride), ceil(W/stride)]`.
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         // Inference on Flex: BN and the activation applied inside the conv's op.
+        if let Some(geom) = depthwise::applies(&self.conv, &x) {
+            let y = depthwise::conv_bn_act(&self.conv, &self.bn, self.act, x, geom);
+            flops::record_conv(&self.conv.weight.dims(), &y.dims());
+            return y;
+        }
         if fused::applies(&x)
             && let Some(geom) = conv_train::applies(&self.conv, &x)
         {

@@ -8,6 +8,7 @@ pub mod conv;
 pub mod conv_train;
 pub mod coord_attention;
 pub mod csp;
+pub mod depthwise;
 pub mod elan;
 pub mod fused;
 pub mod fused_train;

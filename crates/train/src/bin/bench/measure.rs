@@ -120,20 +120,7 @@ pub fn cpu_seconds() -> Option<f64> {
     None
 }
 
-/// Resets the kernel's resident-set high-water mark (`VmHWM`) to the current RSS, so the peak
-/// read afterwards belongs to the timed runs, not to model construction (Linux >= 4.0).
-pub fn reset_peak_rss() {
-    // Best effort: without the file the peak simply includes the set-up.
-    let _ = std::fs::write("/proc/self/clear_refs", "5");
-}
-
-/// `VmHWM` of this process in MiB, when the kernel reports it.
-pub fn peak_rss_mib() -> Option<f64> {
-    let status = std::fs::read_to_string("/proc/self/status").ok()?;
-    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
-    let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kib / 1024.0)
-}
+pub use citrus_core::memory::{peak_rss_mib, reset_peak_rss};
 
 #[cfg(test)]
 mod tests {
