@@ -100,13 +100,22 @@ impl Detector {
         static ON_POOL: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
         let on_pool =
             *ON_POOL.get_or_init(|| std::env::var("CITRUS_POOL_FORWARD").as_deref() != Ok("0"));
-        if on_pool && rayon::current_thread_index().is_none() && crate::nn::fused::applies(&x) {
-            return rayon::scope(|_| self.forward_on_pool(x));
+        // At inference the whole pass runs on a worker of the compute pool, so each op's
+        // parallel jobs are forked from inside the pool instead of waking it from outside
+        // and sleeping (measured: 0.86-0.91 of the time at batch 1, 320 px). Not while FLOPs
+        // are counted: the counter is the calling thread's.
+        if on_pool
+            && rayon::current_thread_index().is_none()
+            && !crate::flops::counting()
+            && crate::nn::fused::applies(&x)
+        {
+            return rayon::scope(|_| self.forward_here(x));
         }
-        self.forward_on_pool(x)
+        self.forward_here(x)
     }
 
-    fn forward_on_pool(&self, x: Tensor<4>) -> Vec<Tensor<4>> {
+    /// [`Self::forward`] on the calling thread.
+    fn forward_here(&self, x: Tensor<4>) -> Vec<Tensor<4>> {
         let feats = match &self.net {
             Net::AcYolo(n) => n.forward(x),
             Net::Yolov7(n) => n.forward(x),

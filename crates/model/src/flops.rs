@@ -17,6 +17,12 @@ pub fn count<T>(f: impl FnOnce() -> T) -> (T, f64) {
     (out, total)
 }
 
+/// Whether a [`count`] is running on this thread (its counter is the thread's own, so work
+/// moved to another thread would go uncounted).
+pub fn counting() -> bool {
+    COUNTER.with(|c| c.get().is_some())
+}
+
 fn add(n: f64) {
     COUNTER.with(|c| {
         if let Some(v) = c.get() {
