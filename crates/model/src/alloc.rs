@@ -36,14 +36,31 @@ struct Free {
 /// The caching allocator; `max_cached` bounds the bytes held in the cache (not the heap).
 pub struct CachingAlloc {
     max_cached: AtomicUsize,
+    /// Requests below this go to the system allocator as they are (fixed at construction,
+    /// so a block is freed by the rule it was allocated by).
+    min_bytes: usize,
     free: Mutex<Free>,
 }
 
 impl CachingAlloc {
     /// An empty cache holding at most `max_cached` bytes; `const` so it can be a static.
     pub const fn new(max_cached: usize) -> Self {
+        Self::with_min(max_cached, 1 << MIN_LOG2)
+    }
+
+    /// [`Self::new`], caching only blocks of at least `min_bytes` (never below 1 MiB). The
+    /// inference binaries take 4 MiB: the activations that glibc maps afresh or trims, while
+    /// the small blocks stay with its own heap reuse (caching from 1 MiB measured 1.09-1.19x
+    /// slower at 320 px, batch 1; from 4 MiB unchanged there, 0.58-0.64x at 640 px, batch 8;
+    /// from 32 MiB 0.72-0.76x).
+    pub const fn with_min(max_cached: usize, min_bytes: usize) -> Self {
         Self {
             max_cached: AtomicUsize::new(max_cached),
+            min_bytes: if min_bytes > 1 << MIN_LOG2 {
+                min_bytes
+            } else {
+                1 << MIN_LOG2
+            },
             free: Mutex::new(Free {
                 blocks: [[0; SLOTS]; CLASSES],
                 len: [0; CLASSES],
@@ -60,6 +77,14 @@ impl CachingAlloc {
     /// Bytes now held in the cache.
     pub fn cached_bytes(&self) -> usize {
         self.lock().bytes
+    }
+
+    /// [`class`] for requests of at least `min_bytes`, else `None` (the system allocator's).
+    /// A pure function of the layout: `min_bytes` never changes.
+    fn class_of(&self, layout: Layout) -> Option<(usize, usize, Layout)> {
+        (layout.size() >= self.min_bytes)
+            .then(|| class(layout))
+            .flatten()
     }
 
     fn lock(&self) -> std::sync::MutexGuard<'_, Free> {
@@ -128,13 +153,14 @@ fn class(layout: Layout) -> Option<(usize, usize, Layout)> {
 // SAFETY: every block handed out is one the system allocator gave for at least the request's
 // size at page alignment (a class block, `size >= layout.size()`, `PAGE >= layout.align()`) or
 // for the request's layout itself; a block is freed, or cached, under the class its layout
-// gives, the same at allocation and at free ([`class`] is a pure function of the layout), so
+// gives, the same at allocation and at free ([`CachingAlloc::class_of`] is a pure function of
+// the layout: `min_bytes` is fixed at construction), so
 // the system allocator gets back each block with the layout it was allocated with. A cached
 // block is in no one's hands: freed by its owner, it is given to one new owner by `pop`, under
 // the lock.
 unsafe impl GlobalAlloc for CachingAlloc {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        match class(layout) {
+        match self.class_of(layout) {
             Some((c, size, block)) => self.pop(c, size).unwrap_or_else(|| {
                 // SAFETY: `block` has a non-zero size (at least 2^20).
                 unsafe { System.alloc(block) }
@@ -145,7 +171,7 @@ unsafe impl GlobalAlloc for CachingAlloc {
     }
 
     unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        match class(layout) {
+        match self.class_of(layout) {
             Some((c, size, block)) => match self.pop(c, size) {
                 // Zeroing mapped memory is a fraction of faulting in fresh zero pages.
                 // SAFETY: a cached block of its class holds `size >= layout.size()` bytes, and
@@ -163,7 +189,7 @@ unsafe impl GlobalAlloc for CachingAlloc {
     }
 
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        match class(layout) {
+        match self.class_of(layout) {
             Some((c, size, block)) => {
                 if !self.push(c, size, ptr) {
                     // SAFETY: `ptr` came from this allocator with `layout` (the caller's
@@ -260,5 +286,15 @@ mod tests {
             a.dealloc(p, l);
             assert_eq!(a.cached_bytes(), 0, "off: nothing more is kept");
         }
+    }
+
+    #[test]
+    fn blocks_below_the_minimum_are_the_systems() {
+        let a = CachingAlloc::with_min(1 << 30, 32 << 20);
+        let small = Layout::from_size_align(16 << 20, 8).unwrap();
+        let large = Layout::from_size_align(40 << 20, 8).unwrap();
+        assert!(a.class_of(small).is_none());
+        assert_eq!(a.class_of(large), class(large));
+        assert!(CachingAlloc::new(1).class_of(small).is_some());
     }
 }

@@ -43,6 +43,13 @@ mod args;
 mod count;
 use args::*;
 
+// Reuse large freed blocks between the detector's forward passes (see `predict`): at most
+// 1 GiB held.
+#[cfg(feature = "detector")]
+#[global_allocator]
+static ALLOC: citrus_model::alloc::CachingAlloc =
+    citrus_model::alloc::CachingAlloc::with_min(1 << 30, 4 << 20);
+
 #[derive(Parser)]
 #[command(
     name = "deploy",
