@@ -48,6 +48,15 @@ impl CachingAlloc {
         Self::with_min(max_cached, 1 << MIN_LOG2)
     }
 
+    /// The inference binaries' allocator (predict, eval, deploy, forward, bench_predict):
+    /// blocks of 4 MiB and more cached, at most 1 GiB held. Without it every activation glibc
+    /// maps afresh or trims is faulted in and zeroed page by page on every pass
+    /// (bench_predict, 640 px, batch 8: 0.58-0.64x the time with it; peak memory 325 -> 539
+    /// MiB for ca-yolov7-n; 320 px, batch 1 unchanged).
+    pub const fn for_inference() -> Self {
+        Self::with_min(1 << 30, 4 << 20)
+    }
+
     /// [`Self::new`], caching only blocks of at least `min_bytes` (never below 1 MiB). The
     /// inference binaries take 4 MiB: the activations that glibc maps afresh or trims, while
     /// the small blocks stay with its own heap reuse (caching from 1 MiB measured 1.09-1.19x

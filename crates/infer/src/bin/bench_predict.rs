@@ -23,16 +23,12 @@ use serde::Serialize;
 use citrus_core::{cli, memory};
 use citrus_data::imageio::open_rgb;
 use citrus_infer::{PredictConfig, Predictor, TileConfig, Timings, detect_tiled};
-use citrus_model::alloc::CachingAlloc;
 use citrus_model::{Detector, ModelConfig};
 
-// Reuse freed blocks of 4 MiB and more between forward passes: glibc maps blocks above its
-// mmap threshold (at most 32 MiB) afresh and trims freed heap tops, so the activations at
-// batch 8 or 640 px would be faulted in and zeroed page by page, every pass (bench_predict,
-// 640 px, batch 8: 0.58-0.64x the time, peak memory 325 -> 539 MiB for ca-yolov7-n; at
-// 320 px, batch 1 unchanged). At most 1 GiB is held.
+// Large freed blocks reused between forward passes (see `CachingAlloc::for_inference`).
 #[global_allocator]
-static ALLOC: CachingAlloc = CachingAlloc::with_min(1 << 30, 4 << 20);
+static ALLOC: citrus_model::alloc::CachingAlloc =
+    citrus_model::alloc::CachingAlloc::for_inference();
 
 #[derive(Parser, Debug)]
 #[command(

@@ -16,14 +16,10 @@ use citrus_model::decode_dense::{HeadMap, decode_dense, raw_levels};
 use citrus_model::{checkpoint, device, npy};
 use clap::Parser;
 
-// Reuse freed blocks of 4 MiB and more between forward passes: glibc maps blocks above its
-// mmap threshold (at most 32 MiB) afresh and trims freed heap tops, so the activations at
-// batch 8 or 640 px would be faulted in and zeroed page by page, every pass (bench_predict,
-// 640 px, batch 8: 0.58-0.64x the time, peak memory 325 -> 539 MiB for ca-yolov7-n; at
-// 320 px, batch 1 unchanged). At most 1 GiB is held.
+// Large freed blocks reused between forward passes (see `CachingAlloc::for_inference`).
 #[global_allocator]
 static ALLOC: citrus_model::alloc::CachingAlloc =
-    citrus_model::alloc::CachingAlloc::with_min(1 << 30, 4 << 20);
+    citrus_model::alloc::CachingAlloc::for_inference();
 
 #[derive(Parser)]
 #[command(about = "Run a checkpoint on an NCHW float32 .npy and write its raw and decoded outputs")]

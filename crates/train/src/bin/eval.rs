@@ -44,14 +44,10 @@ use citrus_metrics::{EvalConfig, Evaluator, Summary, evaluate_coco_files, write_
 use citrus_model::checkpoint;
 use citrus_train::validator::{validate_tiled, validate_with, write_contact_sheet};
 
-// Reuse freed blocks of 4 MiB and more between forward passes: glibc maps blocks above its
-// mmap threshold (at most 32 MiB) afresh and trims freed heap tops, so the activations at
-// batch 8 or 640 px would be faulted in and zeroed page by page, every pass (bench_predict,
-// 640 px, batch 8: 0.58-0.64x the time, peak memory 325 -> 539 MiB for ca-yolov7-n; at
-// 320 px, batch 1 unchanged). At most 1 GiB is held.
+// Large freed blocks reused between forward passes (see `CachingAlloc::for_inference`).
 #[global_allocator]
 static ALLOC: citrus_model::alloc::CachingAlloc =
-    citrus_model::alloc::CachingAlloc::with_min(1 << 30, 4 << 20);
+    citrus_model::alloc::CachingAlloc::for_inference();
 
 #[derive(Parser, Debug)]
 #[command(

@@ -43,12 +43,11 @@ mod args;
 mod count;
 use args::*;
 
-// Reuse large freed blocks between the detector's forward passes (see `predict`): at most
-// 1 GiB held.
+// Large freed blocks reused between forward passes (see `CachingAlloc::for_inference`).
 #[cfg(feature = "detector")]
 #[global_allocator]
 static ALLOC: citrus_model::alloc::CachingAlloc =
-    citrus_model::alloc::CachingAlloc::with_min(1 << 30, 4 << 20);
+    citrus_model::alloc::CachingAlloc::for_inference();
 
 #[derive(Parser)]
 #[command(
