@@ -98,8 +98,7 @@ impl Detector {
     /// Raw head maps, lowest level first (not sigmoid-ed: the loss and decoding do that).
     pub fn forward(&self, x: Tensor<4>) -> Vec<Tensor<4>> {
         static ON_POOL: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-        let on_pool =
-            *ON_POOL.get_or_init(|| std::env::var("CITRUS_POOL_FORWARD").as_deref() != Ok("0"));
+        let on_pool = crate::nn::env_switch(&ON_POOL, "CITRUS_POOL_FORWARD");
         // At inference the whole pass runs on a worker of the compute pool, so each op's
         // parallel jobs are forked from inside the pool instead of waking it from outside
         // and sleeping (measured: 0.86-0.91 of the time at batch 1, 320 px). Not while FLOPs

@@ -37,22 +37,27 @@ use kernels::{Geom, bias_grad, forward, forward_then, input_grad, weight_grad};
 pub fn applies(conv: &Conv2d, x: &Tensor<4>) -> Option<(usize, usize, usize)> {
     let [k, kw] = conv.kernel_size;
     let [s, sw] = conv.stride;
-    let pad = match conv.padding {
-        PaddingConfig2d::Valid => 0,
-        PaddingConfig2d::Explicit(a, b, c, d) if a == b && b == c && c == d => a,
-        _ => return None,
-    };
+    let pad = same_padding(conv)?;
     // Mismatched channels (a bug in a network's wiring) go to burn's conv, which says so.
     let plain = conv.groups == 1 && conv.dilation == [1, 1] && x.dims()[1] == conv.weight.dims()[1];
     let flex = fused_train::applies(x) || inference_applies(x);
     (plain && k == kw && s == sw && flex).then_some((k, s, pad))
 }
 
+/// The conv's padding where it is the same on all sides (`Valid`: 0), else `None`.
+pub(super) fn same_padding(conv: &Conv2d) -> Option<usize> {
+    match conv.padding {
+        PaddingConfig2d::Valid => Some(0),
+        PaddingConfig2d::Explicit(a, b, c, d) if a == b && b == c && c == d => Some(a),
+        _ => None,
+    }
+}
+
 /// True where the NCHW forward also serves inference: f32 on Flex without autodiff, unless
 /// the environment sets `CITRUS_NCHW_CONV=0` (Flex's own convolution: for A/B benchmarks).
 fn inference_applies(x: &Tensor<4>) -> bool {
     static ENABLED: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-    let enabled = *ENABLED.get_or_init(|| std::env::var("CITRUS_NCHW_CONV").as_deref() != Ok("0"));
+    let enabled = super::env_switch(&ENABLED, "CITRUS_NCHW_CONV");
     enabled && fused::applies(x)
 }
 

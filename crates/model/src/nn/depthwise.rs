@@ -11,15 +11,15 @@
 
 use std::mem::MaybeUninit;
 
+use burn::nn::BatchNorm;
 use burn::nn::conv::Conv2d;
-use burn::nn::{BatchNorm, PaddingConfig2d};
 use burn::prelude::*;
 use burn::tensor::TensorData;
 use rayon::prelude::*;
 
 use super::act_kind::ActKind;
-use super::fused;
 use super::fused_train::{assume_init, uninit};
+use super::{conv_train, fused};
 
 /// Output values per job: smaller planes are grouped so a job outweighs its scheduling.
 const MIN_JOB_VALUES: usize = 1 << 14;
@@ -64,15 +64,11 @@ impl DepthwiseGeom {
 /// separate BN pass: for A/B benchmarks).
 pub fn applies(conv: &Conv2d, x: &Tensor<4>) -> Option<(usize, usize, usize)> {
     static ENABLED: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-    let enabled = *ENABLED.get_or_init(|| std::env::var("CITRUS_DEPTHWISE").as_deref() != Ok("0"));
+    let enabled = super::env_switch(&ENABLED, "CITRUS_DEPTHWISE");
     let [c, per_group, k, kw] = conv.weight.dims();
     let [_, cin, h, w] = x.dims();
     let [s, sw] = conv.stride;
-    let p = match conv.padding {
-        PaddingConfig2d::Valid => 0,
-        PaddingConfig2d::Explicit(a, b, c, d) if a == b && b == c && c == d => a,
-        _ => return None,
-    };
+    let p = conv_train::same_padding(conv)?;
     let depthwise = per_group == 1 && conv.groups == c && cin == c && conv.dilation == [1, 1];
     let geom = DepthwiseGeom {
         b: 1,
@@ -464,7 +460,7 @@ mod tests {
         let device = Device::default();
         let conv = burn::nn::conv::Conv2dConfig::new([8, 8], [3, 3])
             .with_groups(4)
-            .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
+            .with_padding(burn::nn::PaddingConfig2d::Explicit(1, 1, 1, 1))
             .init(&device);
         let x = Tensor::<4>::zeros([1, 8, 6, 6], &device);
         assert_eq!(applies(&conv, &x), None);

@@ -31,9 +31,9 @@ use super::act_kind::ActKind;
 /// environment sets `CITRUS_FUSED_TRAIN=0` (burn's ops instead: for A/B benchmarks).
 pub fn applies<const D: usize>(x: &Tensor<D>) -> bool {
     static ENABLED: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-    let enabled = FORCE.get().unwrap_or_else(|| {
-        *ENABLED.get_or_init(|| std::env::var("CITRUS_FUSED_TRAIN").as_deref() != Ok("0"))
-    });
+    let enabled = FORCE
+        .get()
+        .unwrap_or_else(|| super::env_switch(&ENABLED, "CITRUS_FUSED_TRAIN"));
     let device = x.device();
     enabled && x.dtype() == DType::F32 && device.is_autodiff() && device.inner() == Device::flex()
 }

@@ -22,3 +22,9 @@ pub mod spp;
 
 #[cfg(test)]
 pub(crate) mod testing;
+
+/// A fast path's switch for A/B benchmarks: on unless the environment sets `var=0`, read
+/// once into `cell` (the path's own static).
+pub(crate) fn env_switch(cell: &std::sync::OnceLock<bool>, var: &str) -> bool {
+    *cell.get_or_init(|| std::env::var(var).as_deref() != Ok("0"))
+}
