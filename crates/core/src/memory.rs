@@ -239,9 +239,11 @@ mod tests {
     #[test]
     #[cfg(target_os = "linux")]
     fn resident_set_is_read() {
-        // Only that both are read and ordered: the kernel's per-thread counters lag, so a
-        // fresh allocation may not show yet.
+        // Only that both are read, in MiB: the kernel's RSS counters are batched per thread
+        // (and the other tests' threads allocate meanwhile), so the high-water mark may trail
+        // the current figure by some pages; a unit mix-up (kB read as MiB) is 1024x off.
         let (now, peak) = (rss_mib().unwrap(), peak_rss_mib().unwrap());
-        assert!(now > 0.0 && peak >= now, "rss {now} MiB, peak {peak} MiB");
+        assert!(now > 0.0 && peak > 0.0, "rss {now} MiB, peak {peak} MiB");
+        assert!(peak >= now - 8.0, "rss {now} MiB, peak {peak} MiB");
     }
 }
