@@ -117,6 +117,55 @@ mosaic = 0.0
     assert_eq!(abs.len(), 3, "{list}");
     assert_eq!(rel.len(), 3 * m.folds[0].train_tiles, "{list}");
     assert_eq!(m.folds[0].train_tiles, report.folds[0].train_tiles);
+    assert!(m.folds[0].convention.is_none());
+    // Drawn the grower's way (`match_convention`): the start model (here a fold's weights)
+    // measures both conventions, and the mix is listed as links under the fold's tiles with
+    // labels of their own, the measurement kept in convention.json and the fold's report.
+    let mut matched_run = fs.run.clone();
+    matched_run.fewshot = Some(FewShotConfig {
+        match_convention: true,
+        ..FewShotConfig::default()
+    });
+    let no_start = FewShot {
+        run: matched_run.clone(),
+        work: root.join("work-convention-nostart"),
+        ..mixed.clone()
+    };
+    assert!(
+        no_start
+            .run()
+            .unwrap_err()
+            .to_string()
+            .contains("needs [train] pretrained")
+    );
+    matched_run.train.pretrained = Some(report.folds[0].weights.clone());
+    let matched = FewShot {
+        run: matched_run,
+        work: root.join("work-convention"),
+        ..mixed.clone()
+    };
+    let c = matched.run().unwrap();
+    let conv = c.folds[0]
+        .convention
+        .expect("the fold reports its convention");
+    assert!((0.5..=2.0).contains(&conv.scale), "{conv:?}");
+    let tiles = std::path::absolute(root.join("work-convention/fold-0/tiles")).unwrap();
+    assert!(tiles.join("convention.json").exists());
+    let list = std::fs::read_to_string(tiles.join("train.txt")).unwrap();
+    let linked: Vec<&str> = list
+        .lines()
+        .filter(|l| std::path::Path::new(l).is_absolute())
+        .collect();
+    assert_eq!(linked.len(), 3, "{list}");
+    for l in linked {
+        assert!(
+            l.starts_with(tiles.join("mix/images").to_str().unwrap()),
+            "{l}"
+        );
+        let label = citrus_data::label::label_path_for(std::path::Path::new(l));
+        assert!(label.exists(), "{}", label.display());
+    }
+    assert!(c.markdown().contains("held-out photo"));
     // Holding out a photo that does not exist is an error.
     let bad = FewShot {
         only: vec![5],

@@ -250,7 +250,7 @@ fn mix_sources(
         used.push(UsedSource {
             data: m.data.clone(),
             split: m.split.clone(),
-            images: mix.images.len(),
+            images: mix.samples.len(),
             skipped: false,
         });
         sources.push(mix);
@@ -405,6 +405,10 @@ fn recipe_text(a: &Args, fs: &FewShot, used: &[UsedSource]) -> String {
             sources.join(" and "),
             m.tile_repeat
         );
+        if fs.run.fewshot.as_ref().is_some_and(|f| f.match_convention) {
+            recipe += ", the mix's boxes scaled per run to the labelled photos' convention \
+                       (`mix boxes x`)";
+        }
     }
     for u in used.iter().filter(|u| u.skipped) {
         recipe += &format!(

@@ -70,6 +70,29 @@ pub enum FewShotError {
         /// The tiles' folder.
         out: PathBuf,
     },
+    /// `[fewshot] match_convention` without `[train] pretrained`: no start model to measure
+    /// the conventions with.
+    #[error(
+        "[fewshot] match_convention needs [train] pretrained: the start model measures the \
+         grower's and the mix's label conventions"
+    )]
+    ConventionNeedsStart,
+    /// A mix image's link (or copy) or folder for the grower's convention could not be made.
+    #[error("writing the convention-matched mix at {}", path.display())]
+    MixCopy {
+        /// The link or folder.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// A run's `convention.json` (written by this protocol) does not parse.
+    #[error("{}: {message} (delete the run's tiles folder to cut it again)", path.display())]
+    BadConvention {
+        /// The file.
+        path: PathBuf,
+        /// The parser's message.
+        message: String,
+    },
     /// A run's training, resume or tiled evaluation failed.
     #[error(transparent)]
     Train(#[from] Error),

@@ -14,10 +14,12 @@
 //! `<work>/k<K>-draw<r>/` (K-shot): its tiles (`tiles/`, a YOLO dataset) and its run (`run/`,
 //! resumable: a finished run is not retrained, an interrupted one resumes).
 
+pub mod convention;
 mod error;
 mod recipe;
 mod report;
 
+pub use convention::Convention;
 pub use error::FewShotError;
 pub use recipe::{FewShotConfig, Mix, MixSource};
 pub use report::{CurvePoint, FewShotReport, Fold};
@@ -350,7 +352,8 @@ impl FewShot {
         let (cut, hint, median_fruit_px) = self.split_tiling(&split.train, base);
         let tiling = &TileConfig::from_hint(&hint);
         tiling.validate()?;
-        let yaml = self.tiles(Some(split), &cut, &dir)?;
+        let yaml = self.tiles(Some(split), &cut, tiling, &dir)?;
+        let convention = read_convention(&dir.join("tiles"))?;
         // Tiles are listed relative to the folder (maybe repeated), mixed-in images absolute.
         let train_tiles = std::fs::read_to_string(dir.join("tiles/train.txt"))
             .map(|s| {
@@ -387,6 +390,7 @@ impl FewShot {
             train_sides: cut.sides.clone(),
             tiling: *tiling,
             median_fruit_px,
+            convention,
             weights: last,
             summary: ev.summary(),
             train_seconds,
@@ -403,7 +407,7 @@ impl FewShot {
         let dir = self.work.join("all");
         let all: Vec<usize> = (0..self.photos.len()).collect();
         let (cut, hint, _) = self.split_tiling(&all, &base);
-        let yaml = self.tiles(None, &cut, &dir)?;
+        let yaml = self.tiles(None, &cut, &TileConfig::from_hint(&hint), &dir)?;
         Ok(self.train_on(&yaml, &dir, hint)?.0)
     }
 
@@ -442,12 +446,14 @@ impl FewShot {
     }
 
     /// A training set of tiles of the split's training photos (every photo without a split),
-    /// with a data.yaml (train: all tiles; val: the first [`VAL_TILES`]). Cut once; a folder
-    /// that has them reuses them.
+    /// with a data.yaml (train: all tiles, then the mix; val: the first [`VAL_TILES`]). Cut
+    /// once; a folder that has them reuses them. `tiling`: how the run's photos are detected,
+    /// for [`Convention::measure`].
     fn tiles(
         &self,
         split: Option<&Split>,
         cut: &TileCut,
+        tiling: &TileConfig,
         dir: &Path,
     ) -> Result<PathBuf, FewShotError> {
         let out = dir.join("tiles");
@@ -473,8 +479,8 @@ impl FewShot {
         let list = match &self.mix {
             None => tiles,
             Some(m) => {
-                let source: String = m
-                    .images
+                let source: String = self
+                    .mix_images(m, &others, tiling, &out)?
                     .iter()
                     .map(|p| p.display().to_string() + "\n")
                     .collect();
@@ -494,7 +500,7 @@ impl FewShot {
             Some(m) => format!(
                 " Each tile listed {}x, then {} source images.",
                 m.tile_repeat,
-                m.images.len()
+                m.samples.len()
             ),
         };
         let comment = match split {
@@ -522,6 +528,64 @@ impl FewShot {
         )?;
         Ok(yaml)
     }
+
+    /// The mix images a run trains beside its tiles: the sources' own, or with `[fewshot]
+    /// match_convention` their links in `out/mix/` with boxes drawn the way the photos
+    /// `train` are labelled ([`Convention`], written to `out/convention.json` and said).
+    fn mix_images(
+        &self,
+        mix: &Mix,
+        train: &[usize],
+        tiling: &TileConfig,
+        out: &Path,
+    ) -> Result<Vec<PathBuf>, FewShotError> {
+        let own = || mix.samples.iter().map(|s| s.image.clone()).collect();
+        if !self
+            .run
+            .fewshot
+            .as_ref()
+            .is_some_and(|f| f.match_convention)
+        {
+            return Ok(own());
+        }
+        let start = self
+            .run
+            .train
+            .pretrained
+            .as_ref()
+            .ok_or(FewShotError::ConventionNeedsStart)?;
+        let device = citrus_model::device::device(self.device.as_deref())?;
+        let pc = PredictConfig::val(self.run.train.imgsz as u32);
+        let mut p = Predictor::load(start, pc, device)?;
+        let c = Convention::measure(&mut p, &self.photos, train, tiling, mix)?;
+        let f = |v: Option<f64>| v.map_or("-".into(), |v| format!("{v:.3}"));
+        eprintln!(
+            "convention: label/prediction side {} over {} matches on the labelled photos, {} \
+             over {} on the mix: mix boxes scaled {:.3}",
+            f(c.grower_ratio),
+            c.grower_matches,
+            f(c.source_ratio),
+            c.source_matches,
+            c.scale
+        );
+        let json = serde_json::to_vec_pretty(&c).expect("a Convention serializes");
+        citrus_core::fs::write_atomic(&out.join("convention.json"), &json)?;
+        convention::write_scaled_mix(mix, c.scale, &out.join("mix"))
+    }
+}
+
+/// The convention a run's tiles folder recorded (`convention.json`), if it has one.
+fn read_convention(tiles: &Path) -> Result<Option<Convention>, FewShotError> {
+    let path = tiles.join("convention.json");
+    let Ok(text) = std::fs::read_to_string(&path) else {
+        return Ok(None);
+    };
+    serde_json::from_str(&text)
+        .map(Some)
+        .map_err(|e| FewShotError::BadConvention {
+            path,
+            message: e.to_string(),
+        })
 }
 
 /// The file name of photo `k`.

@@ -3,7 +3,7 @@
 
 use std::path::PathBuf;
 
-use citrus_data::Dataset;
+use citrus_data::{Dataset, Sample};
 use serde::{Deserialize, Serialize};
 
 /// `[fewshot]` of a run config: the recipe's cut and mix, so that the README's command
@@ -29,6 +29,12 @@ pub struct FewShotConfig {
     /// ([`super::FewShot::split_tiling`]), replacing `sides` and `[train.tiling] tile`.
     /// None: the configured sides and tile as they are.
     pub fruit_px: Option<f32>,
+    /// Train the mix on the grower's labelling convention: before a run trains, the start
+    /// model detects its labelled photos and the mix images, and every mix box is scaled about
+    /// its centre by the ratio of the two label-to-prediction size ratios
+    /// ([`super::convention`]), so the source images teach the size the grower draws instead of
+    /// pulling the boxes back to the source's. False: the mix's own labels.
+    pub match_convention: bool,
 }
 
 impl Default for FewShotConfig {
@@ -41,6 +47,7 @@ impl Default for FewShotConfig {
             tile_repeat: 2,
             mix: Vec::new(),
             fruit_px: None,
+            match_convention: false,
         }
     }
 }
@@ -76,8 +83,9 @@ fn default_mix_images() -> usize {
 /// weighted against them.
 #[derive(Debug, Clone)]
 pub struct Mix {
-    /// The source images (with labels beside them in the dataset's layout), absolute paths.
-    pub images: Vec<PathBuf>,
+    /// The source images (absolute paths, labels beside them in the dataset's layout) with
+    /// their checked labels and sizes.
+    pub samples: Vec<Sample>,
     /// Each tile is listed this many times, so a few dozen tiles are not drowned by hundreds
     /// of source images (>= 1).
     pub tile_repeat: usize,
@@ -91,13 +99,16 @@ impl Mix {
     pub fn evenly(ds: &Dataset, count: usize, tile_repeat: usize) -> Self {
         let n = ds.samples.len();
         let count = if count == 0 { n } else { count.min(n) };
-        let images: Vec<PathBuf> = (0..count)
-            .map(|i| ds.samples[i * n / count].image.clone())
-            .map(|p| std::path::absolute(&p).unwrap_or(p))
+        let samples: Vec<Sample> = (0..count)
+            .map(|i| {
+                let mut s = ds.samples[i * n / count].clone();
+                s.image = std::path::absolute(&s.image).unwrap_or(s.image);
+                s
+            })
             .collect();
         Self {
-            per_source: vec![images.len()],
-            images,
+            per_source: vec![samples.len()],
+            samples,
             tile_repeat: tile_repeat.max(1),
         }
     }
@@ -107,13 +118,13 @@ impl Mix {
     pub fn join(sources: Vec<Mix>) -> Option<Mix> {
         let tile_repeat = sources.first()?.tile_repeat;
         let mut out = Mix {
-            images: Vec::new(),
+            samples: Vec::new(),
             tile_repeat,
             per_source: Vec::new(),
         };
         for m in sources {
             out.per_source.extend(m.per_source);
-            out.images.extend(m.images);
+            out.samples.extend(m.samples);
         }
         Some(out)
     }

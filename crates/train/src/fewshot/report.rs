@@ -39,6 +39,9 @@ pub struct Fold {
     /// With `[fewshot] fruit_px`: the median labelled fruit side of its training photos, in
     /// photo pixels, that set `train_sides` and `tiling`.
     pub median_fruit_px: Option<f64>,
+    /// With `[fewshot] match_convention`: both label conventions as the start model saw them
+    /// and the scale the mix's boxes were drawn at.
+    pub convention: Option<super::Convention>,
 }
 
 /// One point of the learning curve: every draw with K labelled photos.
@@ -128,17 +131,19 @@ impl FewShotReport {
     /// The K-shot tables: the draws, then the curve (mean +- std over draws).
     fn kshot_markdown(&self) -> String {
         let mut s = String::from(
-            "| K | draw | trained on | tile | held-out photos | boxes | P | R | mAP50 | mAP50-95 |\n\
-             | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n",
+            "| K | draw | trained on | tile | mix boxes x | held-out photos | boxes | P | R | mAP50 | mAP50-95 |\n\
+             | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n",
         );
         for f in &self.folds {
             let m = &f.summary;
             s += &format!(
-                "| {} | {} | {} | {} | {} | {} | {:.3} | {:.3} | {:.3} | {:.3} |\n",
+                "| {} | {} | {} | {} | {} | {} | {} | {:.3} | {:.3} | {:.3} | {:.3} |\n",
                 f.shots,
                 f.draw,
                 f.trained_on.join(", "),
                 f.tiling.tile,
+                f.convention
+                    .map_or("-".into(), |c| format!("{:.3}", c.scale)),
                 f.held_out.len(),
                 f.boxes,
                 m.precision,
@@ -149,7 +154,7 @@ impl FewShotReport {
         }
         let p = &self.pooled;
         s += &format!(
-            "| **pooled ({} held-out photos)** | | | | | {} | {:.3} | {:.3} | **{:.3}** | **{:.3}** |\n",
+            "| **pooled ({} held-out photos)** | | | | | | {} | {:.3} | {:.3} | **{:.3}** | **{:.3}** |\n",
             p.images, p.instances, p.precision, p.recall, p.map50, p.map50_95
         );
         s += "\nLearning curve (mean +- sample std over draws; pooled: every held-out photo of \
