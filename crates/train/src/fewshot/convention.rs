@@ -12,6 +12,7 @@
 
 use std::path::{Path, PathBuf};
 
+use citrus_core::geometry::{clip, xywh_to_xyxy};
 use citrus_data::label::format_labels;
 use citrus_data::{Dataset, Label, open_rgb};
 use citrus_infer::{Predictor, TileConfig};
@@ -97,12 +98,12 @@ impl Convention {
 /// A label's side scaled by `scale` about its centre, its corners clipped to the image;
 /// `None` when nothing of it is left.
 pub fn scaled(l: &Label, scale: f32) -> Option<Label> {
-    let (w, h) = (l.w * scale, l.h * scale);
-    let x0 = (l.cx - w / 2.0).max(0.0);
-    let y0 = (l.cy - h / 2.0).max(0.0);
-    let x1 = (l.cx + w / 2.0).min(1.0);
-    let y1 = (l.cy + h / 2.0).min(1.0);
-    (x1 > x0 && y1 > y0).then(|| Label::from_xyxy(l.class, [x0, y0, x1, y1]))
+    let b = clip(
+        &xywh_to_xyxy(&[l.cx, l.cy, l.w * scale, l.h * scale]),
+        1.0,
+        1.0,
+    );
+    (b[2] > b[0] && b[3] > b[1]).then(|| Label::from_xyxy(l.class, b))
 }
 
 /// The mix's images under `out/images/` (each a link to the source image, named

@@ -539,14 +539,13 @@ impl FewShot {
         tiling: &TileConfig,
         out: &Path,
     ) -> Result<Vec<PathBuf>, FewShotError> {
-        let own = || mix.samples.iter().map(|s| s.image.clone()).collect();
         if !self
             .run
             .fewshot
             .as_ref()
             .is_some_and(|f| f.match_convention)
         {
-            return Ok(own());
+            return Ok(mix.samples.iter().map(|s| s.image.clone()).collect());
         }
         let start = self
             .run
